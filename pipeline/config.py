@@ -1,0 +1,208 @@
+"""Configuration: one typed source (``params.yaml``), overridable from the command line.
+
+Precedence, lowest first: the defaults of the models below (which ``params.yaml``
+repeats, so that it documents them), the file given by ``--params`` (or
+``./params.yaml``), then each ``--set KEY=VALUE`` in order.  Values given with
+``--set`` are parsed as YAML (``--set trials=5``, ``--set designs=[poilc]``,
+``--set poilc.Q=2.0``).  Unknown keys, wrong types and out-of-range values are
+:class:`~pipeline.errors.ConfigError` naming the dotted key, the value found and
+what was expected.
+
+Each design's section (``poilc``, ``ptype``, ...) is that design's own ``Params``
+model from :data:`stages.designs.DESIGNS`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
+
+from pipeline.errors import ConfigError
+from stages.designs import DESIGNS
+
+DEFAULT_PARAMS = Path("params.yaml")
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class PlantParams(Section):
+    """``plant.*``: ``name`` (registry key or ``module:attribute``), ``x0`` (default zeros),
+    ``bound`` on ``max |x(t)|`` and ``max |y(t)|`` beyond which a trial has diverged."""
+
+    name: str = "case_study"
+    x0: list[FiniteFloat] | None = None
+    bound: Annotated[float, Field(gt=0)] = 1e6
+
+
+class ReferenceParams(Section):
+    """``reference.*``: ``name`` (registry key or ``module:attribute``)."""
+
+    name: str = "case_study"
+
+
+class InitialInputParams(Section):
+    """``initial_input.*``: ``file`` (``.npy``/``.csv``, shape ``(N,)`` or ``(N, l)``), or
+    ``u_0 ~ U[low, high]`` drawn from the ``initial_input`` stream when no file is given."""
+
+    file: str | None = None
+    low: FiniteFloat = -0.5
+    high: FiniteFloat = 0.5
+
+
+class CommonParams(Section):
+    seed: Annotated[int, Field(ge=0)] = 0
+    trials: Annotated[int, Field(ge=1)] = 100
+    N: Annotated[int, Field(ge=2)] = 50
+    designs: list[str] = ["poilc", "ptype"]
+    out: str = "data/runs/paper"
+    plant: PlantParams = PlantParams()
+    reference: ReferenceParams = ReferenceParams()
+    initial_input: InitialInputParams = InitialInputParams()
+
+    @field_validator("designs")
+    @classmethod
+    def _known_designs(cls, value: list[str]) -> list[str]:
+        if not value:
+            raise ValueError("at least one design is needed")
+        for name in value:
+            if name not in DESIGNS:
+                raise ValueError(f"unknown design {name!r}; known designs are {sorted(DESIGNS)}")
+        if len(set(value)) != len(value):
+            raise ValueError("a design is listed twice")
+        return value
+
+
+#: the whole configuration: the common keys and one section per registered design
+Config = create_model(
+    "Config",
+    __base__=CommonParams,
+    **{name: (spec.params, spec.params()) for name, spec in DESIGNS.items()},
+)
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    """The mapping in a YAML parameter file; errors name the file (and the line)."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: parameter file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the parameter file ({exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        where = ""
+        mark = getattr(exc, "problem_mark", None)
+        if mark is not None:
+            where = f" at line {mark.line + 1}, column {mark.column + 1}"
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{path}: not valid YAML{where}: {problem}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of parameters at the top level, found {type(data).__name__}")
+    return data
+
+
+def apply_override(data: dict[str, Any], assignment: str) -> None:
+    """Apply one ``KEY=VALUE`` (dotted key, YAML value) to the nested dict ``data``."""
+    key, sep, raw = assignment.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part.isidentifier() for part in key.split(".")):
+        raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE with a dotted KEY such as poilc.gamma=0.9")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw  # not YAML: take the text as a string, the schema decides
+    node = data
+    parts = key.split(".")
+    for i, part in enumerate(parts[:-1]):
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"--set {assignment!r}: {'.'.join(parts[: i + 1])} is not a section (it is {child!r})")
+        node = child
+    node[parts[-1]] = value
+
+
+def _key_path(model: type[BaseModel], loc: tuple) -> tuple[str, tuple]:
+    """Split a pydantic error location into the dotted key and the rest (union tags)."""
+    keys: list[str] = []
+    current: Any = model
+    for i, part in enumerate(loc):
+        if isinstance(current, type) and issubclass(current, BaseModel) and isinstance(part, str):
+            keys.append(part)
+            field = current.model_fields.get(part)
+            current = field.annotation if field is not None else None
+        elif isinstance(part, int):
+            if keys:
+                keys[-1] += f"[{part}]"
+            else:
+                keys.append(f"[{part}]")
+        else:
+            return ".".join(keys), loc[i:]
+    return ".".join(keys), ()
+
+
+def format_validation_error(exc: ValidationError, source: str) -> str:
+    """One line naming the dotted key, the value found and what was expected."""
+    grouped: dict[str, list[dict]] = {}
+    for err in exc.errors():
+        key, _ = _key_path(Config, tuple(err["loc"]))
+        grouped.setdefault(key, []).append(err)
+    key, errs = next(iter(grouped.items()))
+    found = errs[0].get("input")
+    if errs[0]["type"] == "extra_forbidden":
+        return f"{source}: unknown parameter {key!r} (value {found!r}); check the spelling against params.yaml"
+    expected = "; or ".join(dict.fromkeys(e["msg"].removeprefix("Value error, ") for e in errs))
+    more = f" (and {len(grouped) - 1} more invalid parameter(s))" if len(grouped) > 1 else ""
+    return f"{source}: {key or 'parameters'} = {found!r}: {expected}{more}"
+
+
+def load_config(params: str | Path | None = None, overrides: list[str] = ()) -> tuple[Any, str]:
+    """The validated :data:`Config` and a description of where it came from.
+
+    ``params`` None means ``./params.yaml`` when it exists, else the built-in
+    defaults (which ``params.yaml`` repeats).
+    """
+    if params is None and DEFAULT_PARAMS.exists():
+        params = DEFAULT_PARAMS
+    data = read_yaml(Path(params)) if params is not None else {}
+    source = str(params) if params is not None else "built-in defaults"
+    for assignment in overrides:
+        apply_override(data, assignment)
+    if overrides:
+        source += " with --set " + " ".join(overrides)
+    try:
+        return Config.model_validate(data), source
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, str(params) if params is not None else "parameters")) from None
+
+
+def load_array(key: str, path: str | Path) -> np.ndarray:
+    """Read a ``.npy`` or ``.csv`` array named by parameter ``key``; must be finite.
+
+    Relative paths are taken from the current directory.
+    """
+    p = Path(path)
+    if p.suffix not in (".npy", ".csv"):
+        raise ConfigError(f"{key}: {str(path)!r} must be a .npy or .csv file")
+    if not p.is_file():
+        raise ConfigError(f"{key}: file {str(path)!r} not found")
+    try:
+        if p.suffix == ".npy":
+            array = np.load(p, allow_pickle=False)
+        else:
+            array = np.loadtxt(p, delimiter=",", ndmin=1)
+        array = np.asarray(array, dtype=float)
+    except (OSError, ValueError, TypeError) as exc:
+        raise ConfigError(f"{key}: cannot read {str(path)!r} as a numeric array ({exc})") from None
+    if not np.all(np.isfinite(array)):
+        raise ConfigError(f"{key}: {str(path)!r} contains non-finite values (NaN or inf)")
+    return array

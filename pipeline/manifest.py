@@ -1,0 +1,117 @@
+"""``manifest.json``: what a run was, so it can be checked and reproduced.
+
+It records the resolved parameters, the seeds and streams used, the versions of
+every package that can change a result, the platform and BLAS fingerprint, the
+git commit of the code when there is one, and per design the log file, the number
+of complete trials and the outcome.  It is written atomically (temporary file,
+then rename).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from pipeline import LOG_FORMAT_VERSION, __version__
+
+MANIFEST = "manifest.json"
+PACKAGES = ("numpy", "scipy", "mcap", "mcap-protobuf-support", "protobuf", "pydantic", "polars", "zstandard")
+BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_CORETYPE")
+
+
+def versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version(), "poilc-pipeline": __version__}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def blas_fingerprint() -> dict[str, Any]:
+    """The BLAS/LAPACK numpy was built with, and the environment that steers it."""
+    import numpy as np
+
+    info: dict[str, Any] = {}
+    try:
+        deps = np.show_config(mode="dicts").get("Build Dependencies", {})
+        for lib in ("blas", "lapack"):
+            d = deps.get(lib, {})
+            info[lib] = {k: d.get(k) for k in ("name", "version", "openblas configuration") if d.get(k) is not None}
+    except Exception as exc:  # show_config's layout is not a stable API
+        info["error"] = repr(exc)
+    info["env"] = {k: os.environ[k] for k in BLAS_ENV if k in os.environ}
+    info["cpu_count"] = os.cpu_count()
+    return info
+
+
+def git_commit() -> str | None:
+    """The commit of the checkout this package runs from, with ``+dirty`` if modified."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5)
+        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def platform_info() -> dict[str, str]:
+    return {
+        "system": platform.system(), "release": platform.release(), "machine": platform.machine(),
+        "python_implementation": platform.python_implementation(), "executable": sys.executable,
+    }
+
+
+def new_manifest(params: dict, source: str, seed: int) -> dict[str, Any]:
+    return {
+        "format_version": LOG_FORMAT_VERSION,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "command": sys.argv,
+        "params_source": source,
+        "params": params,
+        "seeds": {"root": seed, "streams": {}},
+        "versions": versions(),
+        "platform": platform_info(),
+        "blas": blas_fingerprint(),
+        "git_commit": git_commit(),
+        "designs": {},
+        "status": "running",
+    }
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2, sort_keys=False, allow_nan=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_manifest(run_dir: Path) -> dict[str, Any]:
+    from pipeline.errors import LogError
+
+    path = Path(run_dir) / MANIFEST
+    if not Path(run_dir).is_dir():
+        raise LogError(f"{run_dir}: run directory not found")
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise LogError(f"{path}: manifest not found: {run_dir} is not a run directory") from None
+    except (OSError, ValueError) as exc:
+        raise LogError(f"{path}: cannot read the manifest ({exc})") from None

@@ -1,0 +1,193 @@
+"""The runner: the only place that sequences the stages.
+
+``prepare`` resolves everything a run needs (plant, reference, initial input, the
+designs with their parameters) and raises :class:`~pipeline.errors.ConfigError`
+before anything is written.  ``run`` then, for each design, loops over trials:
+
+    simulate -> /trial -> identify -> /model -> design -> /gain -> update -> /input -> /trial_end
+
+appending each artifact to the design's log before the next stage consumes it.
+A stage error (divergence, a rejected model, a failed Riccati solve) ends that
+design: its earlier trials stay in the log, the manifest records the failure, and
+the other designs still run.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline import config as cfg
+from pipeline.errors import ConfigError, RunDirError
+from pipeline.log import LogWriter, log_path
+from pipeline.manifest import MANIFEST, new_manifest, write_json_atomic
+from pipeline.seeds import Streams
+from stages.designs import DESIGNS, Design, Setup
+from stages.errors import ParameterError, StageError
+from stages.simulate import Plant, resolve_plant, resolve_reference, simulate
+
+
+@dataclass
+class Case:
+    """Everything a run needs, resolved and validated."""
+
+    config: Any
+    plant: Plant
+    r: np.ndarray
+    x0: np.ndarray
+    u0: np.ndarray
+    designs: dict[str, Design]
+    streams: Streams
+
+
+@dataclass
+class DesignOutcome:
+    design: str
+    trials: int
+    error: str | None = None
+    seconds: float = 0.0
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+
+
+def prepare(config) -> Case:
+    """Resolve and check the whole configuration; raises :class:`ConfigError`."""
+    try:
+        return _prepare(config)
+    except ParameterError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _prepare(config) -> Case:
+    plant = resolve_plant(config.plant.name)
+    N, n, l, m = config.N, plant.n, plant.l, plant.m
+    r = resolve_reference(config.reference.name, N, m)
+    if config.plant.x0 is None:
+        x0 = np.zeros(n)
+    else:
+        x0 = np.asarray(config.plant.x0, dtype=float)
+        if x0.shape != (n,):
+            raise ParameterError("plant.x0", f"{len(x0)} values", f"{n} values (the plant's state dimension n)")
+    streams = Streams(config.seed)
+    ii = config.initial_input
+    if ii.file is not None:
+        u0 = cfg.load_array("initial_input.file", ii.file)
+        if u0.ndim == 1 and l == 1:
+            u0 = u0[:, None]
+        if u0.shape != (N, l):
+            raise ParameterError("initial_input.file", f"{ii.file!r} of shape {u0.shape}", f"shape ({N},) or ({N}, {l}) for N={N}, l={l}")
+    else:
+        if not ii.low < ii.high:
+            raise ParameterError("initial_input.high", repr(ii.high), f"a value above initial_input.low={ii.low}")
+        u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
+    setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
+    designs = {name: DESIGNS[name].build(getattr(config, name), setup) for name in config.designs}
+    return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams)
+
+
+def prepare_run_dir(out: Path, force: bool) -> None:
+    """Make ``out`` ready for a new run, or raise :class:`RunDirError` having changed nothing."""
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise RunDirError(f"{out}: run directory exists; use --force to replace it or choose another with --out")
+        if not (out / MANIFEST).is_file():
+            raise RunDirError(f"{out}: not empty and not a run directory (no {MANIFEST}); refusing to delete it with --force")
+    probe_parent = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
+    try:
+        import tempfile
+
+        with tempfile.TemporaryFile(dir=probe_parent):
+            pass
+    except OSError as exc:
+        raise RunDirError(f"{out}: cannot write there ({exc.strerror or exc})") from None
+    if out.is_dir():
+        shutil.rmtree(out)
+    try:
+        out.mkdir(parents=True)
+    except OSError as exc:
+        raise RunDirError(f"{out}: cannot create the run directory ({exc.strerror or exc})") from None
+
+
+def run_design(case: Case, name: str, design: Design, writer: LogWriter, progress) -> DesignOutcome:
+    """Run all trials of one design, logging every artifact; stage errors end the design."""
+    cfgc = case.config
+    outcome = DesignOutcome(design=name, trials=0, stage_seconds=dict.fromkeys(("simulate", "identify", "design", "update", "log"), 0.0))
+    clock = outcome.stage_seconds
+    memory = getattr(design, "memory", 1)
+    history: list = []
+    model = None
+    u = case.u0
+    start = time.perf_counter()
+    try:
+        for k in range(cfgc.trials):
+            t0 = time.perf_counter()
+            trial = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
+            t1 = time.perf_counter()
+            writer.write("/trial", trial)
+            t2 = time.perf_counter()
+            history.append(trial)
+            if memory is not None:
+                del history[:-memory]
+            model = design.identify(history, model)
+            t3 = time.perf_counter()
+            writer.write("/model", model)
+            t4 = time.perf_counter()
+            gain = design.design(model)
+            t5 = time.perf_counter()
+            writer.write("/gain", gain)
+            t6 = time.perf_counter()
+            nxt = design.update(trial, gain)
+            t7 = time.perf_counter()
+            writer.write("/input", nxt)
+            writer.end_trial()
+            t8 = time.perf_counter()
+            clock["simulate"] += t1 - t0
+            clock["identify"] += t3 - t2
+            clock["design"] += t5 - t4
+            clock["update"] += t7 - t6
+            clock["log"] += (t2 - t1) + (t4 - t3) + (t6 - t5) + (t8 - t7)
+            outcome.trials = k + 1
+            u = nxt.u
+            progress.update(1)
+    except StageError as exc:
+        outcome.error = f"design {name!r}: {exc}"
+    outcome.seconds = time.perf_counter() - start
+    return outcome
+
+
+def run(config, source: str, force: bool = False, show_progress: bool = True) -> dict[str, Any]:
+    """Run every design of ``config``; returns the manifest (also written to the run directory)."""
+    case = prepare(config)
+    out = Path(config.out)
+    prepare_run_dir(out, force)
+    manifest = new_manifest(config.model_dump(mode="json"), source, config.seed)
+    manifest["seeds"]["streams"] = case.streams.used
+    write_json_atomic(out / MANIFEST, manifest)
+    from tqdm import tqdm
+
+    total = config.trials * len(case.designs)
+    with tqdm(total=total, unit="trial", disable=None if show_progress else True, leave=False) as bar:
+        for name, design in case.designs.items():
+            bar.set_description(name)
+            path = log_path(out, name)
+            meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
+            with LogWriter(path, name, meta) as writer:
+                outcome = run_design(case, name, design, writer, bar)
+            bar.update(config.trials - outcome.trials)
+            manifest["designs"][name] = {
+                "log": path.name, "trials_completed": outcome.trials, "trials_requested": config.trials,
+                "status": "failed" if outcome.error else "complete", "error": outcome.error,
+                "seconds": round(outcome.seconds, 4),
+                "stage_seconds": {k: round(v, 4) for k, v in outcome.stage_seconds.items()},
+            }
+            write_json_atomic(out / MANIFEST, manifest)
+    failed = [d for d, v in manifest["designs"].items() if v["status"] != "complete"]
+    manifest["status"] = "failed" if failed else "complete"
+    write_json_atomic(out / MANIFEST, manifest)
+    return manifest

@@ -1,0 +1,31 @@
+"""Random streams: one independent child of the root ``SeedSequence`` per random thing.
+
+A stream is named (``initial_input``, ``poilc.centers``, ...).  Its spawn key is
+derived from the name alone (the first 8 bytes of its SHA-256), so adding or
+removing a stream never shifts another, and no central table needs editing when a
+design adds one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+
+def spawn_key(name: str) -> tuple[int]:
+    """The spawn key of stream ``name``: deterministic, independent of every other name."""
+    return (int.from_bytes(hashlib.sha256(name.encode()).digest()[:8], "little"),)
+
+
+class Streams:
+    """Hands out the named streams of one root seed and remembers which were used."""
+
+    def __init__(self, seed: int):
+        self.seed = seed
+        self.used: dict[str, list[int]] = {}
+
+    def __call__(self, name: str) -> np.random.Generator:
+        key = spawn_key(name)
+        self.used[name] = list(key)
+        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=key))

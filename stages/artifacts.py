@@ -1,0 +1,145 @@
+"""Typed artifacts exchanged between stages.
+
+An artifact is a frozen dataclass whose fields are numpy arrays or scalars
+(``int``, ``float``, ``str``, ``bool``).  Arrays are stored as read-only views so
+that an artifact cannot change after a stage returned it.  Each artifact class has
+exactly one schema in the log (``pipeline.schema`` derives a protobuf message from
+the field list), and encoding then decoding it is lossless, bit for bit.
+
+Conventions (SPEC section 1): a trial has ``N`` samples; inputs ``u(0..N-1)`` with
+``l`` channels, states ``x(0..N)`` with ``n`` channels, outputs ``y(1..N)`` with
+``m`` channels.  Lifted ("super") vectors stack time-major: ``u.ravel()`` of an
+``(N, l)`` array is ``[u(0)^T, u(1)^T, ...]^T``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+
+import numpy as np
+
+SCALAR_TYPES = (int, float, str, bool)
+
+
+class Artifact:
+    """Base class of every artifact; subclasses are ``@artifact`` dataclasses.
+
+    Every artifact carries ``trial``: the index ``k`` of the trial it belongs to.
+    """
+
+    trial: int
+
+    def __post_init__(self) -> None:
+        for name, kind in field_kinds(type(self)).items():
+            value = getattr(self, name)
+            if kind is np.ndarray:
+                array = np.asarray(value).view()
+                array.flags.writeable = False
+                object.__setattr__(self, name, array)
+            elif kind is float:
+                object.__setattr__(self, name, float(value))
+            elif kind is int:
+                if isinstance(value, (bool, np.bool_)) or int(value) != value:
+                    raise TypeError(f"{type(self).__name__}.{name}: expected an integer, found {value!r}")
+                object.__setattr__(self, name, int(value))
+            elif kind is bool:
+                object.__setattr__(self, name, bool(value))
+            elif kind is str:
+                object.__setattr__(self, name, str(value))
+
+    def __eq__(self, other: object) -> bool:
+        """Bitwise equality: same type, same scalars, arrays with equal dtype, shape and bytes."""
+        if type(self) is not type(other):
+            return NotImplemented
+        for name, kind in field_kinds(type(self)).items():
+            a, b = getattr(self, name), getattr(other, name)
+            if kind is np.ndarray:
+                if a.dtype != b.dtype or a.shape != b.shape or a.tobytes() != b.tobytes():
+                    return False
+            elif kind is float:
+                if np.float64(a).tobytes() != np.float64(b).tobytes():
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def artifact(cls: type) -> type:
+    """Class decorator: a frozen, keyword-only dataclass deriving from :class:`Artifact`."""
+    cls = dataclasses.dataclass(frozen=True, eq=False, kw_only=True)(cls)
+    field_kinds(cls)  # validates the annotations once, at import time
+    return cls
+
+
+_KINDS: dict[type, dict[str, type]] = {}
+
+
+def field_kinds(cls: type) -> dict[str, type]:
+    """Map each field of an artifact class to ``np.ndarray`` or a scalar type, in order."""
+    kinds = _KINDS.get(cls)
+    if kinds is None:
+        hints = typing.get_type_hints(cls)
+        kinds = {}
+        for f in dataclasses.fields(cls):
+            kind = hints[f.name]
+            if kind is not np.ndarray and kind not in SCALAR_TYPES:
+                raise TypeError(f"{cls.__name__}.{f.name}: artifact fields are arrays or scalars, not {kind}")
+            kinds[f.name] = kind
+        _KINDS[cls] = kinds
+    return kinds
+
+
+def fields_of(obj: Artifact) -> dict[str, object]:
+    """The artifact's fields as a name -> value dict (no copies)."""
+    return {name: getattr(obj, name) for name in field_kinds(type(obj))}
+
+
+@artifact
+class Trial(Artifact):
+    """One run of the plant (output of the simulate stage).
+
+    Fields (``N`` samples; ``n`` states, ``l`` inputs, ``m`` outputs):
+
+    - ``u``: input ``u_k(0..N-1)``, shape ``(N, l)``.
+    - ``x``: state ``x_k(0..N)``, shape ``(N+1, n)``.
+    - ``y0``: output at ``t = 0``, ``h(x_k(0))``, shape ``(m,)`` (used by EDMD's ``C`` fit).
+    - ``y``: output ``y_k(1..N)``, shape ``(N, m)``.
+    - ``r``: reference ``y_r(1..N)``, shape ``(N, m)``.
+    - ``e``: error ``r - y``, shape ``(N, m)``.
+    - ``jacobian``: the plant's lifted Jacobian ``d y_k / d u_k`` along this trajectory,
+      shape ``(N*m, N*l)``, block lower triangular (row block ``t-1`` is ``y(t)``,
+      column block ``s`` is ``u(s)``).
+    - ``jacobian_method``: ``"analytic"`` or ``"finite-difference"``.
+    """
+
+    trial: int
+    u: np.ndarray
+    x: np.ndarray
+    y0: np.ndarray
+    y: np.ndarray
+    r: np.ndarray
+    e: np.ndarray
+    jacobian: np.ndarray
+    jacobian_method: str
+
+
+@artifact
+class NextInput(Artifact):
+    """Output of the update stage on trial ``k``: the input ``u_{k+1}``, shape ``(N, l)``."""
+
+    trial: int
+    u: np.ndarray
+
+
+@artifact
+class TrialEnd(Artifact):
+    """Marker written after the last artifact of a trial: the trial is complete.
+
+    ``messages`` counts the artifacts of this trial written before the marker.
+    """
+
+    trial: int
+    messages: int

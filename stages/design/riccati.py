@@ -1,0 +1,153 @@
+"""The discounted Riccati equation of POILC's gain (paper eqs. 37-41, SPEC section 3).
+
+For the trial-domain system ``e_{i+1} = e_i - G Delta u_{i+1}`` and the cost (25),
+the optimal gain is ``L = (R + G^T P G)^{-1} G^T P`` (eq. 38) with ``P`` the
+solution of
+
+    P = Q + gamma P - gamma P G (R + G^T P G)^{-1} G^T P                  (eq. 39)
+
+Two solvers:
+
+``exact`` (closed form).  With ``H = Q^{1/2} G R^{-1/2} = U S V^T``, eq. 39
+decouples into ``s^2 p^2 + ((1-gamma) - s^2) p - 1 = 0`` per singular value, whose
+positive root is ``p = 2 / (b + sqrt(b^2 + 4 s^2))``, ``b = (1-gamma) - s^2``
+(evaluated as ``(sqrt(b^2 + 4 s^2) - b) / (2 s^2)`` where ``b < 0``, to avoid
+cancellation when ``s^2 >> 1 - gamma``); then
+``P = Q^{1/2} U diag(p) U^T Q^{1/2}`` and
+``L = R^{-1/2} V diag(s p / (1 + s^2 p)) U^T Q^{1/2}``.  Directions outside the
+range of ``H`` have ``s = 0``, ``p = 1/(1-gamma)``.  One SVD, no tolerance.
+
+``iteration`` (the paper's value iteration, eqs. 40-41) from ``P^0 = 0``,
+``L^0 = 0``: ``P^{j+1} = Q + gamma L^{jT} R L^j + gamma (I - G L^j)^T P^j (I - G L^j)``,
+then ``L^{j+1}`` from ``P^{j+1}`` by eq. 40, until
+``||L^{j+1} - L^j||_F <= tol ||L^{j+1}||_F``.  ``P`` is updated before the first
+comparison: computing ``L^1`` from ``P^0 = 0`` would give ``L^1 = L^0 = 0`` and a
+literal stopping test would return ``L = 0`` (SPEC section 3's trap).
+
+Both require ``0 < gamma < 1`` and symmetric positive definite ``Q`` and ``R``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+SOLVERS = ("exact", "iteration")
+
+
+@dataclass(frozen=True)
+class RiccatiSolution:
+    """``P``: ``(N*m, N*m)``, ``L``: ``(N*l, N*m)``, the relative residual, iterations (0 for exact)."""
+
+    P: np.ndarray
+    L: np.ndarray
+    residual: float
+    iterations: int
+    converged: bool = True
+
+
+def _is_diagonal(M: np.ndarray) -> bool:
+    return not np.any(M - np.diag(np.diag(M)))
+
+
+def sqrt_and_inv_sqrt(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Symmetric ``M^{1/2}`` and ``M^{-1/2}`` of a symmetric positive definite matrix."""
+    if _is_diagonal(M):
+        d = np.sqrt(np.diag(M))
+        return np.diag(d), np.diag(1.0 / d)
+    w, V = np.linalg.eigh(M)
+    r = np.sqrt(w)
+    return (V * r) @ V.T, (V / r) @ V.T
+
+
+def residual(P: np.ndarray, G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> float:
+    """``||P - (Q + gamma P - gamma P G (R + G^T P G)^{-1} G^T P)||_F / ||P||_F``."""
+    PG = P @ G
+    M = R + G.T @ PG
+    try:
+        K = scipy.linalg.solve(M, PG.T, assume_a="pos")
+    except (np.linalg.LinAlgError, ValueError):
+        # numerically singular (a huge G): a least-squares solve still gives a residual
+        K = scipy.linalg.lstsq(M, PG.T)[0]
+    rhs = Q + gamma * P - gamma * PG @ K
+    return float(np.linalg.norm(P - rhs) / np.linalg.norm(P))
+
+
+def gain_from_P(P: np.ndarray, G: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Eq. 38 / 40: ``L = (R + G^T P G)^{-1} G^T P``."""
+    GtP = G.T @ P
+    return scipy.linalg.solve(R + GtP @ G, GtP, assume_a="pos")
+
+
+def scalar_riccati_root(s: np.ndarray, gamma: float) -> np.ndarray:
+    """Positive root ``p`` of ``s^2 p^2 + b p - 1 = 0``, ``b = (1 - gamma) - s^2``.
+
+    ``2 / (b + sqrt(b^2 + 4 s^2))`` where ``b >= 0`` (exact as ``s -> 0``, where
+    ``p -> 1/(1-gamma)``) and the equal ``(sqrt(b^2 + 4 s^2) - b) / (2 s^2)`` where
+    ``b < 0``: there the first form cancels catastrophically (``s^2 >> 1 - gamma``).
+    """
+    s = np.asarray(s, dtype=float)
+    b = (1.0 - gamma) - s**2
+    root = np.hypot(b, 2.0 * s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(b >= 0, 2.0 / (b + root), (root - b) / (2.0 * s**2))
+
+
+def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> RiccatiSolution:
+    """Closed-form solution of eq. 39 by one SVD (see the module docstring)."""
+    Qh, _ = sqrt_and_inv_sqrt(Q)
+    _, Rih = sqrt_and_inv_sqrt(R)
+    H = Qh @ G @ Rih
+    U, s, Vt = np.linalg.svd(H, full_matrices=False)
+    p = scalar_riccati_root(s, gamma)
+    c = 1.0 / (1.0 - gamma)  # p in the directions orthogonal to range(U)
+    # U diag(p_full) U_full^T = c I + U diag(p - c) U^T: no complement basis needed
+    Pt = (U * (p - c)) @ U.T
+    Pt[np.diag_indices_from(Pt)] += c
+    P = Qh @ Pt @ Qh
+    P = 0.5 * (P + P.T)
+    L = (Rih @ (Vt.T * (s * p / (1.0 + s**2 * p)))) @ (U.T @ Qh)
+    return RiccatiSolution(P=P, L=L, residual=residual(P, G, Q, R, gamma), iterations=0)
+
+
+def solve_iteration(
+    G: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    gamma: float,
+    tol: float = 1e-10,
+    max_iterations: int = 100_000,
+) -> RiccatiSolution:
+    """The paper's value iteration (eqs. 40-41) from ``P^0 = 0``, ``L^0 = 0``.
+
+    Returns ``converged=False`` (with the last iterate) if ``max_iterations`` is reached.
+    """
+    Nm, Nl = G.shape
+    P = np.zeros((Nm, Nm))
+    L = np.zeros((Nl, Nm))
+    eye = np.eye(Nm)
+    converged = False
+    j = 0
+    while j < max_iterations:
+        j += 1
+        M = eye - G @ L
+        P = Q + gamma * (L.T @ R @ L) + gamma * (M.T @ P @ M)
+        P = 0.5 * (P + P.T)
+        L_next = gain_from_P(P, G, R)
+        step = np.linalg.norm(L_next - L)
+        L = L_next
+        if step <= tol * np.linalg.norm(L):
+            converged = True
+            break
+    return RiccatiSolution(P=P, L=L, residual=residual(P, G, Q, R, gamma), iterations=j, converged=converged)
+
+
+def solve(G, Q, R, gamma, solver="exact", tol=1e-10, max_iterations=100_000) -> RiccatiSolution:
+    """Dispatch to :func:`solve_exact` or :func:`solve_iteration`."""
+    if solver == "exact":
+        return solve_exact(G, Q, R, gamma)
+    if solver == "iteration":
+        return solve_iteration(G, Q, R, gamma, tol, max_iterations)
+    raise ValueError(f"unknown Riccati solver {solver!r}; expected one of {SOLVERS}")

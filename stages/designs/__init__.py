@@ -1,0 +1,12 @@
+"""The registry of ILC designs: one module per design, one line here.
+
+Each entry is a :class:`~stages.designs.base.DesignSpec`; its key is the name used
+in ``params.yaml`` (``designs: [...]``) and as the parameter section.
+"""
+
+from stages.designs import poilc, ptype
+from stages.designs.base import Design, DesignSpec, Params, Setup
+
+DESIGNS: dict[str, DesignSpec] = {spec.name: spec for spec in (poilc.SPEC, ptype.SPEC)}
+
+__all__ = ["DESIGNS", "Design", "DesignSpec", "Params", "Setup"]

@@ -1,0 +1,88 @@
+"""What every ILC design supplies, and what it may know of the case.
+
+A design is one module of :mod:`stages.designs` that defines
+
+- a pydantic model of its ``params.yaml`` section (``Params``),
+- its artifact types (model and gain), and
+- a :class:`Design` subclass with ``identify``, ``design`` and ``update``,
+
+and registers a :class:`DesignSpec` in :data:`stages.designs.DESIGNS`.  Adding a
+design means adding one module and one line there; nothing else changes.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from stages.artifacts import Artifact, NextInput, Trial
+
+
+class Params(BaseModel):
+    """Base of a design's parameter section: unknown keys are errors, values are strict."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What a design may know when it is built.
+
+    ``N``, ``n``, ``l``, ``m``: trial length and plant dimensions; ``x0``: initial
+    state; ``rng(name)``: the independent random stream of that name;
+    ``load_array(key, path)``: reads a ``.npy``/``.csv`` array named by parameter
+    ``key`` (the runner's, so that designs do no I/O themselves).
+    """
+
+    N: int
+    n: int
+    l: int  # noqa: E741
+    m: int
+    x0: np.ndarray
+    rng: Callable[[str], np.random.Generator]
+    load_array: Callable[[str, str], np.ndarray]
+
+
+class Design(ABC):
+    """One ILC law: its identify, design and update stages."""
+
+    name: str
+
+    @abstractmethod
+    def identify(self, history: Sequence[Trial], previous: Artifact | None) -> Artifact:
+        """The model after trial ``history[-1].trial``; ``previous`` is the last model (or None)."""
+
+    @abstractmethod
+    def design(self, model: Artifact) -> Artifact:
+        """The learning gain designed from ``model``."""
+
+    @abstractmethod
+    def update(self, trial: Trial, gain: Artifact) -> NextInput:
+        """The next input from the trial's input and error and the gain."""
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """A registered design: its name, parameter model, builder and artifact types."""
+
+    name: str
+    params: type[Params]
+    build: Callable[[Params, Setup], Design]
+    model: type[Artifact]
+    gain: type[Artifact]
+    summary: str
+
+
+def single_input_output(name: str, setup: Setup) -> None:
+    """Refuse plants with more than one input or output (data-driven SISO laws)."""
+    from stages.errors import ParameterError
+
+    if setup.l != 1 or setup.m != 1:
+        raise ParameterError(
+            "plant.name", f"a plant with l={setup.l} inputs and m={setup.m} outputs",
+            f"a single-input single-output plant for design {name!r}",
+        )

@@ -1,0 +1,233 @@
+"""POILC: Koopman-based predictive optimal ILC (the paper's Algorithm 1).
+
+On every trial ``k``:
+
+1. identify: EDMD on the lifting ``psi`` over the data window gives ``(A_k, B_k, C_k)``
+   (eqs. 15, 18); the bad-model policy rejects non-finite fits, or fits whose
+   spectral radius or regressor condition number exceed their limits;
+2. design: the lifted model ``G_k``, ``d_k`` (eqs. 29-30) and the discounted
+   Riccati equation (39) for ``P_k`` and ``L_k`` (eq. 38), by the ``exact`` or the
+   ``iteration`` solver;
+3. update: ``u_{k+1} = u_k + L_k e_k`` (eq. 24).
+
+The performance index ``J_k = e_k^T P_k e_k`` (eq. 34) is computed from the log.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Sequence
+
+import numpy as np
+from pydantic import Field
+
+from stages.artifacts import Artifact, NextInput, Trial, artifact
+from stages.design import markov_blocks, free_response, solve, toeplitz
+from stages.designs.base import Design, DesignSpec, Params, Setup
+from stages.errors import BadModelError, ParameterError, RiccatiError
+from stages.identify import Lifting, edmd
+from stages.update import lifted_update
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+#: a weight: ``q`` (meaning ``q I``), a diagonal as a list, or a full matrix
+Weight = FiniteFloat | list[FiniteFloat] | list[list[FiniteFloat]]
+
+
+class LiftingParams(Params):
+    """``poilc.lifting.*``: the observables ``psi(x)`` (see :mod:`stages.identify.lifting`)."""
+
+    basis: Literal["tps", "gaussian", "polynomial", "state"] = "tps"
+    n_centers: Annotated[int, Field(ge=1)] = 10
+    centers_low: FiniteFloat = -1.0
+    centers_high: FiniteFloat = 1.0
+    centers_file: str | None = None
+    sigma: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    degree: Annotated[int, Field(ge=1)] = 2
+    include_state: bool = True
+    constant: bool = False
+
+
+class PoilcParams(Params):
+    """``poilc.*``: identification window, bad-model policy, weights and solver."""
+
+    lifting: LiftingParams = LiftingParams()
+    window: Literal["current", "all"] | Annotated[int, Field(ge=1)] = "current"
+    rcond: Annotated[float, Field(gt=0, lt=1)] | None = None
+    bad_model: Literal["fail", "keep_previous"] = "fail"
+    max_spectral_radius: Annotated[float, Field(gt=0)] = 10.0
+    max_condition: Annotated[float, Field(gt=1)] = 1e12
+    solver: Literal["exact", "iteration"] = "exact"
+    Q: Weight = 1.0
+    R: Weight = 5.0
+    gamma: Annotated[float, Field(gt=0, lt=1)] = 0.99
+    tol: Annotated[float, Field(gt=0, lt=1)] = 1e-10
+    max_iterations: Annotated[int, Field(ge=1)] = 100_000
+
+
+@artifact
+class KoopmanModel(Artifact):
+    """The EDMD model in use after trial ``trial`` (eq. 27).
+
+    - ``A``: ``(N_psi, N_psi)``, ``B``: ``(N_psi, l)``, ``C``: ``(m, N_psi)``;
+    - ``z0``: ``psi(x_k(0))``, ``(N_psi,)``;
+    - ``basis``, ``centers`` (``(n_centers, n)``, empty for non-radial bases);
+    - ``window_start``: first trial of the data window;
+    - ``spectral_radius`` of ``A`` and ``condition_number`` of ``[X1; U]`` for this
+      trial's fit;
+    - ``kept_previous``: this trial's fit was rejected and the previous model kept,
+      ``rejection`` says why (empty when accepted).
+    """
+
+    trial: int
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    z0: np.ndarray
+    basis: str
+    centers: np.ndarray
+    window_start: int
+    spectral_radius: float
+    condition_number: float
+    kept_previous: bool
+    rejection: str
+
+
+@artifact
+class PoilcGain(Artifact):
+    """The lifted model and the optimal gain of trial ``trial``.
+
+    - ``markov``: Markov blocks ``C A^i B``, ``(N, m, l)``: ``G_k`` is their block
+      Toeplitz matrix (eq. 29); ``d``: free response (eq. 30), ``(N*m,)``;
+    - ``P``: ``(N*m, N*m)``, ``L``: ``(N*l, N*m)`` (eqs. 38-39);
+    - ``solver``, ``residual`` (relative Riccati residual), ``iterations``
+      (0 for ``exact``), ``gamma``.
+    """
+
+    trial: int
+    markov: np.ndarray
+    d: np.ndarray
+    P: np.ndarray
+    L: np.ndarray
+    solver: str
+    residual: float
+    iterations: int
+    gamma: float
+
+
+def weight_matrix(value, size: int, key: str) -> np.ndarray:
+    """A symmetric positive definite ``(size, size)`` matrix from a :data:`Weight`."""
+    try:
+        M = np.asarray(value, dtype=float)
+    except ValueError:
+        raise ParameterError(key, "a ragged nested list", f"a number, a diagonal of length {size} or a {size}x{size} matrix") from None
+    if M.ndim == 0:
+        M = M * np.eye(size)
+    elif M.ndim == 1:
+        if M.shape != (size,):
+            raise ParameterError(key, f"a diagonal of length {M.shape[0]}", f"a number, a diagonal of length {size} or a {size}x{size} matrix")
+        M = np.diag(M)
+    elif M.shape != (size, size):
+        raise ParameterError(key, f"a matrix of shape {M.shape}", f"a number, a diagonal of length {size} or a {size}x{size} matrix")
+    if np.max(np.abs(M - M.T)) > 1e-12 * max(1.0, np.max(np.abs(M))):
+        raise ParameterError(key, "a non-symmetric matrix", "a symmetric positive definite weight")
+    M = 0.5 * (M + M.T)
+    smallest = float(np.linalg.eigvalsh(M)[0])
+    if not smallest > 0:
+        raise ParameterError(key, f"a weight with smallest eigenvalue {smallest:.3g}", "a symmetric positive definite weight")
+    return M
+
+
+class Poilc(Design):
+    name = "poilc"
+
+    def __init__(self, params: PoilcParams, lifting: Lifting, Q: np.ndarray, R: np.ndarray, N: int):
+        self.params, self.lifting, self.Q, self.R, self.N = params, lifting, Q, R, N
+
+    def window(self, history: Sequence[Trial]) -> Sequence[Trial]:
+        w = self.params.window
+        if w == "current":
+            return history[-1:]
+        if w == "all":
+            return history
+        return history[-w:]
+
+    def identify(self, history: Sequence[Trial], previous: KoopmanModel | None) -> KoopmanModel:
+        data = self.window(history)
+        k = history[-1].trial
+        fit = edmd(data, self.lifting, self.params.rcond)
+        rejection = self.reject(fit)
+        fields = dict(
+            trial=k, z0=self.lifting(history[-1].x[0])[0], basis=self.lifting.basis,
+            centers=self.lifting.centers, window_start=data[0].trial,
+            spectral_radius=fit.spectral_radius, condition_number=fit.condition_number,
+        )
+        if not rejection:
+            return KoopmanModel(A=fit.A, B=fit.B, C=fit.C, kept_previous=False, rejection="", **fields)
+        if self.params.bad_model == "keep_previous" and previous is not None:
+            return KoopmanModel(A=previous.A, B=previous.B, C=previous.C, kept_previous=True, rejection=rejection, **fields)
+        if self.params.bad_model == "keep_previous":
+            rejection += " (poilc.bad_model=keep_previous, but there is no previous model)"
+        raise BadModelError(k, rejection)
+
+    def reject(self, fit) -> str:
+        """Why the bad-model policy rejects ``fit``, or ``""`` when it is acceptable."""
+        if not all(np.all(np.isfinite(M)) for M in (fit.A, fit.B, fit.C)):
+            return "A, B or C is not finite"
+        if fit.spectral_radius > self.params.max_spectral_radius:
+            return f"spectral radius of A {fit.spectral_radius:.4g} > poilc.max_spectral_radius={self.params.max_spectral_radius:g}"
+        if fit.condition_number > self.params.max_condition:
+            return f"condition number of [X1; U] {fit.condition_number:.4g} > poilc.max_condition={self.params.max_condition:g}"
+        return ""
+
+    def design(self, model: KoopmanModel) -> PoilcGain:
+        p = self.params
+        markov = markov_blocks(model.A, model.B, model.C, self.N)
+        d = free_response(model.A, model.C, model.z0, self.N)
+        if not (np.all(np.isfinite(markov)) and np.all(np.isfinite(d))):
+            raise RiccatiError(model.trial, "the lifted model G_k, d_k is not finite (A_k is unstable over N steps)")
+        try:
+            sol = solve(toeplitz(markov), self.Q, self.R, p.gamma, p.solver, p.tol, p.max_iterations)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise RiccatiError(model.trial, f"{p.solver} solver: {exc}") from None
+        if not sol.converged:
+            raise RiccatiError(model.trial, f"iteration did not reach poilc.tol={p.tol:g} in poilc.max_iterations={p.max_iterations}")
+        if not (np.all(np.isfinite(sol.L)) and np.all(np.isfinite(sol.P))):
+            raise RiccatiError(model.trial, f"{p.solver} solver returned non-finite P or L")
+        return PoilcGain(
+            trial=model.trial, markov=markov, d=d, P=sol.P, L=sol.L, solver=p.solver,
+            residual=sol.residual, iterations=sol.iterations, gamma=p.gamma,
+        )
+
+    def update(self, trial: Trial, gain: PoilcGain) -> NextInput:
+        return NextInput(trial=trial.trial, u=lifted_update(trial.u, trial.e, gain.L))
+
+
+def build(params: PoilcParams, setup: Setup) -> Poilc:
+    lp = params.lifting
+    if lp.basis in ("tps", "gaussian"):
+        if lp.centers_file is not None:
+            centers = setup.load_array("poilc.lifting.centers_file", lp.centers_file)
+            if centers.ndim == 1 and setup.n == 1:
+                centers = centers[:, None]
+            if centers.ndim != 2 or centers.shape[1] != setup.n:
+                raise ParameterError("poilc.lifting.centers_file", f"{lp.centers_file!r} of shape {centers.shape}", f"shape (n_centers, {setup.n})")
+        else:
+            if not lp.centers_low < lp.centers_high:
+                raise ParameterError("poilc.lifting.centers_high", repr(lp.centers_high), f"a value above poilc.lifting.centers_low={lp.centers_low}")
+            centers = setup.rng("poilc.centers").uniform(lp.centers_low, lp.centers_high, size=(lp.n_centers, setup.n))
+    else:
+        centers = np.zeros((0, setup.n))
+    if lp.basis == "state" and not lp.include_state:
+        raise ParameterError("poilc.lifting.include_state", "false with basis 'state'", "true (the lifting would be empty)")
+    lifting = Lifting(
+        basis=lp.basis, n=setup.n, centers=centers, sigma=lp.sigma, degree=lp.degree,
+        include_state=lp.include_state, constant=lp.constant,
+    )
+    Q = weight_matrix(params.Q, setup.N * setup.m, "poilc.Q")
+    R = weight_matrix(params.R, setup.N * setup.l, "poilc.R")
+    return Poilc(params, lifting, Q, R, setup.N)
+
+
+SPEC = DesignSpec(
+    name="poilc", params=PoilcParams, build=build, model=KoopmanModel, gain=PoilcGain,
+    summary="Koopman-based predictive optimal ILC (Algorithm 1)",
+)

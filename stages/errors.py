@@ -1,0 +1,55 @@
+"""Exceptions raised by the stages.
+
+Every error a stage raises on purpose derives from :class:`StageError`; the
+command line turns them into one clear line and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+
+class StageError(Exception):
+    """Base class of every error raised on purpose by a stage."""
+
+
+class ParameterError(StageError, ValueError):
+    """A parameter is invalid for this plant or this design.
+
+    ``key`` is the dotted parameter key (for example ``poilc.Q``), ``found`` a short
+    description of the value found and ``expected`` what was expected.
+    """
+
+    def __init__(self, key: str, found: str, expected: str):
+        self.key, self.found, self.expected = key, found, expected
+        super().__init__(f"{key}: expected {expected}, found {found}")
+
+
+class ShapeError(StageError, ValueError):
+    """An array argument has the wrong shape."""
+
+    def __init__(self, name: str, expected: tuple | str, found: tuple):
+        self.name, self.expected, self.found = name, expected, found
+        super().__init__(f"{name}: expected shape {expected}, found {found}")
+
+
+class DivergenceError(StageError):
+    """A trial's state or output became non-finite or left the allowed bound."""
+
+    def __init__(self, trial: int, sample: int, what: str):
+        self.trial, self.sample = trial, sample
+        super().__init__(f"trial {trial}: {what} at sample t={sample}")
+
+
+class BadModelError(StageError):
+    """An identified model violates the bad-model policy."""
+
+    def __init__(self, trial: int, reason: str):
+        self.trial = trial
+        super().__init__(f"trial {trial}: identified model rejected: {reason}")
+
+
+class RiccatiError(StageError):
+    """The Riccati equation of the gain design could not be solved."""
+
+    def __init__(self, trial: int, reason: str):
+        self.trial = trial
+        super().__init__(f"trial {trial}: Riccati solve failed: {reason}")

@@ -1,0 +1,59 @@
+"""Reference trajectories ``y_r(1..N)``.
+
+A reference is a function ``(N, m) -> array (N, m)`` giving ``y_r(t)`` for
+``t = 1..N``.  Like plants, references are named by a key of :data:`REFERENCES`
+or as ``module:attribute``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from stages.errors import ParameterError
+from stages.registry import import_attribute
+
+
+def case_study(N: int, m: int = 1) -> np.ndarray:
+    """The paper's reference, ``0.8 sin(2 pi t/50) + 2 sin(2 pi t/25) + sin(2 pi t/10)``.
+
+    For ``N != 50`` the same shape is sampled ``N`` times over the trial (the periods
+    scale with ``N / 50``), so that long-trial studies track the same curve.  With
+    several outputs every output tracks the same curve.
+    """
+    t = np.arange(1, N + 1) * (50.0 / N)
+    y = 0.8 * np.sin(2 * np.pi * t / 50) + 2 * np.sin(2 * np.pi * t / 25) + np.sin(2 * np.pi * t / 10)
+    return np.repeat(y[:, None], m, axis=1)
+
+
+def smooth_step(N: int, m: int = 1) -> np.ndarray:
+    """A smooth rise from 0 to 1 over the first half of the trial, then held."""
+    s = np.clip(np.arange(1, N + 1) / (N / 2), 0.0, 1.0)
+    y = s * s * (3 - 2 * s)
+    return np.repeat(y[:, None], m, axis=1)
+
+
+REFERENCES: dict[str, Callable[[], Callable]] = {
+    "case_study": lambda: case_study,
+    "smooth_step": lambda: smooth_step,
+}
+
+
+def resolve_reference(spec: str, N: int, m: int, key: str = "reference.name") -> np.ndarray:
+    """Evaluate the reference named by ``spec`` at ``t = 1..N``; shape ``(N, m)``."""
+    if spec in REFERENCES:
+        fn = REFERENCES[spec]()
+    else:
+        fn = import_attribute(spec, key, REFERENCES)
+    try:
+        r = np.asarray(fn(N, m), dtype=float)
+    except Exception as exc:  # a user function failing is a parameter problem
+        raise ParameterError(key, repr(spec), f"a reference function (N, m) -> array; it raised {exc!r}") from None
+    if r.ndim == 1 and m == 1:
+        r = r[:, None]
+    if r.shape != (N, m):
+        raise ParameterError(key, f"{spec!r} returning shape {r.shape}", f"shape ({N}, {m})")
+    if not np.all(np.isfinite(r)):
+        raise ParameterError(key, f"{spec!r} returning non-finite values", "finite values")
+    return r
