@@ -20,7 +20,11 @@ range of ``H`` have ``s = 0``, ``p = 1/(1-gamma)``.  One SVD, no tolerance.
 ``iteration`` (the paper's value iteration, eqs. 40-41) from ``P^0 = 0``,
 ``L^0 = 0``: ``P^{j+1} = Q + gamma L^{jT} R L^j + gamma (I - G L^j)^T P^j (I - G L^j)``,
 then ``L^{j+1}`` from ``P^{j+1}`` by eq. 40, until
-``||L^{j+1} - L^j||_F <= tol ||L^{j+1}||_F``.  ``P`` is updated before the first
+``||L^{j+1} - L^j||_F <= tol ||L^{j+1}||_F`` (Algorithm 1's test) and also
+``||P^{j+1} - P^j||_F <= tol ||P^{j+1}||_F``: where ``G`` is rank deficient, ``L``
+settles while ``P`` still creeps towards ``Q / (1 - gamma)`` in the directions ``G``
+cannot reach, at rate ``gamma``, and the test on ``L`` alone would return a wrong ``P``
+(and so a wrong ``J_k``).  ``P`` is updated before the first
 comparison: computing ``L^1`` from ``P^0 = 0`` would give ``L^1 = L^0 = 0`` and a
 literal stopping test would return ``L = 0`` (SPEC section 3's trap).
 
@@ -133,12 +137,13 @@ def solve_iteration(
     while j < max_iterations:
         j += 1
         M = eye - G @ L
-        P = Q + gamma * (L.T @ R @ L) + gamma * (M.T @ P @ M)
-        P = 0.5 * (P + P.T)
-        L_next = gain_from_P(P, G, R)
-        step = np.linalg.norm(L_next - L)
-        L = L_next
-        if step <= tol * np.linalg.norm(L):
+        P_next = Q + gamma * (L.T @ R @ L) + gamma * (M.T @ P @ M)
+        P_next = 0.5 * (P_next + P_next.T)
+        L_next = gain_from_P(P_next, G, R)
+        step_L = np.linalg.norm(L_next - L)
+        step_P = np.linalg.norm(P_next - P)
+        P, L = P_next, L_next
+        if step_L <= tol * np.linalg.norm(L) and step_P <= tol * np.linalg.norm(P):
             converged = True
             break
     return RiccatiSolution(P=P, L=L, residual=residual(P, G, Q, R, gamma), iterations=j, converged=converged)

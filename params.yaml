@@ -1,0 +1,49 @@
+# The case study of the paper's section 5.  Every key is documented in README.md
+# ("Parameters").  Override one from the command line with --set KEY=VALUE, or
+# replace this file with --params FILE.  These values are also the built-in
+# defaults (tests/test_config.py checks that the two agree).
+
+seed: 0                  # root of every random stream (numpy SeedSequence)
+trials: 100              # trials per design; trial 0 runs u_0
+N: 50                    # samples per trial
+designs: [poilc, ptype]  # which ILC laws to run, each to its own <design>.mcap
+out: data/runs/paper     # run directory
+
+plant:
+  name: case_study       # a registered plant, or module:attribute
+  x0: null               # initial state x_k(0); null = zeros
+  bound: 1.0e+6          # |x(t)| or |y(t)| above this ends the design as diverged
+
+reference:
+  name: case_study       # 0.8 sin(2 pi t/50) + 2 sin(2 pi t/25) + sin(2 pi t/10)
+
+initial_input:
+  file: null             # .npy/.csv of shape (N,) or (N, l); null = draw U[low, high]
+  low: -0.5
+  high: 0.5
+
+poilc:
+  lifting:
+    basis: tps           # tps | gaussian | polynomial | state
+    n_centers: 10        # radial-basis centres drawn U[centers_low, centers_high]^n
+    centers_low: -1.0
+    centers_high: 1.0
+    centers_file: null   # .npy/.csv of shape (n_centers, n) instead of drawing them
+    sigma: 1.0           # gaussian bandwidth
+    degree: 2            # polynomial: highest monomial degree
+    include_state: true  # psi(x) starts with x itself
+    constant: false      # append the constant observable 1
+  window: current        # trials fed to EDMD: current | all | an integer w (the last w)
+  rcond: null            # pseudo-inverse cut-off; null = max(shape) * eps
+  bad_model: fail        # on a rejected model: fail | keep_previous
+  max_spectral_radius: 10.0  # reject a fit whose A has a larger spectral radius
+  max_condition: 1.0e+12     # reject a fit whose regressor [X1; U] is worse conditioned
+  solver: exact          # exact (closed form, one SVD) | iteration (the paper's eqs. 40-41)
+  Q: 1.0                 # error weight: a number (times I), a diagonal, or a full matrix
+  R: 5.0                 # input-change weight, likewise
+  gamma: 0.99            # discount, 0 < gamma < 1
+  tol: 1.0e-10           # iteration: stop when L and P both change by <= tol (relative, Frobenius)
+  max_iterations: 100000 # iteration: give up (the design fails) after this many
+
+ptype:
+  alpha: 0.02            # u_{k+1}(t) = u_k(t) + alpha e_k(t+1)
