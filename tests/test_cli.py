@@ -1,0 +1,161 @@
+"""The command line end to end, and bad input: exit 2, one line naming the key, nothing written."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_cli(*args, cwd=ROOT):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+
+
+def test_run_then_analyse_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    done = run_cli("run", "--set", "trials=6", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "RMSE" in done.stdout and "poilc" in done.stdout and "ptype" in done.stdout
+    assert "Traceback" not in done.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "poilc.mcap", "ptype.mcap"]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and manifest["designs"]["poilc"]["trials_completed"] == 6
+    assert manifest["versions"]["numpy"] == np.__version__
+
+    shown = run_cli("analyse", str(out), "--format", "json")
+    assert shown.returncode == 0, shown.stderr
+    rows = json.loads(shown.stdout)  # stdout is nothing but the JSON array
+    assert [(r["design"], r["trial"]) for r in rows] == [("poilc", k) for k in range(6)] + [("ptype", k) for k in range(6)]
+    assert all(r["J"] is None for r in rows if r["design"] == "ptype")
+    poilc = [r["rmse"] for r in rows if r["design"] == "poilc"]
+    assert poilc[-1] < poilc[0]
+    assert all(r["J"] > 0 for r in rows if r["design"] == "poilc")
+
+    table = run_cli("analyse", str(out))
+    assert table.returncode == 0 and "rmse" in table.stdout
+
+    again = run_cli("run", "--set", "trials=6", "--out", str(out))
+    assert again.returncode == 2 and "--force" in again.stderr
+    forced = run_cli("run", "--set", "trials=2", "--out", str(out), "--force")
+    assert forced.returncode == 0
+    assert json.loads((out / "manifest.json").read_text())["params"]["trials"] == 2
+
+
+def test_analyse_json_matches_the_logged_artifacts(small_run, capsys):
+    assert main(["analyse", str(small_run), "--format", "json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    from pipeline.log import read_log
+
+    log = read_log(small_run / "poilc.mcap")
+    for row, rec in zip([r for r in rows if r["design"] == "poilc"], log.trials):
+        e = rec.trial.e.reshape(-1)
+        assert row["rmse"] == pytest.approx(np.sqrt(np.sum(e**2) / e.size), rel=1e-14)
+        assert row["J"] == pytest.approx(e @ rec.gain.P @ e, rel=1e-12)
+
+
+@pytest.fixture
+def files(tmp_path):
+    d = tmp_path / "files"
+    d.mkdir()
+    np.save(d / "centers_bad.npy", np.zeros((10, 3)))
+    np.savetxt(d / "u0_nan.csv", np.r_[np.zeros(49), np.nan], delimiter=",")
+    np.savetxt(d / "u0_short.csv", np.zeros(10), delimiter=",")
+    (d / "broken.yaml").write_text("trials: [1, 2\nseed: 3\n")
+    (d / "list.yaml").write_text("- 1\n- 2\n")
+    (d / "not.npy").write_text("not numpy")
+    return d
+
+
+BAD_INPUTS = [
+    # (arguments, text the one-line message must contain)
+    (["--set", "poilc.gama=0.9"], "poilc.gama"),
+    (["--set", "trials=abc"], "trials"),
+    (["--set", "trials=0"], "trials"),
+    (["--set", "poilc.gamma=1.5"], "poilc.gamma"),
+    (["--set", "poilc.solver=newton"], "poilc.solver"),
+    (["--set", "designs=[poilc, nope]"], "designs"),
+    (["--set", "poilc.Q=[1, 2, 3]"], "poilc.Q"),
+    (["--set", "N=2", "--set", "poilc.Q=[[1, 2], [2, 1]]"], "poilc.Q"),  # symmetric, not positive definite
+    (["--set", "N=2", "--set", "poilc.R=[[1, 0.5], [0, 1]]"], "poilc.R"),  # not symmetric
+    (["--set", "poilc.R=-5"], "poilc.R"),
+    (["--set", "plant.name=no_such_plant"], "plant.name"),
+    (["--set", "plant.x0=[0, 0, 0]"], "plant.x0"),
+    (["--set", "initial_input.file=FILES/missing.npy"], "initial_input.file"),
+    (["--set", "initial_input.file=FILES/u0_nan.csv"], "initial_input.file"),
+    (["--set", "initial_input.file=FILES/u0_short.csv"], "initial_input.file"),
+    (["--set", "initial_input.file=FILES/not.npy"], "initial_input.file"),
+    (["--set", "poilc.lifting.centers_file=FILES/centers_bad.npy"], "poilc.lifting.centers_file"),
+    (["--set", "ptype.alpha=.nan"], "ptype.alpha"),
+    (["--set", "novalue"], "KEY=VALUE"),
+    (["--params", "FILES/absent.yaml"], "absent.yaml"),
+    (["--params", "FILES/broken.yaml"], "broken.yaml"),
+    (["--params", "FILES/list.yaml"], "list.yaml"),
+]
+
+
+@pytest.mark.parametrize("args, key", BAD_INPUTS, ids=[" ".join(a) for a, _ in BAD_INPUTS])
+def test_bad_input_exits_2_naming_the_key_and_writes_nothing(args, key, files, tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = ["run", "--out", str(out), *[a.replace("FILES", str(files)) for a in args]]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), captured.err
+    assert key in lines[0]
+    assert captured.out == ""
+    assert not out.exists()
+
+
+def test_existing_run_dir_is_untouched_without_force(small_run, capsys):
+    before = {p.name: p.read_bytes() for p in small_run.iterdir()}
+    assert main(["run", "--out", str(small_run), "--set", "trials=2"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in small_run.iterdir()} == before
+
+
+def test_force_refuses_to_delete_a_directory_that_is_not_a_run(tmp_path, capsys):
+    precious = tmp_path / "precious"
+    precious.mkdir()
+    (precious / "thesis.tex").write_text("years of work")
+    assert main(["run", "--out", str(precious), "--force", "--set", "trials=1"]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    assert (precious / "thesis.tex").read_text() == "years of work"
+
+
+def test_analyse_of_a_missing_run_dir(tmp_path, capsys):
+    assert main(["analyse", str(tmp_path / "nothing")]) == 2
+    assert "not found" in capsys.readouterr().err
+
+
+def test_a_diverging_design_fails_alone(tmp_path, capsys):
+    """P-type with a huge gain diverges: exit 1, its trials so far logged, POILC still complete."""
+    out = tmp_path / "div"
+    code = main(["run", "--out", str(out), "--set", "trials=6", "--set", "ptype.alpha=-40", "--set", "plant.bound=50", "--no-progress"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "design 'ptype'" in err and "trial" in err and "t=" in err
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "failed"
+    assert manifest["designs"]["poilc"]["status"] == "complete"
+    ptype = manifest["designs"]["ptype"]
+    assert ptype["status"] == "failed" and 0 < ptype["trials_completed"] < 6
+    from pipeline.log import read_log
+
+    assert len(read_log(out / "ptype.mcap").trials) == ptype["trials_completed"]
+
+
+def test_help_lists_the_commands():
+    done = run_cli("--help")
+    assert done.returncode == 0 and "run" in done.stdout and "analyse" in done.stdout
+    done = run_cli("run", "--help")
+    assert "--set" in done.stdout and "--force" in done.stdout
