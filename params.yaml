@@ -6,7 +6,7 @@
 seed: 0                  # root of every random stream (numpy SeedSequence)
 trials: 100              # trials per design; trial 0 runs u_0
 N: 50                    # samples per trial
-designs: [poilc, ptype]  # which ILC laws to run, each to its own <design>.mcap
+designs: [poilc, ptype, ddoilc, ddpilc]  # ILC laws to run, each to <out>/<design>.mcap
 out: data/runs/paper     # run directory
 
 plant:
@@ -47,3 +47,27 @@ poilc:
 
 ptype:
   alpha: 0.02            # u_{k+1}(t) = u_k(t) + alpha e_k(t+1)
+
+ddoilc:                  # data-driven norm-optimal ILC, lifted (eqs. 67-68)
+  rho: 1.5
+  lambda: 1.1
+  eta: 1.5               # estimator step, 0 < eta < 2
+  mu: 2.0
+  phi0: 1.0              # Phi_0 = phi0 * I
+  eps_reset: 1.0e-4      # reset a row when |diag| or ||DeltaU(t)|| <= eps_reset, or diag changes sign
+  norm: spectral         # ||Phi_k|| in the law: spectral | frobenius
+
+ddpilc:                  # data-driven predictive ILC, per time step (eqs. 60-65)
+  q: 1.0
+  r: 5.0
+  eta: 0.01
+  mu: 5.0                # the paper also lists mu = 2
+  kappa: 0.01
+  nu: 30.0
+  gamma: 1.0
+  n_p: 3                 # predictor order
+  m: 2                   # prediction horizon of G^m
+  G0: 1.0                # initial estimate and reset value of G_k(t)
+  Gamma0: persistence    # persistence ([1, 0, .., 0]) | zero | a list of n_p values
+  first: estimator       # first entry of G^m from the estimator | predictor
+  eps_reset: 1.0e-4

@@ -84,7 +84,7 @@ class CommonParams(Section):
     seed: Annotated[int, Field(ge=0)] = 0
     trials: Annotated[int, Field(ge=1)] = 100
     N: Annotated[int, Field(ge=2)] = 50
-    designs: list[str] = ["poilc", "ptype"]
+    designs: list[str] = ["poilc", "ptype", "ddoilc", "ddpilc"]
     out: str = "data/runs/paper"
     plant: PlantParams = PlantParams()
     reference: ReferenceParams = ReferenceParams()

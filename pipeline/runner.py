@@ -166,7 +166,7 @@ def run(config, source: str, force: bool = False, show_progress: bool = True) ->
     case = prepare(config)
     out = Path(config.out)
     prepare_run_dir(out, force)
-    manifest = new_manifest(config.model_dump(mode="json"), source, config.seed)
+    manifest = new_manifest(config.model_dump(mode="json", by_alias=True), source, config.seed)
     manifest["seeds"]["streams"] = case.streams.used
     write_json_atomic(out / MANIFEST, manifest)
     from tqdm import tqdm

@@ -16,7 +16,7 @@ def small_config(tmp_path, *overrides):
 
 @pytest.fixture(scope="session")
 def small_run(tmp_path_factory):
-    """A 4-trial run of POILC and P-type on the case study."""
+    """A 4-trial run of the four designs on the case study."""
     out = tmp_path_factory.mktemp("run") / "paper"
     config, source = small_config(out)
     manifest = run(config, source, show_progress=False)

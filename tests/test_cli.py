@@ -25,9 +25,9 @@ def test_run_then_analyse_end_to_end(tmp_path):
     out = tmp_path / "run"
     done = run_cli("run", "--set", "trials=6", "--out", str(out))
     assert done.returncode == 0, done.stderr
-    assert "RMSE" in done.stdout and "poilc" in done.stdout and "ptype" in done.stdout
+    assert "RMSE" in done.stdout and all(d in done.stdout for d in ("poilc", "ptype", "ddoilc", "ddpilc"))
     assert "Traceback" not in done.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "poilc.mcap", "ptype.mcap"]
+    assert sorted(p.name for p in out.iterdir()) == ["ddoilc.mcap", "ddpilc.mcap", "manifest.json", "poilc.mcap", "ptype.mcap"]
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "complete" and manifest["designs"]["poilc"]["trials_completed"] == 6
     assert manifest["versions"]["numpy"] == np.__version__
@@ -35,8 +35,9 @@ def test_run_then_analyse_end_to_end(tmp_path):
     shown = run_cli("analyse", str(out), "--format", "json")
     assert shown.returncode == 0, shown.stderr
     rows = json.loads(shown.stdout)  # stdout is nothing but the JSON array
-    assert [(r["design"], r["trial"]) for r in rows] == [("poilc", k) for k in range(6)] + [("ptype", k) for k in range(6)]
-    assert all(r["J"] is None for r in rows if r["design"] == "ptype")
+    designs = ["poilc", "ptype", "ddoilc", "ddpilc"]
+    assert [(r["design"], r["trial"]) for r in rows] == [(d, k) for d in designs for k in range(6)]
+    assert all(r["J"] is None for r in rows if r["design"] != "poilc")
     poilc = [r["rmse"] for r in rows if r["design"] == "poilc"]
     assert poilc[-1] < poilc[0]
     assert all(r["J"] > 0 for r in rows if r["design"] == "poilc")

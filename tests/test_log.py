@@ -74,7 +74,7 @@ def test_artifacts_are_read_only(small_run):
 def test_generic_decoder_reads_every_message_of_a_real_run(small_run):
     """A reader with no knowledge of this package (mcap_protobuf's decoder) decodes everything."""
     classes = artifact_classes()
-    for design in ("poilc", "ptype"):
+    for design in ("poilc", "ptype", "ddoilc", "ddpilc"):
         ours = read_log(small_run / f"{design}.mcap")
         by_topic: dict[str, list] = {}
         with open(small_run / f"{design}.mcap", "rb") as f:
@@ -101,7 +101,9 @@ def test_manifest_and_logs_of_a_run(small_run):
         for a, b in zip(log.trials, log.trials[1:]):
             assert np.array_equal(a.input.u, b.trial.u)
     # every design starts from the same u_0
-    assert np.array_equal(logs["poilc"].trials[0].trial.u, logs["ptype"].trials[0].trial.u)
+    assert set(logs) == {"poilc", "ptype", "ddoilc", "ddpilc"}
+    for log in logs.values():
+        assert np.array_equal(log.trials[0].trial.u, logs["poilc"].trials[0].trial.u)
 
 
 def test_log_time_is_the_trial_clock(small_run):

@@ -4,9 +4,9 @@ Each entry is a :class:`~stages.designs.base.DesignSpec`; its key is the name us
 in ``params.yaml`` (``designs: [...]``) and as the parameter section.
 """
 
-from stages.designs import poilc, ptype
+from stages.designs import ddoilc, ddpilc, poilc, ptype
 from stages.designs.base import Design, DesignSpec, Params, Setup
 
-DESIGNS: dict[str, DesignSpec] = {spec.name: spec for spec in (poilc.SPEC, ptype.SPEC)}
+DESIGNS: dict[str, DesignSpec] = {spec.name: spec for spec in (poilc.SPEC, ptype.SPEC, ddoilc.SPEC, ddpilc.SPEC)}
 
 __all__ = ["DESIGNS", "Design", "DesignSpec", "Params", "Setup"]

@@ -1,0 +1,26 @@
+"""Projection (normalised least-mean-squares) estimators of the data-driven baselines.
+
+Both DDOILC (eq. 68) and DDPILC (eq. 62) update a parameter vector ``phi`` from
+the change of input ``dU`` and of output ``dy`` between two consecutive trials:
+
+    phi <- phi + eta (dy - phi . dU) dU / (mu + ||dU||^2)
+
+and reset it to its initial value (SPEC section 4, a choice) when, after the
+update, its leading coefficient is at most ``eps`` in magnitude or has changed sign
+from its initial value, or when the data ``||dU||`` is at most ``eps``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def projection_update(phi: np.ndarray, dU: np.ndarray, dy: np.ndarray, eta: float, mu: float) -> np.ndarray:
+    """One projection step for each row: ``phi``, ``dU``: ``(rows, p)``, ``dy``: ``(rows,)``."""
+    innovation = dy - np.sum(phi * dU, axis=1)
+    return phi + (eta * innovation / (mu + np.sum(dU * dU, axis=1)))[:, None] * dU
+
+
+def reset_mask(lead: np.ndarray, lead0: np.ndarray, data_norm: np.ndarray, eps: float) -> np.ndarray:
+    """Rows to reset: ``|lead| <= eps``, ``data_norm <= eps``, or ``sign(lead) != sign(lead0)``."""
+    return (np.abs(lead) <= eps) | (data_norm <= eps) | (np.sign(lead) != np.sign(lead0))
