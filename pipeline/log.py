@@ -14,8 +14,6 @@ returns the complete trials; a trial without its end marker is never returned.
 from __future__ import annotations
 
 import os
-import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -199,9 +197,7 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
             finished = False
         else:
             raise fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
-    except (struct.error, zlib.error, EOFError, ValueError, KeyError, TypeError, IndexError, MemoryError) as exc:
-        raise fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
-    except Exception as exc:  # zstandard, protobuf and others raise their own types
+    except Exception as exc:  # struct, zlib, zstandard, protobuf and numpy each raise their own types
         raise fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
     if not log.metadata:
         raise fail(f"no {METADATA_NAME!r} metadata record: not a log written by this package")

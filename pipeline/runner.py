@@ -15,6 +15,7 @@ the other designs still run.
 from __future__ import annotations
 
 import shutil
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,8 +101,6 @@ def prepare_run_dir(out: Path, force: bool) -> None:
             raise RunDirError(f"{out}: not empty and not a run directory (no {MANIFEST}); refusing to delete it with --force")
     probe_parent = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
     try:
-        import tempfile
-
         with tempfile.TemporaryFile(dir=probe_parent):
             pass
     except OSError as exc:

@@ -20,6 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from stages.artifacts import Artifact, NextInput, Trial
+from stages.errors import ParameterError
 
 
 class Params(BaseModel):
@@ -79,8 +80,6 @@ class DesignSpec:
 
 def single_input_output(name: str, setup: Setup) -> None:
     """Refuse plants with more than one input or output (data-driven SISO laws)."""
-    from stages.errors import ParameterError
-
     if setup.l != 1 or setup.m != 1:
         raise ParameterError(
             "plant.name", f"a plant with l={setup.l} inputs and m={setup.m} outputs",
