@@ -118,7 +118,7 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
     cfgc = case.config
     outcome = DesignOutcome(design=name, trials=0, stage_seconds=dict.fromkeys(("simulate", "identify", "design", "update", "log"), 0.0))
     clock = outcome.stage_seconds
-    memory = getattr(design, "memory", 1)
+    memory = design.memory
     history: list = []
     model = None
     u = case.u0

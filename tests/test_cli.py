@@ -160,3 +160,13 @@ def test_help_lists_the_commands():
     assert done.returncode == 0 and "run" in done.stdout and "analyse" in done.stdout
     done = run_cli("run", "--help")
     assert "--set" in done.stdout and "--force" in done.stdout
+
+
+@pytest.mark.parametrize("window, starts", [("current", [0, 1, 2, 3]), ("all", [0, 0, 0, 0]), ("2", [0, 0, 1, 2])])
+def test_the_data_window_reaches_identify_through_the_runner(window, starts, tmp_path):
+    from pipeline.log import read_log
+
+    out = tmp_path / window
+    assert main(["run", "--out", str(out), "--set", "trials=4", "--set", "designs=[poilc]",
+                 "--set", f"poilc.window={window}", "--no-progress"]) == 0
+    assert [r.model.window_start for r in read_log(out / "poilc.mcap").trials] == starts

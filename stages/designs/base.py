@@ -52,6 +52,8 @@ class Design(ABC):
     """One ILC law: its identify, design and update stages."""
 
     name: str
+    #: how many of the latest trials ``identify`` needs in ``history`` (None: all of them)
+    memory: int | None = 1
 
     @abstractmethod
     def identify(self, history: Sequence[Trial], previous: Artifact | None) -> Artifact:

@@ -142,6 +142,11 @@ class Poilc(Design):
     def __init__(self, params: PoilcParams, lifting: Lifting, Q: np.ndarray, R: np.ndarray, N: int):
         self.params, self.lifting, self.Q, self.R, self.N = params, lifting, Q, R, N
 
+    @property
+    def memory(self) -> int | None:
+        w = self.params.window
+        return 1 if w == "current" else None if w == "all" else w
+
     def window(self, history: Sequence[Trial]) -> Sequence[Trial]:
         w = self.params.window
         if w == "current":
