@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -91,7 +92,24 @@ def cmd_analyse(args) -> int:
 COMMANDS = {"run": cmd_run, "analyse": cmd_analyse, "analyze": cmd_analyse}
 
 
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def single_threaded_blas_by_default() -> None:
+    """BLAS single-threaded unless the user chose a thread count.
+
+    The case study's matrices are 50 x 50, where OpenBLAS's thread wake-ups cost
+    more than they save (the gain design ran 10 times slower with two threads on
+    the 2-core development machine), and thread counts can change the last bits of
+    results.  Takes effect only before numpy is first imported, which is why the
+    commands import it lazily; the manifest's ``blas`` entry records the setting.
+    """
+    if "numpy" not in sys.modules and not any(v in os.environ for v in BLAS_THREAD_VARIABLES):
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
 def main(argv: list[str] | None = None) -> int:
+    single_threaded_blas_by_default()
     args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
