@@ -85,9 +85,21 @@ def _prepare(config) -> Case:
         if not ii.low < ii.high:
             raise ParameterError("initial_input.high", repr(ii.high), f"a value above initial_input.low={ii.low}")
         u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
+    check_plant(plant, config.plant.name, x0, u0[0])
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
     designs = {name: DESIGNS[name].build(getattr(config, name), setup) for name in config.designs}
     return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams)
+
+
+def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:
+    """Call the plant once and check the shapes it returns against its declared n, m."""
+    for method, args, size in (("step", (x0, u), plant.n), ("output", (x0,), plant.m)):
+        try:
+            value = np.asarray(getattr(plant, method)(*args), dtype=float)
+        except Exception as exc:  # a user plant failing on its first call is a parameter problem
+            raise ParameterError("plant.name", f"{name!r} whose {method}() raised {exc!r}", "a working plant") from None
+        if value.shape != (size,):
+            raise ParameterError("plant.name", f"{name!r} whose {method}() returns shape {value.shape}", f"shape ({size},)")
 
 
 def prepare_run_dir(out: Path, force: bool) -> None:

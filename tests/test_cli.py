@@ -170,3 +170,23 @@ def test_the_data_window_reaches_identify_through_the_runner(window, starts, tmp
     assert main(["run", "--out", str(out), "--set", "trials=4", "--set", "designs=[poilc]",
                  "--set", f"poilc.window={window}", "--no-progress"]) == 0
     assert [r.model.window_start for r in read_log(out / "poilc.mcap").trials] == starts
+
+
+class WrongOutputPlant:
+    """Declares one output but returns two."""
+
+    n, l, m = 2, 1, 1
+
+    def step(self, x, u):
+        return x * 0.5 + u[0]
+
+    def output(self, x):
+        return x
+
+
+def test_a_user_plant_with_wrong_shapes_is_refused_before_any_trial(tmp_path, capsys):
+    out = tmp_path / "wrong"
+    assert main(["run", "--out", str(out), "--set", "plant.name=tests.test_cli:WrongOutputPlant"]) == 2
+    err = capsys.readouterr().err
+    assert "plant.name" in err and "output() returns shape (2,)" in err and "shape (1,)" in err
+    assert not out.exists()
