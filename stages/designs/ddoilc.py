@@ -24,7 +24,7 @@ from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
 from stages.designs.base import Design, DesignSpec, Params, Setup, single_input_output
-from stages.identify.estimators import projection_update, reset_mask
+from stages.identify.estimators import projection_update, reset_mask, trial_differences
 from stages.update import lifted_update
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -79,8 +79,7 @@ class Ddoilc(Design):
         N = self.Phi0.shape[0]
         if previous is None or len(history) < 2:
             return DdoilcModel(trial=k, Phi=self.Phi0, reset=np.zeros(N, dtype=bool), estimated=False)
-        du = history[-1].u[:, 0] - history[-2].u[:, 0]
-        dy = history[-1].y[:, 0] - history[-2].y[:, 0]
+        du, dy = trial_differences(history)
         mask = np.tril(np.ones((N, N), dtype=bool))
         dU = np.where(mask, du[None, :], 0.0)  # row t holds DeltaU(t) = du(0..t), zeros beyond
         Phi = np.where(mask, projection_update(previous.Phi, dU, dy, self.p.eta, self.p.mu), 0.0)

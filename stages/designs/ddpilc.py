@@ -30,7 +30,7 @@ from pydantic import Field
 from stages.artifacts import Artifact, NextInput, Trial, artifact
 from stages.designs.base import Design, DesignSpec, Params, Setup, single_input_output
 from stages.errors import ParameterError
-from stages.identify.estimators import projection_update, reset_mask
+from stages.identify.estimators import projection_update, reset_mask, trial_differences
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -92,15 +92,13 @@ class Ddpilc(Design):
     def identify(self, history: Sequence[Trial], previous: DdpilcModel | None) -> DdpilcModel:
         p, N, k = self.p, self.N, history[-1].trial
         if previous is None or len(history) < 2:
-            G_old = np.full(N, p.G0)
             Xi = np.full((N, p.n_p), p.G0)  # Xi_k, history filled with G_0
             Gamma = np.tile(self.Gamma0, (N, 1))
-            G, reset, estimated = G_old.copy(), np.zeros(N, dtype=bool), False
+            G, reset, estimated = np.full(N, p.G0), np.zeros(N, dtype=bool), False
         else:
-            G_old, Xi, Gamma = previous.G, previous.Xi, previous.Gamma
-            du = history[-1].u[:, 0] - history[-2].u[:, 0]
-            dy = history[-1].y[:, 0] - history[-2].y[:, 0]
-            G = projection_update(G_old[:, None], du[:, None], dy, p.eta, p.mu)[:, 0]
+            Xi, Gamma = previous.Xi, previous.Gamma
+            du, dy = trial_differences(history)
+            G = projection_update(previous.G[:, None], du[:, None], dy, p.eta, p.mu)[:, 0]
             reset = reset_mask(G, np.full(N, p.G0), np.abs(du), p.eps_reset)
             G[reset] = p.G0
             estimated = True

@@ -148,12 +148,8 @@ class Poilc(Design):
         return 1 if w == "current" else None if w == "all" else w
 
     def window(self, history: Sequence[Trial]) -> Sequence[Trial]:
-        w = self.params.window
-        if w == "current":
-            return history[-1:]
-        if w == "all":
-            return history
-        return history[-w:]
+        """The trials EDMD fits on: the last ``memory`` of ``history`` (all when None)."""
+        return history if self.memory is None else history[-self.memory :]
 
     def identify(self, history: Sequence[Trial], previous: KoopmanModel | None) -> KoopmanModel:
         data = self.window(history)

@@ -12,7 +12,11 @@ from its initial value, or when the data ``||dU||`` is at most ``eps``.
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
+
+from stages.artifacts import Trial
 
 
 def projection_update(phi: np.ndarray, dU: np.ndarray, dy: np.ndarray, eta: float, mu: float) -> np.ndarray:
@@ -24,3 +28,9 @@ def projection_update(phi: np.ndarray, dU: np.ndarray, dy: np.ndarray, eta: floa
 def reset_mask(lead: np.ndarray, lead0: np.ndarray, data_norm: np.ndarray, eps: float) -> np.ndarray:
     """Rows to reset: ``|lead| <= eps``, ``data_norm <= eps``, or ``sign(lead) != sign(lead0)``."""
     return (np.abs(lead) <= eps) | (data_norm <= eps) | (np.sign(lead) != np.sign(lead0))
+
+
+def trial_differences(history: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
+    """``(Delta u(0..N-1), Delta y(1..N))`` between the last two trials of a SISO plant."""
+    last, before = history[-1], history[-2]
+    return last.u[:, 0] - before.u[:, 0], last.y[:, 0] - before.y[:, 0]
