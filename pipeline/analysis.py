@@ -1,28 +1,49 @@
-"""Analysis from the logs alone: polars tables per design and trial.
+"""Analysis from the logs alone: polars tables per design, trial and sample.
 
 Nothing here imports the simulator: every number is computed from the artifacts
-in the design logs listed by the run's manifest.
+in the design logs listed by the run's manifest, through the design modules'
+pure analysis hooks (``lifted``, ``predict``).  Three tables, written as parquet
+in the run directory by :func:`write_tables`:
 
-Columns of :func:`metrics`: ``design``, ``trial``, ``rmse`` (eq. 70 over the
-``N*m`` entries of ``e_k``), ``J`` (eq. 34, ``e_k^T P_k e_k``; null for designs
-whose gain has no ``P``), then every scalar field of the design's model and gain
-artifacts (for POILC ``spectral_radius``, ``condition_number``, ``kept_previous``,
-``residual``, ``iterations``, ...).
+``metrics.parquet``, one row per design x trial:
+    ``design``, ``trial``; ``rmse`` (eq. 70 over the ``N*m`` entries of ``e_k``);
+    ``modelling_error`` (eq. 69, ``||y_k - y_m|| / ||y_k||`` with ``y_m`` the output
+    of the model identified after trial ``k`` driven by ``u_k``: in-sample) and
+    ``modelling_error_ahead`` (the model after trial ``k-1``, the one the gain of
+    ``u_k`` was designed with: one-trial-ahead), null where the design has no
+    model or it cannot predict; ``J`` (eq. 34, ``e_k^T P_k e_k``, null without a
+    ``P``); the bound-check columns of :mod:`pipeline.bounds`; then every scalar
+    field of the design's model and gain artifacts (for POILC
+    ``spectral_radius``, ``condition_number``, ``kept_previous``, ``residual``,
+    ``iterations``, ...).
+``samples.parquet``, one row per design x trial x sample x channel:
+    ``design``, ``trial``, ``t`` (1..N), ``channel``; ``r``, ``y``, ``e`` at time
+    ``t`` and ``u``, the input ``u_k(t-1)`` (null where the channel has no output
+    or no input).
+``bounds.parquet``, one row per design x check of Theorems 4.1 and 4.2:
+    ``design``, ``check``, ``observed``, ``limit``, ``holds``, ``margin``, ``C``,
+    ``note`` (see :func:`pipeline.bounds.checks`).
 """
 
 from __future__ import annotations
 
+import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from pipeline.errors import LogError
-from pipeline.log import DesignLog, log_path, read_log
+from pipeline import bounds as bc
+from pipeline.errors import LogError, RunDirError
+from pipeline.log import DesignLog, TrialRecord, log_path, read_log
 from pipeline.manifest import read_manifest
 from stages.artifacts import field_kinds
+from stages.designs import DESIGNS
 
 #: trials shown in the run summary, where they exist
 SUMMARY_TRIALS = (0, 5, 10, 20, 50, 99)
+TABLES = ("metrics", "samples", "bounds")
 
 
 def read_run(run_dir: Path) -> tuple[dict, dict[str, DesignLog]]:
@@ -37,31 +58,194 @@ def read_run(run_dir: Path) -> tuple[dict, dict[str, DesignLog]]:
     return manifest, logs
 
 
-def design_rows(name: str, log: DesignLog) -> list[dict]:
+def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:
+    """Eq. 69: ``||y - y_model|| / ||y||`` (None when there is no model output)."""
+    if y_model is None:
+        return None
+    return float(np.linalg.norm(y - y_model) / np.linalg.norm(y))
+
+
+def lifted_trials(name: str, records: list[TrialRecord]) -> list[bc.Lifted] | None:
+    """Each trial's lifted ``G_k``, ``L_k``, ``J_k``, ``d_k`` (None when the design has no ``lifted`` hook)."""
+    spec = DESIGNS.get(name)
+    if spec is None or spec.lifted is None:
+        return None
+    out = []
+    for rec in records:
+        G, L = spec.lifted(rec.trial, rec.model, rec.gain)
+        d = getattr(rec.gain, "d", None)
+        t = rec.trial
+        out.append(bc.Lifted(G=G, L=L, J=t.jacobian, d=d, u=t.u.reshape(-1), y=t.y.reshape(-1), e=t.e.reshape(-1)))
+    return out
+
+
+def design_tables(name: str, log: DesignLog) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
+    """The metrics rows, the samples columns and the bound-check rows of one design."""
+    spec = DESIGNS.get(name)
+    predict = spec.predict if spec is not None else None
+    records = log.trials
     rows = []
-    for rec in log.trials:
-        e = rec.trial.e.reshape(-1)
-        row = {"design": name, "trial": rec.trial.trial, "rmse": float(np.sqrt(np.mean(e**2)))}
+    for k, rec in enumerate(records):
+        t = rec.trial
+        e = t.e.reshape(-1)
+        previous = records[k - 1] if k else None
+        row: dict[str, Any] = {"design": name, "trial": t.trial, "rmse": float(np.sqrt(np.mean(e**2)))}
+        if predict is not None:
+            prev_trial = previous.trial if previous else None
+            row["modelling_error"] = modelling_error(t.y, predict(rec.model, rec.gain, prev_trial, t.u))
+            row["modelling_error_ahead"] = (
+                modelling_error(t.y, predict(previous.model, previous.gain, prev_trial, t.u)) if previous else None
+            )
+        else:
+            row["modelling_error"] = row["modelling_error_ahead"] = None
         P = getattr(rec.gain, "P", None)
         row["J"] = float(e @ P @ e) if P is not None else None
+        rows.append(row)
+    lifted = lifted_trials(name, records)
+    check_rows: list[dict] = []
+    if lifted is not None and records:
+        cols, check_rows = bc.design_bounds(name, lifted, records[0].trial.r, records[0].trial.x[0])
+        for k, row in enumerate(rows):
+            row.update({c: None if np.isnan(cols[c][k]) else float(cols[c][k]) for c in bc.TRIAL_COLUMNS})
+    for row, rec in zip(rows, records):
         for art in (rec.model, rec.gain):
             for field, kind in field_kinds(type(art)).items():
                 if field != "trial" and kind is not np.ndarray:
                     row[field] = getattr(art, field)
-        rows.append(row)
-    return rows
+    return rows, samples_columns(name, records), check_rows
+
+
+def samples_columns(name: str, records: list[TrialRecord]) -> dict[str, np.ndarray]:
+    """Columns of ``samples.parquet`` for one design (see the module docstring)."""
+    if not records:
+        return {}
+    N, m = records[0].trial.y.shape
+    l = records[0].trial.u.shape[1]  # noqa: E741
+    c = max(m, l)
+    K = len(records)
+
+    def padded(values: np.ndarray, width: int) -> np.ndarray:  # (K, N, width) -> (K, N, c), NaN padding
+        out = np.full((K, N, c), np.nan)
+        out[:, :, :width] = values
+        return out
+
+    stack = lambda attr: np.stack([getattr(rec.trial, attr) for rec in records])  # noqa: E731
+    trial = np.array([rec.trial.trial for rec in records])
+    return {
+        "design": np.full(K * N * c, name, dtype=object),
+        "trial": np.repeat(trial, N * c),
+        "t": np.tile(np.repeat(np.arange(1, N + 1), c), K),
+        "channel": np.tile(np.arange(c), K * N),
+        "r": padded(stack("r"), m).reshape(-1),
+        "y": padded(stack("y"), m).reshape(-1),
+        "e": padded(stack("e"), m).reshape(-1),
+        "u": padded(stack("u"), l).reshape(-1),
+        "valid_y": np.tile(np.arange(c) < m, K * N),
+        "valid_u": np.tile(np.arange(c) < l, K * N),
+    }
+
+
+@dataclass
+class Tables:
+    """The three analysis tables (polars DataFrames)."""
+
+    metrics: Any
+    samples: Any
+    bounds: Any
+
+
+METRICS_SCHEMA = {"design": "String", "trial": "Int64", "rmse": "Float64", "modelling_error": "Float64",
+                  "modelling_error_ahead": "Float64", "J": "Float64"}
+BOUNDS_SCHEMA = {"design": "String", "check": "String", "observed": "Float64", "limit": "Float64",
+                 "holds": "Boolean", "margin": "Float64", "C": "Float64", "note": "String"}
+SAMPLES_SCHEMA = {"design": "String", "trial": "Int64", "t": "Int64", "channel": "Int64",
+                  "r": "Float64", "y": "Float64", "e": "Float64", "u": "Float64"}
+
+
+def _schema(spec: dict[str, str]):
+    import polars as pl
+
+    return {k: getattr(pl, v) for k, v in spec.items()}
+
+
+def build_tables(logs: dict[str, DesignLog]) -> Tables:
+    """The tables of :mod:`pipeline.analysis` from decoded design logs."""
+    import polars as pl
+
+    metric_frames, sample_frames, check_rows = [], [], []
+    for name, log in logs.items():
+        rows, samples, checks = design_tables(name, log)
+        if rows:
+            frame = pl.DataFrame(rows, infer_schema_length=None)
+            metric_frames.append(frame.with_columns([pl.col(c).cast(t) for c, t in _schema(METRICS_SCHEMA).items()]))
+        if samples:
+            frame = pl.DataFrame({k: v for k, v in samples.items() if not k.startswith("valid_")})
+            frame = frame.with_columns(
+                [pl.when(pl.Series(samples["valid_y"])).then(pl.col(c)).otherwise(None).alias(c) for c in ("r", "y", "e")]
+                + [pl.when(pl.Series(samples["valid_u"])).then(pl.col("u")).otherwise(None).alias("u")]
+            )
+            sample_frames.append(frame.cast(_schema(SAMPLES_SCHEMA)))
+        check_rows += checks
+    metrics = pl.concat(metric_frames, how="diagonal_relaxed") if metric_frames else pl.DataFrame(schema=_schema(METRICS_SCHEMA))
+    samples = pl.concat(sample_frames) if sample_frames else pl.DataFrame(schema=_schema(SAMPLES_SCHEMA))
+    bounds = pl.DataFrame(check_rows, schema=_schema(BOUNDS_SCHEMA))
+    return Tables(metrics=metrics, samples=samples, bounds=bounds)
+
+
+def analyse(run_dir: Path) -> Tables:
+    """Build the tables of the run at ``run_dir`` from its logs."""
+    _, logs = read_run(run_dir)
+    return build_tables(logs)
 
 
 def metrics(run_dir: Path):
-    """One row per design x trial (see the module docstring), as a polars DataFrame."""
+    """The per-trial table (``metrics.parquet``'s content) of the run at ``run_dir``."""
+    return analyse(run_dir).metrics
+
+
+def table_path(run_dir: Path, name: str) -> Path:
+    return Path(run_dir) / f"{name}.parquet"
+
+
+def write_tables(run_dir: Path, tables: Tables) -> list[Path]:
+    """Write the tables as parquet, each through a temporary file and a rename."""
+    paths = []
+    for name in TABLES:
+        path = table_path(run_dir, name)
+        tmp = path.with_name(f".{path.name}.tmp")
+        try:
+            getattr(tables, name).write_parquet(tmp)
+            with open(tmp, "rb") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise RunDirError(f"{path}: cannot write the {name} table ({exc.strerror or exc})") from None
+        finally:
+            tmp.unlink(missing_ok=True)
+        paths.append(path)
+    return paths
+
+
+def load_tables(run_dir: Path) -> Tables:
+    """The tables from the run's parquet files; built from the logs (and written) when
+    any is missing or older than a log or the manifest."""
     import polars as pl
 
-    _, logs = read_run(run_dir)
-    frames = [pl.DataFrame(design_rows(name, log), infer_schema_length=None) for name, log in logs.items() if log.trials]
-    if not frames:
-        return pl.DataFrame(schema={"design": pl.String, "trial": pl.Int64, "rmse": pl.Float64, "J": pl.Float64})
-    frame = pl.concat(frames, how="diagonal_relaxed")
-    return frame.with_columns(pl.col("J").cast(pl.Float64))
+    paths = {name: table_path(run_dir, name) for name in TABLES}
+    if all(p.is_file() for p in paths.values()) and not _stale(Path(run_dir), paths.values()):
+        try:
+            return Tables(**{name: pl.read_parquet(p) for name, p in paths.items()})
+        except (OSError, pl.exceptions.PolarsError) as exc:
+            raise LogError(f"{run_dir}: cannot read the analysis tables ({exc}); delete them to rebuild from the logs") from None
+    tables = analyse(run_dir)
+    write_tables(run_dir, tables)
+    return tables
+
+
+def _stale(run_dir: Path, tables) -> bool:
+    oldest = min(p.stat().st_mtime_ns for p in tables)
+    sources = [run_dir / "manifest.json", *run_dir.glob("*.mcap")]
+    return any(p.stat().st_mtime_ns > oldest for p in sources if p.is_file())
 
 
 def json_rows(frame) -> list[dict]:

@@ -1,8 +1,12 @@
-"""Command line: ``python -m pipeline {run,analyse} ...`` (see ``--help``).
+"""Command line: ``python -m pipeline COMMAND ...`` (see ``--help`` of each command).
 
-Exit codes: 0 success; 1 a design failed during the run (the run directory holds
-its trials up to the failure and the manifest says why); 2 bad input (parameters,
-files, run directory, damaged logs), reported in one line with nothing written.
+Commands: ``run`` (simulate and log, then analyse, figures and view), ``analyse``
+(tables and bound checks from the logs), ``figures``, ``view`` (rerun), ``stage``
+(re-run one stage from its logged inputs) and ``replay`` (every stage).
+
+Exit codes: 0 success; 1 a result is not what it should be (a design failed
+during the run, or a replayed stage differs from its log); 2 bad input
+(parameters, files, run directory, damaged logs), reported in one line.
 """
 
 from __future__ import annotations
@@ -17,45 +21,99 @@ from pipeline import __version__
 from pipeline.errors import PipelineError
 from stages.errors import StageError
 
-EPILOG = "Exit codes: 0 success, 1 a design failed during the run, 2 bad input."
+EPILOG = "Exit codes: 0 success; 1 a design failed or a replayed stage differs from its log; 2 bad input."
+STAGE_NAMES = ("identify", "design", "update")
+
+
+def _overrides(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+                   help=f"override one parameter{what}; dotted KEY, YAML VALUE (repeatable), e.g. --set poilc.gamma=0.9")
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m pipeline",
-        description="Koopman-based predictive optimal ILC (POILC): run the case study, log it to MCAP, analyse the logs.",
+        description="Koopman-based predictive optimal ILC (POILC): run the case study, log it to MCAP, "
+        "and analyse, plot, view and replay the logs.",
         epilog=EPILOG,
     )
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser(
-        "run", help="run every design of params.yaml and log it",
+        "run", help="run every design of params.yaml, log it, then analyse, draw and view it",
         description="Run the designs listed in the parameters for `trials` trials each, logging every "
-        "artifact to RUN_DIR/<design>.mcap and writing RUN_DIR/manifest.json; then print RMSE per design.",
+        "artifact to RUN_DIR/<design>.mcap and writing RUN_DIR/manifest.json; then (unless told not to) "
+        "write the analysis tables (metrics/samples/bounds.parquet), the figures (RUN_DIR/figures/*.png) "
+        "and the rerun timeline (RUN_DIR/run.rrd), and print RMSE per design.",
         epilog=EPILOG,
     )
     run.add_argument("--params", metavar="FILE", help="parameter file (default: ./params.yaml, else the built-in defaults)")
-    run.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
-                     help="override one parameter; dotted KEY, YAML VALUE (repeatable), e.g. --set poilc.gamma=0.9")
+    _overrides(run, "")
     run.add_argument("--out", metavar="DIR", help="run directory (same as --set out=DIR; default data/runs/paper)")
     run.add_argument("--force", action="store_true", help="replace an existing run directory")
     run.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when stderr is not a terminal)")
+    run.add_argument("--no-figures", action="store_true", help="do not draw the figures")
+    run.add_argument("--no-view", action="store_true", help="do not write run.rrd")
+    run.add_argument("--log-only", action="store_true", help="only the logs and the manifest: no tables, figures or run.rrd")
 
     an = sub.add_parser(
-        "analyse", aliases=["analyze"], help="per-trial metrics computed from the logs alone",
-        description="Read RUN_DIR's logs (never the simulator) and print one row per design and trial: "
-        "design, trial, rmse, J (null where a design has none) and each design's scalar diagnostics.",
+        "analyse", aliases=["analyze"], help="metrics, modelling error and bound checks from the logs alone",
+        description="Read RUN_DIR's logs (never the simulator), write RUN_DIR/metrics.parquet (design x trial), "
+        "samples.parquet (design x trial x sample) and bounds.parquet (design x convergence-theorem check), "
+        "and print a summary.",
         epilog=EPILOG,
     )
     an.add_argument("run_dir", metavar="RUN_DIR", type=Path)
     an.add_argument("--format", choices=("table", "json"), default="table",
-                    help="table (readable, default) or json (an array of row objects on stdout, nothing else)")
+                    help="table (readable summary, default) or json (the per-trial rows as a JSON array on stdout, nothing else)")
+    an.add_argument("--bounds", action="store_true",
+                    help="print the bound-check report of Theorems 4.1 and 4.2 (every hypothesis, holds or fails, with its margin)")
+
+    fg = sub.add_parser(
+        "figures", help="draw fig2-fig6 of the paper and the bound-check figure",
+        description="Draw PNG figures under RUN_DIR/figures/ from the analysis tables (built from the logs if missing).",
+        epilog=EPILOG,
+    )
+    fg.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    fg.add_argument("--out", metavar="DIR", type=Path, help="directory for the PNG files (default RUN_DIR/figures)")
+
+    vw = sub.add_parser(
+        "view", help="write the rerun timeline RUN_DIR/run.rrd (and open it with --spawn)",
+        description="Write RUN_DIR/run.rrd for the rerun viewer: a trial and a sample-time timeline, every design's "
+        "signals, per-trial metrics and identified matrices.  Open it with `rerun RUN_DIR/run.rrd`.",
+        epilog=EPILOG,
+    )
+    vw.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    vw.add_argument("--out", metavar="FILE", type=Path, help="the .rrd file to write (default RUN_DIR/run.rrd)")
+    vw.add_argument("--spawn", action="store_true", help="open the viewer on the file when a display exists")
+
+    st = sub.add_parser(
+        "stage", help="re-run one stage of one trial from its logged inputs and compare",
+        description="Decode the logged inputs of STAGE for trial --trial of design --design, run the stage again "
+        "with the run's parameters (and --set overrides) and report whether the output equals the logged one bit "
+        "for bit, or how far it is from it.",
+        epilog="Exit codes: 0 identical (or, with --set, replayed and compared); 1 differs without --set; 2 bad input.",
+    )
+    st.add_argument("stage", choices=STAGE_NAMES, metavar="STAGE", help="identify, design or update")
+    st.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    st.add_argument("--design", required=True, help="design name, e.g. poilc")
+    st.add_argument("--trial", required=True, type=int, help="trial index k")
+    _overrides(st, " for the replayed stage (e.g. --set poilc.solver=iteration)")
+
+    rp = sub.add_parser(
+        "replay", help="reproducibility audit: replay every stage of every trial and compare bit for bit",
+        description="Replay every stage of every trial of every design of RUN_DIR from its logged inputs; "
+        "print one line per design and a verdict; exit 1 on any mismatch.",
+        epilog=EPILOG,
+    )
+    rp.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    rp.add_argument("--design", action="append", dest="designs", metavar="D", help="only this design (repeatable)")
     return p
 
 
 def cmd_run(args) -> int:
-    from pipeline.analysis import metrics, rmse_summary
+    from pipeline.analysis import rmse_summary
     from pipeline.config import load_config
     from pipeline.runner import run
 
@@ -63,33 +121,153 @@ def cmd_run(args) -> int:
     config, source = load_config(args.params, overrides)
     manifest = run(config, source, force=args.force, show_progress=not args.no_progress)
     out = Path(config.out)
-    frame = metrics(out)
     print(f"run directory: {out}  ({source})")
-    if len(frame):
-        print(rmse_summary(frame))
+    if not args.log_only:
+        tables = derive(out, figures=not args.no_figures, view=not args.no_view)
+        if len(tables.metrics):
+            print(rmse_summary(tables.metrics))
     errors = [v["error"] for v in manifest["designs"].values() if v["error"]]
     for message in errors:
         print(f"error: {message}", file=sys.stderr)
     return 1 if errors else 0
 
 
-def cmd_analyse(args) -> int:
-    from pipeline.analysis import json_rows, metrics
+def derive(run_dir: Path, figures: bool = True, view: bool = True):
+    """Write the tables, then (optionally) the figures and run.rrd; print what was written."""
+    from pipeline.analysis import analyse, write_tables
 
-    frame = metrics(args.run_dir)
+    tables = analyse(run_dir)
+    write_tables(run_dir, tables)
+    print(f"tables: {run_dir}/{{metrics,samples,bounds}}.parquet")
+    if figures:
+        from pipeline.figures import draw_figures
+
+        paths = draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / "figures")
+        print(f"figures: {len(paths)} PNG files in {Path(run_dir) / 'figures'}")
+    if view:
+        path = write_view(run_dir, tables.metrics)
+        print(f"timeline: {path}  (open with: rerun {path})")
+    return tables
+
+
+def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
+    from pipeline.analysis import read_run
+    from pipeline.view import write_rrd
+
+    manifest, logs = read_run(run_dir)
+    return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest)
+
+
+def cmd_analyse(args) -> int:
+    from pipeline.analysis import analyse, json_rows, write_tables
+    from pipeline.bounds import report
+
+    tables = analyse(args.run_dir)
+    write_tables(args.run_dir, tables)
     if args.format == "json":
-        json.dump(json_rows(frame), sys.stdout, allow_nan=False)
+        json.dump(json_rows(tables.metrics), sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
         return 0
-    import polars as pl
-
-    shown = [c for c in ("design", "trial", "rmse", "J", "spectral_radius", "condition_number", "residual", "iterations") if c in frame.columns]
-    with pl.Config(tbl_rows=-1, tbl_cols=-1, tbl_hide_dataframe_shape=True, float_precision=4, tbl_width_chars=200):
-        print(frame.select(shown))
+    if args.bounds:
+        print(report(tables.bounds.to_dicts()))
+        return 0
+    print(summary(tables))
+    print(f"\ntables written: {args.run_dir}/{{metrics,samples,bounds}}.parquet; "
+          "`--bounds` prints the bound-check report, `--format json` every row")
     return 0
 
 
-COMMANDS = {"run": cmd_run, "analyse": cmd_analyse, "analyze": cmd_analyse}
+def summary(tables) -> str:
+    """RMSE, modelling error, J and contraction norms at a few trials per design, and the bound-check verdicts."""
+    import polars as pl
+
+    from pipeline.analysis import SUMMARY_TRIALS
+
+    frame = tables.metrics
+    shown = [c for c in ("rmse", "modelling_error", "modelling_error_ahead", "J",
+                         "contraction_model", "contraction_plant", "product_42") if c in frame.columns]
+    trials = set(SUMMARY_TRIALS)
+    rows = frame.filter(pl.col("trial").is_in(list(trials))).select("design", "trial", *shown).rows()
+    widths = [max(len(c), 10) + 2 for c in shown]
+    header = f"{'design':<8}{'trial':>6}" + "".join(f"{c:>{w}}" for c, w in zip(shown, widths))
+    lines = [header]
+    for design, trial, *values in rows:
+        cells = "".join(f"{'-':>{w}}" if v is None else f"{v:>{w}.4e}" for v, w in zip(values, widths))
+        lines.append(f"{design:<8}{trial:>6}{cells}")
+    bounds = tables.bounds
+    lines.append("")
+    for design in dict.fromkeys(bounds["design"].to_list()):
+        sub = bounds.filter(pl.col("design") == design)
+        failed = sub.filter(~pl.col("holds"))["check"].to_list()
+        lines.append(f"{design}: {len(sub) - len(failed)} of {len(sub)} bound checks hold"
+                     + (f"; fails: {'; '.join(failed)}" if failed else ""))
+    return "\n".join(lines)
+
+
+def cmd_figures(args) -> int:
+    from pipeline.analysis import load_tables
+    from pipeline.figures import draw_figures
+
+    tables = load_tables(args.run_dir)
+    out = args.out or Path(args.run_dir) / "figures"
+    paths = draw_figures(tables.metrics, tables.samples, tables.bounds, out)
+    for path in paths:
+        print(path)
+    return 0
+
+
+def cmd_view(args) -> int:
+    from pipeline.analysis import load_tables
+    from pipeline.view import spawn_viewer
+
+    path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
+    print(f"wrote {path}")
+    if args.spawn:
+        print(spawn_viewer(path))
+    else:
+        print(f"open it with: rerun {path}")
+    return 0
+
+
+def cmd_stage(args) -> int:
+    from pipeline.replay import stage
+
+    result = stage(args.run_dir, args.stage, args.design, args.trial, args.overrides)
+    print(result.describe())
+    if not result.equal and not result.error:
+        for f in result.fields:
+            mark = "=" if f.equal else "≠"
+            detail = f"max |diff| {f.max_abs:.3g}, relative {f.max_rel:.3g}" if f.max_abs is not None else f.note
+            print(f"  {mark} {f.field}" + (f": {detail}" if not f.equal else ""))
+    if result.error:
+        return 1
+    return 0 if result.equal or args.overrides else 1
+
+
+def cmd_replay(args) -> int:
+    from pipeline.replay import replay
+
+    results = replay(args.run_dir, args.designs)
+    bad = [r for r in results if not r.equal]
+    for design in dict.fromkeys(r.design for r in results):
+        mine = [r for r in results if r.design == design]
+        wrong = [r for r in mine if not r.equal]
+        trials = len({r.trial for r in mine})
+        print(f"{design}: {trials} trials x {len(STAGE_NAMES)} stages: "
+              + ("identical bit for bit" if not wrong else f"{len(wrong)} differ"))
+    for r in bad[:20]:
+        print(f"  {r.describe()}")
+    if len(bad) > 20:
+        print(f"  ... and {len(bad) - 20} more")
+    if bad:
+        print(f"replay: MISMATCH in {len(bad)} of {len(results)} stage outputs")
+        return 1
+    print(f"replay: all {len(results)} stage outputs identical bit for bit")
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "analyse": cmd_analyse, "analyze": cmd_analyse, "figures": cmd_figures,
+            "view": cmd_view, "stage": cmd_stage, "replay": cmd_replay}
 
 
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -116,6 +294,10 @@ def main(argv: list[str] | None = None) -> int:
     except (PipelineError, StageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", 1)
+    except OSError as exc:  # a file the user named or a directory we must write to
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -209,6 +209,19 @@ def load_config(params: str | Path | None = None, overrides: list[str] = ()) -> 
         raise ConfigError(format_validation_error(exc, str(params) if params is not None else "parameters")) from None
 
 
+def config_from_params(params: dict[str, Any], source: str, overrides: list[str] = ()) -> Any:
+    """The :data:`Config` of a parameter mapping recorded earlier (a run's manifest), with ``--set`` overrides."""
+    import copy
+
+    data = copy.deepcopy(params)
+    for assignment in overrides:
+        apply_override(data, assignment)
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, source)) from None
+
+
 def load_array(key: str, path: str | Path) -> np.ndarray:
     """Read a ``.npy`` or ``.csv`` array named by parameter ``key``; must be finite.
 

@@ -1,7 +1,7 @@
 """Typed artifacts exchanged between stages.
 
 An artifact is a frozen dataclass whose fields are numpy arrays or scalars
-(``int``, ``float``, ``str``, ``bool``).  Arrays are stored as read-only views so
+(``int``, ``float``, ``str``, ``bool``).  Arrays are stored C-ordered and read-only, so
 that an artifact cannot change after a stage returned it.  Each artifact class has
 exactly one schema in the log (``pipeline.schema`` derives a protobuf message from
 the field list), and encoding then decoding it is lossless, bit for bit.
@@ -34,7 +34,10 @@ class Artifact:
         for name, kind in field_kinds(type(self)).items():
             value = getattr(self, name)
             if kind is np.ndarray:
-                array = np.asarray(value).view()
+                # C order always: a stage computes the same bits from an artifact made in
+                # the run and from one decoded from the log (BLAS sums in an order that
+                # depends on memory layout, e.g. L @ e with L in Fortran order)
+                array = np.ascontiguousarray(value).view()
                 array.flags.writeable = False
                 object.__setattr__(self, name, array)
             elif kind is float:

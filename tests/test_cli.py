@@ -27,7 +27,13 @@ def test_run_then_analyse_end_to_end(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "RMSE" in done.stdout and all(d in done.stdout for d in ("poilc", "ptype", "ddoilc", "ddpilc"))
     assert "Traceback" not in done.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["ddoilc.mcap", "ddpilc.mcap", "manifest.json", "poilc.mcap", "ptype.mcap"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "bounds.parquet", "ddoilc.mcap", "ddpilc.mcap", "figures", "manifest.json", "metrics.parquet",
+        "poilc.mcap", "ptype.mcap", "run.rrd", "samples.parquet",
+    ]
+    assert sorted(p.name for p in (out / "figures").iterdir()) == [
+        "fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png", "fig7_bounds.png",
+    ]
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "complete" and manifest["designs"]["poilc"]["trials_completed"] == 6
     assert manifest["versions"]["numpy"] == np.__version__

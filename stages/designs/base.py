@@ -5,6 +5,9 @@ A design is one module of :mod:`stages.designs` that defines
 - a pydantic model of its ``params.yaml`` section (``Params``),
 - its artifact types (model and gain), and
 - a :class:`Design` subclass with ``identify``, ``design`` and ``update``,
+- optionally, for analysis from the log, ``lifted`` (the lifted matrices ``G_k``
+  and ``L_k`` its artifacts stand for) and ``predict`` (its model's output for
+  a given input), which are pure functions of logged artifacts,
 
 and registers a :class:`DesignSpec` in :data:`stages.designs.DESIGNS`.  Adding a
 design means adding one module and one line there; nothing else changes.
@@ -68,9 +71,20 @@ class Design(ABC):
         """The next input from the trial's input and error and the gain."""
 
 
+#: ``lifted(trial, model, gain) -> (G, L)``: the design's lifted model ``G_k``
+#: (``(N*m, N*l)``, None when it has none) and learning matrix ``L_k``
+#: (``(N*l, N*m)``) such that its update on ``trial`` is ``u_{k+1} = u_k + L_k e_k``
+Lifted = Callable[[Trial, Artifact, Artifact], "tuple[np.ndarray | None, np.ndarray]"]
+#: ``predict(model, gain, previous, u) -> y``: the model's output ``y(1..N)``,
+#: ``(N, m)``, for the input ``u`` (``(N, l)``); ``previous`` is the trial before
+#: the predicted one (None for trial 0).  Returns None when the model cannot
+#: predict (e.g. a data model of trial differences with no previous trial).
+Predict = Callable[[Artifact, Artifact, "Trial | None", np.ndarray], "np.ndarray | None"]
+
+
 @dataclass(frozen=True)
 class DesignSpec:
-    """A registered design: its name, parameter model, builder and artifact types."""
+    """A registered design: its name, parameter model, builder, artifact types and analysis hooks."""
 
     name: str
     params: type[Params]
@@ -78,6 +92,8 @@ class DesignSpec:
     model: type[Artifact]
     gain: type[Artifact]
     summary: str
+    lifted: Lifted | None = None
+    predict: Predict | None = None
 
 
 def single_input_output(name: str, setup: Setup) -> None:

@@ -100,7 +100,20 @@ def build(params: DdoilcParams, setup: Setup) -> Ddoilc:
     return Ddoilc(params, setup.N)
 
 
+def lifted(trial: Trial, model: DdoilcModel, gain: DdoilcGain) -> tuple[np.ndarray, np.ndarray]:
+    """The data model ``Phi`` (a lifted ``G`` of trial differences) and ``L``."""
+    return model.Phi, gain.L
+
+
+def predict(model: DdoilcModel, gain: DdoilcGain, previous: Trial | None, u: np.ndarray) -> np.ndarray | None:
+    """``y_{k-1} + Phi (u - u_{k-1})``: needs the previous trial."""
+    if previous is None:
+        return None
+    return previous.y + (model.Phi @ (u - previous.u).reshape(-1)).reshape(previous.y.shape)
+
+
 SPEC = DesignSpec(
     name="ddoilc", params=DdoilcParams, build=build, model=DdoilcModel, gain=DdoilcGain,
     summary="data-driven norm-optimal ILC with a lifted lower-triangular Phi_k (eqs. 67-68)",
+    lifted=lifted, predict=predict,
 )

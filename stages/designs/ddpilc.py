@@ -136,7 +136,20 @@ def build(params: DdpilcParams, setup: Setup) -> Ddpilc:
     return Ddpilc(params, setup.N, Gamma0)
 
 
+def lifted(trial: Trial, model: DdpilcModel, gain: DdpilcGain) -> tuple[np.ndarray, np.ndarray]:
+    """``diag(G)`` (the per-sample data model as a lifted matrix) and ``diag(gain)``."""
+    return np.diag(model.G), np.diag(gain.gain)
+
+
+def predict(model: DdpilcModel, gain: DdpilcGain, previous: Trial | None, u: np.ndarray) -> np.ndarray | None:
+    """``y_{k-1}(t+1) + G(t) (u(t) - u_{k-1}(t))``: needs the previous trial."""
+    if previous is None:
+        return None
+    return previous.y + model.G[:, None] * (u - previous.u)
+
+
 SPEC = DesignSpec(
     name="ddpilc", params=DdpilcParams, build=build, model=DdpilcModel, gain=DdpilcGain,
     summary="data-driven predictive ILC, per time step, with a trial-direction predictor (eqs. 60-65)",
+    lifted=lifted, predict=predict,
 )

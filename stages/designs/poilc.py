@@ -228,7 +228,18 @@ def build(params: PoilcParams, setup: Setup) -> Poilc:
     return Poilc(params, lifting, Q, R, setup.N)
 
 
+def lifted(trial: Trial, model: KoopmanModel, gain: PoilcGain) -> tuple[np.ndarray, np.ndarray]:
+    """``G_k`` from its logged Markov blocks (eq. 29) and ``L_k``."""
+    return toeplitz(gain.markov), gain.L
+
+
+def predict(model: KoopmanModel, gain: PoilcGain, previous: Trial | None, u: np.ndarray) -> np.ndarray:
+    """The Koopman model's output ``G_k u + d_k`` (eq. 31) for the input ``u``."""
+    N, m, _ = gain.markov.shape
+    return (toeplitz(gain.markov) @ u.reshape(-1) + gain.d).reshape(N, m)
+
+
 SPEC = DesignSpec(
     name="poilc", params=PoilcParams, build=build, model=KoopmanModel, gain=PoilcGain,
-    summary="Koopman-based predictive optimal ILC (Algorithm 1)",
+    summary="Koopman-based predictive optimal ILC (Algorithm 1)", lifted=lifted, predict=predict,
 )

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from typing import Annotated, Sequence
 
+import numpy as np
 from pydantic import Field
-
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
 from stages.designs.base import Design, DesignSpec, Params, Setup
@@ -65,7 +65,12 @@ def build(params: PTypeParams, setup: Setup) -> PType:
     return PType(params)
 
 
+def lifted(trial: Trial, model: PTypeModel, gain: PTypeGain) -> tuple[None, np.ndarray]:
+    """No model; ``L = alpha I`` on super-vectors (row ``t`` of ``e`` is ``e(t+1)``)."""
+    return None, gain.alpha * np.eye(trial.u.size)
+
+
 SPEC = DesignSpec(
     name="ptype", params=PTypeParams, build=build, model=PTypeModel, gain=PTypeGain,
-    summary="P-type ILC, u(t) += alpha e(t+1) (eq. 66)",
+    summary="P-type ILC, u(t) += alpha e(t+1) (eq. 66)", lifted=lifted,
 )

@@ -1,0 +1,310 @@
+"""Bound checks of the paper's convergence analysis (section 4), from the log alone.
+
+Every design whose update is ``u_{k+1} = u_k + L_k e_k`` (all four: its module's
+``lifted`` hook gives ``L_k`` and, where it has one, the lifted model ``G_k``) is
+checked against the plant's lifted Jacobian ``J_k = d y_k / d u_k`` along trial
+``k``, logged by the simulate stage.  ``J_k`` plays the paper's ``G~_k = G_k +
+Delta G_k`` and ``d~_k = y_k - J_k u_k`` its ``d~_k``, so that ``y_k = G~_k u_k +
+d~_k`` holds exactly on every logged trial.
+
+Per trial (columns of ``metrics.parquet``, spectral norms throughout):
+
+============================  =====================================================
+``contraction_model``         ``||I - G_k L_k||``: the contraction the design's own
+                              model promises
+``contraction_model_rho``     spectral radius of ``I - G_k L_k``
+``contraction_plant``         ``||I - J_k L_k||`` (Remark 2's per-trial condition)
+``contraction_plant_input``   ``||I - L_k J_k||`` (Remark 1's per-trial condition)
+``model_error_jacobian``      ``||J_k - G_k||``
+``product_42``                ``||prod_{i=0..k} (I - L_i J_i)||`` (condition 42, j = 0)
+``product_50``                ``||prod_{i=0..k} (I - J_i L_i)||`` (condition 50, j = 0)
+``norm_G`` ``norm_d``         ``||G_k||``, ``||d_k||`` (Assumption 1)
+``norm_L`` ``norm_J``         ``||L_k||``, ``||J_k||`` (``||G~_k||``)
+``norm_d_tilde``              ``||y_k - J_k u_k||``
+``norm_u`` ``norm_y``         ``||u_k||``, ``||y_k||``, ``||e_k||`` (Euclidean, lifted)
+``norm_e``
+============================  =====================================================
+
+Per design (``bounds.parquet``, :func:`checks`): the bounds ``beta_*`` of
+Assumption 1 (maxima over the logged trials), ``(C, lambda)`` fitted to all the
+products ``||prod_{i=j..k}||`` for ``0 <= j <= k < K`` of conditions (42) and (50)
+(:func:`fit_envelope`), ``beta_u``, ``beta_y``, ``beta_e`` and the limit of eq. 52
+evaluated with them, each beside what was observed, with a verdict.
+
+A finite log can neither prove nor refute a statement about all ``k``: a verdict
+says whether the logged trials are consistent with the hypothesis.  The fitted
+``lambda`` is ``exp`` of the least-squares slope of ``log s(h)`` against ``h``,
+where ``s(h) = max_j ||prod_{i=j..j+h}||`` is the worst product over a span of
+``h + 1`` trials; ``C = max_h s(h) / lambda^h`` then makes ``C lambda^h`` an upper
+envelope of every logged product.  The condition is reported to hold when
+``lambda < 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+#: per-trial columns this module adds to ``metrics.parquet``
+TRIAL_COLUMNS = (
+    "contraction_model", "contraction_model_rho", "contraction_plant", "contraction_plant_input",
+    "model_error_jacobian", "product_42", "product_50", "norm_G", "norm_d", "norm_L", "norm_J",
+    "norm_d_tilde", "norm_u", "norm_y", "norm_e",
+)
+#: the smallest norm used in a logarithm (a product that is exactly zero)
+TINY = 1e-300
+
+
+def spectral_norm(M: np.ndarray) -> float:
+    """``||M||_2``, the largest singular value."""
+    if M.size == 0:
+        return 0.0
+    return float(np.linalg.svd(M, compute_uv=False)[0])
+
+
+def spectral_radius(M: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+
+
+@dataclass(frozen=True)
+class Lifted:
+    """The lifted quantities of one trial: ``G_k`` (None without a model), ``L_k``, ``J_k``, ``d_k``."""
+
+    G: np.ndarray | None
+    L: np.ndarray
+    J: np.ndarray
+    d: np.ndarray | None
+    u: np.ndarray
+    y: np.ndarray
+    e: np.ndarray
+
+
+def per_trial(trials: Sequence[Lifted]) -> dict[str, np.ndarray]:
+    """The per-trial columns (:data:`TRIAL_COLUMNS`) but the products, one float per trial (NaN where undefined)."""
+    K = len(trials)
+    out = {name: np.full(K, np.nan) for name in TRIAL_COLUMNS}
+    for k, tr in enumerate(trials):
+        Iy, Iu = np.eye(tr.J.shape[0]), np.eye(tr.J.shape[1])
+        if tr.G is not None:
+            M = Iy - tr.G @ tr.L
+            out["contraction_model"][k] = spectral_norm(M)
+            out["contraction_model_rho"][k] = spectral_radius(M)
+            out["model_error_jacobian"][k] = spectral_norm(tr.J - tr.G)
+            out["norm_G"][k] = spectral_norm(tr.G)
+        if tr.d is not None:
+            out["norm_d"][k] = float(np.linalg.norm(tr.d))
+        out["contraction_plant"][k] = spectral_norm(Iy - tr.J @ tr.L)
+        out["contraction_plant_input"][k] = spectral_norm(Iu - tr.L @ tr.J)
+        out["norm_L"][k] = spectral_norm(tr.L)
+        out["norm_J"][k] = spectral_norm(tr.J)
+        out["norm_d_tilde"][k] = float(np.linalg.norm(tr.y - tr.J @ tr.u))
+        out["norm_u"][k] = float(np.linalg.norm(tr.u))
+        out["norm_y"][k] = float(np.linalg.norm(tr.y))
+        out["norm_e"][k] = float(np.linalg.norm(tr.e))
+    return out
+
+
+def products(trials: Sequence[Lifted]) -> dict[str, "SpanNorms"]:
+    """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``."""
+    return {
+        "42": span_norms([np.eye(t.J.shape[1]) - t.L @ t.J for t in trials]),
+        "50": span_norms([np.eye(t.J.shape[0]) - t.J @ t.L for t in trials]),
+    }
+
+
+def design_bounds(design: str, trials: Sequence[Lifted], r: np.ndarray, x0: np.ndarray) -> tuple[dict[str, np.ndarray], list[dict]]:
+    """The per-trial columns (with ``product_42``/``product_50``) and the check rows of one design."""
+    cols = per_trial(trials)
+    if not trials:
+        return cols, []
+    spans = products(trials)
+    cols["product_42"], cols["product_50"] = spans["42"].first, spans["50"].first
+    return cols, checks(design, trials, cols, spans, r, x0)
+
+
+@dataclass(frozen=True)
+class SpanNorms:
+    """Norms of the products ``prod_{i=j..j+h} M_i`` (later factors on the left).
+
+    ``first[h]``: the product from ``j = 0`` (``||M_h ... M_0||``); ``worst[h]``:
+    ``s(h) = max_j ||M_{j+h} ... M_j||``; ``argmax[h]``: the ``j`` attaining it.
+    """
+
+    first: np.ndarray
+    worst: np.ndarray
+    argmax: np.ndarray
+
+
+def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
+    """Exact spectral norms of the first products and the worst product of every span.
+
+    All ``K (K+1) / 2`` products are formed, one batched matrix product per span
+    length ``h``.  The worst of each span is found exactly without a singular
+    value decomposition of every product: the Schatten 16-norm
+    ``(sum_i sigma_i^16)^(1/16)`` (from three squarings of the Gram matrix of the
+    product scaled to unit Frobenius norm) is an upper bound of the spectral norm
+    within a factor ``n^(1/16)``; only products whose bound exceeds the largest
+    spectral norm found so far are decomposed.
+    """
+    M = np.asarray(M, dtype=float)
+    K, n = M.shape[0], M.shape[1]
+    first, worst, argmax = np.empty(K), np.empty(K), np.empty(K, dtype=int)
+    P = M.copy()  # P[j] = M_{j+h} ... M_j
+    for h in range(K):
+        if h:
+            P = np.matmul(M[h:], P[: K - h])
+        upper = _schatten16(P)
+        first[h] = spectral_norm(P[0])
+        best, best_j = first[h], 0
+        # decompose the most promising product first, then every one that could beat it
+        for batch in (np.array([np.argmax(upper)]), np.flatnonzero(upper > best)):
+            batch = batch[(batch != 0) & (upper[batch] > best)]
+            if batch.size:
+                values = np.linalg.svd(P[batch], compute_uv=False)[:, 0]
+                i = int(np.argmax(values))
+                if values[i] > best:
+                    best, best_j = float(values[i]), int(batch[i])
+        worst[h], argmax[h] = best, best_j
+    return SpanNorms(first=first, worst=worst, argmax=argmax)
+
+
+def _schatten16(P: np.ndarray) -> np.ndarray:
+    """``(sum_i sigma_i^16)^(1/16)`` of each matrix of the stack ``P``, an upper bound of its spectral norm."""
+    fro = np.sqrt(np.einsum("jab,jab->j", P, P))
+    scale = np.where(fro > 0, fro, 1.0)
+    Pn = P / scale[:, None, None]
+    G = np.matmul(np.swapaxes(Pn, 1, 2), Pn)  # singular values sigma^2 / fro^2 <= 1: no overflow
+    for _ in range(3):
+        G = np.matmul(G, G)
+    return fro * np.sqrt(np.einsum("jab,jab->j", G, G)) ** (1 / 16) * (1 + 1e-12)
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """``s(h) <= C lambda^h`` for every span ``h`` (see the module docstring)."""
+
+    C: float
+    lam: float
+
+
+def fit_envelope(worst: np.ndarray) -> Envelope:
+    """``lambda`` from the least-squares slope of ``log s(h)``, ``C`` the tightest constant for it."""
+    s = np.maximum(np.asarray(worst, dtype=float), TINY)
+    h = np.arange(len(s))
+    if len(s) < 2:
+        return Envelope(C=float(s[0]) if len(s) else float("nan"), lam=float("nan"))
+    slope = np.polyfit(h, np.log(s), 1)[0]
+    lam = float(np.exp(slope))
+    C = float(np.max(s * np.exp(-slope * h)))
+    return Envelope(C=C, lam=lam)
+
+
+def _sup_u(C1: float, lam1: float, beta_u0: float, X: float, K: int) -> float:
+    """``max_k C1 lam1^k beta_u0 + ((1 - lam1^k) / (1 - lam1) C1 + 1) X`` (eq. 47), over ``k <= K`` and the limit."""
+    k = np.arange(K + 1)
+    values = C1 * lam1**k * beta_u0 + ((1 - lam1**k) / (1 - lam1) * C1 + 1) * X
+    return float(max(values.max(), (C1 / (1 - lam1) + 1) * X))
+
+
+def _sup_e(C2: float, lam2: float, beta_e0: float, Y: float, K: int) -> float:
+    """``max_k C2 lam2^k beta_e0 + Y ((1 - lam2^k) / (1 - lam2) C2 + 1)`` (eq. 57)."""
+    k = np.arange(K + 1)
+    values = C2 * lam2**k * beta_e0 + Y * ((1 - lam2**k) / (1 - lam2) * C2 + 1)
+    return float(max(values.max(), Y * (C2 / (1 - lam2) + 1)))
+
+
+def checks(design: str, trials: Sequence[Lifted], cols: dict[str, np.ndarray], spans: dict[str, SpanNorms],
+           r: np.ndarray, x0: np.ndarray) -> list[dict]:
+    """One row per hypothesis and bound of Theorems 4.1 and 4.2 for one design.
+
+    Row keys: ``design``, ``check``, ``observed``, ``limit``, ``holds``, ``margin``
+    (``limit - observed`` for an upper bound; positive when it holds), ``C`` (the
+    fitted constant of rows ``(42) fitted`` / ``(50) fitted``, else None), ``note``.
+    """
+    K = len(trials)
+    rows: list[dict] = []
+
+    def row(check, observed, limit, holds=None, C=None, note=""):
+        observed, limit = float(observed), float(limit)
+        if holds is None:
+            holds = bool(np.isfinite(observed) and observed <= limit)
+        margin = limit - observed if np.isfinite(limit) else (float("inf") if np.isfinite(observed) else float("nan"))
+        rows.append({"design": design, "check": check, "observed": observed, "limit": limit,
+                     "holds": bool(holds), "margin": float(margin), "C": None if C is None else float(C), "note": note})
+
+    if not K:
+        return rows
+    nanmax = lambda a: float(np.nanmax(a)) if np.any(np.isfinite(a)) else float("nan")  # noqa: E731
+    beta = {
+        "beta_G": nanmax(cols["norm_G"]), "beta_d": nanmax(cols["norm_d"]), "beta_L": nanmax(cols["norm_L"]),
+        "beta_r": float(np.linalg.norm(r)), "beta_u0": float(np.linalg.norm(trials[0].u)), "beta_x0": float(np.linalg.norm(x0)),
+        "beta_G~": nanmax(cols["norm_J"]), "beta_d~": nanmax(cols["norm_d_tilde"]),
+    }
+    what = {"beta_G": "max ||G_k||", "beta_d": "max ||d_k||", "beta_L": "max ||L_k||", "beta_r": "||r||",
+            "beta_u0": "||u_0||", "beta_x0": "||x_0||", "beta_G~": "max ||J_k|| (G~_k)", "beta_d~": "max ||y_k - J_k u_k|| (d~_k)"}
+    for name, value in beta.items():
+        if np.isnan(value):
+            continue  # a design without a model has no beta_G, beta_d
+        row(f"Assumption 1: {name} = {what[name]}", value, float("inf"), holds=bool(np.isfinite(value)), note="finite over the logged trials")
+
+    def per_trial_row(check, column, note):
+        values = cols[column]
+        if not np.any(np.isfinite(values)):
+            return
+        worst = nanmax(values)
+        failing = int(np.sum(~(values < 1)))
+        row(check, worst, 1.0, holds=worst < 1, note=f"{note}; fails on {failing} of {K} trials" if failing else note)
+
+    per_trial_row("model: ||I - G_k L_k|| < 1", "contraction_model", "the contraction the design's own model promises")
+    per_trial_row("Remark 1: ||I - L_k J_k|| < 1", "contraction_plant_input", "per-trial form of (42)")
+    per_trial_row("Remark 2: ||I - J_k L_k|| < 1", "contraction_plant", "per-trial form of (50)")
+
+    fits = {}
+    for label, s in spans.items():
+        env = fit_envelope(s.worst)
+        fits[label] = env
+        ok = bool(np.isfinite(env.lam) and env.lam < 1)
+        row(f"({label}) fitted: ||prod_(i=j..k) (I - {'L_i J_i' if label == '42' else 'J_i L_i'})|| <= C lambda^(k-j)",
+            env.lam, 1.0, holds=ok, C=env.C,
+            note=f"lambda from {K} span lengths over {K * (K + 1) // 2} products; worst single span s(0) = {s.worst[0]:.4g}")
+
+    X = beta["beta_L"] * (beta["beta_r"] + beta["beta_d~"])
+    observed_u = nanmax(cols["norm_u"])
+    observed_y = nanmax(cols["norm_y"])
+    observed_e = nanmax(cols["norm_e"])
+    e42, e50 = fits["42"], fits["50"]
+    if e42.lam < 1:
+        beta_u = _sup_u(e42.C, e42.lam, beta["beta_u0"], X, K)
+        row("Theorem 4.1: sup ||u_k|| <= beta_u", observed_u, beta_u, note="beta_u from eq. 47 with (C1, lambda1) of (42)")
+        beta_y = beta["beta_G~"] * beta_u + beta["beta_d~"]
+        row("Theorem 4.1: sup ||y_k|| <= beta_y", observed_y, beta_y, note="beta_y = beta_G~ beta_u + beta_d~ (eq. 48)")
+        if e50.lam < 1:
+            Y = 2 * beta["beta_G~"] * beta_u + 2 * beta["beta_d~"]
+            beta_e0 = beta["beta_r"] + beta["beta_G~"] * beta_u + beta["beta_d~"]
+            beta_e = _sup_e(e50.C, e50.lam, beta_e0, Y, K)
+            row("Theorem 4.2: sup ||e_k|| <= beta_e", observed_e, beta_e, note="beta_e from eq. 57 with (C2, lambda2) of (50)")
+            limit = Y * (e50.C / (1 - e50.lam) + 1)
+            row("Theorem 4.2: lim ||e_k|| <= eq. 52", float(cols["norm_e"][-1]), limit,
+                note=f"observed: ||e_k|| of the last logged trial {K - 1}")
+    return rows
+
+
+def report(rows: Sequence[dict]) -> str:
+    """The bound-check rows as readable text, grouped by design."""
+    lines: list[str] = []
+    current = None
+    for r in rows:
+        if r["design"] != current:
+            current = r["design"]
+            lines += [""] if lines else []
+            lines.append(f"== {current} ==")
+        verdict = "holds" if r["holds"] else "FAILS"
+        limit = "" if not np.isfinite(r["limit"]) else f" vs {r['limit']:.4g}"
+        margin = "" if not np.isfinite(r["margin"]) else f" (margin {r['margin']:+.3g})"
+        C = "" if r["C"] is None else f", C = {r['C']:.4g}"
+        lines.append(f"  {verdict:<6} {r['check']}: {r['observed']:.4g}{limit}{margin}{C}")
+        if r["note"]:
+            lines.append(f"         {r['note']}")
+    return "\n".join(lines)

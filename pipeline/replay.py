@@ -1,0 +1,182 @@
+"""Stage replay: run one stage again from its logged inputs and compare with its logged output.
+
+For trial ``k`` of a design the logged inputs of each stage are
+
+- ``identify``: the trials of its data window (the last ``memory`` trials up to
+  ``k``) and the model logged after trial ``k-1`` (none for ``k = 0``);
+- ``design``: the model logged after trial ``k``;
+- ``update``: trial ``k`` and the gain logged after it,
+
+and the logged outputs are the model, the gain and the next input of trial ``k``.
+The design is rebuilt from the parameters in the run's manifest (with ``--set``
+overrides, e.g. ``poilc.solver=iteration``) and the plant dimensions read from
+the log, never from the plant itself: replay needs neither the simulator nor the
+plant's code.  Without overrides a replayed output must equal the logged one
+bit for bit (:meth:`stages.artifacts.Artifact.__eq__`); :func:`compare` says how
+far it is otherwise, field by field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from pipeline.analysis import read_run
+from pipeline.config import config_from_params, load_array
+from pipeline.errors import ConfigError, UserError
+from pipeline.log import DesignLog
+from pipeline.manifest import MANIFEST
+from pipeline.seeds import Streams
+from stages.artifacts import Artifact, field_kinds
+from stages.designs import DESIGNS, Design, Setup
+from stages.errors import ParameterError, StageError
+
+STAGES = ("identify", "design", "update")
+
+
+class ReplayError(UserError):
+    """A replay request that cannot be served (unknown design, trial out of range)."""
+
+
+@dataclass(frozen=True)
+class FieldDifference:
+    """How one field of a replayed artifact differs from the logged one."""
+
+    field: str
+    equal: bool  # bit for bit
+    max_abs: float | None = None  # arrays and floats of equal shape
+    max_rel: float | None = None  # max |new - old| / max |old|
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class StageResult:
+    design: str
+    trial: int
+    stage: str
+    equal: bool
+    fields: tuple[FieldDifference, ...]
+    error: str | None = None  # the stage raised on replay
+
+    def describe(self) -> str:
+        head = f"{self.design} trial {self.trial} {self.stage}"
+        if self.error:
+            return f"{head}: the stage raised on replay: {self.error}"
+        if self.equal:
+            return f"{head}: identical bit for bit"
+        diffs = [f for f in self.fields if not f.equal]
+        parts = []
+        for f in diffs:
+            if f.max_abs is not None:
+                parts.append(f"{f.field} (max |diff| {f.max_abs:.3g}, relative {f.max_rel:.3g})")
+            else:
+                parts.append(f"{f.field} ({f.note})")
+        return f"{head}: differs in {', '.join(parts)}"
+
+
+def compare(new: Artifact, logged: Artifact) -> tuple[FieldDifference, ...]:
+    """Field-by-field differences between a replayed and a logged artifact of the same type."""
+    out = []
+    for name, kind in field_kinds(type(logged)).items():
+        a, b = getattr(new, name), getattr(logged, name)
+        if kind is np.ndarray:
+            if a.shape != b.shape or a.dtype != b.dtype:
+                out.append(FieldDifference(name, False, note=f"shape/dtype {a.shape} {a.dtype} vs logged {b.shape} {b.dtype}"))
+                continue
+            equal = a.tobytes() == b.tobytes()
+            if a.dtype.kind in "fc" and a.size:
+                with np.errstate(all="ignore"):
+                    diff = float(np.max(np.abs(a - b)))
+                    scale = float(np.max(np.abs(b)))
+                out.append(FieldDifference(name, equal, diff, diff / scale if scale else (0.0 if diff == 0 else float("inf"))))
+            else:
+                out.append(FieldDifference(name, equal, note="" if equal else f"{int(np.sum(a != b))} entries differ"))
+        elif kind is float:
+            equal = np.float64(a).tobytes() == np.float64(b).tobytes()
+            diff = abs(a - b)
+            out.append(FieldDifference(name, equal, diff, diff / abs(b) if b else (0.0 if diff == 0 else float("inf"))))
+        else:
+            out.append(FieldDifference(name, a == b, note="" if a == b else f"{a!r} vs logged {b!r}"))
+    return tuple(out)
+
+
+def rebuild_design(manifest: dict, name: str, log: DesignLog, overrides: Sequence[str] = (), source: str = MANIFEST) -> Design:
+    """The design ``name`` built from the manifest's parameters (plus overrides) and the log's dimensions."""
+    params = manifest.get("params")
+    if not isinstance(params, dict):
+        raise ConfigError(f"{source}: no 'params' entry to rebuild the designs from")
+    config = config_from_params(params, source if not overrides else f"{source} with --set {' '.join(overrides)}", list(overrides))
+    if not log.trials:
+        raise ReplayError(f"{log.path}: design {name!r} has no complete trial to replay")
+    first = log.trials[0].trial
+    N, l = first.u.shape  # noqa: E741
+    setup = Setup(N=N, n=first.x.shape[1], l=l, m=first.y.shape[1], x0=first.x[0], rng=Streams(config.seed), load_array=load_array)
+    try:
+        return DESIGNS[name].build(getattr(config, name), setup)
+    except ParameterError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def replay_stage(design: Design, log: DesignLog, k: int, stage: str) -> tuple[Artifact | None, Artifact, str | None]:
+    """``(replayed, logged, error)`` for ``stage`` of trial ``k`` (``error`` when the stage raised)."""
+    records = log.trials
+    rec = records[k]
+    try:
+        if stage == "identify":
+            start = 0 if design.memory is None else max(0, k - design.memory + 1)
+            history = [r.trial for r in records[start : k + 1]]
+            previous = records[k - 1].model if k else None
+            return design.identify(history, previous), rec.model, None
+        if stage == "design":
+            return design.design(rec.model), rec.gain, None
+        if stage == "update":
+            return design.update(rec.trial, rec.gain), rec.input, None
+    except StageError as exc:
+        return None, getattr(rec, {"identify": "model", "design": "gain", "update": "input"}[stage]), str(exc)
+    raise ValueError(f"unknown stage {stage!r}")
+
+
+def run_stage(design: Design, log: DesignLog, name: str, k: int, stage: str) -> StageResult:
+    new, logged, error = replay_stage(design, log, k, stage)
+    if error is not None:
+        return StageResult(name, k, stage, False, (), error)
+    fields = compare(new, logged)
+    return StageResult(name, k, stage, new == logged, fields)
+
+
+def open_run(run_dir: Path, designs: Sequence[str] | None = None) -> tuple[dict, dict[str, DesignLog]]:
+    manifest, logs = read_run(run_dir)
+    if designs:
+        unknown = [d for d in designs if d not in logs]
+        if unknown:
+            raise ReplayError(f"{run_dir}: no design {unknown[0]!r} in this run (it has {', '.join(logs)})")
+        logs = {d: logs[d] for d in designs}
+    return manifest, logs
+
+
+def stage(run_dir: Path, stage_name: str, design: str, trial: int, overrides: Sequence[str] = ()) -> StageResult:
+    """Replay one stage of one trial of one design of the run at ``run_dir``."""
+    manifest, logs = open_run(run_dir, [design])
+    log = logs[design]
+    if not 0 <= trial < len(log.trials):
+        last = len(log.trials) - 1
+        raise ReplayError(f"{log.path}: design {design!r} has trials 0..{last}, not trial {trial}")
+    built = rebuild_design(manifest, design, log, overrides, str(Path(run_dir) / MANIFEST))
+    return run_stage(built, log, design, trial, stage_name)
+
+
+def replay(run_dir: Path, designs: Sequence[str] | None = None) -> list[StageResult]:
+    """Every stage of every trial of every design (or of ``designs``), from the logged inputs."""
+    manifest, logs = open_run(run_dir, designs)
+    results = []
+    for name, log in logs.items():
+        if not log.trials:
+            continue
+        built = rebuild_design(manifest, name, log, (), str(Path(run_dir) / MANIFEST))
+        for k in range(len(log.trials)):
+            for s in STAGES:
+                results.append(run_stage(built, log, name, k, s))
+    return results
