@@ -1,0 +1,196 @@
+"""Analysis from the log alone: tables, modelling error, J and bound checks against independent oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+import scipy.linalg
+
+import pipeline.runner
+import stages.simulate
+from pipeline import bounds as bc
+from pipeline.analysis import analyse, load_tables, table_path, write_tables
+from pipeline.cli import main
+from pipeline.log import read_log
+from pipeline.runner import run
+from stages.design import rollout
+from stages.simulate.plants import LinearPlant
+from tests.conftest import small_config
+
+
+def test_analysis_figures_and_view_need_no_simulator(tmp_path, monkeypatch):
+    """Metrics computed from the log equal those of the live trials, with the simulator gone."""
+    live: dict[tuple[int, int], float] = {}
+    simulate = pipeline.runner.simulate
+    calls = {"design": 0}
+
+    def recording(plant, u, x0, r, k, bound):
+        trial = simulate(plant, u, x0, r, k, bound)
+        live[(calls["design"], k)] = float(np.sqrt(np.mean(trial.e**2)))
+        calls["design"] += k == 3  # four trials per design
+        return trial
+
+    monkeypatch.setattr(pipeline.runner, "simulate", recording)
+    out = tmp_path / "run"
+    config, source = small_config(out)
+    run(config, source, show_progress=False)
+
+    def unavailable(*args, **kwargs):
+        raise AssertionError("the simulator was called during analysis")
+
+    monkeypatch.setattr(pipeline.runner, "simulate", unavailable)
+    monkeypatch.setattr(stages.simulate, "simulate", unavailable)
+    monkeypatch.setattr(stages.simulate.CaseStudyPlant, "step", unavailable)
+    for argv in (["analyse", str(out)], ["figures", str(out)], ["view", str(out)]):
+        assert main(argv) == 0
+    metrics = pl.read_parquet(out / "metrics.parquet")
+    designs = list(config.designs)
+    for (d, k), value in live.items():
+        row = metrics.filter((pl.col("design") == designs[d]) & (pl.col("trial") == k))
+        assert row["rmse"].item() == value  # same numbers, bit for bit
+    assert len(metrics) == len(live) == 16
+    assert (out / "run.rrd").stat().st_size > 0
+    assert {p.name for p in (out / "figures").iterdir()} >= {"fig2_output.png", "fig6_rmse.png", "fig7_bounds.png"}
+
+
+def test_modelling_error_and_J_from_raw_artifacts(small_run):
+    """Eq. 69 and eq. 34 recomputed by a few independent lines of numpy."""
+    metrics = analyse(small_run).metrics
+
+    def column(design, name):
+        return metrics.filter(pl.col("design") == design).sort("trial")[name].to_list()
+
+    poilc = read_log(small_run / "poilc.mcap").trials
+    for k, rec in enumerate(poilc):
+        y, u, e = rec.trial.y, rec.trial.u, rec.trial.e.reshape(-1)
+        m = rec.model  # in-sample: the model after trial k, rolled out step by step
+        ym = rollout(m.A, m.B, m.C, m.z0, u)
+        assert column("poilc", "modelling_error")[k] == pytest.approx(np.linalg.norm(y - ym) / np.linalg.norm(y), rel=1e-9)
+        assert column("poilc", "J")[k] == pytest.approx(float(e @ rec.gain.P @ e), rel=1e-12)
+        if k:
+            p = poilc[k - 1].model  # one trial ahead: the model the gain of u_k came from
+            ym = rollout(p.A, p.B, p.C, p.z0, u)
+            assert column("poilc", "modelling_error_ahead")[k] == pytest.approx(np.linalg.norm(y - ym) / np.linalg.norm(y), rel=1e-9)
+        else:
+            assert column("poilc", "modelling_error_ahead")[k] is None
+
+    dd = read_log(small_run / "ddpilc.mcap").trials
+    assert column("ddpilc", "modelling_error")[0] is None
+    for k in range(1, len(dd)):
+        prev, cur = dd[k - 1].trial, dd[k].trial
+        for name, G in (("modelling_error", dd[k].model.G), ("modelling_error_ahead", dd[k - 1].model.G)):
+            ym = [prev.y[t, 0] + G[t] * (cur.u[t, 0] - prev.u[t, 0]) for t in range(len(G))]
+            expected = np.linalg.norm(cur.y[:, 0] - ym) / np.linalg.norm(cur.y[:, 0])
+            assert column("ddpilc", name)[k] == pytest.approx(expected, rel=1e-12)
+    oilc = read_log(small_run / "ddoilc.mcap").trials
+    for k in range(1, len(oilc)):
+        prev, cur = oilc[k - 1].trial, oilc[k].trial
+        ym = prev.y[:, 0] + oilc[k].model.Phi @ (cur.u[:, 0] - prev.u[:, 0])
+        assert column("ddoilc", "modelling_error")[k] == pytest.approx(np.linalg.norm(cur.y[:, 0] - ym) / np.linalg.norm(cur.y[:, 0]), rel=1e-12)
+    assert set(column("ptype", "modelling_error")) == {None} and set(column("ptype", "J")) == {None}
+
+
+def test_samples_table_is_the_logged_signals(small_run):
+    samples = analyse(small_run).samples
+    rec = read_log(small_run / "ddpilc.mcap").trials[2]
+    sub = samples.filter((pl.col("design") == "ddpilc") & (pl.col("trial") == 2)).sort("t")
+    assert sub["t"].to_list() == list(range(1, rec.trial.y.shape[0] + 1))
+    for name in ("y", "r", "e", "u"):
+        np.testing.assert_array_equal(sub[name].to_numpy(), getattr(rec.trial, name)[:, 0])
+
+
+def first_order() -> LinearPlant:
+    """``x(t+1) = 0.8 x + u``, ``y = x``: relative degree one, a well-conditioned lifted ``G``."""
+    return LinearPlant([[0.8]], [[1.0]], [[1.0]])
+
+
+def linear_poilc_run(tmp_path, *extra):
+    out = tmp_path / "linear"
+    config, source = small_config(out, "designs=[poilc, ptype]", "plant.name=tests.test_analysis:first_order", "N=10", "trials=5",
+                                  "poilc.lifting.basis=state", "poilc.Q=1.0", "poilc.R=0.5", "poilc.gamma=0.9",
+                                  "ptype.alpha=0.3", *extra)
+    run(config, source, show_progress=False)
+    return out
+
+
+def test_bound_checks_on_a_linear_plant_give_the_known_contraction_factor(tmp_path):
+    """With an exact model, ||I - G L|| = max_i r / (r + s_i^2 p_i) over the singular values s_i of G,
+    p_i the root of the scalar discounted Riccati equation (scipy's DARE, independent of our solvers)."""
+    out = linear_poilc_run(tmp_path)
+    tables = analyse(out)
+    poilc = tables.metrics.filter(pl.col("design") == "poilc").sort("trial")
+    J = read_log(out / "poilc.mcap").trials[0].trial.jacobian
+    q, r, gamma = 1.0, 0.5, 0.9
+    factors = []
+    for s in np.linalg.svd(J, compute_uv=False):
+        p = scipy.linalg.solve_discrete_are(np.array([[np.sqrt(gamma)]]), np.array([[s]]), np.array([[q]]), np.array([[r]]))[0, 0]
+        factors.append(r / (r + s * s * p))
+    known = max(factors)
+    np.testing.assert_allclose(poilc["contraction_model"].to_numpy(), known, rtol=1e-8)
+    np.testing.assert_allclose(poilc["contraction_plant"].to_numpy(), known, rtol=1e-8)
+    np.testing.assert_allclose(poilc["contraction_plant_input"].to_numpy(), known, rtol=1e-8)
+    np.testing.assert_allclose(poilc["contraction_model_rho"].to_numpy(), known, rtol=1e-8)  # I - G L is symmetric here
+    assert poilc["model_error_jacobian"].max() < 1e-8 * np.linalg.norm(J, 2)
+    # the running product of a constant contraction: ||(I - L J)^(k+1)|| = known^(k+1)
+    np.testing.assert_allclose(poilc["product_42"].to_numpy(), known ** np.arange(1, 6), rtol=1e-7)
+    checks = {row["check"].split(":")[0]: row for row in tables.bounds.filter(pl.col("design") == "poilc").to_dicts()}
+    assert checks["Remark 1"]["holds"] and checks["Remark 1"]["observed"] == pytest.approx(known, rel=1e-8)
+    fitted = next(r for c, r in checks.items() if c.startswith("(42) fitted"))
+    assert fitted["observed"] == pytest.approx(known, rel=1e-6) and fitted["holds"]
+    assert fitted["C"] == pytest.approx(known, rel=1e-6)  # s(h) = known^(h+1) = C lambda^h
+
+
+def test_ptype_contraction_on_a_linear_plant(tmp_path):
+    """P-type: L = alpha I, so I - J L has spectral radius |1 - alpha C B| (lower triangular)."""
+    out = linear_poilc_run(tmp_path)
+    ptype = analyse(out).metrics.filter(pl.col("design") == "ptype").sort("trial")
+    rec = read_log(out / "ptype.mcap").trials[0]
+    J = rec.trial.jacobian
+    np.testing.assert_allclose(ptype["contraction_plant"].to_numpy(), np.linalg.norm(np.eye(J.shape[0]) - 0.3 * J, 2), rtol=1e-12)
+    assert ptype["contraction_model"].is_null().all() and ptype["model_error_jacobian"].is_null().all()
+    assert J[0, 0] == 1.0  # C B
+    M = np.eye(J.shape[0]) - 0.3 * J
+    assert np.max(np.abs(np.linalg.eigvals(M))) == pytest.approx(0.7, rel=1e-10)
+    checks = {row["check"].split(":")[0]: row for row in analyse(out).bounds.filter(pl.col("design") == "ptype").to_dicts()}
+    assert checks["Remark 2"]["observed"] == pytest.approx(np.linalg.norm(M, 2), rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_span_norms_are_exact(seed):
+    """The pruned search finds the same worst products as forming every product's norm."""
+    rng = np.random.default_rng(seed)
+    K, n = 9, 6
+    base = rng.standard_normal((n, n)) * 0.3
+    M = [base + 0.2 * rng.standard_normal((n, n)) for _ in range(K)]
+    spans = bc.span_norms(M)
+    for h in range(K):
+        norms = []
+        for j in range(K - h):
+            P = np.eye(n)
+            for i in range(j, j + h + 1):
+                P = M[i] @ P
+            norms.append(np.linalg.norm(P, 2))
+        assert spans.worst[h] == pytest.approx(max(norms), rel=1e-12)
+        assert norms[spans.argmax[h]] == pytest.approx(max(norms), rel=1e-12)
+        assert spans.first[h] == pytest.approx(norms[0], rel=1e-12)
+
+
+def test_fit_envelope_bounds_every_span():
+    worst = np.array([2.0, 1.5, 0.9, 0.7, 0.4, 0.31])
+    env = bc.fit_envelope(worst)
+    assert env.lam < 1
+    assert np.all(worst <= env.C * env.lam ** np.arange(len(worst)) * (1 + 1e-12))
+    assert np.any(np.isclose(worst, env.C * env.lam ** np.arange(len(worst))))  # tight
+    growing = bc.fit_envelope(np.array([1.0, 1.2, 1.5, 1.9]))
+    assert growing.lam > 1
+
+
+def test_tables_are_written_and_reloaded(small_run):
+    tables = analyse(small_run)
+    write_tables(small_run, tables)
+    again = load_tables(small_run)
+    for name in ("metrics", "samples", "bounds"):
+        assert getattr(again, name).equals(getattr(tables, name)), name
+        assert table_path(small_run, name).is_file()
+    assert not list(small_run.glob(".*.tmp"))
