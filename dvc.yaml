@@ -1,5 +1,6 @@
 # The pipeline for DVC users (install DVC beside the project: see README.md).
-# `dvc repro` runs the case study offline into data/runs/paper; it re-runs when
+# `dvc repro` runs the case study offline into data/runs/paper (logs, tables,
+# figures, run.rrd); it re-runs when
 # the code or any parameter changes.
 stages:
   run:
@@ -18,6 +19,8 @@ stages:
       - initial_input
       - poilc
       - ptype
+      - ddoilc
+      - ddpilc
     outs:
       - data/runs/paper:
           cache: true

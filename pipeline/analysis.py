@@ -28,6 +28,7 @@ in the run directory by :func:`write_tables`:
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -173,8 +174,10 @@ def build_tables(logs: dict[str, DesignLog]) -> Tables:
     import polars as pl
 
     metric_frames, sample_frames, check_rows = [], [], []
-    for name, log in logs.items():
-        rows, samples, checks = design_tables(name, log)
+    # designs in parallel threads: the work is in LAPACK and BLAS calls, which release the GIL
+    with ThreadPoolExecutor(max_workers=max(1, min(len(logs), os.cpu_count() or 1))) as pool:
+        results = list(pool.map(lambda item: design_tables(*item), logs.items()))
+    for rows, samples, checks in results:
         if rows:
             frame = pl.DataFrame(rows, infer_schema_length=None)
             metric_frames.append(frame.with_columns([pl.col(c).cast(t) for c, t in _schema(METRICS_SCHEMA).items()]))

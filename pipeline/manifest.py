@@ -22,7 +22,8 @@ from typing import Any
 from pipeline import LOG_FORMAT_VERSION, __version__
 
 MANIFEST = "manifest.json"
-PACKAGES = ("numpy", "scipy", "mcap", "mcap-protobuf-support", "protobuf", "pydantic", "polars", "zstandard")
+PACKAGES = ("numpy", "scipy", "mcap", "mcap-protobuf-support", "protobuf", "pydantic", "polars", "zstandard",
+            "matplotlib", "rerun-sdk")
 BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_CORETYPE")
 
 

@@ -1,0 +1,520 @@
+"""Figures of section 5 (fig2-fig6) and the bound checks (fig7), as PNG files.
+
+Everything is drawn from the analysis tables alone (``metrics``, ``samples``,
+``bounds``; see :mod:`pipeline.analysis`), with matplotlib's object API: each
+figure is a :class:`matplotlib.figure.Figure` on its own
+:class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`, so nothing here
+depends on, or changes, the pyplot backend or the global rc settings.
+matplotlib and polars are imported inside the functions, so importing this
+module is cheap.
+
+* ``fig2_output.png``  -- POILC output ``y_k(t)`` for all trials, with ``r(t)``
+* ``fig3_error.png``   -- POILC error ``e_k(t)`` for all trials
+* ``fig4_cost.png``    -- POILC performance index ``J_k`` against trial
+* ``fig5_modelling_error.png`` -- modelling error (eq. 69), POILC and DDPILC
+* ``fig6_rmse.png``    -- RMSE (eq. 70) against trial, every design
+* ``fig7_bounds.png``  -- beyond the paper: contraction norms (Remarks 1-2),
+  running products (42)/(50) with their fitted envelopes ``C lambda^k``, and
+  ``||J_k - G_k||`` with ``||e_k||``; one row per design with a lifted model
+
+A figure whose data are missing (design absent, column absent or all null) is
+not drawn; non-finite values (and non-positive ones on a log axis) are left out
+of a curve, and its legend entry says how many trials were left out.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    import polars as pl
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+#: the paper's four designs, in legend order, with their fixed colours
+DESIGN_ORDER = ("poilc", "ptype", "ddoilc", "ddpilc")
+DESIGN_COLOURS = {"poilc": "tab:blue", "ptype": "tab:orange", "ddoilc": "tab:green", "ddpilc": "tab:red"}
+#: colours for any further design, in order of appearance
+EXTRA_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
+
+#: designs of fig5, as in the paper
+MODELLING_ERROR_DESIGNS = ("poilc", "ddpilc")
+#: metrics columns that make a design a row of fig7
+BOUND_COLUMNS = (
+    "contraction_model",
+    "contraction_plant",
+    "contraction_plant_input",
+    "product_42",
+    "product_50",
+    "model_error_jacobian",
+)
+#: bounds.check of the fitted envelopes of fig7 (b)
+FITTED_CHECKS = {"product_42": "(42) fitted", "product_50": "(50) fitted"}
+
+FIGSIZE = (6.4, 4.0)
+DPI = 150
+TRIAL_CMAP = "viridis"
+
+FILES = (
+    "fig2_output.png",
+    "fig3_error.png",
+    "fig4_cost.png",
+    "fig5_modelling_error.png",
+    "fig6_rmse.png",
+    "fig7_bounds.png",
+)
+
+
+# ----------------------------------------------------------------------------- public
+
+
+def draw_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame, out_dir: Path) -> list[Path]:
+    """Draw every figure that the tables have data for into ``out_dir``.
+
+    ``out_dir`` is created if missing.  Each PNG is written atomically (a temporary
+    file in ``out_dir``, then a rename), so a failure never leaves a partial file;
+    the error propagates.  Returns the paths written, in figure order.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, fig in make_figures(metrics, samples, bounds).items():
+        path = out_dir / name
+        save_png_atomic(fig, path)
+        written.append(path)
+    return written
+
+
+def make_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame) -> dict[str, Figure]:
+    """The figures the tables have data for, keyed by file name (see :data:`FILES`)."""
+    figures: dict[str, Figure | None] = {
+        "fig2_output.png": fig_trials(samples, "y", reference=True),
+        "fig3_error.png": fig_trials(samples, "e", reference=False),
+        "fig4_cost.png": fig_cost(metrics),
+        "fig5_modelling_error.png": fig_modelling_error(metrics),
+        "fig6_rmse.png": fig_rmse(metrics),
+        "fig7_bounds.png": fig_bounds(metrics, bounds),
+    }
+    return {name: fig for name, fig in figures.items() if fig is not None}
+
+
+def save_png_atomic(fig: Figure, path: Path) -> None:
+    """Save ``fig`` as PNG to ``path`` through a temporary file and a rename.
+
+    The temporary file is ``.<name>.<pid>.<random>.tmp`` next to ``path``, created
+    exclusively with the usual permissions (0o666 less the umask, unlike
+    :func:`tempfile.mkstemp`'s 0o600), and removed if anything fails.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            fig.savefig(f, format="png", dpi=fig.dpi)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def design_colours(designs) -> dict[str, str]:
+    """Fixed colours for the paper's designs, further colours for any others."""
+    order = ordered_designs(designs)
+    extra = iter(EXTRA_COLOURS * (1 + len(order) // len(EXTRA_COLOURS)))
+    return {d: DESIGN_COLOURS.get(d) or next(extra) for d in order}
+
+
+def ordered_designs(designs) -> list[str]:
+    """The paper's designs in :data:`DESIGN_ORDER`, then any others in order of appearance."""
+    seen = list(dict.fromkeys(designs))
+    return [d for d in DESIGN_ORDER if d in seen] + [d for d in seen if d not in DESIGN_ORDER]
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def fig_trials(samples: pl.DataFrame, column: str, *, reference: bool) -> Figure | None:
+    """fig2 (``column="y"``, with the reference) or fig3 (``"e"``): POILC, every trial."""
+    import polars as pl
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import Normalize
+    from matplotlib.ticker import MaxNLocator
+
+    need = {"design", "trial", "t", "channel", column}
+    if samples is None or not need <= set(samples.columns):
+        return None
+    cols = ["trial", "t", "channel", column] + (["r"] if reference and "r" in samples.columns else [])
+    data = (
+        samples.filter(pl.col("design") == "poilc")
+        .select(cols)
+        .with_columns(pl.col(column).cast(pl.Float64, strict=False))
+        .filter(pl.col(column).is_not_null())
+        .sort("channel", "trial", "t")
+    )
+    if data.height == 0:
+        return None
+    channels = data.get_column("channel").unique().sort().to_list()
+    trials = data.get_column("trial").to_numpy()
+    norm = Normalize(vmin=trials.min(), vmax=max(trials.max(), trials.min() + 1))
+
+    height = FIGSIZE[1] if len(channels) == 1 else 2.4 * len(channels) + 0.8
+    fig, axes = _figure((FIGSIZE[0], height), len(channels), 1, right=0.8, hgap=0.3, sharex=True)
+    axes = axes[:, 0]
+    what = "output" if column == "y" else "tracking error"
+    number = 2 if column == "y" else 3
+    fig.suptitle(f"Fig. {number}: POILC {what} for all trials")
+    lc = None
+    for ax, ch in zip(axes, channels):
+        sub = data.filter(pl.col("channel") == ch)
+        tri = sub.get_column("trial").to_numpy()
+        t = sub.get_column("t").to_numpy().astype(float)
+        v = sub.get_column(column).to_numpy().astype(float)
+        v = np.where(np.isfinite(v), v, np.nan)
+        starts = np.flatnonzero(np.r_[True, tri[1:] != tri[:-1]])
+        ends = np.r_[starts[1:], tri.size]
+        segments = [np.column_stack((t[a:b], v[a:b])) for a, b in zip(starts, ends)]
+        lc = LineCollection(segments, cmap=TRIAL_CMAP, norm=norm, linewidths=0.9, alpha=0.85)
+        lc.set_array(tri[starts].astype(float))
+        ax.add_collection(lc, autolim=False)
+        ys = [v[np.isfinite(v)]]
+        if reference and "r" in sub.columns:
+            first = sub.filter(pl.col("trial") == tri[0])
+            r = first.get_column("r").cast(pl.Float64, strict=False).to_numpy().astype(float)
+            tr = first.get_column("t").to_numpy().astype(float)
+            ok = np.isfinite(r)
+            if ok.any():
+                ax.plot(tr[ok], r[ok], "k--", linewidth=2.2, label="reference r(t)", zorder=3)
+                ys.append(r[ok])
+                ax.legend(loc="upper right", fontsize="small")
+        if column == "e":
+            ax.axhline(0.0, color="0.4", linewidth=0.8, zorder=0)
+        _set_limits(ax, t, np.concatenate(ys))
+        label = f"{column}(t) (-)" if len(channels) == 1 else f"{column}(t), channel {ch} (-)"
+        ax.set_ylabel(label)
+        _grid(ax)
+    axes[-1].set_xlabel("sample t")
+    cbar = fig.colorbar(lc, ax=list(axes), label="trial k", fraction=0.05, pad=0.02)
+    cbar.locator = MaxNLocator(integer=True)
+    cbar.update_ticks()
+    return fig
+
+
+def fig_cost(metrics: pl.DataFrame) -> Figure | None:
+    """fig4: POILC ``J_k`` against trial (log axis when every value is positive)."""
+    frame = _design_frame(metrics, "poilc")
+    if frame is None or not _has_data(frame, "J"):
+        return None
+    _, y, _ = _series(frame, "J")
+    if y.size == 0:
+        return None
+    log = bool(np.all(y > 0))
+    fig, ((ax,),) = _figure()
+    _line(ax, frame, "J", log=log, color=DESIGN_COLOURS["poilc"], label="POILC", marker=".", markersize=4)
+    if log:
+        _log_y(ax)
+    ax.set_title("Fig. 4: convergence of the performance index J (eq. 34)")
+    _trial_axis(ax)
+    ax.set_ylabel(r"$J_k = e_k^T P_k e_k$ (-)")
+    ax.legend(fontsize="small")
+    _grid(ax)
+    return fig
+
+
+def fig_modelling_error(metrics: pl.DataFrame) -> Figure | None:
+    """fig5: modelling error (eq. 69), in-sample and one trial ahead, POILC and DDPILC."""
+    frames = {d: _design_frame(metrics, d) for d in MODELLING_ERROR_DESIGNS}
+    present = {
+        d: f for d, f in frames.items() if _has_data(f, "modelling_error") or _has_data(f, "modelling_error_ahead")
+    }
+    if "poilc" not in present:
+        return None
+    fig, ((ax,),) = _figure()
+    colours = design_colours(present)
+    drawn = False
+    for d, frame in present.items():
+        name = d.upper()
+        drawn |= _line(ax, frame, "modelling_error", log=True, color=colours[d], label=f"{name}, in sample")
+        drawn |= _line(
+            ax, frame, "modelling_error_ahead", log=True, color=colours[d], linestyle="--", label=f"{name}, one trial ahead"
+        )
+    if not drawn:
+        return None
+    _log_y(ax)
+    ax.set_title("Fig. 5: modelling error against trial (eq. 69)")
+    _trial_axis(ax)
+    ax.set_ylabel(r"$\|y - y_m\| / \|y\|$ (-)")
+    ax.legend(fontsize="small")
+    _grid(ax)
+    return fig
+
+
+def fig_rmse(metrics: pl.DataFrame) -> Figure | None:
+    """fig6: RMSE (eq. 70) against trial for every design, log axis."""
+    if metrics is None or not {"design", "trial", "rmse"} <= set(metrics.columns):
+        return None
+    designs = [d for d in ordered_designs(metrics.get_column("design").to_list()) if _has_data(_design_frame(metrics, d), "rmse")]
+    if not designs:
+        return None
+    fig, ((ax,),) = _figure()
+    colours = design_colours(designs)
+    drawn = False
+    for d in designs:
+        drawn |= _line(ax, _design_frame(metrics, d), "rmse", log=True, color=colours[d], label=_label(d))
+    if not drawn:
+        return None
+    _log_y(ax)
+    ax.set_title("Fig. 6: RMSE of the tracking error against trial (eq. 70)")
+    _trial_axis(ax)
+    ax.set_ylabel("RMSE (-)")
+    ax.legend(fontsize="small")
+    _grid(ax)
+    return fig
+
+
+def fig_bounds(metrics: pl.DataFrame, bounds: pl.DataFrame | None) -> Figure | None:
+    """fig7: bound checks per design with a lifted model (one row of three panels each)."""
+    if metrics is None or not {"design", "trial"} <= set(metrics.columns):
+        return None
+    designs = [
+        d
+        for d in ordered_designs(metrics.get_column("design").to_list())
+        if any(_has_data(_design_frame(metrics, d), c) for c in BOUND_COLUMNS)
+    ]
+    if not designs:
+        return None
+    fig, axes = _figure((12.0, 3.0 * len(designs) + 0.8), len(designs), 3, top=0.8, hgap=0.9)
+    fig.suptitle("Beyond the paper: bound checks against trial (Remarks 1-2, eqs. 42 and 50)")
+    for row, d in zip(axes, designs):
+        frame = _design_frame(metrics, d)
+        _panel_contraction(row[0], frame, d)
+        _panel_products(row[1], frame, d, _fitted(bounds, d))
+        _panel_jacobian(row[2], frame, d)
+        for ax in row:
+            _trial_axis(ax)
+    return fig
+
+
+# ----------------------------------------------------------------------------- fig7 panels
+
+
+def _panel_contraction(ax: Axes, frame, design: str) -> None:
+    curves = (
+        ("contraction_model", r"$\|I - G_k L_k\|_2$", "tab:blue"),
+        ("contraction_plant", r"$\|I - J_k L_k\|_2$", "tab:orange"),
+        ("contraction_plant_input", r"$\|I - L_k J_k\|_2$", "tab:green"),
+    )
+    drawn = False
+    for col, label, colour in curves:
+        drawn |= _line(ax, frame, col, log=False, color=colour, label=label)
+    ax.set_title(f"{_label(design)}: (a) contraction norms", fontsize="medium")
+    if not drawn:
+        _no_data(ax)
+        return
+    ax.axhline(1.0, color="k", linestyle=":", linewidth=1.2, label="Remark 1/2 threshold")
+    ax.set_ylabel("norm (-)")
+    ax.legend(fontsize="x-small")
+    _grid(ax)
+
+
+def _panel_products(ax: Axes, frame, design: str, fitted: dict[str, tuple[float, float]]) -> None:
+    curves = (
+        ("product_42", r"$\|\prod_{i\leq k}(I - L_i J_i)\|_2$ (42)", "tab:purple"),
+        ("product_50", r"$\|\prod_{i\leq k}(I - J_i L_i)\|_2$ (50)", "tab:brown"),
+    )
+    drawn = False
+    for col, label, colour in curves:
+        if not _line(ax, frame, col, log=True, color=colour, label=label):
+            continue
+        drawn = True
+        if col in fitted:
+            lam, c = fitted[col]
+            k = frame.get_column("trial").to_numpy().astype(float)
+            with np.errstate(all="ignore"):
+                env = c * lam**k
+            ok = np.isfinite(env) & (env > 0)
+            if ok.any():
+                eq = col.split("_")[1]
+                ax.plot(k[ok], env[ok], color=colour, linestyle="--", linewidth=1.0,
+                        label=rf"({eq}) fit $C\lambda^k$, $\lambda$={lam:.3g}, C={c:.3g}")
+    ax.set_title(f"{_label(design)}: (b) running products", fontsize="medium")
+    if not drawn:
+        _no_data(ax)
+        return
+    _log_y(ax)
+    ax.set_ylabel("norm (-)")
+    ax.legend(fontsize="x-small")
+    _grid(ax)
+
+
+def _panel_jacobian(ax: Axes, frame, design: str) -> None:
+    drawn = _line(ax, frame, "model_error_jacobian", log=True, color="tab:red", label=r"$\|J_k - G_k\|_2$")
+    drawn |= _line(ax, frame, "norm_e", log=True, color="tab:gray", label=r"$\|e_k\|_2$")
+    ax.set_title(f"{_label(design)}: (c) model error and error norm", fontsize="medium")
+    if not drawn:
+        _no_data(ax)
+        return
+    _log_y(ax)
+    ax.set_ylabel("norm (-)")
+    ax.legend(fontsize="x-small")
+    _grid(ax)
+
+
+def _fitted(bounds, design: str) -> dict[str, tuple[float, float]]:
+    """``{metrics column: (lambda, C)}`` for the design's finite fitted envelopes."""
+    out: dict[str, tuple[float, float]] = {}
+    if bounds is None or not {"design", "check", "observed", "C"} <= set(bounds.columns):
+        return out
+    import polars as pl
+
+    rows = bounds.filter(pl.col("design") == design)
+    checks = [str(c).strip() if c is not None else "" for c in rows.get_column("check").to_list()]
+    lams = rows.get_column("observed").cast(pl.Float64, strict=False).to_numpy()
+    cs = rows.get_column("C").cast(pl.Float64, strict=False).to_numpy()
+    for col, check in FITTED_CHECKS.items():
+        for name, lam, c in zip(checks, lams, cs):
+            if name == check and np.isfinite(lam) and np.isfinite(c):
+                out[col] = (float(lam), float(c))
+                break
+    return out
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _figure(
+    size=FIGSIZE,
+    nrows: int = 1,
+    ncols: int = 1,
+    *,
+    left: float = 0.9,
+    top: float = 0.45,
+    right: float = 0.25,
+    hgap: float = 0.75,
+    wgap: float = 1.1,
+    **subplot_kw,
+):
+    """A figure on an Agg canvas and its ``nrows x ncols`` axes (a 2-D array).
+
+    Fixed margins in inches (``top``: above the first row; ``hgap``/``wgap``:
+    between rows/columns, room for a title or tick labels and an axis label)
+    instead of a layout engine, which would lay every figure out twice when saved.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=DPI)
+    FigureCanvasAgg(fig)
+    width, height = size
+    bottom = 0.55
+    ax_w = (width - left - right - wgap * (ncols - 1)) / ncols
+    ax_h = (height - top - bottom - hgap * (nrows - 1)) / nrows
+    fig.subplots_adjust(
+        left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
+        wspace=wgap / ax_w, hspace=hgap / ax_h,
+    )
+    return fig, fig.subplots(nrows, ncols, squeeze=False, **subplot_kw)
+
+
+def _design_frame(metrics, design: str):
+    """The design's rows of ``metrics`` sorted by trial, or None."""
+    if metrics is None or not {"design", "trial"} <= set(metrics.columns):
+        return None
+    import polars as pl
+
+    frame = metrics.filter(pl.col("design") == design)
+    return frame.sort("trial") if frame.height else None
+
+
+def _has_data(frame, column: str) -> bool:
+    return frame is not None and column in frame.columns and frame.get_column(column).null_count() < frame.height
+
+
+def _series(frame, column: str, *, log: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
+    """Trials and plottable values of ``column``, and the number of non-null values left out.
+
+    Plottable means finite, and positive too when ``log``.
+    """
+    import polars as pl
+
+    s = frame.get_column(column).cast(pl.Float64, strict=False)
+    null = s.is_null().to_numpy()
+    y = s.to_numpy().astype(float)
+    x = frame.get_column("trial").to_numpy()
+    ok = np.isfinite(y) & ~null
+    if log:
+        ok &= y > 0
+    return x[ok], y[ok], int(np.count_nonzero(~ok & ~null))
+
+
+def _line(ax: Axes, frame, column: str, *, log: bool, label: str, **kwargs) -> bool:
+    """Plot the design's ``column`` against trial; False when there is nothing to plot."""
+    if not _has_data(frame, column):
+        return False
+    x, y, left_out = _series(frame, column, log=log)
+    if y.size == 0:
+        return False
+    if left_out:
+        what = "non-finite/non-positive" if log else "non-finite"
+        label = f"{label} ({left_out} {what} not shown)"
+    kwargs.setdefault("linewidth", 1.4)
+    if y.size == 1:
+        kwargs.setdefault("marker", "o")
+    ax.plot(x, y, label=label, **kwargs)
+    return True
+
+
+def _label(design: str) -> str:
+    return design.upper() if design in DESIGN_ORDER else design
+
+
+def _set_limits(ax: Axes, x: np.ndarray, y: np.ndarray) -> None:
+    x = x[np.isfinite(x)]
+    y = y[np.isfinite(y)]
+    if x.size:
+        lo, hi = float(x.min()), float(x.max())
+        ax.set_xlim(lo, hi if hi > lo else lo + 1)
+    if y.size:
+        lo, hi = float(y.min()), float(y.max())
+        pad = 0.05 * (hi - lo) if hi > lo else max(abs(lo), 1.0) * 0.05
+        ax.set_ylim(lo - pad, hi + pad)
+
+
+def _log_y(ax: Axes) -> None:
+    """A log y axis; minor ticks only when it spans few decades (where they carry labels).
+
+    Over many decades the unlabelled minor ticks add clutter, and most of the
+    drawing time.
+    """
+    from matplotlib.ticker import NullLocator
+
+    ax.set_yscale("log")
+    lo, hi = ax.get_ylim()
+    if lo > 0 and hi / lo > 1e3:
+        ax.yaxis.set_minor_locator(NullLocator())
+
+
+def _trial_axis(ax: Axes) -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    ax.set_xlabel("trial k")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+
+
+def _grid(ax: Axes) -> None:
+    ax.grid(True, which="major", alpha=0.3)
+
+
+def _no_data(ax: Axes) -> None:
+    ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center", va="center", color="0.5")
+    ax.set_xticks([])
+    ax.set_yticks([])
