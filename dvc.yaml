@@ -1,7 +1,6 @@
 # The pipeline for DVC users (install DVC beside the project: see README.md).
 # `dvc repro` runs the case study offline into data/runs/paper (logs, tables,
-# figures, run.rrd); it re-runs when
-# the code or any parameter changes.
+# figures, run.rrd); it re-runs when the code or any parameter changes.
 stages:
   run:
     cmd: python -m pipeline run --force --no-progress
