@@ -223,7 +223,7 @@ def cmd_view(args) -> int:
     path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
     print(f"wrote {path}")
     if args.spawn:
-        print(spawn_viewer(path))
+        print(spawn_viewer(path).message)
     else:
         print(f"open it with: rerun {path}")
     return 0

@@ -1,0 +1,588 @@
+"""The rerun timeline of a run directory: ``RUN_DIR/run.rrd`` for the rerun viewer.
+
+:func:`write_rrd` turns the decoded design logs and the per-trial metrics table
+into one rerun recording (an ``.rrd`` file) with a default blueprint;
+:func:`spawn_viewer` opens the viewer on it when there is a display.  Nothing in
+:func:`write_rrd` touches the network or starts a viewer.
+
+Timelines
+---------
+- ``trial``: sequence, the trial index ``k``.  Everything except the static
+  styling and the manifest is logged on it.
+- ``t``: sequence, the sample index of the lifted conventions (no sample period
+  is assumed): ``y``, ``r``, ``e`` at ``t = 1..N`` (``y_k(1..N)``), ``u`` at
+  ``t = 0..N-1`` and ``x`` at ``t = 0..N``.  Only the ``signals`` entities carry
+  it, together with ``trial``.
+
+Entity tree (``<d>`` is the design name, ``<f>`` a field name)
+------------------------------------------------------------
+- ``<d>/signals/{y,r,e,u,x}``: ``Scalars`` at ``(trial=k, t)``, one row per
+  sample; with more than one channel, one entity per channel,
+  ``<d>/signals/y/<j>``.  Plot them with ``t`` as the active timeline.  A
+  rerun time-series view always uses the active timeline as its x axis and
+  queries every row on it, so on ``t`` it overlays all trials; on ``trial`` it
+  stacks the samples of a trial vertically.
+- ``<d>/profile/{y,r,e,u}``: the same trajectories, one ``BarChart`` per trial on
+  ``trial`` (abscissa ``t``; one entity per channel as above).  A bar-chart view
+  shows the latest trial at or before the time cursor, so scrubbing ``trial``
+  shows that trial's time series.  This is what the blueprint uses for "y vs r
+  of the current trial".
+- ``<d>/metrics/<column>``: ``Scalars`` on ``trial``, one entity for every
+  numeric (and boolean, as 0/1) column of the metrics table except ``design``
+  and ``trial`` (``rmse``, ``J``, ``spectral_radius``, ...); null and non-finite
+  values are left out, so a design with no value in a column has no entity.
+- ``<d>/metrics_log10/{rmse,J}``: ``log10`` of the positive finite values of
+  those columns.  rerun 0.41's plots have no logarithmic axis (``ScalarAxis``
+  only sets a range), hence the derived series.
+- ``<d>/model/<f>``, ``<d>/gain/<f>``: every non-empty array field of the
+  design's model and gain artifacts on ``trial``: ``Tensor`` for two or more
+  dimensions (POILC ``model/A`` = ``A_k``, ``B``, ``C``, ``centers``;
+  ``gain/markov``, ``P``, ``L`` = ``L_k``; DDOILC ``model/Phi``, ``gain/L``;
+  DDPILC ``model/Xi``, ``Gamma``, ``Gm``), ``BarChart`` for vectors (DDPILC
+  ``model/G``, ``gain/gain``; POILC ``model/z0``, ``gain/d``; boolean vectors
+  such as ``reset`` as 0/1).  A gain with Markov blocks also gives
+  ``<d>/model/G``, the lifted model ``G_k`` (their block Toeplitz matrix).
+- ``<d>/plant/jacobian``: ``Tensor`` on ``trial``, the plant's lifted Jacobian
+  along the trial, for POILC and DDOILC (to compare with ``G_k`` and ``Phi_k``;
+  :data:`JACOBIAN_DESIGNS`).
+- ``run/manifest``: static ``TextDocument``, the manifest as JSON.
+
+Arrays are logged as they are in the log (float64), so values round-trip exactly.
+
+Blueprint
+---------
+The default blueprint (the viewer's "reset blueprint" state; a layout the user
+changed is kept) opens on the ``trial`` timeline with: left, ``log10 RMSE`` and
+``RMSE`` of all designs against the trial; middle, bar charts of ``y`` and ``r``
+and of ``e`` of the current trial for POILC (the first design if there is no
+POILC); right, tabs with POILC's ``A_k``, ``G_k``, ``L_k`` and the plant
+Jacobian as tensors (the ones of these that exist, for another focus design).
+
+Recording
+---------
+Application id ``poilc``; the recording id is a UUID5 of the manifest's
+``created``, ``seeds.root`` and ``params`` (:func:`recording_id`), so writing
+the file again for the same run gives the same recording id (a viewer that
+opens both files shows them as one recording), and different runs get
+different ids.  The recording's name is the run directory's name and its start
+time is ``created``.  Only designs with at least one complete trial appear.
+
+The file is written atomically: rerun writes ``.run.rrd.<random>.tmp`` in the
+same directory, the footer is read back, and the temporary file is renamed to
+``run.rrd``; on any failure it is removed and an existing ``run.rrd`` is left as
+it was.
+
+Viewer
+------
+:func:`spawn_viewer` returns ``Launch(opened, message)``.  With a display
+(``DISPLAY`` or ``WAYLAND_DISPLAY`` set, or macOS/Windows; :func:`has_display`)
+it starts the ``rerun`` binary of the installed ``rerun-sdk`` on the file,
+detached (own session, no stdin/stdout/stderr) and returns at once.  Without one
+it starts nothing and the message says to run ``rerun <path>`` on a machine with
+a display.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+import sys
+import uuid
+from collections.abc import Mapping
+from datetime import datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from pipeline.errors import PipelineError, UserError
+from stages.artifacts import field_kinds
+
+if TYPE_CHECKING:
+    import polars as pl
+
+    from pipeline.log import DesignLog
+
+RRD_NAME = "run.rrd"
+APPLICATION_ID = "poilc"
+TRIAL = "trial"
+T = "t"
+#: namespace of :func:`recording_id` (a fixed UUID: the ids of equal runs are equal)
+RECORDING_NAMESPACE = uuid.UUID("8a0f3c52-6a4e-4b8e-9d0c-0f5b7e2a51c4")
+#: the signals of a :class:`~stages.artifacts.Trial`, with the sample index of their first row
+SIGNALS = {"y": 1, "r": 1, "e": 1, "u": 0, "x": 0}
+#: the signals also logged as per-trial bar charts
+PROFILES = ("y", "r", "e", "u")
+#: designs whose plant Jacobian is logged, next to their lifted-model estimate (``G_k``,
+#: ``Phi_k``); one ``(N*m, N*l)`` matrix per trial is a third of the file otherwise
+JACOBIAN_DESIGNS = ("poilc", "ddoilc")
+#: metric columns that also get a log10 series
+LOG10_COLUMNS = ("rmse", "J")
+#: a colour per design (designs beyond these cycle)
+DESIGN_COLORS = {"poilc": (31, 119, 180), "ptype": (255, 127, 14), "ddoilc": (44, 160, 44), "ddpilc": (214, 39, 40)}
+PALETTE = ((148, 103, 189), (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+SIGNAL_COLORS = {"y": (31, 119, 180), "r": (110, 110, 110), "e": (214, 39, 40), "u": (44, 160, 44),
+                 "x": (148, 103, 189)}
+
+
+class ViewError(UserError):
+    """The rerun file cannot be written (destination, ``RERUN=off``) or does not exist: exit code 2."""
+
+
+# --------------------------------------------------------------------------- ids
+
+
+def recording_id(manifest: Mapping | None, run_dir: Path) -> str:
+    """A UUID5 of the manifest's ``created``, ``seeds.root`` and ``params``.
+
+    ``created`` has a resolution of one second, so the resolved parameters (which
+    include the run directory) are part of the key: two runs started in the same
+    second with the same seed still get different ids.  Without a manifest the
+    resolved run directory path is used instead.
+    """
+    manifest = manifest or {}
+    seeds = manifest.get("seeds") if isinstance(manifest.get("seeds"), Mapping) else {}
+    created, params = manifest.get("created"), manifest.get("params")
+    if created is None and params is None:
+        key = f"path:{Path(run_dir).resolve()}"
+    else:
+        key = json.dumps({"created": created, "seed": seeds.get("root"), "params": params},
+                         sort_keys=True, default=str)
+    return str(uuid.uuid5(RECORDING_NAMESPACE, key))
+
+
+def _created_nanos(manifest: Mapping | None) -> int | None:
+    try:
+        return int(datetime.fromisoformat(str(manifest["created"])).timestamp() * 1e9)
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _design_color(name: str, index: int) -> tuple[int, int, int]:
+    return DESIGN_COLORS.get(name, PALETTE[index % len(PALETTE)])
+
+
+# ------------------------------------------------------------------ arrow helpers
+
+
+class _Arrow:
+    """A component batch made of a ready pyarrow array (for :class:`rerun.ComponentColumn`)."""
+
+    def __init__(self, array):
+        self.array = array
+
+    def as_arrow_array(self):
+        return self.array
+
+
+_TENSOR_TYPE = None
+
+
+def _tensor_array(stack: np.ndarray):
+    """``K`` tensors of one shape (``stack[i]``) as one arrow array of rerun ``TensorData``.
+
+    rerun 0.41's Python encoder builds one tensor per call (``TensorDataBatch``
+    refuses batches), about 0.4 ms each; this builds the same arrow layout for
+    the whole stack at once.  The data type is rerun's own (taken from its
+    encoder), and the result equals the concatenation of per-tensor encodings
+    (``tests/test_view.py`` checks it).
+    """
+    import pyarrow as pa
+    from rerun.encodings import TensorDataBatch
+
+    global _TENSOR_TYPE
+    if _TENSOR_TYPE is None:
+        _TENSOR_TYPE = TensorDataBatch(np.zeros(1)).as_arrow_array().type
+    dt = _TENSOR_TYPE
+    if stack.dtype == np.bool_:
+        stack = stack.astype(np.uint8)
+    code = {"f": "F", "i": "I", "u": "U"}.get(stack.dtype.kind, "") + str(8 * stack.dtype.itemsize)
+    buf_t = dt.field("buffer").type
+    names = [f.name for f in buf_t]
+    if code not in names:
+        stack, code = stack.astype(np.float64), "F64"
+    k, shape = stack.shape[0], stack.shape[1:]
+    size = int(np.prod(shape))
+    shape_arr = pa.ListArray.from_arrays(
+        pa.array(np.arange(k + 1, dtype=np.int32) * len(shape)),
+        pa.array(np.tile(np.asarray(shape, dtype=np.uint64), k)),
+        type=dt.field("shape").type,
+    )
+    idx = names.index(code)
+    children = [pa.nulls(0, type=f.type) for f in buf_t]
+    children[idx] = pa.ListArray.from_arrays(
+        pa.array(np.arange(k + 1, dtype=np.int32) * size),
+        pa.array(np.ascontiguousarray(stack).reshape(-1)),
+        type=buf_t[idx].type,
+    )
+    type_ids = pa.array(np.full(k, buf_t.type_codes[idx], dtype=np.int8))
+    offsets = pa.array(np.arange(k, dtype=np.int32))
+    buffer = pa.Array.from_buffers(
+        type=buf_t, length=k, buffers=[None, type_ids.buffers()[1], offsets.buffers()[1]], children=children
+    )
+    return pa.StructArray.from_arrays([shape_arr, pa.nulls(k, dt.field("names").type), buffer], fields=list(dt))
+
+
+def _tensor_column(descriptor, stack: np.ndarray):
+    import rerun as rr
+
+    return rr.ComponentColumn(descriptor, _Arrow(_tensor_array(stack)))
+
+
+def _path(*parts: str) -> str:
+    import rerun as rr
+
+    return "/".join(rr.escape_entity_path_part(str(p)) for p in parts)
+
+
+def _same_shape_runs(trials: list[int], arrays: list[np.ndarray]):
+    """Consecutive (trials, stacked arrays) groups of equal shape and dtype."""
+    start = 0
+    for i in range(1, len(arrays) + 1):
+        if i == len(arrays) or arrays[i].shape != arrays[start].shape or arrays[i].dtype != arrays[start].dtype:
+            yield np.asarray(trials[start:i], dtype=np.int64), np.stack(arrays[start:i])
+            start = i
+
+
+# ------------------------------------------------------------------------ writer
+
+
+class _Writer:
+    """Logs one run into one recording stream (columnar calls only, strict mode)."""
+
+    def __init__(self, rec):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rec
+        #: entity path -> archetype kind, for the blueprint
+        self.entities: dict[str, str] = {}
+
+    def _send(self, path: str, indexes, columns, kind: str) -> None:
+        self.rec.send_columns(path, indexes=indexes, columns=columns, strict=True)
+        self.entities[path] = kind
+
+    def _static(self, path: str, archetype) -> None:
+        self.rec.log(path, archetype, static=True, strict=True)
+
+    def series_style(self, path: str, name: str, color) -> None:
+        self._static(path, self.rr.SeriesLines(names=name, colors=[color]))
+
+    def scalars(self, path: str, trials: np.ndarray, values: np.ndarray, name: str, color, t=None) -> None:
+        rr = self.rr
+        indexes = [rr.TimeColumn(TRIAL, sequence=trials)]
+        if t is not None:
+            indexes.append(rr.TimeColumn(T, sequence=t))
+        self._send(path, indexes, rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)), "scalars")
+        self.series_style(path, name, color)
+
+    def tensors(self, path: str, trials, arrays: list[np.ndarray]) -> None:
+        rr = self.rr
+        for ks, stack in _same_shape_runs(trials, arrays):
+            column = _tensor_column(rr.Tensor.descriptor_data(), stack)
+            self._send(path, [rr.TimeColumn(TRIAL, sequence=ks)], [column], "tensor")
+
+    def bars(self, path: str, trials, arrays: list[np.ndarray], abscissa_start: int = 0, color=None,
+             width=None) -> None:
+        rr = self.rr
+        lengths = set()
+        for ks, stack in _same_shape_runs(trials, [np.asarray(a).reshape(-1) for a in arrays]):
+            if stack.dtype == np.bool_:
+                stack = stack.astype(np.float64)
+            column = _tensor_column(rr.BarChart.descriptor_values(), stack)
+            self._send(path, [rr.TimeColumn(TRIAL, sequence=ks)], [column], "bar_chart")
+            lengths.add(stack.shape[1])
+        if len(lengths) == 1:
+            # static styling as plain component batches: BarChart.from_fields() without
+            # values trips a converter warning in rerun 0.41
+            (n,) = lengths
+            comps = rr.components
+            style = [comps.TensorDataBatch(np.arange(abscissa_start, abscissa_start + n, dtype=np.float64))
+                     .described(rr.BarChart.descriptor_abscissa())]
+            if color is not None:
+                style.append(comps.ColorBatch([color]).described(rr.BarChart.descriptor_color()))
+            if width is not None:
+                style.append(comps.LengthBatch(np.full(n, width, dtype=np.float32))
+                             .described(rr.BarChart.descriptor_widths()))
+            self._static(path, style)
+
+    # -- the parts of a run
+
+    def signals(self, design: str, log: DesignLog) -> None:
+        trials = [rec.trial.trial for rec in log.trials]
+        for name, first in SIGNALS.items():
+            arrays = [np.asarray(getattr(rec.trial, name), dtype=np.float64) for rec in log.trials]
+            arrays = [a.reshape(a.shape[0], -1) for a in arrays]
+            channels = max(a.shape[1] for a in arrays)
+            ks = np.concatenate([np.full(a.shape[0], k, dtype=np.int64) for k, a in zip(trials, arrays)])
+            ts = np.concatenate([np.arange(first, first + a.shape[0], dtype=np.int64) for a in arrays])
+            for j in range(channels):
+                parts = (design, "signals", name) if channels == 1 else (design, "signals", name, str(j))
+                label = f"{design} {name}" if channels == 1 else f"{design} {name}[{j}]"
+                values = np.concatenate([a[:, j] if j < a.shape[1] else np.full(a.shape[0], np.nan) for a in arrays])
+                self.scalars(_path(*parts), ks, values, label, SIGNAL_COLORS[name], t=ts)
+                if name in PROFILES:
+                    profile = (design, "profile", name) if channels == 1 else (design, "profile", name, str(j))
+                    color = (*SIGNAL_COLORS[name], 110) if name == "r" else (*SIGNAL_COLORS[name], 255)
+                    self.bars(_path(*profile), trials, [a[:, j] for a in arrays], abscissa_start=first,
+                              color=color, width=1.0 if name == "r" else 0.5)
+
+    def matrices(self, design: str, log: DesignLog) -> None:
+        from stages.design import toeplitz
+
+        groups: dict[tuple[str, str], list[tuple[int, np.ndarray]]] = {}
+        for rec in log.trials:
+            k = rec.trial.trial
+            for part, art in (("model", rec.model), ("gain", rec.gain)):
+                for field, kind in field_kinds(type(art)).items():
+                    if kind is np.ndarray:
+                        groups.setdefault((part, field), []).append((k, np.asarray(getattr(art, field))))
+            markov = getattr(rec.gain, "markov", None)
+            if isinstance(markov, np.ndarray) and markov.ndim == 3 and "G" not in field_kinds(type(rec.model)):
+                groups.setdefault(("model", "G"), []).append((k, toeplitz(markov)))
+            if design in JACOBIAN_DESIGNS:
+                groups.setdefault(("plant", "jacobian"), []).append((k, np.asarray(rec.trial.jacobian)))
+        for (part, field), pairs in groups.items():
+            pairs = [(k, a) for k, a in pairs if a.ndim and a.size]  # empty: e.g. no centers
+            if not pairs:
+                continue
+            ks, arrays = [k for k, _ in pairs], [a for _, a in pairs]
+            path = _path(design, part, field)
+            if all(a.ndim == 1 for a in arrays):
+                self.bars(path, ks, arrays)
+            else:
+                self.tensors(path, ks, arrays)
+
+    def metrics(self, design: str, rows, color) -> None:
+        """``rows``: the metrics table's rows of this design."""
+        import polars as pl
+
+        if rows is None or rows.height == 0:
+            return
+        trials = rows["trial"].cast(pl.Int64).to_numpy()
+        for column, dtype in rows.schema.items():
+            if column in ("design", "trial") or not (dtype.is_numeric() or dtype == pl.Boolean):
+                continue
+            values = rows[column].cast(pl.Float64).to_numpy()  # nulls become NaN
+            keep = np.isfinite(values)
+            if keep.any():
+                self.scalars(_path(design, "metrics", column), trials[keep], values[keep], f"{design} {column}", color)
+            if column in LOG10_COLUMNS:
+                with np.errstate(all="ignore"):
+                    keep = np.isfinite(values) & (values > 0)
+                if keep.any():
+                    self.scalars(_path(design, "metrics_log10", column), trials[keep], np.log10(values[keep]),
+                                 f"{design} log10 {column}", color)
+
+
+# --------------------------------------------------------------------- blueprint
+
+
+def blueprint(designs: list[str], entities: Mapping[str, str]):
+    """The default blueprint for a recording with these designs and entities."""
+    import rerun.blueprint as rrb
+
+    def present(paths):
+        return [p for p in paths if p in entities]
+
+    def contents(paths):
+        return [f"+ /{p}" for p in paths]
+
+    left = []
+    for sub, title in (("metrics_log10", "log10 RMSE per trial"), ("metrics", "RMSE per trial")):
+        paths = present([f"{d}/{sub}/rmse" for d in designs])
+        if paths:
+            left.append(rrb.TimeSeriesView(name=title, contents=contents(paths)))
+
+    focus = "poilc" if "poilc" in designs else (designs[0] if designs else None)
+    middle, right = [], []
+    if focus is not None:
+        label = focus.upper()
+        yr = present([f"{focus}/profile/r", f"{focus}/profile/y"])
+        yr += [p for p in entities if p.startswith((f"{focus}/profile/r/", f"{focus}/profile/y/"))]
+        if yr:
+            middle.append(rrb.BarChartView(name=f"{label} y vs r over t (current trial)", contents=contents(yr)))
+        e = present([f"{focus}/profile/e"]) + [p for p in entities if p.startswith(f"{focus}/profile/e/")]
+        if e:
+            middle.append(rrb.BarChartView(name=f"{label} e over t (current trial)", contents=contents(e)))
+        wanted = [(f"{focus}/model/A", "A_k"), (f"{focus}/model/G", "G_k"), (f"{focus}/gain/L", "L_k"),
+                  (f"{focus}/model/Phi", "Phi_k"), (f"{focus}/plant/jacobian", "plant Jacobian")]
+        for path, name in wanted:
+            if entities.get(path) == "tensor":
+                right.append(rrb.TensorView(origin=path, name=f"{label} {name}"))
+
+    columns = [rrb.Vertical(*part) if len(part) > 1 else part[0] for part in (left, middle) if part]
+    if right:
+        columns.append(rrb.Tabs(*right) if len(right) > 1 else right[0])
+    if not columns:
+        return rrb.Blueprint(rrb.TimePanel(timeline=TRIAL), auto_views=True)
+    return rrb.Blueprint(rrb.Horizontal(*columns), rrb.TimePanel(timeline=TRIAL), auto_views=False)
+
+
+# ------------------------------------------------------------------------- entry
+
+
+def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, path: Path | None = None,
+              *, manifest: Mapping | None = None) -> Path:
+    """Write the rerun recording of a run to ``path`` (default ``run_dir/run.rrd``); return the path.
+
+    ``logs`` and ``metrics`` are what :func:`pipeline.analysis.read_run` and
+    :func:`pipeline.analysis.metrics` give; ``manifest`` defaults to the run
+    directory's (used for the recording id, name and start time, and logged as
+    ``run/manifest``; a missing manifest is not an error).  The file is written
+    to a temporary file in the same directory and renamed into place, so
+    ``path`` is either the previous file or the complete new one; the temporary
+    file is removed on failure.  Raises :class:`ViewError` when the file cannot
+    be written (an unwritable directory, rerun disabled by ``RERUN=off``).
+    """
+    import rerun as rr
+
+    run_dir = Path(run_dir)
+    path = Path(path) if path is not None else run_dir / RRD_NAME
+    if manifest is None:
+        try:
+            from pipeline.manifest import read_manifest
+
+            manifest = read_manifest(run_dir)
+        except PipelineError:
+            manifest = None
+    if not path.parent.is_dir():
+        raise ViewError(f"{path}: cannot write the rerun file (no directory {path.parent})")
+    # created by rerun itself (so with the usual permissions); the random part keeps
+    # concurrent writers apart, the leading dot keeps it out of the way
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    rec = None
+    try:
+        rid = recording_id(manifest, run_dir)
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
+        if not rr.is_enabled(recording=rec):
+            rec = None
+            raise ViewError(f"{path}: rerun logging is disabled (RERUN={os.environ.get('RERUN', '')!r}); unset RERUN")
+        writer = _Writer(rec)
+        try:
+            rec.save(tmp)
+        except RuntimeError as exc:  # rerun's "Failed to create file: ..."
+            raise ViewError(f"{path}: cannot write the rerun file ({exc})") from exc
+        rec.send_recording_name(run_dir.name or str(run_dir))
+        nanos = _created_nanos(manifest)
+        if nanos is not None:
+            rec.send_recording_start_time_nanos(nanos)
+        if manifest is not None:
+            rec.log("run/manifest", rr.TextDocument(json.dumps(manifest, indent=2, default=str),
+                                                    media_type="text/plain"), static=True, strict=True)
+        per_design = {key[0] if isinstance(key, tuple) else key: rows
+                      for key, rows in metrics.partition_by("design", as_dict=True).items()} if metrics.height else {}
+        for index, (name, log) in enumerate(logs.items()):
+            if not log.trials:
+                continue
+            color = _design_color(name, index)
+            writer.metrics(name, per_design.get(name), color)
+            writer.signals(name, log)
+            writer.matrices(name, log)
+        designs = [name for name, log in logs.items() if log.trials]
+        # sent last, from the entities actually logged; default, not active: a
+        # layout the user changed in the viewer is kept until "reset blueprint"
+        rec.send_blueprint(blueprint(designs, writer.entities), make_active=False, make_default=True)
+        rec.flush()
+        rec.disconnect()  # finalizes the file sink: footer written, file closed
+        rec = None
+        _check_rrd(tmp, rid, path)
+        with open(tmp, "r+b") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        if rec is not None:
+            try:
+                rec.disconnect()
+            except Exception:
+                pass
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise ViewError(f"{path}: cannot write the rerun file ({exc.strerror or exc})") from exc
+        raise
+    return path
+
+
+# ------------------------------------------------------------------------ viewer
+
+
+def _check_rrd(tmp: Path, rid: str, path: Path) -> None:
+    """Read back the footer of the finished temporary file: it must hold our recording."""
+    from rerun.chunk import RrdReader
+
+    try:
+        found = [entry.recording_id for entry in RrdReader(tmp).recordings()]
+    except Exception as exc:  # the reader's errors are plain exceptions from the bindings
+        raise ViewError(f"{path}: rerun wrote an unreadable file ({exc})") from exc
+    if rid not in found:
+        raise ViewError(f"{path}: rerun wrote a file without the recording {rid}")
+
+
+class Launch(NamedTuple):
+    """What :func:`spawn_viewer` did: ``opened`` the viewer or not, and a one-line ``message``."""
+
+    opened: bool
+    message: str
+
+
+def has_display(env: Mapping[str, str] | None = None, platform: str | None = None) -> bool:
+    """Whether a graphical viewer can open: macOS or Windows, or ``DISPLAY``/``WAYLAND_DISPLAY`` set."""
+    env = os.environ if env is None else env
+    platform = sys.platform if platform is None else platform
+    if platform == "darwin" or platform.startswith(("win", "cygwin")):
+        return True
+    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
+
+
+def rerun_executable() -> Path | None:
+    """The ``rerun`` viewer binary of the installed ``rerun-sdk`` (resolved as ``rerun_cli`` does)."""
+    import shutil
+
+    if os.environ.get("RERUN_CLI_PATH"):
+        return Path(os.environ["RERUN_CLI_PATH"])
+    try:
+        import rerun_cli
+    except ImportError:
+        rerun_cli = None
+    if rerun_cli is not None:
+        base = Path(rerun_cli.__file__).parent
+        suffix = ".exe" if sys.platform.startswith("win") else ""
+        candidates = [base / "Rerun.app" / "Contents" / "MacOS" / "Rerun"] if sys.platform == "darwin" else []
+        candidates.append(base / f"rerun{suffix}")
+        for candidate in candidates:
+            if candidate.is_file():
+                return candidate
+    found = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    return Path(found) if found else None
+
+
+def spawn_viewer(path: Path, env: Mapping[str, str] | None = None) -> Launch:
+    """Open the rerun viewer on ``path`` in a detached process, when there is a display.
+
+    Never blocks and never raises for an environment without a display or
+    without the viewer: ``Launch(False, message)`` then tells the user to run
+    ``rerun <path>`` on a machine with a display.  Raises :class:`ViewError` if
+    ``path`` does not exist.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ViewError(f"{path}: no such rerun file")
+    how = f"open it with `rerun {shlex.quote(str(path))}` on a machine with a display"
+    if not has_display(env):
+        return Launch(False, f"no display (DISPLAY and WAYLAND_DISPLAY are unset): not starting the viewer; {how}")
+    exe = rerun_executable()
+    if exe is None:
+        return Launch(False, f"the rerun viewer is not installed (pip install rerun-sdk); {how}")
+    kwargs: dict = {"stdin": subprocess.DEVNULL, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
+                    "close_fds": True}
+    if sys.platform.startswith("win"):
+        kwargs["creationflags"] = subprocess.DETACHED_PROCESS | subprocess.CREATE_NEW_PROCESS_GROUP
+    else:
+        kwargs["start_new_session"] = True
+    try:
+        proc = subprocess.Popen([str(exe), str(path)], **kwargs)
+    except OSError as exc:
+        return Launch(False, f"cannot start the rerun viewer {exe} ({exc.strerror or exc}); {how}")
+    return Launch(True, f"rerun viewer started on {path} (pid {proc.pid})")
