@@ -7,6 +7,7 @@ the logs back.
 
 __version__ = "0.1.0"
 
-#: version of the log format (MCAP topics, schemas, metadata); bumped on any
-#: change that an older reader could misread
-LOG_FORMAT_VERSION = 1
+#: version of the log format (MCAP topics, schemas, metadata, checksums) and of
+#: the manifest; bumped on any change that an older reader could misread.
+#: 2: the metadata record carries its own CRC, the data section a CRC.
+LOG_FORMAT_VERSION = 2

@@ -50,12 +50,19 @@ TABLES = ("metrics", "samples", "bounds")
 def read_run(run_dir: Path) -> tuple[dict, dict[str, DesignLog]]:
     """The manifest and the decoded log of every design it lists."""
     manifest = read_manifest(run_dir)
-    designs = manifest.get("designs")
-    if not isinstance(designs, dict):
-        raise LogError(f"{Path(run_dir) / 'manifest.json'}: no 'designs' entry")
     logs = {}
-    for name, entry in designs.items():
-        logs[name] = read_log(Path(run_dir) / entry.get("log", log_path(run_dir, name).name), name)
+    for name, entry in manifest["designs"].items():
+        if entry.get("status") not in ("complete", "failed"):
+            raise LogError(f"{Path(run_dir) / 'manifest.json'}: design {name!r} is {entry.get('status', 'unknown')!r} "
+                           f"after {entry.get('trials_completed', 0)} trials: the run was interrupted or is still "
+                           "running; `python -m pipeline run --resume` completes it")
+        log = read_log(Path(run_dir) / entry.get("log", log_path(run_dir, name).name), name)
+        if log.incomplete:
+            last = log.trials[-1].trial.trial if log.trials else None
+            raise LogError(f"{log.path}: design {name!r}: {log.incomplete} "
+                           f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
+                           "the run was interrupted: `python -m pipeline run --resume` completes it")
+        logs[name] = log
     return manifest, logs
 
 

@@ -51,7 +51,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--params", metavar="FILE", help="parameter file (default: ./params.yaml, else the built-in defaults)")
     _overrides(run, "")
     run.add_argument("--out", metavar="DIR", help="run directory (same as --set out=DIR; default data/runs/paper)")
-    run.add_argument("--force", action="store_true", help="replace an existing run directory")
+    again = run.add_mutually_exclusive_group()
+    again.add_argument("--force", action="store_true", help="replace an existing run directory")
+    again.add_argument("--resume", action="store_true",
+                       help="continue the interrupted run in the run directory after the last complete trial of each "
+                       "design (the parameters must be the run's)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when stderr is not a terminal)")
     run.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     run.add_argument("--no-view", action="store_true", help="do not write run.rrd")
@@ -119,7 +123,7 @@ def cmd_run(args) -> int:
 
     overrides = list(args.overrides) + ([f"out={args.out}"] if args.out else [])
     config, source = load_config(args.params, overrides)
-    manifest = run(config, source, force=args.force, show_progress=not args.no_progress)
+    manifest = run(config, source, force=args.force, show_progress=not args.no_progress, resume=args.resume)
     out = Path(config.out)
     print(f"run directory: {out}  ({source})")
     if not args.log_only:

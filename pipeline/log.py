@@ -7,19 +7,32 @@ before the next trial starts.  ``log_time`` is a synthetic clock: trial ``k`` at
 ``k`` seconds, the ``i``-th message of the trial at ``+i`` nanoseconds, so logs
 of equal runs are equal and rerun/Foxglove show the trial index as time.
 
-Reading: :func:`read_log` makes one linear pass with chunk CRCs checked and
-returns the complete trials; a trial without its end marker is never returned.
+Reading: :func:`read_log` makes one linear pass with every checksum checked
+(each chunk's, the metadata record's own, and, in a finished file, the data
+section's and the summary's) and returns the complete trials; a trial without
+its end marker is never returned.  A file that merely ends early (a killed run)
+gives its complete trials and says so; anything else that is wrong raises
+:class:`~pipeline.errors.LogError` naming the file, the design and the last
+complete trial.
+
+Resuming: :meth:`LogWriter.resume` writes the complete trials of an interrupted
+log to a new file, renames it over the old one and goes on appending to it.
 """
 
 from __future__ import annotations
 
+import io
+import json
 import os
+import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -38,19 +51,33 @@ NS_PER_TRIAL = 1_000_000_000
 RECORD_SIZE_LIMIT = 2**31
 
 
+#: metadata key holding the CRC-32 of the other keys (MCAP does not checksum metadata records)
+METADATA_CRC = "crc32"
+MAGIC = b"\x89MCAP0\r\n"
+#: opcode, length, summary_start, summary_offset_start, summary_crc
+FOOTER_SIZE = 1 + 8 + 8 + 8 + 4
+
+
 def log_path(run_dir: Path, design: str) -> Path:
     return Path(run_dir) / f"{design}.mcap"
+
+
+def metadata_crc(metadata: dict[str, str]) -> str:
+    """CRC-32 of the metadata's canonical JSON (every key but :data:`METADATA_CRC`)."""
+    body = {k: v for k, v in metadata.items() if k != METADATA_CRC}
+    return f"{zlib.crc32(json.dumps(body, sort_keys=True).encode()):08x}"
 
 
 class LogWriter:
     """Appends the artifacts of one design's trials to ``path`` (created anew)."""
 
-    def __init__(self, path: Path, design: str, metadata: dict[str, str]):
+    def __init__(self, path: Path, design: str, metadata: dict[str, str], *, _file=None):
         self.path = Path(path)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=2**40, compression=CompressionType.ZSTD)
+        self._file = _file if _file is not None else open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=2**40, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile="", library=f"poilc-pipeline {__version__}")
         meta = {"format_version": str(LOG_FORMAT_VERSION), "design": design, **metadata}
+        meta[METADATA_CRC] = metadata_crc(meta)
         self._writer.add_metadata(METADATA_NAME, meta)
         self._channels: dict[str, int] = {}
         self._schemas: dict[type, int] = {}
@@ -90,6 +117,31 @@ class LogWriter:
         self._writer.flush()
         os.fsync(self._file.fileno())
         self._trial = None
+
+    @classmethod
+    def resume(cls, path: Path, design: str, metadata: dict[str, str], records: list["TrialRecord"]) -> "LogWriter":
+        """A writer on ``path`` holding ``records`` (the complete trials of an interrupted log), ready for the next trial.
+
+        The records are written to a temporary file next to ``path``, one
+        checksummed, synced chunk per trial, which then replaces ``path``: at
+        every moment ``path`` holds every complete trial, and the writer goes on
+        appending to the renamed file.
+        """
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.resume.tmp")
+        f = open(tmp, "wb")
+        try:
+            writer = cls(path, design, metadata, _file=f)
+            for rec in records:
+                for topic, attr in TOPICS.items():
+                    writer.write(topic, getattr(rec, attr))
+                writer.end_trial()
+            os.replace(tmp, path)
+        except BaseException:
+            f.close()
+            tmp.unlink(missing_ok=True)
+            raise
+        return writer
 
     def close(self) -> None:
         """Write the summary and footer; the file is then a finished MCAP."""
@@ -157,9 +209,17 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
         where = f"last complete trial {last}" if last is not None else "no complete trial"
         return LogError(f"{path}: design {name!r}: {what} ({where})")
 
+    footer: Footer | None = None
     try:
         with open(path, "rb") as f:
-            for record in StreamReader(f, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records:
+            cut, truncated = _whole_records(f)
+            if truncated and _ends_like_a_finished_file(f):
+                raise fail("damaged MCAP file: a record's length runs past the end of the data")
+            f.seek(0)
+            stream = io.BufferedReader(_Prefix(f, cut))
+            for record in StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records:
+                if isinstance(record, Footer):
+                    footer = record
                 if isinstance(record, Schema):
                     if record.encoding != SchemaEncoding.Protobuf or record.name not in classes:
                         raise fail(f"unknown schema {record.name!r} (encoding {record.encoding!r})")
@@ -169,10 +229,16 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
                         raise fail(f"channel {record.topic!r} refers to an unknown schema")
                     channels[record.id] = (record.topic, schemas[record.schema_id])
                 elif isinstance(record, Metadata) and record.name == METADATA_NAME:
-                    log.metadata = dict(record.metadata)
-                    version = log.metadata.get("format_version")
+                    if log.metadata:
+                        raise fail(f"a second {METADATA_NAME!r} metadata record")
+                    meta = dict(record.metadata)
+                    version = meta.get("format_version")
                     if version != str(LOG_FORMAT_VERSION):
-                        raise fail(f"log format version {version!r}, this package reads version {LOG_FORMAT_VERSION}")
+                        raise fail(f"log format version {version!r}, this package reads version {LOG_FORMAT_VERSION}"
+                                   " (written by another version of poilc-pipeline)")
+                    if meta.get(METADATA_CRC) != metadata_crc(meta):
+                        raise fail(f"checksum mismatch in the {METADATA_NAME!r} metadata record")
+                    log.metadata = meta
                 elif isinstance(record, Message):
                     if record.channel_id not in channels:
                         raise fail("message on an unknown channel")
@@ -188,18 +254,18 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
                     else:
                         raise fail(f"unknown topic {topic!r}")
             finished = True
+            if footer is not None:
+                _check_summary(f, footer, fail)
     except LogError:
         raise
     except FileNotFoundError:
         raise LogError(f"{path}: log of design {name!r} not found") from None
     except McapError as exc:
-        if _is_truncation(exc):
-            finished = False
-        else:
+        if not (truncated and _is_truncation(exc)):
             raise fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
     except Exception as exc:  # struct, zlib, zstandard, protobuf and numpy each raise their own types
         raise fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
-    if not log.metadata:
+    if not log.metadata and not (truncated and not log.trials):
         raise fail(f"no {METADATA_NAME!r} metadata record: not a log written by this package")
     if pending or not finished:
         log.incomplete = "the file ends inside a trial" if pending else "the file ends before its footer"
@@ -208,6 +274,81 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
 
 def _is_truncation(exc: McapError) -> bool:
     return type(exc).__name__ == "EndOfFile"
+
+
+def _whole_records(f) -> tuple[int, bool]:
+    """``(end, truncated)``: where the last whole MCAP record ends, and whether the file stops inside one.
+
+    Walks the record framing (opcode, 8-byte length) from the magic without
+    decoding anything.  A file killed while writing ends inside its last record:
+    the reader then stops at ``end`` and reports the file as ending early.  A
+    length field damaged in an unfinished file looks the same, and loses the
+    trials after it to the resume (which recomputes them) but never misreads one.
+    """
+    f.seek(0, os.SEEK_END)
+    size = f.tell()
+    if size < len(MAGIC):
+        return 0, True
+    pos = len(MAGIC)
+    while pos < size:
+        if size - pos == len(MAGIC):
+            f.seek(pos)
+            if f.read(len(MAGIC)) == MAGIC:
+                return size, False  # the closing magic
+        if size - pos < 9:
+            return pos, True
+        f.seek(pos)
+        _, length = struct.unpack("<BQ", f.read(9))
+        if pos + 9 + length > size:
+            return pos, True
+        pos += 9 + length
+    return pos, True  # ends at a record boundary without the closing magic
+
+
+def _ends_like_a_finished_file(f) -> bool:
+    """Whether the file ends with a footer record and the closing magic."""
+    f.seek(0, os.SEEK_END)
+    size = f.tell()
+    if size < 2 * len(MAGIC) + FOOTER_SIZE:
+        return False
+    f.seek(size - len(MAGIC) - FOOTER_SIZE)
+    tail = f.read()
+    return tail.endswith(MAGIC) and tail[0] == Opcode.FOOTER and struct.unpack("<Q", tail[1:9])[0] == FOOTER_SIZE - 9
+
+
+class _Prefix(io.RawIOBase):
+    """The first ``limit`` bytes of a binary file, as a readable raw stream."""
+
+    def __init__(self, f, limit: int):
+        self._f, self._left = f, limit
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        n = min(len(buffer), self._left)
+        if n <= 0:
+            return 0
+        data = self._f.read(n)
+        buffer[: len(data)] = data
+        self._left -= len(data)
+        return len(data)
+
+
+def _check_summary(f, footer: Footer, fail) -> None:
+    """The summary section's CRC (the MCAP reader does not check it)."""
+    if footer.summary_crc == 0:
+        raise fail("the footer has no summary checksum (not written by this package)")
+    f.seek(0, os.SEEK_END)
+    end = f.tell() - len(MAGIC) - FOOTER_SIZE
+    start = footer.summary_start or end
+    if not 0 < start <= end:
+        raise fail(f"damaged footer (summary start {footer.summary_start})")
+    f.seek(start)
+    crc = zlib.crc32(f.read(end - start))
+    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, footer.summary_start, footer.summary_offset_start), crc)
+    if crc != footer.summary_crc:
+        raise fail("checksum mismatch in the summary section")
 
 
 def _complete(pending: dict[str, Artifact], end: TrialEnd, fail, log: DesignLog) -> TrialRecord:

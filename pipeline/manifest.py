@@ -9,6 +9,7 @@ then rename).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -75,17 +76,30 @@ def platform_info() -> dict[str, str]:
     }
 
 
+def utc_now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def fingerprint() -> dict[str, Any]:
+    """What can change a result's last bits: package versions, BLAS build and threads, platform; and its digest."""
+    parts = {"versions": versions(), "blas": blas_fingerprint(), "platform": platform_info()}
+    digest = hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+    return {"digest": digest, **parts}
+
+
 def new_manifest(params: dict, source: str, seed: int) -> dict[str, Any]:
+    fp = fingerprint()
     return {
         "format_version": LOG_FORMAT_VERSION,
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "created": utc_now(),
         "command": sys.argv,
         "params_source": source,
         "params": params,
         "seeds": {"root": seed, "streams": {}},
-        "versions": versions(),
-        "platform": platform_info(),
-        "blas": blas_fingerprint(),
+        "versions": fp["versions"],
+        "platform": fp["platform"],
+        "blas": fp["blas"],
+        "fingerprint": {"digest": fp["digest"]},
         "git_commit": git_commit(),
         "designs": {},
         "status": "running",
@@ -111,8 +125,17 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     if not Path(run_dir).is_dir():
         raise LogError(f"{run_dir}: run directory not found")
     try:
-        return json.loads(path.read_text())
+        manifest = json.loads(path.read_text())
     except FileNotFoundError:
         raise LogError(f"{path}: manifest not found: {run_dir} is not a run directory") from None
     except (OSError, ValueError) as exc:
         raise LogError(f"{path}: cannot read the manifest ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise LogError(f"{path}: not a manifest (a JSON {type(manifest).__name__}, expected an object)")
+    version = manifest.get("format_version")
+    if version != LOG_FORMAT_VERSION:
+        raise LogError(f"{path}: run directory of format version {version!r}, this package reads version "
+                       f"{LOG_FORMAT_VERSION} (made by another version of poilc-pipeline)")
+    if not isinstance(manifest.get("designs"), dict):
+        raise LogError(f"{path}: no 'designs' entry")
+    return manifest

@@ -10,12 +10,19 @@ appending each artifact to the design's log before the next stage consumes it.
 A stage error (divergence, a rejected model, a failed Riccati solve) ends that
 design: its earlier trials stay in the log, the manifest records the failure, and
 the other designs still run.
+
+``run(..., resume=True)`` continues an interrupted run in the same directory:
+the parameters must equal the manifest's; each design that did not finish
+continues after the last complete trial of its log (:meth:`LogWriter.resume`),
+from the logged state (the last model, the last trials, the next input), so
+the logs end with the same decoded content as an uninterrupted run's.
 """
 
 from __future__ import annotations
 
 import shutil
 import tempfile
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,9 +31,9 @@ from typing import Any
 import numpy as np
 
 from pipeline import config as cfg
-from pipeline.errors import ConfigError, RunDirError
-from pipeline.log import LogWriter, log_path
-from pipeline.manifest import MANIFEST, new_manifest, write_json_atomic
+from pipeline.errors import ConfigError, LogError, RunDirError
+from pipeline.log import DesignLog, LogWriter, TrialRecord, log_path, read_log
+from pipeline.manifest import MANIFEST, fingerprint, new_manifest, read_manifest, utc_now, write_json_atomic
 from pipeline.seeds import Streams
 from stages.designs import DESIGNS, Design, Setup
 from stages.errors import ParameterError, StageError
@@ -125,18 +132,21 @@ def prepare_run_dir(out: Path, force: bool) -> None:
         raise RunDirError(f"{out}: cannot create the run directory ({exc.strerror or exc})") from None
 
 
-def run_design(case: Case, name: str, design: Design, writer: LogWriter, progress) -> DesignOutcome:
-    """Run all trials of one design, logging every artifact; stage errors end the design."""
+def run_design(case: Case, name: str, design: Design, writer: LogWriter, progress,
+               done: list[TrialRecord] = ()) -> DesignOutcome:
+    """Run the trials of one design after those in ``done``, logging every artifact; stage errors end the design."""
     cfgc = case.config
-    outcome = DesignOutcome(design=name, trials=0, stage_seconds=dict.fromkeys(("simulate", "identify", "design", "update", "log"), 0.0))
+    outcome = DesignOutcome(design=name, trials=len(done), stage_seconds=dict.fromkeys(("simulate", "identify", "design", "update", "log"), 0.0))
     clock = outcome.stage_seconds
     memory = design.memory
-    history: list = []
-    model = None
-    u = case.u0
+    history: list = [rec.trial for rec in done]
+    if memory is not None:
+        del history[:-memory]
+    model = done[-1].model if done else None
+    u = done[-1].input.u if done else case.u0
     start = time.perf_counter()
     try:
-        for k in range(cfgc.trials):
+        for k in range(len(done), cfgc.trials):
             t0 = time.perf_counter()
             trial = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
             t1 = time.perf_counter()
@@ -172,31 +182,120 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
     return outcome
 
 
-def run(config, source: str, force: bool = False, show_progress: bool = True) -> dict[str, Any]:
-    """Run every design of ``config``; returns the manifest (also written to the run directory)."""
+def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """The dotted keys where two parameter mappings differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for key in sorted(set(a) | set(b)):
+            out += differing_keys(a.get(key, "<absent>"), b.get(key, "<absent>"), f"{prefix}{key}.")
+        return out
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+#: parameters that say where a run goes, not what it computes
+LOCATION_KEYS = ("out",)
+
+
+def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[TrialRecord]]]:
+    """The manifest of the interrupted run at ``out`` and the complete trials of each design to resume.
+
+    Raises, having changed nothing: :class:`RunDirError` (no run there),
+    :class:`ConfigError` (parameters differ from the manifest's, naming the
+    keys), :class:`LogError` (a damaged log, naming the file, design and last
+    complete trial).
+    """
+    if not (out / MANIFEST).is_file():
+        raise RunDirError(f"{out}: no run to resume ({MANIFEST} not found); run without --resume")
+    manifest = read_manifest(out)
+    params = config.model_dump(mode="json", by_alias=True)
+    logged = manifest.get("params")
+    if not isinstance(logged, dict):
+        raise RunDirError(f"{out / MANIFEST}: no 'params' entry; cannot resume this run")
+    differ = [k for k in differing_keys(logged, params) if k.split(".")[0] not in LOCATION_KEYS]
+    if differ:
+        shown = ", ".join(f"{k} (run: {_lookup(logged, k)!r}, now: {_lookup(params, k)!r})" for k in differ[:5])
+        more = f" and {len(differ) - 5} more" if len(differ) > 5 else ""
+        raise ConfigError(f"{out}: --resume with parameters that differ from the run's: {shown}{more}; "
+                          "resume with the run's parameters or start a new run")
+    done: dict[str, list[TrialRecord]] = {}
+    for name in config.designs:
+        entry = manifest.get("designs", {}).get(name, {})
+        path = out / entry.get("log", log_path(out, name).name)
+        if entry.get("status") in ("complete", "failed"):
+            log = read_log(path, name)
+            if log.incomplete or len(log.trials) != entry.get("trials_completed"):
+                raise LogError(f"{path}: design {name!r}: the manifest says {entry.get('trials_completed')} complete "
+                               f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
+            continue
+        if path.is_file():
+            log = read_log(path, name)
+            if log.metadata and log.metadata.get("seed") != str(config.seed):
+                raise LogError(f"{path}: design {name!r}: log of seed {log.metadata.get('seed')}, the run's is {config.seed}")
+            done[name] = log.trials
+        else:
+            done[name] = []
+    return manifest, done
+
+
+def _lookup(data: Any, key: str) -> Any:
+    for part in key.split("."):
+        if not isinstance(data, dict) or part not in data:
+            return "<absent>"
+        data = data[part]
+    return data
+
+
+def run(config, source: str, force: bool = False, show_progress: bool = True, resume: bool = False) -> dict[str, Any]:
+    """Run every design of ``config``; returns the manifest (also written to the run directory).
+
+    With ``resume``, continue the interrupted run in ``config.out`` instead
+    (designs already complete or failed are left as they are).
+    """
     case = prepare(config)
     out = Path(config.out)
-    prepare_run_dir(out, force)
-    manifest = new_manifest(config.model_dump(mode="json", by_alias=True), source, config.seed)
-    manifest["seeds"]["streams"] = case.streams.used
+    if resume:
+        manifest, done = plan_resume(config, out)
+        now = fingerprint()
+        if manifest.get("fingerprint", {}).get("digest") != now["digest"]:
+            print(f"warning: {out}: resuming in another environment than the run's (fingerprint {now['digest'][:12]}, "
+                  f"run {manifest.get('fingerprint', {}).get('digest', '?')[:12]}): the resumed trials may differ "
+                  "in the last bits from an uninterrupted run", file=sys.stderr)
+        manifest.setdefault("resumed", []).append({"at": utc_now(), "fingerprint": now["digest"],
+                                                   "from_trial": {d: len(r) for d, r in done.items()}})
+        manifest["status"] = "running"
+    else:
+        prepare_run_dir(out, force)
+        manifest = new_manifest(config.model_dump(mode="json", by_alias=True), source, config.seed)
+        manifest["seeds"]["streams"] = case.streams.used
+        for name in case.designs:
+            manifest["designs"][name] = {"log": log_path(out, name).name, "trials_completed": 0,
+                                         "trials_requested": config.trials, "status": "pending", "error": None}
+        done = {name: [] for name in case.designs}
     write_json_atomic(out / MANIFEST, manifest)
     from tqdm import tqdm
 
-    total = config.trials * len(case.designs)
+    todo = {name: design for name, design in case.designs.items() if name in done}
+    total = sum(config.trials - len(done[name]) for name in todo)
     with tqdm(total=total, unit="trial", disable=None if show_progress else True, leave=False) as bar:
-        for name, design in case.designs.items():
+        for name, design in todo.items():
             bar.set_description(name)
             path = log_path(out, name)
             meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
-            with LogWriter(path, name, meta) as writer:
-                outcome = run_design(case, name, design, writer, bar)
+            entry = manifest["designs"].setdefault(name, {"log": path.name, "trials_requested": config.trials})
+            entry.update(status="running", trials_completed=len(done[name]), error=None)
+            write_json_atomic(out / MANIFEST, manifest)
+            opened = LogWriter.resume(path, name, meta, done[name]) if done[name] else LogWriter(path, name, meta)
+            with opened as writer:
+                outcome = run_design(case, name, design, writer, bar, done[name])
             bar.update(config.trials - outcome.trials)
-            manifest["designs"][name] = {
+            seconds = outcome.seconds + (entry.get("seconds", 0.0) if done[name] else 0.0)
+            entry.update({
                 "log": path.name, "trials_completed": outcome.trials, "trials_requested": config.trials,
                 "status": "failed" if outcome.error else "complete", "error": outcome.error,
-                "seconds": round(outcome.seconds, 4),
-                "stage_seconds": {k: round(v, 4) for k, v in outcome.stage_seconds.items()},
-            }
+                "seconds": round(seconds, 4),
+                "stage_seconds": {k: round(v + (entry.get("stage_seconds", {}).get(k, 0.0) if done[name] else 0.0), 4)
+                                  for k, v in outcome.stage_seconds.items()},
+            })
             write_json_atomic(out / MANIFEST, manifest)
     failed = [d for d, v in manifest["designs"].items() if v["status"] != "complete"]
     manifest["status"] = "failed" if failed else "complete"

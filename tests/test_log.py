@@ -9,6 +9,7 @@ from hypothesis.extra import numpy as hnp
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from pipeline import LOG_FORMAT_VERSION
 from pipeline.analysis import read_run
 from pipeline.log import END_TOPIC, TOPICS, LogWriter, read_log
 from pipeline.schema import artifact_classes, decode, encode, from_message, schema_name
@@ -96,7 +97,7 @@ def test_manifest_and_logs_of_a_run(small_run):
     for name, log in logs.items():
         assert log.incomplete is None
         assert [r.trial.trial for r in log.trials] == [0, 1, 2, 3]
-        assert log.metadata["design"] == name and log.metadata["format_version"] == "1"
+        assert log.metadata["design"] == name and log.metadata["format_version"] == str(LOG_FORMAT_VERSION)
         # the input of trial k+1 is the update logged on trial k
         for a, b in zip(log.trials, log.trials[1:]):
             assert np.array_equal(a.input.u, b.trial.u)
