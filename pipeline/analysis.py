@@ -53,9 +53,9 @@ def read_run(run_dir: Path) -> tuple[dict, dict[str, DesignLog]]:
     logs = {}
     for name, entry in manifest["designs"].items():
         if entry.get("status") not in ("complete", "failed"):
-            raise LogError(f"{Path(run_dir) / 'manifest.json'}: design {name!r} is {entry.get('status', 'unknown')!r} "
-                           f"after {entry.get('trials_completed', 0)} trials: the run was interrupted or is still "
-                           "running; `python -m pipeline run --resume` completes it")
+            raise LogError(f"{Path(run_dir) / 'manifest.json'}: design {name!r} did not finish (status "
+                           f"{entry.get('status', 'unknown')!r}): the run was interrupted or is still running; "
+                           "`python -m pipeline run --resume` completes it")
         log = read_log(Path(run_dir) / entry.get("log", log_path(run_dir, name).name), name)
         if log.incomplete:
             last = log.trials[-1].trial.trial if log.trials else None

@@ -105,6 +105,18 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--trial", required=True, type=int, help="trial index k")
     _overrides(st, " for the replayed stage (e.g. --set poilc.solver=iteration)")
 
+    ck = sub.add_parser(
+        "check", help="verify a run directory: files readable, checksums, trial sequence, manifest",
+        description="Verify RUN_DIR without changing it: the manifest, every log (all checksums, trials in "
+        "sequence, as many as the manifest says, finished), and the derived files (tables, figures, run.rrd). "
+        "With --against OTHER_RUN, also compare the decoded logs of the two runs bit for bit (and warn when "
+        "they were made in different environments).",
+        epilog="Exit codes: 0 no problem (warnings allowed); 1 a problem found; 2 no such run directory.",
+    )
+    ck.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    ck.add_argument("--against", metavar="OTHER_RUN", type=Path, help="a run to compare the decoded logs with")
+    ck.add_argument("--quiet", "-q", action="store_true", help="print only warnings and problems")
+
     rp = sub.add_parser(
         "replay", help="reproducibility audit: replay every stage of every trial and compare bit for bit",
         description="Replay every stage of every trial of every design of RUN_DIR from its logged inputs; "
@@ -270,7 +282,31 @@ def cmd_replay(args) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "analyse": cmd_analyse, "analyze": cmd_analyse, "figures": cmd_figures,
+def cmd_check(args) -> int:
+    from pipeline.check import check, compare_runs
+
+    findings = check(args.run_dir)
+    if args.against is not None:
+        if not Path(args.against).is_dir():
+            from pipeline.errors import RunDirError
+
+            raise RunDirError(f"{args.against}: run directory not found")
+        try:
+            findings += compare_runs(args.run_dir, args.against)
+        except PipelineError as exc:
+            from pipeline.check import Finding
+
+            findings.append(Finding("problem", f"cannot compare: {exc}"))
+    for finding in findings:
+        if finding.level != "ok" or not args.quiet:
+            print(finding)
+    problems = sum(f.level == "problem" for f in findings)
+    warnings = sum(f.level == "warning" for f in findings)
+    print(f"check: {problems} problem(s), {warnings} warning(s)")
+    return 1 if problems else 0
+
+
+COMMANDS = {"check": cmd_check, "run": cmd_run, "analyse": cmd_analyse, "analyze": cmd_analyse, "figures": cmd_figures,
             "view": cmd_view, "stage": cmd_stage, "replay": cmd_replay}
 
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.opcode import Opcode
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -82,7 +82,7 @@ class LogWriter:
         self._channels: dict[str, int] = {}
         self._schemas: dict[type, int] = {}
         self._trial: int | None = None
-        self._count = 0
+        self._pending: list[tuple[str, type[Artifact], bytes]] = []
 
     def _channel(self, topic: str, cls: type[Artifact]) -> int:
         if topic not in self._channels:
@@ -97,26 +97,32 @@ class LogWriter:
         return self._channels[topic]
 
     def write(self, topic: str, obj: Artifact) -> None:
-        """Append ``obj`` on ``topic``; all messages of a trial carry its index."""
+        """Add ``obj`` on ``topic`` to the trial in progress; all messages of a trial carry its index.
+
+        Nothing reaches the file before :meth:`end_trial`: a trial whose stages
+        fail (or a process that dies) leaves no part of it in the log.
+        """
         if self._trial is None:
-            self._trial, self._count = obj.trial, 0
+            self._trial, self._pending = obj.trial, []
         elif obj.trial != self._trial:
             raise ValueError(f"message of trial {obj.trial} written inside trial {self._trial}")
-        time = self._trial * NS_PER_TRIAL + self._count
-        self._writer.add_message(
-            channel_id=self._channel(topic, type(obj)), log_time=time, publish_time=time,
-            data=encode(obj), sequence=self._count,
-        )
-        self._count += 1
+        self._pending.append((topic, type(obj), encode(obj)))
 
     def end_trial(self) -> None:
-        """Write the end marker, close the trial's chunk and make it durable."""
+        """Write the trial's messages and its end marker as one chunk, and make it durable."""
         if self._trial is None:
             raise ValueError("end_trial() with no trial in progress")
-        self.write(END_TOPIC, TrialEnd(trial=self._trial, messages=self._count))
+        self.write(END_TOPIC, TrialEnd(trial=self._trial, messages=len(self._pending)))
+        for i, (topic, cls, data) in enumerate(self._pending):
+            time = self._trial * NS_PER_TRIAL + i
+            self._writer.add_message(channel_id=self._channel(topic, cls), log_time=time, publish_time=time, data=data, sequence=i)
         self._writer.flush()
         os.fsync(self._file.fileno())
-        self._trial = None
+        self._trial, self._pending = None, []
+
+    def abandon_trial(self) -> None:
+        """Drop the trial in progress (its stages failed): it is not written."""
+        self._trial, self._pending = None, []
 
     @classmethod
     def resume(cls, path: Path, design: str, metadata: dict[str, str], records: list["TrialRecord"]) -> "LogWriter":
@@ -147,6 +153,7 @@ class LogWriter:
         """Write the summary and footer; the file is then a finished MCAP."""
         if self._file.closed:
             return
+        self.abandon_trial()  # a trial not ended is never written
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -210,6 +217,7 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
         return LogError(f"{path}: design {name!r}: {what} ({where})")
 
     footer: Footer | None = None
+    data_end = False
     try:
         with open(path, "rb") as f:
             cut, truncated = _whole_records(f)
@@ -220,6 +228,10 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
             for record in StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records:
                 if isinstance(record, Footer):
                     footer = record
+                elif isinstance(record, DataEnd):
+                    if record.data_section_crc == 0:
+                        raise fail("the data section has no checksum (not written by this package)")
+                    data_end = True
                 if isinstance(record, Schema):
                     if record.encoding != SchemaEncoding.Protobuf or record.name not in classes:
                         raise fail(f"unknown schema {record.name!r} (encoding {record.encoding!r})")
@@ -255,6 +267,8 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
                         raise fail(f"unknown topic {topic!r}")
             finished = True
             if footer is not None:
+                if not data_end:  # an unknown record, skipped by the reader, where the data section ends
+                    raise fail("damaged MCAP file: no data-end record before the footer")
                 _check_summary(f, footer, fail)
     except LogError:
         raise

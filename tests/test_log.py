@@ -123,13 +123,28 @@ def test_an_unfinished_trial_is_never_returned(tmp_path, small_run):
         for topic, attr in TOPICS.items():
             writer.write(topic, getattr(rec, attr))
         writer.end_trial()
-    for topic, attr in list(TOPICS.items())[:2]:
-        writer.write(topic, getattr(src.trials[2], attr))
-    writer._writer.flush()  # the half trial reaches the disk, as a crash after a flush would leave it
+    for i, (topic, attr) in enumerate(list(TOPICS.items())[:2]):
+        # the writer never writes half a trial itself: put one in the file as a foreign writer could
+        obj = getattr(src.trials[2], attr)
+        writer._writer.add_message(channel_id=writer._channel(topic, type(obj)), log_time=2 * 10**9 + i,
+                                   publish_time=2 * 10**9 + i, data=encode(obj), sequence=i)
+    writer._writer.flush()
     writer._file.flush()
     log = read_log(path)
     assert [r.trial.trial for r in log.trials] == [0, 1]
     assert log.incomplete
+
+
+def test_a_trial_that_is_not_ended_never_reaches_the_file(tmp_path, small_run):
+    src = read_log(small_run / "ptype.mcap")
+    path = tmp_path / "ptype.mcap"
+    with LogWriter(path, "ptype", {}) as writer:
+        for topic, attr in TOPICS.items():
+            writer.write(topic, getattr(src.trials[0], attr))
+        writer.end_trial()
+        writer.write("/trial", src.trials[1].trial)  # the stages of trial 1 then fail
+    log = read_log(path)
+    assert [r.trial.trial for r in log.trials] == [0] and log.incomplete is None
 
 
 def test_schema_names_are_stable():

@@ -1,0 +1,188 @@
+"""``python -m pipeline check RUN_DIR [--against OTHER]``: is a run directory whole and consistent?
+
+:func:`check` verifies, without changing anything:
+
+- the manifest: readable, of this package's format version, parameters that
+  validate, one entry per design of the parameters, a status for each;
+- every design log: readable with every checksum valid, trials in sequence,
+  as many complete trials as the manifest says (all of them for a complete
+  design), finished (not cut short), metadata agreeing with the manifest;
+- the derived files present: parquet tables readable and not older than the
+  logs, PNG figures whole, ``run.rrd`` readable by rerun's own reader.
+
+Each finding is a :class:`Finding` (``problem`` makes the exit code 1;
+``warning`` does not).  :func:`compare_runs` compares the decoded logs of two
+runs artifact by artifact and warns when their environment fingerprints differ
+(results may then legitimately differ in the last bits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pipeline.analysis import TABLES, table_path
+from pipeline.config import config_from_params
+from pipeline.errors import LogError, PipelineError, RunDirError
+from pipeline.log import TOPICS, DesignLog, log_path, read_log
+from pipeline.manifest import MANIFEST, read_manifest
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_END = b"IEND\xaeB`\x82"
+
+
+@dataclass(frozen=True)
+class Finding:
+    level: str  # "ok", "warning" or "problem"
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.level}: {self.message}"
+
+
+def check(run_dir: Path) -> list[Finding]:
+    """Every finding about the run directory ``run_dir`` (see the module docstring)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunDirError(f"{run_dir}: run directory not found")
+    found: list[Finding] = []
+    ok = lambda m: found.append(Finding("ok", m))  # noqa: E731
+    warn = lambda m: found.append(Finding("warning", m))  # noqa: E731
+    problem = lambda m: found.append(Finding("problem", m))  # noqa: E731
+    try:
+        manifest = read_manifest(run_dir)
+    except LogError as exc:
+        problem(str(exc))
+        return found
+    ok(f"{run_dir / MANIFEST}: format version {manifest['format_version']}, status {manifest.get('status')!r}")
+    try:
+        config = config_from_params(manifest.get("params") or {}, str(run_dir / MANIFEST))
+        designs = list(config.designs)
+    except PipelineError as exc:
+        problem(f"parameters: {exc}")
+        designs = list(manifest["designs"])
+        config = None
+    for name in manifest["designs"]:
+        if name not in designs:
+            problem(f"{run_dir / MANIFEST}: design {name!r} is not in the run's parameters")
+    logs_mtime = 0
+    statuses = []
+    for name in designs:
+        entry = manifest["designs"].get(name)
+        if entry is None:
+            problem(f"{run_dir / MANIFEST}: no entry for design {name!r}")
+            continue
+        status = entry.get("status")
+        statuses.append(status)
+        path = run_dir / entry.get("log", log_path(run_dir, name).name)
+        if not path.is_file():
+            (warn if status == "pending" else problem)(f"{path}: log of design {name!r} not found (status {status!r})")
+            continue
+        logs_mtime = max(logs_mtime, path.stat().st_mtime_ns)
+        try:
+            log = read_log(path, name)
+        except LogError as exc:
+            problem(str(exc))
+            continue
+        found.extend(_check_log(log, entry, config, name))
+    if statuses and all(s in ("complete", "failed") for s in statuses) and manifest.get("status") in ("running", None):
+        problem(f"{run_dir / MANIFEST}: status {manifest.get('status')!r} but every design has ended")
+    found.extend(_check_derived(run_dir, logs_mtime))
+    return found
+
+
+def _check_log(log: DesignLog, entry: dict, config, name: str) -> list[Finding]:
+    out = []
+    n = len(log.trials)
+    last = log.trials[-1].trial.trial if n else None
+    where = f"{log.path}: design {name!r}"
+    status = entry.get("status")
+    if log.incomplete:
+        out.append(Finding("problem", f"{where}: {log.incomplete} after {n} complete trials "
+                                      f"(last complete trial {last}); `python -m pipeline run --resume` continues it"))
+    if status in ("complete", "failed") and n != entry.get("trials_completed"):
+        out.append(Finding("problem", f"{where}: {n} complete trials in the log, the manifest says {entry.get('trials_completed')}"))
+    if status == "complete" and n != entry.get("trials_requested"):
+        out.append(Finding("problem", f"{where}: complete with {n} of {entry.get('trials_requested')} trials"))
+    if status == "failed" and not entry.get("error"):
+        out.append(Finding("problem", f"{where}: failed, but the manifest records no error"))
+    if config is not None:
+        expected = {"design": name, "seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
+        wrong = {k: (log.metadata.get(k), v) for k, v in expected.items() if log.metadata.get(k) != v}
+        if wrong:
+            out.append(Finding("problem", f"{where}: metadata disagrees with the manifest: "
+                                          + ", ".join(f"{k} {a!r} vs {b!r}" for k, (a, b) in wrong.items())))
+    if not any(f.level == "problem" for f in out):
+        state = f", ended: {entry.get('error')}" if status == "failed" else ""
+        out.append(Finding("ok", f"{where}: {n} complete trials, checksums valid, status {status!r}{state}"))
+    return out
+
+
+def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
+    out = []
+    for name in TABLES:
+        path = table_path(run_dir, name)
+        if not path.is_file():
+            out.append(Finding("warning", f"{path}: missing; `python -m pipeline analyse {run_dir}` writes it"))
+            continue
+        try:
+            import polars as pl
+
+            pl.read_parquet(path)
+        except Exception as exc:  # polars and the OS raise several types for a damaged file
+            out.append(Finding("problem", f"{path}: unreadable ({type(exc).__name__}: {exc})"))
+            continue
+        if path.stat().st_mtime_ns < logs_mtime:
+            out.append(Finding("warning", f"{path}: older than the logs; `python -m pipeline analyse {run_dir}` rebuilds it"))
+        else:
+            out.append(Finding("ok", f"{path}: readable"))
+    figures = sorted((run_dir / "figures").glob("*.png")) if (run_dir / "figures").is_dir() else []
+    broken = [p for p in figures if not _whole_png(p)]
+    for p in broken:
+        out.append(Finding("problem", f"{p}: not a whole PNG file"))
+    if figures and not broken:
+        out.append(Finding("ok", f"{run_dir / 'figures'}: {len(figures)} PNG files"))
+    rrd = run_dir / "run.rrd"
+    if rrd.is_file():
+        try:
+            from rerun.chunk import RrdReader
+
+            RrdReader(rrd).recordings()
+            out.append(Finding("ok", f"{rrd}: readable"))
+        except Exception as exc:  # the rerun bindings raise plain exceptions
+            out.append(Finding("problem", f"{rrd}: unreadable by rerun ({exc})"))
+    return out
+
+
+def _whole_png(path: Path) -> bool:
+    data = path.read_bytes()
+    return data.startswith(PNG_SIGNATURE) and data.endswith(PNG_END)
+
+
+def compare_runs(a: Path, b: Path) -> list[Finding]:
+    """Compare the decoded logs of two runs, design by design and artifact by artifact (bitwise)."""
+    from pipeline.analysis import read_run
+
+    found: list[Finding] = []
+    ma, la = read_run(a)
+    mb, lb = read_run(b)
+    fa, fb = (m.get("fingerprint", {}).get("digest") for m in (ma, mb))
+    if fa != fb:
+        found.append(Finding("warning", f"{a} and {b} were made in different environments (fingerprints "
+                                        f"{str(fa)[:12]} and {str(fb)[:12]}: package versions, BLAS or platform); "
+                                        "their results may differ in the last bits"))
+    for name in sorted(set(la) | set(lb)):
+        if name not in la or name not in lb:
+            found.append(Finding("problem", f"design {name!r} is only in {a if name in la else b}"))
+            continue
+        ta, tb = la[name].trials, lb[name].trials
+        diff = next(((k, attr) for k, (ra, rb) in enumerate(zip(ta, tb))
+                     for attr in TOPICS.values() if getattr(ra, attr) != getattr(rb, attr)), None)
+        if diff is not None:
+            k, attr = diff
+            found.append(Finding("problem", f"design {name!r}: trial {k} differs first in its {attr}"))
+        elif len(ta) != len(tb):
+            found.append(Finding("problem", f"design {name!r}: {len(ta)} trials in {a}, {len(tb)} in {b}"))
+        else:
+            found.append(Finding("ok", f"design {name!r}: {len(ta)} trials identical bit for bit"))
+    return found

@@ -1,0 +1,364 @@
+"""Reliability: crash and resume, damaged logs, bad input, divergence, determinism (docs/reliability.md)."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from pipeline.check import check, compare_runs
+from pipeline.cli import main
+from pipeline.config import config_from_params, read_yaml
+from pipeline.errors import ConfigError, LogError
+from pipeline.log import MAGIC, read_log
+from tests.conftest import small_config
+
+ROOT = Path(__file__).resolve().parent.parent
+CRASH = ["--set", "plant.name=tests.killing_plant:KillingPlant", "--set", "trials=4", "--set", "N=10",
+         "--no-progress", "--log-only"]
+
+
+def pipeline_cli(*args, cwd=ROOT, env=None, **extra_env):
+    env = dict(os.environ if env is None else env)
+    env.update(PYTHONPATH=str(ROOT), **extra_env)
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+
+
+def snapshot(directory: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(directory)): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reference") / "run"
+    done = pipeline_cli("run", "--out", str(out), *CRASH)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+# check_plant calls step once; then N = 10 steps per trial, 4 trials per design, designs in order
+# poilc, ptype, ddoilc, ddpilc.  (kill steps, complete trials of each design left on disk)
+KILLS = {
+    "mid-trial": ([1 + 2 * 10 + 5], {"poilc": 2}),
+    "between-trials": ([1 + 3 * 10 + 1], {"poilc": 3}),
+    "between-designs": ([1 + 4 * 10 + 1], {"poilc": 4, "ptype": 0}),
+    "last-design": ([1 + 12 * 10 + 15], {"ddpilc": 1}),
+    "killed-again-while-resuming": ([1 + 10 + 3, 1 + 4 * 10 + 25], {"poilc": 1}),
+}
+
+
+@pytest.mark.parametrize("case", KILLS, ids=list(KILLS))
+def test_sigkill_then_resume_equals_an_uninterrupted_run(case, reference, tmp_path):
+    steps, left = KILLS[case]
+    out = tmp_path / "run"
+    first = pipeline_cli("run", "--out", str(out), *CRASH, POILC_KILL_AT_STEP=str(steps[0]))
+    assert first.returncode == -signal.SIGKILL
+    for design, trials in left.items():  # every completed trial is readable, nothing more
+        log = read_log(out / f"{design}.mcap")
+        assert len(log.trials) == trials and all(r.trial.trial == k for k, r in enumerate(log.trials))
+    analysed = pipeline_cli("analyse", str(out))
+    assert analysed.returncode == 2 and "--resume" in analysed.stderr and "Traceback" not in analysed.stderr
+    assert main(["check", str(out), "-q"]) == 1
+    for step in steps[1:]:  # a resume killed in its turn
+        again = pipeline_cli("run", "--out", str(out), "--resume", *CRASH, POILC_KILL_AT_STEP=str(step))
+        assert again.returncode == -signal.SIGKILL
+    resumed = pipeline_cli("run", "--out", str(out), "--resume", *CRASH)
+    assert resumed.returncode == 0, resumed.stderr
+    findings = compare_runs(out, reference)
+    assert [f.level for f in findings] == ["ok"] * 4, findings
+    assert all("identical bit for bit" in f.message for f in findings)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and len(manifest["resumed"]) == len(steps)
+    assert [f for f in check(out) if f.level == "problem"] == []
+
+
+def test_resume_refuses_other_parameters_and_changes_nothing(reference, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(reference, run)
+    before = snapshot(run)
+    argv = ["run", "--out", str(run), "--resume", *CRASH, "--set", "trials=5", "--set", "poilc.gamma=0.9"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "poilc.gamma (run: 0.99, now: 0.9)" in err[0] and "trials (run: 4, now: 5)" in err[0]
+    assert snapshot(run) == before
+    assert main(["run", "--out", str(tmp_path / "nothing"), "--resume", *CRASH]) == 2
+    assert "no run to resume" in capsys.readouterr().err
+
+
+def test_resume_of_a_complete_run_runs_nothing(reference, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(reference, run)
+    logs = {p.name: p.read_bytes() for p in run.glob("*.mcap")}
+    assert main(["run", "--out", str(run), "--resume", *CRASH]) == 0
+    assert {p.name: p.read_bytes() for p in run.glob("*.mcap")} == logs
+
+
+# ---------------------------------------------------------------------------- damaged logs
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    out = tmp_path_factory.mktemp("small") / "run"
+    config, source = small_config(out, "designs=[ptype]", "N=5", "trials=3")
+    from pipeline.runner import run
+
+    run(config, source, show_progress=False)
+    return out / "ptype.mcap"
+
+
+def record_ends(data: bytes, with_start: bool = False) -> list[tuple[int, int]]:
+    """(opcode, end offset) (or (opcode, start, end)) of every record after the leading magic."""
+    out, pos = [], len(MAGIC)
+    while pos + 9 <= len(data) - len(MAGIC) or (pos + 9 <= len(data) and data[pos] == 0x02):
+        opcode, length = struct.unpack("<BQ", data[pos : pos + 9])
+        out.append((opcode, pos, pos + 9 + length) if with_start else (opcode, pos + 9 + length))
+        pos += 9 + length
+        if opcode == 0x02:  # footer
+            break
+    return out
+
+
+def test_truncation_at_every_record_boundary_and_random_offsets(small_log, tmp_path):
+    data = small_log.read_bytes()
+    original = read_log(small_log).trials
+    records = record_ends(data)
+    chunk_ends = [end for opcode, end in records if opcode == 0x06]  # one chunk per trial
+    assert len(chunk_ends) == len(original) == 3
+    cuts = sorted({0, 1, 7, 8, *(e for _, e in records), *(e - 1 for _, e in records), *(e + 1 for _, e in records),
+                   *random.Random(0).sample(range(len(data)), 200)})
+    path = tmp_path / "ptype.mcap"
+    for cut in cuts:
+        if cut >= len(data):
+            continue
+        path.write_bytes(data[:cut])
+        log = read_log(path, "ptype")  # a cut file is never an error, only an early end
+        expected = sum(end <= cut for end in chunk_ends)
+        assert len(log.trials) == expected, cut
+        assert log.incomplete, cut
+        for got, want in zip(log.trials, original):
+            assert (got.trial, got.model, got.gain, got.input) == (want.trial, want.model, want.gain, want.input)
+
+
+def test_single_byte_flips_are_reported_never_misread(small_log, tmp_path):
+    data = small_log.read_bytes()
+    original = read_log(small_log).trials
+    path = tmp_path / "ptype.mcap"
+    offsets = sorted({*range(0, len(data), 3), *(e - 1 for _, e in record_ends(data))})
+    errors = 0
+    for i in offsets:
+        flipped = bytearray(data)
+        flipped[i] ^= 0x10
+        path.write_bytes(bytes(flipped))
+        try:
+            log = read_log(path, "ptype")
+        except LogError as exc:
+            assert str(path) in str(exc) and "design 'ptype'" in str(exc) and "complete trial" in str(exc)
+            errors += 1
+            continue
+        # not an error: only the closing bytes, read as a file that was not finished; every trial intact
+        assert log.incomplete and i >= len(data) - 40, i
+        assert [(r.trial, r.model, r.gain, r.input) for r in log.trials] == [(r.trial, r.model, r.gain, r.input) for r in original]
+    assert errors > 0.95 * len(offsets)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.binary(max_size=600), st.booleans())
+def test_arbitrary_bytes_give_only_log_errors(tmp_path, data, with_magic):
+    path = tmp_path / "any.mcap"
+    path.write_bytes((MAGIC if with_magic else b"") + data)
+    try:
+        log = read_log(path, "any")
+    except LogError:
+        return
+    assert log.trials == [] and log.incomplete
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.text(max_size=200))
+def test_arbitrary_parameter_files_give_only_config_errors(tmp_path, text):
+    path = tmp_path / "params.yaml"
+    path.write_text(text)
+    try:
+        data = read_yaml(path)
+        config_from_params(data, str(path))
+    except ConfigError:
+        pass
+
+
+KEYS = ["seed", "trials", "N", "designs", "out", "plant", "plant.name", "plant.x0", "plant.bound", "reference.name",
+        "initial_input.low", "poilc.gamma", "poilc.Q", "poilc.lifting.n_centers", "poilc.window", "ptype.alpha",
+        "ddoilc.lambda", "ddpilc.Gamma0", "ddpilc.m", "nonsense", "poilc.nonsense"]
+VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+    max_leaves=6,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.sampled_from(KEYS), VALUES, max_size=4))
+def test_arbitrary_parameter_values_give_only_config_errors(assignments):
+    data: dict = {}
+    for key, value in assignments.items():
+        node = data
+        *parents, last = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {}) if isinstance(node.get(part, {}), dict) else {}
+        node[last] = value
+    try:
+        config_from_params(data, "params")
+    except ConfigError:
+        pass
+
+
+def damaged_copy(run: Path, tmp_path: Path, how: str) -> Path:
+    copy = tmp_path / how
+    shutil.copytree(run, copy)
+    log = copy / "poilc.mcap"
+    data = log.read_bytes()
+    chunks = [(start, end) for opcode, start, end in record_ends(data, with_start=True) if opcode == 0x06]
+    if how == "truncated":
+        log.write_bytes(data[: chunks[3][0] + 40])  # trials 0-2 whole, the file ends inside trial 3's chunk
+    else:
+        flipped = bytearray(data)
+        flipped[(chunks[2][0] + chunks[2][1]) // 2] ^= 0x01  # inside trial 2's chunk
+        log.write_bytes(bytes(flipped))
+    return copy
+
+
+@pytest.mark.parametrize("how, last", [("truncated", "last complete trial 2"), ("corrupted", "last complete trial 1")])
+def test_every_command_reports_a_damaged_log_and_changes_nothing(small_run, tmp_path, capsys, how, last):
+    run = damaged_copy(small_run, tmp_path, how)
+    before = snapshot(run)
+    commands = [["analyse", str(run)], ["figures", str(run)], ["view", str(run)], ["replay", str(run)],
+                ["stage", "design", str(run), "--design", "poilc", "--trial", "0"]]
+    if how == "corrupted":  # a cut file is what --resume is for; a corrupted one it refuses
+        commands.append(["run", "--out", str(run), "--resume", "--set", "trials=4"])
+    for argv in commands:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and str(run / "poilc.mcap") in err[0] and "design 'poilc'" in err[0] and last in err[0], (argv, err)
+    assert snapshot(run) == before
+    assert main(["check", str(run)]) == 1
+    out = capsys.readouterr().out
+    assert "problem: " + str(run / "poilc.mcap") in out and last in out
+
+
+def test_check_of_a_healthy_run_and_of_a_run_made_elsewhere(small_run, tmp_path, capsys):
+    assert main(["check", str(small_run)]) == 0
+    assert "check: 0 problem(s)" in capsys.readouterr().out
+    other = tmp_path / "other"
+    shutil.copytree(small_run, other)
+    manifest = json.loads((other / "manifest.json").read_text())
+    manifest["fingerprint"]["digest"] = "0" * 64
+    (other / "manifest.json").write_text(json.dumps(manifest))
+    assert main(["check", str(small_run), "--against", str(other)]) == 0
+    out = capsys.readouterr().out
+    assert "warning: " in out and "different environments" in out and "identical bit for bit" in out
+
+
+def test_an_incompatible_format_version_is_refused_and_nothing_changes(small_run, tmp_path, capsys):
+    old = tmp_path / "old"
+    shutil.copytree(small_run, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    manifest["format_version"] = 1
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    before = snapshot(old)
+    for argv in (["analyse", str(old)], ["figures", str(old)], ["replay", str(old)], ["run", "--out", str(old), "--resume", "--set", "trials=4"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "format version 1" in err and "version 2" in err, err
+    assert snapshot(old) == before
+
+
+def test_an_unwritable_output_path_is_refused(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    assert main(["run", "--out", str(blocker / "run"), "--set", "trials=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(blocker / "run") in err[0]
+    assert blocker.read_text() == "not a directory"
+
+
+# ---------------------------------------------------------------------------- divergence and bad models
+
+
+class NanPlant:
+    """A plant whose state becomes NaN on trial 2, sample 3."""
+
+    n, l, m = 1, 1, 1
+    has_jacobians = True  # no finite differences: step() is called once per sample
+
+    def __init__(self):
+        self.calls = 0
+
+    def step(self, x, u):
+        self.calls += 1  # one call checks the plant, then 10 per trial
+        return np.array([np.nan]) if self.calls == 1 + 2 * 10 + 3 else 0.5 * x + u
+
+    def output(self, x):
+        return x
+
+    def jacobians(self, x, u):
+        return np.array([[0.5]]), np.array([[1.0]])
+
+    def output_jacobian(self, x):
+        return np.array([[1.0]])
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["plant.name=tests.test_reliability:NanPlant", "designs=[ptype]"], "design 'ptype': trial 2: "),
+    (["poilc.max_spectral_radius=0.5"], "design 'poilc': trial 0: "),
+    (["poilc.solver=iteration", "poilc.max_iterations=2"], "design 'poilc': trial 0: "),
+], ids=["non-finite state", "bad model", "riccati fails"])
+def test_a_failing_design_is_named_and_the_others_complete(tmp_path, capsys, overrides, message):
+    out = tmp_path / "fail"
+    argv = ["run", "--out", str(out), "--no-progress", "--log-only", "--set", "trials=4", "--set", "N=10"]
+    for o in overrides:
+        argv += ["--set", o]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    manifest = json.loads((out / "manifest.json").read_text())
+    failed = {d: v for d, v in manifest["designs"].items() if v["status"] == "failed"}
+    assert len(failed) == 1 and manifest["status"] == "failed"
+    (name, entry), = failed.items()
+    assert message.split(": ", 1)[1] in entry["error"]
+    assert len(read_log(out / f"{name}.mcap").trials) == entry["trials_completed"]
+    assert all(v["status"] == "complete" for d, v in manifest["designs"].items() if d != name)
+    assert main(["check", str(out), "-q"]) == 0  # a failed design is a consistent run
+    assert main(["analyse", str(out)]) == 0  # and its trials can be analysed
+
+
+def test_non_finite_sample_is_named(tmp_path, capsys):
+    out = tmp_path / "nan"
+    assert main(["run", "--out", str(out), "--log-only", "--set", "plant.name=tests.test_reliability:NanPlant",
+                 "--set", "designs=[ptype]", "--set", "trials=4", "--set", "N=10"]) == 1
+    err = capsys.readouterr().err
+    assert "design 'ptype': trial 2: " in err and "not finite" in err and "t=3" in err, err
+
+
+# ---------------------------------------------------------------------------- determinism
+
+
+def test_fresh_processes_give_identical_logs(tmp_path):
+    args = ["--set", "trials=3", "--set", "N=10", "--no-progress", "--log-only"]
+    env_a = dict(sorted(os.environ.items()))
+    env_b = dict(sorted(os.environ.items(), reverse=True))
+    a = pipeline_cli("run", "--out", str(tmp_path / "a"), *args, env=env_a, PYTHONHASHSEED="1")
+    (tmp_path / "elsewhere").mkdir()
+    b = pipeline_cli("run", "--out", str(tmp_path / "b"), *args, cwd=tmp_path / "elsewhere", env=env_b, PYTHONHASHSEED="12345")
+    assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
+    findings = compare_runs(tmp_path / "a", tmp_path / "b")
+    assert [f.level for f in findings] == ["ok"] * 4, findings
