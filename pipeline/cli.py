@@ -1,11 +1,12 @@
 """Command line: ``python -m pipeline COMMAND ...`` (see ``--help`` of each command).
 
-Commands: ``run`` (simulate and log, then analyse, figures and view), ``analyse``
-(tables and bound checks from the logs), ``figures``, ``view`` (rerun), ``stage``
-(re-run one stage from its logged inputs) and ``replay`` (every stage).
+Commands: ``run`` (simulate and log, then analyse, figures and view; ``--resume``
+continues an interrupted run), ``analyse`` (tables and bound checks from the
+logs), ``figures``, ``view`` (rerun), ``stage`` (re-run one stage from its logged
+inputs), ``replay`` (every stage) and ``check`` (verify a run directory).
 
 Exit codes: 0 success; 1 a result is not what it should be (a design failed
-during the run, or a replayed stage differs from its log); 2 bad input
+during the run, a replayed stage differs from its log, check found a problem); 2 bad input
 (parameters, files, run directory, damaged logs), reported in one line.
 """
 
@@ -21,7 +22,8 @@ from pipeline import __version__
 from pipeline.errors import PipelineError
 from stages.errors import StageError
 
-EPILOG = "Exit codes: 0 success; 1 a design failed or a replayed stage differs from its log; 2 bad input."
+EPILOG = ("Exit codes: 0 success; 1 a design failed, a replayed stage differs from its log, or check found a "
+          "problem; 2 bad input.")
 STAGE_NAMES = ("identify", "design", "update")
 
 
