@@ -47,8 +47,12 @@ SUMMARY_TRIALS = (0, 5, 10, 20, 50, 99)
 TABLES = ("metrics", "samples", "bounds")
 
 
-def read_run(run_dir: Path) -> tuple[dict, dict[str, DesignLog]]:
-    """The manifest and the decoded log of every design it lists."""
+def read_run(run_dir: Path, expand: bool = False) -> tuple[dict, dict[str, DesignLog]]:
+    """The manifest and the decoded log of every design it lists.
+
+    ``expand``: recompute the matrices a compact log leaves out (POILC's ``P``,
+    ``L`` with ``poilc.gain_storage: digest``), checked against their digests.
+    """
     manifest = read_manifest(run_dir)
     logs = {}
     for name, entry in manifest["designs"].items():
@@ -63,6 +67,10 @@ def read_run(run_dir: Path) -> tuple[dict, dict[str, DesignLog]]:
                            f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
                            "the run was interrupted: `python -m pipeline run --resume` completes it")
         logs[name] = log
+    if expand:
+        from pipeline.replay import expand_gains
+
+        expand_gains(manifest, logs)
     return manifest, logs
 
 
@@ -204,8 +212,7 @@ def build_tables(logs: dict[str, DesignLog]) -> Tables:
 
 def analyse(run_dir: Path) -> Tables:
     """Build the tables of the run at ``run_dir`` from its logs."""
-    _, logs = read_run(run_dir)
-    return build_tables(logs)
+    return build_tables(read_run(run_dir, expand=True)[1])
 
 
 def metrics(run_dir: Path):

@@ -57,15 +57,54 @@ TRIAL_COLUMNS = (
 TINY = 1e-300
 
 
-def spectral_norm(M: np.ndarray) -> float:
-    """``||M||_2``, the largest singular value."""
-    if M.size == 0:
+#: above this matrix size, norms, products and the spectral radius are computed
+#: matrix-free by Lanczos / Arnoldi (ARPACK, to relative tolerance ``ARPACK_TOL``)
+#: instead of dense decompositions
+DENSE_MAX = 400
+ARPACK_TOL = 1e-12
+
+
+def spectral_norm(M) -> float:
+    """``||M||_2``, the largest singular value, of an array or a :class:`LinearOperator`."""
+    if min(M.shape) == 0:
         return 0.0
-    return float(np.linalg.svd(M, compute_uv=False)[0])
+    if isinstance(M, np.ndarray) and max(M.shape) <= DENSE_MAX:
+        return float(np.linalg.svd(M, compute_uv=False)[0])
+    from scipy.sparse.linalg import ArpackNoConvergence, aslinearoperator, svds
+
+    try:
+        return float(svds(aslinearoperator(M), k=1, tol=ARPACK_TOL, return_singular_vectors=False,
+                          random_state=0)[0])
+    except ArpackNoConvergence:
+        dense = M if isinstance(M, np.ndarray) else M @ np.eye(M.shape[1])
+        return float(np.linalg.svd(dense, compute_uv=False)[0])
 
 
-def spectral_radius(M: np.ndarray) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+def spectral_radius(M) -> float:
+    """Largest eigenvalue modulus (NaN when the matrix-free Arnoldi iteration does not converge)."""
+    if min(M.shape) == 0:
+        return 0.0
+    if isinstance(M, np.ndarray) and M.shape[0] <= DENSE_MAX:
+        return float(np.max(np.abs(np.linalg.eigvals(M))))
+    from scipy.sparse.linalg import ArpackNoConvergence, aslinearoperator, eigs
+
+    try:
+        return float(np.max(np.abs(eigs(aslinearoperator(M), k=1, which="LM", tol=ARPACK_TOL,
+                                        return_eigenvectors=False, v0=np.ones(M.shape[0])))))
+    except ArpackNoConvergence:
+        return float("nan")
+
+
+def identity_minus(A: np.ndarray, B: np.ndarray):
+    """``I - A B``: dense for small sizes, a matrix-free operator above :data:`DENSE_MAX`."""
+    n = A.shape[0]
+    if n <= DENSE_MAX:
+        M = -(A @ B)
+        M[np.diag_indices_from(M)] += 1.0
+        return M
+    from scipy.sparse.linalg import LinearOperator
+
+    return LinearOperator((n, n), matvec=lambda v: v - A @ (B @ v), rmatvec=lambda w: w - B.T @ (A.T @ w), dtype=float)
 
 
 @dataclass(frozen=True)
@@ -86,17 +125,16 @@ def per_trial(trials: Sequence[Lifted]) -> dict[str, np.ndarray]:
     K = len(trials)
     out = {name: np.full(K, np.nan) for name in TRIAL_COLUMNS}
     for k, tr in enumerate(trials):
-        Iy, Iu = np.eye(tr.J.shape[0]), np.eye(tr.J.shape[1])
         if tr.G is not None:
-            M = Iy - tr.G @ tr.L
+            M = identity_minus(tr.G, tr.L)
             out["contraction_model"][k] = spectral_norm(M)
             out["contraction_model_rho"][k] = spectral_radius(M)
             out["model_error_jacobian"][k] = spectral_norm(tr.J - tr.G)
             out["norm_G"][k] = spectral_norm(tr.G)
         if tr.d is not None:
             out["norm_d"][k] = float(np.linalg.norm(tr.d))
-        out["contraction_plant"][k] = spectral_norm(Iy - tr.J @ tr.L)
-        out["contraction_plant_input"][k] = spectral_norm(Iu - tr.L @ tr.J)
+        out["contraction_plant"][k] = spectral_norm(identity_minus(tr.J, tr.L))
+        out["contraction_plant_input"][k] = spectral_norm(identity_minus(tr.L, tr.J))
         out["norm_L"][k] = spectral_norm(tr.L)
         out["norm_J"][k] = spectral_norm(tr.J)
         out["norm_d_tilde"][k] = float(np.linalg.norm(tr.y - tr.J @ tr.u))
@@ -109,8 +147,8 @@ def per_trial(trials: Sequence[Lifted]) -> dict[str, np.ndarray]:
 def products(trials: Sequence[Lifted]) -> dict[str, "SpanNorms"]:
     """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``."""
     return {
-        "42": span_norms([np.eye(t.J.shape[1]) - t.L @ t.J for t in trials]),
-        "50": span_norms([np.eye(t.J.shape[0]) - t.J @ t.L for t in trials]),
+        "42": span_norms([identity_minus(t.L, t.J) for t in trials]),
+        "50": span_norms([identity_minus(t.J, t.L) for t in trials]),
     }
 
 
@@ -148,6 +186,8 @@ def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
     within a factor ``n^(1/16)``; only products whose bound exceeds the largest
     spectral norm found so far are decomposed.
     """
+    if M and not isinstance(M[0], np.ndarray):
+        return _span_norms_matrix_free(M)
     M = np.asarray(M, dtype=float)
     K, n = M.shape[0], M.shape[1]
     first, worst, argmax = np.empty(K), np.empty(K), np.empty(K, dtype=int)
@@ -167,6 +207,35 @@ def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
                 if values[i] > best:
                     best, best_j = float(values[i]), int(batch[i])
         worst[h], argmax[h] = best, best_j
+    return SpanNorms(first=first, worst=worst, argmax=argmax)
+
+
+def _span_norms_matrix_free(M) -> SpanNorms:
+    """:func:`span_norms` for large operators: each product's norm by Lanczos, no product formed."""
+    from scipy.sparse.linalg import LinearOperator
+
+    K, n = len(M), M[0].shape[0]
+    first, worst, argmax = np.empty(K), np.empty(K), np.empty(K, dtype=int)
+
+    def product(j: int, h: int) -> LinearOperator:
+        factors = M[j : j + h + 1]
+
+        def mv(v):
+            for F in factors:
+                v = F.matvec(v)
+            return v
+
+        def rmv(w):
+            for F in reversed(factors):
+                w = F.rmatvec(w)
+            return w
+
+        return LinearOperator((n, n), matvec=mv, rmatvec=rmv, dtype=float)
+
+    for h in range(K):
+        norms = [spectral_norm(product(j, h)) for j in range(K - h)]
+        first[h], argmax[h] = norms[0], int(np.argmax(norms))
+        worst[h] = norms[argmax[h]]
     return SpanNorms(first=first, worst=worst, argmax=argmax)
 
 

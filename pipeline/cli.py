@@ -172,7 +172,7 @@ def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
     from pipeline.analysis import read_run
     from pipeline.view import write_rrd
 
-    manifest, logs = read_run(run_dir)
+    manifest, logs = read_run(run_dir, expand=True)
     return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest)
 
 

@@ -106,7 +106,7 @@ class LogWriter:
             self._trial, self._pending = obj.trial, []
         elif obj.trial != self._trial:
             raise ValueError(f"message of trial {obj.trial} written inside trial {self._trial}")
-        self._pending.append((topic, type(obj), encode(obj)))
+        self._pending.append((topic, type(obj), encode(obj.for_log())))
 
     def end_trial(self) -> None:
         """Write the trial's messages and its end marker as one chunk, and make it durable."""

@@ -26,7 +26,7 @@ import numpy as np
 
 from pipeline.analysis import read_run
 from pipeline.config import config_from_params, load_array
-from pipeline.errors import ConfigError, UserError
+from pipeline.errors import ConfigError, LogError, UserError
 from pipeline.log import DesignLog
 from pipeline.manifest import MANIFEST
 from pipeline.seeds import Streams
@@ -131,12 +131,36 @@ def replay_stage(design: Design, log: DesignLog, k: int, stage: str) -> tuple[Ar
             previous = records[k - 1].model if k else None
             return design.identify(history, previous), rec.model, None
         if stage == "design":
-            return design.design(rec.model), rec.gain, None
+            return design.design(rec.model).for_log(), rec.gain, None
         if stage == "update":
-            return design.update(rec.trial, rec.gain), rec.input, None
+            return design.update(rec.trial, full_gain(design, rec, log)), rec.input, None
     except StageError as exc:
         return None, getattr(rec, {"identify": "model", "design": "gain", "update": "input"}[stage]), str(exc)
     raise ValueError(f"unknown stage {stage!r}")
+
+
+def full_gain(design: Design, rec, log: DesignLog) -> Artifact:
+    """The gain of ``rec`` with every matrix: a compact logged gain (``P``, ``L`` as digests) is
+    recomputed by the design stage from the logged model and must match its digests."""
+    gain = rec.gain
+    if getattr(gain, "expanded", True):
+        return gain
+    new = design.design(rec.model)
+    if new.for_log() != gain:
+        raise LogError(f"{log.path}: design {log.design!r}: trial {rec.trial.trial}: the design stage does not give "
+                       "back the logged P and L bit for bit (their digests differ); the environment differs from the "
+                       "run's, or the log was altered")
+    return new
+
+
+def expand_gains(manifest: dict, logs: dict[str, DesignLog]) -> None:
+    """Replace every compact logged gain by the full one (see :func:`full_gain`), in place."""
+    for name, log in logs.items():
+        if not any(not getattr(rec.gain, "expanded", True) for rec in log.trials):
+            continue
+        built = rebuild_design(manifest, name, log)
+        for rec in log.trials:
+            rec.gain = full_gain(built, rec, log)
 
 
 def run_stage(design: Design, log: DesignLog, name: str, k: int, stage: str) -> StageResult:

@@ -15,6 +15,8 @@ Conventions (SPEC section 1): a trial has ``N`` samples; inputs ``u(0..N-1)`` wi
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import typing
 
 import numpy as np
@@ -69,6 +71,18 @@ class Artifact:
 
     __hash__ = None  # type: ignore[assignment]
 
+    def for_log(self) -> "Artifact":
+        """The artifact as it is logged: itself, unless a subclass leaves out what can be recomputed."""
+        return self
+
+
+def array_digest(a: np.ndarray) -> str:
+    """SHA-256 of an array's dtype, shape and C-order bytes: equal digests mean bitwise-equal arrays."""
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
 
 def artifact(cls: type) -> type:
     """Class decorator: a frozen, keyword-only dataclass deriving from :class:`Artifact`."""
@@ -112,10 +126,13 @@ class Trial(Artifact):
     - ``y``: output ``y_k(1..N)``, shape ``(N, m)``.
     - ``r``: reference ``y_r(1..N)``, shape ``(N, m)``.
     - ``e``: error ``r - y``, shape ``(N, m)``.
-    - ``jacobian``: the plant's lifted Jacobian ``d y_k / d u_k`` along this trajectory,
-      shape ``(N*m, N*l)``, block lower triangular (row block ``t-1`` is ``y(t)``,
-      column block ``s`` is ``u(s)``).
+    - ``fx``, ``fu``: the plant's step Jacobians ``d f / d x`` and ``d f / d u`` at
+      ``(x(t), u(t))``, shapes ``(N, n, n)`` and ``(N, n, l)``; ``hx``: the output
+      Jacobian ``d h / d x`` at ``x(t+1)``, shape ``(N, m, n)``: the linearisation
+      along this trajectory, ``O(N)`` numbers where the lifted Jacobian has ``N^2``.
     - ``jacobian_method``: ``"analytic"`` or ``"finite-difference"``.
+
+    :attr:`jacobian` is the lifted Jacobian ``d y_k / d u_k`` they define.
     """
 
     trial: int
@@ -125,8 +142,37 @@ class Trial(Artifact):
     y: np.ndarray
     r: np.ndarray
     e: np.ndarray
-    jacobian: np.ndarray
+    fx: np.ndarray
+    fu: np.ndarray
+    hx: np.ndarray
     jacobian_method: str
+
+    @functools.cached_property
+    def jacobian(self) -> np.ndarray:
+        """The plant's lifted Jacobian ``d y(1..N) / d u(0..N-1)``, ``(N*m, N*l)``, read-only
+        (see :func:`lifted_jacobian`)."""
+        J = lifted_jacobian(self.fx, self.fu, self.hx)
+        J.flags.writeable = False
+        return J
+
+
+def lifted_jacobian(fx: np.ndarray, fu: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    """``d y(1..N) / d u(0..N-1)`` from the step and output Jacobians along a trajectory.
+
+    Forward sensitivities ``S(t+1) = F_x(t) S(t) + [F_u(t) at block t]`` and
+    ``dy(t+1)/du = H(t) S(t+1)``; block lower triangular, row block ``t`` is
+    ``y(t+1)``, column block ``s`` is ``u(s)``; shape ``(N*m, N*l)``.
+    """
+    N, n, l = fu.shape  # noqa: E741
+    m = hx.shape[1]
+    jac = np.zeros((N * m, N * l))
+    S = np.zeros((n, N * l))  # dx(t+1)/du(0..N-1)
+    for t in range(N):
+        cols = (t + 1) * l
+        S[:, : t * l] = fx[t] @ S[:, : t * l]
+        S[:, t * l : cols] = fu[t]
+        jac[t * m : (t + 1) * m, :cols] = hx[t] @ S[:, :cols]
+    return jac
 
 
 @artifact

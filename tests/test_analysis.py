@@ -194,3 +194,39 @@ def test_tables_are_written_and_reloaded(small_run):
         assert getattr(again, name).equals(getattr(tables, name)), name
         assert table_path(small_run, name).is_file()
     assert not list(small_run.glob(".*.tmp"))
+
+
+def test_compact_gain_storage_gives_the_same_tables_and_replays(tmp_path):
+    """poilc.gain_storage=digest logs P and L as digests; analysis and replay recompute them bit for bit."""
+    full, compact = tmp_path / "full", tmp_path / "compact"
+    for out, storage in ((full, "full"), (compact, "digest")):
+        config, source = small_config(out, "designs=[poilc]", f"poilc.gain_storage={storage}")
+        run(config, source, show_progress=False)
+    logged = read_log(compact / "poilc.mcap").trials
+    assert all(r.gain.compact and r.gain.P.size == 0 and r.gain.L.size == 0 for r in logged)
+    assert (compact / "poilc.mcap").stat().st_size < 0.8 * (full / "poilc.mcap").stat().st_size
+    a = analyse(full).metrics.drop("compact")
+    b = analyse(compact).metrics.drop("compact")
+    assert a.equals(b)
+    assert main(["replay", str(compact)]) == 0
+
+
+def test_a_compact_gain_whose_digest_does_not_match_is_refused(tmp_path, capsys):
+    import dataclasses
+
+    from pipeline.log import LogWriter, TOPICS
+
+    out = tmp_path / "compact"
+    config, source = small_config(out, "designs=[poilc]", "poilc.gain_storage=digest")
+    run(config, source, show_progress=False)
+    log = read_log(out / "poilc.mcap")
+    meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}
+    with LogWriter(out / "poilc.mcap", "poilc", meta) as writer:
+        for rec in log.trials:
+            gain = dataclasses.replace(rec.gain, L_sha256="0" * 64) if rec.trial.trial == 1 else rec.gain
+            for topic, attr in TOPICS.items():
+                writer.write(topic, gain if attr == "gain" else getattr(rec, attr))
+            writer.end_trial()
+    assert main(["analyse", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "trial 1" in err and "digests differ" in err

@@ -89,7 +89,7 @@ def _trial(k, u, y):
     N = len(u)
     z = np.zeros((N, 1))
     return Trial(trial=k, u=np.asarray(u, float)[:, None], x=np.zeros((N + 1, 1)), y0=np.zeros(1),
-                 y=np.asarray(y, float)[:, None], r=z, e=z, jacobian=np.zeros((N, N)), jacobian_method="analytic")
+                 y=np.asarray(y, float)[:, None], r=z, e=z, fx=np.zeros((N, 1, 1)), fu=np.zeros((N, 1, 1)), hx=np.zeros((N, 1, 1)), jacobian_method="analytic")
 
 
 def test_ddoilc_resets_exactly_the_rows_that_meet_a_condition():

@@ -17,6 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from pipeline import LOG_FORMAT_VERSION
 from pipeline.check import check, compare_runs
 from pipeline.cli import main
 from pipeline.config import config_from_params, read_yaml
@@ -278,7 +279,7 @@ def test_an_incompatible_format_version_is_refused_and_nothing_changes(small_run
     for argv in (["analyse", str(old)], ["figures", str(old)], ["replay", str(old)], ["run", "--out", str(old), "--resume", "--set", "trials=4"]):
         assert main(argv) == 2
         err = capsys.readouterr().err
-        assert "format version 1" in err and "version 2" in err, err
+        assert "format version 1" in err and f"reads version {LOG_FORMAT_VERSION}" in err, err
     assert snapshot(old) == before
 
 

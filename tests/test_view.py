@@ -312,7 +312,7 @@ def test_multi_channel_signals_get_one_entity_per_channel(tmp_path):
     for k in range(3):
         y, r = rng.normal(size=(N, m)), rng.normal(size=(N, m))
         trial = Trial(trial=k, u=rng.normal(size=(N, l)), x=rng.normal(size=(N + 1, n)), y0=np.zeros(m), y=y, r=r,
-                      e=r - y, jacobian=rng.normal(size=(N * m, N * l)), jacobian_method="analytic")
+                      e=r - y, fx=rng.normal(size=(N, n, n)), fu=rng.normal(size=(N, n, l)), hx=rng.normal(size=(N, m, n)), jacobian_method="analytic")
         records.append(TrialRecord(trial=trial, model=PTypeModel(trial=k), gain=PTypeGain(trial=k, alpha=0.1, shift=1),
                                    input=NextInput(trial=k, u=np.zeros((N, l)))))
     log = DesignLog(path=tmp_path / "mimo.mcap", metadata={"design": "mimo"}, trials=records)

@@ -15,12 +15,13 @@ The performance index ``J_k = e_k^T P_k e_k`` (eq. 34) is computed from the log.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Annotated, Literal, Sequence
 
 import numpy as np
 from pydantic import Field
 
-from stages.artifacts import Artifact, NextInput, Trial, artifact
+from stages.artifacts import Artifact, NextInput, Trial, array_digest, artifact
 from stages.design import markov_blocks, free_response, solve, toeplitz
 from stages.designs.base import Design, DesignSpec, Params, Setup
 from stages.errors import BadModelError, ParameterError, RiccatiError
@@ -28,6 +29,8 @@ from stages.identify import Lifting, edmd
 from stages.update import lifted_update
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+#: ``poilc.gain_storage: auto`` logs ``P`` and ``L`` in full up to this ``N*m``
+GAIN_STORAGE_AUTO_MAX = 500
 #: a weight: ``q`` (meaning ``q I``), a diagonal as a list, or a full matrix
 Weight = FiniteFloat | list[FiniteFloat] | list[list[FiniteFloat]]
 
@@ -61,6 +64,10 @@ class PoilcParams(Params):
     gamma: Annotated[float, Field(gt=0, lt=1)] = 0.99
     tol: Annotated[float, Field(gt=0, lt=1)] = 1e-10
     max_iterations: Annotated[int, Field(ge=1)] = 100_000
+    #: log ``P_k`` and ``L_k`` in full, or only their digests (they are recomputed
+    #: from the logged model for analysis and replay); ``auto``: in full up to
+    #: ``N*m = 500``
+    gain_storage: Literal["auto", "full", "digest"] = "auto"
 
 
 @artifact
@@ -99,7 +106,11 @@ class PoilcGain(Artifact):
       Toeplitz matrix (eq. 29); ``d``: free response (eq. 30), ``(N*m,)``;
     - ``P``: ``(N*m, N*m)``, ``L``: ``(N*l, N*m)`` (eqs. 38-39);
     - ``solver``, ``residual`` (relative Riccati residual), ``iterations``
-      (0 for ``exact``), ``gamma``.
+      (0 for ``exact``), ``gamma``;
+    - ``P_sha256``, ``L_sha256``: digests of ``P`` and ``L``
+      (:func:`stages.artifacts.array_digest`); ``compact``: the log holds only the
+      digests (``P`` and ``L`` logged as empty arrays, see ``poilc.gain_storage``);
+      the design stage on the logged model gives them back bit for bit.
     """
 
     trial: int
@@ -111,6 +122,20 @@ class PoilcGain(Artifact):
     residual: float
     iterations: int
     gamma: float
+    P_sha256: str
+    L_sha256: str
+    compact: bool
+
+    def for_log(self) -> "PoilcGain":
+        if not self.compact:
+            return self
+        empty = np.zeros((0, 0))
+        return dataclasses.replace(self, P=empty, L=empty)
+
+    @property
+    def expanded(self) -> bool:
+        """Whether ``P`` and ``L`` are present (always, except in a compact gain read from a log)."""
+        return self.L.size > 0
 
 
 def weight_matrix(value, size: int, key: str) -> np.ndarray:
@@ -193,9 +218,11 @@ class Poilc(Design):
             raise RiccatiError(model.trial, f"iteration did not reach poilc.tol={p.tol:g} in poilc.max_iterations={p.max_iterations}")
         if not (np.all(np.isfinite(sol.L)) and np.all(np.isfinite(sol.P))):
             raise RiccatiError(model.trial, f"{p.solver} solver returned non-finite P or L")
+        compact = p.gain_storage == "digest" or (p.gain_storage == "auto" and sol.P.shape[0] > GAIN_STORAGE_AUTO_MAX)
         return PoilcGain(
             trial=model.trial, markov=markov, d=d, P=sol.P, L=sol.L, solver=p.solver,
             residual=sol.residual, iterations=sol.iterations, gamma=p.gamma,
+            P_sha256=array_digest(sol.P), L_sha256=array_digest(sol.L), compact=compact,
         )
 
     def update(self, trial: Trial, gain: PoilcGain) -> NextInput:

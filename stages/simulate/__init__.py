@@ -2,8 +2,9 @@
 
 ``simulate(plant, u, x0, r, trial)`` runs ``x(t+1) = f(x(t), u(t))`` for
 ``t = 0..N-1`` from ``x(0) = x0``, records ``y(1..N)`` and ``e = r - y``, and the
-plant's lifted Jacobian ``dy/du`` along the trajectory (the bound checks of the
-convergence theorems need it and only this stage knows the plant).
+plant's linearisation along the trajectory (step and output Jacobians per
+sample), which defines its lifted Jacobian ``dy/du``: the bound checks of the
+convergence theorems need it and only this stage knows the plant.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from stages.artifacts import Trial
+from stages.artifacts import lifted_jacobian as _lifted
 from stages.errors import DivergenceError, ShapeError
 from stages.simulate.plants import PLANTS, CaseStudyPlant, LinearPlant, Plant, resolve_plant
 from stages.simulate.references import REFERENCES, resolve_reference
@@ -66,10 +68,10 @@ def simulate(
                 bad = _first_bad(value, bound)
                 if bad:
                     raise DivergenceError(trial, t + 1, f"{what} {bad}")
-    jac, method = lifted_jacobian(plant, x, u)
+    fx, fu, hx, method = linearisation(plant, x, u)
     return Trial(
         trial=trial, u=u, x=x, y0=y0, y=y, r=np.asarray(r, dtype=float), e=r - y,
-        jacobian=jac, jacobian_method=method,
+        fx=fx, fu=fu, hx=hx, jacobian_method=method,
     )
 
 
@@ -81,28 +83,32 @@ def _first_bad(v: np.ndarray, bound: float) -> str:
     return ""
 
 
-def lifted_jacobian(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, str]:
-    """``d y(1..N) / d u(0..N-1)`` along the trajectory ``x(0..N)``, shape ``(N*m, N*l)``.
+def linearisation(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """``(fx, fu, hx, method)`` along the trajectory ``x(0..N)`` driven by ``u(0..N-1)``.
 
-    Uses the plant's Jacobians when it has them, central differences otherwise,
-    and the forward sensitivity recursion ``S(t+1) = F_x(t) S(t) + [F_u(t) at block t]``.
+    ``fx[t] = df/dx``, ``fu[t] = df/du`` at ``(x(t), u(t))``, ``hx[t] = dh/dx`` at
+    ``x(t+1)``: the plant's own Jacobians when it has them, central differences
+    otherwise.  :func:`stages.artifacts.lifted_jacobian` turns them into the
+    lifted ``d y / d u``.
     """
     n, l, m = plant.n, plant.l, plant.m
     N = u.shape[0]
     analytic = getattr(plant, "has_jacobians", False)
-    jac = np.zeros((N * m, N * l))
-    S = np.zeros((n, N * l))  # dx(t)/du(0..N-1)
+    fx, fu, hx = np.empty((N, n, n)), np.empty((N, n, l)), np.empty((N, m, n))
     for t in range(N):
         if analytic:
-            fx, fu = plant.jacobians(x[t], u[t])
+            fx[t], fu[t] = plant.jacobians(x[t], u[t])
+            hx[t] = plant.output_jacobian(x[t + 1])
         else:
-            fx, fu = _fd_step_jacobians(plant, x[t], u[t])
-        cols = (t + 1) * l
-        S[:, : t * l] = np.asarray(fx) @ S[:, : t * l]
-        S[:, t * l : cols] = fu
-        H = plant.output_jacobian(x[t + 1]) if analytic else _fd_output_jacobian(plant, x[t + 1])
-        jac[t * m : (t + 1) * m, :cols] = np.asarray(H) @ S[:, :cols]
-    return jac, "analytic" if analytic else "finite-difference"
+            fx[t], fu[t] = _fd_step_jacobians(plant, x[t], u[t])
+            hx[t] = _fd_output_jacobian(plant, x[t + 1])
+    return fx, fu, hx, "analytic" if analytic else "finite-difference"
+
+
+def lifted_jacobian(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, str]:
+    """``d y(1..N) / d u(0..N-1)`` along the trajectory ``x(0..N)``, shape ``(N*m, N*l)``, and the method."""
+    fx, fu, hx, method = linearisation(plant, x, u)
+    return _lifted(fx, fu, hx), method
 
 
 def _fd_step(v: np.ndarray) -> np.ndarray:
