@@ -382,7 +382,7 @@ def _fitted(bounds, design: str) -> dict[str, tuple[float, float]]:
     cs = rows.get_column("C").cast(pl.Float64, strict=False).to_numpy()
     for col, check in FITTED_CHECKS.items():
         for name, lam, c in zip(checks, lams, cs):
-            if name == check and np.isfinite(lam) and np.isfinite(c):
+            if name.startswith(check) and np.isfinite(lam) and np.isfinite(c):
                 out[col] = (float(lam), float(c))
                 break
     return out

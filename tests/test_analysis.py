@@ -230,3 +230,12 @@ def test_a_compact_gain_whose_digest_does_not_match_is_refused(tmp_path, capsys)
     assert main(["analyse", str(out)]) == 2
     err = capsys.readouterr().err
     assert "trial 1" in err and "digests differ" in err
+
+
+def test_fig7_draws_the_fitted_envelopes_of_the_real_bounds_table(small_run):
+    from pipeline.figures import make_figures
+
+    tables = analyse(small_run)
+    fig = make_figures(tables.metrics, tables.samples, tables.bounds)["fig7_bounds.png"]
+    labels = [line.get_label() for ax in fig.axes for line in ax.get_lines()]
+    assert sum("fit $C" in label for label in labels) == 2 * 4  # (42) and (50) for each of the four designs

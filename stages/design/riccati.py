@@ -103,16 +103,25 @@ def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> Ri
     """Closed-form solution of eq. 39 by one SVD (see the module docstring)."""
     Qh, _ = sqrt_and_inv_sqrt(Q)
     _, Rih = sqrt_and_inv_sqrt(R)
-    H = Qh @ G @ Rih
+    diagonal = _is_diagonal(Qh) and _is_diagonal(Rih)  # the usual case: scale rows and columns, no products
+    if diagonal:
+        qh, rih = np.diag(Qh), np.diag(Rih)
+        H = (qh[:, None] * G) * rih[None, :]
+    else:
+        H = Qh @ G @ Rih
     U, s, Vt = np.linalg.svd(H, full_matrices=False)
     p = scalar_riccati_root(s, gamma)
     c = 1.0 / (1.0 - gamma)  # p in the directions orthogonal to range(U)
     # U diag(p_full) U_full^T = c I + U diag(p - c) U^T: no complement basis needed
     Pt = (U * (p - c)) @ U.T
     Pt[np.diag_indices_from(Pt)] += c
-    P = Qh @ Pt @ Qh
+    if diagonal:
+        P = (qh[:, None] * Pt) * qh[None, :]
+        L = (rih[:, None] * (Vt.T * (s * p / (1.0 + s**2 * p)))) @ (U.T * qh[None, :])
+    else:
+        P = Qh @ Pt @ Qh
+        L = (Rih @ (Vt.T * (s * p / (1.0 + s**2 * p)))) @ (U.T @ Qh)
     P = 0.5 * (P + P.T)
-    L = (Rih @ (Vt.T * (s * p / (1.0 + s**2 * p)))) @ (U.T @ Qh)
     return RiccatiSolution(P=P, L=L, residual=residual(P, G, Q, R, gamma), iterations=0)
 
 
