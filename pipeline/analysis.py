@@ -61,6 +61,7 @@ def read_run(run_dir: Path, expand: bool = False) -> tuple[dict, dict[str, Desig
                            f"{entry.get('status', 'unknown')!r}): the run was interrupted or is still running; "
                            "`python -m pipeline run --resume` completes it")
         log = read_log(Path(run_dir) / entry.get("log", log_path(run_dir, name).name), name)
+        belongs(log, name, manifest, entry)
         if log.incomplete:
             last = log.trials[-1].trial.trial if log.trials else None
             raise LogError(f"{log.path}: design {name!r}: {log.incomplete} "
@@ -72,6 +73,18 @@ def read_run(run_dir: Path, expand: bool = False) -> tuple[dict, dict[str, Desig
 
         expand_gains(manifest, logs)
     return manifest, logs
+
+
+def belongs(log: DesignLog, name: str, manifest: dict, entry: dict) -> None:
+    """Raise :class:`LogError` unless ``log`` is design ``name``'s log of the run the manifest describes."""
+    params = manifest["params"]
+    expected = {"design": name, "seed": str(params.get("seed")), "trials": str(params.get("trials")), "N": str(params.get("N"))}
+    wrong = [f"{k} {log.metadata.get(k)!r} (the run's: {v!r})" for k, v in expected.items() if log.metadata.get(k) != v]
+    if wrong:
+        raise LogError(f"{log.path}: not the log of design {name!r} of this run: its metadata has {', '.join(wrong)}")
+    if entry.get("status") in ("complete", "failed") and not log.incomplete and len(log.trials) != entry.get("trials_completed"):
+        raise LogError(f"{log.path}: design {name!r}: {len(log.trials)} complete trials, the manifest says "
+                       f"{entry.get('trials_completed')}")
 
 
 def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:

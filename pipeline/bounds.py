@@ -289,7 +289,8 @@ def checks(design: str, trials: Sequence[Lifted], cols: dict[str, np.ndarray], s
     """One row per hypothesis and bound of Theorems 4.1 and 4.2 for one design.
 
     Row keys: ``design``, ``check``, ``observed``, ``limit``, ``holds``, ``margin``
-    (``limit - observed`` for an upper bound; positive when it holds), ``C`` (the
+    (``limit - observed`` for an upper bound; positive when it holds; ``holds`` is
+    None when undetermined, e.g. a decay rate from one trial), ``C`` (the
     fitted constant of rows ``(42) fitted`` / ``(50) fitted``, else None), ``note``.
     """
     K = len(trials)
@@ -299,9 +300,12 @@ def checks(design: str, trials: Sequence[Lifted], cols: dict[str, np.ndarray], s
         observed, limit = float(observed), float(limit)
         if holds is None:
             holds = bool(np.isfinite(observed) and observed <= limit)
+        elif holds == "undetermined":
+            holds = None
         margin = limit - observed if np.isfinite(limit) else (float("inf") if np.isfinite(observed) else float("nan"))
         rows.append({"design": design, "check": check, "observed": observed, "limit": limit,
-                     "holds": bool(holds), "margin": float(margin), "C": None if C is None else float(C), "note": note})
+                     "holds": None if holds is None else bool(holds), "margin": float(margin),
+                     "C": None if C is None else float(C), "note": note})
 
     if not K:
         return rows
@@ -334,10 +338,11 @@ def checks(design: str, trials: Sequence[Lifted], cols: dict[str, np.ndarray], s
     for label, s in spans.items():
         env = fit_envelope(s.worst)
         fits[label] = env
-        ok = bool(np.isfinite(env.lam) and env.lam < 1)
+        ok = bool(np.isfinite(env.lam) and env.lam < 1) if K >= 2 else "undetermined"
         row(f"({label}) fitted: ||prod_(i=j..k) (I - {'L_i J_i' if label == '42' else 'J_i L_i'})|| <= C lambda^(k-j)",
             env.lam, 1.0, holds=ok, C=env.C,
-            note=f"lambda from {K} span lengths over {K * (K + 1) // 2} products; worst single span s(0) = {s.worst[0]:.4g}")
+            note=(f"lambda from {K} span lengths over {K * (K + 1) // 2} products; worst single span s(0) = {s.worst[0]:.4g}"
+                  if K >= 2 else "undetermined: a decay rate needs at least 2 trials"))
 
     X = beta["beta_L"] * (beta["beta_r"] + beta["beta_d~"])
     observed_u = nanmax(cols["norm_u"])
@@ -369,7 +374,7 @@ def report(rows: Sequence[dict]) -> str:
             current = r["design"]
             lines += [""] if lines else []
             lines.append(f"== {current} ==")
-        verdict = "holds" if r["holds"] else "FAILS"
+        verdict = "n/a" if r["holds"] is None else "holds" if r["holds"] else "FAILS"
         limit = "" if not np.isfinite(r["limit"]) else f" vs {r['limit']:.4g}"
         margin = "" if not np.isfinite(r["margin"]) else f" (margin {r['margin']:+.3g})"
         C = "" if r["C"] is None else f", C = {r['C']:.4g}"

@@ -56,7 +56,7 @@ def check(run_dir: Path) -> list[Finding]:
         return found
     ok(f"{run_dir / MANIFEST}: format version {manifest['format_version']}, status {manifest.get('status')!r}")
     try:
-        config = config_from_params(manifest.get("params") or {}, str(run_dir / MANIFEST))
+        config = config_from_params(manifest["params"], str(run_dir / MANIFEST))
         designs = list(config.designs)
     except PipelineError as exc:
         problem(f"parameters: {exc}")

@@ -216,8 +216,11 @@ def summary(tables) -> str:
     lines.append("")
     for design in dict.fromkeys(bounds["design"].to_list()):
         sub = bounds.filter(pl.col("design") == design)
-        failed = sub.filter(~pl.col("holds"))["check"].to_list()
-        lines.append(f"{design}: {len(sub) - len(failed)} of {len(sub)} bound checks hold"
+        failed = sub.filter(pl.col("holds") == False)["check"].to_list()  # noqa: E712 (null: undetermined)
+        held = sub.filter(pl.col("holds") == True).height  # noqa: E712
+        undetermined = sub.height - held - len(failed)
+        lines.append(f"{design}: {held} of {sub.height} bound checks hold"
+                     + (f", {undetermined} undetermined" if undetermined else "")
                      + (f"; fails: {'; '.join(failed)}" if failed else ""))
     return "\n".join(lines)
 
@@ -280,6 +283,9 @@ def cmd_replay(args) -> int:
     if bad:
         print(f"replay: MISMATCH in {len(bad)} of {len(results)} stage outputs")
         return 1
+    if not results:
+        print("replay: no complete trial to replay")
+        return 0
     print(f"replay: all {len(results)} stage outputs identical bit for bit")
     return 0
 
@@ -336,6 +342,9 @@ def main(argv: list[str] | None = None) -> int:
     except (PipelineError, StageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", 1)
+    except BrokenPipeError:  # the reader of our output went away (e.g. `| head`): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:  # a file the user named or a directory we must write to
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)

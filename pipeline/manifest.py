@@ -138,4 +138,12 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
                        f"{LOG_FORMAT_VERSION} (made by another version of poilc-pipeline)")
     if not isinstance(manifest.get("designs"), dict):
         raise LogError(f"{path}: no 'designs' entry")
+    if not isinstance(manifest.get("params"), dict):
+        raise LogError(f"{path}: no 'params' entry")
+    for name, entry in manifest["designs"].items():
+        if not isinstance(entry, dict):
+            raise LogError(f"{path}: designs.{name} is {entry!r}, not an entry")
+        log = entry.get("log", f"{name}.mcap")
+        if not isinstance(log, str) or Path(log).name != log or log in ("", ".", ".."):
+            raise LogError(f"{path}: designs.{name}.log is {log!r}, not a file name in the run directory")
     return manifest

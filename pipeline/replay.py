@@ -18,6 +18,7 @@ far it is otherwise, field by field.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -29,6 +30,7 @@ from pipeline.config import config_from_params, load_array
 from pipeline.errors import ConfigError, LogError, UserError
 from pipeline.log import DesignLog
 from pipeline.manifest import MANIFEST
+from pipeline.runner import check_inputs
 from pipeline.seeds import Streams
 from stages.artifacts import Artifact, field_kinds
 from stages.designs import DESIGNS, Design, Setup
@@ -108,6 +110,17 @@ def rebuild_design(manifest: dict, name: str, log: DesignLog, overrides: Sequenc
     params = manifest.get("params")
     if not isinstance(params, dict):
         raise ConfigError(f"{source}: no 'params' entry to rebuild the designs from")
+    inputs = manifest.get("inputs") or {}
+    changed = check_inputs(inputs)
+    if changed:
+        raise ConfigError(f"{source}: the run's input files are not as they were: {', '.join(changed)}")
+    params = copy.deepcopy(params)
+    for key, info in inputs.items():  # the files the run read, wherever replay is run from
+        *parents, last = key.split(".")
+        node = params
+        for part in parents:
+            node = node[part]
+        node[last] = info["path"]
     config = config_from_params(params, source if not overrides else f"{source} with --set {' '.join(overrides)}", list(overrides))
     if not log.trials:
         raise ReplayError(f"{log.path}: design {name!r} has no complete trial to replay")
@@ -185,6 +198,8 @@ def stage(run_dir: Path, stage_name: str, design: str, trial: int, overrides: Se
     """Replay one stage of one trial of one design of the run at ``run_dir``."""
     manifest, logs = open_run(run_dir, [design])
     log = logs[design]
+    if not log.trials:
+        raise ReplayError(f"{log.path}: design {design!r} has no complete trial to replay")
     if not 0 <= trial < len(log.trials):
         last = len(log.trials) - 1
         raise ReplayError(f"{log.path}: design {design!r} has trials 0..{last}, not trial {trial}")

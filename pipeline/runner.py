@@ -20,9 +20,12 @@ the logs end with the same decoded content as an uninterrupted run's.
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
+import os
 import shutil
-import tempfile
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -109,10 +112,62 @@ def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:
             raise ParameterError("plant.name", f"{name!r} whose {method}() returns shape {value.shape}", f"shape ({size},)")
 
 
+LOCK = ".lock"
+
+
+class RunLock:
+    """An exclusive ``flock`` on ``RUN_DIR/.lock`` while a run writes there: a second ``run``,
+    ``--force`` or ``--resume`` on the same directory is refused instead of writing beside it."""
+
+    def __init__(self, out: Path):
+        self.path = Path(out) / LOCK
+        self._f = None
+
+    @staticmethod
+    def check_free(out: Path) -> None:
+        """Raise :class:`RunDirError` if a process holds the lock of ``out``."""
+        path = Path(out) / LOCK
+        if not path.is_file():
+            return
+        with open(path, "a") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise RunDirError(f"{out}: a run is writing there now (pid {path.read_text().strip() or '?'}); "
+                                  "wait for it or choose another --out") from None
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+    def __enter__(self):
+        self._f = open(self.path, "a+")
+        try:
+            fcntl.flock(self._f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._f.close()
+            raise RunDirError(f"{self.path.parent}: a run is writing there now; wait for it or choose another --out") from None
+        self._f.truncate(0)
+        self._f.write(str(os.getpid()))
+        self._f.flush()
+        return self
+
+    def __exit__(self, *exc):
+        self.path.unlink(missing_ok=True)
+        fcntl.flock(self._f, fcntl.LOCK_UN)
+        self._f.close()
+
+
+def _ours_and_temporary(p: Path) -> bool:
+    """A temporary file this package writes (``.<name>.tmp``) or the lock: left by a killed run."""
+    return p.name == LOCK or (p.name.startswith(".") and p.name.endswith(".tmp"))
+
+
 def prepare_run_dir(out: Path, force: bool) -> None:
     """Make ``out`` ready for a new run, or raise :class:`RunDirError` having changed nothing."""
     if out.exists() and not out.is_dir():
         raise RunDirError(f"{out}: exists and is not a directory")
+    RunLock.check_free(out)
+    if out.is_dir() and not any(not _ours_and_temporary(p) for p in out.iterdir()):
+        for p in out.iterdir():  # only what a run killed before its first manifest left
+            p.unlink()
     if out.is_dir() and any(out.iterdir()):
         if not force:
             raise RunDirError(f"{out}: run directory exists; use --force to replace it or choose another with --out")
@@ -196,8 +251,41 @@ def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
 LOCATION_KEYS = ("out",)
 
 
-def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[TrialRecord]]]:
-    """The manifest of the interrupted run at ``out`` and the complete trials of each design to resume.
+def input_files(params: dict, prefix: str = "") -> dict[str, dict[str, str]]:
+    """Every file a run reads (parameters named ``file`` or ``*_file``): its absolute path and SHA-256."""
+    out: dict[str, dict[str, str]] = {}
+    for key, value in params.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(input_files(value, f"{dotted}."))
+        elif (key == "file" or key.endswith("_file")) and isinstance(value, str):
+            path = Path(value).resolve()
+            try:
+                digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            except OSError as exc:
+                raise ConfigError(f"{dotted}: cannot read {value!r} ({exc.strerror or exc})") from None
+            out[dotted] = {"path": str(path), "sha256": digest}
+    return out
+
+
+def check_inputs(recorded: dict, key_prefix: str = "") -> list[str]:
+    """The input files of a run that are missing or changed since (``key: why``)."""
+    changed = []
+    for key, info in (recorded or {}).items():
+        path = Path(info.get("path", ""))
+        try:
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError:
+            changed.append(f"{key} ({path} is gone)")
+            continue
+        if digest != info.get("sha256"):
+            changed.append(f"{key} ({path} changed since the run)")
+    return changed
+
+
+def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[TrialRecord]], dict[str, list[TrialRecord]]]:
+    """The manifest of the interrupted run at ``out``, the complete trials of each design to resume,
+    and the finished designs whose log lost only its summary (to be rewritten whole).
 
     Raises, having changed nothing: :class:`RunDirError` (no run there),
     :class:`ConfigError` (parameters differ from the manifest's, naming the
@@ -212,20 +300,26 @@ def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[Trial
     if not isinstance(logged, dict):
         raise RunDirError(f"{out / MANIFEST}: no 'params' entry; cannot resume this run")
     differ = [k for k in differing_keys(logged, params) if k.split(".")[0] not in LOCATION_KEYS]
+    changed = check_inputs(manifest.get("inputs", {}))
+    if changed:
+        raise ConfigError(f"{out}: --resume with input files that differ from the run's: {', '.join(changed)}")
     if differ:
         shown = ", ".join(f"{k} (run: {_lookup(logged, k)!r}, now: {_lookup(params, k)!r})" for k in differ[:5])
         more = f" and {len(differ) - 5} more" if len(differ) > 5 else ""
         raise ConfigError(f"{out}: --resume with parameters that differ from the run's: {shown}{more}; "
                           "resume with the run's parameters or start a new run")
     done: dict[str, list[TrialRecord]] = {}
+    repair: dict[str, list[TrialRecord]] = {}
     for name in config.designs:
         entry = manifest.get("designs", {}).get(name, {})
         path = out / entry.get("log", log_path(out, name).name)
         if entry.get("status") in ("complete", "failed"):
             log = read_log(path, name)
-            if log.incomplete or len(log.trials) != entry.get("trials_completed"):
+            if len(log.trials) != entry.get("trials_completed"):
                 raise LogError(f"{path}: design {name!r}: the manifest says {entry.get('trials_completed')} complete "
                                f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
+            if log.incomplete:  # every trial there, only the summary lost: rewrite the file whole
+                repair[name] = log.trials
             continue
         if path.is_file():
             log = read_log(path, name)
@@ -234,7 +328,7 @@ def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[Trial
             done[name] = log.trials
         else:
             done[name] = []
-    return manifest, done
+    return manifest, done, repair
 
 
 def _lookup(data: Any, key: str) -> Any:
@@ -254,7 +348,8 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
     case = prepare(config)
     out = Path(config.out)
     if resume:
-        manifest, done = plan_resume(config, out)
+        RunLock.check_free(out)
+        manifest, done, repair = plan_resume(config, out)
         now = fingerprint()
         if manifest.get("fingerprint", {}).get("digest") != now["digest"]:
             print(f"warning: {out}: resuming in another environment than the run's (fingerprint {now['digest'][:12]}, "
@@ -264,13 +359,24 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
                                                    "from_trial": {d: len(r) for d, r in done.items()}})
         manifest["status"] = "running"
     else:
+        params = config.model_dump(mode="json", by_alias=True)
+        inputs = input_files(params)
         prepare_run_dir(out, force)
-        manifest = new_manifest(config.model_dump(mode="json", by_alias=True), source, config.seed)
+        manifest = new_manifest(params, source, config.seed)
+        manifest["inputs"] = inputs
         manifest["seeds"]["streams"] = case.streams.used
         for name in case.designs:
             manifest["designs"][name] = {"log": log_path(out, name).name, "trials_completed": 0,
                                          "trials_requested": config.trials, "status": "pending", "error": None}
-        done = {name: [] for name in case.designs}
+        done, repair = {name: [] for name in case.designs}, {}
+    with RunLock(out):
+        return _run(case, config, out, manifest, done, repair, show_progress)
+
+
+def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict, show_progress: bool) -> dict[str, Any]:
+    meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
+    for name, records in repair.items():
+        LogWriter.resume(log_path(out, name), name, meta, records).close()
     write_json_atomic(out / MANIFEST, manifest)
     from tqdm import tqdm
 
@@ -280,7 +386,6 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
         for name, design in todo.items():
             bar.set_description(name)
             path = log_path(out, name)
-            meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
             entry = manifest["designs"].setdefault(name, {"log": path.name, "trials_requested": config.trials})
             entry.update(status="running", trials_completed=len(done[name]), error=None)
             write_json_atomic(out / MANIFEST, manifest)

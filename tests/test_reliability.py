@@ -363,3 +363,97 @@ def test_fresh_processes_give_identical_logs(tmp_path):
     assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
     findings = compare_runs(tmp_path / "a", tmp_path / "b")
     assert [f.level for f in findings] == ["ok"] * 4, findings
+
+
+# ---------------------------------------------------------------------------- found by review
+
+
+def test_a_log_of_another_run_or_design_is_refused(small_run, tmp_path, capsys):
+    run = tmp_path / "mixed"
+    shutil.copytree(small_run, run)
+    shutil.copy(run / "ddpilc.mcap", run / "poilc.mcap")
+    for argv in (["analyse", str(run)], ["replay", str(run)], ["figures", str(run)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "not the log of design 'poilc'" in err[0] and "design 'ddpilc'" in err[0], err
+
+
+def test_resume_repairs_a_finished_log_that_lost_its_summary(reference, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(reference, run)
+    data = (run / "ptype.mcap").read_bytes()
+    (run / "ptype.mcap").write_bytes(data[:-100])  # the footer and part of the summary gone
+    assert main(["analyse", str(run)]) == 2
+    assert main(["run", "--out", str(run), "--resume", *CRASH]) == 0
+    assert [f.level for f in compare_runs(run, reference) if f.level != "ok"] == []
+    assert read_log(run / "ptype.mcap").incomplete is None
+
+
+def test_input_files_are_fingerprinted_for_resume_and_replay(tmp_path, capsys):
+    centers = tmp_path / "centers.npy"
+    np.save(centers, np.random.default_rng(3).uniform(-1, 1, (10, 2)))
+    out = tmp_path / "run"
+    args = ["--out", str(out), "--set", "designs=[poilc]", "--set", "trials=3", "--set", "N=10", "--log-only",
+            "--set", f"poilc.lifting.centers_file={centers}"]
+    assert main(["run", *args]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["inputs"]["poilc.lifting.centers_file"]["path"] == str(centers.resolve())
+    np.save(centers, np.zeros((10, 2)))  # the file changes after the run
+    assert main(["replay", str(out)]) == 2
+    assert "poilc.lifting.centers_file" in capsys.readouterr().err
+    assert main(["run", *args, "--resume"]) == 2
+    assert "changed since the run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("designs", [{"poilc": 5}, {"poilc": {"status": "complete", "log": "../../etc/passwd"}}])
+def test_malformed_manifests_are_reported_in_one_line(small_run, tmp_path, capsys, designs):
+    run = tmp_path / "bad"
+    shutil.copytree(small_run, run)
+    manifest = json.loads((run / "manifest.json").read_text())
+    manifest["designs"] = designs
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    for argv in (["analyse", str(run)], ["replay", str(run)], ["view", str(run)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "designs.poilc" in err[0], err
+    assert main(["check", str(run)]) == 1
+    assert "problem: " in capsys.readouterr().out
+
+
+def test_a_directory_left_by_a_run_killed_before_its_manifest_is_reused(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".manifest.json.tmp").write_text("{")
+    assert main(["run", "--out", str(out), "--set", "designs=[ptype]", "--set", "trials=2", "--set", "N=5", "--log-only"]) == 0
+    assert not (out / ".manifest.json.tmp").exists()
+
+
+def test_a_run_directory_in_use_is_refused(reference, tmp_path, capsys):
+    import fcntl
+
+    run = tmp_path / "run"
+    shutil.copytree(reference, run)
+    with open(run / ".lock", "w") as f:
+        f.write("12345")
+        f.flush()
+        fcntl.flock(f, fcntl.LOCK_EX)  # another process is running there
+        for extra in (["--resume"], ["--force"]):
+            assert main(["run", "--out", str(run), *CRASH, *extra]) == 2
+            assert "a run is writing there now (pid 12345)" in capsys.readouterr().err
+    assert main(["run", "--out", str(run), *CRASH, "--resume"]) == 0  # the lock released: it goes on
+    assert not (run / ".lock").exists()
+
+
+def test_one_trial_leaves_the_decay_rate_undetermined(tmp_path, capsys):
+    out = tmp_path / "one"
+    assert main(["run", "--out", str(out), "--set", "designs=[ptype]", "--set", "N=4", "--set", "trials=1", "--no-figures", "--no-view"]) == 0
+    capsys.readouterr()
+    assert main(["analyse", str(out), "--bounds"]) == 0
+    report = capsys.readouterr().out
+    assert "n/a    (42) fitted" in report and "FAILS  (42)" not in report
+
+
+def test_a_closed_pipe_is_not_an_error(small_run):
+    done = subprocess.run(f"{sys.executable} -m pipeline analyse {small_run} --format json | head -c 10", shell=True,
+                          capture_output=True, text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.stdout.startswith("[{") and "error" not in done.stderr

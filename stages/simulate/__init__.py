@@ -64,10 +64,11 @@ def simulate(
         for t in range(N):
             x[t + 1] = plant.step(x[t], u[t])
             y[t] = plant.output(x[t + 1])
-            for what, value in (("state", x[t + 1]), ("output", y[t])):
-                bad = _first_bad(value, bound)
-                if bad:
-                    raise DivergenceError(trial, t + 1, f"{what} {bad}")
+            if not ((np.abs(x[t + 1]) <= bound).all() and (np.abs(y[t]) <= bound).all()):  # also catches NaN
+                for what, value in (("state", x[t + 1]), ("output", y[t])):
+                    bad = _first_bad(value, bound)
+                    if bad:
+                        raise DivergenceError(trial, t + 1, f"{what} {bad}")
     fx, fu, hx, method = linearisation(plant, x, u)
     return Trial(
         trial=trial, u=u, x=x, y0=y0, y=y, r=np.asarray(r, dtype=float), e=r - y,
