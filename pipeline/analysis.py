@@ -28,7 +28,6 @@ in the run directory by :func:`write_tables`:
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,25 +53,35 @@ def read_run(run_dir: Path, expand: bool = False) -> tuple[dict, dict[str, Desig
     ``L`` with ``poilc.gain_storage: digest``), checked against their digests.
     """
     manifest = read_manifest(run_dir)
-    logs = {}
+    logs = {name: read_design(run_dir, name, manifest, expand) for name in finished_designs(run_dir, manifest)}
+    return manifest, logs
+
+
+def finished_designs(run_dir: Path, manifest: dict) -> list[str]:
+    """The designs of the manifest; raises :class:`LogError` if one has not finished (an interrupted run)."""
     for name, entry in manifest["designs"].items():
         if entry.get("status") not in ("complete", "failed"):
             raise LogError(f"{Path(run_dir) / 'manifest.json'}: design {name!r} did not finish (status "
                            f"{entry.get('status', 'unknown')!r}): the run was interrupted or is still running; "
                            "`python -m pipeline run --resume` completes it")
-        log = read_log(Path(run_dir) / entry.get("log", log_path(run_dir, name).name), name)
-        belongs(log, name, manifest, entry)
-        if log.incomplete:
-            last = log.trials[-1].trial.trial if log.trials else None
-            raise LogError(f"{log.path}: design {name!r}: {log.incomplete} "
-                           f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
-                           "the run was interrupted: `python -m pipeline run --resume` completes it")
-        logs[name] = log
+    return list(manifest["designs"])
+
+
+def read_design(run_dir: Path, name: str, manifest: dict, expand: bool = False) -> DesignLog:
+    """The decoded, complete log of design ``name``, checked against the manifest."""
+    entry = manifest["designs"][name]
+    log = read_log(Path(run_dir) / entry.get("log", log_path(run_dir, name).name), name)
+    belongs(log, name, manifest, entry)
+    if log.incomplete:
+        last = log.trials[-1].trial.trial if log.trials else None
+        raise LogError(f"{log.path}: design {name!r}: {log.incomplete} "
+                       f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
+                       "the run was interrupted: `python -m pipeline run --resume` completes it")
     if expand:
         from pipeline.replay import expand_gains
 
-        expand_gains(manifest, logs)
-    return manifest, logs
+        expand_gains(manifest, {name: log})
+    return log
 
 
 def belongs(log: DesignLog, name: str, manifest: dict, entry: dict) -> None:
@@ -199,12 +208,18 @@ def _schema(spec: dict[str, str]):
 
 def build_tables(logs: dict[str, DesignLog]) -> Tables:
     """The tables of :mod:`pipeline.analysis` from decoded design logs."""
+    return assemble([design_tables(name, log) for name, log in logs.items()])
+
+
+def _design_job(run_dir: Path, name: str, manifest: dict):
+    return design_tables(name, read_design(run_dir, name, manifest, expand=True))
+
+
+def assemble(results) -> Tables:
+    """The three polars tables from each design's ``(rows, samples, checks)``."""
     import polars as pl
 
     metric_frames, sample_frames, check_rows = [], [], []
-    # designs in parallel threads: the work is in LAPACK and BLAS calls, which release the GIL
-    with ThreadPoolExecutor(max_workers=max(1, min(len(logs), os.cpu_count() or 1))) as pool:
-        results = list(pool.map(lambda item: design_tables(*item), logs.items()))
     for rows, samples, checks in results:
         if rows:
             frame = pl.DataFrame(rows, infer_schema_length=None)
@@ -224,8 +239,13 @@ def build_tables(logs: dict[str, DesignLog]) -> Tables:
 
 
 def analyse(run_dir: Path) -> Tables:
-    """Build the tables of the run at ``run_dir`` from its logs."""
-    return build_tables(read_run(run_dir, expand=True)[1])
+    """Build the tables of the run at ``run_dir`` from its logs (one worker process per design, see
+    :mod:`pipeline.parallel`)."""
+    from pipeline.parallel import map_ordered
+
+    manifest = read_manifest(run_dir)
+    names = finished_designs(run_dir, manifest)
+    return assemble(map_ordered(_design_job, [(run_dir, name, manifest) for name in names]))
 
 
 def metrics(run_dir: Path):

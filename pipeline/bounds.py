@@ -57,54 +57,43 @@ TRIAL_COLUMNS = (
 TINY = 1e-300
 
 
-#: above this matrix size, norms, products and the spectral radius are computed
-#: matrix-free by Lanczos / Arnoldi (ARPACK, to relative tolerance ``ARPACK_TOL``)
-#: instead of dense decompositions
+#: above this matrix size the products of the span norms are formed one chain at a time
+#: (memory ``O(n^2)`` instead of ``O(K n^2)``), and the spectral radius is found by
+#: Arnoldi iteration (ARPACK), capped at ``ARPACK_MAXITER`` restarts (NaN if it does
+#: not converge).  Norms are always exact: the largest singular value of a dense
+#: decomposition (Lanczos converges too slowly on the clustered spectra here).
 DENSE_MAX = 400
 ARPACK_TOL = 1e-12
+ARPACK_MAXITER = 300
 
 
-def spectral_norm(M) -> float:
-    """``||M||_2``, the largest singular value, of an array or a :class:`LinearOperator`."""
+def spectral_norm(M: np.ndarray) -> float:
+    """``||M||_2``, the largest singular value."""
     if min(M.shape) == 0:
         return 0.0
-    if isinstance(M, np.ndarray) and max(M.shape) <= DENSE_MAX:
-        return float(np.linalg.svd(M, compute_uv=False)[0])
-    from scipy.sparse.linalg import ArpackNoConvergence, aslinearoperator, svds
-
-    try:
-        return float(svds(aslinearoperator(M), k=1, tol=ARPACK_TOL, return_singular_vectors=False,
-                          random_state=0)[0])
-    except ArpackNoConvergence:
-        dense = M if isinstance(M, np.ndarray) else M @ np.eye(M.shape[1])
-        return float(np.linalg.svd(dense, compute_uv=False)[0])
+    return float(np.linalg.svd(M, compute_uv=False)[0])
 
 
-def spectral_radius(M) -> float:
-    """Largest eigenvalue modulus (NaN when the matrix-free Arnoldi iteration does not converge)."""
+def spectral_radius(M: np.ndarray) -> float:
+    """Largest eigenvalue modulus (NaN when, for a large matrix, the Arnoldi iteration does not converge)."""
     if min(M.shape) == 0:
         return 0.0
-    if isinstance(M, np.ndarray) and M.shape[0] <= DENSE_MAX:
+    if M.shape[0] <= DENSE_MAX:
         return float(np.max(np.abs(np.linalg.eigvals(M))))
-    from scipy.sparse.linalg import ArpackNoConvergence, aslinearoperator, eigs
+    from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
     try:
-        return float(np.max(np.abs(eigs(aslinearoperator(M), k=1, which="LM", tol=ARPACK_TOL,
+        return float(np.max(np.abs(eigs(M, k=1, which="LM", tol=ARPACK_TOL, maxiter=ARPACK_MAXITER,
                                         return_eigenvectors=False, v0=np.ones(M.shape[0])))))
     except ArpackNoConvergence:
         return float("nan")
 
 
-def identity_minus(A: np.ndarray, B: np.ndarray):
-    """``I - A B``: dense for small sizes, a matrix-free operator above :data:`DENSE_MAX`."""
-    n = A.shape[0]
-    if n <= DENSE_MAX:
-        M = -(A @ B)
-        M[np.diag_indices_from(M)] += 1.0
-        return M
-    from scipy.sparse.linalg import LinearOperator
-
-    return LinearOperator((n, n), matvec=lambda v: v - A @ (B @ v), rmatvec=lambda w: w - B.T @ (A.T @ w), dtype=float)
+def identity_minus(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``I - A B``."""
+    M = -(A @ B)
+    M[np.diag_indices_from(M)] += 1.0
+    return M
 
 
 @dataclass(frozen=True)
@@ -120,10 +109,19 @@ class Lifted:
     e: np.ndarray
 
 
+def _norms(stack: list[np.ndarray]) -> np.ndarray:
+    """Spectral norms of equally shaped matrices: one batched decomposition when they are small."""
+    if stack and max(stack[0].shape) <= DENSE_MAX:
+        return np.linalg.svd(np.asarray(stack), compute_uv=False)[:, 0] if min(stack[0].shape) else np.zeros(len(stack))
+    return np.array([spectral_norm(M) for M in stack])
+
+
 def per_trial(trials: Sequence[Lifted]) -> dict[str, np.ndarray]:
     """The per-trial columns (:data:`TRIAL_COLUMNS`) but the products, one float per trial (NaN where undefined)."""
     K = len(trials)
     out = {name: np.full(K, np.nan) for name in TRIAL_COLUMNS}
+    if K and trials[0].J.shape[0] <= DENSE_MAX and len({t.J.shape for t in trials}) == 1:
+        return _per_trial_batched(trials, out)
     for k, tr in enumerate(trials):
         if tr.G is not None:
             M = identity_minus(tr.G, tr.L)
@@ -144,12 +142,40 @@ def per_trial(trials: Sequence[Lifted]) -> dict[str, np.ndarray]:
     return out
 
 
+def _per_trial_batched(trials: Sequence[Lifted], out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """:func:`per_trial` for small matrices: each quantity of every trial in one batched call."""
+    with_model = [k for k, t in enumerate(trials) if t.G is not None]
+    if with_model:
+        M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
+        out["contraction_model"][with_model] = _norms(M)
+        out["contraction_model_rho"][with_model] = np.max(np.abs(np.linalg.eigvals(np.asarray(M))), axis=1)
+        out["model_error_jacobian"][with_model] = _norms([trials[k].J - trials[k].G for k in with_model])
+        out["norm_G"][with_model] = _norms([trials[k].G for k in with_model])
+    for k, t in enumerate(trials):
+        if t.d is not None:
+            out["norm_d"][k] = float(np.linalg.norm(t.d))
+    out["contraction_plant"][:] = _norms([identity_minus(t.J, t.L) for t in trials])
+    out["contraction_plant_input"][:] = _norms([identity_minus(t.L, t.J) for t in trials])
+    out["norm_L"][:] = _norms([t.L for t in trials])
+    out["norm_J"][:] = _norms([t.J for t in trials])
+    out["norm_d_tilde"][:] = [float(np.linalg.norm(t.y - t.J @ t.u)) for t in trials]
+    out["norm_u"][:] = [float(np.linalg.norm(t.u)) for t in trials]
+    out["norm_y"][:] = [float(np.linalg.norm(t.y)) for t in trials]
+    out["norm_e"][:] = [float(np.linalg.norm(t.e)) for t in trials]
+    return out
+
+
 def products(trials: Sequence[Lifted]) -> dict[str, "SpanNorms"]:
     """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``."""
-    return {
-        "42": span_norms([identity_minus(t.L, t.J) for t in trials]),
-        "50": span_norms([identity_minus(t.J, t.L) for t in trials]),
-    }
+    spans = {"42": span_norms([identity_minus(t.L, t.J) for t in trials])}
+    # L_i J_i = J_i L_i on every trial (P-type's L = alpha I): the two conditions are the same products
+    same = all(t.L.shape[0] == t.L.shape[1] and _is_scaled_identity(t.L) for t in trials)
+    spans["50"] = spans["42"] if same else span_norms([identity_minus(t.J, t.L) for t in trials])
+    return spans
+
+
+def _is_scaled_identity(L: np.ndarray) -> bool:
+    return not np.any(L - L[0, 0] * np.eye(L.shape[0]))
 
 
 def design_bounds(design: str, trials: Sequence[Lifted], r: np.ndarray, x0: np.ndarray) -> tuple[dict[str, np.ndarray], list[dict]]:
@@ -179,63 +205,58 @@ def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
     """Exact spectral norms of the first products and the worst product of every span.
 
     All ``K (K+1) / 2`` products are formed, one batched matrix product per span
-    length ``h``.  The worst of each span is found exactly without a singular
-    value decomposition of every product: the Schatten 16-norm
-    ``(sum_i sigma_i^16)^(1/16)`` (from three squarings of the Gram matrix of the
-    product scaled to unit Frobenius norm) is an upper bound of the spectral norm
-    within a factor ``n^(1/16)``; only products whose bound exceeds the largest
-    spectral norm found so far are decomposed.
+    length ``h``.  The worst of each span is found exactly without decomposing
+    every product: a product whose upper bound cannot beat the largest spectral
+    norm found so far is skipped.  The bounds are the Frobenius norm (free, and
+    tight for the nearly rank-one products of a converging law) and then, where
+    that leaves many candidates, the Schatten 16-norm ``(sum_i sigma_i^16)^(1/16)``
+    (three squarings of the Gram matrix, within a factor ``n^(1/16)``).  When
+    even that prunes little (products close to a multiple of the identity, as
+    P-type's), the candidates are decomposed directly.
     """
-    if M and not isinstance(M[0], np.ndarray):
-        return _span_norms_matrix_free(M)
+    if M and M[0].shape[0] > DENSE_MAX:
+        return _span_norms_by_chain(M)
     M = np.asarray(M, dtype=float)
-    K, n = M.shape[0], M.shape[1]
+    K = M.shape[0]
     first, worst, argmax = np.empty(K), np.empty(K), np.empty(K, dtype=int)
     P = M.copy()  # P[j] = M_{j+h} ... M_j
+    schatten_useful = True
     for h in range(K):
         if h:
             P = np.matmul(M[h:], P[: K - h])
-        upper = _schatten16(P)
-        first[h] = spectral_norm(P[0])
-        best, best_j = first[h], 0
-        # decompose the most promising product first, then every one that could beat it
-        for batch in (np.array([np.argmax(upper)]), np.flatnonzero(upper > best)):
-            batch = batch[(batch != 0) & (upper[batch] > best)]
-            if batch.size:
-                values = np.linalg.svd(P[batch], compute_uv=False)[:, 0]
-                i = int(np.argmax(values))
-                if values[i] > best:
-                    best, best_j = float(values[i]), int(batch[i])
+        fro = np.sqrt(np.einsum("jab,jab->j", P, P))
+        lead = int(np.argmax(fro))
+        values = np.linalg.svd(P[[0, lead]], compute_uv=False)[:, 0]
+        first[h] = values[0]
+        best, best_j = (values[1], lead) if values[1] > values[0] else (values[0], 0)
+        candidates = np.flatnonzero(fro > best)
+        if candidates.size > 8 and schatten_useful:
+            upper = _schatten16(P[candidates])
+            kept = candidates[upper > best]
+            schatten_useful = kept.size < 0.5 * candidates.size  # else skip it from now on: it costs more than it saves
+            candidates = kept
+        if candidates.size:
+            values = np.linalg.svd(P[candidates], compute_uv=False)[:, 0]
+            i = int(np.argmax(values))
+            if values[i] > best:
+                best, best_j = float(values[i]), int(candidates[i])
         worst[h], argmax[h] = best, best_j
     return SpanNorms(first=first, worst=worst, argmax=argmax)
 
 
-def _span_norms_matrix_free(M) -> SpanNorms:
-    """:func:`span_norms` for large operators: each product's norm by Lanczos, no product formed."""
-    from scipy.sparse.linalg import LinearOperator
-
-    K, n = len(M), M[0].shape[0]
-    first, worst, argmax = np.empty(K), np.empty(K), np.empty(K, dtype=int)
-
-    def product(j: int, h: int) -> LinearOperator:
-        factors = M[j : j + h + 1]
-
-        def mv(v):
-            for F in factors:
-                v = F.matvec(v)
-            return v
-
-        def rmv(w):
-            for F in reversed(factors):
-                w = F.rmatvec(w)
-            return w
-
-        return LinearOperator((n, n), matvec=mv, rmatvec=rmv, dtype=float)
-
-    for h in range(K):
-        norms = [spectral_norm(product(j, h)) for j in range(K - h)]
-        first[h], argmax[h] = norms[0], int(np.argmax(norms))
-        worst[h] = norms[argmax[h]]
+def _span_norms_by_chain(M) -> SpanNorms:
+    """:func:`span_norms` for large matrices: each chain ``j`` formed in turn, one product in memory."""
+    K = len(M)
+    first, worst, argmax = np.empty(K), np.full(K, -np.inf), np.zeros(K, dtype=int)
+    for j in range(K):
+        P = None
+        for h in range(K - j):
+            P = M[j] if P is None else M[j + h] @ P
+            value = spectral_norm(P)
+            if j == 0:
+                first[h] = value
+            if value > worst[h]:
+                worst[h], argmax[h] = value, j
     return SpanNorms(first=first, worst=worst, argmax=argmax)
 
 

@@ -154,18 +154,31 @@ def derive(run_dir: Path, figures: bool = True, view: bool = True):
     """Write the tables, then (optionally) the figures and run.rrd; print what was written."""
     from pipeline.analysis import analyse, write_tables
 
+    from pipeline.parallel import background
+
     tables = analyse(run_dir)
     write_tables(run_dir, tables)
     print(f"tables: {run_dir}/{{metrics,samples,bounds}}.parquet")
+    # the timeline is written in a second process while the figures are drawn here
+    wait_view = background(write_view_of, Path(run_dir)) if view else None
     if figures:
         from pipeline.figures import draw_figures
 
         paths = draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / "figures")
         print(f"figures: {len(paths)} PNG files in {Path(run_dir) / 'figures'}")
-    if view:
-        path = write_view(run_dir, tables.metrics)
+    if wait_view is not None:
+        path = wait_view()
         print(f"timeline: {path}  (open with: rerun {path})")
     return tables
+
+
+def write_view_of(run_dir: Path) -> Path:
+    """``run.rrd`` from the run's logs and its (just written) metrics table."""
+    import polars as pl
+
+    from pipeline.analysis import table_path
+
+    return write_view(run_dir, pl.read_parquet(table_path(run_dir, "metrics")))
 
 
 def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
@@ -329,9 +342,13 @@ def single_threaded_blas_by_default() -> None:
     the 2-core development machine), and thread counts can change the last bits of
     results.  Takes effect only before numpy is first imported, which is why the
     commands import it lazily; the manifest's ``blas`` entry records the setting.
+    Lifted matrices from ``N * max(l, m) = 500`` on use every core instead
+    (:func:`pipeline.parallel.blas_threads`), the same in a run, its resume and
+    its replay.
     """
     if "numpy" not in sys.modules and not any(v in os.environ for v in BLAS_THREAD_VARIABLES):
         os.environ["OPENBLAS_NUM_THREADS"] = "1"
+        os.environ["POILC_BLAS_AUTO"] = "1"  # pipeline.parallel.blas_threads: every core for large matrices
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,8 +24,8 @@ from pipeline import LOG_FORMAT_VERSION, __version__
 
 MANIFEST = "manifest.json"
 PACKAGES = ("numpy", "scipy", "mcap", "mcap-protobuf-support", "protobuf", "pydantic", "polars", "zstandard",
-            "matplotlib", "rerun-sdk")
-BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_CORETYPE")
+            "matplotlib", "rerun-sdk", "threadpoolctl")
+BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_CORETYPE", "POILC_BLAS_AUTO", "POILC_WORKERS")
 
 
 def versions() -> dict[str, str | None]:
@@ -52,6 +52,10 @@ def blas_fingerprint() -> dict[str, Any]:
         info["error"] = repr(exc)
     info["env"] = {k: os.environ[k] for k in BLAS_ENV if k in os.environ}
     info["cpu_count"] = os.cpu_count()
+    from pipeline.parallel import BLAS_THREADS_FROM, cores
+
+    info["threads"] = (f"1, or {cores()} for lifted sizes from {BLAS_THREADS_FROM}"
+                       if os.environ.get("POILC_BLAS_AUTO") == "1" else "as the environment sets")
     return info
 
 

@@ -30,6 +30,7 @@ from pipeline.config import config_from_params, load_array
 from pipeline.errors import ConfigError, LogError, UserError
 from pipeline.log import DesignLog
 from pipeline.manifest import MANIFEST
+from pipeline.parallel import blas_limits
 from pipeline.runner import check_inputs
 from pipeline.seeds import Streams
 from stages.artifacts import Artifact, field_kinds
@@ -172,12 +173,16 @@ def expand_gains(manifest: dict, logs: dict[str, DesignLog]) -> None:
         if not any(not getattr(rec.gain, "expanded", True) for rec in log.trials):
             continue
         built = rebuild_design(manifest, name, log)
-        for rec in log.trials:
-            rec.gain = full_gain(built, rec, log)
+        first = log.trials[0].trial
+        with blas_limits(first.u.shape[0] * max(first.u.shape[1], first.y.shape[1])):
+            for rec in log.trials:
+                rec.gain = full_gain(built, rec, log)
 
 
 def run_stage(design: Design, log: DesignLog, name: str, k: int, stage: str) -> StageResult:
-    new, logged, error = replay_stage(design, log, k, stage)
+    first = log.trials[0].trial
+    with blas_limits(first.u.shape[0] * max(first.u.shape[1], first.y.shape[1])):  # as the run had it
+        new, logged, error = replay_stage(design, log, k, stage)
     if error is not None:
         return StageResult(name, k, stage, False, (), error)
     fields = compare(new, logged)

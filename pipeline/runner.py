@@ -37,6 +37,7 @@ from pipeline import config as cfg
 from pipeline.errors import ConfigError, LogError, RunDirError
 from pipeline.log import DesignLog, LogWriter, TrialRecord, log_path, read_log
 from pipeline.manifest import MANIFEST, fingerprint, new_manifest, read_manifest, utc_now, write_json_atomic
+from pipeline.parallel import blas_limits
 from pipeline.seeds import Streams
 from stages.designs import DESIGNS, Design, Setup
 from stages.errors import ParameterError, StageError
@@ -390,7 +391,7 @@ def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict
             entry.update(status="running", trials_completed=len(done[name]), error=None)
             write_json_atomic(out / MANIFEST, manifest)
             opened = LogWriter.resume(path, name, meta, done[name]) if done[name] else LogWriter(path, name, meta)
-            with opened as writer:
+            with opened as writer, blas_limits(config.N * max(case.plant.l, case.plant.m)):
                 outcome = run_design(case, name, design, writer, bar, done[name])
             bar.update(config.trials - outcome.trials)
             seconds = outcome.seconds + (entry.get("seconds", 0.0) if done[name] else 0.0)

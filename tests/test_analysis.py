@@ -239,3 +239,16 @@ def test_fig7_draws_the_fitted_envelopes_of_the_real_bounds_table(small_run):
     fig = make_figures(tables.metrics, tables.samples, tables.bounds)["fig7_bounds.png"]
     labels = [line.get_label() for ax in fig.axes for line in ax.get_lines()]
     assert sum("fit $C" in label for label in labels) == 2 * 4  # (42) and (50) for each of the four designs
+
+
+def test_large_matrix_path_agrees_with_the_small_one(monkeypatch):
+    """Above bounds.DENSE_MAX the products are formed chain by chain: the same norms."""
+    rng = np.random.default_rng(7)
+    M = [np.eye(8) * 0.9 + 0.1 * rng.standard_normal((8, 8)) for _ in range(6)]
+    small = bc.span_norms(M)
+    monkeypatch.setattr(bc, "DENSE_MAX", 4)
+    large = bc.span_norms(M)
+    np.testing.assert_allclose(large.worst, small.worst, rtol=1e-12)
+    np.testing.assert_allclose(large.first, small.first, rtol=1e-12)
+    A = M[0]
+    assert bc.spectral_radius(A) == pytest.approx(np.max(np.abs(np.linalg.eigvals(A))), rel=1e-9)
