@@ -212,7 +212,12 @@ def build_tables(logs: dict[str, DesignLog]) -> Tables:
 
 
 def _design_job(run_dir: Path, name: str, manifest: dict):
-    return design_tables(name, read_design(run_dir, name, manifest, expand=True))
+    from pipeline.parallel import blas_limits
+
+    log = read_design(run_dir, name, manifest, expand=True)
+    first = log.trials[0].trial if log.trials else None
+    with blas_limits(0 if first is None else first.u.shape[0] * max(first.u.shape[1], first.y.shape[1])):
+        return design_tables(name, log)
 
 
 def assemble(results) -> Tables:

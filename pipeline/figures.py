@@ -6,7 +6,8 @@ figure is a :class:`matplotlib.figure.Figure` on its own
 :class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`, so nothing here
 depends on, or changes, the pyplot backend or the global rc settings.
 matplotlib and polars are imported inside the functions, so importing this
-module is cheap.
+module is cheap.  Labels are plain Unicode text, not mathtext, whose parser
+cost most of the drawing time.
 
 * ``fig2_output.png``  -- POILC output ``y_k(t)`` for all trials, with ``r(t)``
 * ``fig3_error.png``   -- POILC error ``e_k(t)`` for all trials
@@ -115,7 +116,7 @@ def save_png_atomic(fig: Figure, path: Path) -> None:
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
     try:
         with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", dpi=fig.dpi)
+            fig.savefig(f, format="png", dpi=fig.dpi, pil_kwargs={"compress_level": 3})
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -224,7 +225,7 @@ def fig_cost(metrics: pl.DataFrame) -> Figure | None:
         _log_y(ax)
     ax.set_title("Fig. 4: convergence of the performance index J (eq. 34)")
     _trial_axis(ax)
-    ax.set_ylabel(r"$J_k = e_k^T P_k e_k$ (-)")
+    ax.set_ylabel("J_k = e_kᵀ P_k e_k (-)")
     ax.legend(fontsize="small")
     _grid(ax)
     return fig
@@ -252,7 +253,7 @@ def fig_modelling_error(metrics: pl.DataFrame) -> Figure | None:
     _log_y(ax)
     ax.set_title("Fig. 5: modelling error against trial (eq. 69)")
     _trial_axis(ax)
-    ax.set_ylabel(r"$\|y - y_m\| / \|y\|$ (-)")
+    ax.set_ylabel("‖y − y_m‖ / ‖y‖ (-)")
     ax.legend(fontsize="small")
     _grid(ax)
     return fig
@@ -309,9 +310,9 @@ def fig_bounds(metrics: pl.DataFrame, bounds: pl.DataFrame | None) -> Figure | N
 
 def _panel_contraction(ax: Axes, frame, design: str) -> None:
     curves = (
-        ("contraction_model", r"$\|I - G_k L_k\|_2$", "tab:blue"),
-        ("contraction_plant", r"$\|I - J_k L_k\|_2$", "tab:orange"),
-        ("contraction_plant_input", r"$\|I - L_k J_k\|_2$", "tab:green"),
+        ("contraction_model", "‖I − G_k L_k‖₂", "tab:blue"),
+        ("contraction_plant", "‖I − J_k L_k‖₂", "tab:orange"),
+        ("contraction_plant_input", "‖I − L_k J_k‖₂", "tab:green"),
     )
     drawn = False
     for col, label, colour in curves:
@@ -328,8 +329,8 @@ def _panel_contraction(ax: Axes, frame, design: str) -> None:
 
 def _panel_products(ax: Axes, frame, design: str, fitted: dict[str, tuple[float, float]]) -> None:
     curves = (
-        ("product_42", r"$\|\prod_{i\leq k}(I - L_i J_i)\|_2$ (42)", "tab:purple"),
-        ("product_50", r"$\|\prod_{i\leq k}(I - J_i L_i)\|_2$ (50)", "tab:brown"),
+        ("product_42", "‖∏_{i≤k} (I − L_i J_i)‖₂ (42)", "tab:purple"),
+        ("product_50", "‖∏_{i≤k} (I − J_i L_i)‖₂ (50)", "tab:brown"),
     )
     drawn = False
     for col, label, colour in curves:
@@ -345,7 +346,7 @@ def _panel_products(ax: Axes, frame, design: str, fitted: dict[str, tuple[float,
             if ok.any():
                 eq = col.split("_")[1]
                 ax.plot(k[ok], env[ok], color=colour, linestyle="--", linewidth=1.0,
-                        label=rf"({eq}) fit $C\lambda^k$, $\lambda$={lam:.3g}, C={c:.3g}")
+                        label=f"({eq}) fit C λ^k, λ = {lam:.3g}, C = {c:.3g}")
     ax.set_title(f"{_label(design)}: (b) running products", fontsize="medium")
     if not drawn:
         _no_data(ax)
@@ -357,8 +358,8 @@ def _panel_products(ax: Axes, frame, design: str, fitted: dict[str, tuple[float,
 
 
 def _panel_jacobian(ax: Axes, frame, design: str) -> None:
-    drawn = _line(ax, frame, "model_error_jacobian", log=True, color="tab:red", label=r"$\|J_k - G_k\|_2$")
-    drawn |= _line(ax, frame, "norm_e", log=True, color="tab:gray", label=r"$\|e_k\|_2$")
+    drawn = _line(ax, frame, "model_error_jacobian", log=True, color="tab:red", label="‖J_k − G_k‖₂")
+    drawn |= _line(ax, frame, "norm_e", log=True, color="tab:gray", label="‖e_k‖₂")
     ax.set_title(f"{_label(design)}: (c) model error and error norm", fontsize="medium")
     if not drawn:
         _no_data(ax)

@@ -238,7 +238,7 @@ def test_fig7_draws_the_fitted_envelopes_of_the_real_bounds_table(small_run):
     tables = analyse(small_run)
     fig = make_figures(tables.metrics, tables.samples, tables.bounds)["fig7_bounds.png"]
     labels = [line.get_label() for ax in fig.axes for line in ax.get_lines()]
-    assert sum("fit $C" in label for label in labels) == 2 * 4  # (42) and (50) for each of the four designs
+    assert sum("fit C λ^k" in label for label in labels) == 2 * 4  # (42) and (50) for each of the four designs
 
 
 def test_large_matrix_path_agrees_with_the_small_one(monkeypatch):
