@@ -221,14 +221,7 @@ def fig_cost(metrics: pl.DataFrame) -> Figure | None:
     log = bool(np.all(y > 0))
     fig, ((ax,),) = _figure()
     _line(ax, frame, "J", log=log, color=DESIGN_COLOURS["poilc"], label="POILC", marker=".", markersize=4)
-    if log:
-        _log_y(ax)
-    ax.set_title("Fig. 4: convergence of the performance index J (eq. 34)")
-    _trial_axis(ax)
-    ax.set_ylabel("J_k = e_kᵀ P_k e_k (-)")
-    ax.legend(fontsize="small")
-    _grid(ax)
-    return fig
+    return _finish(fig, ax, "Fig. 4: convergence of the performance index J (eq. 34)", "J_k = e_kᵀ P_k e_k (-)", log)
 
 
 def fig_modelling_error(metrics: pl.DataFrame) -> Figure | None:
@@ -250,13 +243,7 @@ def fig_modelling_error(metrics: pl.DataFrame) -> Figure | None:
         )
     if not drawn:
         return None
-    _log_y(ax)
-    ax.set_title("Fig. 5: modelling error against trial (eq. 69)")
-    _trial_axis(ax)
-    ax.set_ylabel("‖y − y_m‖ / ‖y‖ (-)")
-    ax.legend(fontsize="small")
-    _grid(ax)
-    return fig
+    return _finish(fig, ax, "Fig. 5: modelling error against trial (eq. 69)", "‖y − y_m‖ / ‖y‖ (-)", True)
 
 
 def fig_rmse(metrics: pl.DataFrame) -> Figure | None:
@@ -273,10 +260,16 @@ def fig_rmse(metrics: pl.DataFrame) -> Figure | None:
         drawn |= _line(ax, _design_frame(metrics, d), "rmse", log=True, color=colours[d], label=_label(d))
     if not drawn:
         return None
-    _log_y(ax)
-    ax.set_title("Fig. 6: RMSE of the tracking error against trial (eq. 70)")
+    return _finish(fig, ax, "Fig. 6: RMSE of the tracking error against trial (eq. 70)", "RMSE (-)", True)
+
+
+def _finish(fig: Figure, ax: Axes, title: str, ylabel: str, log: bool) -> Figure:
+    """Title, trial axis, y label (log scale when ``log``), legend and grid of a one-panel figure against trial."""
+    if log:
+        _log_y(ax)
+    ax.set_title(title)
     _trial_axis(ax)
-    ax.set_ylabel("RMSE (-)")
+    ax.set_ylabel(ylabel)
     ax.legend(fontsize="small")
     _grid(ax)
     return fig
