@@ -4,7 +4,7 @@ Each job is a whole design (or a whole output file), computed single-threaded
 exactly as it would be alone, so the results are bit-identical whether they
 run in parallel or not.  :func:`imap` and :func:`map_ordered` run jobs in
 forked worker processes (POSIX): a fork starts at once and inherits the
-imported modules; those jobs compute with numpy only (a forked child must not
+imported modules (Linux only; elsewhere the jobs run in this process); those jobs compute with numpy only (a forked child must not
 call into polars, whose thread pool the fork may leave locked).
 :func:`background` spawns a fresh process for a job that needs such libraries.  Elsewhere (no ``fork``), with one
 core, with one job, or with ``POILC_WORKERS=1`` the jobs run one after the
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, Callable, Iterable, Iterator
 
@@ -53,7 +54,7 @@ def cores() -> int:
 
 def workers(jobs: int) -> int:
     """How many worker processes to use for ``jobs`` independent jobs (1: in this process)."""
-    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+    if jobs <= 1 or not sys.platform.startswith("linux"):  # fork is unsafe on macOS, absent on Windows
         return 1
     try:
         cap = int(os.environ.get(WORKERS_ENV, "0"))
