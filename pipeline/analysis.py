@@ -37,7 +37,7 @@ import numpy as np
 from pipeline import bounds as bc
 from pipeline.errors import LogError, RunDirError
 from pipeline.log import DesignLog, TrialRecord, log_path, read_log
-from pipeline.manifest import read_manifest
+from pipeline.manifest import read_manifest, temporary_name
 from stages.artifacts import field_kinds
 from stages.designs import DESIGNS
 
@@ -248,9 +248,13 @@ def analyse(run_dir: Path) -> Tables:
     :mod:`pipeline.parallel`)."""
     from pipeline.parallel import map_ordered
 
+    from pipeline.parallel import BLAS_THREADS_FROM
+
     manifest = read_manifest(run_dir)
     names = finished_designs(run_dir, manifest)
-    return assemble(map_ordered(_design_job, [(run_dir, name, manifest) for name in names]))
+    # long trials: one design at a time, each on every core (as its run), not a worker per design
+    large = int(manifest["params"].get("N", 0)) >= BLAS_THREADS_FROM
+    return assemble(map_ordered(_design_job, [(run_dir, name, manifest) for name in names], 1 if large else None))
 
 
 def metrics(run_dir: Path):
@@ -267,7 +271,7 @@ def write_tables(run_dir: Path, tables: Tables) -> list[Path]:
     paths = []
     for name in TABLES:
         path = table_path(run_dir, name)
-        tmp = path.with_name(f".{path.name}.tmp")
+        tmp = temporary_name(path)
         try:
             getattr(tables, name).write_parquet(tmp)
             with open(tmp, "rb") as f:

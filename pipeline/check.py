@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.analysis import TABLES, table_path
+from pipeline.analysis import TABLES, belongs, table_path
 from pipeline.config import config_from_params
 from pipeline.errors import LogError, PipelineError, RunDirError
 from pipeline.log import TOPICS, DesignLog, log_path, read_log
@@ -84,14 +84,14 @@ def check(run_dir: Path) -> list[Finding]:
         except LogError as exc:
             problem(str(exc))
             continue
-        found.extend(_check_log(log, entry, config, name))
+        found.extend(_check_log(log, entry, manifest, name))
     if statuses and all(s in ("complete", "failed") for s in statuses) and manifest.get("status") in ("running", None):
         problem(f"{run_dir / MANIFEST}: status {manifest.get('status')!r} but every design has ended")
     found.extend(_check_derived(run_dir, logs_mtime))
     return found
 
 
-def _check_log(log: DesignLog, entry: dict, config, name: str) -> list[Finding]:
+def _check_log(log: DesignLog, entry: dict, manifest: dict, name: str) -> list[Finding]:
     out = []
     n = len(log.trials)
     last = log.trials[-1].trial.trial if n else None
@@ -106,12 +106,10 @@ def _check_log(log: DesignLog, entry: dict, config, name: str) -> list[Finding]:
         out.append(Finding("problem", f"{where}: complete with {n} of {entry.get('trials_requested')} trials"))
     if status == "failed" and not entry.get("error"):
         out.append(Finding("problem", f"{where}: failed, but the manifest records no error"))
-    if config is not None:
-        expected = {"design": name, "seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
-        wrong = {k: (log.metadata.get(k), v) for k, v in expected.items() if log.metadata.get(k) != v}
-        if wrong:
-            out.append(Finding("problem", f"{where}: metadata disagrees with the manifest: "
-                                          + ", ".join(f"{k} {a!r} vs {b!r}" for k, (a, b) in wrong.items())))
+    try:
+        belongs(log, name, manifest, {})
+    except LogError as exc:
+        out.append(Finding("problem", str(exc)))
     if not any(f.level == "problem" for f in out):
         state = f", ended: {entry.get('error')}" if status == "failed" else ""
         out.append(Finding("ok", f"{where}: {n} complete trials, checksums valid, status {status!r}{state}"))

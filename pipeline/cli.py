@@ -161,13 +161,15 @@ def derive(run_dir: Path, figures: bool = True, view: bool = True):
     print(f"tables: {run_dir}/{{metrics,samples,bounds}}.parquet")
     # the timeline is written in a second process while the figures are drawn here
     wait_view = background(write_view_of, Path(run_dir)) if view else None
-    if figures:
-        from pipeline.figures import draw_figures
+    try:
+        if figures:
+            from pipeline.figures import draw_figures
 
-        paths = draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / "figures")
-        print(f"figures: {len(paths)} PNG files in {Path(run_dir) / 'figures'}")
-    if wait_view is not None:
-        path = wait_view()
+            paths = draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / "figures")
+            print(f"figures: {len(paths)} PNG files in {Path(run_dir) / 'figures'}")
+    finally:
+        path = wait_view() if wait_view is not None else None  # never leave the timeline's process behind
+    if path is not None:
         print(f"timeline: {path}  (open with: rerun {path})")
     return tables
 

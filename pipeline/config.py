@@ -62,7 +62,7 @@ class PlantParams(Section):
 
     name: str = "case_study"
     x0: list[FiniteFloat] | None = None
-    bound: Annotated[float, Field(gt=0)] = 1e6
+    bound: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1e6
 
 
 class ReferenceParams(Section):

@@ -25,11 +25,11 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.analysis import read_run
+from pipeline.analysis import finished_designs, read_design
 from pipeline.config import config_from_params, load_array
 from pipeline.errors import ConfigError, LogError, UserError
 from pipeline.log import DesignLog
-from pipeline.manifest import MANIFEST
+from pipeline.manifest import MANIFEST, read_manifest
 from pipeline.parallel import blas_limits
 from pipeline.runner import check_inputs
 from pipeline.seeds import Streams
@@ -144,8 +144,8 @@ def replay_stage(design: Design, log: DesignLog, k: int, stage: str) -> tuple[Ar
             history = [r.trial for r in records[start : k + 1]]
             previous = records[k - 1].model if k else None
             return design.identify(history, previous), rec.model, None
-        if stage == "design":
-            return design.design(rec.model).for_log(), rec.gain, None
+        if stage == "design":  # the logged gain is expanded (open_run): compare every matrix
+            return design.design(rec.model), rec.gain, None
         if stage == "update":
             return design.update(rec.trial, full_gain(design, rec, log)), rec.input, None
     except StageError as exc:
@@ -190,12 +190,15 @@ def run_stage(design: Design, log: DesignLog, name: str, k: int, stage: str) -> 
 
 
 def open_run(run_dir: Path, designs: Sequence[str] | None = None) -> tuple[dict, dict[str, DesignLog]]:
-    manifest, logs = read_run(run_dir)
-    if designs:
-        unknown = [d for d in designs if d not in logs]
-        if unknown:
-            raise ReplayError(f"{run_dir}: no design {unknown[0]!r} in this run (it has {', '.join(logs)})")
-        logs = {d: logs[d] for d in designs}
+    """The manifest and the logs of ``designs`` (all by default), compact gains expanded with the
+    run's own parameters (so that ``--set`` changes only the replayed stage)."""
+    manifest = read_manifest(run_dir)
+    names = finished_designs(run_dir, manifest)
+    unknown = [d for d in designs or () if d not in names]
+    if unknown:
+        raise ReplayError(f"{run_dir}: no design {unknown[0]!r} in this run (it has {', '.join(names)})")
+    logs = {d: read_design(run_dir, d, manifest) for d in (designs or names)}
+    expand_gains(manifest, logs)
     return manifest, logs
 
 

@@ -34,8 +34,9 @@ from typing import Any
 import numpy as np
 
 from pipeline import config as cfg
+from pipeline.analysis import belongs
 from pipeline.errors import ConfigError, LogError, RunDirError
-from pipeline.log import DesignLog, LogWriter, TrialRecord, log_path, read_log
+from pipeline.log import LogWriter, TrialRecord, log_path, read_log
 from pipeline.manifest import MANIFEST, fingerprint, new_manifest, read_manifest, utc_now, write_json_atomic
 from pipeline.parallel import blas_limits
 from pipeline.seeds import Streams
@@ -124,27 +125,16 @@ class RunLock:
         self.path = Path(out) / LOCK
         self._f = None
 
-    @staticmethod
-    def check_free(out: Path) -> None:
-        """Raise :class:`RunDirError` if a process holds the lock of ``out``."""
-        path = Path(out) / LOCK
-        if not path.is_file():
-            return
-        with open(path, "a") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                raise RunDirError(f"{out}: a run is writing there now (pid {path.read_text().strip() or '?'}); "
-                                  "wait for it or choose another --out") from None
-            fcntl.flock(f, fcntl.LOCK_UN)
-
     def __enter__(self):
         self._f = open(self.path, "a+")
         try:
             fcntl.flock(self._f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
+            self._f.seek(0)
+            pid = self._f.read().strip() or "?"
             self._f.close()
-            raise RunDirError(f"{self.path.parent}: a run is writing there now; wait for it or choose another --out") from None
+            raise RunDirError(f"{self.path.parent}: a run is writing there now (pid {pid}); "
+                              "wait for it or choose another --out") from None
         self._f.truncate(0)
         self._f.write(str(os.getpid()))
         self._f.flush()
@@ -162,14 +152,11 @@ def _ours_and_temporary(p: Path) -> bool:
 
 
 def prepare_run_dir(out: Path, force: bool) -> None:
-    """Make ``out`` ready for a new run, or raise :class:`RunDirError` having changed nothing."""
+    """Check that ``out`` can take a new run, or raise :class:`RunDirError`; changes nothing
+    (:func:`clear_run_dir` empties it, under the run's lock)."""
     if out.exists() and not out.is_dir():
         raise RunDirError(f"{out}: exists and is not a directory")
-    RunLock.check_free(out)
-    if out.is_dir() and not any(not _ours_and_temporary(p) for p in out.iterdir()):
-        for p in out.iterdir():  # only what a run killed before its first manifest left
-            p.unlink()
-    if out.is_dir() and any(out.iterdir()):
+    if out.is_dir() and any(not _ours_and_temporary(p) for p in out.iterdir()):  # a run killed before its first manifest leaves only temporaries
         if not force:
             raise RunDirError(f"{out}: run directory exists; use --force to replace it or choose another with --out")
         if not (out / MANIFEST).is_file():
@@ -180,12 +167,21 @@ def prepare_run_dir(out: Path, force: bool) -> None:
             pass
     except OSError as exc:
         raise RunDirError(f"{out}: cannot write there ({exc.strerror or exc})") from None
-    if out.is_dir():
-        shutil.rmtree(out)
     try:
-        out.mkdir(parents=True)
+        out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise RunDirError(f"{out}: cannot create the run directory ({exc.strerror or exc})") from None
+
+
+def clear_run_dir(out: Path) -> None:
+    """Delete everything in ``out`` but the lock held by this run."""
+    for p in out.iterdir():
+        if p.name == LOCK:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 def run_design(case: Case, name: str, design: Design, writer: LogWriter, progress,
@@ -269,7 +265,7 @@ def input_files(params: dict, prefix: str = "") -> dict[str, dict[str, str]]:
     return out
 
 
-def check_inputs(recorded: dict, key_prefix: str = "") -> list[str]:
+def check_inputs(recorded: dict) -> list[str]:
     """The input files of a run that are missing or changed since (``key: why``)."""
     changed = []
     for key, info in (recorded or {}).items():
@@ -302,6 +298,9 @@ def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[Trial
         raise RunDirError(f"{out / MANIFEST}: no 'params' entry; cannot resume this run")
     differ = [k for k in differing_keys(logged, params) if k.split(".")[0] not in LOCATION_KEYS]
     changed = check_inputs(manifest.get("inputs", {}))
+    now = input_files(params)  # the files this configuration reads, from here
+    changed += [f"{k} (now {v['path']}, the run read {manifest.get('inputs', {}).get(k, {}).get('path')})"
+                for k, v in now.items() if v["path"] != manifest.get("inputs", {}).get(k, {}).get("path")]
     if changed:
         raise ConfigError(f"{out}: --resume with input files that differ from the run's: {', '.join(changed)}")
     if differ:
@@ -316,6 +315,7 @@ def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[Trial
         path = out / entry.get("log", log_path(out, name).name)
         if entry.get("status") in ("complete", "failed"):
             log = read_log(path, name)
+            belongs(log, name, manifest, {})
             if len(log.trials) != entry.get("trials_completed"):
                 raise LogError(f"{path}: design {name!r}: the manifest says {entry.get('trials_completed')} complete "
                                f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
@@ -324,8 +324,8 @@ def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[Trial
             continue
         if path.is_file():
             log = read_log(path, name)
-            if log.metadata and log.metadata.get("seed") != str(config.seed):
-                raise LogError(f"{path}: design {name!r}: log of seed {log.metadata.get('seed')}, the run's is {config.seed}")
+            if log.metadata or log.trials:  # (a log cut before its metadata holds nothing: start over)
+                belongs(log, name, manifest, {})
             done[name] = log.trials
         else:
             done[name] = []
@@ -348,8 +348,16 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
     """
     case = prepare(config)
     out = Path(config.out)
+    if resume and not (out / MANIFEST).is_file():
+        raise RunDirError(f"{out}: no run to resume ({MANIFEST} not found); run without --resume")
+    if not resume:
+        prepare_run_dir(out, force)
+    with RunLock(out):  # held from here to the end: no second run writes beside this one
+        return _start(case, config, source, out, resume, show_progress)
+
+
+def _start(case: Case, config, source: str, out: Path, resume: bool, show_progress: bool) -> dict[str, Any]:
     if resume:
-        RunLock.check_free(out)
         manifest, done, repair = plan_resume(config, out)
         now = fingerprint()
         if manifest.get("fingerprint", {}).get("digest") != now["digest"]:
@@ -362,7 +370,7 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
     else:
         params = config.model_dump(mode="json", by_alias=True)
         inputs = input_files(params)
-        prepare_run_dir(out, force)
+        clear_run_dir(out)
         manifest = new_manifest(params, source, config.seed)
         manifest["inputs"] = inputs
         manifest["seeds"]["streams"] = case.streams.used
@@ -370,8 +378,7 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
             manifest["designs"][name] = {"log": log_path(out, name).name, "trials_completed": 0,
                                          "trials_requested": config.trials, "status": "pending", "error": None}
         done, repair = {name: [] for name in case.designs}, {}
-    with RunLock(out):
-        return _run(case, config, out, manifest, done, repair, show_progress)
+    return _run(case, config, out, manifest, done, repair, show_progress)
 
 
 def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict, show_progress: bool) -> dict[str, Any]:

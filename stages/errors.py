@@ -8,7 +8,21 @@ from __future__ import annotations
 
 
 class StageError(Exception):
-    """Base class of every error raised on purpose by a stage."""
+    """Base class of every error raised on purpose by a stage.
+
+    Picklable whatever a subclass's constructor takes (a worker process hands
+    it back to the parent as it is).
+    """
+
+    def __reduce__(self):
+        return _restore, (type(self), str(self), self.__dict__)
+
+
+def _restore(cls: type, message: str, state: dict) -> StageError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(state)
+    return error
 
 
 class ParameterError(StageError, ValueError):

@@ -457,3 +457,33 @@ def test_a_closed_pipe_is_not_an_error(small_run):
     done = subprocess.run(f"{sys.executable} -m pipeline analyse {small_run} --format json | head -c 10", shell=True,
                           capture_output=True, text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert done.stdout.startswith("[{") and "error" not in done.stderr
+
+
+def test_resume_refuses_a_log_of_another_design(reference, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(reference, run)
+    shutil.copy(run / "ddpilc.mcap", run / "ptype.mcap")
+    manifest = json.loads((run / "manifest.json").read_text())
+    manifest["designs"]["ptype"]["status"] = "running"
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    before = snapshot(run)
+    assert main(["run", "--out", str(run), "--resume", *CRASH]) == 2
+    assert "not the log of design 'ptype'" in capsys.readouterr().err
+    assert snapshot(run) == before
+
+
+def test_an_infinite_bound_is_refused(tmp_path, capsys):
+    """A bound must be finite (the manifest is strict JSON); non-finite states are caught whatever the bound."""
+    assert main(["run", "--out", str(tmp_path / "inf"), "--set", "plant.bound=.inf"]) == 2
+    assert "plant.bound" in capsys.readouterr().err
+    assert not (tmp_path / "inf").exists()
+
+
+def test_stage_errors_survive_a_trip_between_processes():
+    import pickle
+
+    from stages.errors import DivergenceError, ParameterError
+
+    for error in (DivergenceError(3, 7, "state is not finite"), ParameterError("poilc.Q", "a ragged list", "a matrix")):
+        back = pickle.loads(pickle.dumps(error))
+        assert type(back) is type(error) and str(back) == str(error) and back.__dict__ == error.__dict__

@@ -91,3 +91,17 @@ def test_compare_reports_shape_and_scalar_differences(small_run):
 def test_replay_function_lists_every_stage(small_run):
     results = replay(small_run, ["ddpilc"])
     assert [(r.trial, r.stage) for r in results] == [(k, s) for k in range(4) for s in ("identify", "design", "update")]
+
+
+def test_stage_with_overrides_on_a_compact_log(tmp_path, capsys):
+    """--set changes only the replayed stage: the logged P, L are recomputed with the run's own parameters."""
+    from pipeline.runner import run
+    from tests.conftest import small_config
+
+    out = tmp_path / "compact"
+    config, source = small_config(out, "designs=[poilc]", "poilc.gain_storage=digest")
+    run(config, source, show_progress=False)
+    assert main(["stage", "update", str(out), "--design", "poilc", "--trial", "1", "--set", "poilc.gamma=0.9"]) == 0
+    assert main(["stage", "design", str(out), "--design", "poilc", "--trial", "1", "--set", "poilc.gamma=0.9"]) == 0
+    out_text = capsys.readouterr().out
+    assert "≠ P: max |diff|" in out_text and "≠ L: max |diff|" in out_text
