@@ -206,11 +206,6 @@ def _schema(spec: dict[str, str]):
     return {k: getattr(pl, v) for k, v in spec.items()}
 
 
-def build_tables(logs: dict[str, DesignLog]) -> Tables:
-    """The tables of :mod:`pipeline.analysis` from decoded design logs."""
-    return assemble([design_tables(name, log) for name, log in logs.items()])
-
-
 def _design_job(run_dir: Path, name: str, manifest: dict):
     from pipeline.parallel import blas_limits
 

@@ -157,7 +157,7 @@ def full_gain(design: Design, rec, log: DesignLog) -> Artifact:
     """The gain of ``rec`` with every matrix: a compact logged gain (``P``, ``L`` as digests) is
     recomputed by the design stage from the logged model and must match its digests."""
     gain = rec.gain
-    if getattr(gain, "expanded", True):
+    if gain.expanded:
         return gain
     new = design.design(rec.model)
     if new.for_log() != gain:
@@ -170,7 +170,7 @@ def full_gain(design: Design, rec, log: DesignLog) -> Artifact:
 def expand_gains(manifest: dict, logs: dict[str, DesignLog]) -> None:
     """Replace every compact logged gain by the full one (see :func:`full_gain`), in place."""
     for name, log in logs.items():
-        if not any(not getattr(rec.gain, "expanded", True) for rec in log.trials):
+        if all(rec.gain.expanded for rec in log.trials):
             continue
         built = rebuild_design(manifest, name, log)
         first = log.trials[0].trial

@@ -401,13 +401,11 @@ def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict
             with opened as writer, blas_limits(config.N * max(case.plant.l, case.plant.m)):
                 outcome = run_design(case, name, design, writer, bar, done[name])
             bar.update(config.trials - outcome.trials)
-            seconds = outcome.seconds + (entry.get("seconds", 0.0) if done[name] else 0.0)
-            entry.update({
+            entry.update({  # after a resume, the seconds are those of the resumed trials
                 "log": path.name, "trials_completed": outcome.trials, "trials_requested": config.trials,
                 "status": "failed" if outcome.error else "complete", "error": outcome.error,
-                "seconds": round(seconds, 4),
-                "stage_seconds": {k: round(v + (entry.get("stage_seconds", {}).get(k, 0.0) if done[name] else 0.0), 4)
-                                  for k, v in outcome.stage_seconds.items()},
+                "seconds": round(outcome.seconds, 4),
+                "stage_seconds": {k: round(v, 4) for k, v in outcome.stage_seconds.items()},
             })
             write_json_atomic(out / MANIFEST, manifest)
     failed = [d for d, v in manifest["designs"].items() if v["status"] != "complete"]

@@ -75,6 +75,11 @@ class Artifact:
         """The artifact as it is logged: itself, unless a subclass leaves out what can be recomputed."""
         return self
 
+    @property
+    def expanded(self) -> bool:
+        """False for an artifact read from a log that left out what :meth:`for_log` leaves out."""
+        return True
+
 
 def array_digest(a: np.ndarray) -> str:
     """SHA-256 of an array's dtype, shape and C-order bytes: equal digests mean bitwise-equal arrays."""
