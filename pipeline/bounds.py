@@ -116,12 +116,15 @@ def _norms(stack: list[np.ndarray]) -> np.ndarray:
     return np.array([spectral_norm(M) for M in stack])
 
 
-def per_trial(trials: Sequence[Lifted]) -> dict[str, np.ndarray]:
-    """The per-trial columns (:data:`TRIAL_COLUMNS`) but the products, one float per trial (NaN where undefined)."""
+def per_trial(trials: Sequence[Lifted], M42: Sequence[np.ndarray] | None = None,
+              M50: Sequence[np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """The per-trial columns (:data:`TRIAL_COLUMNS`) but the products, one float per trial (NaN where
+    undefined); ``M42``, ``M50``: the matrices ``I - L_k J_k``, ``I - J_k L_k`` when already formed."""
     K = len(trials)
     out = {name: np.full(K, np.nan) for name in TRIAL_COLUMNS}
     if K and trials[0].J.shape[0] <= DENSE_MAX and len({t.J.shape for t in trials}) == 1:
-        return _per_trial_batched(trials, out)
+        M42, M50 = contraction_matrices(trials) if M42 is None or M50 is None else (M42, M50)
+        return _per_trial_batched(trials, out, M42, M50)
     for k, tr in enumerate(trials):
         if tr.G is not None:
             M = identity_minus(tr.G, tr.L)
@@ -142,7 +145,7 @@ def per_trial(trials: Sequence[Lifted]) -> dict[str, np.ndarray]:
     return out
 
 
-def _per_trial_batched(trials: Sequence[Lifted], out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _per_trial_batched(trials: Sequence[Lifted], out: dict[str, np.ndarray], M42, M50) -> dict[str, np.ndarray]:
     """:func:`per_trial` for small matrices: each quantity of every trial in one batched call."""
     with_model = [k for k, t in enumerate(trials) if t.G is not None]
     if with_model:
@@ -154,8 +157,8 @@ def _per_trial_batched(trials: Sequence[Lifted], out: dict[str, np.ndarray]) -> 
     for k, t in enumerate(trials):
         if t.d is not None:
             out["norm_d"][k] = float(np.linalg.norm(t.d))
-    out["contraction_plant"][:] = _norms([identity_minus(t.J, t.L) for t in trials])
-    out["contraction_plant_input"][:] = _norms([identity_minus(t.L, t.J) for t in trials])
+    out["contraction_plant"][:] = _norms(M50)
+    out["contraction_plant_input"][:] = _norms(M42)
     out["norm_L"][:] = _norms([t.L for t in trials])
     out["norm_J"][:] = _norms([t.J for t in trials])
     out["norm_d_tilde"][:] = [float(np.linalg.norm(t.y - t.J @ t.u)) for t in trials]
@@ -165,12 +168,20 @@ def _per_trial_batched(trials: Sequence[Lifted], out: dict[str, np.ndarray]) -> 
     return out
 
 
-def products(trials: Sequence[Lifted]) -> dict[str, "SpanNorms"]:
-    """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``."""
-    spans = {"42": span_norms([identity_minus(t.L, t.J) for t in trials])}
-    # L_i J_i = J_i L_i on every trial (P-type's L = alpha I): the two conditions are the same products
+def contraction_matrices(trials: Sequence[Lifted]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """``I - L_k J_k`` (condition 42) and ``I - J_k L_k`` (condition 50) of every trial; the same
+    list twice when ``L_k J_k = J_k L_k`` on every trial (P-type's ``L = alpha I``)."""
+    M42 = [identity_minus(t.L, t.J) for t in trials]
     same = all(t.L.shape[0] == t.L.shape[1] and _is_scaled_identity(t.L) for t in trials)
-    spans["50"] = spans["42"] if same else span_norms([identity_minus(t.J, t.L) for t in trials])
+    return M42, (M42 if same else [identity_minus(t.J, t.L) for t in trials])
+
+
+def products(trials: Sequence[Lifted], M42=None, M50=None) -> dict[str, "SpanNorms"]:
+    """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``."""
+    if M42 is None or M50 is None:
+        M42, M50 = contraction_matrices(trials)
+    spans = {"42": span_norms(M42)}
+    spans["50"] = spans["42"] if M50 is M42 else span_norms(M50)
     return spans
 
 
@@ -180,10 +191,11 @@ def _is_scaled_identity(L: np.ndarray) -> bool:
 
 def design_bounds(design: str, trials: Sequence[Lifted], r: np.ndarray, x0: np.ndarray) -> tuple[dict[str, np.ndarray], list[dict]]:
     """The per-trial columns (with ``product_42``/``product_50``) and the check rows of one design."""
-    cols = per_trial(trials)
     if not trials:
-        return cols, []
-    spans = products(trials)
+        return per_trial(trials), []
+    M42, M50 = contraction_matrices(trials)
+    cols = per_trial(trials, M42, M50)
+    spans = products(trials, M42, M50)
     cols["product_42"], cols["product_50"] = spans["42"].first, spans["50"].first
     return cols, checks(design, trials, cols, spans, r, x0)
 
