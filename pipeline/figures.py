@@ -340,20 +340,18 @@ def _panel_products(ax: Axes, frame, design: str, fitted: dict[str, tuple[float,
                 eq = col.split("_")[1]
                 ax.plot(k[ok], env[ok], color=colour, linestyle="--", linewidth=1.0,
                         label=f"({eq}) fit C λ^k, λ = {lam:.3g}, C = {c:.3g}")
-    ax.set_title(f"{_label(design)}: (b) running products", fontsize="medium")
-    if not drawn:
-        _no_data(ax)
-        return
-    _log_y(ax)
-    ax.set_ylabel("norm (-)")
-    ax.legend(fontsize="x-small")
-    _grid(ax)
+    _finish_panel(ax, f"{_label(design)}: (b) running products", drawn)
 
 
 def _panel_jacobian(ax: Axes, frame, design: str) -> None:
     drawn = _line(ax, frame, "model_error_jacobian", log=True, color="tab:red", label="‖J_k − G_k‖₂")
     drawn |= _line(ax, frame, "norm_e", log=True, color="tab:gray", label="‖e_k‖₂")
-    ax.set_title(f"{_label(design)}: (c) model error and error norm", fontsize="medium")
+    _finish_panel(ax, f"{_label(design)}: (c) model error and error norm", drawn)
+
+
+def _finish_panel(ax: Axes, title: str, drawn: bool) -> None:
+    """Title, log-scale norm axis, legend and grid of a fig7 panel ("no data" when nothing was drawn)."""
+    ax.set_title(title, fontsize="medium")
     if not drawn:
         _no_data(ax)
         return
