@@ -27,7 +27,6 @@ in the run directory by :func:`write_tables`:
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +36,8 @@ import numpy as np
 from pipeline import bounds as bc
 from pipeline.errors import LogError, RunDirError
 from pipeline.log import DesignLog, TrialRecord, log_path, read_log
-from pipeline.manifest import read_manifest, temporary_name
+from pipeline.files import atomic_path
+from pipeline.manifest import read_manifest
 from stages.artifacts import field_kinds
 from stages.designs import DESIGNS
 
@@ -266,16 +266,11 @@ def write_tables(run_dir: Path, tables: Tables) -> list[Path]:
     paths = []
     for name in TABLES:
         path = table_path(run_dir, name)
-        tmp = temporary_name(path)
         try:
-            getattr(tables, name).write_parquet(tmp)
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
+            with atomic_path(path) as tmp:
+                getattr(tables, name).write_parquet(tmp)
         except OSError as exc:
             raise RunDirError(f"{path}: cannot write the {name} table ({exc.strerror or exc})") from None
-        finally:
-            tmp.unlink(missing_ok=True)
         paths.append(path)
     return paths
 

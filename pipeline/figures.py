@@ -25,8 +25,6 @@ of a curve, and its legend entry says how many trials were left out.
 
 from __future__ import annotations
 
-import os
-import secrets
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -105,27 +103,13 @@ def make_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFr
 
 
 def save_png_atomic(fig: Figure, path: Path) -> None:
-    """Save ``fig`` as PNG to ``path`` through a temporary file and a rename.
+    """Save ``fig`` as PNG to ``path`` through a temporary file and a rename
+    (:func:`pipeline.files.atomic_path`: nothing is left behind if it fails)."""
+    from pipeline.files import atomic_path
 
-    The temporary file is ``.<name>.<pid>.<random>.tmp`` next to ``path``, created
-    exclusively with the usual permissions (0o666 less the umask, unlike
-    :func:`tempfile.mkstemp`'s 0o600), and removed if anything fails.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
-    try:
-        with os.fdopen(fd, "wb") as f:
+    with atomic_path(Path(path)) as tmp:
+        with open(tmp, "wb") as f:
             fig.savefig(f, format="png", dpi=fig.dpi, pil_kwargs={"compress_level": 3})
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def design_colours(designs) -> dict[str, str]:

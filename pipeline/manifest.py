@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import LOG_FORMAT_VERSION, __version__
+from pipeline.files import atomic_path
 
 MANIFEST = "manifest.json"
 PACKAGES = ("numpy", "scipy", "mcap", "mcap-protobuf-support", "protobuf", "pydantic", "polars", "zstandard",
@@ -112,22 +113,10 @@ def new_manifest(params: dict, source: str, seed: int) -> dict[str, Any]:
 
 def write_json_atomic(path: Path, data: Any) -> None:
     """Write ``data`` as JSON to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    tmp = temporary_name(path)
-    try:
+    with atomic_path(Path(path)) as tmp:
         with open(tmp, "w") as f:
             json.dump(data, f, indent=2, sort_keys=False, allow_nan=False)
             f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def temporary_name(path: Path) -> Path:
-    """A temporary file beside ``path`` (``.<name>.<pid>.<random>.tmp``): unique to this writer."""
-    return path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
 
 
 def read_manifest(run_dir: Path) -> dict[str, Any]:
