@@ -119,39 +119,19 @@ def _norms(stack: list[np.ndarray]) -> np.ndarray:
 def per_trial(trials: Sequence[Lifted], M42: Sequence[np.ndarray] | None = None,
               M50: Sequence[np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """The per-trial columns (:data:`TRIAL_COLUMNS`) but the products, one float per trial (NaN where
-    undefined); ``M42``, ``M50``: the matrices ``I - L_k J_k``, ``I - J_k L_k`` when already formed."""
+    undefined); ``M42``, ``M50``: the matrices ``I - L_k J_k``, ``I - J_k L_k`` when already formed.
+    Each quantity of every trial in one batched call for small matrices."""
     K = len(trials)
     out = {name: np.full(K, np.nan) for name in TRIAL_COLUMNS}
-    if K and trials[0].J.shape[0] <= DENSE_MAX and len({t.J.shape for t in trials}) == 1:
-        M42, M50 = contraction_matrices(trials) if M42 is None or M50 is None else (M42, M50)
-        return _per_trial_batched(trials, out, M42, M50)
-    for k, tr in enumerate(trials):
-        if tr.G is not None:
-            M = identity_minus(tr.G, tr.L)
-            out["contraction_model"][k] = spectral_norm(M)
-            out["contraction_model_rho"][k] = spectral_radius(M)
-            out["model_error_jacobian"][k] = spectral_norm(tr.J - tr.G)
-            out["norm_G"][k] = spectral_norm(tr.G)
-        if tr.d is not None:
-            out["norm_d"][k] = float(np.linalg.norm(tr.d))
-        out["contraction_plant"][k] = spectral_norm(identity_minus(tr.J, tr.L))
-        out["contraction_plant_input"][k] = spectral_norm(identity_minus(tr.L, tr.J))
-        out["norm_L"][k] = spectral_norm(tr.L)
-        out["norm_J"][k] = spectral_norm(tr.J)
-        out["norm_d_tilde"][k] = float(np.linalg.norm(tr.y - tr.J @ tr.u))
-        out["norm_u"][k] = float(np.linalg.norm(tr.u))
-        out["norm_y"][k] = float(np.linalg.norm(tr.y))
-        out["norm_e"][k] = float(np.linalg.norm(tr.e))
-    return out
-
-
-def _per_trial_batched(trials: Sequence[Lifted], out: dict[str, np.ndarray], M42, M50) -> dict[str, np.ndarray]:
-    """:func:`per_trial` for small matrices: each quantity of every trial in one batched call."""
+    if not K:
+        return out
+    if M42 is None or M50 is None:
+        M42, M50 = contraction_matrices(trials)
     with_model = [k for k, t in enumerate(trials) if t.G is not None]
     if with_model:
         M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
         out["contraction_model"][with_model] = _norms(M)
-        out["contraction_model_rho"][with_model] = np.max(np.abs(np.linalg.eigvals(np.asarray(M))), axis=1)
+        out["contraction_model_rho"][with_model] = _radii(M)
         out["model_error_jacobian"][with_model] = _norms([trials[k].J - trials[k].G for k in with_model])
         out["norm_G"][with_model] = _norms([trials[k].G for k in with_model])
     for k, t in enumerate(trials):
@@ -166,6 +146,13 @@ def _per_trial_batched(trials: Sequence[Lifted], out: dict[str, np.ndarray], M42
     out["norm_y"][:] = [float(np.linalg.norm(t.y)) for t in trials]
     out["norm_e"][:] = [float(np.linalg.norm(t.e)) for t in trials]
     return out
+
+
+def _radii(stack: list[np.ndarray]) -> np.ndarray:
+    """Spectral radii of equally shaped square matrices: one batched call when they are small."""
+    if stack[0].shape[0] <= DENSE_MAX:
+        return np.max(np.abs(np.linalg.eigvals(np.asarray(stack))), axis=1)
+    return np.array([spectral_radius(M) for M in stack])
 
 
 def contraction_matrices(trials: Sequence[Lifted]) -> tuple[list[np.ndarray], list[np.ndarray]]:
