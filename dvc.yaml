@@ -1,14 +1,17 @@
-# The pipeline for DVC users (install DVC beside the project: see README.md).
-# `dvc repro` runs the case study offline into data/runs/paper (logs, tables,
-# figures, run.rrd); it re-runs when the code or any parameter changes.
+# The pipeline for DVC users: `dvc repro` runs it offline from params.yaml (see
+# docs/dvc.md; DVC is installed beside the project, not in it).  Each stage
+# declares the params.yaml keys it reads, so changing one re-runs only the
+# stages that depend on it (sweep.seeds: only the sweep; poilc.gamma: all).
+# The run's outputs are listed per design: edit `run.outs` if you change `designs`.
 stages:
   run:
-    cmd: python -m pipeline run --force --no-progress
+    cmd: python -m pipeline run --force --log-only --no-progress
     deps:
       - pipeline
       - stages
     params:
       - seed
+      - spawn_key
       - trials
       - N
       - designs
@@ -20,6 +23,75 @@ stages:
       - ptype
       - ddoilc
       - ddpilc
+    # persist: DVC leaves them for `run --force` to replace (it refuses a run
+    # directory without its manifest, and clears the later stages' files too)
     outs:
-      - data/runs/paper:
-          cache: true
+      - ${out}/manifest.json:
+          persist: true
+      - ${out}/poilc.mcap:
+          persist: true
+      - ${out}/ptype.mcap:
+          persist: true
+      - ${out}/ddoilc.mcap:
+          persist: true
+      - ${out}/ddpilc.mcap:
+          persist: true
+  analyse:
+    cmd: python -m pipeline analyse ${out}
+    deps:
+      - ${out}/manifest.json
+      - ${out}/poilc.mcap
+      - ${out}/ptype.mcap
+      - ${out}/ddoilc.mcap
+      - ${out}/ddpilc.mcap
+      - pipeline/analysis.py
+      - pipeline/bounds.py
+    outs:
+      - ${out}/metrics.parquet
+      - ${out}/samples.parquet
+      - ${out}/bounds.parquet
+  figures:
+    cmd: python -m pipeline figures ${out}
+    deps:
+      - ${out}/metrics.parquet
+      - ${out}/samples.parquet
+      - ${out}/bounds.parquet
+      - pipeline/figures.py
+    outs:
+      - ${out}/figures
+  view:
+    cmd: python -m pipeline view ${out}
+    deps:
+      - ${out}/manifest.json
+      - ${out}/poilc.mcap
+      - ${out}/ptype.mcap
+      - ${out}/ddoilc.mcap
+      - ${out}/ddpilc.mcap
+      - ${out}/metrics.parquet
+      - pipeline/view.py
+    outs:
+      - ${out}/run.rrd
+  sweep:
+    # one run per seed (sweep.seeds) and grid point (sweep.grid) on a local Dask
+    # cluster, then the statistics and figures, all in sweep.out; not cached
+    # (a sweep of 64 runs is about 700 MB): re-running it re-creates it
+    cmd: python -m pipeline sweep --no-progress
+    deps:
+      - pipeline
+      - stages
+    params:
+      - seed
+      - trials
+      - N
+      - designs
+      - plant
+      - reference
+      - initial_input
+      - poilc
+      - ptype
+      - ddoilc
+      - ddpilc
+      - sweep
+    outs:
+      - ${sweep.out}:
+          cache: false

@@ -4,6 +4,7 @@
 # defaults (tests/test_config.py checks that the two agree).
 
 seed: 0                  # root of every random stream (numpy SeedSequence)
+spawn_key: []            # the run's place below the root: [] alone, [i] for seed i of a sweep
 trials: 100              # trials per design; trial 0 runs u_0
 N: 50                    # samples per trial
 designs: [poilc, ptype, ddoilc, ddpilc]  # ILC laws to run, each to <out>/<design>.mcap
@@ -71,3 +72,9 @@ ddpilc:                  # data-driven predictive ILC, per time step (eqs. 60-65
   Gamma0: persistence    # persistence ([1, 0, .., 0]) | zero | a list of n_p values
   first: estimator       # first entry of G^m from the estimator | predictor
   eps_reset: 1.0e-4
+
+sweep:                   # python -m pipeline sweep (a run ignores this section)
+  seeds: 8               # runs per grid point: child streams [0] .. [seeds-1] of the root seed
+  grid: {}               # dotted key: [values]; one set of runs per point of their product
+  out: data/sweeps/seeds # sweep directory: one run directory per seed (and grid point)
+  workers: null          # local Dask cluster size; null = one worker per core

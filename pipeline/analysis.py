@@ -281,7 +281,7 @@ def load_tables(run_dir: Path) -> Tables:
     import polars as pl
 
     paths = {name: table_path(run_dir, name) for name in TABLES}
-    if all(p.is_file() for p in paths.values()) and not _stale(Path(run_dir), paths.values()):
+    if tables_current(run_dir):
         try:
             return Tables(**{name: pl.read_parquet(p) for name, p in paths.items()})
         except (OSError, pl.exceptions.PolarsError) as exc:
@@ -289,6 +289,12 @@ def load_tables(run_dir: Path) -> Tables:
     tables = analyse(run_dir)
     write_tables(run_dir, tables)
     return tables
+
+
+def tables_current(run_dir: Path) -> bool:
+    """Whether every table of the run exists and is newer than its logs and manifest."""
+    paths = [table_path(run_dir, name) for name in TABLES]
+    return all(p.is_file() for p in paths) and not _stale(Path(run_dir), paths)
 
 
 def _stale(run_dir: Path, tables) -> bool:

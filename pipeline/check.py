@@ -184,3 +184,26 @@ def compare_runs(a: Path, b: Path) -> list[Finding]:
         else:
             found.append(Finding("ok", f"design {name!r}: {len(ta)} trials identical bit for bit"))
     return found
+
+
+def check_sweep(sweep_dir: Path) -> list[Finding]:
+    """:func:`check` of every run of a sweep directory (findings prefixed with the run), and the
+    sweep record's own status of each run: a run it calls failed or missing is a problem."""
+    from pipeline.sweep import read_sweep
+
+    record = read_sweep(sweep_dir)
+    found: list[Finding] = []
+    for name, entry in record["runs"].items():
+        run_dir = Path(sweep_dir) / name
+        status = entry.get("status")
+        if status != "complete":
+            error = f": {entry['error']}" if entry.get("error") else ""
+            found.append(Finding("problem", f"{name}: the sweep records it as {status}{error}"))
+            if not run_dir.is_dir():
+                continue
+        if not run_dir.is_dir():
+            found.append(Finding("problem", f"{name}: run directory missing"))
+            continue
+        found += [Finding(f.level, f"{name}: {f.message}") for f in check(run_dir)]
+    found.append(Finding("ok", f"{len(record['runs'])} runs in the sweep record"))
+    return found

@@ -1,9 +1,10 @@
 """Command line: ``python -m pipeline COMMAND ...`` (see ``--help`` of each command).
 
 Commands: ``run`` (simulate and log, then analyse, figures and view; ``--resume``
-continues an interrupted run), ``analyse`` (tables and bound checks from the
-logs), ``figures``, ``view`` (rerun), ``stage`` (re-run one stage from its logged
-inputs), ``replay`` (every stage) and ``check`` (verify a run directory).
+continues an interrupted run), ``sweep`` (one run per seed and grid point on
+Dask), ``analyse`` (tables and bound checks from the logs; statistics of a
+sweep), ``figures``, ``view`` (rerun), ``stage`` (re-run one stage from its
+logged inputs), ``replay`` (every stage) and ``check`` (verify a run or sweep directory).
 
 Exit codes: 0 success; 1 a result is not what it should be (a design failed
 during the run, a replayed stage differs from its log, check found a problem); 2 bad input
@@ -22,8 +23,8 @@ from pipeline import __version__
 from pipeline.errors import PipelineError
 from stages.errors import StageError
 
-EPILOG = ("Exit codes: 0 success; 1 a design failed, a replayed stage differs from its log, or check found a "
-          "problem; 2 bad input.")
+EPILOG = ("Exit codes: 0 success; 1 a design or a sweep's run failed, a replayed stage differs from its log, or "
+          "check found a problem; 2 bad input.")
 STAGE_NAMES = ("identify", "design", "update")
 
 
@@ -63,14 +64,38 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--no-view", action="store_true", help="do not write run.rrd")
     run.add_argument("--log-only", action="store_true", help="only the logs and the manifest: no tables, figures or run.rrd")
 
+    sw = sub.add_parser(
+        "sweep", help="one independent run per seed (and grid point) on Dask, then their statistics",
+        description="Run the parameters (params.yaml's sweep section, overridden by these options) once per seed, "
+        "and per point of the --grid product, each run in SWEEP_DIR/[POINT/]seed-NNNN with spawn_key [i] below the "
+        "root seed, on a local Dask cluster (one worker per core) or the one at --scheduler.  A failed run is "
+        "recorded in SWEEP_DIR/sweep.json and does not stop the others; running the same sweep again runs only what "
+        "is missing.  Then write the statistics (sweep_*.parquet) and the figures (SWEEP_DIR/figures).",
+        epilog=EPILOG,
+    )
+    sw.add_argument("--seeds", type=int, metavar="N", help="runs per grid point (default: sweep.seeds)")
+    sw.add_argument("--params", metavar="FILE", help="parameter file (default: ./params.yaml, else the built-in defaults)")
+    _overrides(sw, " of every run")
+    sw.add_argument("--grid", metavar="KEY=V1,V2,...", action="append", default=None,
+                    help="run every value of a parameter (repeatable: the Cartesian product); replaces sweep.grid")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="the Dask scheduler to use, e.g. tcp://10.0.0.5:8786 "
+                    "(its workers must see the sweep directory); default a local cluster")
+    sw.add_argument("--workers", type=int, metavar="N", help="size of the local cluster (default: sweep.workers, "
+                    "else one per core)")
+    sw.add_argument("--out", metavar="DIR", type=Path, help="sweep directory (default: sweep.out, data/sweeps/seeds)")
+    sw.add_argument("--force", action="store_true", help="replace a sweep directory that holds another sweep")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--no-figures", action="store_true", help="do not draw the sweep figures")
+
     an = sub.add_parser(
         "analyse", aliases=["analyze"], help="metrics, modelling error and bound checks from the logs alone",
         description="Read RUN_DIR's logs (never the simulator), write RUN_DIR/metrics.parquet (design x trial), "
         "samples.parquet (design x trial x sample) and bounds.parquet (design x convergence-theorem check), "
-        "and print a summary.",
+        "and print a summary.  Given a sweep directory, combine its runs' tables into per design x trial "
+        "statistics (sweep_metrics/sweep_bounds/sweep_runs.parquet).",
         epilog=EPILOG,
     )
-    an.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    an.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a run directory, or a sweep directory")
     an.add_argument("--format", choices=("table", "json"), default="table",
                     help="table (readable summary, default) or json (the per-trial rows as a JSON array on stdout, nothing else)")
     an.add_argument("--bounds", action="store_true",
@@ -78,10 +103,11 @@ def _parser() -> argparse.ArgumentParser:
 
     fg = sub.add_parser(
         "figures", help="draw fig2-fig6 of the paper and the bound-check figure",
-        description="Draw PNG figures under RUN_DIR/figures/ from the analysis tables (built from the logs if missing).",
+        description="Draw PNG figures under RUN_DIR/figures/ from the analysis tables (built from the logs if missing); "
+        "for a sweep directory, fig6 and fig5 with median lines and inter-quartile bands.",
         epilog=EPILOG,
     )
-    fg.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    fg.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a run directory, or a sweep directory")
     fg.add_argument("--out", metavar="DIR", type=Path, help="directory for the PNG files (default RUN_DIR/figures)")
 
     vw = sub.add_parser(
@@ -115,7 +141,7 @@ def _parser() -> argparse.ArgumentParser:
         "they were made in different environments).",
         epilog="Exit codes: 0 no problem (warnings allowed); 1 a problem found; 2 no such run directory.",
     )
-    ck.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    ck.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a run directory, or a sweep directory (each run checked)")
     ck.add_argument("--against", metavar="OTHER_RUN", type=Path, help="a run to compare the decoded logs with")
     ck.add_argument("--quiet", "-q", action="store_true", help="print only warnings and problems")
 
@@ -191,10 +217,76 @@ def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
     return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest)
 
 
+def cmd_sweep(args) -> int:
+    from pipeline.config import load_sweep_params
+    from pipeline.sweep import parse_grid, plan_sweep, run_sweep
+
+    defaults = load_sweep_params(args.params)
+    grid = parse_grid(args.grid) if args.grid is not None else defaults.grid
+    seeds = args.seeds if args.seeds is not None else defaults.seeds
+    if seeds < 1:
+        from pipeline.errors import ConfigError
+
+        raise ConfigError(f"--seeds {seeds}: at least one seed is needed")
+    workers = args.workers if args.workers is not None else defaults.workers
+    if workers is not None and workers < 1:
+        from pipeline.errors import ConfigError
+
+        raise ConfigError(f"--workers {workers}: at least one worker is needed")
+    out = args.out if args.out is not None else Path(defaults.out)
+    plan = plan_sweep(args.params, list(args.overrides), grid, seeds, out)
+    _require_dask()
+    result = run_sweep(plan, scheduler=args.scheduler, workers=workers, force=args.force, show_progress=not args.no_progress)
+    ran = result.total - result.skipped
+    print(f"sweep directory: {result.out}  ({result.total} runs: {result.skipped} already complete, {ran} run "
+          f"on {result.workers or '-'} worker(s) in {result.seconds:.1f} s)")
+    for name, error in result.failed.items():
+        print(f"failed: {name}: {error}", file=sys.stderr)
+    _sweep_products(result.out, figures=not args.no_figures)
+    return 1 if result.failed else 0
+
+
+def _require_dask() -> None:
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        from pipeline.errors import UserError
+
+        raise UserError("sweep needs Dask distributed: pip install 'dask[distributed]' (it is a dependency of this "
+                        "package; reinstall it with pip install -e .)") from None
+
+
+def _sweep_products(sweep_dir: Path, figures: bool = True):
+    from pipeline.aggregate import aggregate, summary, write_sweep_tables
+
+    tables = aggregate(sweep_dir)
+    write_sweep_tables(sweep_dir, tables)
+    print(f"tables: {sweep_dir}/{{sweep_metrics,sweep_bounds,sweep_runs}}.parquet")
+    if figures and tables.metrics.height:
+        from pipeline.figures import draw_sweep_figures
+
+        paths = draw_sweep_figures(tables.metrics, Path(sweep_dir) / "figures")
+        print(f"figures: {len(paths)} PNG files in {Path(sweep_dir) / 'figures'}")
+    print(summary(tables))
+    return tables
+
+
+def _not_for_sweeps(path: Path, command: str) -> None:
+    from pipeline.sweep import is_sweep
+
+    if is_sweep(path):
+        from pipeline.errors import RunDirError
+
+        raise RunDirError(f"{path}: is a sweep directory; {command} takes one of its runs, e.g. {path}/seed-0000")
+
+
 def cmd_analyse(args) -> int:
     from pipeline.analysis import analyse, json_rows, write_tables
     from pipeline.bounds import report
+    from pipeline.sweep import is_sweep
 
+    if is_sweep(args.run_dir):
+        return _analyse_sweep(args)
     tables = analyse(args.run_dir)
     write_tables(args.run_dir, tables)
     if args.format == "json":
@@ -207,6 +299,21 @@ def cmd_analyse(args) -> int:
     print(summary(tables))
     print(f"\ntables written: {args.run_dir}/{{metrics,samples,bounds}}.parquet; "
           "`--bounds` prints the bound-check report, `--format json` every row")
+    return 0
+
+
+def _analyse_sweep(args) -> int:
+    from pipeline.aggregate import aggregate, summary as sweep_summary, write_sweep_tables
+    from pipeline.analysis import json_rows
+
+    tables = aggregate(args.run_dir)
+    write_sweep_tables(args.run_dir, tables)
+    if args.format == "json":
+        json.dump(json_rows(tables.bounds if args.bounds else tables.metrics), sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+        return 0
+    print(sweep_summary(tables))
+    print(f"\ntables written: {args.run_dir}/{{sweep_metrics,sweep_bounds,sweep_runs}}.parquet")
     return 0
 
 
@@ -243,7 +350,16 @@ def summary(tables) -> str:
 def cmd_figures(args) -> int:
     from pipeline.analysis import load_tables
     from pipeline.figures import draw_figures
+    from pipeline.sweep import is_sweep
 
+    if is_sweep(args.run_dir):
+        from pipeline.aggregate import load_sweep_tables
+        from pipeline.figures import draw_sweep_figures
+
+        paths = draw_sweep_figures(load_sweep_tables(args.run_dir).metrics, args.out or Path(args.run_dir) / "figures")
+        for path in paths:
+            print(path)
+        return 0
     tables = load_tables(args.run_dir)
     out = args.out or Path(args.run_dir) / "figures"
     paths = draw_figures(tables.metrics, tables.samples, tables.bounds, out)
@@ -256,6 +372,7 @@ def cmd_view(args) -> int:
     from pipeline.analysis import load_tables
     from pipeline.view import spawn_viewer
 
+    _not_for_sweeps(args.run_dir, "view")
     path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
     print(f"wrote {path}")
     if args.spawn:
@@ -268,6 +385,7 @@ def cmd_view(args) -> int:
 def cmd_stage(args) -> int:
     from pipeline.replay import stage
 
+    _not_for_sweeps(args.run_dir, "stage")
     result = stage(args.run_dir, args.stage, args.design, args.trial, args.overrides)
     print(result.describe())
     if not result.equal and not result.error:
@@ -283,6 +401,7 @@ def cmd_stage(args) -> int:
 def cmd_replay(args) -> int:
     from pipeline.replay import replay
 
+    _not_for_sweeps(args.run_dir, "replay")
     results = replay(args.run_dir, args.designs)
     bad = [r for r in results if not r.equal]
     for design in dict.fromkeys(r.design for r in results):
@@ -306,9 +425,17 @@ def cmd_replay(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from pipeline.check import check, compare_runs
+    from pipeline.check import check, check_sweep, compare_runs
+    from pipeline.sweep import is_sweep
 
-    findings = check(args.run_dir)
+    if is_sweep(args.run_dir):
+        if args.against is not None:
+            from pipeline.errors import UserError
+
+            raise UserError("check --against compares two runs, not sweep directories")
+        findings = check_sweep(args.run_dir)
+    else:
+        findings = check(args.run_dir)
     if args.against is not None:
         if not Path(args.against).is_dir():
             from pipeline.errors import RunDirError
@@ -329,7 +456,7 @@ def cmd_check(args) -> int:
     return 1 if problems else 0
 
 
-COMMANDS = {"check": cmd_check, "run": cmd_run, "analyse": cmd_analyse, "analyze": cmd_analyse, "figures": cmd_figures,
+COMMANDS = {"check": cmd_check, "run": cmd_run, "sweep": cmd_sweep, "analyse": cmd_analyse, "analyze": cmd_analyse, "figures": cmd_figures,
             "view": cmd_view, "stage": cmd_stage, "replay": cmd_replay}
 
 

@@ -82,6 +82,8 @@ class InitialInputParams(Section):
 
 class CommonParams(Section):
     seed: Annotated[int, Field(ge=0)] = 0
+    #: the run's place below the root ``seed``: ``[]`` for a single run, ``[i]`` for seed ``i`` of a sweep
+    spawn_key: list[Annotated[int, Field(ge=0)]] = []
     trials: Annotated[int, Field(ge=1)] = 100
     N: Annotated[int, Field(ge=2)] = 50
     designs: list[str] = ["poilc", "ptype", "ddoilc", "ddpilc"]
@@ -100,6 +102,30 @@ class CommonParams(Section):
                 raise ValueError(f"unknown design {name!r}; known designs are {sorted(DESIGNS)}")
         if len(set(value)) != len(value):
             raise ValueError("a design is listed twice")
+        return value
+
+
+class SweepParams(Section):
+    """``sweep.*``: the defaults of ``python -m pipeline sweep`` (its options override them); a run ignores them.
+
+    ``seeds`` runs per grid point, ``grid`` a mapping of dotted keys to lists of
+    values (their Cartesian product), ``out`` the sweep directory, ``workers`` the
+    size of the local Dask cluster (null: one per core).
+    """
+
+    seeds: Annotated[int, Field(ge=1)] = 8
+    grid: dict[str, list[Any]] = {}
+    out: str = "data/sweeps/seeds"
+    workers: Annotated[int, Field(ge=1)] | None = None
+
+    @field_validator("grid")
+    @classmethod
+    def _dotted_keys(cls, value: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for key, values in value.items():
+            if not key or any(not part.isidentifier() for part in key.split(".")):
+                raise ValueError(f"grid key {key!r} is not a dotted parameter key such as poilc.gamma")
+            if not values:
+                raise ValueError(f"grid key {key!r} has no values")
         return value
 
 
@@ -189,16 +215,20 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
     return f"{source}: {key or 'parameters'} = {found!r}: {expected}{more}"
 
 
+#: top-level sections of a parameter file that configure a command rather than a run
+COMMAND_SECTIONS = ("sweep",)
+
+
 def load_config(params: str | Path | None = None, overrides: list[str] = ()) -> tuple[Any, str]:
     """The validated :data:`Config` and a description of where it came from.
 
     ``params`` None means ``./params.yaml`` when it exists, else the built-in
-    defaults (which ``params.yaml`` repeats).
+    defaults (which ``params.yaml`` repeats).  The ``sweep`` section is not part
+    of a run's configuration (:func:`load_sweep_params` reads it).
     """
-    if params is None and DEFAULT_PARAMS.exists():
-        params = DEFAULT_PARAMS
-    data = read_yaml(Path(params)) if params is not None else {}
-    source = str(params) if params is not None else "built-in defaults"
+    data, source = _read_params(params)
+    for name in COMMAND_SECTIONS:
+        data.pop(name, None)
     for assignment in overrides:
         apply_override(data, assignment)
     if overrides:
@@ -207,6 +237,29 @@ def load_config(params: str | Path | None = None, overrides: list[str] = ()) -> 
         return Config.model_validate(data), source
     except ValidationError as exc:
         raise ConfigError(format_validation_error(exc, str(params) if params is not None else "parameters")) from None
+
+
+def _read_params(params: str | Path | None) -> tuple[dict[str, Any], str]:
+    if params is None and DEFAULT_PARAMS.exists():
+        params = DEFAULT_PARAMS
+    data = read_yaml(Path(params)) if params is not None else {}
+    return data, str(params) if params is not None else "built-in defaults"
+
+
+def load_sweep_params(params: str | Path | None = None) -> SweepParams:
+    """The ``sweep`` section of the parameter file (defaults when absent); errors name ``sweep.KEY``."""
+    data, source = _read_params(params)
+    section = data.get("sweep", {})
+    if section is None:
+        section = {}
+    if not isinstance(section, dict):
+        raise ConfigError(f"{source}: sweep = {section!r}: expected a mapping of sweep options")
+    try:
+        return SweepParams.model_validate(section)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(part) for part in ("sweep", *err["loc"]))
+        raise ConfigError(f"{source}: {key} = {err.get('input')!r}: {err['msg'].removeprefix('Value error, ')}") from None
 
 
 def config_from_params(params: dict[str, Any], source: str, overrides: list[str] = ()) -> Any:

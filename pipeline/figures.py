@@ -494,3 +494,76 @@ def _no_data(ax: Axes) -> None:
     ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center", va="center", color="0.5")
     ax.set_xticks([])
     ax.set_yticks([])
+
+
+# ----------------------------------------------------------------------------- sweeps
+
+#: the figures of a sweep directory (``figures SWEEP_DIR``), from ``sweep_metrics.parquet``
+SWEEP_FILES = ("fig5_modelling_error_sweep.png", "fig6_rmse_sweep.png")
+
+
+def draw_sweep_figures(stats: pl.DataFrame, out_dir: Path) -> list[Path]:
+    """fig6 and fig5 of a sweep (median lines, inter-quartile bands) into ``out_dir``; the paths written."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figures = {
+        "fig5_modelling_error_sweep.png": fig_sweep(stats, "modelling_error", MODELLING_ERROR_DESIGNS,
+                                                    "Fig. 5 over seeds: modelling error (eq. 69), in sample",
+                                                    "‖y − y_m‖ / ‖y‖ (-)"),
+        "fig6_rmse_sweep.png": fig_sweep(stats, "rmse", None, "Fig. 6 over seeds: RMSE (eq. 70)", "RMSE (-)"),
+    }
+    written = []
+    for name, fig in figures.items():
+        if fig is not None:
+            save_png_atomic(fig, out_dir / name)
+            written.append(out_dir / name)
+    return written
+
+
+def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str) -> Figure | None:
+    """The median of ``metric`` against trial per design with its inter-quartile band (log axis);
+    one panel per grid point.  ``designs`` None: every design with data."""
+    import polars as pl
+
+    if stats is None or not stats.height or f"{metric}_median" not in stats.columns:
+        return None
+    points = list(dict.fromkeys(stats.get_column("point").to_list()))
+    available = ordered_designs(stats.get_column("design").to_list())
+    chosen = [d for d in available if designs is None or d in designs]
+    frames = {(p, d): stats.filter((pl.col("point") == p) & (pl.col("design") == d)).sort("trial")
+              for p in points for d in chosen}
+    frames = {k: f for k, f in frames.items() if f.height and f.get_column(f"{metric}_median").null_count() < f.height}
+    if not frames:
+        return None
+    colours = design_colours(chosen)
+    ncols = len(points)
+    fig, axes = _figure((FIGSIZE[0] * min(ncols, 3) ** 0.8 if ncols > 1 else FIGSIZE[0], FIGSIZE[1]), 1, ncols)
+    for ax, p in zip(axes[0], points):
+        drawn = False
+        for d in chosen:
+            f = frames.get((p, d))
+            if f is None:
+                continue
+            x = f.get_column("trial").to_numpy()
+            med, lo, hi = (f.get_column(f"{metric}_{s}").cast(pl.Float64).to_numpy().astype(float)
+                           for s in ("median", "q25", "q75"))
+            ok = np.isfinite(med) & (med > 0)
+            band = ok & np.isfinite(lo) & np.isfinite(hi) & (lo > 0)
+            if not ok.any():
+                continue
+            runs = int(f.get_column("runs").max())
+            ax.fill_between(x[band], lo[band], hi[band], color=colours[d], alpha=0.25, linewidth=0)
+            ax.plot(x[ok], med[ok], color=colours[d], linewidth=1.4, label=f"{_label(d)} (median, {runs} runs)")
+            drawn = True
+        if not drawn:
+            _no_data(ax)
+            continue
+        _log_y(ax)
+        _trial_axis(ax)
+        ax.set_ylabel(ylabel)
+        ax.set_title(p if ncols > 1 else title, fontsize="small" if ncols > 1 else None)
+        ax.legend(fontsize="x-small", title="bands: quartiles", title_fontsize="x-small")
+        _grid(ax)
+    if ncols > 1:
+        fig.suptitle(title)
+    return fig

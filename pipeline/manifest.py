@@ -92,7 +92,7 @@ def fingerprint() -> dict[str, Any]:
     return {"digest": digest, **parts}
 
 
-def new_manifest(params: dict, source: str, seed: int) -> dict[str, Any]:
+def new_manifest(params: dict, source: str, seed: int, spawn_key: list[int] = ()) -> dict[str, Any]:
     fp = fingerprint()
     return {
         "format_version": LOG_FORMAT_VERSION,
@@ -100,7 +100,7 @@ def new_manifest(params: dict, source: str, seed: int) -> dict[str, Any]:
         "command": sys.argv,
         "params_source": source,
         "params": params,
-        "seeds": {"root": seed, "streams": {}},
+        "seeds": {"root": seed, "spawn_key": list(spawn_key), "streams": {}},
         "versions": fp["versions"],
         "platform": fp["platform"],
         "blas": fp["blas"],

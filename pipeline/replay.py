@@ -127,7 +127,7 @@ def rebuild_design(manifest: dict, name: str, log: DesignLog, overrides: Sequenc
         raise ReplayError(f"{log.path}: design {name!r} has no complete trial to replay")
     first = log.trials[0].trial
     N, l = first.u.shape  # noqa: E741
-    setup = Setup(N=N, n=first.x.shape[1], l=l, m=first.y.shape[1], x0=first.x[0], rng=Streams(config.seed), load_array=load_array)
+    setup = Setup(N=N, n=first.x.shape[1], l=l, m=first.y.shape[1], x0=first.x[0], rng=Streams(config.seed, config.spawn_key), load_array=load_array)
     try:
         return DESIGNS[name].build(getattr(config, name), setup)
     except ParameterError as exc:

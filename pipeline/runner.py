@@ -85,7 +85,7 @@ def _prepare(config) -> Case:
         x0 = np.asarray(config.plant.x0, dtype=float)
         if x0.shape != (n,):
             raise ParameterError("plant.x0", f"{len(x0)} values", f"{n} values (the plant's state dimension n)")
-    streams = Streams(config.seed)
+    streams = Streams(config.seed, config.spawn_key)
     ii = config.initial_input
     if ii.file is not None:
         u0 = cfg.load_array("initial_input.file", ii.file)
@@ -371,7 +371,7 @@ def _start(case: Case, config, source: str, out: Path, resume: bool, show_progre
         params = config.model_dump(mode="json", by_alias=True)
         inputs = input_files(params)
         clear_run_dir(out)
-        manifest = new_manifest(params, source, config.seed)
+        manifest = new_manifest(params, source, config.seed, config.spawn_key)
         manifest["inputs"] = inputs
         manifest["seeds"]["streams"] = case.streams.used
         for name in case.designs:

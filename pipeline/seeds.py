@@ -4,6 +4,12 @@ A stream is named (``initial_input``, ``poilc.centers``, ...).  Its spawn key is
 derived from the name alone (the first 8 bytes of its SHA-256), so adding or
 removing a stream never shifts another, and no central table needs editing when a
 design adds one.
+
+The runs of a sweep are independent children of one root: run ``i`` has the
+run-level spawn key ``(i,)`` (parameter ``spawn_key: [i]``), which prefixes each
+of its named streams' keys, so that run's streams are
+``SeedSequence(seed).spawn(...)`` descendants of child ``i`` and no two runs
+share a stream.  A single run has the empty prefix.
 """
 
 from __future__ import annotations
@@ -21,11 +27,13 @@ def spawn_key(name: str) -> tuple[int]:
 class Streams:
     """Hands out the named streams of one root seed and remembers which were used."""
 
-    def __init__(self, seed: int):
+    def __init__(self, seed: int, prefix: tuple[int, ...] | list[int] = ()):
         self.seed = seed
+        #: the run's own spawn key below the root (``(i,)`` for seed ``i`` of a sweep)
+        self.prefix = tuple(prefix)
         self.used: dict[str, list[int]] = {}
 
     def __call__(self, name: str) -> np.random.Generator:
-        key = spawn_key(name)
+        key = self.prefix + spawn_key(name)
         self.used[name] = list(key)
         return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=key))

@@ -1,0 +1,185 @@
+"""The statistics of a sweep: per design x trial over its runs, from the runs' own tables.
+
+``python -m pipeline analyse SWEEP_DIR`` reads ``metrics.parquet`` and
+``bounds.parquet`` of every complete run of the sweep (re-analysing a run from
+its logs when its tables are missing or stale) and writes, in ``SWEEP_DIR``:
+
+``sweep_metrics.parquet``
+    one row per grid point x design x trial: ``runs`` (how many runs have the
+    trial), and for each of ``rmse``, ``modelling_error`` and
+    ``modelling_error_ahead`` its ``_median``, ``_q25``, ``_q75`` (quartiles,
+    linear interpolation as ``numpy.quantile``), ``_min``, ``_max`` and ``_n``
+    (runs with a value; the statistics ignore missing values).
+``sweep_bounds.parquet``
+    one row per grid point x design x bound check (``bounds.parquet``'s
+    ``check``): ``runs``, ``held``, ``failed``, ``undetermined`` and
+    ``share_held = held / (held + failed)`` (null when no run decided it).
+``sweep_runs.parquet``
+    one row per planned run: ``run``, ``point``, ``seed_index``, ``status``,
+    ``error``, ``seconds`` (from ``sweep.json``).
+
+Runs that are not complete are left out of the statistics and counted in the
+summary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import LogError
+
+METRICS = ("rmse", "modelling_error", "modelling_error_ahead")
+SWEEP_TABLES = ("sweep_metrics", "sweep_bounds", "sweep_runs")
+QUARTILES = {"q25": 0.25, "q75": 0.75}
+
+
+@dataclass(frozen=True)
+class SweepTables:
+    metrics: "pl.DataFrame"  # noqa: F821 - polars is imported where used
+    bounds: "pl.DataFrame"  # noqa: F821
+    runs: "pl.DataFrame"  # noqa: F821
+
+
+def sweep_table_path(sweep_dir: Path, name: str) -> Path:
+    return Path(sweep_dir) / f"{name}.parquet"
+
+
+def run_tables(sweep_dir: Path) -> tuple[dict, "pl.DataFrame", "pl.DataFrame"]:  # noqa: F821
+    """The sweep record, and the stacked per-run metrics and bounds of its complete runs
+    (columns ``point``, ``seed_index``, ``run`` added)."""
+    import polars as pl
+
+    from pipeline.analysis import load_tables
+    from pipeline.sweep import read_sweep, run_state
+
+    record = read_sweep(sweep_dir)
+    metrics, bounds = [], []
+    for name, entry in record["runs"].items():
+        run_dir = Path(sweep_dir) / name
+        state = run_state(run_dir)
+        if state not in ("complete", "analyse"):
+            continue
+        try:
+            tables = load_tables(run_dir)
+        except LogError as exc:
+            raise LogError(f"run {name} of the sweep: {exc}") from None
+        tag = [pl.lit(entry.get("point", "")).alias("point"), pl.lit(int(entry.get("seed_index", 0))).alias("seed_index"),
+               pl.lit(name).alias("run")]
+        present = [c for c in METRICS if c in tables.metrics.columns]
+        m = tables.metrics.select("design", "trial", *[pl.col(c).cast(pl.Float64) for c in present])
+        m = m.with_columns([pl.lit(None, dtype=pl.Float64).alias(c) for c in METRICS if c not in present])
+        metrics.append(m.select(*tag, "design", "trial", *METRICS))
+        bounds.append(tables.bounds.select(*tag, "design", "check", pl.col("holds").cast(pl.Boolean)))
+    empty_m = pl.DataFrame(schema={"point": pl.String, "seed_index": pl.Int64, "run": pl.String, "design": pl.String,
+                                   "trial": pl.Int64, **{c: pl.Float64 for c in METRICS}})
+    empty_b = pl.DataFrame(schema={"point": pl.String, "seed_index": pl.Int64, "run": pl.String, "design": pl.String,
+                                   "check": pl.String, "holds": pl.Boolean})
+    cast = lambda frames, empty: pl.concat([empty, *[f.cast(empty.schema) for f in frames]], how="vertical")  # noqa: E731
+    return record, cast(metrics, empty_m), cast(bounds, empty_b)
+
+
+def aggregate(sweep_dir: Path) -> SweepTables:
+    """The three sweep tables (see the module docstring)."""
+    import polars as pl
+
+    record, metrics, bounds = run_tables(sweep_dir)
+    stats = []
+    for c in METRICS:
+        col = pl.col(c)
+        stats += [col.median().alias(f"{c}_median"),
+                  *[col.quantile(q, interpolation="linear").alias(f"{c}_{name}") for name, q in QUARTILES.items()],
+                  col.min().alias(f"{c}_min"), col.max().alias(f"{c}_max"), col.count().alias(f"{c}_n")]
+    m = (metrics.group_by("point", "design", "trial", maintain_order=True)
+         .agg(pl.len().alias("runs"), *stats).sort("point", "design", "trial"))
+    held = (pl.col("holds") == True).sum()  # noqa: E712 - null (undetermined) is neither
+    failed = (pl.col("holds") == False).sum()  # noqa: E712
+    b = (bounds.group_by("point", "design", "check", maintain_order=True)
+         .agg(pl.len().alias("runs"), held.alias("held"), failed.alias("failed"), pl.col("holds").is_null().sum().alias("undetermined"))
+         .with_columns(pl.when(pl.col("held") + pl.col("failed") > 0)
+                       .then(pl.col("held") / (pl.col("held") + pl.col("failed"))).otherwise(None).alias("share_held")))
+    runs = pl.DataFrame(
+        [{"run": name, "point": e.get("point", ""), "seed_index": int(e.get("seed_index", 0)), "status": e.get("status", "pending"),
+          "error": e.get("error"), "seconds": e.get("seconds")} for name, e in record["runs"].items()],
+        schema={"run": pl.String, "point": pl.String, "seed_index": pl.Int64, "status": pl.String, "error": pl.String,
+                "seconds": pl.Float64},
+    )
+    return SweepTables(metrics=m, bounds=b, runs=runs)
+
+
+def write_sweep_tables(sweep_dir: Path, tables: SweepTables) -> list[Path]:
+    from pipeline.files import atomic_path
+
+    paths = []
+    for name in SWEEP_TABLES:
+        path = sweep_table_path(sweep_dir, name)
+        with atomic_path(path) as tmp:
+            getattr(tables, name.removeprefix("sweep_")).write_parquet(tmp)
+        paths.append(path)
+    return paths
+
+
+def load_sweep_tables(sweep_dir: Path) -> SweepTables:
+    """The sweep tables from their files when present and newer than ``sweep.json``, else aggregated (and written)."""
+    import polars as pl
+
+    from pipeline.sweep import SWEEP_FILE
+
+    paths = {name: sweep_table_path(sweep_dir, name) for name in SWEEP_TABLES}
+    record = Path(sweep_dir) / SWEEP_FILE
+    if record.is_file() and all(p.is_file() and p.stat().st_mtime_ns >= record.stat().st_mtime_ns for p in paths.values()):
+        try:
+            return SweepTables(**{name.removeprefix("sweep_"): pl.read_parquet(p) for name, p in paths.items()})
+        except (OSError, pl.exceptions.PolarsError):
+            pass  # unreadable: rebuilt below
+    tables = aggregate(sweep_dir)
+    write_sweep_tables(sweep_dir, tables)
+    return tables
+
+
+def summary(tables: SweepTables, trials=(0, 5, 10, 20, 50, 99)) -> str:
+    """Median RMSE [quartiles] at a few trials (and the last) per grid point and design, the share of
+    runs where each bound check held, and the run counts."""
+    import polars as pl
+
+    from pipeline.figures import ordered_designs
+
+    counts = tables.runs.group_by("status").len().sort("status").rows()
+    lines = ["runs: " + ", ".join(f"{n} {status}" for status, n in counts)]
+    for (point,), frame in tables.metrics.group_by("point", maintain_order=True):
+        if point:
+            lines.append(f"\n== {point} ==")
+        have = set(frame["trial"].to_list())
+        shown = sorted({t for t in trials if t in have} | {max(have)})
+        lines.append(f"{'RMSE median [q25, q75]':<24}" + "".join(f"{'k=' + str(t):>32}" for t in shown))
+        for design in ordered_designs(frame["design"].to_list()):
+            sub = frame.filter(pl.col("design") == design)
+            cells = []
+            for t in shown:
+                row = sub.filter(pl.col("trial") == t)
+                r = row.row(0, named=True) if row.height else None
+                cells.append("-" if r is None or r["rmse_median"] is None
+                             else f"{r['rmse_median']:.3e} [{r['rmse_q25']:.2e}, {r['rmse_q75']:.2e}]")
+            lines.append(f"{design} ({int(sub['runs'].max())} runs)".ljust(24) + "".join(f"{c:>32}" for c in cells))
+    b = tables.bounds
+    if b.height:
+        lines.append("\nbound checks: share of the runs where the hypothesis held")
+        for (point,), frame in b.group_by("point", maintain_order=True):
+            for design in ordered_designs(frame["design"].to_list()):
+                sub = frame.filter(pl.col("design") == design)
+                shown = [f"{short_check(r['check'])} {_share(r['share_held'])}" for r in sub.iter_rows(named=True)
+                         if not r["check"].startswith("Assumption 1")]
+                lines.append(f"  {(point + ' ') if point else ''}{design}: " + "; ".join(shown))
+    return "\n".join(lines)
+
+
+def short_check(check: str) -> str:
+    """A bound check's name without its formula: ``Remark 1``, ``(42) fitted``, ``sup ||u_k|| <= beta_u``."""
+    head, _, rest = check.partition(": ")
+    return rest if head.startswith("Theorem") else head
+
+
+def _share(value) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{100 * value:.0f}%"

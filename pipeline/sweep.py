@@ -1,0 +1,380 @@
+"""Monte Carlo sweeps: one independent run per seed (and per grid point), on Dask distributed.
+
+``python -m pipeline sweep --seeds N [--grid KEY=V1,V2 ...]`` plans the runs,
+validates every one of their configurations before anything starts, and runs
+each missing run as one Dask task: the run itself (``pipeline.runner.run``)
+and its analysis tables, in the run's own directory::
+
+    SWEEP_DIR/sweep.json                       the plan and every run's status
+    SWEEP_DIR/seed-0000/ ...                   without a grid
+    SWEEP_DIR/poilc.gamma=0.9/seed-0000/ ...   one directory per grid point
+
+Seeds: run ``i`` of every grid point has ``spawn_key: [i]`` below the root
+``seed`` (:mod:`pipeline.seeds`), so the runs are independent child streams of
+one ``SeedSequence`` and grid points are compared on the same draws (common
+random numbers).  Each run records its seed and spawn key in its manifest.
+
+Failures: a run that raises, whose design fails, or whose worker dies is
+recorded in ``sweep.json`` with its error; the other runs go on.  Running the
+same sweep again skips the complete runs, resumes interrupted ones and re-runs
+the failed and missing ones.  A sweep directory holding a sweep of other
+parameters is refused (``--force`` replaces it).
+
+The cluster: a local one sized to the machine (one single-threaded worker
+process per core, ``--workers``) or the one at ``--scheduler ADDRESS``, whose
+workers must have this package installed and see the sweep directory (and any
+input files) at the same paths.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import re
+import shutil
+import time
+import traceback
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline.errors import ConfigError, PipelineError, RunDirError, UserError
+
+SWEEP_FILE = "sweep.json"
+SWEEP_FORMAT = 1
+#: keys of a run's configuration that the sweep sets itself
+OWN_KEYS = ("out", "spawn_key")
+
+
+def parse_grid(items: list[str]) -> dict[str, list[Any]]:
+    """``["poilc.gamma=0.9,0.99", ...]`` as ``{"poilc.gamma": [0.9, 0.99]}`` (values are YAML)."""
+    from pipeline.config import parse_yaml
+
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key or any(not part.isidentifier() for part in key.split(".")):
+            raise ConfigError(f"--grid {item!r}: expected KEY=V1,V2,... with a dotted KEY such as poilc.gamma=0.9,0.99")
+        if key in OWN_KEYS or key == "seed":
+            raise ConfigError(f"--grid {item!r}: {key} is set by the sweep (use --set seed=S for another root seed)")
+        try:
+            values = parse_yaml(f"[{raw}]")
+        except Exception:  # noqa: BLE001 - yaml's errors: report the item
+            raise ConfigError(f"--grid {item!r}: the values are not a comma-separated YAML list") from None
+        if not values:
+            raise ConfigError(f"--grid {item!r}: no values")
+        if key in grid:
+            raise ConfigError(f"--grid {item!r}: {key} is given twice")
+        grid[key] = values
+    return grid
+
+
+def _assignment(key: str, value: Any) -> str:
+    return f"{key}={json.dumps(value)}"  # JSON is YAML: the value comes back as it was
+
+
+def point_label(point: dict[str, Any]) -> str:
+    """The directory name of a grid point: ``key=value,key=value`` with path-safe characters."""
+    parts = []
+    for key, value in point.items():
+        text = value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+        parts.append(f"{key}={text}")
+    return re.sub(r"[^A-Za-z0-9._=,+\-\[\]]", "_", ",".join(parts))
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One run of the sweep: its directory (relative to the sweep's), grid point, seed index and parameters."""
+
+    name: str
+    point: str
+    grid: dict[str, Any]
+    seed_index: int
+    params: dict[str, Any]
+    source: str
+
+
+@dataclass
+class Plan:
+    out: Path
+    spec: dict[str, Any]
+    seeds: int
+    runs: list[PlannedRun] = field(default_factory=list)
+
+
+def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, list[Any]], seeds: int, out: Path) -> Plan:
+    """Every run of the sweep with its validated configuration; a bad value names the grid point."""
+    from pipeline.config import load_config
+
+    base, source = load_config(params_file, overrides)
+    base_params = {k: v for k, v in base.model_dump(mode="json", by_alias=True).items() if k not in OWN_KEYS}
+    spec = {"params_source": source, "params": base_params, "grid": grid, "root_seed": base.seed}
+    plan = Plan(out=Path(out), spec=spec, seeds=seeds)
+    points = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())] if grid else [{}]
+    labels = [point_label(p) for p in points]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"--grid: two grid points have the same directory name ({labels}); use distinct values")
+    for point, label in zip(points, labels):
+        assignments = [_assignment(k, v) for k, v in point.items()]
+        for i in range(seeds):
+            name = f"{label}/seed-{i:04d}" if label else f"seed-{i:04d}"
+            run_dir = (plan.out / name).resolve()
+            try:
+                config, _ = load_config(params_file, [*overrides, *assignments, f"out={run_dir}", f"spawn_key=[{i}]"])
+            except ConfigError as exc:
+                where = f"grid point {label}: " if label else ""
+                raise ConfigError(f"{where}{exc}") from None
+            plan.runs.append(PlannedRun(name=name, point=label, grid=point, seed_index=i,
+                                        params=config.model_dump(mode="json", by_alias=True),
+                                        source=f"{source}; sweep {plan.out}, run {name}"))
+    return plan
+
+
+# --- the state of one run directory -----------------------------------------------------------
+
+def run_state(run_dir: Path) -> str:
+    """``complete`` (finished, tables written and current), ``analyse`` (finished, tables missing or
+    stale), ``incomplete`` (interrupted: resumable), ``failed`` (a design failed), or ``missing``."""
+    from pipeline.analysis import tables_current
+    from pipeline.manifest import MANIFEST
+
+    path = Path(run_dir) / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+        status = manifest["status"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return "missing"
+    if status == "complete":
+        return "complete" if tables_current(run_dir) else "analyse"
+    return {"running": "incomplete", "failed": "failed"}.get(status, "missing")
+
+
+def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
+    """One run of the sweep (a Dask task): run it (resume it when interrupted) and write its tables.
+
+    Never raises: the outcome is ``{"status": "complete" | "failed", "error", "seconds", ...}``.
+    """
+    from pipeline.parallel import WORKERS_ENV
+
+    os.environ[WORKERS_ENV] = "1"  # a Dask worker is a daemon process: no process pools inside it
+    t0 = time.perf_counter()
+    outcome: dict[str, Any] = {"status": "failed", "error": None, "host": os.uname().nodename, "pid": os.getpid()}
+    try:
+        from pipeline.analysis import analyse, write_tables
+        from pipeline.config import config_from_params
+        from pipeline.runner import run
+
+        config = config_from_params(params, source)
+        out = Path(config.out)
+        state = run_state(out)
+        outcome["was"] = state
+        if state in ("missing", "failed", "incomplete"):
+            manifest = None
+            if state == "incomplete":
+                try:
+                    manifest = run(config, source, resume=True, show_progress=False)
+                except UserError:
+                    manifest = None  # not resumable (e.g. a damaged log): start the run again
+            if manifest is None:
+                manifest = run(config, source, force=True, show_progress=False)
+            errors = [f"{d}: {v['error']}" for d, v in manifest["designs"].items() if v.get("error")]
+            if manifest["status"] != "complete":
+                outcome["error"] = "; ".join(errors) or f"run status {manifest['status']}"
+                return outcome
+        write_tables(out, analyse(out))
+        outcome["status"] = "complete"
+    except PipelineError as exc:
+        outcome["error"] = str(exc)
+    except Exception as exc:  # noqa: BLE001 - one run's crash must not end the sweep: recorded with its traceback
+        outcome["error"] = f"{type(exc).__name__}: {exc}"
+        outcome["traceback"] = traceback.format_exc()
+    finally:
+        outcome["seconds"] = round(time.perf_counter() - t0, 3)
+    return outcome
+
+
+# --- the sweep directory ---------------------------------------------------------------------
+
+def read_sweep(out: Path) -> dict[str, Any]:
+    """``SWEEP_DIR/sweep.json``; :class:`RunDirError` when missing or unreadable."""
+    path = Path(out) / SWEEP_FILE
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunDirError(f"{out}: not a sweep directory ({SWEEP_FILE} not found)") from None
+    except (OSError, ValueError) as exc:
+        raise RunDirError(f"{path}: cannot read the sweep record ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != SWEEP_FORMAT or not isinstance(data.get("runs"), dict):
+        raise RunDirError(f"{path}: not a sweep record of format {SWEEP_FORMAT}")
+    return data
+
+
+def is_sweep(path: Path) -> bool:
+    return (Path(path) / SWEEP_FILE).is_file()
+
+
+def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
+    """The sweep record to continue (a new one when the directory is new or ``force``); refuses a
+    directory that holds something else or a sweep of other parameters.  Changes nothing but ``force``'s clearing."""
+    from pipeline.runner import differing_keys
+
+    out = plan.out
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: exists and is not a directory")
+    record = {"format": SWEEP_FORMAT, "spec": plan.spec, "runs": {}}
+    if out.is_dir() and any(p.name != ".lock" for p in out.iterdir()):
+        if not is_sweep(out):
+            raise RunDirError(f"{out}: not empty and not a sweep directory (no {SWEEP_FILE}); choose another --out")
+        if force:
+            return record
+        old = read_sweep(out)
+        old_spec = old.get("spec", {})
+        keys = (differing_keys(old_spec["params"], plan.spec["params"], "") if isinstance(old_spec.get("params"), dict)
+                else ["the record has no parameters"])
+        if old_spec.get("grid") != plan.spec["grid"]:
+            keys.append("--grid")
+        if keys:
+            raise RunDirError(f"{out}: holds a sweep with other parameters ({', '.join(keys[:5])}"
+                              f"{' ...' if len(keys) > 5 else ''}); use --force to replace it or choose another --out")
+        record["runs"] = old["runs"]
+    return record
+
+
+def clear_sweep_dir(out: Path) -> None:
+    for p in out.iterdir():
+        if p.name == ".lock":
+            continue
+        shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+
+
+def write_record(out: Path, record: dict[str, Any]) -> None:
+    from pipeline.manifest import write_json_atomic
+
+    write_json_atomic(Path(out) / SWEEP_FILE, record)
+
+
+# --- running it ------------------------------------------------------------------------------
+
+@dataclass
+class SweepResult:
+    out: Path
+    total: int
+    skipped: int
+    complete: list[str]
+    failed: dict[str, str]
+    seconds: float
+    workers: int
+
+
+def _client(scheduler: str | None, workers: int | None):
+    """A Dask client on the cluster at ``scheduler``, or on a new local cluster (closed with the client)."""
+    import logging
+
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as exc:
+            raise UserError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
+    from pipeline.parallel import cores
+
+    cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = None, force: bool = False,
+              show_progress: bool = True) -> SweepResult:
+    """Run every run of ``plan`` that is not complete yet; record each outcome in ``sweep.json``."""
+    from pipeline.runner import RunLock
+
+    record = prepare_sweep_dir(plan, force)
+    plan.out.mkdir(parents=True, exist_ok=True)
+    with RunLock(plan.out):
+        if force:
+            clear_sweep_dir(plan.out)
+        return _run_locked(plan, record, scheduler, workers, show_progress)
+
+
+def _run_locked(plan: Plan, record: dict, scheduler: str | None, workers: int | None, show_progress: bool) -> SweepResult:
+    from pipeline.manifest import utc_now
+
+    t0 = time.perf_counter()
+    record.update(spec=plan.spec, seeds=plan.seeds, scheduler=scheduler or "local", updated=utc_now())
+    runs = record["runs"]
+    todo: list[PlannedRun] = []
+    for r in plan.runs:
+        entry = runs.setdefault(r.name, {})
+        entry.update(point=r.point, grid=r.grid, seed_index=r.seed_index, spawn_key=[r.seed_index])
+        if run_state(plan.out / r.name) == "complete":
+            entry.update(status="complete", error=None)
+        else:
+            entry.update(status="pending", error=None)
+            todo.append(r)
+    write_record(plan.out, record)
+    done: list[str] = [r.name for r in plan.runs if runs[r.name]["status"] == "complete"]
+    skipped = len(done)
+    failed: dict[str, str] = {}
+    n_workers = 0
+    if todo:
+        client, cluster = _client(scheduler, workers)
+        try:
+            n_workers = len(client.scheduler_info().get("workers", {}))
+            record["workers"] = n_workers
+            _dispatch(client, plan, record, todo, done, failed, show_progress)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    record["updated"] = utc_now()
+    write_record(plan.out, record)
+    return SweepResult(out=plan.out, total=len(plan.runs), skipped=skipped, complete=done, failed=failed,
+                       seconds=time.perf_counter() - t0, workers=n_workers)
+
+
+def _dispatch(client, plan: Plan, record: dict, todo: list[PlannedRun], done: list[str], failed: dict[str, str],
+              show_progress: bool) -> None:
+    from dask.distributed import wait
+    from tqdm import tqdm
+
+    tag = uuid.uuid4().hex[:8]  # task keys unique on a shared cluster
+    futures = {client.submit(run_one, r.params, r.source, key=f"poilc-run-{tag}-{i}", pure=False): r
+               for i, r in enumerate(todo)}
+    keys = {f.key for f in futures}
+    pending = set(futures)
+    runs = record["runs"]
+    with tqdm(total=len(todo), unit="run", disable=None if show_progress else True, leave=False) as bar:
+        try:
+            while pending:
+                try:
+                    finished, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
+                except TimeoutError:  # nothing finished in the last half second: refresh the bar
+                    finished = set()
+                for future in finished:
+                    r = futures[future]
+                    if future.status == "finished":
+                        outcome = future.result()
+                    else:  # the task itself failed: the worker died or the result could not come back
+                        exc = future.exception()
+                        outcome = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+                    runs[r.name].update(outcome)
+                    if outcome["status"] == "complete":
+                        done.append(r.name)
+                    else:
+                        failed[r.name] = outcome.get("error") or "unknown error"
+                    bar.update(1)
+                if finished:
+                    write_record(plan.out, record)
+                processing = client.processing()
+                running = sum(1 for tasks in processing.values() for k in tasks if k in keys)
+                bar.set_postfix_str(f"done {len(done)}, running {running}, failed {len(failed)}", refresh=True)
+        except KeyboardInterrupt:
+            client.cancel(list(pending))
+            for future in pending:
+                runs[futures[future].name].update(status="interrupted")
+            write_record(plan.out, record)
+            raise

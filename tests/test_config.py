@@ -1,0 +1,50 @@
+"""params.yaml and the built-in defaults; the sweep section; the run's spawn key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.config import Config, SweepParams, load_config, load_sweep_params, read_yaml
+from pipeline.errors import ConfigError
+from pipeline.seeds import Streams, spawn_key
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_params_yaml_repeats_the_built_in_defaults():
+    config, _ = load_config(ROOT / "params.yaml")
+    assert config.model_dump() == Config().model_dump()
+    assert load_sweep_params(ROOT / "params.yaml") == SweepParams()
+    assert set(read_yaml(ROOT / "params.yaml")) == set(Config.model_fields) | {"sweep"}
+
+
+def test_a_run_ignores_the_sweep_section_and_sweep_errors_name_the_key(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("trials: 2\nsweep:\n  seeds: 0\n")
+    config, _ = load_config(path)
+    assert config.trials == 2
+    with pytest.raises(ConfigError, match=r"sweep\.seeds = 0"):
+        load_sweep_params(path)
+    path.write_text("sweep:\n  grid: {'not a key': [1]}\n")
+    with pytest.raises(ConfigError, match="not a dotted parameter key"):
+        load_sweep_params(path)
+    path.write_text("sweep:\n  colour: red\n")
+    with pytest.raises(ConfigError, match=r"sweep\.colour"):
+        load_sweep_params(path)
+    with pytest.raises(ConfigError, match="spawn_key"):
+        load_config(None, ["spawn_key=[-1]"])
+
+
+def test_spawn_key_makes_child_streams_of_the_root():
+    alone, child = Streams(7), Streams(7, [3])
+    a = alone("initial_input").random(4)
+    c = child("initial_input").random(4)
+    assert not np.array_equal(a, c)
+    expected = np.random.default_rng(np.random.SeedSequence(7, spawn_key=(3, *spawn_key("initial_input")))).random(4)
+    assert np.array_equal(c, expected)
+    # a sweep's run i is below child i of the root: SeedSequence(7).spawn gives the same child
+    assert np.random.SeedSequence(7).spawn(4)[3].spawn_key == (3,)
+    assert child.used["initial_input"][0] == 3
