@@ -74,7 +74,7 @@ stages:
   sweep:
     # one run per seed (sweep.seeds) and grid point (sweep.grid) on a local Dask
     # cluster, then the statistics and figures, all in sweep.out; not cached
-    # (a sweep of 64 runs is about 700 MB): re-running it re-creates it
+    # (a sweep of 64 runs is about 470 MB): re-running it re-creates it
     cmd: python -m pipeline sweep --no-progress
     deps:
       - pipeline

@@ -562,7 +562,7 @@ def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str
         _trial_axis(ax)
         ax.set_ylabel(ylabel)
         ax.set_title(p if ncols > 1 else title, fontsize="small" if ncols > 1 else None)
-        ax.legend(fontsize="x-small", title="bands: quartiles", title_fontsize="x-small")
+        ax.legend(fontsize="x-small", title="bands: interquartile range", title_fontsize="x-small")
         _grid(ax)
     if ncols > 1:
         fig.suptitle(title)

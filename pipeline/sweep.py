@@ -289,22 +289,50 @@ def _client(scheduler: str | None, workers: int | None):
 
 def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = None, force: bool = False,
               show_progress: bool = True) -> SweepResult:
-    """Run every run of ``plan`` that is not complete yet; record each outcome in ``sweep.json``."""
+    """Run every run of ``plan`` that is not complete yet; record each outcome in ``sweep.json``.
+
+    A scheduler that cannot be reached is reported before anything is written;
+    a local cluster is started only when some run is to be done."""
     from pipeline.runner import RunLock
 
     record = prepare_sweep_dir(plan, force)
-    plan.out.mkdir(parents=True, exist_ok=True)
-    with RunLock(plan.out):
-        if force:
-            clear_sweep_dir(plan.out)
-        return _run_locked(plan, record, scheduler, workers, show_progress)
+    connection = _Connection(scheduler, workers)
+    try:
+        if scheduler:
+            connection.client()
+        plan.out.mkdir(parents=True, exist_ok=True)
+        with RunLock(plan.out):
+            if force:
+                clear_sweep_dir(plan.out)
+            return _run_locked(plan, record, connection, show_progress)
+    finally:
+        connection.close()
 
 
-def _run_locked(plan: Plan, record: dict, scheduler: str | None, workers: int | None, show_progress: bool) -> SweepResult:
+class _Connection:
+    """The Dask client, made on first use (:func:`_client`), and its local cluster if it made one."""
+
+    def __init__(self, scheduler: str | None, workers: int | None):
+        self.scheduler, self.workers = scheduler, workers
+        self._client = self._cluster = None
+
+    def client(self):
+        if self._client is None:
+            self._client, self._cluster = _client(self.scheduler, self.workers)
+        return self._client
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress: bool) -> SweepResult:
     from pipeline.manifest import utc_now
 
     t0 = time.perf_counter()
-    record.update(spec=plan.spec, seeds=plan.seeds, scheduler=scheduler or "local", updated=utc_now())
+    record.update(spec=plan.spec, seeds=plan.seeds, scheduler=connection.scheduler or "local", updated=utc_now())
     runs = record["runs"]
     todo: list[PlannedRun] = []
     for r in plan.runs:
@@ -321,15 +349,10 @@ def _run_locked(plan: Plan, record: dict, scheduler: str | None, workers: int | 
     failed: dict[str, str] = {}
     n_workers = 0
     if todo:
-        client, cluster = _client(scheduler, workers)
-        try:
-            n_workers = len(client.scheduler_info().get("workers", {}))
-            record["workers"] = n_workers
-            _dispatch(client, plan, record, todo, done, failed, show_progress)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+        client = connection.client()
+        n_workers = len(client.scheduler_info().get("workers", {}))
+        record["workers"] = n_workers
+        _dispatch(client, plan, record, todo, done, failed, show_progress)
     record["updated"] = utc_now()
     write_record(plan.out, record)
     return SweepResult(out=plan.out, total=len(plan.runs), skipped=skipped, complete=done, failed=failed,

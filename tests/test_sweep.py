@@ -180,3 +180,18 @@ def test_a_sweep_of_other_parameters_is_refused(swept, capsys):
                  f"designs=[{','.join(DESIGNS)}]", "--no-progress"]) == 2
     assert "holds a sweep with other parameters (trials)" in capsys.readouterr().err
     assert (swept / SWEEP_FILE).read_bytes() == before
+
+
+def test_a_sweep_on_an_existing_cluster_and_a_scheduler_that_is_not_there(tmp_path, capsys):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        out = tmp_path / "remote"
+        assert main(["sweep", "--out", str(out), "--seeds", "1", "--scheduler", cluster.scheduler_address,
+                     "--no-figures", *SMALL]) == 0
+        assert read_sweep(out)["scheduler"] == cluster.scheduler_address
+        assert run_state(out / "seed-0000") == "complete"
+    assert main(["sweep", "--out", str(tmp_path / "nowhere"), "--seeds", "1", "--scheduler", "tcp://127.0.0.1:9",
+                 *SMALL]) == 2
+    assert "cannot connect to a Dask scheduler" in capsys.readouterr().err
+    assert not (tmp_path / "nowhere").exists()
