@@ -26,10 +26,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.errors import LogError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import polars as pl
 
 METRICS = ("rmse", "modelling_error", "modelling_error_ahead")
 SWEEP_TABLES = ("sweep_metrics", "sweep_bounds", "sweep_runs")
@@ -38,16 +42,16 @@ QUARTILES = {"q25": 0.25, "q75": 0.75}
 
 @dataclass(frozen=True)
 class SweepTables:
-    metrics: "pl.DataFrame"  # noqa: F821 - polars is imported where used
-    bounds: "pl.DataFrame"  # noqa: F821
-    runs: "pl.DataFrame"  # noqa: F821
+    metrics: pl.DataFrame
+    bounds: pl.DataFrame
+    runs: pl.DataFrame
 
 
 def sweep_table_path(sweep_dir: Path, name: str) -> Path:
     return Path(sweep_dir) / f"{name}.parquet"
 
 
-def run_tables(sweep_dir: Path) -> tuple[dict, "pl.DataFrame", "pl.DataFrame"]:  # noqa: F821
+def run_tables(sweep_dir: Path) -> tuple[dict, pl.DataFrame, pl.DataFrame]:
     """The sweep record, and the stacked per-run metrics and bounds of its complete runs
     (columns ``point``, ``seed_index``, ``run`` added)."""
     import polars as pl

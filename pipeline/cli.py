@@ -247,9 +247,9 @@ def cmd_sweep(args) -> int:
 
 
 def _require_dask() -> None:
-    try:
-        import dask.distributed  # noqa: F401
-    except ImportError:
+    import importlib.util
+
+    if importlib.util.find_spec("distributed") is None:
         from pipeline.errors import UserError
 
         raise UserError("sweep needs Dask distributed: pip install 'dask[distributed]' (it is a dependency of this "
