@@ -135,9 +135,10 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
 
 # --- the state of one run directory -----------------------------------------------------------
 
-def run_state(run_dir: Path) -> str:
+def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
     """``complete`` (finished, tables written and current), ``analyse`` (finished, tables missing or
-    stale), ``incomplete`` (interrupted: resumable), ``failed`` (a design failed), or ``missing``."""
+    stale), ``incomplete`` (interrupted: resumable), ``failed`` (a design failed), ``missing``, or,
+    when ``params`` are given and the run's differ (but for ``out``), ``foreign``."""
     from pipeline.analysis import tables_current
     from pipeline.manifest import MANIFEST
 
@@ -147,9 +148,22 @@ def run_state(run_dir: Path) -> str:
         status = manifest["status"]
     except (OSError, ValueError, KeyError, TypeError):
         return "missing"
+    if params is not None and foreign_keys(manifest.get("params"), params):
+        return "foreign"
     if status == "complete":
         return "complete" if tables_current(run_dir) else "analyse"
     return {"running": "incomplete", "failed": "failed"}.get(status, "missing")
+
+
+def foreign_keys(recorded: Any, params: dict[str, Any]) -> list[str]:
+    """The keys in which a run's recorded parameters differ from the planned ones (``out`` aside:
+    a sweep directory may have been moved)."""
+    from pipeline.runner import differing_keys
+
+    if not isinstance(recorded, dict):
+        return ["params"]
+    strip = lambda d: {k: v for k, v in d.items() if k != "out"}  # noqa: E731
+    return differing_keys(strip(recorded), strip(params), "")
 
 
 def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
@@ -169,8 +183,13 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
 
         config = config_from_params(params, source)
         out = Path(config.out)
-        state = run_state(out)
+        state = run_state(out, params)
         outcome["was"] = state
+        if state == "foreign":
+            keys = foreign_keys(json.loads((out / "manifest.json").read_text()).get("params"), params)
+            outcome["error"] = (f"{out}: holds a run with other parameters ({', '.join(keys[:5])}); "
+                                "delete it, or replace the whole sweep with --force")
+            return outcome
         if state in ("missing", "failed", "incomplete"):
             manifest = None
             if state == "incomplete":
@@ -338,7 +357,7 @@ def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress
     for r in plan.runs:
         entry = runs.setdefault(r.name, {})
         entry.update(point=r.point, grid=r.grid, seed_index=r.seed_index, spawn_key=[r.seed_index])
-        if run_state(plan.out / r.name) == "complete":
+        if run_state(plan.out / r.name, r.params) == "complete":
             entry.update(status="complete", error=None)
         else:
             entry.update(status="pending", error=None)

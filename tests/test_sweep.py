@@ -134,6 +134,19 @@ def test_an_interrupted_run_is_resumed_and_more_seeds_add_runs(tmp_path, capsys)
     assert run_state(out / "seed-0000") == "complete"
 
 
+def test_a_run_directory_with_another_run_is_not_taken_for_the_sweeps(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert sweep(out, "--seeds", "1", "--no-figures") == 0
+    mine = out / "seed-0000"
+    assert main(["run", "--out", str(mine), "--force", "--no-figures", "--no-view", "--set", "trials=2",
+                 "--set", "designs=[ptype]", "--no-progress"]) == 0  # someone puts another run there
+    logs = (mine / "ptype.mcap").read_bytes()
+    capsys.readouterr()
+    assert sweep(out, "--seeds", "1", "--no-figures") == 1
+    assert "holds a run with other parameters (designs, spawn_key, trials)" in capsys.readouterr().err
+    assert (mine / "ptype.mcap").read_bytes() == logs  # left alone
+
+
 def test_a_grid_runs_each_point_on_the_same_seeds_and_records_diverged_runs(tmp_path, capsys):
     out = tmp_path / "grid"
     code = main(["sweep", "--out", str(out), "--workers", "2", "--seeds", "2", "--no-progress", "--no-figures",
