@@ -74,7 +74,9 @@ stages:
   sweep:
     # one run per seed (sweep.seeds) and grid point (sweep.grid) on a local Dask
     # cluster, then the statistics and figures, all in sweep.out; not cached
-    # (a sweep of 64 runs is about 470 MB): re-running it re-creates it
+    # (a sweep of 64 runs is about 470 MB).  DVC deletes it before re-running
+    # the stage, so any change it depends on re-does every run (64 seeds: ~7 min);
+    # sweep.workers is not declared: the cluster size does not change the result
     cmd: python -m pipeline sweep --no-progress
     deps:
       - pipeline
@@ -91,7 +93,9 @@ stages:
       - ptype
       - ddoilc
       - ddpilc
-      - sweep
+      - sweep.seeds
+      - sweep.grid
+      - sweep.out
     outs:
       - ${sweep.out}:
           cache: false

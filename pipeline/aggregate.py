@@ -16,10 +16,13 @@ its logs when its tables are missing or stale) and writes, in ``SWEEP_DIR``:
     ``share_held = held / (held + failed)`` (null when no run decided it).
 ``sweep_runs.parquet``
     one row per planned run: ``run``, ``point``, ``seed_index``, ``status``,
-    ``error``, ``seconds`` (from ``sweep.json``).
+    ``designs_complete`` (comma-separated), ``error``, ``seconds`` (from ``sweep.json``).
 
-Runs that are not complete are left out of the statistics and counted in the
-summary.
+Which runs count: the runs of the sweep's current plan (``sweep.json``), and of
+each only the designs that completed all their trials (a run where one design
+diverged still contributes its other designs; the summary and
+``sweep_runs.parquet`` say which runs failed).  NaN values (e.g. a modelling
+error of an all-zero output) are treated as missing, as nulls are.
 """
 
 from __future__ import annotations
@@ -62,21 +65,24 @@ def run_tables(sweep_dir: Path) -> tuple[dict, pl.DataFrame, pl.DataFrame]:
     record = read_sweep(sweep_dir)
     metrics, bounds = [], []
     for name, entry in record["runs"].items():
+        designs = entry.get("designs_complete")  # None: every design of the run, if it is complete
+        if (designs is None and entry.get("status") != "complete") or designs == []:
+            continue  # nothing of this run counts: not run (yet), foreign, or no design completed
         run_dir = Path(sweep_dir) / name
-        state = run_state(run_dir)
-        if state not in ("complete", "analyse"):
+        if run_state(run_dir) not in ("complete", "analyse", "failed"):
             continue
         try:
             tables = load_tables(run_dir)
         except LogError as exc:
             raise LogError(f"run {name} of the sweep: {exc}") from None
+        keep = pl.lit(True) if designs is None else pl.col("design").is_in(list(designs))
         tag = [pl.lit(entry.get("point", "")).alias("point"), pl.lit(int(entry.get("seed_index", 0))).alias("seed_index"),
                pl.lit(name).alias("run")]
         present = [c for c in METRICS if c in tables.metrics.columns]
-        m = tables.metrics.select("design", "trial", *[pl.col(c).cast(pl.Float64) for c in present])
+        m = tables.metrics.filter(keep).select("design", "trial", *[pl.col(c).cast(pl.Float64) for c in present])
         m = m.with_columns([pl.lit(None, dtype=pl.Float64).alias(c) for c in METRICS if c not in present])
         metrics.append(m.select(*tag, "design", "trial", *METRICS))
-        bounds.append(tables.bounds.select(*tag, "design", "check", pl.col("holds").cast(pl.Boolean)))
+        bounds.append(tables.bounds.filter(keep).select(*tag, "design", "check", pl.col("holds").cast(pl.Boolean)))
     empty_m = pl.DataFrame(schema={"point": pl.String, "seed_index": pl.Int64, "run": pl.String, "design": pl.String,
                                    "trial": pl.Int64, **{c: pl.Float64 for c in METRICS}})
     empty_b = pl.DataFrame(schema={"point": pl.String, "seed_index": pl.Int64, "run": pl.String, "design": pl.String,
@@ -85,30 +91,47 @@ def run_tables(sweep_dir: Path) -> tuple[dict, pl.DataFrame, pl.DataFrame]:
     return record, cast(metrics, empty_m), cast(bounds, empty_b)
 
 
-def aggregate(sweep_dir: Path) -> SweepTables:
-    """The three sweep tables (see the module docstring)."""
+def metric_statistics(metrics: pl.DataFrame) -> pl.DataFrame:
+    """Per point x design x trial statistics of :data:`METRICS` over the stacked per-run rows
+    (NaN counts as missing)."""
     import polars as pl
 
-    record, metrics, bounds = run_tables(sweep_dir)
+    metrics = metrics.with_columns([pl.col(c).cast(pl.Float64).fill_nan(None) for c in METRICS])
     stats = []
     for c in METRICS:
         col = pl.col(c)
         stats += [col.median().alias(f"{c}_median"),
                   *[col.quantile(q, interpolation="linear").alias(f"{c}_{name}") for name, q in QUARTILES.items()],
                   col.min().alias(f"{c}_min"), col.max().alias(f"{c}_max"), col.count().alias(f"{c}_n")]
-    m = (metrics.group_by("point", "design", "trial", maintain_order=True)
-         .agg(pl.len().alias("runs"), *stats).sort("point", "design", "trial"))
+    return (metrics.group_by("point", "design", "trial", maintain_order=True)
+            .agg(pl.len().alias("runs"), *stats).sort("point", "design", "trial"))
+
+
+def bound_shares(bounds: pl.DataFrame) -> pl.DataFrame:
+    """Per point x design x check: how many runs held, failed, were undetermined, and the share held."""
+    import polars as pl
+
     held = (pl.col("holds") == True).sum()  # noqa: E712 - null (undetermined) is neither
     failed = (pl.col("holds") == False).sum()  # noqa: E712
-    b = (bounds.group_by("point", "design", "check", maintain_order=True)
-         .agg(pl.len().alias("runs"), held.alias("held"), failed.alias("failed"), pl.col("holds").is_null().sum().alias("undetermined"))
-         .with_columns(pl.when(pl.col("held") + pl.col("failed") > 0)
-                       .then(pl.col("held") / (pl.col("held") + pl.col("failed"))).otherwise(None).alias("share_held")))
+    return (bounds.group_by("point", "design", "check", maintain_order=True)
+            .agg(pl.len().alias("runs"), held.alias("held"), failed.alias("failed"),
+                 pl.col("holds").is_null().sum().alias("undetermined"))
+            .with_columns(pl.when(pl.col("held") + pl.col("failed") > 0)
+                          .then(pl.col("held") / (pl.col("held") + pl.col("failed"))).otherwise(None).alias("share_held")))
+
+
+def aggregate(sweep_dir: Path) -> SweepTables:
+    """The three sweep tables (see the module docstring)."""
+    import polars as pl
+
+    record, metrics, bounds = run_tables(sweep_dir)
+    m, b = metric_statistics(metrics), bound_shares(bounds)
     runs = pl.DataFrame(
         [{"run": name, "point": e.get("point", ""), "seed_index": int(e.get("seed_index", 0)), "status": e.get("status", "pending"),
+          "designs_complete": None if e.get("designs_complete") is None else ",".join(e["designs_complete"]),
           "error": e.get("error"), "seconds": e.get("seconds")} for name, e in record["runs"].items()],
-        schema={"run": pl.String, "point": pl.String, "seed_index": pl.Int64, "status": pl.String, "error": pl.String,
-                "seconds": pl.Float64},
+        schema={"run": pl.String, "point": pl.String, "seed_index": pl.Int64, "status": pl.String,
+                "designs_complete": pl.String, "error": pl.String, "seconds": pl.Float64},
     )
     return SweepTables(metrics=m, bounds=b, runs=runs)
 
@@ -135,7 +158,7 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
     record = Path(sweep_dir) / SWEEP_FILE
     if record.is_file() and all(p.is_file() and p.stat().st_mtime_ns >= record.stat().st_mtime_ns for p in paths.values()):
         try:
-            return SweepTables(**{name.removeprefix("sweep_"): pl.read_parquet(p) for name, p in paths.items()})
+            return SweepTables(**{name.removeprefix("sweep_"): pl.read_parquet(p, glob=False) for name, p in paths.items()})
         except (OSError, pl.exceptions.PolarsError):
             pass  # unreadable: rebuilt below
     tables = aggregate(sweep_dir)

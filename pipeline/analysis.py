@@ -283,7 +283,7 @@ def load_tables(run_dir: Path) -> Tables:
     paths = {name: table_path(run_dir, name) for name in TABLES}
     if tables_current(run_dir):
         try:
-            return Tables(**{name: pl.read_parquet(p) for name, p in paths.items()})
+            return Tables(**{name: pl.read_parquet(p, glob=False) for name, p in paths.items()})
         except (OSError, pl.exceptions.PolarsError) as exc:
             raise LogError(f"{run_dir}: cannot read the analysis tables ({exc}); delete them to rebuild from the logs") from None
     tables = analyse(run_dir)

@@ -126,7 +126,7 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
         try:
             import polars as pl
 
-            pl.read_parquet(path)
+            pl.read_parquet(path, glob=False)
         except Exception as exc:  # polars and the OS raise several types for a damaged file
             out.append(Finding("problem", f"{path}: unreadable ({type(exc).__name__}: {exc})"))
             continue

@@ -206,7 +206,7 @@ def write_view_of(run_dir: Path) -> Path:
 
     from pipeline.analysis import table_path
 
-    return write_view(run_dir, pl.read_parquet(table_path(run_dir, "metrics")))
+    return write_view(run_dir, pl.read_parquet(table_path(run_dir, "metrics"), glob=False))
 
 
 def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:

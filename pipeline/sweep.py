@@ -14,11 +14,14 @@ Seeds: run ``i`` of every grid point has ``spawn_key: [i]`` below the root
 one ``SeedSequence`` and grid points are compared on the same draws (common
 random numbers).  Each run records its seed and spawn key in its manifest.
 
-Failures: a run that raises, whose design fails, or whose worker dies is
-recorded in ``sweep.json`` with its error; the other runs go on.  Running the
-same sweep again skips the complete runs, resumes interrupted ones and re-runs
-the failed and missing ones.  A sweep directory holding a sweep of other
-parameters is refused (``--force`` replaces it).
+Failures: a run that raises, one of whose designs fails, or whose worker dies
+is recorded in ``sweep.json`` with its error; the other runs go on (and the
+designs of a run that did complete still count in the statistics).  Running
+the same sweep again skips the complete runs, resumes interrupted ones and
+re-runs the failed and missing ones, and those whose input files changed.  A
+sweep directory holding a sweep of other parameters is refused (``--force``
+replaces it); a run directory holding a run of other parameters is reported as
+failed and left alone.
 
 The cluster: a local one sized to the machine (one single-threaded worker
 process per core, ``--workers``) or the one at ``--scheduler ADDRESS``, whose
@@ -58,8 +61,6 @@ def parse_grid(items: list[str]) -> dict[str, list[Any]]:
         key = key.strip()
         if not sep or not key or any(not part.isidentifier() for part in key.split(".")):
             raise ConfigError(f"--grid {item!r}: expected KEY=V1,V2,... with a dotted KEY such as poilc.gamma=0.9,0.99")
-        if key in OWN_KEYS or key == "seed":
-            raise ConfigError(f"--grid {item!r}: {key} is set by the sweep (use --set seed=S for another root seed)")
         try:
             values = parse_yaml(f"[{raw}]")
         except Exception:  # noqa: BLE001 - yaml's errors: report the item
@@ -76,13 +77,20 @@ def _assignment(key: str, value: Any) -> str:
     return f"{key}={json.dumps(value)}"  # JSON is YAML: the value comes back as it was
 
 
+#: the longest grid-point directory name (file systems allow 255 bytes)
+MAX_LABEL = 200
+
+
 def point_label(point: dict[str, Any]) -> str:
-    """The directory name of a grid point: ``key=value,key=value`` with path-safe characters."""
+    """The directory name of a grid point: ``key=value,key=value``, lists in parentheses without
+    quotes (``designs=(poilc)``), any other character but letters, digits and ``._=,+-`` as ``_``
+    (no glob or shell metacharacters)."""
     parts = []
     for key, value in point.items():
         text = value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+        text = text.replace("[", "(").replace("]", ")").replace('"', "")
         parts.append(f"{key}={text}")
-    return re.sub(r"[^A-Za-z0-9._=,+\-\[\]]", "_", ",".join(parts))
+    return re.sub(r"[^A-Za-z0-9._=,+\-()]", "_", ",".join(parts))
 
 
 @dataclass(frozen=True)
@@ -106,26 +114,40 @@ class Plan:
 
 
 def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, list[Any]], seeds: int, out: Path) -> Plan:
-    """Every run of the sweep with its validated configuration; a bad value names the grid point."""
-    from pipeline.config import load_config
+    """Every run of the sweep with its validated configuration; a bad value names the grid point.
 
+    Each run's configuration is resolved as a run resolves it (plant, reference,
+    input files, designs: :func:`pipeline.runner.prepare`), so a value that only
+    a run would reject is reported here, before anything is written."""
+    from pipeline.config import load_config
+    from pipeline.runner import prepare
+
+    for key in grid:
+        if key in (*OWN_KEYS, "seed"):
+            raise ConfigError(f"grid key {key}: it is set by the sweep (use --set seed=S for another root seed)")
     base, source = load_config(params_file, overrides)
     base_params = {k: v for k, v in base.model_dump(mode="json", by_alias=True).items() if k not in OWN_KEYS}
     spec = {"params_source": source, "params": base_params, "grid": grid, "root_seed": base.seed}
     plan = Plan(out=Path(out), spec=spec, seeds=seeds)
     points = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())] if grid else [{}]
     labels = [point_label(p) for p in points]
-    if len(set(labels)) != len(labels):
-        raise ConfigError(f"--grid: two grid points have the same directory name ({labels}); use distinct values")
+    twice = sorted({label for label in labels if labels.count(label) > 1})
+    if twice:
+        raise ConfigError(f"grid: different grid points would share the directory {twice[0]!r}; use distinct values")
+    long = [label for label in labels if len(label.encode()) > MAX_LABEL]
+    if long:
+        raise ConfigError(f"grid: the directory name {long[0][:60]!r}... is longer than {MAX_LABEL} bytes; use fewer or shorter values")
     for point, label in zip(points, labels):
         assignments = [_assignment(k, v) for k, v in point.items()]
         for i in range(seeds):
             name = f"{label}/seed-{i:04d}" if label else f"seed-{i:04d}"
             run_dir = (plan.out / name).resolve()
+            where = f"grid point {label}: " if label else ""
             try:
                 config, _ = load_config(params_file, [*overrides, *assignments, f"out={run_dir}", f"spawn_key=[{i}]"])
+                if i == 0:  # what a run checks at its start depends on the grid point, not on the seed
+                    prepare(config)
             except ConfigError as exc:
-                where = f"grid point {label}: " if label else ""
                 raise ConfigError(f"{where}{exc}") from None
             plan.runs.append(PlannedRun(name=name, point=label, grid=point, seed_index=i,
                                         params=config.model_dump(mode="json", by_alias=True),
@@ -137,8 +159,9 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
 
 def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
     """``complete`` (finished, tables written and current), ``analyse`` (finished, tables missing or
-    stale), ``incomplete`` (interrupted: resumable), ``failed`` (a design failed), ``missing``, or,
-    when ``params`` are given and the run's differ (but for ``out``), ``foreign``."""
+    stale), ``incomplete`` (interrupted: resumable), ``failed`` (a design failed), ``missing``; when
+    ``params`` are given: ``foreign`` if the run's differ (but for ``out``), ``stale`` if it is
+    complete but one of its input files changed since."""
     from pipeline.analysis import tables_current
     from pipeline.manifest import MANIFEST
 
@@ -150,6 +173,11 @@ def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
         return "missing"
     if params is not None and foreign_keys(manifest.get("params"), params):
         return "foreign"
+    if status == "complete" and params is not None:
+        from pipeline.runner import check_inputs
+
+        if check_inputs(manifest.get("inputs")):
+            return "stale"  # an input file changed since: the run is re-done
     if status == "complete":
         return "complete" if tables_current(run_dir) else "analyse"
     return {"running": "incomplete", "failed": "failed"}.get(status, "missing")
@@ -190,20 +218,22 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
             outcome["error"] = (f"{out}: holds a run with other parameters ({', '.join(keys[:5])}); "
                                 "delete it, or replace the whole sweep with --force")
             return outcome
-        if state in ("missing", "failed", "incomplete"):
-            manifest = None
-            if state == "incomplete":
-                try:
-                    manifest = run(config, source, resume=True, show_progress=False)
-                except UserError:
-                    manifest = None  # not resumable (e.g. a damaged log): start the run again
-            if manifest is None:
-                manifest = run(config, source, force=True, show_progress=False)
-            errors = [f"{d}: {v['error']}" for d, v in manifest["designs"].items() if v.get("error")]
-            if manifest["status"] != "complete":
-                outcome["error"] = "; ".join(errors) or f"run status {manifest['status']}"
-                return outcome
-        write_tables(out, analyse(out))
+        manifest = None
+        if state == "incomplete":
+            try:
+                manifest = run(config, source, resume=True, show_progress=False)
+            except UserError:
+                manifest = None  # not resumable (e.g. a damaged log): start the run again
+        if manifest is None and state in ("missing", "failed", "incomplete", "stale"):
+            manifest = run(config, source, force=True, show_progress=False)
+        if manifest is None:
+            manifest = json.loads((out / "manifest.json").read_text())
+        write_tables(out, analyse(out))  # also of a run where a design failed: its other designs count
+        outcome["designs_complete"] = [d for d, v in manifest["designs"].items() if v.get("status") == "complete"]
+        errors = [f"{d}: {v['error']}" for d, v in manifest["designs"].items() if v.get("error")]
+        if manifest["status"] != "complete":
+            outcome["error"] = "; ".join(errors) or f"run status {manifest['status']}"
+            return outcome
         outcome["status"] = "complete"
     except PipelineError as exc:
         outcome["error"] = str(exc)
@@ -297,13 +327,18 @@ def _client(scheduler: str | None, workers: int | None):
     if scheduler:
         try:
             return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
+    import dask
+
     from pipeline.parallel import cores
 
-    cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+    # one task per worker at a time (a run is long; Dask's default queues 1.1 per thread), and
+    # the dashboard on a free port, so that two sweeps side by side do not collide
+    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+        return Client(cluster), cluster
 
 
 def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = None, force: bool = False,
@@ -314,13 +349,20 @@ def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = No
     a local cluster is started only when some run is to be done."""
     from pipeline.runner import RunLock
 
-    record = prepare_sweep_dir(plan, force)
+    prepare_sweep_dir(plan, force)  # refuse early, before connecting; checked again under the lock
     connection = _Connection(scheduler, workers)
     try:
         if scheduler:
             connection.client()
+        created = not plan.out.exists()
         plan.out.mkdir(parents=True, exist_ok=True)
         with RunLock(plan.out):
+            try:
+                record = prepare_sweep_dir(plan, force)
+            except RunDirError:
+                if created:
+                    shutil.rmtree(plan.out, ignore_errors=True)
+                raise
             if force:
                 clear_sweep_dir(plan.out)
             return _run_locked(plan, record, connection, show_progress)
@@ -352,15 +394,22 @@ def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress
 
     t0 = time.perf_counter()
     record.update(spec=plan.spec, seeds=plan.seeds, scheduler=connection.scheduler or "local", updated=utc_now())
-    runs = record["runs"]
+    old_runs = record["runs"]
+    planned = {r.name for r in plan.runs}
+    # runs of an earlier, larger plan (more seeds) stay on disk but out of this sweep's record
+    record.setdefault("outside_plan", {}).update({n: e for n, e in old_runs.items() if n not in planned})
+    for name in planned:
+        record["outside_plan"].pop(name, None)
+    runs = record["runs"] = {}
     todo: list[PlannedRun] = []
     for r in plan.runs:
-        entry = runs.setdefault(r.name, {})
+        entry = runs[r.name] = old_runs.get(r.name, {})
         entry.update(point=r.point, grid=r.grid, seed_index=r.seed_index, spawn_key=[r.seed_index])
         if run_state(plan.out / r.name, r.params) == "complete":
-            entry.update(status="complete", error=None)
+            entry.update(status="complete", error=None, designs_complete=list(r.params["designs"]))
         else:
             entry.update(status="pending", error=None)
+            entry.pop("designs_complete", None)
             todo.append(r)
     write_record(plan.out, record)
     done: list[str] = [r.name for r in plan.runs if runs[r.name]["status"] == "complete"]
@@ -417,6 +466,10 @@ def _dispatch(client, plan: Plan, record: dict, todo: list[PlannedRun], done: li
         except KeyboardInterrupt:
             client.cancel(list(pending))
             for future in pending:
-                runs[futures[future].name].update(status="interrupted")
+                r = futures[future]
+                if run_state(plan.out / r.name, r.params) == "complete":  # finished before its result came back
+                    runs[r.name].update(status="complete", designs_complete=list(r.params["designs"]))
+                else:
+                    runs[r.name].update(status="interrupted")
             write_record(plan.out, record)
             raise

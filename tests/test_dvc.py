@@ -62,6 +62,7 @@ def test_dvc_repro_from_scratch_then_nothing_then_only_what_changed(dvc, tmp_pat
     _set(params, r"^  seeds: \d+", "  seeds: 2")
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
            "DVC_NO_ANALYTICS": "1"}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # as on a user's machine: the stages write __pycache__ into deps
     git = ["git", "-c", "user.name=test", "-c", "user.email=test@example.invalid"]
     for cmd in (["init", "-q"], ["add", "-A"], ["commit", "-qm", "copy"]):
         subprocess.run(git + cmd, cwd=repo, check=True, env=env)
