@@ -537,7 +537,7 @@ def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str
         return None
     colours = design_colours(chosen)
     ncols = len(points)
-    fig, axes = _figure((FIGSIZE[0] * min(ncols, 3) ** 0.8 if ncols > 1 else FIGSIZE[0], FIGSIZE[1]), 1, ncols)
+    fig, axes = _figure((FIGSIZE[0] * min(ncols, 6) ** 0.8 if ncols > 1 else FIGSIZE[0], FIGSIZE[1]), 1, ncols)
     for ax, p in zip(axes[0], points):
         drawn = False
         for d in chosen:

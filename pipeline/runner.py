@@ -133,7 +133,7 @@ class RunLock:
             self._f.seek(0)
             pid = self._f.read().strip() or "?"
             self._f.close()
-            raise RunDirError(f"{self.path.parent}: a run is writing there now (pid {pid}); "
+            raise RunDirError(f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); "
                               "wait for it or choose another --out") from None
         self._f.truncate(0)
         self._f.write(str(os.getpid()))

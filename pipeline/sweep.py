@@ -36,6 +36,8 @@ import json
 import os
 import re
 import shutil
+import signal
+import threading
 import time
 import traceback
 import uuid
@@ -335,10 +337,18 @@ def _client(scheduler: str | None, workers: int | None):
 
     # one task per worker at a time (a run is long; Dask's default queues 1.1 per thread), and
     # the dashboard on a free port, so that two sweeps side by side do not collide
-    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
-        cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
-        return Client(cluster), cluster
+    # The workers are started with SIGINT ignored (Python keeps an ignored SIGINT at start-up), so
+    # that Ctrl-C reaches only this process, which then closes the cluster, instead of every worker
+    # printing its own KeyboardInterrupt.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() else None
+    try:
+        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+            cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=logging.ERROR)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    return Client(cluster), cluster
 
 
 def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = None, force: bool = False,

@@ -439,7 +439,7 @@ def test_a_run_directory_in_use_is_refused(reference, tmp_path, capsys):
         fcntl.flock(f, fcntl.LOCK_EX)  # another process is running there
         for extra in (["--resume"], ["--force"]):
             assert main(["run", "--out", str(run), *CRASH, *extra]) == 2
-            assert "a run is writing there now (pid 12345)" in capsys.readouterr().err
+            assert "another run or sweep is writing there now (pid 12345)" in capsys.readouterr().err
     assert main(["run", "--out", str(run), *CRASH, "--resume"]) == 0  # the lock released: it goes on
     assert not (run / ".lock").exists()
 
