@@ -200,18 +200,59 @@ class SpanNorms:
     argmax: np.ndarray
 
 
+#: a product is skipped when certified below ``(1 - CERTIFY_MARGIN)`` times the largest norm found;
+#: far above the rounding of the certificate (about ``n eps``), so that a skip is never wrong
+CERTIFY_MARGIN = 1e-10
+#: products decomposed per round while searching for the worst of a span
+SVD_BATCH = 8
+
+
+def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> np.ndarray:
+    """For each Gram matrix ``G = P^T P``: True when ``||P||_2 < bound`` is certified.
+
+    The certificate is a Cholesky factorisation of ``t I - G`` with
+    ``t = bound^2 (1 - CERTIFY_MARGIN)``: it exists only if every eigenvalue of
+    ``G`` is below ``t`` (up to rounding of order ``n eps t``, far inside the
+    margin).  It costs a Gram product and a Cholesky factorisation, about a
+    tenth of a singular value decomposition at ``n = 50``.  False means "not
+    certified", not "larger".
+    """
+    from scipy.linalg import lapack
+
+    t = bound * bound * (1.0 - CERTIFY_MARGIN)
+    out = np.zeros(len(grams), dtype=bool)
+    if not (np.isfinite(t) and t > 0) or not len(grams):
+        return out
+    A = -np.asarray(grams, dtype=float)
+    diagonal = np.arange(A.shape[-1])
+    A[:, diagonal, diagonal] += t
+    try:  # usually every one is certified: one batched call
+        np.linalg.cholesky(A)
+        out[:] = True
+        return out
+    except np.linalg.LinAlgError:
+        pass
+    for i in range(len(A)):
+        out[i] = lapack.dpotrf(A[i], lower=1, clean=0, overwrite_a=1)[1] == 0
+    return out
+
+
+def _gram(P: np.ndarray) -> np.ndarray:
+    return np.matmul(np.swapaxes(P, -1, -2), P)
+
+
 def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
     """Exact spectral norms of the first products and the worst product of every span.
 
     All ``K (K+1) / 2`` products are formed, one batched matrix product per span
     length ``h``.  The worst of each span is found exactly without decomposing
-    every product: a product whose upper bound cannot beat the largest spectral
-    norm found so far is skipped.  The bounds are the Frobenius norm (free, and
-    tight for the nearly rank-one products of a converging law) and then, where
-    that leaves many candidates, the Schatten 16-norm ``(sum_i sigma_i^16)^(1/16)``
-    (three squarings of the Gram matrix, within a factor ``n^(1/16)``).  When
-    even that prunes little (products close to a multiple of the identity, as
-    P-type's), the candidates are decomposed directly.
+    every product: the likely worst ones (the largest Frobenius norm, the first,
+    the previous span's worst and its neighbour) are decomposed first; a product
+    whose Frobenius norm cannot beat the largest norm found is skipped, and so is
+    one that :func:`certified_below` proves smaller; the rest are decomposed, the
+    largest Frobenius norms first, re-certifying the others whenever the largest
+    norm found grows.  The result is the maximum of the decomposed products'
+    norms, the same as decomposing all of them.
     """
     if M and M[0].shape[0] > DENSE_MAX:
         return _span_norms_by_chain(M)
@@ -219,55 +260,57 @@ def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
     K = M.shape[0]
     first, worst, argmax = np.empty(K), np.empty(K), np.empty(K, dtype=int)
     P = M.copy()  # P[j] = M_{j+h} ... M_j
-    schatten_useful = True
+    previous = 0
     for h in range(K):
         if h:
             P = np.matmul(M[h:], P[: K - h])
+        n = K - h
         fro = np.sqrt(np.einsum("jab,jab->j", P, P))
-        lead = int(np.argmax(fro))
-        values = np.linalg.svd(P[[0, lead]], compute_uv=False)[:, 0]
+        seeds = sorted({0, int(np.argmax(fro)), min(previous, n - 1), max(min(previous, n - 1) - 1, 0)})
+        values = np.linalg.svd(P[seeds], compute_uv=False)[:, 0]
         first[h] = values[0]
-        best, best_j = (values[1], lead) if values[1] > values[0] else (values[0], 0)
-        candidates = np.flatnonzero(fro > best)
-        if candidates.size > 8 and schatten_useful:
-            upper = _schatten16(P[candidates])
-            kept = candidates[upper > best]
-            schatten_useful = kept.size < 0.5 * candidates.size  # else skip it from now on: it costs more than it saves
-            candidates = kept
+        i = int(np.argmax(values))
+        best, best_j = float(values[i]), seeds[i]
+        open_ = np.ones(n, dtype=bool)
+        open_[seeds] = False
+        candidates = np.flatnonzero(open_ & (fro > best))
+        candidates = candidates[np.argsort(-fro[candidates], kind="stable")]
         if candidates.size:
-            values = np.linalg.svd(P[candidates], compute_uv=False)[:, 0]
+            grams = _gram(P[candidates])
+            keep = ~certified_below(grams, best)
+            candidates, grams = candidates[keep], grams[keep]
+        while candidates.size:
+            batch, candidates, grams = candidates[:SVD_BATCH], candidates[SVD_BATCH:], grams[SVD_BATCH:]
+            values = np.linalg.svd(P[batch], compute_uv=False)[:, 0]
             i = int(np.argmax(values))
             if values[i] > best:
-                best, best_j = float(values[i]), int(candidates[i])
+                best, best_j = float(values[i]), int(batch[i])
+                if candidates.size:
+                    still = (fro[candidates] > best) & ~certified_below(grams, best)
+                    candidates, grams = candidates[still], grams[still]
         worst[h], argmax[h] = best, best_j
+        previous = best_j
     return SpanNorms(first=first, worst=worst, argmax=argmax)
 
 
 def _span_norms_by_chain(M) -> SpanNorms:
-    """:func:`span_norms` for large matrices: each chain ``j`` formed in turn, one product in memory."""
+    """:func:`span_norms` for large matrices: each chain ``j`` formed in turn, one product in memory;
+    a product that cannot beat the worst of its span found so far (Frobenius norm, then
+    :func:`certified_below`) is not decomposed."""
     K = len(M)
     first, worst, argmax = np.empty(K), np.full(K, -np.inf), np.zeros(K, dtype=int)
     for j in range(K):
         P = None
         for h in range(K - j):
             P = M[j] if P is None else M[j + h] @ P
+            if j and np.isfinite(worst[h]) and (np.linalg.norm(P) <= worst[h] or certified_below([_gram(P)], worst[h])[0]):
+                continue
             value = spectral_norm(P)
             if j == 0:
                 first[h] = value
             if value > worst[h]:
                 worst[h], argmax[h] = value, j
     return SpanNorms(first=first, worst=worst, argmax=argmax)
-
-
-def _schatten16(P: np.ndarray) -> np.ndarray:
-    """``(sum_i sigma_i^16)^(1/16)`` of each matrix of the stack ``P``, an upper bound of its spectral norm."""
-    fro = np.sqrt(np.einsum("jab,jab->j", P, P))
-    scale = np.where(fro > 0, fro, 1.0)
-    Pn = P / scale[:, None, None]
-    G = np.matmul(np.swapaxes(Pn, 1, 2), Pn)  # singular values sigma^2 / fro^2 <= 1: no overflow
-    for _ in range(3):
-        G = np.matmul(G, G)
-    return fro * np.sqrt(np.einsum("jab,jab->j", G, G)) ** (1 / 16) * (1 + 1e-12)
 
 
 @dataclass(frozen=True)
