@@ -7,7 +7,9 @@ figure is a :class:`matplotlib.figure.Figure` on its own
 depends on, or changes, the pyplot backend or the global rc settings.
 matplotlib and polars are imported inside the functions, so importing this
 module is cheap.  Labels are plain Unicode text, not mathtext, whose parser
-cost most of the drawing time.
+cost most of the drawing time, and titles are placed at a fixed height
+(``y=1.0``): matplotlib's automatic title placement measures every tick label
+of the axes again, a third of the drawing time of the twelve panels of fig7.
 
 * ``fig2_output.png``  -- POILC output ``y_k(t)`` for all trials, with ``r(t)``
 * ``fig3_error.png``   -- POILC error ``e_k(t)`` for all trials
@@ -251,7 +253,7 @@ def _finish(fig: Figure, ax: Axes, title: str, ylabel: str, log: bool) -> Figure
     """Title, trial axis, y label (log scale when ``log``), legend and grid of a one-panel figure against trial."""
     if log:
         _log_y(ax)
-    ax.set_title(title)
+    ax.set_title(title, y=1.0)
     _trial_axis(ax)
     ax.set_ylabel(ylabel)
     ax.legend(fontsize="small")
@@ -294,7 +296,7 @@ def _panel_contraction(ax: Axes, frame, design: str) -> None:
     drawn = False
     for col, label, colour in curves:
         drawn |= _line(ax, frame, col, log=False, color=colour, label=label)
-    ax.set_title(f"{_label(design)}: (a) contraction norms", fontsize="medium")
+    ax.set_title(f"{_label(design)}: (a) contraction norms", fontsize="medium", y=1.0)
     if not drawn:
         _no_data(ax)
         return
@@ -335,7 +337,7 @@ def _panel_jacobian(ax: Axes, frame, design: str) -> None:
 
 def _finish_panel(ax: Axes, title: str, drawn: bool) -> None:
     """Title, log-scale norm axis, legend and grid of a fig7 panel ("no data" when nothing was drawn)."""
-    ax.set_title(title, fontsize="medium")
+    ax.set_title(title, fontsize="medium", y=1.0)
     if not drawn:
         _no_data(ax)
         return
@@ -561,7 +563,7 @@ def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str
         _log_y(ax)
         _trial_axis(ax)
         ax.set_ylabel(ylabel)
-        ax.set_title(p if ncols > 1 else title, fontsize="small" if ncols > 1 else None)
+        ax.set_title(p if ncols > 1 else title, fontsize="small" if ncols > 1 else None, y=1.0)
         ax.legend(fontsize="x-small", title="bands: interquartile range", title_fontsize="x-small")
         _grid(ax)
     if ncols > 1:
