@@ -6,6 +6,8 @@ import numpy as np
 import polars as pl
 import pytest
 import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import pipeline.runner
 import stages.simulate
@@ -252,3 +254,47 @@ def test_large_matrix_path_agrees_with_the_small_one(monkeypatch):
     np.testing.assert_allclose(large.first, small.first, rtol=1e-12)
     A = M[0]
     assert bc.spectral_radius(A) == pytest.approx(np.max(np.abs(np.linalg.eigvals(A))), rel=1e-9)
+
+
+def _brute_span_norms(M):
+    """Every product's spectral norm, formed as span_norms forms them: (worst, first) per span."""
+    M = np.asarray(M)
+    K = len(M)
+    P = M.copy()
+    worst, first = np.empty(K), np.empty(K)
+    for h in range(K):
+        if h:
+            P = np.matmul(M[h:], P[: K - h])
+        values = np.linalg.svd(P, compute_uv=False)[:, 0]
+        worst[h], first[h] = values.max(), values[0]
+    return worst, first
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), spread=st.sampled_from([0.0, 1e-12, 1e-6, 1e-3, 0.3]))
+def test_span_norms_equal_decomposing_every_product(seed, spread):
+    """Near-ties (the baselines' products are within 1% of one another), exact ties (spread 0:
+    every product of a span is the same matrix) and spread-out norms: the pruned search gives
+    bit for bit the maximum over every product's decomposition."""
+    rng = np.random.default_rng(seed)
+    K, n = 14, 10
+    base = np.eye(n) * 0.95 + 0.05 * rng.standard_normal((n, n))
+    M = [base + spread * rng.standard_normal((n, n)) for _ in range(K)]
+    spans = bc.span_norms(M)
+    worst, first = _brute_span_norms(M)
+    assert np.array_equal(spans.worst, worst) and np.array_equal(spans.first, first)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40),
+       ratio=st.sampled_from([0.5, 1 - 1e-6, 1 - 1e-9, 1 - 2e-10, 1 - 1e-11, 1.0, 1 + 1e-13, 1 + 1e-8, 2.0]))
+def test_the_certificate_never_clears_a_product_that_is_not_smaller(seed, n, ratio):
+    rng = np.random.default_rng(seed)
+    P = rng.standard_normal((n, n)) * 10.0 ** rng.uniform(-5, 5)
+    sigma = np.linalg.svd(P, compute_uv=False)[0]
+    bound = sigma / ratio  # so that ||P|| = ratio * bound
+    certified = bc.certified_below([P.T @ P], bound)[0]
+    if ratio >= 1 - bc.CERTIFY_MARGIN / 2:
+        assert not certified  # within the margin or above: never skipped
+    if ratio <= 1 - 1e-6:
+        assert certified  # clearly smaller: skipped (else the search gains nothing)
