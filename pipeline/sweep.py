@@ -188,11 +188,11 @@ def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
 def foreign_keys(recorded: Any, params: dict[str, Any]) -> list[str]:
     """The keys in which a run's recorded parameters differ from the planned ones (``out`` aside:
     a sweep directory may have been moved)."""
-    from pipeline.runner import differing_keys
+    from pipeline.runner import LOCATION_KEYS, differing_keys
 
     if not isinstance(recorded, dict):
         return ["params"]
-    strip = lambda d: {k: v for k, v in d.items() if k != "out"}  # noqa: E731
+    strip = lambda d: {k: v for k, v in d.items() if k not in LOCATION_KEYS}  # noqa: E731
     return differing_keys(strip(recorded), strip(params), "")
 
 
@@ -209,6 +209,7 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
     try:
         from pipeline.analysis import analyse, write_tables
         from pipeline.config import config_from_params
+        from pipeline.manifest import MANIFEST
         from pipeline.runner import run
 
         config = config_from_params(params, source)
@@ -216,7 +217,7 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
         state = run_state(out, params)
         outcome["was"] = state
         if state == "foreign":
-            keys = foreign_keys(json.loads((out / "manifest.json").read_text()).get("params"), params)
+            keys = foreign_keys(json.loads((out / MANIFEST).read_text()).get("params"), params)
             outcome["error"] = (f"{out}: holds a run with other parameters ({', '.join(keys[:5])}); "
                                 "delete it, or replace the whole sweep with --force")
             return outcome
@@ -229,7 +230,7 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
         if manifest is None and state in ("missing", "failed", "incomplete", "stale"):
             manifest = run(config, source, force=True, show_progress=False)
         if manifest is None:
-            manifest = json.loads((out / "manifest.json").read_text())
+            manifest = json.loads((out / MANIFEST).read_text())
         write_tables(out, analyse(out))  # also of a run where a design failed: its other designs count
         outcome["designs_complete"] = [d for d, v in manifest["designs"].items() if v.get("status") == "complete"]
         errors = [f"{d}: {v['error']}" for d, v in manifest["designs"].items() if v.get("error")]
