@@ -200,31 +200,45 @@ class SpanNorms:
     argmax: np.ndarray
 
 
-#: a product is skipped when certified below ``(1 - CERTIFY_MARGIN)`` times the largest norm found;
-#: far above the rounding of the certificate (about ``n eps``), so that a skip is never wrong
+#: a product is skipped only when proved below ``(1 - margin)`` times the largest norm found, the
+#: margin ``max(CERTIFY_MARGIN, ROUNDING * n^2 eps)`` far above the rounding of the proof (the
+#: Gram product, the Cholesky factorisation, the Frobenius sum: ``O(n^2 eps)`` at worst) and of
+#: the decompositions (``O(n eps)``), so that a skipped product's decomposition could never have
+#: given the largest value.
 CERTIFY_MARGIN = 1e-10
+ROUNDING = 16.0
 #: products decomposed per round while searching for the worst of a span
 SVD_BATCH = 8
 
 
-def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> np.ndarray:
-    """For each Gram matrix ``G = P^T P``: True when ``||P||_2 < bound`` is certified.
+def skip_margin(n: int) -> float:
+    """The relative margin of a skip for ``n x n`` products (see :data:`CERTIFY_MARGIN`)."""
+    return max(CERTIFY_MARGIN, ROUNDING * n * n * np.finfo(float).eps)
 
-    The certificate is a Cholesky factorisation of ``t I - G`` with
-    ``t = bound^2 (1 - CERTIFY_MARGIN)``: it exists only if every eigenvalue of
-    ``G`` is below ``t`` (up to rounding of order ``n eps t``, far inside the
-    margin).  It costs a Gram product and a Cholesky factorisation, about a
-    tenth of a singular value decomposition at ``n = 50``.  False means "not
-    certified", not "larger".
+
+def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> np.ndarray:
+    """For each Gram matrix ``G = Q^T Q``: True when ``||Q||_2 < bound (1 - margin)`` is certified.
+
+    The certificate is a Cholesky factorisation of ``t I - G`` with ``t = bound^2
+    (1 - margin)^2`` (margin: :func:`skip_margin`): it exists only if every
+    eigenvalue of ``G`` is below ``t``, up to rounding of order ``n^2 eps t``, far
+    inside the margin.  Pass the Gram matrices of scaled products ``Q = P / s``
+    and ``bound / s`` with ``s`` about ``||P||`` (:func:`span_norms` uses the
+    largest norm found), so that ``bound^2`` neither underflows nor overflows.
+    It costs a Gram product and a factorisation, about a tenth of a singular
+    value decomposition at ``n = 50``.  False means "not certified", not "larger".
     """
     from scipy.linalg import lapack
 
-    t = bound * bound * (1.0 - CERTIFY_MARGIN)
     out = np.zeros(len(grams), dtype=bool)
-    if not (np.isfinite(t) and t > 0) or not len(grams):
+    if not len(grams):
         return out
     A = -np.asarray(grams, dtype=float)
-    diagonal = np.arange(A.shape[-1])
+    n = A.shape[-1]
+    t = (bound * (1.0 - skip_margin(n))) ** 2
+    if not (np.isfinite(t) and t > np.finfo(float).tiny / np.finfo(float).eps):  # t far from subnormal
+        return out
+    diagonal = np.arange(n)
     A[:, diagonal, diagonal] += t
     try:  # usually every one is certified: one batched call
         np.linalg.cholesky(A)
@@ -241,6 +255,27 @@ def _gram(P: np.ndarray) -> np.ndarray:
     return np.matmul(np.swapaxes(P, -1, -2), P)
 
 
+def frobenius(P: np.ndarray) -> np.ndarray:
+    """Frobenius norms of the matrices of a stack; those whose sum of squares may have lost
+    squares to underflow (or overflowed) are computed again from the matrix scaled by its
+    largest entry."""
+    P = np.asarray(P, dtype=float)
+    fro = np.sqrt(np.einsum("...ab,...ab->...", P, P))
+    suspect = ~((fro > 1e-145) & (fro < 1e150))  # below: squares under 1e-308 could matter at 1e-15
+    if np.any(suspect):
+        Q = P[suspect]
+        scale = np.abs(Q).max(axis=(-2, -1))
+        safe = np.where(scale > 0, scale, 1.0)
+        Q = Q / safe[..., None, None]
+        fro = np.array(fro, dtype=float, copy=True)
+        fro[suspect] = scale * np.sqrt(np.einsum("...ab,...ab->...", Q, Q))
+    return fro
+
+
+def _nan_spans(K: int) -> SpanNorms:
+    return SpanNorms(first=np.full(K, np.nan), worst=np.full(K, np.nan), argmax=np.zeros(K, dtype=int))
+
+
 def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
     """Exact spectral norms of the first products and the worst product of every span.
 
@@ -248,62 +283,78 @@ def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
     length ``h``.  The worst of each span is found exactly without decomposing
     every product: the likely worst ones (the largest Frobenius norm, the first,
     the previous span's worst and its neighbour) are decomposed first; a product
-    whose Frobenius norm cannot beat the largest norm found is skipped, and so is
-    one that :func:`certified_below` proves smaller; the rest are decomposed, the
+    whose Frobenius norm, or :func:`certified_below`, proves it below the largest
+    norm found (by :func:`skip_margin`) is skipped; the rest are decomposed, the
     largest Frobenius norms first, re-certifying the others whenever the largest
-    norm found grows.  The result is the maximum of the decomposed products'
-    norms, the same as decomposing all of them.
+    norm found grows.  So ``worst[h]`` is the maximum of every product's
+    decomposition and ``argmax[h]`` the smallest ``j`` attaining it, bit for bit
+    as decomposing all of them.  With a non-finite matrix, everything is NaN.
     """
-    if M and M[0].shape[0] > DENSE_MAX:
+    K = len(M)
+    if K and not all(np.all(np.isfinite(m)) for m in M):
+        return _nan_spans(K)
+    if K and M[0].shape[0] > DENSE_MAX:
         return _span_norms_by_chain(M)
     M = np.asarray(M, dtype=float)
-    K = M.shape[0]
     first, worst, argmax = np.empty(K), np.empty(K), np.empty(K, dtype=int)
     P = M.copy()  # P[j] = M_{j+h} ... M_j
+    keep = 1.0 - skip_margin(M.shape[-1]) if K else 1.0
     previous = 0
     for h in range(K):
         if h:
             P = np.matmul(M[h:], P[: K - h])
         n = K - h
-        fro = np.sqrt(np.einsum("jab,jab->j", P, P))
+        fro = frobenius(P)
         seeds = sorted({0, int(np.argmax(fro)), min(previous, n - 1), max(min(previous, n - 1) - 1, 0)})
         values = np.linalg.svd(P[seeds], compute_uv=False)[:, 0]
         first[h] = values[0]
-        i = int(np.argmax(values))
-        best, best_j = float(values[i]), seeds[i]
+        best, best_j = _best(values, seeds, -np.inf, 0)
         open_ = np.ones(n, dtype=bool)
         open_[seeds] = False
-        candidates = np.flatnonzero(open_ & (fro > best))
+        candidates = np.flatnonzero(open_ & ~(fro < best * keep))
         candidates = candidates[np.argsort(-fro[candidates], kind="stable")]
-        if candidates.size:
-            grams = _gram(P[candidates])
-            keep = ~certified_below(grams, best)
-            candidates, grams = candidates[keep], grams[keep]
+        scale, grams = best, None  # grams: of the candidates scaled by 1 / scale
+        if candidates.size and scale > 0:
+            grams = _gram(P[candidates] / scale)
+            still = ~certified_below(grams, 1.0)
+            candidates, grams = candidates[still], grams[still]
         while candidates.size:
-            batch, candidates, grams = candidates[:SVD_BATCH], candidates[SVD_BATCH:], grams[SVD_BATCH:]
+            batch, candidates = candidates[:SVD_BATCH], candidates[SVD_BATCH:]
+            grams = None if grams is None else grams[SVD_BATCH:]
             values = np.linalg.svd(P[batch], compute_uv=False)[:, 0]
-            i = int(np.argmax(values))
-            if values[i] > best:
-                best, best_j = float(values[i]), int(batch[i])
-                if candidates.size:
-                    still = (fro[candidates] > best) & ~certified_below(grams, best)
-                    candidates, grams = candidates[still], grams[still]
+            grown = values.max() > best
+            best, best_j = _best(values, batch, best, best_j)
+            if grown and candidates.size:
+                still = ~(fro[candidates] < best * keep)
+                if grams is not None:
+                    still &= ~certified_below(grams, best / scale)
+                    grams = grams[still]
+                candidates = candidates[still]
         worst[h], argmax[h] = best, best_j
         previous = best_j
     return SpanNorms(first=first, worst=worst, argmax=argmax)
 
 
+def _best(values: np.ndarray, js, best: float, best_j: int) -> tuple[float, int]:
+    """The larger of ``best`` and ``values``; on a tie the smallest ``j`` (as ``np.argmax`` over all)."""
+    for value, j in zip(values, js):
+        if value > best or (value == best and j < best_j):
+            best, best_j = float(value), int(j)
+    return best, best_j
+
+
 def _span_norms_by_chain(M) -> SpanNorms:
     """:func:`span_norms` for large matrices: each chain ``j`` formed in turn, one product in memory;
-    a product that cannot beat the worst of its span found so far (Frobenius norm, then
-    :func:`certified_below`) is not decomposed."""
+    a product that the Frobenius norm or :func:`certified_below` proves below the worst of its
+    span found so far is not decomposed."""
     K = len(M)
+    keep = 1.0 - skip_margin(M[0].shape[-1])
     first, worst, argmax = np.empty(K), np.full(K, -np.inf), np.zeros(K, dtype=int)
     for j in range(K):
         P = None
         for h in range(K - j):
             P = M[j] if P is None else M[j + h] @ P
-            if j and np.isfinite(worst[h]) and (np.linalg.norm(P) <= worst[h] or certified_below([_gram(P)], worst[h])[0]):
+            if j and worst[h] > 0 and (frobenius(P) < worst[h] * keep or certified_below([_gram(P / worst[h])], 1.0)[0]):
                 continue
             value = spectral_norm(P)
             if j == 0:

@@ -147,8 +147,7 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
             where = f"grid point {label}: " if label else ""
             try:
                 config, _ = load_config(params_file, [*overrides, *assignments, f"out={run_dir}", f"spawn_key=[{i}]"])
-                if i == 0:  # what a run checks at its start depends on the grid point, not on the seed
-                    prepare(config)
+                prepare(config)  # what a run checks at its start (its draws depend on the seed too)
             except ConfigError as exc:
                 raise ConfigError(f"{where}{exc}") from None
             plan.runs.append(PlannedRun(name=name, point=label, grid=point, seed_index=i,
@@ -448,6 +447,7 @@ def _dispatch(client, plan: Plan, record: dict, todo: list[PlannedRun], done: li
                for i, r in enumerate(todo)}
     keys = {f.key for f in futures}
     pending = set(futures)
+    recorded: set = set()
     runs = record["runs"]
     with tqdm(total=len(todo), unit="run", disable=None if show_progress else True, leave=False) as bar:
         try:
@@ -468,6 +468,7 @@ def _dispatch(client, plan: Plan, record: dict, todo: list[PlannedRun], done: li
                         done.append(r.name)
                     else:
                         failed[r.name] = outcome.get("error") or "unknown error"
+                    recorded.add(future)
                     bar.update(1)
                 if finished:
                     write_record(plan.out, record)
@@ -476,7 +477,7 @@ def _dispatch(client, plan: Plan, record: dict, todo: list[PlannedRun], done: li
                 bar.set_postfix_str(f"done {len(done)}, running {running}, failed {len(failed)}", refresh=True)
         except KeyboardInterrupt:
             client.cancel(list(pending))
-            for future in pending:
+            for future in set(futures) - recorded:  # finished but not recorded yet, running, or queued
                 r = futures[future]
                 if run_state(plan.out / r.name, r.params) == "complete":  # finished before its result came back
                     runs[r.name].update(status="complete", designs_complete=list(r.params["designs"]))

@@ -257,44 +257,122 @@ def test_large_matrix_path_agrees_with_the_small_one(monkeypatch):
 
 
 def _brute_span_norms(M):
-    """Every product's spectral norm, formed as span_norms forms them: (worst, first) per span."""
+    """Every product's spectral norm, formed as span_norms forms them: (worst, argmax, first) per span."""
     M = np.asarray(M)
     K = len(M)
     P = M.copy()
-    worst, first = np.empty(K), np.empty(K)
+    worst, argmax, first = np.empty(K), np.empty(K, dtype=int), np.empty(K)
     for h in range(K):
         if h:
             P = np.matmul(M[h:], P[: K - h])
         values = np.linalg.svd(P, compute_uv=False)[:, 0]
-        worst[h], first[h] = values.max(), values[0]
-    return worst, first
+        worst[h], argmax[h], first[h] = values.max(), np.argmax(values), values[0]
+    return worst, argmax, first
 
 
-@settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), spread=st.sampled_from([0.0, 1e-12, 1e-6, 1e-3, 0.3]))
-def test_span_norms_equal_decomposing_every_product(seed, spread):
-    """Near-ties (the baselines' products are within 1% of one another), exact ties (spread 0:
-    every product of a span is the same matrix) and spread-out norms: the pruned search gives
-    bit for bit the maximum over every product's decomposition."""
-    rng = np.random.default_rng(seed)
-    K, n = 14, 10
+def _span_norms(M, path, monkeypatch):
+    if path == "chain":
+        monkeypatch.setattr(bc, "DENSE_MAX", 0)
+    return bc.span_norms(M)
+
+
+def _assert_exact(M, path, monkeypatch):
+    spans = _span_norms(M, path, monkeypatch)
+    worst, argmax, first = _brute_span_norms(M)
+    if path == "dense":  # the chain path forms the products one by one: the same up to rounding
+        assert np.array_equal(spans.worst, worst) and np.array_equal(spans.first, first)
+        assert np.array_equal(spans.argmax, argmax)
+    else:
+        np.testing.assert_allclose(spans.worst, worst, rtol=1e-13)
+        np.testing.assert_allclose(spans.first, first, rtol=1e-13)
+        M = np.asarray(M)
+        for h in range(len(M)):  # the chain path's argmax attains its own worst
+            P = M[spans.argmax[h]]
+            for i in range(spans.argmax[h] + 1, spans.argmax[h] + h + 1):
+                P = M[i] @ P
+            assert np.linalg.norm(P, 2) == pytest.approx(spans.worst[h], rel=1e-13)
+
+
+def _matrices(kind: str, rng, K: int, n: int) -> list[np.ndarray]:
     base = np.eye(n) * 0.95 + 0.05 * rng.standard_normal((n, n))
-    M = [base + spread * rng.standard_normal((n, n)) for _ in range(K)]
-    spans = bc.span_norms(M)
-    worst, first = _brute_span_norms(M)
-    assert np.array_equal(spans.worst, worst) and np.array_equal(spans.first, first)
+    if kind.startswith("spread"):
+        spread = float(kind.split()[1])
+        return [base + spread * rng.standard_normal((n, n)) for _ in range(K)]
+    if kind == "rank one":  # converging laws: products become nearly rank one (Frobenius = spectral norm)
+        u, v = rng.standard_normal(n), rng.standard_normal(n)
+        return [np.outer(u, v) * rng.uniform(0.5, 1.0) + 1e-9 * rng.standard_normal((n, n)) for _ in range(K)]
+    if kind == "rank one, near ties":  # Frobenius norm = spectral norm, products within 1e-9 of each other
+        u, v = rng.standard_normal(n), rng.standard_normal(n)
+        return [np.outer(u, v) * (1 + 1e-9 * rng.standard_normal()) for _ in range(K)]
+    if kind == "misleading":  # scaled identities (large Frobenius) beside rank-one matrices (large spectral norm)
+        return [np.eye(n) * rng.uniform(0.9, 1.1) if rng.random() < 0.5 else
+                np.outer(rng.standard_normal(n), rng.standard_normal(n)) * rng.uniform(0.1, 0.5) for _ in range(K)]
+    scale = {"tiny": 1e-158, "small": 1e-25, "huge": 1e25}[kind]  # products reach 1e-300 .. 1e300
+    return [scale * (base + 0.3 * rng.standard_normal((n, n))) for _ in range(K)]
 
 
-@settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40),
+KINDS = ["spread 0", "spread 1e-12", "spread 1e-6", "spread 1e-3", "spread 0.3", "rank one", "rank one, near ties",
+         "misleading", "tiny", "small", "huge"]
+
+
+@pytest.mark.parametrize("path", ["dense", "chain"])
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(KINDS))
+def test_span_norms_equal_decomposing_every_product(path, seed, kind):
+    """Exact ties (spread 0: every product of a span is the same matrix), near-ties (the baselines'
+    products are within 1% of one another), spread-out norms, nearly rank-one products, a Frobenius
+    order that misleads, tiny and huge scales: the pruned search gives the maximum over every
+    product's decomposition, bit for bit, and the smallest j attaining it."""
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        _assert_exact(_matrices(kind, np.random.default_rng(seed), 12, 8), path, monkeypatch)
+
+
+@pytest.mark.parametrize("path", ["dense", "chain"])
+def test_span_norms_regressions(path, monkeypatch):
+    """Cases a review found: a rank-one product whose decomposition is one ulp above its Frobenius
+    norm; Frobenius norms of tiny matrices; a tie; the worst found late, after a batch that raised
+    the largest norm found (the re-certification)."""
+    rng = np.random.default_rng(3)
+    u, v = rng.standard_normal(4), rng.standard_normal(4)
+    B = np.outer(u, v)
+    while np.linalg.norm(B, 2) <= np.linalg.norm(B):  # until the decomposition rounds above Frobenius
+        u, v = rng.standard_normal(4), rng.standard_normal(4)
+        B = np.outer(u, v)
+    A = np.zeros((4, 4))
+    A[0, 0] = np.linalg.norm(B)
+    cases = [[A, B, A], [np.array([[1e-200]]), np.array([[2e-200]]), np.array([[3e-200]])],
+             [np.diag([0.5, 0.5]), np.diag([1.0, 0.5]), np.diag([1.0, 0.9])]]
+    # the worst of span 0 found only in the second batch, after the first raised the largest norm
+    # found from 1 to 2, so that the remaining candidate must be certified again, against 2
+    n = 10
+    late = [0.5 * np.eye(n), np.eye(n)]  # j = 0 and the largest Frobenius norm: the first decompositions
+    late += [np.diag([s] + [0.8] * (n - 1)) for s in [2.0, 1.1, 1.15, 1.2, 1.22, 1.25, 1.28, 1.3]]  # batch 1
+    late.append(np.diag([2.0 * (1 + 1e-5)] + [0.0] * (n - 1)))  # the worst, the smallest Frobenius norm
+    cases.append(late)
+    u, v = rng.standard_normal(5), rng.standard_normal(5)  # nearly rank one and within 1e-9 of each other
+    cases.append([np.outer(u, v) * (1 + 1e-9 * rng.standard_normal()) for _ in range(9)])
+    cases.append([np.outer(u, v) + 0.3 * np.eye(5)] * 9)  # exact ties
+    R = np.outer(u, v) / np.linalg.norm(np.outer(u, v), 2)  # the worst is not a seed, its Frobenius norm
+    cases.append([R, 0.5 * np.eye(5), R * (1 + 1e-6)])  # within 1e-6 of the largest norm found
+    for M in cases:
+        _assert_exact(M, path, monkeypatch)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), exponent=st.floats(-150, 150),
        ratio=st.sampled_from([0.5, 1 - 1e-6, 1 - 1e-9, 1 - 2e-10, 1 - 1e-11, 1.0, 1 + 1e-13, 1 + 1e-8, 2.0]))
-def test_the_certificate_never_clears_a_product_that_is_not_smaller(seed, n, ratio):
+def test_the_certificate_never_clears_a_product_that_is_not_smaller(seed, n, exponent, ratio):
     rng = np.random.default_rng(seed)
-    P = rng.standard_normal((n, n)) * 10.0 ** rng.uniform(-5, 5)
+    P = rng.standard_normal((n, n)) * 10.0**exponent
     sigma = np.linalg.svd(P, compute_uv=False)[0]
     bound = sigma / ratio  # so that ||P|| = ratio * bound
-    certified = bc.certified_below([P.T @ P], bound)[0]
-    if ratio >= 1 - bc.CERTIFY_MARGIN / 2:
-        assert not certified  # within the margin or above: never skipped
+    certified = bc.certified_below([(P / sigma).T @ (P / sigma)], bound / sigma)[0]
+    if ratio >= 1 - 5e-11:
+        assert not certified  # within the margin (at least 1e-10) or above: never skipped
     if ratio <= 1 - 1e-6:
         assert certified  # clearly smaller: skipped (else the search gains nothing)
+
+
+def test_non_finite_products_give_nan_spans():
+    spans = bc.span_norms([np.eye(2), np.full((2, 2), np.nan)])
+    assert np.isnan(spans.worst).all() and np.isnan(spans.first).all()
