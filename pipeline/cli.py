@@ -253,7 +253,7 @@ def _require_dask() -> None:
         from pipeline.errors import UserError
 
         raise UserError("sweep needs Dask distributed: pip install 'dask[distributed]' (it is a dependency of this "
-                        "package; reinstall it with pip install -e .)") from None
+                        "package; reinstall it with pip install -e .)")
 
 
 def _sweep_products(sweep_dir: Path, figures: bool = True):

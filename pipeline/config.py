@@ -52,6 +52,11 @@ def parse_yaml(text: str):
     return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
 
 
+def is_dotted_key(key: str) -> bool:
+    """Whether ``key`` is a dotted parameter key (``trials``, ``poilc.lifting.sigma``)."""
+    return bool(key) and all(part.isidentifier() for part in key.split("."))
+
+
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
@@ -122,7 +127,7 @@ class SweepParams(Section):
     @classmethod
     def _dotted_keys(cls, value: dict[str, list[Any]]) -> dict[str, list[Any]]:
         for key, values in value.items():
-            if not key or any(not part.isidentifier() for part in key.split(".")):
+            if not is_dotted_key(key):
                 raise ValueError(f"grid key {key!r} is not a dotted parameter key such as poilc.gamma")
             if not values:
                 raise ValueError(f"grid key {key!r} has no values")
@@ -165,7 +170,7 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
     """Apply one ``KEY=VALUE`` (dotted key, YAML value) to the nested dict ``data``."""
     key, sep, raw = assignment.partition("=")
     key = key.strip()
-    if not sep or not key or any(not part.isidentifier() for part in key.split(".")):
+    if not sep or not is_dotted_key(key):
         raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE with a dotted KEY such as poilc.gamma=0.9")
     try:
         value = parse_yaml(raw) if raw.strip() else None

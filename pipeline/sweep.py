@@ -55,13 +55,13 @@ OWN_KEYS = ("out", "spawn_key")
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
     """``["poilc.gamma=0.9,0.99", ...]`` as ``{"poilc.gamma": [0.9, 0.99]}`` (values are YAML)."""
-    from pipeline.config import parse_yaml
+    from pipeline.config import is_dotted_key, parse_yaml
 
     grid: dict[str, list[Any]] = {}
     for item in items:
         key, sep, raw = item.partition("=")
         key = key.strip()
-        if not sep or not key or any(not part.isidentifier() for part in key.split(".")):
+        if not sep or not is_dotted_key(key):
             raise ConfigError(f"--grid {item!r}: expected KEY=V1,V2,... with a dotted KEY such as poilc.gamma=0.9,0.99")
         try:
             values = parse_yaml(f"[{raw}]")
@@ -270,13 +270,13 @@ def is_sweep(path: Path) -> bool:
 def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
     """The sweep record to continue (a new one when the directory is new or ``force``); refuses a
     directory that holds something else or a sweep of other parameters.  Changes nothing but ``force``'s clearing."""
-    from pipeline.runner import differing_keys
+    from pipeline.runner import LOCK, differing_keys
 
     out = plan.out
     if out.exists() and not out.is_dir():
         raise RunDirError(f"{out}: exists and is not a directory")
     record = {"format": SWEEP_FORMAT, "spec": plan.spec, "runs": {}}
-    if out.is_dir() and any(p.name != ".lock" for p in out.iterdir()):
+    if out.is_dir() and any(p.name != LOCK for p in out.iterdir()):
         if not is_sweep(out):
             raise RunDirError(f"{out}: not empty and not a sweep directory (no {SWEEP_FILE}); choose another --out")
         if force:
@@ -292,13 +292,6 @@ def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
                               f"{' ...' if len(keys) > 5 else ''}); use --force to replace it or choose another --out")
         record["runs"] = old["runs"]
     return record
-
-
-def clear_sweep_dir(out: Path) -> None:
-    for p in out.iterdir():
-        if p.name == ".lock":
-            continue
-        shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
 
 
 def write_record(out: Path, record: dict[str, Any]) -> None:
@@ -335,11 +328,11 @@ def _client(scheduler: str | None, workers: int | None):
 
     from pipeline.parallel import cores
 
-    # one task per worker at a time (a run is long; Dask's default queues 1.1 per thread), and
-    # the dashboard on a free port, so that two sweeps side by side do not collide
-    # The workers are started with SIGINT ignored (Python keeps an ignored SIGINT at start-up), so
-    # that Ctrl-C reaches only this process, which then closes the cluster, instead of every worker
-    # printing its own KeyboardInterrupt.
+    # One task per worker at a time (a run is long; Dask's default queues 1.1 per thread), and the
+    # dashboard on a free port, so that two sweeps side by side do not collide.  The workers are
+    # started with SIGINT ignored (Python keeps an ignored SIGINT at start-up), so that Ctrl-C
+    # reaches only this process, which then closes the cluster, instead of every worker printing
+    # its own KeyboardInterrupt.
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() else None
     try:
         with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
@@ -357,7 +350,7 @@ def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = No
 
     A scheduler that cannot be reached is reported before anything is written;
     a local cluster is started only when some run is to be done."""
-    from pipeline.runner import RunLock
+    from pipeline.runner import RunLock, clear_run_dir
 
     prepare_sweep_dir(plan, force)  # refuse early, before connecting; checked again under the lock
     connection = _Connection(scheduler, workers)
@@ -374,7 +367,7 @@ def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = No
                     shutil.rmtree(plan.out, ignore_errors=True)
                 raise
             if force:
-                clear_sweep_dir(plan.out)
+                clear_run_dir(plan.out)  # everything but the lock, as for a run directory
             return _run_locked(plan, record, connection, show_progress)
     finally:
         connection.close()
