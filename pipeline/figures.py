@@ -28,7 +28,7 @@ of a curve, and its legend entry says how many trials were left out.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -74,8 +74,10 @@ FILES = (
 # ----------------------------------------------------------------------------- public
 
 
-def draw_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame, out_dir: Path) -> list[Path]:
-    """Draw every figure that the tables have data for into ``out_dir``.
+def draw_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame, out_dir: Path,
+                 names: Sequence[str] | None = None) -> list[Path]:
+    """Draw every figure that the tables have data for into ``out_dir`` (of ``names`` only, when
+    given: file names of :data:`FILES`).
 
     ``out_dir`` is created if missing.  Each PNG is written atomically (a temporary
     file in ``out_dir``, then a rename), so a failure never leaves a partial file;
@@ -84,23 +86,29 @@ def draw_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFr
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, fig in make_figures(metrics, samples, bounds).items():
+    for name, fig in make_figures(metrics, samples, bounds, names).items():
         path = out_dir / name
         save_png_atomic(fig, path)
         written.append(path)
     return written
 
 
-def make_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame) -> dict[str, Figure]:
-    """The figures the tables have data for, keyed by file name (see :data:`FILES`)."""
-    figures: dict[str, Figure | None] = {
-        "fig2_output.png": fig_trials(samples, "y", reference=True),
-        "fig3_error.png": fig_trials(samples, "e", reference=False),
-        "fig4_cost.png": fig_cost(metrics),
-        "fig5_modelling_error.png": fig_modelling_error(metrics),
-        "fig6_rmse.png": fig_rmse(metrics),
-        "fig7_bounds.png": fig_bounds(metrics, bounds),
+def make_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame,
+                 names: Sequence[str] | None = None) -> dict[str, Figure]:
+    """The figures the tables have data for, keyed by file name (see :data:`FILES`); of ``names``
+    only, when given."""
+    builders = {
+        "fig2_output.png": lambda: fig_trials(samples, "y", reference=True),
+        "fig3_error.png": lambda: fig_trials(samples, "e", reference=False),
+        "fig4_cost.png": lambda: fig_cost(metrics),
+        "fig5_modelling_error.png": lambda: fig_modelling_error(metrics),
+        "fig6_rmse.png": lambda: fig_rmse(metrics),
+        "fig7_bounds.png": lambda: fig_bounds(metrics, bounds),
     }
+    unknown = sorted(set(names or ()) - set(builders))
+    if unknown:
+        raise ValueError(f"no figure named {', '.join(unknown)} (figures: {', '.join(FILES)})")
+    figures = {name: build() for name, build in builders.items() if names is None or name in names}
     return {name: fig for name, fig in figures.items() if fig is not None}
 
 
@@ -272,15 +280,19 @@ def fig_bounds(metrics: pl.DataFrame, bounds: pl.DataFrame | None) -> Figure | N
     ]
     if not designs:
         return None
-    fig, axes = _figure((12.0, 3.0 * len(designs) + 0.8), len(designs), 3, top=0.8, hgap=0.9)
+    # one trial axis for every panel, numbered on the bottom row only (fewer labels to lay out)
+    fig, axes = _figure((12.0, 3.0 * len(designs) + 0.8), len(designs), 3, top=0.8, hgap=0.55, sharex=True)
     fig.suptitle("Beyond the paper: bound checks against trial (Remarks 1-2, eqs. 42 and 50)")
-    for row, d in zip(axes, designs):
+    for i, (row, d) in enumerate(zip(axes, designs)):
         frame = _design_frame(metrics, d)
         _panel_contraction(row[0], frame, d)
         _panel_products(row[1], frame, d, _fitted(bounds, d))
         _panel_jacobian(row[2], frame, d)
         for ax in row:
             _trial_axis(ax)
+            if i < len(designs) - 1:
+                ax.set_xlabel("")
+                ax.tick_params(axis="x", labelbottom=False)
     return fig
 
 
@@ -468,7 +480,8 @@ def _set_limits(ax: Axes, x: np.ndarray, y: np.ndarray) -> None:
 
 
 def _log_y(ax: Axes) -> None:
-    """A log y axis; minor ticks only when it spans few decades (where they carry labels).
+    """A log y axis with plain-text tick labels (:func:`unicode_log_formatter`); minor ticks only
+    when it spans few decades (where they carry labels).
 
     Over many decades the unlabelled minor ticks add clutter, and most of the
     drawing time.
@@ -476,9 +489,39 @@ def _log_y(ax: Axes) -> None:
     from matplotlib.ticker import NullLocator
 
     ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(unicode_log_formatter())
+    ax.yaxis.set_minor_formatter(unicode_log_formatter())
     lo, hi = ax.get_ylim()
     if lo > 0 and hi / lo > 1e3:
         ax.yaxis.set_minor_locator(NullLocator())
+
+
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+def mathtext_to_unicode(label: str) -> str:
+    """A log-axis tick label of matplotlib's (``$\\mathdefault{2\\times10^{-3}}$``) as plain text
+    (``2×10⁻³``); any other label unchanged."""
+    import re
+
+    match = re.fullmatch(r"\$\\mathdefault\{(.*)\}\$", label)
+    if match is None:
+        return label
+    text = match.group(1).replace("\\times", "×")
+    return re.sub(r"\^\{(-?\d+)\}", lambda m: m.group(1).translate(_SUPERSCRIPT), text).replace("-", "−")
+
+
+def unicode_log_formatter():
+    """The formatter matplotlib gives a log axis (``LogFormatterSciNotation``, base 10, for major and
+    minor ticks), its labels as plain Unicode text: the same ticks and numbers without the
+    mathtext parser, which took about a third of the drawing time of the figures."""
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    class UnicodeLogFormatter(LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            return mathtext_to_unicode(super().__call__(x, pos))
+
+    return UnicodeLogFormatter(10.0)
 
 
 def _trial_axis(ax: Axes) -> None:

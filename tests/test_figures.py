@@ -342,3 +342,54 @@ def test_fig7_partial_columns(tables):
     assert len(fig.axes) == 6
     ddpilc_b = fig.axes[4]
     assert ddpilc_b.get_lines() == [] and any(t.get_text() == "no data" for t in ddpilc_b.texts)
+
+
+def test_a_subset_of_the_figures_is_drawn_alone(tmp_path, tables):
+    paths = draw_figures(*tables, tmp_path, ["fig7_bounds.png", "fig2_output.png"])
+    assert [p.name for p in paths] == ["fig2_output.png", "fig7_bounds.png"]  # in figure order
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig2_output.png", "fig7_bounds.png"]
+    with pytest.raises(ValueError, match="no figure named fig9.png"):
+        make_figures(*tables, ["fig9.png"])
+
+
+@pytest.mark.parametrize("label, text", [
+    ("$\\mathdefault{10^{-3}}$", "10⁻³"),
+    ("$\\mathdefault{10^{12}}$", "10¹²"),
+    ("$\\mathdefault{2\\times10^{-1}}$", "2×10⁻¹"),
+    ("$\\mathdefault{10^{0}}$", "10⁰"),
+    ("$\\mathdefault{0.5}$", "0.5"),
+    ("", ""),
+    ("plain", "plain"),
+])
+def test_log_tick_labels_become_plain_text(label, text):
+    assert figures.mathtext_to_unicode(label) == text
+
+
+def test_log_axes_keep_matplotlibs_ticks_and_numbers_without_mathtext():
+    """The Unicode formatter labels the same ticks with the same numbers as matplotlib's own."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    for lo, hi in ((1e-9, 10.0), (0.3, 4.0), (2.0, 30.0)):
+        labels = {}
+        for own in (False, True):
+            fig = Figure()
+            FigureCanvasAgg(fig)
+            ax = fig.add_subplot()
+            ax.plot([0, 1], [lo, hi])
+            if own:
+                figures._log_y(ax)
+            else:
+                ax.set_yscale("log")
+                if hi / lo > 1e3:
+                    from matplotlib.ticker import NullLocator
+
+                    ax.yaxis.set_minor_locator(NullLocator())
+                assert isinstance(ax.yaxis.get_major_formatter(), LogFormatterSciNotation)
+            fig.canvas.draw()
+            labels[own] = [(t.get_position()[1], t.get_text()) for t in
+                           ax.yaxis.get_ticklabels() + ax.yaxis.get_ticklabels(minor=True) if t.get_text()]
+        assert labels[False], (lo, hi)
+        assert [(y, figures.mathtext_to_unicode(s)) for y, s in labels[False]] == labels[True]
+        assert not any("$" in s for _, s in labels[True])
