@@ -225,7 +225,7 @@ def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> n
     inside the margin.  Pass the Gram matrices of scaled products ``Q = P / s``
     and ``bound / s`` with ``s`` about ``||P||`` (:func:`span_norms` uses the
     largest norm found), so that ``bound^2`` neither underflows nor overflows.
-    It costs a Gram product and a factorisation, about a tenth of a singular
+    It costs a Gram product and a factorisation, about a sixth of a singular
     value decomposition at ``n = 50``.  False means "not certified", not "larger".
     """
     from scipy.linalg import lapack
@@ -240,14 +240,10 @@ def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> n
         return out
     diagonal = np.arange(n)
     A[:, diagonal, diagonal] += t
-    try:  # usually every one is certified: one batched call
-        np.linalg.cholesky(A)
-        out[:] = True
-        return out
-    except np.linalg.LinAlgError:
-        pass
-    for i in range(len(A)):
-        out[i] = lapack.dpotrf(A[i], lower=1, clean=0, overwrite_a=1)[1] == 0
+    potrf = lapack.dpotrf
+    for i in range(len(A)):  # one LAPACK call each: half the time of numpy's batched cholesky at n = 50
+        # A[i].T is A[i]'s Fortran-ordered view (no copy); its upper triangle is A[i]'s lower one
+        out[i] = potrf(A[i].T, lower=0, clean=0, overwrite_a=1)[1] == 0
     return out
 
 
