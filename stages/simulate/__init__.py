@@ -64,8 +64,8 @@ def simulate(
         for t in range(N):
             x[t + 1] = plant.step(x[t], u[t])
             y[t] = plant.output(x[t + 1])
-            if not (np.isfinite(x[t + 1]).all() and np.isfinite(y[t]).all()
-                    and (np.abs(x[t + 1]) <= bound).all() and (np.abs(y[t]) <= bound).all()):
+            # one comparison per sample: a NaN maximum fails it as an infinite one does
+            if not (np.abs(x[t + 1]).max() <= bound and np.abs(y[t]).max() <= bound):
                 for what, value in (("state", x[t + 1]), ("output", y[t])):
                     bad = _first_bad(value, bound)
                     if bad:
