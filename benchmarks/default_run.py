@@ -42,7 +42,7 @@ t3 = time.perf_counter()
 from pipeline.figures import draw_figures
 draw_figures(tables.metrics, tables.samples, tables.bounds, out / "figures")
 t4 = time.perf_counter()
-from pipeline.cli import write_view
+from pipeline.derive import write_view
 write_view(out, tables.metrics)
 t5 = time.perf_counter()
 print(json.dumps({"imports": t1 - t0, "trials": t2 - t1, "analysis": t3 - t2, "figures": t4 - t3, "view": t5 - t4}))

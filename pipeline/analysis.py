@@ -206,6 +206,12 @@ def _schema(spec: dict[str, str]):
     return {k: getattr(pl, v) for k, v in spec.items()}
 
 
+def design_job(run_dir: Path, name: str):
+    """:func:`design_tables` of design ``name`` of the run at ``run_dir`` (a finished design: its
+    log is complete and the manifest says so), as :func:`analyse` computes it."""
+    return _design_job(run_dir, name, read_manifest(run_dir))
+
+
 def _design_job(run_dir: Path, name: str, manifest: dict):
     from pipeline.parallel import blas_limits
 

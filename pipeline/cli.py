@@ -159,62 +159,20 @@ def _parser() -> argparse.ArgumentParser:
 def cmd_run(args) -> int:
     from pipeline.analysis import rmse_summary
     from pipeline.config import load_config
-    from pipeline.runner import run
+    from pipeline.derive import run_and_derive
 
     overrides = list(args.overrides) + ([f"out={args.out}"] if args.out else [])
     config, source = load_config(args.params, overrides)
-    manifest = run(config, source, force=args.force, show_progress=not args.no_progress, resume=args.resume)
-    out = Path(config.out)
-    print(f"run directory: {out}  ({source})")
-    if not args.log_only:
-        tables = derive(out, figures=not args.no_figures, view=not args.no_view)
-        if len(tables.metrics):
-            print(rmse_summary(tables.metrics))
+    manifest, tables = run_and_derive(config, source, force=args.force, resume=args.resume,
+                                      show_progress=not args.no_progress, derive=not args.log_only,
+                                      figures=not args.no_figures, view=not args.no_view,
+                                      on_run_done=lambda: print(f"run directory: {config.out}  ({source})"))
+    if tables is not None and len(tables.metrics):
+        print(rmse_summary(tables.metrics))
     errors = [v["error"] for v in manifest["designs"].values() if v["error"]]
     for message in errors:
         print(f"error: {message}", file=sys.stderr)
     return 1 if errors else 0
-
-
-def derive(run_dir: Path, figures: bool = True, view: bool = True):
-    """Write the tables, then (optionally) the figures and run.rrd; print what was written."""
-    from pipeline.analysis import analyse, write_tables
-
-    from pipeline.parallel import background
-
-    tables = analyse(run_dir)
-    write_tables(run_dir, tables)
-    print(f"tables: {run_dir}/{{metrics,samples,bounds}}.parquet")
-    # the timeline is written in a second process while the figures are drawn here
-    wait_view = background(write_view_of, Path(run_dir)) if view else None
-    try:
-        if figures:
-            from pipeline.figures import draw_figures
-
-            paths = draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / "figures")
-            print(f"figures: {len(paths)} PNG files in {Path(run_dir) / 'figures'}")
-    finally:
-        path = wait_view() if wait_view is not None else None  # never leave the timeline's process behind
-    if path is not None:
-        print(f"timeline: {path}  (open with: rerun {path})")
-    return tables
-
-
-def write_view_of(run_dir: Path) -> Path:
-    """``run.rrd`` from the run's logs and its (just written) metrics table."""
-    import polars as pl
-
-    from pipeline.analysis import table_path
-
-    return write_view(run_dir, pl.read_parquet(table_path(run_dir, "metrics"), glob=False))
-
-
-def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
-    from pipeline.analysis import read_run
-    from pipeline.view import write_rrd
-
-    manifest, logs = read_run(run_dir, expand=True)
-    return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest)
 
 
 def cmd_sweep(args) -> int:
@@ -370,6 +328,7 @@ def cmd_figures(args) -> int:
 
 def cmd_view(args) -> int:
     from pipeline.analysis import load_tables
+    from pipeline.derive import write_view
     from pipeline.view import spawn_viewer
 
     _not_for_sweeps(args.run_dir, "view")

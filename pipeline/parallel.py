@@ -109,3 +109,136 @@ def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
             pool.shutdown()
 
     return wait
+
+
+#: libraries with thread pools of their own: a process that has imported one must not fork
+THREADED_MODULES = ("polars", "pyarrow", "rerun", "rerun_bindings", "distributed", "torch")
+
+
+def fork_is_safe() -> bool:
+    """Whether this process may fork a :class:`Helper`: Linux, one thread, and none of
+    :data:`THREADED_MODULES` imported (a forked child could find their locks held)."""
+    import threading
+
+    return (sys.platform.startswith("linux") and threading.active_count() == 1
+            and not any(name in sys.modules for name in THREADED_MODULES))
+
+
+class HelperDied(RuntimeError):
+    """A helper process ended without giving the result of its job."""
+
+
+class Helper:
+    """A worker process forked now that runs the jobs sent to it, one at a time, in order.
+
+    Fork it before this process has threads or thread-pooled libraries (polars,
+    rerun): the helper inherits what is imported (numpy, the stages) for free,
+    imports ``warm`` at once (say matplotlib, while the trials run here), and may
+    then use any library, since nothing is forked from it.  Nothing may be forked
+    from this process after it either: a thread here receives the helper's
+    results as soon as they are sent (a result is larger than a pipe holds, and
+    the helper would otherwise wait until it is asked for).  The helper ignores
+    SIGINT, so that Ctrl-C reaches this process alone, which then closes it
+    (:meth:`close`); it exits by itself when this process goes away.  Jobs and
+    results are pickled: send small arguments (paths, names), and collect each
+    result with :meth:`result` in the order of :meth:`submit`.
+    """
+
+    def __init__(self, name: str, warm: Iterable[str] = ()):
+        import queue
+        import threading
+
+        ctx = multiprocessing.get_context("fork")
+        self.name = name
+        self._conn, child = ctx.Pipe()
+        self._process = ctx.Process(target=_helper_main, args=(child, tuple(warm)), name=name, daemon=True)
+        self._process.start()
+        child.close()
+        self.pending = 0
+        self._results: queue.Queue = queue.Queue()
+        self._reader = threading.Thread(target=self._receive, name=f"{name} results", daemon=True)
+        self._reader.start()
+
+    def _receive(self) -> None:
+        while True:
+            try:
+                self._results.put(self._conn.recv())
+            except (EOFError, OSError):
+                self._results.put(None)  # the helper ended
+                return
+            except Exception as exc:  # noqa: BLE001 - a result that cannot be unpickled here
+                self._results.put((False, RuntimeError(f"the {self.name} process's result: {exc}")))
+
+    def submit(self, fn: Callable[..., Any], *args) -> None:
+        """Queue ``fn(*args)`` (a module-level function) for the helper."""
+        self._conn.send((fn, args))
+        self.pending += 1
+
+    def result(self) -> Any:
+        """The result of the oldest job not yet collected (its exception is raised here)."""
+        reply = self._results.get()
+        if reply is None:
+            self._results.put(None)  # for any later call
+            self._process.join(1.0)
+            raise HelperDied(f"the {self.name} process ended (exit code {self._process.exitcode}) "
+                             "without finishing its work")
+        self.pending -= 1
+        ok, value = reply
+        if ok:
+            return value
+        raise value
+
+    def close(self) -> None:
+        """Stop the helper (at once if it is still working) and wait for it."""
+        try:
+            self._conn.send(None)
+        except OSError:
+            pass
+        self._process.join(0.05 if self.pending else 5.0)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join()
+        self._reader.join(5.0)
+        self._conn.close()
+
+
+def _helper_main(conn, warm: tuple[str, ...]) -> None:
+    import importlib
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for module in warm:
+        try:
+            importlib.import_module(module)
+        except ImportError:  # reported by the job that needs it
+            pass
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):  # the parent went away
+            return
+        if job is None:
+            return
+        fn, args = job
+        try:
+            reply = (True, fn(*args))
+        except BaseException as exc:  # noqa: BLE001 - every failure goes back to the parent
+            reply = (False, _transferable(exc))
+        try:
+            conn.send(reply)
+        except (EOFError, OSError):
+            return
+        except Exception as exc:  # noqa: BLE001 - an unpicklable result or exception
+            conn.send((False, RuntimeError(f"{fn.__name__}: {type(exc).__name__}: {exc}")))
+
+
+def _transferable(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling (its class can be rebuilt from its arguments), else a
+    RuntimeError with its message."""
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:  # noqa: BLE001
+        return RuntimeError(f"{type(exc).__name__}: {exc}")

@@ -29,7 +29,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -340,11 +340,14 @@ def _lookup(data: Any, key: str) -> Any:
     return data
 
 
-def run(config, source: str, force: bool = False, show_progress: bool = True, resume: bool = False) -> dict[str, Any]:
+def run(config, source: str, force: bool = False, show_progress: bool = True, resume: bool = False,
+        on_design_done: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run every design of ``config``; returns the manifest (also written to the run directory).
 
     With ``resume``, continue the interrupted run in ``config.out`` instead
-    (designs already complete or failed are left as they are).
+    (designs already complete or failed are left as they are).  ``on_design_done(name)``
+    is called when a design has finished (complete or failed), its log closed and the
+    manifest saying so written (:mod:`pipeline.derive` starts its analysis then).
     """
     case = prepare(config)
     out = Path(config.out)
@@ -353,10 +356,11 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
     if not resume:
         prepare_run_dir(out, force)
     with RunLock(out):  # held from here to the end: no second run writes beside this one
-        return _start(case, config, source, out, resume, show_progress)
+        return _start(case, config, source, out, resume, show_progress, on_design_done)
 
 
-def _start(case: Case, config, source: str, out: Path, resume: bool, show_progress: bool) -> dict[str, Any]:
+def _start(case: Case, config, source: str, out: Path, resume: bool, show_progress: bool,
+           on_design_done: Callable[[str], None] | None) -> dict[str, Any]:
     if resume:
         manifest, done, repair = plan_resume(config, out)
         now = fingerprint()
@@ -378,10 +382,11 @@ def _start(case: Case, config, source: str, out: Path, resume: bool, show_progre
             manifest["designs"][name] = {"log": log_path(out, name).name, "trials_completed": 0,
                                          "trials_requested": config.trials, "status": "pending", "error": None}
         done, repair = {name: [] for name in case.designs}, {}
-    return _run(case, config, out, manifest, done, repair, show_progress)
+    return _run(case, config, out, manifest, done, repair, show_progress, on_design_done)
 
 
-def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict, show_progress: bool) -> dict[str, Any]:
+def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict, show_progress: bool,
+         on_design_done: Callable[[str], None] | None) -> dict[str, Any]:
     meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
     for name, records in repair.items():
         LogWriter.resume(log_path(out, name), name, meta, records).close()
@@ -408,6 +413,8 @@ def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict
                 "stage_seconds": {k: round(v, 4) for k, v in outcome.stage_seconds.items()},
             })
             write_json_atomic(out / MANIFEST, manifest)
+            if on_design_done is not None:
+                on_design_done(name)
     failed = [d for d, v in manifest["designs"].items() if v["status"] != "complete"]
     manifest["status"] = "failed" if failed else "complete"
     write_json_atomic(out / MANIFEST, manifest)

@@ -196,3 +196,31 @@ def test_a_user_plant_with_wrong_shapes_is_refused_before_any_trial(tmp_path, ca
     err = capsys.readouterr().err
     assert "plant.name" in err and "output() returns shape (2,)" in err and "shape (1,)" in err
     assert not out.exists()
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the run's helper processes need two cores")
+def test_run_with_helper_processes_writes_what_a_run_without_them_writes(tmp_path):
+    """`run` on two cores analyses, draws and writes the timeline in two forked helpers
+    (pipeline.derive); with POILC_WORKERS=1 it does everything in order in one process.  The
+    tables are equal, the figures byte for byte."""
+    import polars as pl
+
+    outs = {}
+    for label, workers in (("helpers", None), ("alone", "1")):
+        out = outs[label] = tmp_path / label
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        env.pop("POILC_WORKERS", None)
+        if workers:
+            env["POILC_WORKERS"] = workers
+        done = subprocess.run([sys.executable, "-m", "pipeline", "run", "--set", "trials=5", "--out", str(out)],
+                              capture_output=True, text=True, cwd=ROOT, env=env, timeout=600)
+        assert done.returncode == 0, done.stderr
+        assert "figures: 6 PNG files" in done.stdout and "timeline:" in done.stdout
+        assert (out / "run.rrd").stat().st_size > 0
+    for name in ("metrics", "samples", "bounds"):
+        a, b = (pl.read_parquet(outs[k] / f"{name}.parquet") for k in ("helpers", "alone"))
+        assert a.equals(b), name
+    figures = sorted(p.name for p in (outs["helpers"] / "figures").iterdir())
+    assert figures == sorted(p.name for p in (outs["alone"] / "figures").iterdir()) and len(figures) == 6
+    for name in figures:
+        assert (outs["helpers"] / "figures" / name).read_bytes() == (outs["alone"] / "figures" / name).read_bytes(), name

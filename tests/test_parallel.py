@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
 from pipeline import parallel
 from pipeline.analysis import analyse
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def square(x):
@@ -48,3 +51,104 @@ def test_blas_threads_policy(monkeypatch):
     monkeypatch.setenv(parallel.BLAS_AUTO_ENV, "1")
     assert parallel.blas_threads(50) == 1
     assert parallel.blas_threads(parallel.BLAS_THREADS_FROM) == parallel.cores()
+
+
+# ----------------------------------------------------------------------------- helpers (pipeline.derive)
+
+
+class Unpicklable(Exception):
+    def __init__(self, a, b):  # pickling rebuilds it from one argument: fails
+        super().__init__(f"{a} {b}")
+
+
+def raise_unpicklable():
+    raise Unpicklable(1, 2)
+
+
+def interrupt_myself():
+    import signal
+
+    os.kill(os.getpid(), signal.SIGINT)
+    return "still here"
+
+
+def test_a_helper_runs_jobs_in_order_in_another_process():
+    helper = parallel.Helper("test helper")
+    try:
+        helper.submit(os.getpid)
+        helper.submit(divmod, 7, 2)
+        assert helper.pending == 2
+        assert helper.result() != os.getpid()
+        assert helper.result() == (3, 1)
+        assert helper.pending == 0
+    finally:
+        helper.close()
+
+
+def test_a_helpers_errors_reach_the_caller_and_it_goes_on():
+    helper = parallel.Helper("test helper")
+    try:
+        helper.submit(divmod, 1, 0)
+        helper.submit(raise_unpicklable)
+        helper.submit(interrupt_myself)  # Ctrl-C is for the parent: the helper ignores SIGINT
+        helper.submit(divmod, 4, 2)
+        with pytest.raises(ZeroDivisionError):
+            helper.result()
+        with pytest.raises(RuntimeError, match="Unpicklable: 1 2"):
+            helper.result()
+        assert helper.result() == "still here"
+        assert helper.result() == (2, 0)
+    finally:
+        helper.close()
+
+
+def test_a_helper_that_dies_is_reported_not_waited_for():
+    helper = parallel.Helper("test helper")
+    try:
+        helper.submit(os._exit, 3)
+        with pytest.raises(parallel.HelperDied, match="test helper process ended \\(exit code 3\\)"):
+            helper.result()
+        with pytest.raises(parallel.HelperDied):  # and again, not a hang
+            helper.result()
+    finally:
+        helper.close()
+
+
+def test_closing_a_busy_helper_stops_it():
+    import time
+
+    helper = parallel.Helper("test helper")
+    helper.submit(time.sleep, 60)
+    start = time.monotonic()
+    helper.close()
+    assert time.monotonic() - start < 10
+    assert not helper._process.is_alive()
+
+
+def test_fork_is_safe_only_before_polars_or_threads():
+    import subprocess
+    import sys
+
+    code = ("import threading\nfrom pipeline.parallel import fork_is_safe\nprint(fork_is_safe())\n"
+            "e = threading.Event(); t = threading.Thread(target=e.wait); t.start()\n"
+            "print(fork_is_safe()); e.set(); t.join()\n"
+            "print(fork_is_safe())\nimport polars\nprint(fork_is_safe())\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.stdout.split() == ["True", "False", "True", "False"], done.stderr
+
+
+def test_analyses_in_helpers_give_the_tables_of_analyse(small_run):
+    """The analysis jobs of a run's helpers (numpy only, so safe to fork here) assemble into the
+    tables of ``analyse``."""
+    from pipeline.derive import _Helpers
+
+    helpers = _Helpers(small_run, parallel.Helper("first"), parallel.Helper("second"))
+    try:
+        helpers.analyse("ptype")  # as the runner reports designs; the others are started by tables()
+        tables = helpers.tables(small_run)
+    finally:
+        helpers.close()
+    reference = analyse(small_run)
+    for name in ("metrics", "samples", "bounds"):
+        assert getattr(tables, name).equals(getattr(reference, name)), name

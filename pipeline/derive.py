@@ -1,0 +1,186 @@
+"""What ``python -m pipeline run`` writes after the logs: tables, figures, timeline.
+
+:func:`run_and_derive` runs the designs (:func:`pipeline.runner.run`) and then
+writes the analysis tables (:mod:`pipeline.analysis`), the figures
+(:mod:`pipeline.figures`) and ``run.rrd`` (:mod:`pipeline.view`), each from the
+logs as the separate commands would.  On two or more cores it forks two helper
+processes before the first trial (:class:`pipeline.parallel.Helper`): while the
+trials run here, one imports matplotlib and the other rerun, and each design's
+analysis starts in one of them as soon as its log is complete; then one draws
+the figures while the other writes the timeline.  The tables, figures and
+timeline are the same as those of ``analyse``, ``figures`` and ``view`` (every
+job is computed single-threaded, as it would be alone).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+#: modules each helper imports while the trials run
+FIGURE_MODULES = ("polars", "matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.collections")
+VIEW_MODULES = ("polars", "rerun", "pipeline.view")
+#: the figures the second helper draws after the timeline, while the first draws the rest (fig7, of
+#: twelve panels): the two take about as long
+BESIDE_VIEW = ("fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png")
+
+
+def run_and_derive(config, source: str, *, force: bool = False, resume: bool = False, show_progress: bool = True,
+                   derive: bool = True, figures: bool = True, view: bool = True,
+                   on_run_done: Callable[[], None] | None = None):
+    """Run the designs of ``config``, then (with ``derive``) write the tables and, as asked, the
+    figures and the timeline; returns ``(manifest, tables or None)``.  ``on_run_done()`` is
+    called between the two."""
+    from pipeline.runner import run
+
+    helpers = _Helpers.start(config, figures, view) if derive else None
+    try:
+        manifest = run(config, source, force=force, show_progress=show_progress, resume=resume,
+                       on_design_done=helpers.analyse if helpers else None)
+        if on_run_done is not None:
+            on_run_done()
+        tables = derive_outputs(Path(config.out), figures, view, helpers) if derive else None
+    finally:
+        if helpers is not None:
+            helpers.close()
+    return manifest, tables
+
+
+def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpers: "_Helpers | None" = None):
+    """Write the tables, then (optionally) the figures and run.rrd; print what was written."""
+    from pipeline.analysis import analyse, write_tables
+
+    run_dir = Path(run_dir)
+    tables = helpers.tables(run_dir) if helpers is not None else analyse(run_dir)
+    write_tables(run_dir, tables)
+    print(f"tables: {run_dir}/{{metrics,samples,bounds}}.parquet")
+    if helpers is not None:
+        paths, path = helpers.derive(run_dir, figures, view)
+    else:
+        from pipeline.parallel import background
+
+        # the timeline is written in a second process while the figures are drawn here
+        wait_view = background(write_view_of, run_dir) if view else None
+        try:
+            paths = draw_figures_of(run_dir, tables) if figures else None
+        finally:
+            path = wait_view() if wait_view is not None else None  # never leave the timeline's process behind
+    if paths is not None:
+        print(f"figures: {len(paths)} PNG files in {run_dir / 'figures'}")
+    if path is not None:
+        print(f"timeline: {path}  (open with: rerun {path})")
+    return tables
+
+
+class _Helpers:
+    """The two helper processes of a run.  Each design's analysis goes to the one with fewer jobs
+    waiting; then the first draws fig7 while the second writes the timeline and draws the other
+    figures (:data:`BESIDE_VIEW`)."""
+
+    def __init__(self, run_dir: Path, first, second):
+        self._run_dir = run_dir
+        self.first, self.second = first, second
+        self._analyses: dict[str, Any] = {}  # design -> the helper computing its tables
+
+    @classmethod
+    def start(cls, config, figures: bool, view: bool) -> "_Helpers | None":
+        """Fork the helpers, or None where they would not help or could not be forked safely: one
+        core, ``POILC_WORKERS=1``, long trials (whose analysis uses every core for one design at a
+        time), or a process that already has threads or imported polars or rerun (say, a
+        notebook: :func:`pipeline.parallel.fork_is_safe`)."""
+        from pipeline.parallel import BLAS_THREADS_FROM, Helper, fork_is_safe, workers
+
+        if workers(2) < 2 or config.N >= BLAS_THREADS_FROM or not fork_is_safe():
+            return None
+        import importlib
+
+        importlib.import_module("pipeline.analysis")  # imported once here, inherited by both helpers
+
+        first = Helper("first helper", FIGURE_MODULES if figures else ())
+        try:
+            second = Helper("second helper", (VIEW_MODULES if view else ()) + (FIGURE_MODULES if figures else ()))
+        except BaseException:
+            first.close()
+            raise
+        return cls(Path(config.out), first, second)
+
+    def analyse(self, name: str) -> None:
+        """Start the analysis of design ``name`` (its log is complete)."""
+        from pipeline.analysis import design_job
+
+        helper = min((self.first, self.second), key=lambda h: h.pending)
+        helper.submit(design_job, self._run_dir, name)
+        self._analyses[name] = helper
+
+    def tables(self, run_dir: Path):
+        """The tables of every design of the run, from the helpers' analyses (started here for the
+        designs that were finished before a resume)."""
+        from pipeline.analysis import assemble, finished_designs
+        from pipeline.manifest import read_manifest
+
+        names = finished_designs(run_dir, read_manifest(run_dir))
+        for name in names:
+            if name not in self._analyses:
+                self.analyse(name)
+        results: dict[str, Any] = {}
+        for helper in (self.first, self.second):  # each helper's results come in the order they were asked for
+            for name in [n for n, h in self._analyses.items() if h is helper]:
+                results[name] = helper.result()
+        return assemble([results[name] for name in names])
+
+    def derive(self, run_dir: Path, figures: bool, view: bool) -> tuple[list[Path] | None, Path | None]:
+        """The figures and the timeline of the run (as asked) from its written tables: the paths of
+        the figures (in figure order) and of run.rrd, None for what was not asked for."""
+        from pipeline.figures import FILES
+
+        if figures:
+            self.first.submit(draw_figures_of, run_dir, None, [f for f in FILES if f not in BESIDE_VIEW])
+        if view:
+            self.second.submit(write_view_of, run_dir)
+        if figures:
+            self.second.submit(draw_figures_of, run_dir, None, list(BESIDE_VIEW))
+        path = self.second.result() if view else None
+        if not figures:
+            return None, path
+        paths = self.second.result() + self.first.result()
+        return sorted(paths, key=lambda p: FILES.index(p.name)), path
+
+    def close(self) -> None:
+        for helper in (self.first, self.second):
+            helper.close()
+
+
+def draw_figures_of(run_dir: Path, tables=None, names=None) -> list[Path]:
+    """The figures (of ``names`` only, when given) of the run at ``run_dir`` from its tables (read
+    from its parquet files when ``tables`` is None)."""
+    from pipeline.figures import draw_figures
+
+    if tables is None:
+        tables = _read_tables(run_dir)
+    return draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / "figures", names)
+
+
+def _read_tables(run_dir: Path):
+    import polars as pl
+
+    from pipeline.analysis import TABLES, Tables, table_path
+
+    return Tables(**{name: pl.read_parquet(table_path(run_dir, name), glob=False) for name in TABLES})
+
+
+def write_view_of(run_dir: Path) -> Path:
+    """``run.rrd`` from the run's logs and its (just written) metrics table."""
+    import polars as pl
+
+    from pipeline.analysis import table_path
+
+    return write_view(run_dir, pl.read_parquet(table_path(run_dir, "metrics"), glob=False))
+
+
+def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
+    """``run.rrd`` (or ``path``) of the run at ``run_dir`` from its logs and ``metrics``."""
+    from pipeline.analysis import read_run
+    from pipeline.view import write_rrd
+
+    manifest, logs = read_run(run_dir, expand=True)
+    return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest)
