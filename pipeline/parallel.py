@@ -16,6 +16,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import sys
+import weakref
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, Callable, Iterable, Iterator
 
@@ -134,14 +135,15 @@ class Helper:
     Fork it before this process has threads or thread-pooled libraries (polars,
     rerun): the helper inherits what is imported (numpy, the stages) for free,
     imports ``warm`` at once (say matplotlib, while the trials run here), and may
-    then use any library, since nothing is forked from it.  Nothing may be forked
-    from this process after it either: a thread here receives the helper's
-    results as soon as they are sent (a result is larger than a pipe holds, and
-    the helper would otherwise wait until it is asked for).  The helper ignores
-    SIGINT, so that Ctrl-C reaches this process alone, which then closes it
-    (:meth:`close`); it exits by itself when this process goes away.  Jobs and
-    results are pickled: send small arguments (paths, names), and collect each
-    result with :meth:`result` in the order of :meth:`submit`.
+    then use any library, since nothing is forked from it.  Fork every helper
+    before the first job, and nothing after it: from the first :meth:`submit`, a
+    thread here receives the helper's results as soon as they are sent (a result
+    is larger than a pipe holds, and the helper would otherwise wait until it is
+    asked for).  The helper ignores SIGINT, so that Ctrl-C reaches this process
+    alone, which then closes it (:meth:`close`); it exits by itself when this
+    process goes away, even killed.  Jobs and results are pickled: send small
+    arguments (paths, names), and collect each result with :meth:`result` in the
+    order of :meth:`submit`.
     """
 
     def __init__(self, name: str, warm: Iterable[str] = ()):
@@ -151,13 +153,16 @@ class Helper:
         ctx = multiprocessing.get_context("fork")
         self.name = name
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_helper_main, args=(child, tuple(warm)), name=name, daemon=True)
+        inherited = [self._conn] + [h._conn for h in _LIVE_HELPERS]  # ends the helper must not hold
+        self._process = ctx.Process(target=_helper_main, args=(child, inherited, os.getpid(), tuple(warm)),
+                                    name=name, daemon=True)
         self._process.start()
         child.close()
+        _LIVE_HELPERS.add(self)
         self.pending = 0
         self._results: queue.Queue = queue.Queue()
+        # started by the first job, so that helpers forked one after the other fork no thread
         self._reader = threading.Thread(target=self._receive, name=f"{name} results", daemon=True)
-        self._reader.start()
 
     def _receive(self) -> None:
         while True:
@@ -171,11 +176,15 @@ class Helper:
 
     def submit(self, fn: Callable[..., Any], *args) -> None:
         """Queue ``fn(*args)`` (a module-level function) for the helper."""
+        if not self._reader.is_alive():
+            self._reader.start()
         self._conn.send((fn, args))
         self.pending += 1
 
     def result(self) -> Any:
         """The result of the oldest job not yet collected (its exception is raised here)."""
+        if not self.pending:
+            raise RuntimeError(f"{self.name}: no job to collect")
         reply = self._results.get()
         if reply is None:
             self._results.put(None)  # for any later call
@@ -198,15 +207,25 @@ class Helper:
         if self._process.is_alive():
             self._process.terminate()
             self._process.join()
-        self._reader.join(5.0)
+        if self._reader.ident is not None:
+            self._reader.join(5.0)
         self._conn.close()
+        _LIVE_HELPERS.discard(self)
 
 
-def _helper_main(conn, warm: tuple[str, ...]) -> None:
+#: the helpers of this process, whose pipe ends a newly forked helper closes
+_LIVE_HELPERS: "weakref.WeakSet[Helper]" = weakref.WeakSet()
+#: seconds between a waiting helper's checks that its parent is still there
+PARENT_CHECK = 0.2
+
+
+def _helper_main(conn, inherited, parent: int, warm: tuple[str, ...]) -> None:
     import importlib
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for other in inherited:  # the parent's ends: with them open here, the parent's death went unseen
+        other.close()
     for module in warm:
         try:
             importlib.import_module(module)
@@ -214,6 +233,9 @@ def _helper_main(conn, warm: tuple[str, ...]) -> None:
             pass
     while True:
         try:
+            while not conn.poll(PARENT_CHECK):
+                if os.getppid() != parent:  # the parent went away (killed): nobody wants the results
+                    return
             job = conn.recv()
         except (EOFError, OSError):  # the parent went away
             return

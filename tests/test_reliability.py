@@ -10,6 +10,7 @@ import signal
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -487,3 +488,44 @@ def test_stage_errors_survive_a_trip_between_processes():
     for error in (DivergenceError(3, 7, "state is not finite"), ParameterError("poilc.Q", "a ragged list", "a matrix")):
         back = pickle.loads(pickle.dumps(error))
         assert type(back) is type(error) and str(back) == str(error) and back.__dict__ == error.__dict__
+
+
+def _processes_of(out: Path) -> list[int]:
+    """Processes whose command line names ``out`` (a run and its forked helpers)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if str(out).encode() in (entry / "cmdline").read_bytes():
+                    found.append(int(entry.name))
+            except OSError:
+                pass
+    return found
+
+
+def _gone(out: Path, within: float) -> bool:
+    deadline = time.monotonic() + within
+    while _processes_of(out) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not _processes_of(out)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
+                    reason="the run's helper processes are forked on Linux with two cores")
+@pytest.mark.parametrize("sig, delay", [(signal.SIGINT, 1.0), (signal.SIGINT, 3.0), (signal.SIGKILL, 2.0)])
+def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, delay, tmp_path):
+    """Ctrl-C (SIGINT to the run) during the trials or the analysis: exit 130 and the helpers are
+    closed; SIGKILL: the helpers notice their parent is gone and exit by themselves."""
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "--out", str(out), "--no-progress"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    if sig == signal.SIGINT:
+        assert proc.returncode in (130, 0), err  # 0: the run was faster than the signal
+        assert "Traceback" not in err
+    else:
+        assert proc.returncode == -signal.SIGKILL
+    assert _gone(out, within=30), _processes_of(out)
