@@ -244,9 +244,9 @@ def assemble(results) -> Tables:
     return Tables(metrics=metrics, samples=samples, bounds=bounds)
 
 
-def analyse(run_dir: Path) -> Tables:
+def analyse(run_dir: Path, workers: int | None = None) -> Tables:
     """Build the tables of the run at ``run_dir`` from its logs (one worker process per design, see
-    :mod:`pipeline.parallel`)."""
+    :mod:`pipeline.parallel`; ``workers=1``: all in this process)."""
     from pipeline.parallel import map_ordered
 
     from pipeline.parallel import BLAS_THREADS_FROM
@@ -255,7 +255,7 @@ def analyse(run_dir: Path) -> Tables:
     names = finished_designs(run_dir, manifest)
     # long trials: one design at a time, each on every core (as its run), not a worker per design
     large = int(manifest["params"].get("N", 0)) >= BLAS_THREADS_FROM
-    return assemble(map_ordered(_design_job, [(run_dir, name, manifest) for name in names], 1 if large else None))
+    return assemble(map_ordered(_design_job, [(run_dir, name, manifest) for name in names], 1 if large else workers))
 
 
 def metrics(run_dir: Path):

@@ -14,6 +14,7 @@ job is computed single-threaded, as it would be alone).
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
@@ -47,29 +48,53 @@ def run_and_derive(config, source: str, *, force: bool = False, resume: bool = F
 
 
 def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpers: "_Helpers | None" = None):
-    """Write the tables, then (optionally) the figures and run.rrd; print what was written."""
+    """Write the tables, then (optionally) the figures and run.rrd; print what was written.
+
+    With ``helpers``, in them; should one of them die (killed, out of memory), with a
+    warning, here instead (in this process alone: nothing may be forked beside their
+    threads).
+    """
     from pipeline.analysis import analyse, write_tables
+    from pipeline.parallel import HelperDied
 
     run_dir = Path(run_dir)
-    tables = helpers.tables(run_dir) if helpers is not None else analyse(run_dir)
+    tables, done = None, None
+    if helpers is not None:
+        try:
+            tables = helpers.tables(run_dir)
+        except HelperDied as exc:
+            _instead(exc, "analysing")
+    if tables is None:
+        tables = analyse(run_dir, workers=1 if helpers is not None else None)
     write_tables(run_dir, tables)
     print(f"tables: {run_dir}/{{metrics,samples,bounds}}.parquet")
-    if helpers is not None:
-        paths, path = helpers.derive(run_dir, figures, view)
-    else:
-        from pipeline.parallel import background
-
-        # the timeline is written in a second process while the figures are drawn here
-        wait_view = background(write_view_of, run_dir) if view else None
+    if helpers is not None and not helpers.failed:
         try:
-            paths = draw_figures_of(run_dir, tables) if figures else None
-        finally:
-            path = wait_view() if wait_view is not None else None  # never leave the timeline's process behind
+            done = helpers.derive(run_dir, figures, view)
+        except HelperDied as exc:
+            _instead(exc, "drawing and writing the timeline")
+    paths, path = done if done is not None else _derive_here(run_dir, tables, figures, view)
     if paths is not None:
         print(f"figures: {len(paths)} PNG files in {run_dir / 'figures'}")
     if path is not None:
         print(f"timeline: {path}  (open with: rerun {path})")
     return tables
+
+
+def _instead(exc: Exception, what: str) -> None:
+    print(f"warning: {exc}; {what} in this process instead", file=sys.stderr)
+
+
+def _derive_here(run_dir: Path, tables, figures: bool, view: bool) -> tuple[list[Path] | None, Path | None]:
+    """The figures, drawn here, and the timeline, written in a second (spawned) process meanwhile."""
+    from pipeline.parallel import background
+
+    wait_view = background(write_view_of, run_dir) if view else None
+    try:
+        paths = draw_figures_of(run_dir, tables) if figures else None
+    finally:
+        path = wait_view() if wait_view is not None else None  # never leave the timeline's process behind
+    return paths, path
 
 
 class _Helpers:
@@ -81,6 +106,7 @@ class _Helpers:
         self._run_dir = run_dir
         self.first, self.second = first, second
         self._analyses: dict[str, Any] = {}  # design -> the helper computing its tables
+        self.failed: Exception | None = None  # a helper died: derive_outputs does the rest itself
 
     @classmethod
     def start(cls, config, figures: bool, view: bool) -> "_Helpers | None":
@@ -108,24 +134,42 @@ class _Helpers:
         """Start the analysis of design ``name`` (its log is complete)."""
         from pipeline.analysis import design_job
 
+        from pipeline.parallel import HelperDied
+
+        if self.failed is not None:
+            return
         helper = min((self.first, self.second), key=lambda h: h.pending)
-        helper.submit(design_job, self._run_dir, name)
+        try:
+            helper.submit(design_job, self._run_dir, name)
+        except HelperDied as exc:  # the trials go on; the analysis is done after them, here
+            self.failed = exc
+            return
         self._analyses[name] = helper
 
     def tables(self, run_dir: Path):
         """The tables of every design of the run, from the helpers' analyses (started here for the
         designs that were finished before a resume)."""
+        import importlib
+
         from pipeline.analysis import assemble, finished_designs
         from pipeline.manifest import read_manifest
+        from pipeline.parallel import HelperDied
 
         names = finished_designs(run_dir, read_manifest(run_dir))
         for name in names:
             if name not in self._analyses:
                 self.analyse(name)
+        importlib.import_module("polars")  # for assemble: imported while the helpers finish, not after
         results: dict[str, Any] = {}
-        for helper in (self.first, self.second):  # each helper's results come in the order they were asked for
-            for name in [n for n, h in self._analyses.items() if h is helper]:
-                results[name] = helper.result()
+        try:
+            if self.failed is not None:
+                raise self.failed
+            for helper in (self.first, self.second):  # each helper's results come in the order asked for
+                for name in [n for n, h in self._analyses.items() if h is helper]:
+                    results[name] = helper.result()
+        except HelperDied as exc:
+            self.failed = exc
+            raise
         return assemble([results[name] for name in names])
 
     def derive(self, run_dir: Path, figures: bool, view: bool) -> tuple[list[Path] | None, Path | None]:

@@ -20,6 +20,8 @@ import weakref
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, Callable, Iterable, Iterator
 
+from pipeline.errors import PipelineError
+
 #: environment variable capping the number of worker processes
 WORKERS_ENV = "POILC_WORKERS"
 #: set by the command line when it chose the BLAS thread count itself (the user did not)
@@ -125,8 +127,8 @@ def fork_is_safe() -> bool:
             and not any(name in sys.modules for name in THREADED_MODULES))
 
 
-class HelperDied(RuntimeError):
-    """A helper process ended without giving the result of its job."""
+class HelperDied(PipelineError):
+    """A helper process ended without giving the result of its job (exit code 1)."""
 
 
 class Helper:
@@ -176,9 +178,12 @@ class Helper:
 
     def submit(self, fn: Callable[..., Any], *args) -> None:
         """Queue ``fn(*args)`` (a module-level function) for the helper."""
-        if not self._reader.is_alive():
+        if not self._reader.is_alive() and self._reader.ident is None:
             self._reader.start()
-        self._conn.send((fn, args))
+        try:
+            self._conn.send((fn, args))
+        except OSError:  # the helper is gone (a BrokenPipeError here is not our reader's)
+            raise self._died() from None
         self.pending += 1
 
     def result(self) -> Any:
@@ -188,14 +193,17 @@ class Helper:
         reply = self._results.get()
         if reply is None:
             self._results.put(None)  # for any later call
-            self._process.join(1.0)
-            raise HelperDied(f"the {self.name} process ended (exit code {self._process.exitcode}) "
-                             "without finishing its work")
+            raise self._died()
         self.pending -= 1
         ok, value = reply
         if ok:
             return value
         raise value
+
+    def _died(self) -> HelperDied:
+        self._process.join(1.0)
+        return HelperDied(f"the {self.name} process ended (exit code {self._process.exitcode}) "
+                          "without finishing its work")
 
     def close(self) -> None:
         """Stop the helper (at once if it is still working) and wait for it."""

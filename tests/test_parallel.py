@@ -152,3 +152,30 @@ def test_analyses_in_helpers_give_the_tables_of_analyse(small_run):
     reference = analyse(small_run)
     for name in ("metrics", "samples", "bounds"):
         assert getattr(tables, name).equals(getattr(reference, name)), name
+
+
+def test_a_run_whose_helper_died_is_finished_here_with_a_warning(small_run, tmp_path, capsys):
+    """derive_outputs with a helper killed (say, out of memory): a warning, then the tables, figures
+    and timeline are made in this process, the same as without helpers."""
+    import shutil
+
+    from pipeline.derive import _Helpers, derive_outputs
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(small_run, run_dir, ignore=shutil.ignore_patterns("*.parquet", "figures", "run.rrd"))
+    helpers = _Helpers(run_dir, parallel.Helper("first helper"), parallel.Helper("second helper"))
+    try:
+        helpers.first.submit(os._exit, 9)
+        with pytest.raises(parallel.HelperDied):
+            helpers.first.result()
+        helpers.analyse("poilc")  # goes to the second, still alive
+        helpers.analyse("ptype")  # to the dead one: noticed here or when its result is asked for
+        tables = derive_outputs(run_dir, helpers=helpers)
+    finally:
+        helpers.close()
+    err = capsys.readouterr().err
+    assert "warning: the first helper process ended (exit code 9)" in err and "in this process instead" in err
+    reference = analyse(small_run)
+    for name in ("metrics", "samples", "bounds"):
+        assert getattr(tables, name).equals(getattr(reference, name)), name
+    assert len(list((run_dir / "figures").glob("*.png"))) == 6 and (run_dir / "run.rrd").is_file()
