@@ -208,7 +208,7 @@ class SpanNorms:
 CERTIFY_MARGIN = 1e-10
 ROUNDING = 16.0
 #: products decomposed per round while searching for the worst of a span
-SVD_BATCH = 8
+SVD_BATCH = 4
 
 
 def skip_margin(n: int) -> float:
@@ -277,8 +277,8 @@ def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
 
     All ``K (K+1) / 2`` products are formed, one batched matrix product per span
     length ``h``.  The worst of each span is found exactly without decomposing
-    every product: the likely worst ones (the largest Frobenius norm, the first,
-    the previous span's worst and its neighbour) are decomposed first; a product
+    every product: the first and the one at the previous span's worst ``j`` (the
+    likely worst) are decomposed first; a product
     whose Frobenius norm, or :func:`certified_below`, proves it below the largest
     norm found (by :func:`skip_margin`) is skipped; the rest are decomposed, the
     largest Frobenius norms first, re-certifying the others whenever the largest
@@ -301,7 +301,7 @@ def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
             P = np.matmul(M[h:], P[: K - h])
         n = K - h
         fro = frobenius(P)
-        seeds = sorted({0, int(np.argmax(fro)), min(previous, n - 1), max(min(previous, n - 1) - 1, 0)})
+        seeds = sorted({0, min(previous, n - 1)})
         values = np.linalg.svd(P[seeds], compute_uv=False)[:, 0]
         first[h] = values[0]
         best, best_j = _best(values, seeds, -np.inf, 0)

@@ -342,12 +342,18 @@ def test_span_norms_regressions(path, monkeypatch):
     A[0, 0] = np.linalg.norm(B)
     cases = [[A, B, A], [np.array([[1e-200]]), np.array([[2e-200]]), np.array([[3e-200]])],
              [np.diag([0.5, 0.5]), np.diag([1.0, 0.5]), np.diag([1.0, 0.9])]]
-    # the worst of span 0 found only in the second batch, after the first raised the largest norm
-    # found from 1 to 2, so that the remaining candidate must be certified again, against 2
+    # B ties the worst, found first (its Frobenius norm is one ulp below it): only the margin of the
+    # Frobenius skip keeps B, the smallest j attaining the worst, from being skipped
+    sigma = np.linalg.norm(B, 2)
+    tie = np.zeros((4, 4))
+    tie[0, 0] = sigma
+    cases.append([0.1 * np.eye(4), B] + [0.9 * sigma * np.eye(4)] * 3 + [tie])
+    # the worst of span 0 found only in a later batch, after an earlier one raised the largest norm
+    # found to 2, so that the remaining candidate must be certified again, against 2
     n = 10
-    late = [0.5 * np.eye(n), np.eye(n)]  # j = 0 and the largest Frobenius norm: the first decompositions
-    late += [np.diag([s] + [0.8] * (n - 1)) for s in [2.0, 1.1, 1.15, 1.2, 1.22, 1.25, 1.28, 1.3]]  # batch 1
-    late.append(np.diag([2.0 * (1 + 1e-5)] + [0.0] * (n - 1)))  # the worst, the smallest Frobenius norm
+    late = [0.5 * np.eye(n), np.eye(n)]  # j = 0, the first decomposition, and the largest Frobenius norm
+    late += [np.diag([s] + [0.8] * (n - 1)) for s in [2.0, 1.1, 1.15, 1.2, 1.22, 1.25, 1.28, 1.3]]  # batches
+    late.append(np.diag([2.0 * (1 + 1e-8)] + [0.0] * (n - 1)))  # the worst (by 1e-8), the smallest Frobenius norm
     cases.append(late)
     u, v = rng.standard_normal(5), rng.standard_normal(5)  # nearly rank one and within 1e-9 of each other
     cases.append([np.outer(u, v) * (1 + 1e-9 * rng.standard_normal()) for _ in range(9)])
