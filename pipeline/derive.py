@@ -5,11 +5,12 @@ writes the analysis tables (:mod:`pipeline.analysis`), the figures
 (:mod:`pipeline.figures`) and ``run.rrd`` (:mod:`pipeline.view`), each from the
 logs as the separate commands would.  On two or more cores it forks two helper
 processes before the first trial (:class:`pipeline.parallel.Helper`): while the
-trials run here, one imports matplotlib and the other rerun, and each design's
-analysis starts in one of them as soon as its log is complete; then one draws
-the figures while the other writes the timeline.  The tables, figures and
-timeline are the same as those of ``analyse``, ``figures`` and ``view`` (every
-job is computed single-threaded, as it would be alone).
+trials run here, one imports matplotlib and the other rerun and matplotlib, and
+each design's analysis starts in one of them as soon as its log is complete;
+then one draws fig7 while the other writes the timeline and draws the other
+figures.  The tables, figures and timeline are the same as those of ``analyse``,
+``figures`` and ``view`` (every job is computed single-threaded, as it would be
+alone); should a helper die, the run finishes the work itself.
 """
 
 from __future__ import annotations
@@ -133,7 +134,6 @@ class _Helpers:
     def analyse(self, name: str) -> None:
         """Start the analysis of design ``name`` (its log is complete)."""
         from pipeline.analysis import design_job
-
         from pipeline.parallel import HelperDied
 
         if self.failed is not None:
