@@ -127,6 +127,16 @@ def fork_is_safe() -> bool:
             and not any(name in sys.modules for name in THREADED_MODULES))
 
 
+class RemoteTraceback(Exception):
+    """The traceback of an exception raised in a helper (the ``__cause__`` of the one re-raised here)."""
+
+    def __init__(self, trace: str):
+        super().__init__(trace)
+
+    def __str__(self) -> str:
+        return "\n" + self.args[0].rstrip()
+
+
 class HelperDied(PipelineError):
     """A helper process ended without giving the result of its job (exit code 1)."""
 
@@ -167,14 +177,19 @@ class Helper:
         self._reader = threading.Thread(target=self._receive, name=f"{name} results", daemon=True)
 
     def _receive(self) -> None:
+        import pickle
+
         while True:
             try:
-                self._results.put(self._conn.recv())
+                data = self._conn.recv_bytes()
             except (EOFError, OSError):
                 self._results.put(None)  # the helper ended
                 return
-            except Exception as exc:  # noqa: BLE001 - a result that cannot be unpickled here
-                self._results.put((False, RuntimeError(f"the {self.name} process's result: {exc}")))
+            try:
+                self._results.put(pickle.loads(data))
+            except Exception as exc:  # noqa: BLE001 - a result that cannot be rebuilt here
+                self._results.put((False, RuntimeError(f"the {self.name} process's result: "
+                                                       f"{type(exc).__name__}: {exc}"), None))
 
     def submit(self, fn: Callable[..., Any], *args) -> None:
         """Queue ``fn(*args)`` (a module-level function) for the helper."""
@@ -195,9 +210,11 @@ class Helper:
             self._results.put(None)  # for any later call
             raise self._died()
         self.pending -= 1
-        ok, value = reply
+        ok, value, trace = reply
         if ok:
             return value
+        if trace:  # the helper's traceback, shown below this one's
+            value.__cause__ = RemoteTraceback(trace)
         raise value
 
     def _died(self) -> HelperDied:
@@ -206,12 +223,15 @@ class Helper:
                           "without finishing its work")
 
     def close(self) -> None:
-        """Stop the helper (at once if it is still working) and wait for it."""
+        """Stop the helper (at once if it is still working, or was never given a job: it may still
+        be importing) and wait for it.  A job cut short is stopped by SIGTERM, which it sees as
+        ``SystemExit``: its temporary files are removed as on any error."""
         try:
             self._conn.send(None)
         except OSError:
             pass
-        self._process.join(0.05 if self.pending else 5.0)
+        idle = self._reader.ident is not None and not self.pending  # asked to stop between jobs
+        self._process.join(5.0 if idle else 0.05)
         if self._process.is_alive():
             self._process.terminate()
             self._process.join()
@@ -232,6 +252,7 @@ def _helper_main(conn, inherited, parent: int, warm: tuple[str, ...]) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)  # close(): clean up (temporary files) and go
     for other in inherited:  # the parent's ends: with them open here, the parent's death went unseen
         other.close()
     for module in warm:
@@ -251,15 +272,24 @@ def _helper_main(conn, inherited, parent: int, warm: tuple[str, ...]) -> None:
             return
         fn, args = job
         try:
-            reply = (True, fn(*args))
-        except BaseException as exc:  # noqa: BLE001 - every failure goes back to the parent
-            reply = (False, _transferable(exc))
+            reply = (True, fn(*args), None)
+        except SystemExit:  # SIGTERM from close()
+            raise
+        except BaseException as exc:  # noqa: BLE001 - every other failure goes back to the parent
+            import traceback
+
+            reply = (False, _transferable(exc), "".join(traceback.format_exception(exc)))
         try:
             conn.send(reply)
         except (EOFError, OSError):
             return
         except Exception as exc:  # noqa: BLE001 - an unpicklable result or exception
-            conn.send((False, RuntimeError(f"{fn.__name__}: {type(exc).__name__}: {exc}")))
+            name = getattr(fn, "__name__", repr(fn))
+            conn.send((False, RuntimeError(f"{name}: {type(exc).__name__}: {exc}"), None))
+
+
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
 
 
 def _transferable(exc: BaseException) -> BaseException:

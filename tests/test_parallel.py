@@ -125,6 +125,83 @@ def test_closing_a_busy_helper_stops_it():
     assert not helper._process.is_alive()
 
 
+class BreaksWhenRebuilt:
+    def __reduce__(self):
+        return (_raise_oserror, ())
+
+
+def _raise_oserror():
+    raise OSError("cannot rebuild")
+
+
+def give_breaks_when_rebuilt():
+    return BreaksWhenRebuilt()
+
+
+def fail_deep_inside():
+    def inner():
+        raise ValueError("from inside the helper")
+
+    inner()
+
+
+def write_slowly(path):
+    import time
+
+    from pipeline.files import atomic_path
+
+    with atomic_path(Path(path)) as tmp:
+        tmp.write_text("partial")
+        time.sleep(60)
+
+
+def test_a_helpers_exception_carries_its_traceback():
+    helper = parallel.Helper("test helper")
+    try:
+        helper.submit(fail_deep_inside)
+        with pytest.raises(ValueError, match="from inside the helper") as err:
+            helper.result()
+        assert isinstance(err.value.__cause__, parallel.RemoteTraceback)
+        assert "in inner" in str(err.value.__cause__) and "fail_deep_inside" in str(err.value.__cause__)
+    finally:
+        helper.close()
+
+
+def test_a_result_that_cannot_be_rebuilt_here_does_not_stop_the_helper():
+    helper = parallel.Helper("test helper")
+    try:
+        helper.submit(give_breaks_when_rebuilt)
+        helper.submit(divmod, 9, 4)
+        with pytest.raises(RuntimeError, match="result: OSError: cannot rebuild"):
+            helper.result()
+        assert helper.result() == (2, 1)
+    finally:
+        helper.close()
+
+
+def test_closing_removes_what_a_job_cut_short_was_writing(tmp_path):
+    import time
+
+    helper = parallel.Helper("test helper")
+    target = tmp_path / "out.txt"
+    helper.submit(write_slowly, str(target))
+    deadline = time.monotonic() + 30
+    while not list(tmp_path.iterdir()) and time.monotonic() < deadline:  # the temporary file appears
+        time.sleep(0.05)
+    assert list(tmp_path.iterdir())
+    helper.close()
+    assert list(tmp_path.iterdir()) == []  # SIGTERM ran the job's clean-up
+
+
+def test_a_helper_never_given_a_job_is_closed_at_once():
+    import time
+
+    helper = parallel.Helper("test helper", warm=("tests.slow_module",))  # importing for a minute
+    start = time.monotonic()
+    helper.close()
+    assert time.monotonic() - start < 2 and not helper._process.is_alive()
+
+
 def test_fork_is_safe_only_before_polars_or_threads():
     import subprocess
     import sys

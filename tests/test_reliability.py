@@ -512,10 +512,12 @@ def _gone(out: Path, within: float) -> bool:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
                     reason="the run's helper processes are forked on Linux with two cores")
-@pytest.mark.parametrize("sig, delay", [(signal.SIGINT, 1.0), (signal.SIGINT, 3.0), (signal.SIGKILL, 2.0)])
+@pytest.mark.parametrize("sig, delay", [(signal.SIGINT, 1.0), (signal.SIGINT, 3.0), (signal.SIGINT, 4.0),
+                                        (signal.SIGKILL, 2.0)])
 def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, delay, tmp_path):
-    """Ctrl-C (SIGINT to the run) during the trials or the analysis: exit 130 and the helpers are
-    closed; SIGKILL: the helpers notice their parent is gone and exit by themselves."""
+    """Ctrl-C (SIGINT to the run) during the trials, the analysis or the figures: exit 130, the
+    helpers are closed and no temporary file is left; SIGKILL: the helpers notice their parent is
+    gone and exit by themselves."""
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "--out", str(out), "--no-progress"],
@@ -529,3 +531,5 @@ def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, delay
     else:
         assert proc.returncode == -signal.SIGKILL
     assert _gone(out, within=30), _processes_of(out)
+    if sig == signal.SIGINT:
+        assert not [p for p in out.rglob("*.tmp")], sorted(out.rglob("*"))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stages.errors import DivergenceError, ParameterError
-from stages.simulate import CaseStudyPlant, Plant, lifted_jacobian, resolve_plant, resolve_reference, simulate
+from stages.simulate import CaseStudyPlant, LinearPlant, Plant, lifted_jacobian, resolve_plant, resolve_reference, simulate
 from stages.simulate.plants import mimo_linear
 
 
@@ -77,6 +77,21 @@ def test_divergence_names_trial_and_first_bad_sample():
         simulate(plant, u, np.zeros(2), np.zeros((30, 1)), trial=4, bound=1e6)
     assert err.value.trial == 4 and err.value.sample == 8
     assert "trial 4" in str(err.value) and "t=8" in str(err.value)
+
+
+@pytest.mark.parametrize("bad, what", [(np.inf, "not finite"), (np.nan, "not finite"), (2e6, "exceeds the bound")])
+@pytest.mark.parametrize("bound", [1e6, np.inf])
+def test_divergence_is_caught_at_its_first_sample_whatever_the_bound(bad, what, bound):
+    """A NaN or infinite state ends the trial even with an infinite bound; a large one only above the bound."""
+    plant = LinearPlant([[1.0]], [[1.0]], [[1.0]])
+    u = np.zeros((10, 1))
+    u[3] = bad
+    if bad == 2e6 and bound == np.inf:
+        assert np.isfinite(simulate(plant, u, np.zeros(1), np.zeros((10, 1)), trial=0, bound=bound).y).all()
+        return
+    with pytest.raises(DivergenceError, match=what) as err:
+        simulate(plant, u, np.zeros(1), np.zeros((10, 1)), trial=2, bound=bound)
+    assert err.value.sample == 4
 
 
 def test_user_plant_by_module_attribute():

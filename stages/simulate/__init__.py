@@ -60,12 +60,13 @@ def simulate(
     y = np.empty((N, m))
     x[0] = x0
     y0 = np.asarray(plant.output(x[0]), dtype=float).reshape(m)
+    limit = min(bound, np.finfo(float).max)  # |v| <= limit: finite and within the bound
     with np.errstate(all="ignore"):
         for t in range(N):
             x[t + 1] = plant.step(x[t], u[t])
             y[t] = plant.output(x[t + 1])
-            # one comparison per sample: a NaN maximum fails it as an infinite one does
-            if not (np.abs(x[t + 1]).max() <= bound and np.abs(y[t]).max() <= bound):
+            # one comparison per sample: a NaN or infinite maximum fails it
+            if not (np.abs(x[t + 1]).max() <= limit and np.abs(y[t]).max() <= limit):
                 for what, value in (("state", x[t + 1]), ("output", y[t])):
                     bad = _first_bad(value, bound)
                     if bad:
