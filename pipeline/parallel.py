@@ -4,11 +4,14 @@ Each job is a whole design (or a whole output file), computed single-threaded
 exactly as it would be alone, so the results are bit-identical whether they
 run in parallel or not.  :func:`imap` and :func:`map_ordered` run jobs in
 forked worker processes (POSIX): a fork starts at once and inherits the
-imported modules (Linux only; elsewhere the jobs run in this process); those jobs compute with numpy only (a forked child must not
-call into polars, whose thread pool the fork may leave locked).
-:func:`background` spawns a fresh process for a job that needs such libraries.  Elsewhere (no ``fork``), with one
-core, with one job, or with ``POILC_WORKERS=1`` the jobs run one after the
-other in this process.
+imported modules (Linux only; elsewhere the jobs run in this process); those
+jobs compute with numpy only (a forked child must not call into polars, whose
+thread pool the fork may leave locked).  :func:`background` spawns a fresh
+process for a job that needs such libraries.  A :class:`Helper` is a process
+forked before any of them is imported, which then runs any job sent to it, one
+after the other (``run`` keeps two, :mod:`pipeline.derive`).  Elsewhere (no
+``fork``), with one core, with one job, or with ``POILC_WORKERS=1`` the jobs run
+one after the other in this process.
 """
 
 from __future__ import annotations
@@ -193,7 +196,7 @@ class Helper:
 
     def submit(self, fn: Callable[..., Any], *args) -> None:
         """Queue ``fn(*args)`` (a module-level function) for the helper."""
-        if not self._reader.is_alive() and self._reader.ident is None:
+        if self._reader.ident is None:
             self._reader.start()
         try:
             self._conn.send((fn, args))
