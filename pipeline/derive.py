@@ -195,21 +195,14 @@ class _Helpers:
 
 
 def draw_figures_of(run_dir: Path, tables=None, names=None) -> list[Path]:
-    """The figures (of ``names`` only, when given) of the run at ``run_dir`` from its tables (read
-    from its parquet files when ``tables`` is None)."""
+    """The figures (of ``names`` only, when given) of the run at ``run_dir`` from its tables (its
+    parquet files, :func:`pipeline.analysis.load_tables`, when ``tables`` is None)."""
+    from pipeline.analysis import load_tables
     from pipeline.figures import draw_figures
 
     if tables is None:
-        tables = _read_tables(run_dir)
+        tables = load_tables(run_dir)
     return draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / "figures", names)
-
-
-def _read_tables(run_dir: Path):
-    import polars as pl
-
-    from pipeline.analysis import TABLES, Tables, table_path
-
-    return Tables(**{name: pl.read_parquet(table_path(run_dir, name), glob=False) for name in TABLES})
 
 
 def write_view_of(run_dir: Path) -> Path:
