@@ -39,7 +39,7 @@ from pipeline.log import DesignLog, TrialRecord, log_path, read_log
 from pipeline.files import atomic_path
 from pipeline.manifest import read_manifest
 from stages.artifacts import field_kinds
-from stages.designs import DESIGNS
+from stages.laws import DESIGNS
 
 #: trials shown in the run summary, where they exist
 SUMMARY_TRIALS = (0, 5, 10, 20, 50, 99)

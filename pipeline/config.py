@@ -9,7 +9,7 @@ repeats, so that it documents them), the file given by ``--params`` (or
 what was expected.
 
 Each design's section (``poilc``, ``ptype``, ...) is that design's own ``Params``
-model from :data:`stages.designs.DESIGNS`.
+model from :data:`stages.laws.DESIGNS`.
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
 
 from pipeline.errors import ConfigError
-from stages.designs import DESIGNS
+from stages.laws import DESIGNS
+from stages.laws.base import FiniteFloat
 
 DEFAULT_PARAMS = Path("params.yaml")
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class _Loader(yaml.SafeLoader):

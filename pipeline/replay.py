@@ -34,7 +34,7 @@ from pipeline.parallel import blas_limits
 from pipeline.runner import check_inputs
 from pipeline.seeds import Streams
 from stages.artifacts import Artifact, field_kinds
-from stages.designs import DESIGNS, Design, Setup
+from stages.laws import DESIGNS, Design, Setup
 from stages.errors import ParameterError, StageError
 
 STAGES = ("identify", "design", "update")

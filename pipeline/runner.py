@@ -40,7 +40,7 @@ from pipeline.log import LogWriter, TrialRecord, log_path, read_log
 from pipeline.manifest import MANIFEST, fingerprint, new_manifest, read_manifest, utc_now, write_json_atomic
 from pipeline.parallel import blas_limits
 from pipeline.seeds import Streams
-from stages.designs import DESIGNS, Design, Setup
+from stages.laws import DESIGNS, Design, Setup
 from stages.errors import ParameterError, StageError
 from stages.simulate import Plant, resolve_plant, resolve_reference, simulate
 

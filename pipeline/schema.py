@@ -21,7 +21,7 @@ import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from stages.artifacts import Artifact, NextInput, Trial, TrialEnd, field_kinds
-from stages.designs import DESIGNS
+from stages.laws import DESIGNS
 
 PACKAGE = "poilc.v1"
 TENSOR_FILE = "poilc/v1/tensor.proto"

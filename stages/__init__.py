@@ -5,7 +5,7 @@
 ``design``    turns a model into a learning gain (the lifted model and Riccati solvers);
 ``update``    applies the gain to the last error to give the next input.
 
-Each ILC law (``stages.designs``) supplies its own identify / design / update built
+Each ILC law (``stages.laws``) supplies its own identify / design / update built
 from these parts.  Nothing in this package does file I/O, logging or printing, and
 nothing here holds global mutable state: the runner in :mod:`pipeline.runner` is the
 only place that sequences stages.

@@ -155,13 +155,13 @@ class Trial(Artifact):
     @functools.cached_property
     def jacobian(self) -> np.ndarray:
         """The plant's lifted Jacobian ``d y(1..N) / d u(0..N-1)``, ``(N*m, N*l)``, read-only
-        (see :func:`lifted_jacobian`)."""
-        J = lifted_jacobian(self.fx, self.fu, self.hx)
+        (see :func:`chain_jacobians`)."""
+        J = chain_jacobians(self.fx, self.fu, self.hx)
         J.flags.writeable = False
         return J
 
 
-def lifted_jacobian(fx: np.ndarray, fu: np.ndarray, hx: np.ndarray) -> np.ndarray:
+def chain_jacobians(fx: np.ndarray, fu: np.ndarray, hx: np.ndarray) -> np.ndarray:
     """``d y(1..N) / d u(0..N-1)`` from the step and output Jacobians along a trajectory.
 
     Forward sensitivities ``S(t+1) = F_x(t) S(t) + [F_u(t) at block t]`` and

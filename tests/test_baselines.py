@@ -10,8 +10,8 @@ from pipeline.errors import ConfigError
 from pipeline.runner import prepare
 from stages.artifacts import Trial
 from stages.design import markov_blocks, toeplitz
-from stages.designs.ddoilc import Ddoilc, DdoilcParams
-from stages.designs.ddpilc import Ddpilc, DdpilcParams
+from stages.laws.ddoilc import Ddoilc, DdoilcParams
+from stages.laws.ddpilc import Ddpilc, DdpilcParams
 from stages.identify.estimators import reset_mask
 from stages.simulate import LinearPlant, simulate
 

@@ -304,7 +304,7 @@ def test_multi_channel_signals_get_one_entity_per_channel(tmp_path):
     """m = 2 outputs, l = 3 inputs: one entity per channel, under the signal's path."""
     from pipeline.log import DesignLog, TrialRecord
     from stages.artifacts import NextInput, Trial
-    from stages.designs.ptype import PTypeGain, PTypeModel
+    from stages.laws.ptype import PTypeGain, PTypeModel
 
     rng = np.random.default_rng(1)
     N, n, m, l = 6, 2, 2, 3  # noqa: E741

@@ -1,7 +1,7 @@
 """Identify stage: fit a model of the plant from logged trials.
 
 POILC's model is a Koopman (EDMD) model on a lifting; the data-driven baselines
-keep their own estimators in their design modules (``stages.designs``).
+keep their own estimators in their design modules (``stages.laws``).
 """
 
 from stages.identify.edmd import EdmdFit, edmd, pinv_svd

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from stages.artifacts import Trial
-from stages.artifacts import lifted_jacobian as _lifted
+from stages.artifacts import chain_jacobians
 from stages.errors import DivergenceError, ShapeError
 from stages.simulate.plants import PLANTS, CaseStudyPlant, LinearPlant, Plant, resolve_plant
 from stages.simulate.references import REFERENCES, resolve_reference
@@ -91,7 +91,7 @@ def linearisation(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarra
 
     ``fx[t] = df/dx``, ``fu[t] = df/du`` at ``(x(t), u(t))``, ``hx[t] = dh/dx`` at
     ``x(t+1)``: the plant's own Jacobians when it has them, central differences
-    otherwise.  :func:`stages.artifacts.lifted_jacobian` turns them into the
+    otherwise.  :func:`stages.artifacts.chain_jacobians` turns them into the
     lifted ``d y / d u``.
     """
     n, l, m = plant.n, plant.l, plant.m
@@ -111,7 +111,7 @@ def linearisation(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarra
 def lifted_jacobian(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, str]:
     """``d y(1..N) / d u(0..N-1)`` along the trajectory ``x(0..N)``, shape ``(N*m, N*l)``, and the method."""
     fx, fu, hx, method = linearisation(plant, x, u)
-    return _lifted(fx, fu, hx), method
+    return chain_jacobians(fx, fu, hx), method
 
 
 def _fd_step(v: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
-from stages.designs.base import Design, DesignSpec, Params, Setup
+from stages.laws.base import Design, DesignSpec, Params, Setup
 from stages.errors import ParameterError
 from stages.update import ptype_update
 

@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
-from stages.designs.base import Design, DesignSpec, Params, Setup, single_input_output
+from stages.laws.base import Design, DesignSpec, Params, Setup, single_input_output
 from stages.identify.estimators import projection_update, reset_mask, trial_differences
 from stages.update import lifted_update
 

@@ -1,6 +1,6 @@
 """What every ILC design supplies, and what it may know of the case.
 
-A design is one module of :mod:`stages.designs` that defines
+A design is one module of :mod:`stages.laws` that defines
 
 - a pydantic model of its ``params.yaml`` section (``Params``),
 - its artifact types (model and gain), and
@@ -9,7 +9,7 @@ A design is one module of :mod:`stages.designs` that defines
   and ``L_k`` its artifacts stand for) and ``predict`` (its model's output for
   a given input), which are pure functions of logged artifacts,
 
-and registers a :class:`DesignSpec` in :data:`stages.designs.DESIGNS`.  Adding a
+and registers a :class:`DesignSpec` in :data:`stages.laws.DESIGNS`.  Adding a
 design means adding one module and one line there; nothing else changes.
 """
 
@@ -17,13 +17,18 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Annotated, Callable, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from stages.artifacts import Artifact, NextInput, Trial
 from stages.errors import ParameterError
+
+
+#: a float parameter that must be finite (no ``inf``, ``nan``): the one definition used by
+#: every design's ``Params`` and by :mod:`pipeline.config`
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class Params(BaseModel):
@@ -74,12 +79,12 @@ class Design(ABC):
 #: ``lifted(trial, model, gain) -> (G, L)``: the design's lifted model ``G_k``
 #: (``(N*m, N*l)``, None when it has none) and learning matrix ``L_k``
 #: (``(N*l, N*m)``) such that its update on ``trial`` is ``u_{k+1} = u_k + L_k e_k``
-Lifted = Callable[[Trial, Artifact, Artifact], "tuple[np.ndarray | None, np.ndarray]"]
+LiftedHook = Callable[[Trial, Artifact, Artifact], "tuple[np.ndarray | None, np.ndarray]"]
 #: ``predict(model, gain, previous, u) -> y``: the model's output ``y(1..N)``,
 #: ``(N, m)``, for the input ``u`` (``(N, l)``); ``previous`` is the trial before
 #: the predicted one (None for trial 0).  Returns None when the model cannot
 #: predict (e.g. a data model of trial differences with no previous trial).
-Predict = Callable[[Artifact, Artifact, "Trial | None", np.ndarray], "np.ndarray | None"]
+PredictHook = Callable[[Artifact, Artifact, "Trial | None", np.ndarray], "np.ndarray | None"]
 
 
 @dataclass(frozen=True)
@@ -92,8 +97,8 @@ class DesignSpec:
     model: type[Artifact]
     gain: type[Artifact]
     summary: str
-    lifted: Lifted | None = None
-    predict: Predict | None = None
+    lifted: LiftedHook | None = None
+    predict: PredictHook | None = None
 
 
 def single_input_output(name: str, setup: Setup) -> None:

@@ -28,12 +28,11 @@ import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
-from stages.designs.base import Design, DesignSpec, Params, Setup, single_input_output
+from stages.laws.base import Design, DesignSpec, FiniteFloat, Params, Setup, single_input_output
 from stages.errors import ParameterError
 from stages.identify.estimators import projection_update, reset_mask, trial_differences
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class DdpilcParams(Params):

@@ -23,12 +23,11 @@ from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, array_digest, artifact
 from stages.design import markov_blocks, free_response, solve, toeplitz
-from stages.designs.base import Design, DesignSpec, Params, Setup
+from stages.laws.base import Design, DesignSpec, FiniteFloat, Params, Setup
 from stages.errors import BadModelError, ParameterError, RiccatiError
 from stages.identify import Lifting, edmd
 from stages.update import lifted_update
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 #: ``poilc.gain_storage: auto`` logs ``P`` and ``L`` in full up to this ``N*m``
 GAIN_STORAGE_AUTO_MAX = 500
 #: a weight: ``q`` (meaning ``q I``), a diagonal as a list, or a full matrix
