@@ -44,8 +44,8 @@ stages:
       - ${out}/ptype.mcap
       - ${out}/ddoilc.mcap
       - ${out}/ddpilc.mcap
-      - pipeline/analysis.py
-      - pipeline/bounds.py
+      - pipeline/analysis
+      - pipeline/store
     outs:
       - ${out}/metrics.parquet
       - ${out}/samples.parquet
@@ -56,7 +56,8 @@ stages:
       - ${out}/metrics.parquet
       - ${out}/samples.parquet
       - ${out}/bounds.parquet
-      - pipeline/figures.py
+      - pipeline/outputs/figures.py
+      - pipeline/outputs/palette.py
     outs:
       - ${out}/figures
   view:
@@ -68,7 +69,9 @@ stages:
       - ${out}/ddoilc.mcap
       - ${out}/ddpilc.mcap
       - ${out}/metrics.parquet
-      - pipeline/view.py
+      - pipeline/outputs/timeline.py
+      - pipeline/outputs/blueprint.py
+      - pipeline/outputs/palette.py
     outs:
       - ${out}/run.rrd
   sweep:

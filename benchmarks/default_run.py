@@ -30,19 +30,19 @@ t0 = time.perf_counter()
 from pipeline.cli import single_threaded_blas_by_default
 single_threaded_blas_by_default()
 from pipeline.config import load_config
-from pipeline.runner import run
+from pipeline.execution.trials import run
 t1 = time.perf_counter()
 out = Path(sys.argv[1])
 config, source = load_config(None, [f"out={out}"])
 run(config, source, force=True, show_progress=False)
 t2 = time.perf_counter()
-from pipeline.analysis import analyse, write_tables
+from pipeline.analysis.tables import analyse, write_tables
 tables = analyse(out); write_tables(out, tables)
 t3 = time.perf_counter()
-from pipeline.figures import draw_figures
+from pipeline.outputs.figures import draw_figures
 draw_figures(tables.metrics, tables.samples, tables.bounds, out / "figures")
 t4 = time.perf_counter()
-from pipeline.derive import write_view
+from pipeline.execution.postrun import write_view
 write_view(out, tables.metrics)
 t5 = time.perf_counter()
 print(json.dumps({"imports": t1 - t0, "trials": t2 - t1, "analysis": t3 - t2, "figures": t4 - t3, "view": t5 - t4}))

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import analysis, bounds
+from pipeline.analysis import tables as analysis, bounds
 
 
 def all_norms(M: np.ndarray) -> np.ndarray:

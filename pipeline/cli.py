@@ -157,9 +157,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def cmd_run(args) -> int:
-    from pipeline.analysis import rmse_summary
+    from pipeline.analysis.tables import rmse_summary
     from pipeline.config import load_config
-    from pipeline.derive import run_and_derive
+    from pipeline.execution.postrun import run_and_derive
 
     overrides = list(args.overrides) + ([f"out={args.out}"] if args.out else [])
     config, source = load_config(args.params, overrides)
@@ -177,7 +177,7 @@ def cmd_run(args) -> int:
 
 def cmd_sweep(args) -> int:
     from pipeline.config import load_sweep_params
-    from pipeline.sweep import parse_grid, plan_sweep, run_sweep
+    from pipeline.execution.sweep import parse_grid, plan_sweep, run_sweep
 
     defaults = load_sweep_params(args.params)
     grid = parse_grid(args.grid) if args.grid is not None else defaults.grid
@@ -215,13 +215,13 @@ def _require_dask() -> None:
 
 
 def _sweep_products(sweep_dir: Path, figures: bool = True):
-    from pipeline.aggregate import aggregate, summary, write_sweep_tables
+    from pipeline.analysis.sweep_stats import aggregate, summary, write_sweep_tables
 
     tables = aggregate(sweep_dir)
     write_sweep_tables(sweep_dir, tables)
     print(f"tables: {sweep_dir}/{{sweep_metrics,sweep_bounds,sweep_runs}}.parquet")
     if figures and tables.metrics.height:
-        from pipeline.figures import draw_sweep_figures
+        from pipeline.outputs.figures import draw_sweep_figures
 
         paths = draw_sweep_figures(tables.metrics, Path(sweep_dir) / "figures")
         print(f"figures: {len(paths)} PNG files in {Path(sweep_dir) / 'figures'}")
@@ -230,7 +230,7 @@ def _sweep_products(sweep_dir: Path, figures: bool = True):
 
 
 def _not_for_sweeps(path: Path, command: str) -> None:
-    from pipeline.sweep import is_sweep
+    from pipeline.execution.sweep import is_sweep
 
     if is_sweep(path):
         from pipeline.errors import RunDirError
@@ -239,9 +239,9 @@ def _not_for_sweeps(path: Path, command: str) -> None:
 
 
 def cmd_analyse(args) -> int:
-    from pipeline.analysis import analyse, json_rows, write_tables
-    from pipeline.bounds import report
-    from pipeline.sweep import is_sweep
+    from pipeline.analysis.tables import analyse, json_rows, write_tables
+    from pipeline.analysis.bounds import report
+    from pipeline.execution.sweep import is_sweep
 
     if is_sweep(args.run_dir):
         return _analyse_sweep(args)
@@ -261,8 +261,8 @@ def cmd_analyse(args) -> int:
 
 
 def _analyse_sweep(args) -> int:
-    from pipeline.aggregate import aggregate, summary as sweep_summary, write_sweep_tables
-    from pipeline.analysis import json_rows
+    from pipeline.analysis.sweep_stats import aggregate, summary as sweep_summary, write_sweep_tables
+    from pipeline.analysis.tables import json_rows
 
     tables = aggregate(args.run_dir)
     write_sweep_tables(args.run_dir, tables)
@@ -279,7 +279,7 @@ def summary(tables) -> str:
     """RMSE, modelling error, J and contraction norms at a few trials per design, and the bound-check verdicts."""
     import polars as pl
 
-    from pipeline.analysis import SUMMARY_TRIALS
+    from pipeline.analysis.tables import SUMMARY_TRIALS
 
     frame = tables.metrics
     shown = [c for c in ("rmse", "modelling_error", "modelling_error_ahead", "J",
@@ -306,13 +306,13 @@ def summary(tables) -> str:
 
 
 def cmd_figures(args) -> int:
-    from pipeline.analysis import load_tables
-    from pipeline.figures import draw_figures
-    from pipeline.sweep import is_sweep
+    from pipeline.analysis.tables import load_tables
+    from pipeline.outputs.figures import draw_figures
+    from pipeline.execution.sweep import is_sweep
 
     if is_sweep(args.run_dir):
-        from pipeline.aggregate import load_sweep_tables
-        from pipeline.figures import draw_sweep_figures
+        from pipeline.analysis.sweep_stats import load_sweep_tables
+        from pipeline.outputs.figures import draw_sweep_figures
 
         paths = draw_sweep_figures(load_sweep_tables(args.run_dir).metrics, args.out or Path(args.run_dir) / "figures")
         for path in paths:
@@ -327,9 +327,9 @@ def cmd_figures(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from pipeline.analysis import load_tables
-    from pipeline.derive import write_view
-    from pipeline.view import spawn_viewer
+    from pipeline.analysis.tables import load_tables
+    from pipeline.execution.postrun import write_view
+    from pipeline.outputs.timeline import spawn_viewer
 
     _not_for_sweeps(args.run_dir, "view")
     path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
@@ -342,7 +342,7 @@ def cmd_view(args) -> int:
 
 
 def cmd_stage(args) -> int:
-    from pipeline.replay import stage
+    from pipeline.audit.replay import stage
 
     _not_for_sweeps(args.run_dir, "stage")
     result = stage(args.run_dir, args.stage, args.design, args.trial, args.overrides)
@@ -358,7 +358,7 @@ def cmd_stage(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from pipeline.replay import replay
+    from pipeline.audit.replay import replay
 
     _not_for_sweeps(args.run_dir, "replay")
     results = replay(args.run_dir, args.designs)
@@ -384,8 +384,8 @@ def cmd_replay(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from pipeline.check import check, check_sweep, compare_runs
-    from pipeline.sweep import is_sweep
+    from pipeline.audit.check import check, check_sweep, compare_runs
+    from pipeline.execution.sweep import is_sweep
 
     if is_sweep(args.run_dir):
         if args.against is not None:
@@ -403,7 +403,7 @@ def cmd_check(args) -> int:
         try:
             findings += compare_runs(args.run_dir, args.against)
         except PipelineError as exc:
-            from pipeline.check import Finding
+            from pipeline.audit.check import Finding
 
             findings.append(Finding("problem", f"cannot compare: {exc}"))
     for finding in findings:

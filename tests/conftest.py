@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pipeline.config import load_config
-from pipeline.runner import run
+from pipeline.execution.trials import run
 
 
 def small_config(tmp_path, *overrides):

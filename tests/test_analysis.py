@@ -9,13 +9,13 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import pipeline.runner
+import pipeline.execution.trials
 import stages.simulate
-from pipeline import bounds as bc
-from pipeline.analysis import analyse, load_tables, table_path, write_tables
+from pipeline.analysis import bounds as bc
+from pipeline.analysis.tables import analyse, load_tables, table_path, write_tables
 from pipeline.cli import main
-from pipeline.log import read_log
-from pipeline.runner import run
+from pipeline.store.log import read_log
+from pipeline.execution.trials import run
 from stages.design import rollout
 from stages.simulate.plants import LinearPlant
 from tests.conftest import small_config
@@ -24,7 +24,7 @@ from tests.conftest import small_config
 def test_analysis_figures_and_view_need_no_simulator(tmp_path, monkeypatch):
     """Metrics computed from the log equal those of the live trials, with the simulator gone."""
     live: dict[tuple[int, int], float] = {}
-    simulate = pipeline.runner.simulate
+    simulate = pipeline.execution.trials.simulate
     calls = {"design": 0}
 
     def recording(plant, u, x0, r, k, bound):
@@ -33,7 +33,7 @@ def test_analysis_figures_and_view_need_no_simulator(tmp_path, monkeypatch):
         calls["design"] += k == 3  # four trials per design
         return trial
 
-    monkeypatch.setattr(pipeline.runner, "simulate", recording)
+    monkeypatch.setattr(pipeline.execution.trials, "simulate", recording)
     out = tmp_path / "run"
     config, source = small_config(out)
     run(config, source, show_progress=False)
@@ -41,7 +41,7 @@ def test_analysis_figures_and_view_need_no_simulator(tmp_path, monkeypatch):
     def unavailable(*args, **kwargs):
         raise AssertionError("the simulator was called during analysis")
 
-    monkeypatch.setattr(pipeline.runner, "simulate", unavailable)
+    monkeypatch.setattr(pipeline.execution.trials, "simulate", unavailable)
     monkeypatch.setattr(stages.simulate, "simulate", unavailable)
     monkeypatch.setattr(stages.simulate.CaseStudyPlant, "step", unavailable)
     for argv in (["analyse", str(out)], ["figures", str(out)], ["view", str(out)]):
@@ -216,7 +216,7 @@ def test_compact_gain_storage_gives_the_same_tables_and_replays(tmp_path):
 def test_a_compact_gain_whose_digest_does_not_match_is_refused(tmp_path, capsys):
     import dataclasses
 
-    from pipeline.log import LogWriter, TOPICS
+    from pipeline.store.log import LogWriter, TOPICS
 
     out = tmp_path / "compact"
     config, source = small_config(out, "designs=[poilc]", "poilc.gain_storage=digest")
@@ -235,7 +235,7 @@ def test_a_compact_gain_whose_digest_does_not_match_is_refused(tmp_path, capsys)
 
 
 def test_fig7_draws_the_fitted_envelopes_of_the_real_bounds_table(small_run):
-    from pipeline.figures import make_figures
+    from pipeline.outputs.figures import make_figures
 
     tables = analyse(small_run)
     fig = make_figures(tables.metrics, tables.samples, tables.bounds)["fig7_bounds.png"]

@@ -61,7 +61,7 @@ def test_run_then_analyse_end_to_end(tmp_path):
 def test_analyse_json_matches_the_logged_artifacts(small_run, capsys):
     assert main(["analyse", str(small_run), "--format", "json"]) == 0
     rows = json.loads(capsys.readouterr().out)
-    from pipeline.log import read_log
+    from pipeline.store.log import read_log
 
     log = read_log(small_run / "poilc.mcap")
     for row, rec in zip([r for r in rows if r["design"] == "poilc"], log.trials):
@@ -156,7 +156,7 @@ def test_a_diverging_design_fails_alone(tmp_path, capsys):
     assert manifest["designs"]["poilc"]["status"] == "complete"
     ptype = manifest["designs"]["ptype"]
     assert ptype["status"] == "failed" and 0 < ptype["trials_completed"] < 6
-    from pipeline.log import read_log
+    from pipeline.store.log import read_log
 
     assert len(read_log(out / "ptype.mcap").trials) == ptype["trials_completed"]
 
@@ -170,7 +170,7 @@ def test_help_lists_the_commands():
 
 @pytest.mark.parametrize("window, starts", [("current", [0, 1, 2, 3]), ("all", [0, 0, 0, 0]), ("2", [0, 0, 1, 2])])
 def test_the_data_window_reaches_identify_through_the_runner(window, starts, tmp_path):
-    from pipeline.log import read_log
+    from pipeline.store.log import read_log
 
     out = tmp_path / window
     assert main(["run", "--out", str(out), "--set", "trials=4", "--set", "designs=[poilc]",

@@ -8,8 +8,8 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline import figures
-from pipeline.figures import DESIGN_ORDER, FILES, draw_figures, make_figures
+from pipeline.outputs import figures
+from pipeline.outputs.figures import DESIGN_ORDER, FILES, draw_figures, make_figures
 
 DESIGNS = DESIGN_ORDER
 LIFTED = ("poilc", "ddoilc", "ddpilc")

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import parallel
-from pipeline.analysis import analyse
+from pipeline import cores as parallel
+from pipeline.analysis.tables import analyse
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -148,7 +148,7 @@ def fail_deep_inside():
 def write_slowly(path):
     import time
 
-    from pipeline.files import atomic_path
+    from pipeline.store.atomic import atomic_path
 
     with atomic_path(Path(path)) as tmp:
         tmp.write_text("partial")
@@ -206,7 +206,7 @@ def test_fork_is_safe_only_before_polars_or_threads():
     import subprocess
     import sys
 
-    code = ("import threading\nfrom pipeline.parallel import fork_is_safe\nprint(fork_is_safe())\n"
+    code = ("import threading\nfrom pipeline.cores import fork_is_safe\nprint(fork_is_safe())\n"
             "e = threading.Event(); t = threading.Thread(target=e.wait); t.start()\n"
             "print(fork_is_safe()); e.set(); t.join()\n"
             "print(fork_is_safe())\nimport polars\nprint(fork_is_safe())\n")
@@ -218,7 +218,7 @@ def test_fork_is_safe_only_before_polars_or_threads():
 def test_analyses_in_helpers_give_the_tables_of_analyse(small_run):
     """The analysis jobs of a run's helpers (numpy only, so safe to fork here) assemble into the
     tables of ``analyse``."""
-    from pipeline.derive import _Helpers
+    from pipeline.execution.postrun import _Helpers
 
     helpers = _Helpers(small_run, parallel.Helper("first"), parallel.Helper("second"))
     try:
@@ -236,7 +236,7 @@ def test_a_run_whose_helper_died_is_finished_here_with_a_warning(small_run, tmp_
     and timeline are made in this process, the same as without helpers."""
     import shutil
 
-    from pipeline.derive import _Helpers, derive_outputs
+    from pipeline.execution.postrun import _Helpers, derive_outputs
 
     run_dir = tmp_path / "run"
     shutil.copytree(small_run, run_dir, ignore=shutil.ignore_patterns("*.parquet", "figures", "run.rrd"))

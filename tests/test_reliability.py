@@ -19,11 +19,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pipeline import LOG_FORMAT_VERSION
-from pipeline.check import check, compare_runs
+from pipeline.audit.check import check, compare_runs
 from pipeline.cli import main
 from pipeline.config import config_from_params, read_yaml
 from pipeline.errors import ConfigError, LogError
-from pipeline.log import MAGIC, read_log
+from pipeline.store.log import MAGIC, read_log
 from tests.conftest import small_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -113,7 +113,7 @@ def test_resume_of_a_complete_run_runs_nothing(reference, tmp_path):
 def small_log(tmp_path_factory):
     out = tmp_path_factory.mktemp("small") / "run"
     config, source = small_config(out, "designs=[ptype]", "N=5", "trials=3")
-    from pipeline.runner import run
+    from pipeline.execution.trials import run
 
     run(config, source, show_progress=False)
     return out / "ptype.mcap"

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main
-from pipeline.log import LogWriter, read_log
-from pipeline.replay import compare, replay, stage
+from pipeline.store.log import LogWriter, read_log
+from pipeline.audit.replay import compare, replay, stage
 
 
 def test_replay_of_a_fresh_run_is_identical(small_run, capsys):
@@ -95,7 +95,7 @@ def test_replay_function_lists_every_stage(small_run):
 
 def test_stage_with_overrides_on_a_compact_log(tmp_path, capsys):
     """--set changes only the replayed stage: the logged P, L are recomputed with the run's own parameters."""
-    from pipeline.runner import run
+    from pipeline.execution.trials import run
     from tests.conftest import small_config
 
     out = tmp_path / "compact"

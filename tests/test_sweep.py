@@ -11,9 +11,9 @@ import pytest
 
 from pipeline.cli import main
 from pipeline.config import load_config
-from pipeline.runner import run
-from pipeline.aggregate import metric_statistics
-from pipeline.sweep import SWEEP_FILE, parse_grid, read_sweep, run_state
+from pipeline.execution.trials import run
+from pipeline.analysis.sweep_stats import metric_statistics
+from pipeline.execution.sweep import SWEEP_FILE, parse_grid, read_sweep, run_state
 
 DESIGNS = ("poilc", "ptype")
 SMALL = ["--set", "trials=3", "--set", f"designs=[{','.join(DESIGNS)}]", "--no-progress"]

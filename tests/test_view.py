@@ -14,8 +14,8 @@ pl = pytest.importorskip("polars")
 
 from rerun.chunk import RrdReader  # noqa: E402
 
-from pipeline import view  # noqa: E402
-from pipeline.analysis import metrics, read_run  # noqa: E402
+from pipeline.outputs import timeline as view  # noqa: E402
+from pipeline.analysis.tables import metrics, read_run  # noqa: E402
 from stages.design import toeplitz  # noqa: E402
 
 SIGNALS = ("y", "r", "u", "e")
@@ -302,7 +302,7 @@ def test_rerun_executable_is_the_installed_one():
 
 def test_multi_channel_signals_get_one_entity_per_channel(tmp_path):
     """m = 2 outputs, l = 3 inputs: one entity per channel, under the signal's path."""
-    from pipeline.log import DesignLog, TrialRecord
+    from pipeline.store.log import DesignLog, TrialRecord
     from stages.artifacts import NextInput, Trial
     from stages.laws.ptype import PTypeGain, PTypeModel
 

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import LOG_FORMAT_VERSION, __version__
-from pipeline.files import atomic_path
+from pipeline.store.atomic import atomic_path
 
 MANIFEST = "manifest.json"
 PACKAGES = ("numpy", "scipy", "mcap", "mcap-protobuf-support", "protobuf", "pydantic", "polars", "zstandard",
@@ -53,7 +53,7 @@ def blas_fingerprint() -> dict[str, Any]:
         info["error"] = repr(exc)
     info["env"] = {k: os.environ[k] for k in BLAS_ENV if k in os.environ}
     info["cpu_count"] = os.cpu_count()
-    from pipeline.parallel import BLAS_THREADS_FROM, cores
+    from pipeline.cores import BLAS_THREADS_FROM, cores
 
     info["threads"] = (f"1, or {cores()} for lifted sizes from {BLAS_THREADS_FROM}"
                        if os.environ.get("POILC_BLAS_AUTO") == "1" else "as the environment sets")

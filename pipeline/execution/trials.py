@@ -34,11 +34,11 @@ from typing import Any, Callable
 import numpy as np
 
 from pipeline import config as cfg
-from pipeline.analysis import belongs
+from pipeline.analysis.tables import belongs
 from pipeline.errors import ConfigError, LogError, RunDirError
-from pipeline.log import LogWriter, TrialRecord, log_path, read_log
-from pipeline.manifest import MANIFEST, fingerprint, new_manifest, read_manifest, utc_now, write_json_atomic
-from pipeline.parallel import blas_limits
+from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
+from pipeline.store.manifest import MANIFEST, fingerprint, new_manifest, read_manifest, utc_now, write_json_atomic
+from pipeline.cores import blas_limits
 from pipeline.seeds import Streams
 from stages.laws import DESIGNS, Design, Setup
 from stages.errors import ParameterError, StageError

@@ -39,7 +39,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from pipeline import LOG_FORMAT_VERSION, __version__
 from pipeline.errors import LogError
-from pipeline.schema import artifact_classes, encode, decode, message_class, schema_name
+from pipeline.store.schema import artifact_classes, encode, decode, message_class, schema_name
 from stages.artifacts import Artifact, NextInput, Trial, TrialEnd
 
 #: topic -> attribute of :class:`TrialRecord`, in the order a trial writes them

@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 #: modules each helper imports while the trials run
 FIGURE_MODULES = ("polars", "matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.collections")
-VIEW_MODULES = ("polars", "rerun", "pipeline.view")
+VIEW_MODULES = ("polars", "rerun", "pipeline.outputs.timeline")
 #: the figures the second helper draws after the timeline, while the first draws the rest (fig7, of
 #: twelve panels): the two take about as long
 BESIDE_VIEW = ("fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png")
@@ -33,7 +33,7 @@ def run_and_derive(config, source: str, *, force: bool = False, resume: bool = F
     """Run the designs of ``config``, then (with ``derive``) write the tables and, as asked, the
     figures and the timeline; returns ``(manifest, tables or None)``.  ``on_run_done()`` is
     called between the two."""
-    from pipeline.runner import run
+    from pipeline.execution.trials import run
 
     helpers = _Helpers.start(config, figures, view) if derive else None
     try:
@@ -55,8 +55,8 @@ def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpe
     warning, here instead (in this process alone: nothing may be forked beside their
     threads).
     """
-    from pipeline.analysis import analyse, write_tables
-    from pipeline.parallel import HelperDied
+    from pipeline.analysis.tables import analyse, write_tables
+    from pipeline.cores import HelperDied
 
     run_dir = Path(run_dir)
     tables, done = None, None
@@ -88,7 +88,7 @@ def _instead(exc: Exception, what: str) -> None:
 
 def _derive_here(run_dir: Path, tables, figures: bool, view: bool) -> tuple[list[Path] | None, Path | None]:
     """The figures, drawn here, and the timeline, written in a second (spawned) process meanwhile."""
-    from pipeline.parallel import background
+    from pipeline.cores import background
 
     wait_view = background(write_view_of, run_dir) if view else None
     try:
@@ -115,13 +115,13 @@ class _Helpers:
         core, ``POILC_WORKERS=1``, long trials (whose analysis uses every core for one design at a
         time), or a process that already has threads or imported polars or rerun (say, a
         notebook: :func:`pipeline.parallel.fork_is_safe`)."""
-        from pipeline.parallel import BLAS_THREADS_FROM, Helper, fork_is_safe, workers
+        from pipeline.cores import BLAS_THREADS_FROM, Helper, fork_is_safe, workers
 
         if workers(2) < 2 or config.N >= BLAS_THREADS_FROM or not fork_is_safe():
             return None
         import importlib
 
-        importlib.import_module("pipeline.analysis")  # imported once here, inherited by both helpers
+        importlib.import_module("pipeline.analysis.tables")  # imported once here, inherited by both helpers
 
         first = Helper("first helper", FIGURE_MODULES if figures else ())
         try:
@@ -133,8 +133,8 @@ class _Helpers:
 
     def analyse(self, name: str) -> None:
         """Start the analysis of design ``name`` (its log is complete)."""
-        from pipeline.analysis import design_job
-        from pipeline.parallel import HelperDied
+        from pipeline.analysis.tables import design_job
+        from pipeline.cores import HelperDied
 
         if self.failed is not None:
             return
@@ -151,9 +151,9 @@ class _Helpers:
         designs that were finished before a resume)."""
         import importlib
 
-        from pipeline.analysis import assemble, finished_designs
-        from pipeline.manifest import read_manifest
-        from pipeline.parallel import HelperDied
+        from pipeline.analysis.tables import assemble, finished_designs
+        from pipeline.store.manifest import read_manifest
+        from pipeline.cores import HelperDied
 
         names = finished_designs(run_dir, read_manifest(run_dir))
         for name in names:
@@ -175,7 +175,7 @@ class _Helpers:
     def derive(self, run_dir: Path, figures: bool, view: bool) -> tuple[list[Path] | None, Path | None]:
         """The figures and the timeline of the run (as asked) from its written tables: the paths of
         the figures (in figure order) and of run.rrd, None for what was not asked for."""
-        from pipeline.figures import FILES
+        from pipeline.outputs.figures import FILES
 
         if figures:
             self.first.submit(draw_figures_of, run_dir, None, [f for f in FILES if f not in BESIDE_VIEW])
@@ -197,8 +197,8 @@ class _Helpers:
 def draw_figures_of(run_dir: Path, tables=None, names=None) -> list[Path]:
     """The figures (of ``names`` only, when given) of the run at ``run_dir`` from its tables (its
     parquet files, :func:`pipeline.analysis.load_tables`, when ``tables`` is None)."""
-    from pipeline.analysis import load_tables
-    from pipeline.figures import draw_figures
+    from pipeline.analysis.tables import load_tables
+    from pipeline.outputs.figures import draw_figures
 
     if tables is None:
         tables = load_tables(run_dir)
@@ -209,15 +209,15 @@ def write_view_of(run_dir: Path) -> Path:
     """``run.rrd`` from the run's logs and its (just written) metrics table."""
     import polars as pl
 
-    from pipeline.analysis import table_path
+    from pipeline.analysis.tables import table_path
 
     return write_view(run_dir, pl.read_parquet(table_path(run_dir, "metrics"), glob=False))
 
 
 def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
     """``run.rrd`` (or ``path``) of the run at ``run_dir`` from its logs and ``metrics``."""
-    from pipeline.analysis import read_run
-    from pipeline.view import write_rrd
+    from pipeline.analysis.tables import read_run
+    from pipeline.outputs.timeline import write_rrd
 
     manifest, logs = read_run(run_dir, expand=True)
     return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest)

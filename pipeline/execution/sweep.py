@@ -122,7 +122,7 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
     input files, designs: :func:`pipeline.runner.prepare`), so a value that only
     a run would reject is reported here, before anything is written."""
     from pipeline.config import load_config
-    from pipeline.runner import prepare
+    from pipeline.execution.trials import prepare
 
     for key in grid:
         if key in (*OWN_KEYS, "seed"):
@@ -163,8 +163,8 @@ def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
     stale), ``incomplete`` (interrupted: resumable), ``failed`` (a design failed), ``missing``; when
     ``params`` are given: ``foreign`` if the run's differ (but for ``out``), ``stale`` if it is
     complete but one of its input files changed since."""
-    from pipeline.analysis import tables_current
-    from pipeline.manifest import MANIFEST
+    from pipeline.analysis.tables import tables_current
+    from pipeline.store.manifest import MANIFEST
 
     path = Path(run_dir) / MANIFEST
     try:
@@ -175,7 +175,7 @@ def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
     if params is not None and foreign_keys(manifest.get("params"), params):
         return "foreign"
     if status == "complete" and params is not None:
-        from pipeline.runner import check_inputs
+        from pipeline.execution.trials import check_inputs
 
         if check_inputs(manifest.get("inputs")):
             return "stale"  # an input file changed since: the run is re-done
@@ -187,7 +187,7 @@ def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
 def foreign_keys(recorded: Any, params: dict[str, Any]) -> list[str]:
     """The keys in which a run's recorded parameters differ from the planned ones (``out`` aside:
     a sweep directory may have been moved)."""
-    from pipeline.runner import LOCATION_KEYS, differing_keys
+    from pipeline.execution.trials import LOCATION_KEYS, differing_keys
 
     if not isinstance(recorded, dict):
         return ["params"]
@@ -200,16 +200,16 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
 
     Never raises: the outcome is ``{"status": "complete" | "failed", "error", "seconds", ...}``.
     """
-    from pipeline.parallel import WORKERS_ENV
+    from pipeline.cores import WORKERS_ENV
 
     os.environ[WORKERS_ENV] = "1"  # a Dask worker is a daemon process: no process pools inside it
     t0 = time.perf_counter()
     outcome: dict[str, Any] = {"status": "failed", "error": None, "host": os.uname().nodename, "pid": os.getpid()}
     try:
-        from pipeline.analysis import analyse, write_tables
+        from pipeline.analysis.tables import analyse, write_tables
         from pipeline.config import config_from_params
-        from pipeline.manifest import MANIFEST
-        from pipeline.runner import run
+        from pipeline.store.manifest import MANIFEST
+        from pipeline.execution.trials import run
 
         config = config_from_params(params, source)
         out = Path(config.out)
@@ -270,7 +270,7 @@ def is_sweep(path: Path) -> bool:
 def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
     """The sweep record to continue (a new one when the directory is new or ``force``); refuses a
     directory that holds something else or a sweep of other parameters.  Changes nothing but ``force``'s clearing."""
-    from pipeline.runner import LOCK, differing_keys
+    from pipeline.execution.trials import LOCK, differing_keys
 
     out = plan.out
     if out.exists() and not out.is_dir():
@@ -295,7 +295,7 @@ def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
 
 
 def write_record(out: Path, record: dict[str, Any]) -> None:
-    from pipeline.manifest import write_json_atomic
+    from pipeline.store.manifest import write_json_atomic
 
     write_json_atomic(Path(out) / SWEEP_FILE, record)
 
@@ -326,7 +326,7 @@ def _client(scheduler: str | None, workers: int | None):
             raise UserError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
     import dask
 
-    from pipeline.parallel import cores
+    from pipeline.cores import cores
 
     # One task per worker at a time (a run is long; Dask's default queues 1.1 per thread), and the
     # dashboard on a free port, so that two sweeps side by side do not collide.  The workers are
@@ -350,7 +350,7 @@ def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = No
 
     A scheduler that cannot be reached is reported before anything is written;
     a local cluster is started only when some run is to be done."""
-    from pipeline.runner import RunLock, clear_run_dir
+    from pipeline.execution.trials import RunLock, clear_run_dir
 
     prepare_sweep_dir(plan, force)  # refuse early, before connecting; checked again under the lock
     connection = _Connection(scheduler, workers)
@@ -393,7 +393,7 @@ class _Connection:
 
 
 def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress: bool) -> SweepResult:
-    from pipeline.manifest import utc_now
+    from pipeline.store.manifest import utc_now
 
     t0 = time.perf_counter()
     record.update(spec=plan.spec, seeds=plan.seeds, scheduler=connection.scheduler or "local", updated=utc_now())

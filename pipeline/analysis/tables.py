@@ -33,11 +33,11 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import bounds as bc
+from pipeline.analysis import bounds as bc
 from pipeline.errors import LogError, RunDirError
-from pipeline.log import DesignLog, TrialRecord, log_path, read_log
-from pipeline.files import atomic_path
-from pipeline.manifest import read_manifest
+from pipeline.store.log import DesignLog, TrialRecord, log_path, read_log
+from pipeline.store.atomic import atomic_path
+from pipeline.store.manifest import read_manifest
 from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
 
@@ -78,7 +78,7 @@ def read_design(run_dir: Path, name: str, manifest: dict, expand: bool = False) 
                        f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
                        "the run was interrupted: `python -m pipeline run --resume` completes it")
     if expand:
-        from pipeline.replay import expand_gains
+        from pipeline.audit.replay import expand_gains
 
         expand_gains(manifest, {name: log})
     return log
@@ -213,7 +213,7 @@ def design_job(run_dir: Path, name: str):
 
 
 def _design_job(run_dir: Path, name: str, manifest: dict):
-    from pipeline.parallel import blas_limits
+    from pipeline.cores import blas_limits
 
     log = read_design(run_dir, name, manifest, expand=True)
     first = log.trials[0].trial if log.trials else None
@@ -247,9 +247,9 @@ def assemble(results) -> Tables:
 def analyse(run_dir: Path, workers: int | None = None) -> Tables:
     """Build the tables of the run at ``run_dir`` from its logs (one worker process per design, see
     :mod:`pipeline.parallel`; ``workers=1``: all in this process)."""
-    from pipeline.parallel import map_ordered
+    from pipeline.cores import map_ordered
 
-    from pipeline.parallel import BLAS_THREADS_FROM
+    from pipeline.cores import BLAS_THREADS_FROM
 
     manifest = read_manifest(run_dir)
     names = finished_designs(run_dir, manifest)

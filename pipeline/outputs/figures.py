@@ -115,7 +115,7 @@ def make_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFr
 def save_png_atomic(fig: Figure, path: Path) -> None:
     """Save ``fig`` as PNG to ``path`` through a temporary file and a rename
     (:func:`pipeline.files.atomic_path`: nothing is left behind if it fails)."""
-    from pipeline.files import atomic_path
+    from pipeline.store.atomic import atomic_path
 
     with atomic_path(Path(path)) as tmp:
         with open(tmp, "wb") as f:

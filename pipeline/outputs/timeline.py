@@ -103,7 +103,7 @@ from stages.artifacts import field_kinds
 if TYPE_CHECKING:
     import polars as pl
 
-    from pipeline.log import DesignLog
+    from pipeline.store.log import DesignLog
 
 RRD_NAME = "run.rrd"
 APPLICATION_ID = "poilc"
@@ -443,7 +443,7 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
     path = Path(path) if path is not None else run_dir / RRD_NAME
     if manifest is None:
         try:
-            from pipeline.manifest import read_manifest
+            from pipeline.store.manifest import read_manifest
 
             manifest = read_manifest(run_dir)
         except PipelineError:

@@ -25,13 +25,13 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.analysis import finished_designs, read_design
+from pipeline.analysis.tables import finished_designs, read_design
 from pipeline.config import config_from_params, load_array
 from pipeline.errors import ConfigError, LogError, UserError
-from pipeline.log import DesignLog
-from pipeline.manifest import MANIFEST, read_manifest
-from pipeline.parallel import blas_limits
-from pipeline.runner import check_inputs
+from pipeline.store.log import DesignLog
+from pipeline.store.manifest import MANIFEST, read_manifest
+from pipeline.cores import blas_limits
+from pipeline.execution.trials import check_inputs
 from pipeline.seeds import Streams
 from stages.artifacts import Artifact, field_kinds
 from stages.laws import DESIGNS, Design, Setup

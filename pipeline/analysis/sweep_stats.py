@@ -59,8 +59,8 @@ def run_tables(sweep_dir: Path) -> tuple[dict, pl.DataFrame, pl.DataFrame]:
     (columns ``point``, ``seed_index``, ``run`` added)."""
     import polars as pl
 
-    from pipeline.analysis import load_tables
-    from pipeline.sweep import read_sweep, run_state
+    from pipeline.analysis.tables import load_tables
+    from pipeline.execution.sweep import read_sweep, run_state
 
     record = read_sweep(sweep_dir)
     metrics, bounds = [], []
@@ -137,7 +137,7 @@ def aggregate(sweep_dir: Path) -> SweepTables:
 
 
 def write_sweep_tables(sweep_dir: Path, tables: SweepTables) -> list[Path]:
-    from pipeline.files import atomic_path
+    from pipeline.store.atomic import atomic_path
 
     paths = []
     for name in SWEEP_TABLES:
@@ -152,7 +152,7 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
     """The sweep tables from their files when present and newer than ``sweep.json``, else aggregated (and written)."""
     import polars as pl
 
-    from pipeline.sweep import SWEEP_FILE
+    from pipeline.execution.sweep import SWEEP_FILE
 
     paths = {name: sweep_table_path(sweep_dir, name) for name in SWEEP_TABLES}
     record = Path(sweep_dir) / SWEEP_FILE
@@ -171,7 +171,7 @@ def summary(tables: SweepTables, trials=(0, 5, 10, 20, 50, 99)) -> str:
     runs where each bound check held, and the run counts."""
     import polars as pl
 
-    from pipeline.figures import ordered_designs
+    from pipeline.outputs.figures import ordered_designs
 
     counts = tables.runs.group_by("status").len().sort("status").rows()
     lines = ["runs: " + ", ".join(f"{n} {status}" for status, n in counts)]
