@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
 
 from pipeline.config import load_config  # noqa: E402
-from pipeline.execution.trials import prepare  # noqa: E402
+from pipeline.execution.case import prepare  # noqa: E402
 from stages.design import markov_blocks, residual, solve_exact, toeplitz  # noqa: E402
 from stages.design.riccati import gain_from_P  # noqa: E402
 from stages.simulate import simulate  # noqa: E402

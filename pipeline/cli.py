@@ -230,7 +230,7 @@ def _sweep_products(sweep_dir: Path, figures: bool = True):
 
 
 def _not_for_sweeps(path: Path, command: str) -> None:
-    from pipeline.execution.sweep import is_sweep
+    from pipeline.store.sweeps import is_sweep
 
     if is_sweep(path):
         from pipeline.errors import RunDirError
@@ -241,7 +241,7 @@ def _not_for_sweeps(path: Path, command: str) -> None:
 def cmd_analyse(args) -> int:
     from pipeline.analysis.tables import analyse, json_rows, write_tables
     from pipeline.analysis.bounds import report
-    from pipeline.execution.sweep import is_sweep
+    from pipeline.store.sweeps import is_sweep
 
     if is_sweep(args.run_dir):
         return _analyse_sweep(args)
@@ -308,7 +308,7 @@ def summary(tables) -> str:
 def cmd_figures(args) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.outputs.figures import draw_figures
-    from pipeline.execution.sweep import is_sweep
+    from pipeline.store.sweeps import is_sweep
 
     if is_sweep(args.run_dir):
         from pipeline.analysis.sweep_stats import load_sweep_tables
@@ -385,7 +385,7 @@ def cmd_replay(args) -> int:
 
 def cmd_check(args) -> int:
     from pipeline.audit.check import check, check_sweep, compare_runs
-    from pipeline.execution.sweep import is_sweep
+    from pipeline.store.sweeps import is_sweep
 
     if is_sweep(args.run_dir):
         if args.against is not None:

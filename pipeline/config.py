@@ -301,3 +301,17 @@ def load_array(key: str, path: str | Path) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise ConfigError(f"{key}: {str(path)!r} contains non-finite values (NaN or inf)")
     return array
+
+
+def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """The dotted keys where two parameter mappings differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for key in sorted(set(a) | set(b)):
+            out += differing_keys(a.get(key, "<absent>"), b.get(key, "<absent>"), f"{prefix}{key}.")
+        return out
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+#: parameters that say where a run goes, not what it computes
+LOCATION_KEYS = ("out",)

@@ -33,6 +33,12 @@ BLAS_AUTO_ENV = "POILC_BLAS_AUTO"
 BLAS_THREADS_FROM = 500
 
 
+def lifted_size(N: int, l: int, m: int) -> int:  # noqa: E741
+    """The size that sets the BLAS policy: ``N * max(l, m)``, the larger side of the lifted
+    matrices (``G_k`` is ``(N*m, N*l)``) of trials of ``N`` samples, ``l`` inputs, ``m`` outputs."""
+    return N * max(l, m)
+
+
 def blas_threads(size: int) -> int | None:
     """The BLAS thread count for lifted matrices of ``size``: every core for large ones, when the
     command line chose the default (one thread: small matrices lose to thread wake-ups); None:

@@ -31,3 +31,7 @@ class RunDirError(UserError):
 
 class LogError(UserError):
     """A log file cannot be read: missing, damaged, or of an incompatible format."""
+
+
+class ReplayError(UserError):
+    """A replay request that cannot be served (unknown design, trial out of range)."""

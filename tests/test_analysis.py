@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 import pipeline.execution.trials
 import stages.simulate
 from pipeline.analysis import bounds as bc
-from pipeline.analysis.tables import analyse, load_tables, table_path, write_tables
+from pipeline.analysis.tables import analyse, load_tables, write_tables
+from pipeline.store.rundir import table_path
 from pipeline.cli import main
 from pipeline.store.log import read_log
 from pipeline.execution.trials import run

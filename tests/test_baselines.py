@@ -7,7 +7,7 @@ import pytest
 
 from pipeline.config import load_config
 from pipeline.errors import ConfigError
-from pipeline.execution.trials import prepare
+from pipeline.execution.case import prepare
 from stages.artifacts import Trial
 from stages.design import markov_blocks, toeplitz
 from stages.laws.ddoilc import Ddoilc, DdoilcParams

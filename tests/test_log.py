@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from pipeline import LOG_FORMAT_VERSION
-from pipeline.analysis.tables import read_run
+from pipeline.store.rundir import read_run
 from pipeline.store.log import END_TOPIC, TOPICS, LogWriter, read_log
 from pipeline.store.schema import artifact_classes, decode, encode, from_message, schema_name
 from stages.artifacts import field_kinds

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pipeline.config import load_config
-from pipeline.execution.trials import prepare
+from pipeline.execution.case import prepare
 from stages.design import toeplitz
 from stages.errors import BadModelError
 from stages.simulate import simulate

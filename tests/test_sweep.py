@@ -13,7 +13,8 @@ from pipeline.cli import main
 from pipeline.config import load_config
 from pipeline.execution.trials import run
 from pipeline.analysis.sweep_stats import metric_statistics
-from pipeline.execution.sweep import SWEEP_FILE, parse_grid, read_sweep, run_state
+from pipeline.store.sweeps import SWEEP_FILE, read_sweep, run_state
+from pipeline.execution.sweep import parse_grid
 
 DESIGNS = ("poilc", "ptype")
 SMALL = ["--set", "trials=3", "--set", f"designs=[{','.join(DESIGNS)}]", "--no-progress"]

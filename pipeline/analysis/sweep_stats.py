@@ -60,7 +60,7 @@ def run_tables(sweep_dir: Path) -> tuple[dict, pl.DataFrame, pl.DataFrame]:
     import polars as pl
 
     from pipeline.analysis.tables import load_tables
-    from pipeline.execution.sweep import read_sweep, run_state
+    from pipeline.store.sweeps import read_sweep, run_state
 
     record = read_sweep(sweep_dir)
     metrics, bounds = [], []
@@ -152,7 +152,7 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
     """The sweep tables from their files when present and newer than ``sweep.json``, else aggregated (and written)."""
     import polars as pl
 
-    from pipeline.execution.sweep import SWEEP_FILE
+    from pipeline.store.sweeps import SWEEP_FILE
 
     paths = {name: sweep_table_path(sweep_dir, name) for name in SWEEP_TABLES}
     record = Path(sweep_dir) / SWEEP_FILE

@@ -35,65 +35,16 @@ import numpy as np
 
 from pipeline.analysis import bounds as bc
 from pipeline.errors import LogError, RunDirError
-from pipeline.store.log import DesignLog, TrialRecord, log_path, read_log
 from pipeline.store.atomic import atomic_path
+from pipeline.store.log import DesignLog, TrialRecord
 from pipeline.store.manifest import read_manifest
+from pipeline.store.rundir import TABLES, finished_designs, read_design, table_path, tables_current
 from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
 
+
 #: trials shown in the run summary, where they exist
 SUMMARY_TRIALS = (0, 5, 10, 20, 50, 99)
-TABLES = ("metrics", "samples", "bounds")
-
-
-def read_run(run_dir: Path, expand: bool = False) -> tuple[dict, dict[str, DesignLog]]:
-    """The manifest and the decoded log of every design it lists.
-
-    ``expand``: recompute the matrices a compact log leaves out (POILC's ``P``,
-    ``L`` with ``poilc.gain_storage: digest``), checked against their digests.
-    """
-    manifest = read_manifest(run_dir)
-    logs = {name: read_design(run_dir, name, manifest, expand) for name in finished_designs(run_dir, manifest)}
-    return manifest, logs
-
-
-def finished_designs(run_dir: Path, manifest: dict) -> list[str]:
-    """The designs of the manifest; raises :class:`LogError` if one has not finished (an interrupted run)."""
-    for name, entry in manifest["designs"].items():
-        if entry.get("status") not in ("complete", "failed"):
-            raise LogError(f"{Path(run_dir) / 'manifest.json'}: design {name!r} did not finish (status "
-                           f"{entry.get('status', 'unknown')!r}): the run was interrupted or is still running; "
-                           "`python -m pipeline run --resume` completes it")
-    return list(manifest["designs"])
-
-
-def read_design(run_dir: Path, name: str, manifest: dict, expand: bool = False) -> DesignLog:
-    """The decoded, complete log of design ``name``, checked against the manifest."""
-    entry = manifest["designs"][name]
-    log = read_log(Path(run_dir) / entry.get("log", log_path(run_dir, name).name), name)
-    belongs(log, name, manifest, entry)
-    if log.incomplete:
-        last = log.trials[-1].trial.trial if log.trials else None
-        raise LogError(f"{log.path}: design {name!r}: {log.incomplete} "
-                       f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
-                       "the run was interrupted: `python -m pipeline run --resume` completes it")
-    if expand:
-        from pipeline.audit.replay import expand_gains
-
-        expand_gains(manifest, {name: log})
-    return log
-
-
-def belongs(log: DesignLog, name: str, manifest: dict, entry: dict) -> None:
-    """Raise :class:`LogError` unless ``log`` is design ``name``'s log of the run the manifest describes."""
-    params = manifest["params"]
-    expected = {"design": name, "seed": str(params.get("seed")), "trials": str(params.get("trials")), "N": str(params.get("N"))}
-    wrong = [f"{k} {log.metadata.get(k)!r} (the run's: {v!r})" for k, v in expected.items() if log.metadata.get(k) != v]
-    if wrong:
-        raise LogError(f"{log.path}: not the log of design {name!r} of this run: its metadata has {', '.join(wrong)}")
-    if entry.get("status") in ("complete", "failed") and not log.incomplete and len(log.trials) != entry.get("trials_completed"):
-        raise LogError(f"{log.path}: design {name!r}: {len(log.trials)} complete trials, the manifest says "
-                       f"{entry.get('trials_completed')}")
 
 
 def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:
@@ -213,11 +164,11 @@ def design_job(run_dir: Path, name: str):
 
 
 def _design_job(run_dir: Path, name: str, manifest: dict):
-    from pipeline.cores import blas_limits
+    from pipeline.cores import blas_limits, lifted_size
 
     log = read_design(run_dir, name, manifest, expand=True)
     first = log.trials[0].trial if log.trials else None
-    with blas_limits(0 if first is None else first.u.shape[0] * max(first.u.shape[1], first.y.shape[1])):
+    with blas_limits(0 if first is None else lifted_size(*first.u.shape, first.y.shape[1])):
         return design_tables(name, log)
 
 
@@ -263,10 +214,6 @@ def metrics(run_dir: Path):
     return analyse(run_dir).metrics
 
 
-def table_path(run_dir: Path, name: str) -> Path:
-    return Path(run_dir) / f"{name}.parquet"
-
-
 def write_tables(run_dir: Path, tables: Tables) -> list[Path]:
     """Write the tables as parquet, each through a temporary file and a rename."""
     paths = []
@@ -295,18 +242,6 @@ def load_tables(run_dir: Path) -> Tables:
     tables = analyse(run_dir)
     write_tables(run_dir, tables)
     return tables
-
-
-def tables_current(run_dir: Path) -> bool:
-    """Whether every table of the run exists and is newer than its logs and manifest."""
-    paths = [table_path(run_dir, name) for name in TABLES]
-    return all(p.is_file() for p in paths) and not _stale(Path(run_dir), paths)
-
-
-def _stale(run_dir: Path, tables) -> bool:
-    oldest = min(p.stat().st_mtime_ns for p in tables)
-    sources = [run_dir / "manifest.json", *run_dir.glob("*.mcap")]
-    return any(p.stat().st_mtime_ns > oldest for p in sources if p.is_file())
 
 
 def json_rows(frame) -> list[dict]:

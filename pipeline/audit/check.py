@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.analysis.tables import TABLES, belongs, table_path
+from pipeline.store.rundir import TABLES, belongs, table_path
 from pipeline.config import config_from_params
 from pipeline.errors import LogError, PipelineError, RunDirError
 from pipeline.store.log import TOPICS, DesignLog, log_path, read_log
@@ -159,7 +159,7 @@ def _whole_png(path: Path) -> bool:
 
 def compare_runs(a: Path, b: Path) -> list[Finding]:
     """Compare the decoded logs of two runs, design by design and artifact by artifact (bitwise)."""
-    from pipeline.analysis.tables import read_run
+    from pipeline.store.rundir import read_run
 
     found: list[Finding] = []
     ma, la = read_run(a)
@@ -189,7 +189,7 @@ def compare_runs(a: Path, b: Path) -> list[Finding]:
 def check_sweep(sweep_dir: Path) -> list[Finding]:
     """:func:`check` of every run of a sweep directory (findings prefixed with the run), and the
     sweep record's own status of each run: a run it calls failed or missing is a problem."""
-    from pipeline.execution.sweep import read_sweep
+    from pipeline.store.sweeps import read_sweep
 
     record = read_sweep(sweep_dir)
     found: list[Finding] = []

@@ -18,30 +18,23 @@ far it is otherwise, field by field.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from pipeline.analysis.tables import finished_designs, read_design
-from pipeline.config import config_from_params, load_array
-from pipeline.errors import ConfigError, LogError, UserError
+from pipeline.cores import blas_limits, lifted_size
+from pipeline.errors import ReplayError
 from pipeline.store.log import DesignLog
 from pipeline.store.manifest import MANIFEST, read_manifest
-from pipeline.cores import blas_limits
-from pipeline.execution.trials import check_inputs
-from pipeline.seeds import Streams
+from pipeline.store.rundir import finished_designs, read_design, rebuild_design, restore_gains, restored_gain
 from stages.artifacts import Artifact, field_kinds
-from stages.laws import DESIGNS, Design, Setup
-from stages.errors import ParameterError, StageError
+from stages.errors import StageError
+from stages.laws import Design
+
 
 STAGES = ("identify", "design", "update")
-
-
-class ReplayError(UserError):
-    """A replay request that cannot be served (unknown design, trial out of range)."""
 
 
 @dataclass(frozen=True)
@@ -106,34 +99,6 @@ def compare(new: Artifact, logged: Artifact) -> tuple[FieldDifference, ...]:
     return tuple(out)
 
 
-def rebuild_design(manifest: dict, name: str, log: DesignLog, overrides: Sequence[str] = (), source: str = MANIFEST) -> Design:
-    """The design ``name`` built from the manifest's parameters (plus overrides) and the log's dimensions."""
-    params = manifest.get("params")
-    if not isinstance(params, dict):
-        raise ConfigError(f"{source}: no 'params' entry to rebuild the designs from")
-    inputs = manifest.get("inputs") or {}
-    changed = check_inputs(inputs)
-    if changed:
-        raise ConfigError(f"{source}: the run's input files are not as they were: {', '.join(changed)}")
-    params = copy.deepcopy(params)
-    for key, info in inputs.items():  # the files the run read, wherever replay is run from
-        *parents, last = key.split(".")
-        node = params
-        for part in parents:
-            node = node[part]
-        node[last] = info["path"]
-    config = config_from_params(params, source if not overrides else f"{source} with --set {' '.join(overrides)}", list(overrides))
-    if not log.trials:
-        raise ReplayError(f"{log.path}: design {name!r} has no complete trial to replay")
-    first = log.trials[0].trial
-    N, l = first.u.shape  # noqa: E741
-    setup = Setup(N=N, n=first.x.shape[1], l=l, m=first.y.shape[1], x0=first.x[0], rng=Streams(config.seed, config.spawn_key), load_array=load_array)
-    try:
-        return DESIGNS[name].build(getattr(config, name), setup)
-    except ParameterError as exc:
-        raise ConfigError(str(exc)) from None
-
-
 def replay_stage(design: Design, log: DesignLog, k: int, stage: str) -> tuple[Artifact | None, Artifact, str | None]:
     """``(replayed, logged, error)`` for ``stage`` of trial ``k`` (``error`` when the stage raised)."""
     records = log.trials
@@ -147,41 +112,15 @@ def replay_stage(design: Design, log: DesignLog, k: int, stage: str) -> tuple[Ar
         if stage == "design":  # the logged gain is expanded (open_run): compare every matrix
             return design.design(rec.model), rec.gain, None
         if stage == "update":
-            return design.update(rec.trial, full_gain(design, rec, log)), rec.input, None
+            return design.update(rec.trial, restored_gain(design, rec, log)), rec.input, None
     except StageError as exc:
         return None, getattr(rec, {"identify": "model", "design": "gain", "update": "input"}[stage]), str(exc)
     raise ValueError(f"unknown stage {stage!r}")
 
 
-def full_gain(design: Design, rec, log: DesignLog) -> Artifact:
-    """The gain of ``rec`` with every matrix: a compact logged gain (``P``, ``L`` as digests) is
-    recomputed by the design stage from the logged model and must match its digests."""
-    gain = rec.gain
-    if gain.expanded:
-        return gain
-    new = design.design(rec.model)
-    if new.for_log() != gain:
-        raise LogError(f"{log.path}: design {log.design!r}: trial {rec.trial.trial}: the design stage does not give "
-                       "back the logged P and L bit for bit (their digests differ); the environment differs from the "
-                       "run's, or the log was altered")
-    return new
-
-
-def expand_gains(manifest: dict, logs: dict[str, DesignLog]) -> None:
-    """Replace every compact logged gain by the full one (see :func:`full_gain`), in place."""
-    for name, log in logs.items():
-        if all(rec.gain.expanded for rec in log.trials):
-            continue
-        built = rebuild_design(manifest, name, log)
-        first = log.trials[0].trial
-        with blas_limits(first.u.shape[0] * max(first.u.shape[1], first.y.shape[1])):
-            for rec in log.trials:
-                rec.gain = full_gain(built, rec, log)
-
-
 def run_stage(design: Design, log: DesignLog, name: str, k: int, stage: str) -> StageResult:
     first = log.trials[0].trial
-    with blas_limits(first.u.shape[0] * max(first.u.shape[1], first.y.shape[1])):  # as the run had it
+    with blas_limits(lifted_size(*first.u.shape, first.y.shape[1])):  # as the run had it
         new, logged, error = replay_stage(design, log, k, stage)
     if error is not None:
         return StageResult(name, k, stage, False, (), error)
@@ -198,7 +137,7 @@ def open_run(run_dir: Path, designs: Sequence[str] | None = None) -> tuple[dict,
     if unknown:
         raise ReplayError(f"{run_dir}: no design {unknown[0]!r} in this run (it has {', '.join(names)})")
     logs = {d: read_design(run_dir, d, manifest) for d in (designs or names)}
-    expand_gains(manifest, logs)
+    restore_gains(manifest, logs)
     return manifest, logs
 
 

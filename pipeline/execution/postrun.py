@@ -151,7 +151,8 @@ class _Helpers:
         designs that were finished before a resume)."""
         import importlib
 
-        from pipeline.analysis.tables import assemble, finished_designs
+        from pipeline.analysis.tables import assemble
+        from pipeline.store.rundir import finished_designs
         from pipeline.store.manifest import read_manifest
         from pipeline.cores import HelperDied
 
@@ -209,14 +210,14 @@ def write_view_of(run_dir: Path) -> Path:
     """``run.rrd`` from the run's logs and its (just written) metrics table."""
     import polars as pl
 
-    from pipeline.analysis.tables import table_path
+    from pipeline.store.rundir import table_path
 
     return write_view(run_dir, pl.read_parquet(table_path(run_dir, "metrics"), glob=False))
 
 
 def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
     """``run.rrd`` (or ``path``) of the run at ``run_dir`` from its logs and ``metrics``."""
-    from pipeline.analysis.tables import read_run
+    from pipeline.store.rundir import read_run
     from pipeline.outputs.timeline import write_rrd
 
     manifest, logs = read_run(run_dir, expand=True)

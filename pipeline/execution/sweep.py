@@ -46,9 +46,8 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import ConfigError, PipelineError, RunDirError, UserError
+from pipeline.store.sweeps import SWEEP_FILE, SWEEP_FORMAT, foreign_keys, is_sweep, read_sweep, run_state
 
-SWEEP_FILE = "sweep.json"
-SWEEP_FORMAT = 1
 #: keys of a run's configuration that the sweep sets itself
 OWN_KEYS = ("out", "spawn_key")
 
@@ -122,7 +121,7 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
     input files, designs: :func:`pipeline.runner.prepare`), so a value that only
     a run would reject is reported here, before anything is written."""
     from pipeline.config import load_config
-    from pipeline.execution.trials import prepare
+    from pipeline.execution.case import prepare
 
     for key in grid:
         if key in (*OWN_KEYS, "seed"):
@@ -157,42 +156,6 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
 
 
 # --- the state of one run directory -----------------------------------------------------------
-
-def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
-    """``complete`` (finished, tables written and current), ``analyse`` (finished, tables missing or
-    stale), ``incomplete`` (interrupted: resumable), ``failed`` (a design failed), ``missing``; when
-    ``params`` are given: ``foreign`` if the run's differ (but for ``out``), ``stale`` if it is
-    complete but one of its input files changed since."""
-    from pipeline.analysis.tables import tables_current
-    from pipeline.store.manifest import MANIFEST
-
-    path = Path(run_dir) / MANIFEST
-    try:
-        manifest = json.loads(path.read_text())
-        status = manifest["status"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return "missing"
-    if params is not None and foreign_keys(manifest.get("params"), params):
-        return "foreign"
-    if status == "complete" and params is not None:
-        from pipeline.execution.trials import check_inputs
-
-        if check_inputs(manifest.get("inputs")):
-            return "stale"  # an input file changed since: the run is re-done
-    if status == "complete":
-        return "complete" if tables_current(run_dir) else "analyse"
-    return {"running": "incomplete", "failed": "failed"}.get(status, "missing")
-
-
-def foreign_keys(recorded: Any, params: dict[str, Any]) -> list[str]:
-    """The keys in which a run's recorded parameters differ from the planned ones (``out`` aside:
-    a sweep directory may have been moved)."""
-    from pipeline.execution.trials import LOCATION_KEYS, differing_keys
-
-    if not isinstance(recorded, dict):
-        return ["params"]
-    strip = lambda d: {k: v for k, v in d.items() if k not in LOCATION_KEYS}  # noqa: E731
-    return differing_keys(strip(recorded), strip(params), "")
 
 
 def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
@@ -249,28 +212,12 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
 
 # --- the sweep directory ---------------------------------------------------------------------
 
-def read_sweep(out: Path) -> dict[str, Any]:
-    """``SWEEP_DIR/sweep.json``; :class:`RunDirError` when missing or unreadable."""
-    path = Path(out) / SWEEP_FILE
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise RunDirError(f"{out}: not a sweep directory ({SWEEP_FILE} not found)") from None
-    except (OSError, ValueError) as exc:
-        raise RunDirError(f"{path}: cannot read the sweep record ({exc})") from None
-    if not isinstance(data, dict) or data.get("format") != SWEEP_FORMAT or not isinstance(data.get("runs"), dict):
-        raise RunDirError(f"{path}: not a sweep record of format {SWEEP_FORMAT}")
-    return data
-
-
-def is_sweep(path: Path) -> bool:
-    return (Path(path) / SWEEP_FILE).is_file()
-
 
 def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
     """The sweep record to continue (a new one when the directory is new or ``force``); refuses a
     directory that holds something else or a sweep of other parameters.  Changes nothing but ``force``'s clearing."""
-    from pipeline.execution.trials import LOCK, differing_keys
+    from pipeline.store.rundir import LOCK
+    from pipeline.config import differing_keys
 
     out = plan.out
     if out.exists() and not out.is_dir():
@@ -350,7 +297,7 @@ def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = No
 
     A scheduler that cannot be reached is reported before anything is written;
     a local cluster is started only when some run is to be done."""
-    from pipeline.execution.trials import RunLock, clear_run_dir
+    from pipeline.store.rundir import RunLock, clear_run_dir
 
     prepare_sweep_dir(plan, force)  # refuse early, before connecting; checked again under the lock
     connection = _Connection(scheduler, workers)

@@ -20,42 +20,23 @@ the logs end with the same decoded content as an uninterrupted run's.
 
 from __future__ import annotations
 
-import fcntl
-import hashlib
-import os
-import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
-from pipeline import config as cfg
-from pipeline.analysis.tables import belongs
-from pipeline.errors import ConfigError, LogError, RunDirError
-from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
-from pipeline.store.manifest import MANIFEST, fingerprint, new_manifest, read_manifest, utc_now, write_json_atomic
-from pipeline.cores import blas_limits
-from pipeline.seeds import Streams
-from stages.laws import DESIGNS, Design, Setup
-from stages.errors import ParameterError, StageError
-from stages.simulate import Plant, resolve_plant, resolve_reference, simulate
-
-
-@dataclass
-class Case:
-    """Everything a run needs, resolved and validated."""
-
-    config: Any
-    plant: Plant
-    r: np.ndarray
-    x0: np.ndarray
-    u0: np.ndarray
-    designs: dict[str, Design]
-    streams: Streams
+from pipeline.cores import blas_limits, lifted_size
+from pipeline.errors import RunDirError
+from pipeline.execution.case import Case, prepare
+from pipeline.execution.resume import plan_resume
+from pipeline.store.inputs import input_files
+from pipeline.store.log import LogWriter, TrialRecord, log_path
+from pipeline.store.manifest import MANIFEST, fingerprint, new_manifest, utc_now, write_json_atomic
+from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir
+from stages.errors import StageError
+from stages.laws import Design
+from stages.simulate import simulate
 
 
 @dataclass
@@ -65,123 +46,6 @@ class DesignOutcome:
     error: str | None = None
     seconds: float = 0.0
     stage_seconds: dict[str, float] = field(default_factory=dict)
-
-
-def prepare(config) -> Case:
-    """Resolve and check the whole configuration; raises :class:`ConfigError`."""
-    try:
-        return _prepare(config)
-    except ParameterError as exc:
-        raise ConfigError(str(exc)) from None
-
-
-def _prepare(config) -> Case:
-    plant = resolve_plant(config.plant.name)
-    N, n, l, m = config.N, plant.n, plant.l, plant.m
-    r = resolve_reference(config.reference.name, N, m)
-    if config.plant.x0 is None:
-        x0 = np.zeros(n)
-    else:
-        x0 = np.asarray(config.plant.x0, dtype=float)
-        if x0.shape != (n,):
-            raise ParameterError("plant.x0", f"{len(x0)} values", f"{n} values (the plant's state dimension n)")
-    streams = Streams(config.seed, config.spawn_key)
-    ii = config.initial_input
-    if ii.file is not None:
-        u0 = cfg.load_array("initial_input.file", ii.file)
-        if u0.ndim == 1 and l == 1:
-            u0 = u0[:, None]
-        if u0.shape != (N, l):
-            raise ParameterError("initial_input.file", f"{ii.file!r} of shape {u0.shape}", f"shape ({N},) or ({N}, {l}) for N={N}, l={l}")
-    else:
-        if not ii.low < ii.high:
-            raise ParameterError("initial_input.high", repr(ii.high), f"a value above initial_input.low={ii.low}")
-        u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
-    check_plant(plant, config.plant.name, x0, u0[0])
-    setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
-    designs = {name: DESIGNS[name].build(getattr(config, name), setup) for name in config.designs}
-    return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams)
-
-
-def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:
-    """Call the plant once and check the shapes it returns against its declared n, m."""
-    for method, args, size in (("step", (x0, u), plant.n), ("output", (x0,), plant.m)):
-        try:
-            value = np.asarray(getattr(plant, method)(*args), dtype=float)
-        except Exception as exc:  # a user plant failing on its first call is a parameter problem
-            raise ParameterError("plant.name", f"{name!r} whose {method}() raised {exc!r}", "a working plant") from None
-        if value.shape != (size,):
-            raise ParameterError("plant.name", f"{name!r} whose {method}() returns shape {value.shape}", f"shape ({size},)")
-
-
-LOCK = ".lock"
-
-
-class RunLock:
-    """An exclusive ``flock`` on ``RUN_DIR/.lock`` while a run writes there: a second ``run``,
-    ``--force`` or ``--resume`` on the same directory is refused instead of writing beside it."""
-
-    def __init__(self, out: Path):
-        self.path = Path(out) / LOCK
-        self._f = None
-
-    def __enter__(self):
-        self._f = open(self.path, "a+")
-        try:
-            fcntl.flock(self._f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            self._f.seek(0)
-            pid = self._f.read().strip() or "?"
-            self._f.close()
-            raise RunDirError(f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); "
-                              "wait for it or choose another --out") from None
-        self._f.truncate(0)
-        self._f.write(str(os.getpid()))
-        self._f.flush()
-        return self
-
-    def __exit__(self, *exc):
-        self.path.unlink(missing_ok=True)
-        fcntl.flock(self._f, fcntl.LOCK_UN)
-        self._f.close()
-
-
-def _ours_and_temporary(p: Path) -> bool:
-    """A temporary file this package writes (``.<name>.tmp``) or the lock: left by a killed run."""
-    return p.name == LOCK or (p.name.startswith(".") and p.name.endswith(".tmp"))
-
-
-def prepare_run_dir(out: Path, force: bool) -> None:
-    """Check that ``out`` can take a new run, or raise :class:`RunDirError`; changes nothing
-    (:func:`clear_run_dir` empties it, under the run's lock)."""
-    if out.exists() and not out.is_dir():
-        raise RunDirError(f"{out}: exists and is not a directory")
-    if out.is_dir() and any(not _ours_and_temporary(p) for p in out.iterdir()):  # a run killed before its first manifest leaves only temporaries
-        if not force:
-            raise RunDirError(f"{out}: run directory exists; use --force to replace it or choose another with --out")
-        if not (out / MANIFEST).is_file():
-            raise RunDirError(f"{out}: not empty and not a run directory (no {MANIFEST}); refusing to delete it with --force")
-    probe_parent = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
-    try:
-        with tempfile.TemporaryFile(dir=probe_parent):
-            pass
-    except OSError as exc:
-        raise RunDirError(f"{out}: cannot write there ({exc.strerror or exc})") from None
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RunDirError(f"{out}: cannot create the run directory ({exc.strerror or exc})") from None
-
-
-def clear_run_dir(out: Path) -> None:
-    """Delete everything in ``out`` but the lock held by this run."""
-    for p in out.iterdir():
-        if p.name == LOCK:
-            continue
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
-            p.unlink()
 
 
 def run_design(case: Case, name: str, design: Design, writer: LogWriter, progress,
@@ -232,112 +96,6 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
         outcome.error = f"design {name!r}: {exc}"
     outcome.seconds = time.perf_counter() - start
     return outcome
-
-
-def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
-    """The dotted keys where two parameter mappings differ."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for key in sorted(set(a) | set(b)):
-            out += differing_keys(a.get(key, "<absent>"), b.get(key, "<absent>"), f"{prefix}{key}.")
-        return out
-    return [] if a == b else [prefix.rstrip(".")]
-
-
-#: parameters that say where a run goes, not what it computes
-LOCATION_KEYS = ("out",)
-
-
-def input_files(params: dict, prefix: str = "") -> dict[str, dict[str, str]]:
-    """Every file a run reads (parameters named ``file`` or ``*_file``): its absolute path and SHA-256."""
-    out: dict[str, dict[str, str]] = {}
-    for key, value in params.items():
-        dotted = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out.update(input_files(value, f"{dotted}."))
-        elif (key == "file" or key.endswith("_file")) and isinstance(value, str):
-            path = Path(value).resolve()
-            try:
-                digest = hashlib.sha256(path.read_bytes()).hexdigest()
-            except OSError as exc:
-                raise ConfigError(f"{dotted}: cannot read {value!r} ({exc.strerror or exc})") from None
-            out[dotted] = {"path": str(path), "sha256": digest}
-    return out
-
-
-def check_inputs(recorded: dict) -> list[str]:
-    """The input files of a run that are missing or changed since (``key: why``)."""
-    changed = []
-    for key, info in (recorded or {}).items():
-        path = Path(info.get("path", ""))
-        try:
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        except OSError:
-            changed.append(f"{key} ({path} is gone)")
-            continue
-        if digest != info.get("sha256"):
-            changed.append(f"{key} ({path} changed since the run)")
-    return changed
-
-
-def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[TrialRecord]], dict[str, list[TrialRecord]]]:
-    """The manifest of the interrupted run at ``out``, the complete trials of each design to resume,
-    and the finished designs whose log lost only its summary (to be rewritten whole).
-
-    Raises, having changed nothing: :class:`RunDirError` (no run there),
-    :class:`ConfigError` (parameters differ from the manifest's, naming the
-    keys), :class:`LogError` (a damaged log, naming the file, design and last
-    complete trial).
-    """
-    if not (out / MANIFEST).is_file():
-        raise RunDirError(f"{out}: no run to resume ({MANIFEST} not found); run without --resume")
-    manifest = read_manifest(out)
-    params = config.model_dump(mode="json", by_alias=True)
-    logged = manifest.get("params")
-    if not isinstance(logged, dict):
-        raise RunDirError(f"{out / MANIFEST}: no 'params' entry; cannot resume this run")
-    differ = [k for k in differing_keys(logged, params) if k.split(".")[0] not in LOCATION_KEYS]
-    changed = check_inputs(manifest.get("inputs", {}))
-    now = input_files(params)  # the files this configuration reads, from here
-    changed += [f"{k} (now {v['path']}, the run read {manifest.get('inputs', {}).get(k, {}).get('path')})"
-                for k, v in now.items() if v["path"] != manifest.get("inputs", {}).get(k, {}).get("path")]
-    if changed:
-        raise ConfigError(f"{out}: --resume with input files that differ from the run's: {', '.join(changed)}")
-    if differ:
-        shown = ", ".join(f"{k} (run: {_lookup(logged, k)!r}, now: {_lookup(params, k)!r})" for k in differ[:5])
-        more = f" and {len(differ) - 5} more" if len(differ) > 5 else ""
-        raise ConfigError(f"{out}: --resume with parameters that differ from the run's: {shown}{more}; "
-                          "resume with the run's parameters or start a new run")
-    done: dict[str, list[TrialRecord]] = {}
-    repair: dict[str, list[TrialRecord]] = {}
-    for name in config.designs:
-        entry = manifest.get("designs", {}).get(name, {})
-        path = out / entry.get("log", log_path(out, name).name)
-        if entry.get("status") in ("complete", "failed"):
-            log = read_log(path, name)
-            belongs(log, name, manifest, {})
-            if len(log.trials) != entry.get("trials_completed"):
-                raise LogError(f"{path}: design {name!r}: the manifest says {entry.get('trials_completed')} complete "
-                               f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
-            if log.incomplete:  # every trial there, only the summary lost: rewrite the file whole
-                repair[name] = log.trials
-            continue
-        if path.is_file():
-            log = read_log(path, name)
-            if log.metadata or log.trials:  # (a log cut before its metadata holds nothing: start over)
-                belongs(log, name, manifest, {})
-            done[name] = log.trials
-        else:
-            done[name] = []
-    return manifest, done, repair
-
-
-def _lookup(data: Any, key: str) -> Any:
-    for part in key.split("."):
-        if not isinstance(data, dict) or part not in data:
-            return "<absent>"
-        data = data[part]
-    return data
 
 
 def run(config, source: str, force: bool = False, show_progress: bool = True, resume: bool = False,
@@ -403,7 +161,7 @@ def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict
             entry.update(status="running", trials_completed=len(done[name]), error=None)
             write_json_atomic(out / MANIFEST, manifest)
             opened = LogWriter.resume(path, name, meta, done[name]) if done[name] else LogWriter(path, name, meta)
-            with opened as writer, blas_limits(config.N * max(case.plant.l, case.plant.m)):
+            with opened as writer, blas_limits(lifted_size(config.N, case.plant.l, case.plant.m)):
                 outcome = run_design(case, name, design, writer, bar, done[name])
             bar.update(config.trials - outcome.trials)
             entry.update({  # after a resume, the seconds are those of the resumed trials

@@ -1,0 +1,76 @@
+"""The case a run solves, resolved from its configuration before anything is written: the plant,
+the reference, the initial state and input, the random streams and the built designs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline import config as cfg
+from pipeline.errors import ConfigError
+from pipeline.seeds import Streams
+from stages.errors import ParameterError
+from stages.laws import DESIGNS, Design, Setup
+from stages.simulate import Plant, resolve_plant, resolve_reference
+
+
+@dataclass
+class Case:
+    """Everything a run needs, resolved and validated."""
+
+    config: Any
+    plant: Plant
+    r: np.ndarray
+    x0: np.ndarray
+    u0: np.ndarray
+    designs: dict[str, Design]
+    streams: Streams
+
+
+def prepare(config) -> Case:
+    """Resolve and check the whole configuration; raises :class:`ConfigError`."""
+    try:
+        return _prepare(config)
+    except ParameterError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _prepare(config) -> Case:
+    plant = resolve_plant(config.plant.name)
+    N, n, l, m = config.N, plant.n, plant.l, plant.m
+    r = resolve_reference(config.reference.name, N, m)
+    if config.plant.x0 is None:
+        x0 = np.zeros(n)
+    else:
+        x0 = np.asarray(config.plant.x0, dtype=float)
+        if x0.shape != (n,):
+            raise ParameterError("plant.x0", f"{len(x0)} values", f"{n} values (the plant's state dimension n)")
+    streams = Streams(config.seed, config.spawn_key)
+    ii = config.initial_input
+    if ii.file is not None:
+        u0 = cfg.load_array("initial_input.file", ii.file)
+        if u0.ndim == 1 and l == 1:
+            u0 = u0[:, None]
+        if u0.shape != (N, l):
+            raise ParameterError("initial_input.file", f"{ii.file!r} of shape {u0.shape}", f"shape ({N},) or ({N}, {l}) for N={N}, l={l}")
+    else:
+        if not ii.low < ii.high:
+            raise ParameterError("initial_input.high", repr(ii.high), f"a value above initial_input.low={ii.low}")
+        u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
+    check_plant(plant, config.plant.name, x0, u0[0])
+    setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
+    designs = {name: DESIGNS[name].build(getattr(config, name), setup) for name in config.designs}
+    return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams)
+
+
+def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:
+    """Call the plant once and check the shapes it returns against its declared n, m."""
+    for method, args, size in (("step", (x0, u), plant.n), ("output", (x0,), plant.m)):
+        try:
+            value = np.asarray(getattr(plant, method)(*args), dtype=float)
+        except Exception as exc:  # a user plant failing on its first call is a parameter problem
+            raise ParameterError("plant.name", f"{name!r} whose {method}() raised {exc!r}", "a working plant") from None
+        if value.shape != (size,):
+            raise ParameterError("plant.name", f"{name!r} whose {method}() returns shape {value.shape}", f"shape ({size},)")

@@ -1,0 +1,74 @@
+"""Planning the resume of an interrupted run: which trials of which design are on disk and
+complete, checked against the manifest and against the parameters of the resuming command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from pipeline.config import LOCATION_KEYS, differing_keys
+from pipeline.errors import ConfigError, LogError, RunDirError
+from pipeline.store.inputs import check_inputs, input_files
+from pipeline.store.log import TrialRecord, log_path, read_log
+from pipeline.store.manifest import MANIFEST, read_manifest
+from pipeline.store.rundir import belongs
+
+
+def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[TrialRecord]], dict[str, list[TrialRecord]]]:
+    """The manifest of the interrupted run at ``out``, the complete trials of each design to resume,
+    and the finished designs whose log lost only its summary (to be rewritten whole).
+
+    Raises, having changed nothing: :class:`RunDirError` (no run there),
+    :class:`ConfigError` (parameters differ from the manifest's, naming the
+    keys), :class:`LogError` (a damaged log, naming the file, design and last
+    complete trial).
+    """
+    if not (out / MANIFEST).is_file():
+        raise RunDirError(f"{out}: no run to resume ({MANIFEST} not found); run without --resume")
+    manifest = read_manifest(out)
+    params = config.model_dump(mode="json", by_alias=True)
+    logged = manifest.get("params")
+    if not isinstance(logged, dict):
+        raise RunDirError(f"{out / MANIFEST}: no 'params' entry; cannot resume this run")
+    differ = [k for k in differing_keys(logged, params) if k.split(".")[0] not in LOCATION_KEYS]
+    changed = check_inputs(manifest.get("inputs", {}))
+    now = input_files(params)  # the files this configuration reads, from here
+    changed += [f"{k} (now {v['path']}, the run read {manifest.get('inputs', {}).get(k, {}).get('path')})"
+                for k, v in now.items() if v["path"] != manifest.get("inputs", {}).get(k, {}).get("path")]
+    if changed:
+        raise ConfigError(f"{out}: --resume with input files that differ from the run's: {', '.join(changed)}")
+    if differ:
+        shown = ", ".join(f"{k} (run: {_lookup(logged, k)!r}, now: {_lookup(params, k)!r})" for k in differ[:5])
+        more = f" and {len(differ) - 5} more" if len(differ) > 5 else ""
+        raise ConfigError(f"{out}: --resume with parameters that differ from the run's: {shown}{more}; "
+                          "resume with the run's parameters or start a new run")
+    done: dict[str, list[TrialRecord]] = {}
+    repair: dict[str, list[TrialRecord]] = {}
+    for name in config.designs:
+        entry = manifest.get("designs", {}).get(name, {})
+        path = out / entry.get("log", log_path(out, name).name)
+        if entry.get("status") in ("complete", "failed"):
+            log = read_log(path, name)
+            belongs(log, name, manifest, {})
+            if len(log.trials) != entry.get("trials_completed"):
+                raise LogError(f"{path}: design {name!r}: the manifest says {entry.get('trials_completed')} complete "
+                               f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
+            if log.incomplete:  # every trial there, only the summary lost: rewrite the file whole
+                repair[name] = log.trials
+            continue
+        if path.is_file():
+            log = read_log(path, name)
+            if log.metadata or log.trials:  # (a log cut before its metadata holds nothing: start over)
+                belongs(log, name, manifest, {})
+            done[name] = log.trials
+        else:
+            done[name] = []
+    return manifest, done, repair
+
+
+def _lookup(data: Any, key: str) -> Any:
+    for part in key.split("."):
+        if not isinstance(data, dict) or part not in data:
+            return "<absent>"
+        data = data[part]
+    return data
