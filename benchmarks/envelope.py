@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.analysis import tables as analysis, bounds
+from pipeline.analysis import bounds, spans, tables as analysis
 
 
 def all_norms(M: np.ndarray) -> np.ndarray:
@@ -68,7 +68,7 @@ def main() -> None:
             if label == "50" and M50 is M42:
                 continue
             t = time.perf_counter()
-            exact = bounds.fit_envelope(bounds.span_norms(M).worst)
+            exact = bounds.fit_envelope(spans.span_norms(M).worst)
             seconds = time.perf_counter() - t
             N = all_norms(np.asarray(M))
             cells = []

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from pipeline import __version__
+from pipeline.cores import single_threaded_blas_by_default
 from pipeline.errors import PipelineError
 from stages.errors import StageError
 
@@ -157,7 +158,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def cmd_run(args) -> int:
-    from pipeline.analysis.tables import rmse_summary
+    from pipeline.analysis.report import rmse_summary
     from pipeline.config import load_config
     from pipeline.execution.postrun import run_and_derive
 
@@ -215,7 +216,8 @@ def _require_dask() -> None:
 
 
 def _sweep_products(sweep_dir: Path, figures: bool = True):
-    from pipeline.analysis.sweep_stats import aggregate, summary, write_sweep_tables
+    from pipeline.analysis.sweep_stats import aggregate, write_sweep_tables
+    from pipeline.analysis.report import sweep_summary
 
     tables = aggregate(sweep_dir)
     write_sweep_tables(sweep_dir, tables)
@@ -225,7 +227,7 @@ def _sweep_products(sweep_dir: Path, figures: bool = True):
 
         paths = draw_sweep_figures(tables.metrics, Path(sweep_dir) / "figures")
         print(f"figures: {len(paths)} PNG files in {Path(sweep_dir) / 'figures'}")
-    print(summary(tables))
+    print(sweep_summary(tables))
     return tables
 
 
@@ -239,8 +241,9 @@ def _not_for_sweeps(path: Path, command: str) -> None:
 
 
 def cmd_analyse(args) -> int:
-    from pipeline.analysis.tables import analyse, json_rows, write_tables
-    from pipeline.analysis.bounds import report
+    from pipeline.analysis.tables import analyse, write_tables
+    from pipeline.analysis.report import json_rows
+    from pipeline.analysis.report import bounds_report, run_summary
     from pipeline.store.sweeps import is_sweep
 
     if is_sweep(args.run_dir):
@@ -252,17 +255,18 @@ def cmd_analyse(args) -> int:
         sys.stdout.write("\n")
         return 0
     if args.bounds:
-        print(report(tables.bounds.to_dicts()))
+        print(bounds_report(tables.bounds.to_dicts()))
         return 0
-    print(summary(tables))
+    print(run_summary(tables))
     print(f"\ntables written: {args.run_dir}/{{metrics,samples,bounds}}.parquet; "
           "`--bounds` prints the bound-check report, `--format json` every row")
     return 0
 
 
 def _analyse_sweep(args) -> int:
-    from pipeline.analysis.sweep_stats import aggregate, summary as sweep_summary, write_sweep_tables
-    from pipeline.analysis.tables import json_rows
+    from pipeline.analysis.sweep_stats import aggregate, write_sweep_tables
+    from pipeline.analysis.report import sweep_summary
+    from pipeline.analysis.report import json_rows
 
     tables = aggregate(args.run_dir)
     write_sweep_tables(args.run_dir, tables)
@@ -273,36 +277,6 @@ def _analyse_sweep(args) -> int:
     print(sweep_summary(tables))
     print(f"\ntables written: {args.run_dir}/{{sweep_metrics,sweep_bounds,sweep_runs}}.parquet")
     return 0
-
-
-def summary(tables) -> str:
-    """RMSE, modelling error, J and contraction norms at a few trials per design, and the bound-check verdicts."""
-    import polars as pl
-
-    from pipeline.analysis.tables import SUMMARY_TRIALS
-
-    frame = tables.metrics
-    shown = [c for c in ("rmse", "modelling_error", "modelling_error_ahead", "J",
-                         "contraction_model", "contraction_plant", "product_42") if c in frame.columns]
-    trials = set(SUMMARY_TRIALS)
-    rows = frame.filter(pl.col("trial").is_in(list(trials))).select("design", "trial", *shown).rows()
-    widths = [max(len(c), 10) + 2 for c in shown]
-    header = f"{'design':<8}{'trial':>6}" + "".join(f"{c:>{w}}" for c, w in zip(shown, widths))
-    lines = [header]
-    for design, trial, *values in rows:
-        cells = "".join(f"{'-':>{w}}" if v is None else f"{v:>{w}.4e}" for v, w in zip(values, widths))
-        lines.append(f"{design:<8}{trial:>6}{cells}")
-    bounds = tables.bounds
-    lines.append("")
-    for design in dict.fromkeys(bounds["design"].to_list()):
-        sub = bounds.filter(pl.col("design") == design)
-        failed = sub.filter(pl.col("holds") == False)["check"].to_list()  # noqa: E712 (null: undetermined)
-        held = sub.filter(pl.col("holds") == True).height  # noqa: E712
-        undetermined = sub.height - held - len(failed)
-        lines.append(f"{design}: {held} of {sub.height} bound checks hold"
-                     + (f", {undetermined} undetermined" if undetermined else "")
-                     + (f"; fails: {'; '.join(failed)}" if failed else ""))
-    return "\n".join(lines)
 
 
 def cmd_figures(args) -> int:
@@ -329,7 +303,7 @@ def cmd_figures(args) -> int:
 def cmd_view(args) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.execution.postrun import write_view
-    from pipeline.outputs.timeline import spawn_viewer
+    from pipeline.outputs.viewer import spawn_viewer
 
     _not_for_sweeps(args.run_dir, "view")
     path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
@@ -417,26 +391,6 @@ def cmd_check(args) -> int:
 
 COMMANDS = {"check": cmd_check, "run": cmd_run, "sweep": cmd_sweep, "analyse": cmd_analyse, "analyze": cmd_analyse, "figures": cmd_figures,
             "view": cmd_view, "stage": cmd_stage, "replay": cmd_replay}
-
-
-BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def single_threaded_blas_by_default() -> None:
-    """BLAS single-threaded unless the user chose a thread count.
-
-    The case study's matrices are 50 x 50, where OpenBLAS's thread wake-ups cost
-    more than they save (the gain design ran 10 times slower with two threads on
-    the 2-core development machine), and thread counts can change the last bits of
-    results.  Takes effect only before numpy is first imported, which is why the
-    commands import it lazily; the manifest's ``blas`` entry records the setting.
-    Lifted matrices from ``N * max(l, m) = 500`` on use every core instead
-    (:func:`pipeline.parallel.blas_threads`), the same in a run, its resume and
-    its replay.
-    """
-    if "numpy" not in sys.modules and not any(v in os.environ for v in BLAS_THREAD_VARIABLES):
-        os.environ["OPENBLAS_NUM_THREADS"] = "1"
-        os.environ["POILC_BLAS_AUTO"] = "1"  # pipeline.parallel.blas_threads: every core for large matrices
 
 
 def main(argv: list[str] | None = None) -> int:

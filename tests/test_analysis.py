@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 import pipeline.execution.trials
 import stages.simulate
-from pipeline.analysis import bounds as bc
+from pipeline.analysis import bounds as bc, spans as sp
 from pipeline.analysis.tables import analyse, load_tables, write_tables
 from pipeline.store.rundir import table_path
 from pipeline.cli import main
@@ -166,7 +166,7 @@ def test_span_norms_are_exact(seed):
     K, n = 9, 6
     base = rng.standard_normal((n, n)) * 0.3
     M = [base + 0.2 * rng.standard_normal((n, n)) for _ in range(K)]
-    spans = bc.span_norms(M)
+    spans = sp.span_norms(M)
     for h in range(K):
         norms = []
         for j in range(K - h):
@@ -248,13 +248,13 @@ def test_large_matrix_path_agrees_with_the_small_one(monkeypatch):
     """Above bounds.DENSE_MAX the products are formed chain by chain: the same norms."""
     rng = np.random.default_rng(7)
     M = [np.eye(8) * 0.9 + 0.1 * rng.standard_normal((8, 8)) for _ in range(6)]
-    small = bc.span_norms(M)
+    small = sp.span_norms(M)
     monkeypatch.setattr(bc, "DENSE_MAX", 4)
-    large = bc.span_norms(M)
+    large = sp.span_norms(M)
     np.testing.assert_allclose(large.worst, small.worst, rtol=1e-12)
     np.testing.assert_allclose(large.first, small.first, rtol=1e-12)
     A = M[0]
-    assert bc.spectral_radius(A) == pytest.approx(np.max(np.abs(np.linalg.eigvals(A))), rel=1e-9)
+    assert sp.spectral_radius(A) == pytest.approx(np.max(np.abs(np.linalg.eigvals(A))), rel=1e-9)
 
 
 def _brute_span_norms(M):
@@ -274,7 +274,7 @@ def _brute_span_norms(M):
 def _span_norms(M, path, monkeypatch):
     if path == "chain":
         monkeypatch.setattr(bc, "DENSE_MAX", 0)
-    return bc.span_norms(M)
+    return sp.span_norms(M)
 
 
 def _assert_exact(M, path, monkeypatch):
@@ -373,7 +373,7 @@ def test_the_certificate_never_clears_a_product_that_is_not_smaller(seed, n, exp
     P = rng.standard_normal((n, n)) * 10.0**exponent
     sigma = np.linalg.svd(P, compute_uv=False)[0]
     bound = sigma / ratio  # so that ||P|| = ratio * bound
-    certified = bc.certified_below([(P / sigma).T @ (P / sigma)], bound / sigma)[0]
+    certified = sp.certified_below([(P / sigma).T @ (P / sigma)], bound / sigma)[0]
     if ratio >= 1 - 5e-11:
         assert not certified  # within the margin (at least 1e-10) or above: never skipped
     if ratio <= 1 - 1e-6:
@@ -381,5 +381,5 @@ def test_the_certificate_never_clears_a_product_that_is_not_smaller(seed, n, exp
 
 
 def test_non_finite_products_give_nan_spans():
-    spans = bc.span_norms([np.eye(2), np.full((2, 2), np.nan)])
+    spans = sp.span_norms([np.eye(2), np.full((2, 2), np.nan)])
     assert np.isnan(spans.worst).all() and np.isnan(spans.first).all()

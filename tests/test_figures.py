@@ -9,7 +9,8 @@ import polars as pl
 import pytest
 
 from pipeline.outputs import figures
-from pipeline.outputs.figures import DESIGN_ORDER, FILES, draw_figures, make_figures
+from pipeline.analysis.report import DESIGN_ORDER
+from pipeline.outputs.figures import FILES, draw_figures, make_figures
 
 DESIGNS = DESIGN_ORDER
 LIFTED = ("poilc", "ddoilc", "ddpilc")

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import cores as parallel
+from pipeline import cores
+from pipeline.execution import helpers as hp
 from pipeline.analysis.tables import analyse
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -18,39 +19,39 @@ def square(x):
 
 
 def test_map_ordered_keeps_the_order_and_uses_other_processes(monkeypatch):
-    monkeypatch.setenv(parallel.WORKERS_ENV, "2")
-    results = parallel.map_ordered(square, [(i,) for i in range(6)])
+    monkeypatch.setenv(cores.WORKERS_ENV, "2")
+    results = cores.map_ordered(square, [(i,) for i in range(6)])
     assert [r for r, _ in results] == [i * i for i in range(6)]
-    if parallel.workers(6) > 1:
+    if cores.workers(6) > 1:
         assert {pid for _, pid in results} != {os.getpid()}
 
 
 def test_one_worker_runs_here(monkeypatch):
-    monkeypatch.setenv(parallel.WORKERS_ENV, "1")
-    assert {pid for _, pid in parallel.map_ordered(square, [(1,), (2,)])} == {os.getpid()}
+    monkeypatch.setenv(cores.WORKERS_ENV, "1")
+    assert {pid for _, pid in cores.map_ordered(square, [(1,), (2,)])} == {os.getpid()}
 
 
 def test_analysis_tables_are_the_same_in_parallel(small_run, monkeypatch):
-    monkeypatch.setenv(parallel.WORKERS_ENV, "1")
+    monkeypatch.setenv(cores.WORKERS_ENV, "1")
     one = analyse(small_run)
-    monkeypatch.setenv(parallel.WORKERS_ENV, "2")
+    monkeypatch.setenv(cores.WORKERS_ENV, "2")
     two = analyse(small_run)
     for name in ("metrics", "samples", "bounds"):
         assert getattr(one, name).equals(getattr(two, name)), name
 
 
 def test_errors_in_a_worker_reach_the_caller(monkeypatch):
-    monkeypatch.setenv(parallel.WORKERS_ENV, "2")
+    monkeypatch.setenv(cores.WORKERS_ENV, "2")
     with pytest.raises(ZeroDivisionError):
-        parallel.map_ordered(divmod, [(1, 1), (1, 0)])
+        cores.map_ordered(divmod, [(1, 1), (1, 0)])
 
 
 def test_blas_threads_policy(monkeypatch):
-    monkeypatch.delenv(parallel.BLAS_AUTO_ENV, raising=False)
-    assert parallel.blas_threads(5000) is None  # the user's (or the environment's) setting is kept
-    monkeypatch.setenv(parallel.BLAS_AUTO_ENV, "1")
-    assert parallel.blas_threads(50) == 1
-    assert parallel.blas_threads(parallel.BLAS_THREADS_FROM) == parallel.cores()
+    monkeypatch.delenv(cores.BLAS_AUTO_ENV, raising=False)
+    assert cores.blas_threads(5000) is None  # the user's (or the environment's) setting is kept
+    monkeypatch.setenv(cores.BLAS_AUTO_ENV, "1")
+    assert cores.blas_threads(50) == 1
+    assert cores.blas_threads(cores.BLAS_THREADS_FROM) == cores.cores()
 
 
 # ----------------------------------------------------------------------------- helpers (pipeline.derive)
@@ -73,7 +74,7 @@ def interrupt_myself():
 
 
 def test_a_helper_runs_jobs_in_order_in_another_process():
-    helper = parallel.Helper("test helper")
+    helper = hp.Helper("test helper")
     try:
         helper.submit(os.getpid)
         helper.submit(divmod, 7, 2)
@@ -86,7 +87,7 @@ def test_a_helper_runs_jobs_in_order_in_another_process():
 
 
 def test_a_helpers_errors_reach_the_caller_and_it_goes_on():
-    helper = parallel.Helper("test helper")
+    helper = hp.Helper("test helper")
     try:
         helper.submit(divmod, 1, 0)
         helper.submit(raise_unpicklable)
@@ -103,12 +104,12 @@ def test_a_helpers_errors_reach_the_caller_and_it_goes_on():
 
 
 def test_a_helper_that_dies_is_reported_not_waited_for():
-    helper = parallel.Helper("test helper")
+    helper = hp.Helper("test helper")
     try:
         helper.submit(os._exit, 3)
-        with pytest.raises(parallel.HelperDied, match="test helper process ended \\(exit code 3\\)"):
+        with pytest.raises(hp.HelperDied, match="test helper process ended \\(exit code 3\\)"):
             helper.result()
-        with pytest.raises(parallel.HelperDied):  # and again, not a hang
+        with pytest.raises(hp.HelperDied):  # and again, not a hang
             helper.result()
     finally:
         helper.close()
@@ -117,7 +118,7 @@ def test_a_helper_that_dies_is_reported_not_waited_for():
 def test_closing_a_busy_helper_stops_it():
     import time
 
-    helper = parallel.Helper("test helper")
+    helper = hp.Helper("test helper")
     helper.submit(time.sleep, 60)
     start = time.monotonic()
     helper.close()
@@ -156,19 +157,19 @@ def write_slowly(path):
 
 
 def test_a_helpers_exception_carries_its_traceback():
-    helper = parallel.Helper("test helper")
+    helper = hp.Helper("test helper")
     try:
         helper.submit(fail_deep_inside)
         with pytest.raises(ValueError, match="from inside the helper") as err:
             helper.result()
-        assert isinstance(err.value.__cause__, parallel.RemoteTraceback)
+        assert isinstance(err.value.__cause__, hp.RemoteTraceback)
         assert "in inner" in str(err.value.__cause__) and "fail_deep_inside" in str(err.value.__cause__)
     finally:
         helper.close()
 
 
 def test_a_result_that_cannot_be_rebuilt_here_does_not_stop_the_helper():
-    helper = parallel.Helper("test helper")
+    helper = hp.Helper("test helper")
     try:
         helper.submit(give_breaks_when_rebuilt)
         helper.submit(divmod, 9, 4)
@@ -182,7 +183,7 @@ def test_a_result_that_cannot_be_rebuilt_here_does_not_stop_the_helper():
 def test_closing_removes_what_a_job_cut_short_was_writing(tmp_path):
     import time
 
-    helper = parallel.Helper("test helper")
+    helper = hp.Helper("test helper")
     target = tmp_path / "out.txt"
     helper.submit(write_slowly, str(target))
     deadline = time.monotonic() + 30
@@ -196,7 +197,7 @@ def test_closing_removes_what_a_job_cut_short_was_writing(tmp_path):
 def test_a_helper_never_given_a_job_is_closed_at_once():
     import time
 
-    helper = parallel.Helper("test helper", warm=("tests.slow_module",))  # importing for a minute
+    helper = hp.Helper("test helper", warm=("tests.slow_module",))  # importing for a minute
     start = time.monotonic()
     helper.close()
     assert time.monotonic() - start < 2 and not helper._process.is_alive()
@@ -206,7 +207,7 @@ def test_fork_is_safe_only_before_polars_or_threads():
     import subprocess
     import sys
 
-    code = ("import threading\nfrom pipeline.cores import fork_is_safe\nprint(fork_is_safe())\n"
+    code = ("import threading\nfrom pipeline.execution.helpers import fork_is_safe\nprint(fork_is_safe())\n"
             "e = threading.Event(); t = threading.Thread(target=e.wait); t.start()\n"
             "print(fork_is_safe()); e.set(); t.join()\n"
             "print(fork_is_safe())\nimport polars\nprint(fork_is_safe())\n")
@@ -220,7 +221,7 @@ def test_analyses_in_helpers_give_the_tables_of_analyse(small_run):
     tables of ``analyse``."""
     from pipeline.execution.postrun import _Helpers
 
-    helpers = _Helpers(small_run, parallel.Helper("first"), parallel.Helper("second"))
+    helpers = _Helpers(small_run, hp.Helper("first"), hp.Helper("second"))
     try:
         helpers.analyse("ptype")  # as the runner reports designs; the others are started by tables()
         tables = helpers.tables(small_run)
@@ -240,10 +241,10 @@ def test_a_run_whose_helper_died_is_finished_here_with_a_warning(small_run, tmp_
 
     run_dir = tmp_path / "run"
     shutil.copytree(small_run, run_dir, ignore=shutil.ignore_patterns("*.parquet", "figures", "run.rrd"))
-    helpers = _Helpers(run_dir, parallel.Helper("first helper"), parallel.Helper("second helper"))
+    helpers = _Helpers(run_dir, hp.Helper("first helper"), hp.Helper("second helper"))
     try:
         helpers.first.submit(os._exit, 9)
-        with pytest.raises(parallel.HelperDied):
+        with pytest.raises(hp.HelperDied):
             helpers.first.result()
         helpers.analyse("poilc")  # goes to the second, still alive
         helpers.analyse("ptype")  # to the dead one: noticed here or when its result is asked for

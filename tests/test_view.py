@@ -15,6 +15,7 @@ pl = pytest.importorskip("polars")
 from rerun.chunk import RrdReader  # noqa: E402
 
 from pipeline.outputs import timeline as view  # noqa: E402
+from pipeline.outputs import viewer  # noqa: E402
 from pipeline.analysis.tables import metrics  # noqa: E402
 from pipeline.store.rundir import read_run
 from stages.design import toeplitz  # noqa: E402
@@ -244,11 +245,11 @@ def test_tensor_array_equals_rerun_encoding():
 
 
 def test_has_display():
-    assert not view.has_display({}, "linux")
-    assert view.has_display({"DISPLAY": ":0"}, "linux")
-    assert view.has_display({"WAYLAND_DISPLAY": "wayland-0"}, "linux")
-    assert not view.has_display({"DISPLAY": ""}, "linux")
-    assert view.has_display({}, "darwin") and view.has_display({}, "win32")
+    assert not viewer.has_display({}, "linux")
+    assert viewer.has_display({"DISPLAY": ":0"}, "linux")
+    assert viewer.has_display({"WAYLAND_DISPLAY": "wayland-0"}, "linux")
+    assert not viewer.has_display({"DISPLAY": ""}, "linux")
+    assert viewer.has_display({}, "darwin") and viewer.has_display({}, "win32")
 
 
 def test_spawn_viewer_without_display_launches_nothing(written, monkeypatch):
@@ -258,10 +259,10 @@ def test_spawn_viewer_without_display_launches_nothing(written, monkeypatch):
         pytest.fail("spawn_viewer started a process without a display")
 
     monkeypatch.setattr(subprocess, "Popen", no_popen)
-    monkeypatch.setattr(view.sys, "platform", "linux")
+    monkeypatch.setattr(viewer.sys, "platform", "linux")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    opened, message = view.spawn_viewer(path)
+    opened, message = viewer.spawn_viewer(path)
     assert not opened
     assert "no display" in message and f"rerun {path}" in message and "\n" not in message
 
@@ -277,9 +278,9 @@ def test_spawn_viewer_with_display_detaches(written, monkeypatch, tmp_path):
             calls.append((args, kwargs))
 
     fake_exe = tmp_path / "rerun"
-    monkeypatch.setattr(view, "rerun_executable", lambda: fake_exe)
+    monkeypatch.setattr(viewer, "rerun_executable", lambda: fake_exe)
     monkeypatch.setattr(subprocess, "Popen", FakePopen)
-    opened, message = view.spawn_viewer(path, env={"DISPLAY": ":0"})
+    opened, message = viewer.spawn_viewer(path, env={"DISPLAY": ":0"})
     assert opened and "4242" in message
     ((args, kwargs),) = calls
     assert args == [str(fake_exe), str(path)]
@@ -290,14 +291,14 @@ def test_spawn_viewer_with_display_detaches(written, monkeypatch, tmp_path):
 
 def test_spawn_viewer_reports_missing_pieces(written, tmp_path, monkeypatch):
     with pytest.raises(view.ViewError, match="no such rerun file"):
-        view.spawn_viewer(tmp_path / "nothing.rrd", env={"DISPLAY": ":0"})
-    monkeypatch.setattr(view, "rerun_executable", lambda: None)
-    opened, message = view.spawn_viewer(written[0], env={"DISPLAY": ":0"})
+        viewer.spawn_viewer(tmp_path / "nothing.rrd", env={"DISPLAY": ":0"})
+    monkeypatch.setattr(viewer, "rerun_executable", lambda: None)
+    opened, message = viewer.spawn_viewer(written[0], env={"DISPLAY": ":0"})
     assert not opened and "not installed" in message
 
 
 def test_rerun_executable_is_the_installed_one():
-    exe = view.rerun_executable()
+    exe = viewer.rerun_executable()
     assert exe is not None and exe.is_file()
 
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
+
 
 from pipeline.errors import LogError
 
@@ -166,47 +166,3 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
     return tables
 
 
-def summary(tables: SweepTables, trials=(0, 5, 10, 20, 50, 99)) -> str:
-    """Median RMSE [quartiles] at a few trials (and the last) per grid point and design, the share of
-    runs where each bound check held, and the run counts."""
-    import polars as pl
-
-    from pipeline.outputs.figures import ordered_designs
-
-    counts = tables.runs.group_by("status").len().sort("status").rows()
-    lines = ["runs: " + ", ".join(f"{n} {status}" for status, n in counts)]
-    for (point,), frame in tables.metrics.group_by("point", maintain_order=True):
-        if point:
-            lines.append(f"\n== {point} ==")
-        have = set(frame["trial"].to_list())
-        shown = sorted({t for t in trials if t in have} | {max(have)})
-        lines.append(f"{'RMSE median [q25, q75]':<24}" + "".join(f"{'k=' + str(t):>32}" for t in shown))
-        for design in ordered_designs(frame["design"].to_list()):
-            sub = frame.filter(pl.col("design") == design)
-            cells = []
-            for t in shown:
-                row = sub.filter(pl.col("trial") == t)
-                r = row.row(0, named=True) if row.height else None
-                cells.append("-" if r is None or r["rmse_median"] is None
-                             else f"{r['rmse_median']:.3e} [{r['rmse_q25']:.2e}, {r['rmse_q75']:.2e}]")
-            lines.append(f"{design} ({int(sub['runs'].max())} runs)".ljust(24) + "".join(f"{c:>32}" for c in cells))
-    b = tables.bounds
-    if b.height:
-        lines.append("\nbound checks: share of the runs where the hypothesis held")
-        for (point,), frame in b.group_by("point", maintain_order=True):
-            for design in ordered_designs(frame["design"].to_list()):
-                sub = frame.filter(pl.col("design") == design)
-                shown = [f"{short_check(r['check'])} {_share(r['share_held'])}" for r in sub.iter_rows(named=True)
-                         if not r["check"].startswith("Assumption 1")]
-                lines.append(f"  {(point + ' ') if point else ''}{design}: " + "; ".join(shown))
-    return "\n".join(lines)
-
-
-def short_check(check: str) -> str:
-    """A bound check's name without its formula: ``Remark 1``, ``(42) fitted``, ``sup ||u_k|| <= beta_u``."""
-    head, _, rest = check.partition(": ")
-    return rest if head.startswith("Theorem") else head
-
-
-def _share(value) -> str:
-    return "n/a" if value is None or not np.isfinite(value) else f"{100 * value:.0f}%"

@@ -43,10 +43,6 @@ from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
 
 
-#: trials shown in the run summary, where they exist
-SUMMARY_TRIALS = (0, 5, 10, 20, 50, 99)
-
-
 def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:
     """Eq. 69: ``||y - y_model|| / ||y||`` (None when there is no model output)."""
     if y_model is None:
@@ -54,7 +50,7 @@ def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:
     return float(np.linalg.norm(y - y_model) / np.linalg.norm(y))
 
 
-def lifted_trials(name: str, records: list[TrialRecord]) -> list[bc.Lifted] | None:
+def lifted_trials(name: str, records: list[TrialRecord]) -> list[bc.TrialMatrices] | None:
     """Each trial's lifted ``G_k``, ``L_k``, ``J_k``, ``d_k`` (None when the design has no ``lifted`` hook)."""
     spec = DESIGNS.get(name)
     if spec is None or spec.lifted is None:
@@ -64,7 +60,7 @@ def lifted_trials(name: str, records: list[TrialRecord]) -> list[bc.Lifted] | No
         G, L = spec.lifted(rec.trial, rec.model, rec.gain)
         d = getattr(rec.gain, "d", None)
         t = rec.trial
-        out.append(bc.Lifted(G=G, L=L, J=t.jacobian, d=d, u=t.u.reshape(-1), y=t.y.reshape(-1), e=t.e.reshape(-1)))
+        out.append(bc.TrialMatrices(G=G, L=L, J=t.jacobian, d=d, u=t.u.reshape(-1), y=t.y.reshape(-1), e=t.e.reshape(-1)))
     return out
 
 
@@ -244,21 +240,3 @@ def load_tables(run_dir: Path) -> Tables:
     return tables
 
 
-def json_rows(frame) -> list[dict]:
-    """Rows as JSON-safe dicts: non-finite floats become null."""
-    out = []
-    for row in frame.to_dicts():
-        out.append({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()})
-    return out
-
-
-def rmse_summary(frame, trials=SUMMARY_TRIALS) -> str:
-    """A small text table: RMSE per design (rows) at the given trials (columns)."""
-    present = [t for t in trials if t in set(frame["trial"].to_list())]
-    designs = list(dict.fromkeys(frame["design"].to_list()))
-    header = f"{'RMSE':<8}" + "".join(f"{'k=' + str(t):>11}" for t in present)
-    lines = [header]
-    for d in designs:
-        sub = dict(zip(*frame.filter(frame["design"] == d).select("trial", "rmse").to_dict(as_series=False).values()))
-        lines.append(f"{d:<8}" + "".join(f"{sub[t]:>11.3e}" if t in sub else f"{'-':>11}" for t in present))
-    return "\n".join(lines)

@@ -56,7 +56,7 @@ def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpe
     threads).
     """
     from pipeline.analysis.tables import analyse, write_tables
-    from pipeline.cores import HelperDied
+    from pipeline.execution.helpers import HelperDied
 
     run_dir = Path(run_dir)
     tables, done = None, None
@@ -88,7 +88,7 @@ def _instead(exc: Exception, what: str) -> None:
 
 def _derive_here(run_dir: Path, tables, figures: bool, view: bool) -> tuple[list[Path] | None, Path | None]:
     """The figures, drawn here, and the timeline, written in a second (spawned) process meanwhile."""
-    from pipeline.cores import background
+    from pipeline.execution.helpers import background
 
     wait_view = background(write_view_of, run_dir) if view else None
     try:
@@ -115,7 +115,8 @@ class _Helpers:
         core, ``POILC_WORKERS=1``, long trials (whose analysis uses every core for one design at a
         time), or a process that already has threads or imported polars or rerun (say, a
         notebook: :func:`pipeline.parallel.fork_is_safe`)."""
-        from pipeline.cores import BLAS_THREADS_FROM, Helper, fork_is_safe, workers
+        from pipeline.cores import BLAS_THREADS_FROM, workers
+        from pipeline.execution.helpers import Helper, fork_is_safe
 
         if workers(2) < 2 or config.N >= BLAS_THREADS_FROM or not fork_is_safe():
             return None
@@ -134,7 +135,7 @@ class _Helpers:
     def analyse(self, name: str) -> None:
         """Start the analysis of design ``name`` (its log is complete)."""
         from pipeline.analysis.tables import design_job
-        from pipeline.cores import HelperDied
+        from pipeline.execution.helpers import HelperDied
 
         if self.failed is not None:
             return
@@ -154,7 +155,7 @@ class _Helpers:
         from pipeline.analysis.tables import assemble
         from pipeline.store.rundir import finished_designs
         from pipeline.store.manifest import read_manifest
-        from pipeline.cores import HelperDied
+        from pipeline.execution.helpers import HelperDied
 
         names = finished_designs(run_dir, read_manifest(run_dir))
         for name in names:

@@ -32,16 +32,14 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
+from pipeline.analysis.report import DESIGN_ORDER, ordered_designs
+from pipeline.outputs.palette import DESIGN_COLOURS, design_colours
+
 if TYPE_CHECKING:  # pragma: no cover
     import polars as pl
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-#: the paper's four designs, in legend order, with their fixed colours
-DESIGN_ORDER = ("poilc", "ptype", "ddoilc", "ddpilc")
-DESIGN_COLOURS = {"poilc": "tab:blue", "ptype": "tab:orange", "ddoilc": "tab:green", "ddpilc": "tab:red"}
-#: colours for any further design, in order of appearance
-EXTRA_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 
 #: designs of fig5, as in the paper
 MODELLING_ERROR_DESIGNS = ("poilc", "ddpilc")
@@ -120,19 +118,6 @@ def save_png_atomic(fig: Figure, path: Path) -> None:
     with atomic_path(Path(path)) as tmp:
         with open(tmp, "wb") as f:
             fig.savefig(f, format="png", dpi=fig.dpi, pil_kwargs={"compress_level": 3})
-
-
-def design_colours(designs) -> dict[str, str]:
-    """Fixed colours for the paper's designs, further colours for any others."""
-    order = ordered_designs(designs)
-    extra = iter(EXTRA_COLOURS * (1 + len(order) // len(EXTRA_COLOURS)))
-    return {d: DESIGN_COLOURS.get(d) or next(extra) for d in order}
-
-
-def ordered_designs(designs) -> list[str]:
-    """The paper's designs in :data:`DESIGN_ORDER`, then any others in order of appearance."""
-    seen = list(dict.fromkeys(designs))
-    return [d for d in DESIGN_ORDER if d in seen] + [d for d in seen if d not in DESIGN_ORDER]
 
 
 # ----------------------------------------------------------------------------- figures

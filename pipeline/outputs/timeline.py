@@ -86,18 +86,17 @@ from __future__ import annotations
 
 import json
 import os
-import shlex
-import subprocess
-import sys
 import uuid
 from collections.abc import Mapping
 from datetime import datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.errors import PipelineError, UserError
+from pipeline.outputs.blueprint import blueprint
+from pipeline.outputs.palette import design_rgb
 from stages.artifacts import field_kinds
 
 if TYPE_CHECKING:
@@ -120,9 +119,6 @@ PROFILES = ("y", "r", "e", "u")
 JACOBIAN_DESIGNS = ("poilc", "ddoilc")
 #: metric columns that also get a log10 series
 LOG10_COLUMNS = ("rmse", "J")
-#: a colour per design (designs beyond these cycle)
-DESIGN_COLORS = {"poilc": (31, 119, 180), "ptype": (255, 127, 14), "ddoilc": (44, 160, 44), "ddpilc": (214, 39, 40)}
-PALETTE = ((148, 103, 189), (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
 SIGNAL_COLORS = {"y": (31, 119, 180), "r": (110, 110, 110), "e": (214, 39, 40), "u": (44, 160, 44),
                  "x": (148, 103, 189)}
 
@@ -158,10 +154,6 @@ def _created_nanos(manifest: Mapping | None) -> int | None:
         return int(datetime.fromisoformat(str(manifest["created"])).timestamp() * 1e9)
     except (KeyError, TypeError, ValueError):
         return None
-
-
-def _design_color(name: str, index: int) -> tuple[int, int, int]:
-    return DESIGN_COLORS.get(name, PALETTE[index % len(PALETTE)])
 
 
 # ------------------------------------------------------------------ arrow helpers
@@ -380,47 +372,6 @@ class _Writer:
 # --------------------------------------------------------------------- blueprint
 
 
-def blueprint(designs: list[str], entities: Mapping[str, str]):
-    """The default blueprint for a recording with these designs and entities."""
-    import rerun.blueprint as rrb
-
-    def present(paths):
-        return [p for p in paths if p in entities]
-
-    def contents(paths):
-        return [f"+ /{p}" for p in paths]
-
-    left = []
-    for sub, title in (("metrics_log10", "log10 RMSE per trial"), ("metrics", "RMSE per trial")):
-        paths = present([f"{d}/{sub}/rmse" for d in designs])
-        if paths:
-            left.append(rrb.TimeSeriesView(name=title, contents=contents(paths)))
-
-    focus = "poilc" if "poilc" in designs else (designs[0] if designs else None)
-    middle, right = [], []
-    if focus is not None:
-        label = focus.upper()
-        yr = present([f"{focus}/profile/r", f"{focus}/profile/y"])
-        yr += [p for p in entities if p.startswith((f"{focus}/profile/r/", f"{focus}/profile/y/"))]
-        if yr:
-            middle.append(rrb.BarChartView(name=f"{label} y vs r over t (current trial)", contents=contents(yr)))
-        e = present([f"{focus}/profile/e"]) + [p for p in entities if p.startswith(f"{focus}/profile/e/")]
-        if e:
-            middle.append(rrb.BarChartView(name=f"{label} e over t (current trial)", contents=contents(e)))
-        wanted = [(f"{focus}/model/A", "A_k"), (f"{focus}/model/G", "G_k"), (f"{focus}/gain/L", "L_k"),
-                  (f"{focus}/model/Phi", "Phi_k"), (f"{focus}/plant/jacobian", "plant Jacobian")]
-        for path, name in wanted:
-            if entities.get(path) == "tensor":
-                right.append(rrb.TensorView(origin=path, name=f"{label} {name}"))
-
-    columns = [rrb.Vertical(*part) if len(part) > 1 else part[0] for part in (left, middle) if part]
-    if right:
-        columns.append(rrb.Tabs(*right) if len(right) > 1 else right[0])
-    if not columns:
-        return rrb.Blueprint(rrb.TimePanel(timeline=TRIAL), auto_views=True)
-    return rrb.Blueprint(rrb.Horizontal(*columns), rrb.TimePanel(timeline=TRIAL), auto_views=False)
-
-
 # ------------------------------------------------------------------------- entry
 
 
@@ -474,17 +425,18 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
                                                     media_type="text/plain"), static=True, strict=True)
         per_design = {key[0] if isinstance(key, tuple) else key: rows
                       for key, rows in metrics.partition_by("design", as_dict=True).items()} if metrics.height else {}
-        for index, (name, log) in enumerate(logs.items()):
+        colours = design_rgb(list(logs))
+        for name, log in logs.items():
             if not log.trials:
                 continue
-            color = _design_color(name, index)
+            color = colours[name]
             writer.metrics(name, per_design.get(name), color)
             writer.signals(name, log)
             writer.matrices(name, log)
         designs = [name for name, log in logs.items() if log.trials]
         # sent last, from the entities actually logged; default, not active: a
         # layout the user changed in the viewer is kept until "reset blueprint"
-        rec.send_blueprint(blueprint(designs, writer.entities), make_active=False, make_default=True)
+        rec.send_blueprint(blueprint(designs, writer.entities, TRIAL), make_active=False, make_default=True)
         rec.flush()
         rec.disconnect()  # finalizes the file sink: footer written, file closed
         rec = None
@@ -520,69 +472,3 @@ def _check_rrd(tmp: Path, rid: str, path: Path) -> None:
         raise ViewError(f"{path}: rerun wrote a file without the recording {rid}")
 
 
-class Launch(NamedTuple):
-    """What :func:`spawn_viewer` did: ``opened`` the viewer or not, and a one-line ``message``."""
-
-    opened: bool
-    message: str
-
-
-def has_display(env: Mapping[str, str] | None = None, platform: str | None = None) -> bool:
-    """Whether a graphical viewer can open: macOS or Windows, or ``DISPLAY``/``WAYLAND_DISPLAY`` set."""
-    env = os.environ if env is None else env
-    platform = sys.platform if platform is None else platform
-    if platform == "darwin" or platform.startswith(("win", "cygwin")):
-        return True
-    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
-
-
-def rerun_executable() -> Path | None:
-    """The ``rerun`` viewer binary of the installed ``rerun-sdk`` (resolved as ``rerun_cli`` does)."""
-    import shutil
-
-    if os.environ.get("RERUN_CLI_PATH"):
-        return Path(os.environ["RERUN_CLI_PATH"])
-    try:
-        import rerun_cli
-    except ImportError:
-        rerun_cli = None
-    if rerun_cli is not None:
-        base = Path(rerun_cli.__file__).parent
-        suffix = ".exe" if sys.platform.startswith("win") else ""
-        candidates = [base / "Rerun.app" / "Contents" / "MacOS" / "Rerun"] if sys.platform == "darwin" else []
-        candidates.append(base / f"rerun{suffix}")
-        for candidate in candidates:
-            if candidate.is_file():
-                return candidate
-    found = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
-    return Path(found) if found else None
-
-
-def spawn_viewer(path: Path, env: Mapping[str, str] | None = None) -> Launch:
-    """Open the rerun viewer on ``path`` in a detached process, when there is a display.
-
-    Never blocks and never raises for an environment without a display or
-    without the viewer: ``Launch(False, message)`` then tells the user to run
-    ``rerun <path>`` on a machine with a display.  Raises :class:`ViewError` if
-    ``path`` does not exist.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ViewError(f"{path}: no such rerun file")
-    how = f"open it with `rerun {shlex.quote(str(path))}` on a machine with a display"
-    if not has_display(env):
-        return Launch(False, f"no display (DISPLAY and WAYLAND_DISPLAY are unset): not starting the viewer; {how}")
-    exe = rerun_executable()
-    if exe is None:
-        return Launch(False, f"the rerun viewer is not installed (pip install rerun-sdk); {how}")
-    kwargs: dict = {"stdin": subprocess.DEVNULL, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
-                    "close_fds": True}
-    if sys.platform.startswith("win"):
-        kwargs["creationflags"] = subprocess.DETACHED_PROCESS | subprocess.CREATE_NEW_PROCESS_GROUP
-    else:
-        kwargs["start_new_session"] = True
-    try:
-        proc = subprocess.Popen([str(exe), str(path)], **kwargs)
-    except OSError as exc:
-        return Launch(False, f"cannot start the rerun viewer {exe} ({exc.strerror or exc}); {how}")
-    return Launch(True, f"rerun viewer started on {path} (pid {proc.pid})")
