@@ -29,12 +29,13 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
+from mcap.reader import FOOTER_SIZE
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.opcode import Opcode
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from pipeline import LOG_FORMAT_VERSION, __version__
@@ -53,9 +54,8 @@ RECORD_SIZE_LIMIT = 2**31
 
 #: metadata key holding the CRC-32 of the other keys (MCAP does not checksum metadata records)
 METADATA_CRC = "crc32"
-MAGIC = b"\x89MCAP0\r\n"
-#: opcode, length, summary_start, summary_offset_start, summary_crc
-FOOTER_SIZE = 1 + 8 + 8 + 8 + 4
+#: the MCAP magic (start and end of every file) and the size of the footer record, as the mcap package defines them
+MAGIC = MCAP0_MAGIC
 
 
 def log_path(run_dir: Path, design: str) -> Path:
@@ -287,7 +287,7 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
 
 
 def _is_truncation(exc: McapError) -> bool:
-    return type(exc).__name__ == "EndOfFile"
+    return isinstance(exc, EndOfFile)
 
 
 def _whole_records(f) -> tuple[int, bool]:
