@@ -170,7 +170,7 @@ def cmd_run(args) -> int:
                                       on_run_done=lambda: print(f"run directory: {config.out}  ({source})"))
     if tables is not None and len(tables.metrics):
         print(rmse_summary(tables.metrics))
-    errors = [v["error"] for v in manifest["designs"].values() if v["error"]]
+    errors = [entry.error for entry in manifest.designs.values() if entry.error]
     for message in errors:
         print(f"error: {message}", file=sys.stderr)
     return 1 if errors else 0

@@ -76,9 +76,10 @@ class Artifact:
         return self
 
     @property
-    def expanded(self) -> bool:
-        """False for an artifact read from a log that left out what :meth:`for_log` leaves out."""
-        return True
+    def digest_only(self) -> bool:
+        """True for an artifact read from a log that holds only the digests of what
+        :meth:`for_log` leaves out (e.g. POILC's gain with ``poilc.gain_storage: digest``)."""
+        return False
 
 
 def array_digest(a: np.ndarray) -> str:

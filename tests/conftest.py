@@ -20,7 +20,7 @@ def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "paper"
     config, source = small_config(out)
     manifest = run(config, source, show_progress=False)
-    assert manifest["status"] == "complete"
+    assert manifest.status == "complete"
     return out
 
 

@@ -91,9 +91,9 @@ def test_generic_decoder_reads_every_message_of_a_real_run(small_run):
 
 def test_manifest_and_logs_of_a_run(small_run):
     manifest, logs = read_run(small_run)
-    assert manifest["status"] == "complete"
-    assert manifest["params"]["trials"] == 4
-    assert set(manifest["seeds"]["streams"]) == {"initial_input", "poilc.centers"}
+    assert manifest.status == "complete" and manifest.ended
+    assert manifest.params["trials"] == 4 and manifest.config().trials == 4
+    assert set(manifest.seeds.streams) == {"initial_input", "poilc.centers"}
     for name, log in logs.items():
         assert log.incomplete is None
         assert [r.trial.trial for r in log.trials] == [0, 1, 2, 3]

@@ -175,7 +175,7 @@ def test_recording_and_blueprint(run, written, tmp_path):
     # deterministic id: the same run gives the same recording, another run another one
     again = view.write_rrd(run_dir, logs, frame, tmp_path / "again.rrd", manifest=manifest)
     assert RrdReader(again).recordings()[0].recording_id == entry.recording_id
-    other = dict(manifest, created="2000-01-01T00:00:00+00:00")
+    other = dict(manifest.to_json(), created="2000-01-01T00:00:00+00:00")
     assert view.recording_id(other, run_dir) != entry.recording_id
 
 

@@ -37,7 +37,7 @@ from pipeline.analysis import bounds as bc
 from pipeline.errors import LogError, RunDirError
 from pipeline.store.atomic import atomic_path
 from pipeline.store.log import DesignLog, TrialRecord
-from pipeline.store.manifest import read_manifest
+from pipeline.store.manifest import Manifest, read_manifest
 from pipeline.store.rundir import TABLES, finished_designs, read_design, table_path, tables_current
 from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
@@ -159,10 +159,10 @@ def design_job(run_dir: Path, name: str):
     return _design_job(run_dir, name, read_manifest(run_dir))
 
 
-def _design_job(run_dir: Path, name: str, manifest: dict):
+def _design_job(run_dir: Path, name: str, manifest: Manifest):
     from pipeline.cores import blas_limits, lifted_size
 
-    log = read_design(run_dir, name, manifest, expand=True)
+    log = read_design(run_dir, name, manifest, restore=True)
     first = log.trials[0].trial if log.trials else None
     with blas_limits(0 if first is None else lifted_size(*first.u.shape, first.y.shape[1])):
         return design_tables(name, log)
@@ -201,7 +201,7 @@ def analyse(run_dir: Path, workers: int | None = None) -> Tables:
     manifest = read_manifest(run_dir)
     names = finished_designs(run_dir, manifest)
     # long trials: one design at a time, each on every core (as its run), not a worker per design
-    large = int(manifest["params"].get("N", 0)) >= BLAS_THREADS_FROM
+    large = manifest.config().N >= BLAS_THREADS_FROM
     return assemble(map_ordered(_design_job, [(run_dir, name, manifest) for name in names], 1 if large else workers))
 
 

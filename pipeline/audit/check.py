@@ -22,10 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.store.rundir import TABLES, belongs, table_path
-from pipeline.config import config_from_params
-from pipeline.errors import LogError, PipelineError, RunDirError
-from pipeline.store.log import TOPICS, DesignLog, log_path, read_log
-from pipeline.store.manifest import MANIFEST, read_manifest
+from pipeline.errors import LogError, RunDirError
+from pipeline.store.log import TOPICS, DesignLog, read_log
+from pipeline.store.manifest import ENDED, MANIFEST, DesignEntry, Manifest, Status, read_manifest
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"
@@ -54,29 +53,23 @@ def check(run_dir: Path) -> list[Finding]:
     except LogError as exc:
         problem(str(exc))
         return found
-    ok(f"{run_dir / MANIFEST}: format version {manifest['format_version']}, status {manifest.get('status')!r}")
-    try:
-        config = config_from_params(manifest["params"], str(run_dir / MANIFEST))
-        designs = list(config.designs)
-    except PipelineError as exc:
-        problem(f"parameters: {exc}")
-        designs = list(manifest["designs"])
-        config = None
-    for name in manifest["designs"]:
+    ok(f"{run_dir / MANIFEST}: format version {manifest.format_version}, status {manifest.status.value!r}")
+    designs = list(manifest.config(str(run_dir / MANIFEST)).designs)  # valid: read_manifest checked them
+    for name in manifest.designs:
         if name not in designs:
             problem(f"{run_dir / MANIFEST}: design {name!r} is not in the run's parameters")
     logs_mtime = 0
     statuses = []
     for name in designs:
-        entry = manifest["designs"].get(name)
+        entry = manifest.designs.get(name)
         if entry is None:
             problem(f"{run_dir / MANIFEST}: no entry for design {name!r}")
             continue
-        status = entry.get("status")
-        statuses.append(status)
-        path = run_dir / entry.get("log", log_path(run_dir, name).name)
+        statuses.append(entry.status)
+        path = run_dir / entry.log
         if not path.is_file():
-            (warn if status == "pending" else problem)(f"{path}: log of design {name!r} not found (status {status!r})")
+            (warn if entry.status == Status.PENDING else problem)(
+                f"{path}: log of design {name!r} not found (status {entry.status.value!r})")
             continue
         logs_mtime = max(logs_mtime, path.stat().st_mtime_ns)
         try:
@@ -85,34 +78,34 @@ def check(run_dir: Path) -> list[Finding]:
             problem(str(exc))
             continue
         found.extend(_check_log(log, entry, manifest, name))
-    if statuses and all(s in ("complete", "failed") for s in statuses) and manifest.get("status") in ("running", None):
-        problem(f"{run_dir / MANIFEST}: status {manifest.get('status')!r} but every design has ended")
+    if statuses and all(s in ENDED for s in statuses) and manifest.status in (Status.RUNNING, Status.PENDING):
+        problem(f"{run_dir / MANIFEST}: status {manifest.status.value!r} but every design has ended")
     found.extend(_check_derived(run_dir, logs_mtime))
     return found
 
 
-def _check_log(log: DesignLog, entry: dict, manifest: dict, name: str) -> list[Finding]:
+def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str) -> list[Finding]:
     out = []
     n = len(log.trials)
     last = log.trials[-1].trial.trial if n else None
     where = f"{log.path}: design {name!r}"
-    status = entry.get("status")
+    status = entry.status
     if log.incomplete:
         out.append(Finding("problem", f"{where}: {log.incomplete} after {n} complete trials "
                                       f"(last complete trial {last}); `python -m pipeline run --resume` continues it"))
-    if status in ("complete", "failed") and n != entry.get("trials_completed"):
-        out.append(Finding("problem", f"{where}: {n} complete trials in the log, the manifest says {entry.get('trials_completed')}"))
-    if status == "complete" and n != entry.get("trials_requested"):
-        out.append(Finding("problem", f"{where}: complete with {n} of {entry.get('trials_requested')} trials"))
-    if status == "failed" and not entry.get("error"):
+    if entry.ended and n != entry.trials_completed:
+        out.append(Finding("problem", f"{where}: {n} complete trials in the log, the manifest says {entry.trials_completed}"))
+    if status == Status.COMPLETE and n != entry.trials_requested:
+        out.append(Finding("problem", f"{where}: complete with {n} of {entry.trials_requested} trials"))
+    if status == Status.FAILED and not entry.error:
         out.append(Finding("problem", f"{where}: failed, but the manifest records no error"))
     try:
-        belongs(log, name, manifest, {})
+        belongs(log, name, manifest)
     except LogError as exc:
         out.append(Finding("problem", str(exc)))
     if not any(f.level == "problem" for f in out):
-        state = f", ended: {entry.get('error')}" if status == "failed" else ""
-        out.append(Finding("ok", f"{where}: {n} complete trials, checksums valid, status {status!r}{state}"))
+        state = f", ended: {entry.error}" if status == Status.FAILED else ""
+        out.append(Finding("ok", f"{where}: {n} complete trials, checksums valid, status {status.value!r}{state}"))
     return out
 
 
@@ -164,7 +157,7 @@ def compare_runs(a: Path, b: Path) -> list[Finding]:
     found: list[Finding] = []
     ma, la = read_run(a)
     mb, lb = read_run(b)
-    fa, fb = (m.get("fingerprint", {}).get("digest") for m in (ma, mb))
+    fa, fb = ma.fingerprint.digest, mb.fingerprint.digest
     if fa != fb:
         found.append(Finding("warning", f"{a} and {b} were made in different environments (fingerprints "
                                         f"{str(fa)[:12]} and {str(fb)[:12]}: package versions, BLAS or platform); "

@@ -109,7 +109,7 @@ def replay_stage(design: Design, log: DesignLog, k: int, stage: str) -> tuple[Ar
             history = [r.trial for r in records[start : k + 1]]
             previous = records[k - 1].model if k else None
             return design.identify(history, previous), rec.model, None
-        if stage == "design":  # the logged gain is expanded (open_run): compare every matrix
+        if stage == "design":  # a digest-only logged gain is restored (open_run): compare every matrix
             return design.design(rec.model), rec.gain, None
         if stage == "update":
             return design.update(rec.trial, restored_gain(design, rec, log)), rec.input, None
@@ -129,7 +129,7 @@ def run_stage(design: Design, log: DesignLog, name: str, k: int, stage: str) -> 
 
 
 def open_run(run_dir: Path, designs: Sequence[str] | None = None) -> tuple[dict, dict[str, DesignLog]]:
-    """The manifest and the logs of ``designs`` (all by default), compact gains expanded with the
+    """The manifest and the logs of ``designs`` (all by default), digest-only gains restored with the
     run's own parameters (so that ``--set`` changes only the replayed stage)."""
     manifest = read_manifest(run_dir)
     names = finished_designs(run_dir, manifest)

@@ -221,5 +221,5 @@ def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
     from pipeline.store.rundir import read_run
     from pipeline.outputs.timeline import write_rrd
 
-    manifest, logs = read_run(run_dir, expand=True)
+    manifest, logs = read_run(run_dir, restore=True)
     return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest)

@@ -10,11 +10,11 @@ from pipeline.config import LOCATION_KEYS, differing_keys
 from pipeline.errors import ConfigError, LogError, RunDirError
 from pipeline.store.inputs import check_inputs, input_files
 from pipeline.store.log import TrialRecord, log_path, read_log
-from pipeline.store.manifest import MANIFEST, read_manifest
+from pipeline.store.manifest import MANIFEST, Manifest, read_manifest
 from pipeline.store.rundir import belongs
 
 
-def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[TrialRecord]], dict[str, list[TrialRecord]]]:
+def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord]], dict[str, list[TrialRecord]]]:
     """The manifest of the interrupted run at ``out``, the complete trials of each design to resume,
     and the finished designs whose log lost only its summary (to be rewritten whole).
 
@@ -27,14 +27,13 @@ def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[Trial
         raise RunDirError(f"{out}: no run to resume ({MANIFEST} not found); run without --resume")
     manifest = read_manifest(out)
     params = config.model_dump(mode="json", by_alias=True)
-    logged = manifest.get("params")
-    if not isinstance(logged, dict):
-        raise RunDirError(f"{out / MANIFEST}: no 'params' entry; cannot resume this run")
+    logged = manifest.params
     differ = [k for k in differing_keys(logged, params) if k.split(".")[0] not in LOCATION_KEYS]
-    changed = check_inputs(manifest.get("inputs", {}))
+    recorded = {k: v.model_dump() for k, v in manifest.inputs.items()}
+    changed = check_inputs(recorded)
     now = input_files(params)  # the files this configuration reads, from here
-    changed += [f"{k} (now {v['path']}, the run read {manifest.get('inputs', {}).get(k, {}).get('path')})"
-                for k, v in now.items() if v["path"] != manifest.get("inputs", {}).get(k, {}).get("path")]
+    changed += [f"{k} (now {v['path']}, the run read {recorded.get(k, {}).get('path')})"
+                for k, v in now.items() if v["path"] != recorded.get(k, {}).get("path")]
     if changed:
         raise ConfigError(f"{out}: --resume with input files that differ from the run's: {', '.join(changed)}")
     if differ:
@@ -45,13 +44,13 @@ def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[Trial
     done: dict[str, list[TrialRecord]] = {}
     repair: dict[str, list[TrialRecord]] = {}
     for name in config.designs:
-        entry = manifest.get("designs", {}).get(name, {})
-        path = out / entry.get("log", log_path(out, name).name)
-        if entry.get("status") in ("complete", "failed"):
+        entry = manifest.designs.get(name)
+        path = out / (entry.log if entry is not None else log_path(out, name).name)
+        if entry is not None and entry.ended:
             log = read_log(path, name)
-            belongs(log, name, manifest, {})
-            if len(log.trials) != entry.get("trials_completed"):
-                raise LogError(f"{path}: design {name!r}: the manifest says {entry.get('trials_completed')} complete "
+            belongs(log, name, manifest)
+            if len(log.trials) != entry.trials_completed:
+                raise LogError(f"{path}: design {name!r}: the manifest says {entry.trials_completed} complete "
                                f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
             if log.incomplete:  # every trial there, only the summary lost: rewrite the file whole
                 repair[name] = log.trials
@@ -59,7 +58,7 @@ def plan_resume(config, out: Path) -> tuple[dict[str, Any], dict[str, list[Trial
         if path.is_file():
             log = read_log(path, name)
             if log.metadata or log.trials:  # (a log cut before its metadata holds nothing: start over)
-                belongs(log, name, manifest, {})
+                belongs(log, name, manifest)
             done[name] = log.trials
         else:
             done[name] = []

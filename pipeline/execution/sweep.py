@@ -171,7 +171,7 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
     try:
         from pipeline.analysis.tables import analyse, write_tables
         from pipeline.config import config_from_params
-        from pipeline.store.manifest import MANIFEST
+        from pipeline.store.manifest import Status, read_manifest
         from pipeline.execution.trials import run
 
         config = config_from_params(params, source)
@@ -179,7 +179,7 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
         state = run_state(out, params)
         outcome["was"] = state
         if state == "foreign":
-            keys = foreign_keys(json.loads((out / MANIFEST).read_text()).get("params"), params)
+            keys = foreign_keys(read_manifest(out).params, params)
             outcome["error"] = (f"{out}: holds a run with other parameters ({', '.join(keys[:5])}); "
                                 "delete it, or replace the whole sweep with --force")
             return outcome
@@ -192,12 +192,12 @@ def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
         if manifest is None and state in ("missing", "failed", "incomplete", "stale"):
             manifest = run(config, source, force=True, show_progress=False)
         if manifest is None:
-            manifest = json.loads((out / MANIFEST).read_text())
+            manifest = read_manifest(out)
         write_tables(out, analyse(out))  # also of a run where a design failed: its other designs count
-        outcome["designs_complete"] = [d for d, v in manifest["designs"].items() if v.get("status") == "complete"]
-        errors = [f"{d}: {v['error']}" for d, v in manifest["designs"].items() if v.get("error")]
-        if manifest["status"] != "complete":
-            outcome["error"] = "; ".join(errors) or f"run status {manifest['status']}"
+        outcome["designs_complete"] = [d for d, v in manifest.designs.items() if v.status == Status.COMPLETE]
+        errors = [f"{d}: {v.error}" for d, v in manifest.designs.items() if v.error]
+        if manifest.status != Status.COMPLETE:
+            outcome["error"] = "; ".join(errors) or f"run status {manifest.status.value}"
             return outcome
         outcome["status"] = "complete"
     except PipelineError as exc:

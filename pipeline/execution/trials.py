@@ -24,7 +24,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 from pipeline.cores import blas_limits, lifted_size
 from pipeline.errors import RunDirError
@@ -32,7 +32,8 @@ from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import plan_resume
 from pipeline.store.inputs import input_files
 from pipeline.store.log import LogWriter, TrialRecord, log_path
-from pipeline.store.manifest import MANIFEST, fingerprint, new_manifest, utc_now, write_json_atomic
+from pipeline.store.manifest import (MANIFEST, DesignEntry, Manifest, Resumed, Status, fingerprint, new_manifest,
+                                     utc_now, write_manifest)
 from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir
 from stages.errors import StageError
 from stages.laws import Design
@@ -99,13 +100,13 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
 
 
 def run(config, source: str, force: bool = False, show_progress: bool = True, resume: bool = False,
-        on_design_done: Callable[[str], None] | None = None) -> dict[str, Any]:
+        on_design_done: Callable[[str], None] | None = None) -> Manifest:
     """Run every design of ``config``; returns the manifest (also written to the run directory).
 
     With ``resume``, continue the interrupted run in ``config.out`` instead
     (designs already complete or failed are left as they are).  ``on_design_done(name)``
     is called when a design has finished (complete or failed), its log closed and the
-    manifest saying so written (:mod:`pipeline.derive` starts its analysis then).
+    manifest saying so written (:mod:`pipeline.execution.postrun` starts its analysis then).
     """
     case = prepare(config)
     out = Path(config.out)
@@ -118,37 +119,37 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
 
 
 def _start(case: Case, config, source: str, out: Path, resume: bool, show_progress: bool,
-           on_design_done: Callable[[str], None] | None) -> dict[str, Any]:
+           on_design_done: Callable[[str], None] | None) -> Manifest:
     if resume:
         manifest, done, repair = plan_resume(config, out)
         now = fingerprint()
-        if manifest.get("fingerprint", {}).get("digest") != now["digest"]:
+        if manifest.fingerprint.digest != now["digest"]:
             print(f"warning: {out}: resuming in another environment than the run's (fingerprint {now['digest'][:12]}, "
-                  f"run {manifest.get('fingerprint', {}).get('digest', '?')[:12]}): the resumed trials may differ "
+                  f"run {manifest.fingerprint.digest[:12]}): the resumed trials may differ "
                   "in the last bits from an uninterrupted run", file=sys.stderr)
-        manifest.setdefault("resumed", []).append({"at": utc_now(), "fingerprint": now["digest"],
-                                                   "from_trial": {d: len(r) for d, r in done.items()}})
-        manifest["status"] = "running"
+        manifest.resumed = [*manifest.resumed, Resumed(at=utc_now(), fingerprint=now["digest"],
+                                                       from_trial={d: len(r) for d, r in done.items()})]
+        manifest.status = Status.RUNNING
     else:
         params = config.model_dump(mode="json", by_alias=True)
         inputs = input_files(params)
         clear_run_dir(out)
         manifest = new_manifest(params, source, config.seed, config.spawn_key)
-        manifest["inputs"] = inputs
-        manifest["seeds"]["streams"] = case.streams.used
+        manifest.inputs = inputs
+        manifest.seeds.streams = case.streams.used
         for name in case.designs:
-            manifest["designs"][name] = {"log": log_path(out, name).name, "trials_completed": 0,
-                                         "trials_requested": config.trials, "status": "pending", "error": None}
+            manifest.designs[name] = DesignEntry(log=log_path(out, name).name, trials_completed=0,
+                                                 trials_requested=config.trials, status=Status.PENDING, error=None)
         done, repair = {name: [] for name in case.designs}, {}
     return _run(case, config, out, manifest, done, repair, show_progress, on_design_done)
 
 
-def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict, show_progress: bool,
-         on_design_done: Callable[[str], None] | None) -> dict[str, Any]:
+def _run(case: Case, config, out: Path, manifest: Manifest, done: dict, repair: dict, show_progress: bool,
+         on_design_done: Callable[[str], None] | None) -> Manifest:
     meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
     for name, records in repair.items():
         LogWriter.resume(log_path(out, name), name, meta, records).close()
-    write_json_atomic(out / MANIFEST, manifest)
+    write_manifest(out, manifest)
     from tqdm import tqdm
 
     todo = {name: design for name, design in case.designs.items() if name in done}
@@ -157,23 +158,23 @@ def _run(case: Case, config, out: Path, manifest: dict, done: dict, repair: dict
         for name, design in todo.items():
             bar.set_description(name)
             path = log_path(out, name)
-            entry = manifest["designs"].setdefault(name, {"log": path.name, "trials_requested": config.trials})
-            entry.update(status="running", trials_completed=len(done[name]), error=None)
-            write_json_atomic(out / MANIFEST, manifest)
+            entry = manifest.designs.setdefault(name, DesignEntry(log=path.name, trials_requested=config.trials))
+            entry.status, entry.trials_completed, entry.error = Status.RUNNING, len(done[name]), None
+            write_manifest(out, manifest)
             opened = LogWriter.resume(path, name, meta, done[name]) if done[name] else LogWriter(path, name, meta)
             with opened as writer, blas_limits(lifted_size(config.N, case.plant.l, case.plant.m)):
                 outcome = run_design(case, name, design, writer, bar, done[name])
             bar.update(config.trials - outcome.trials)
-            entry.update({  # after a resume, the seconds are those of the resumed trials
-                "log": path.name, "trials_completed": outcome.trials, "trials_requested": config.trials,
-                "status": "failed" if outcome.error else "complete", "error": outcome.error,
-                "seconds": round(outcome.seconds, 4),
-                "stage_seconds": {k: round(v, 4) for k, v in outcome.stage_seconds.items()},
-            })
-            write_json_atomic(out / MANIFEST, manifest)
+            # after a resume, the seconds are those of the resumed trials
+            entry.log, entry.trials_completed, entry.trials_requested = path.name, outcome.trials, config.trials
+            entry.status = Status.FAILED if outcome.error else Status.COMPLETE
+            entry.error = outcome.error
+            entry.seconds = round(outcome.seconds, 4)
+            entry.stage_seconds = {k: round(v, 4) for k, v in outcome.stage_seconds.items()}
+            write_manifest(out, manifest)
             if on_design_done is not None:
                 on_design_done(name)
-    failed = [d for d, v in manifest["designs"].items() if v["status"] != "complete"]
-    manifest["status"] = "failed" if failed else "complete"
-    write_json_atomic(out / MANIFEST, manifest)
+    failed = [d for d, v in manifest.designs.items() if v.status != Status.COMPLETE]
+    manifest.status = Status.FAILED if failed else Status.COMPLETE
+    write_manifest(out, manifest)
     return manifest

@@ -97,6 +97,7 @@ import numpy as np
 from pipeline.errors import PipelineError, UserError
 from pipeline.outputs.blueprint import blueprint
 from pipeline.outputs.palette import design_rgb
+from pipeline.store.manifest import Manifest
 from stages.artifacts import field_kinds
 
 if TYPE_CHECKING:
@@ -130,7 +131,7 @@ class ViewError(UserError):
 # --------------------------------------------------------------------------- ids
 
 
-def recording_id(manifest: Mapping | None, run_dir: Path) -> str:
+def recording_id(manifest: "Manifest | Mapping | None", run_dir: Path) -> str:
     """A UUID5 of the manifest's ``created``, ``seeds.root`` and ``params``.
 
     ``created`` has a resolution of one second, so the resolved parameters (which
@@ -138,7 +139,7 @@ def recording_id(manifest: Mapping | None, run_dir: Path) -> str:
     second with the same seed still get different ids.  Without a manifest the
     resolved run directory path is used instead.
     """
-    manifest = manifest or {}
+    manifest = _as_json(manifest) or {}
     seeds = manifest.get("seeds") if isinstance(manifest.get("seeds"), Mapping) else {}
     created, params = manifest.get("created"), manifest.get("params")
     if created is None and params is None:
@@ -147,6 +148,10 @@ def recording_id(manifest: Mapping | None, run_dir: Path) -> str:
         key = json.dumps({"created": created, "seed": seeds.get("root"), "params": params},
                          sort_keys=True, default=str)
     return str(uuid.uuid5(RECORDING_NAMESPACE, key))
+
+
+def _as_json(manifest: "Manifest | Mapping | None") -> Mapping | None:
+    return manifest.to_json() if isinstance(manifest, Manifest) else manifest
 
 
 def _created_nanos(manifest: Mapping | None) -> int | None:
@@ -399,6 +404,7 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
             manifest = read_manifest(run_dir)
         except PipelineError:
             manifest = None
+    manifest = _as_json(manifest)
     if not path.parent.is_dir():
         raise ViewError(f"{path}: cannot write the rerun file (no directory {path.parent})")
     # created by rerun itself (so with the usual permissions); the random part keeps

@@ -18,9 +18,14 @@ import sys
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from enum import StrEnum
+from typing import Annotated, Any, Sequence
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
 from pipeline import LOG_FORMAT_VERSION, __version__
+from pipeline.config import config_from_params
+from pipeline.errors import ConfigError, LogError
 from pipeline.store.atomic import atomic_path
 
 MANIFEST = "manifest.json"
@@ -92,23 +97,143 @@ def fingerprint() -> dict[str, Any]:
     return {"digest": digest, **parts}
 
 
-def new_manifest(params: dict, source: str, seed: int, spawn_key: list[int] = ()) -> dict[str, Any]:
+class Status(StrEnum):
+    """The state of a run, or of one design in it."""
+
+    PENDING = "pending"
+    RUNNING = "running"
+    COMPLETE = "complete"
+    FAILED = "failed"
+
+
+#: the states of a design that has ended: its log is closed and holds every trial it will
+ENDED = (Status.COMPLETE, Status.FAILED)
+
+
+class ManifestError(LogError):
+    """A ``manifest.json`` that is not a valid manifest: the message names the file and the field (exit code 2)."""
+
+
+class _Record(BaseModel):
+    """Strict about what it holds (unknown fields are errors), checked again on every assignment."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+def _plain_file_name(value: str) -> str:
+    if Path(value).name != value or value in ("", ".", ".."):
+        raise ValueError("a file name in the run directory (no directory part)")
+    return value
+
+
+class DesignEntry(_Record):
+    """One design of the run: its log, how far it got, and how it ended."""
+
+    log: Annotated[str, AfterValidator(_plain_file_name)]
+    trials_completed: Annotated[int, Field(ge=0)] = 0
+    trials_requested: Annotated[int, Field(ge=0)]
+    status: Status = Status.PENDING
+    error: str | None = None
+    #: wall time of the design's trials (after a resume: of the resumed trials), and per stage
+    seconds: Annotated[Finite, Field(ge=0)] | None = None
+    stage_seconds: dict[str, Annotated[Finite, Field(ge=0)]] | None = None
+
+    @property
+    def ended(self) -> bool:
+        return self.status in ENDED
+
+
+class Seeds(_Record):
+    """The root seed, the run's place below it, and the entropy of every named stream used."""
+
+    root: Annotated[int, Field(ge=0)]
+    spawn_key: list[Annotated[int, Field(ge=0)]]
+    streams: dict[str, list[int]]
+
+
+class Fingerprint(_Record):
+    digest: str
+
+
+class InputFile(_Record):
+    """A file the run read: its absolute path and SHA-256."""
+
+    path: str
+    sha256: str
+
+
+class Resumed(_Record):
+    """One resume of an interrupted run: when, in which environment, and from which trial per design."""
+
+    at: str
+    fingerprint: str
+    from_trial: dict[str, Annotated[int, Field(ge=0)]]
+
+
+class Manifest(_Record):
+    """``manifest.json``: what a run was (see the module docstring).
+
+    ``params`` is the resolved configuration as JSON (:func:`read_manifest` also
+    checks it against :data:`pipeline.config.Config`, :meth:`config` gives it
+    typed).  Fields never set (``seconds`` of a pending design, ``resumed`` of a
+    run never resumed) are left out of the file.
+    """
+
+    format_version: int
+    created: str
+    command: list[str]
+    params_source: str
+    params: dict[str, Any]
+    seeds: Seeds
+    versions: dict[str, str | None]
+    platform: dict[str, str]
+    blas: dict[str, Any]
+    fingerprint: Fingerprint
+    git_commit: str | None
+    designs: dict[str, DesignEntry]
+    status: Status
+    inputs: dict[str, InputFile] = Field(default_factory=dict)
+    resumed: list[Resumed] = Field(default_factory=list)
+
+    def config(self, source: str = MANIFEST, overrides: Sequence[str] = ()):
+        """The run's parameters as a typed configuration (with ``--set`` overrides)."""
+        return config_from_params(self.params, source, list(overrides))
+
+    def to_json(self) -> dict[str, Any]:
+        """The manifest as the JSON object written to ``manifest.json``."""
+        return self.model_dump(mode="json", exclude_unset=True)
+
+    @property
+    def ended(self) -> bool:
+        """Every design has ended (complete or failed)."""
+        return all(entry.ended for entry in self.designs.values())
+
+
+def new_manifest(params: dict, source: str, seed: int, spawn_key: Sequence[int] = ()) -> Manifest:
     fp = fingerprint()
-    return {
-        "format_version": LOG_FORMAT_VERSION,
-        "created": utc_now(),
-        "command": sys.argv,
-        "params_source": source,
-        "params": params,
-        "seeds": {"root": seed, "spawn_key": list(spawn_key), "streams": {}},
-        "versions": fp["versions"],
-        "platform": fp["platform"],
-        "blas": fp["blas"],
-        "fingerprint": {"digest": fp["digest"]},
-        "git_commit": git_commit(),
-        "designs": {},
-        "status": "running",
-    }
+    return Manifest(
+        format_version=LOG_FORMAT_VERSION,
+        created=utc_now(),
+        command=sys.argv,
+        params_source=source,
+        params=params,
+        seeds=Seeds(root=seed, spawn_key=list(spawn_key), streams={}),
+        versions=fp["versions"],
+        platform=fp["platform"],
+        blas=fp["blas"],
+        fingerprint=Fingerprint(digest=fp["digest"]),
+        git_commit=git_commit(),
+        designs={},
+        status=Status.RUNNING,
+    )
+
+
+def write_manifest(run_dir: Path, manifest: Manifest) -> None:
+    """Write ``run_dir/manifest.json`` atomically."""
+    write_json_atomic(Path(run_dir) / MANIFEST, manifest.to_json())
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -119,32 +244,49 @@ def write_json_atomic(path: Path, data: Any) -> None:
             f.write("\n")
 
 
-def read_manifest(run_dir: Path) -> dict[str, Any]:
-    from pipeline.errors import LogError
-
+def read_manifest(run_dir: Path) -> Manifest:
+    """The manifest of the run at ``run_dir``, validated: :class:`ManifestError` names the file and
+    the first invalid field (``designs.poilc.status``, ``params.N``, ...); :class:`LogError` when
+    there is no run directory or no manifest, or it is of another format version."""
     path = Path(run_dir) / MANIFEST
     if not Path(run_dir).is_dir():
         raise LogError(f"{run_dir}: run directory not found")
     try:
-        manifest = json.loads(path.read_text())
+        data = json.loads(path.read_text())
     except FileNotFoundError:
         raise LogError(f"{path}: manifest not found: {run_dir} is not a run directory") from None
     except (OSError, ValueError) as exc:
         raise LogError(f"{path}: cannot read the manifest ({exc})") from None
-    if not isinstance(manifest, dict):
-        raise LogError(f"{path}: not a manifest (a JSON {type(manifest).__name__}, expected an object)")
-    version = manifest.get("format_version")
+    return manifest_from_json(data, path)
+
+
+def manifest_from_json(data: Any, path: Path | str = MANIFEST) -> Manifest:
+    """A :class:`Manifest` from its decoded JSON; errors as :func:`read_manifest`'s."""
+    if not isinstance(data, dict):
+        raise ManifestError(f"{path}: not a manifest (a JSON {type(data).__name__}, expected an object)")
+    version = data.get("format_version")
     if version != LOG_FORMAT_VERSION:
         raise LogError(f"{path}: run directory of format version {version!r}, this package reads version "
                        f"{LOG_FORMAT_VERSION} (made by another version of poilc-pipeline)")
-    if not isinstance(manifest.get("designs"), dict):
-        raise LogError(f"{path}: no 'designs' entry")
-    if not isinstance(manifest.get("params"), dict):
-        raise LogError(f"{path}: no 'params' entry")
-    for name, entry in manifest["designs"].items():
-        if not isinstance(entry, dict):
-            raise LogError(f"{path}: designs.{name} is {entry!r}, not an entry")
-        log = entry.get("log", f"{name}.mcap")
-        if not isinstance(log, str) or Path(log).name != log or log in ("", ".", ".."):
-            raise LogError(f"{path}: designs.{name}.log is {log!r}, not a file name in the run directory")
+    try:
+        manifest = Manifest.model_validate(data)
+    except ValidationError as exc:
+        raise ManifestError(_one_line(exc, path)) from None
+    try:
+        config_from_params(manifest.params, f"{path}: params")
+    except ConfigError as exc:
+        raise ManifestError(str(exc)) from None
     return manifest
+
+
+def _one_line(exc: ValidationError, path: Path | str) -> str:
+    err = exc.errors()[0]
+    field = ".".join(str(part) for part in err["loc"]) or "manifest"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    if err["type"] == "missing":
+        return f"{path}: no {field!r} entry{more}"
+    if err["type"] == "extra_forbidden":
+        return f"{path}: unknown entry {field!r}{more}"
+    found = err.get("input")
+    shown = repr(found) if not isinstance(found, (dict, list)) or len(repr(found)) < 80 else type(found).__name__
+    return f"{path}: {field} = {shown}: {err['msg'].removeprefix('Value error, ')}{more}"

@@ -24,8 +24,8 @@ from pipeline.cores import blas_limits, lifted_size
 from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
 from pipeline.seeds import Streams
 from pipeline.store.inputs import check_inputs
-from pipeline.store.log import DesignLog, log_path, read_log
-from pipeline.store.manifest import MANIFEST, read_manifest
+from pipeline.store.log import DesignLog, read_log
+from pipeline.store.manifest import MANIFEST, Manifest, read_manifest
 from stages.artifacts import Artifact
 from stages.errors import ParameterError
 from stages.laws import DESIGNS, Design, Setup
@@ -104,52 +104,54 @@ def clear_run_dir(out: Path) -> None:
 TABLES = ("metrics", "samples", "bounds")
 
 
-def read_run(run_dir: Path, expand: bool = False) -> tuple[dict, dict[str, DesignLog]]:
+def read_run(run_dir: Path, restore: bool = False) -> tuple[Manifest, dict[str, DesignLog]]:
     """The manifest and the decoded log of every design it lists.
 
-    ``expand``: recompute the matrices a compact log leaves out (POILC's ``P``,
+    ``restore``: recompute the matrices a digest-only gain leaves out (POILC's ``P``,
     ``L`` with ``poilc.gain_storage: digest``), checked against their digests.
     """
     manifest = read_manifest(run_dir)
-    logs = {name: read_design(run_dir, name, manifest, expand) for name in finished_designs(run_dir, manifest)}
+    logs = {name: read_design(run_dir, name, manifest, restore) for name in finished_designs(run_dir, manifest)}
     return manifest, logs
 
 
-def finished_designs(run_dir: Path, manifest: dict) -> list[str]:
+def finished_designs(run_dir: Path, manifest: Manifest) -> list[str]:
     """The designs of the manifest; raises :class:`LogError` if one has not finished (an interrupted run)."""
-    for name, entry in manifest["designs"].items():
-        if entry.get("status") not in ("complete", "failed"):
-            raise LogError(f"{Path(run_dir) / 'manifest.json'}: design {name!r} did not finish (status "
-                           f"{entry.get('status', 'unknown')!r}): the run was interrupted or is still running; "
+    for name, entry in manifest.designs.items():
+        if not entry.ended:
+            raise LogError(f"{Path(run_dir) / MANIFEST}: design {name!r} did not finish (status "
+                           f"{entry.status.value!r}): the run was interrupted or is still running; "
                            "`python -m pipeline run --resume` completes it")
-    return list(manifest["designs"])
+    return list(manifest.designs)
 
 
-def read_design(run_dir: Path, name: str, manifest: dict, expand: bool = False) -> DesignLog:
+def read_design(run_dir: Path, name: str, manifest: Manifest, restore: bool = False) -> DesignLog:
     """The decoded, complete log of design ``name``, checked against the manifest."""
-    entry = manifest["designs"][name]
-    log = read_log(Path(run_dir) / entry.get("log", log_path(run_dir, name).name), name)
-    belongs(log, name, manifest, entry)
+    entry = manifest.designs[name]
+    log = read_log(Path(run_dir) / entry.log, name)
+    belongs(log, name, manifest)
     if log.incomplete:
         last = log.trials[-1].trial.trial if log.trials else None
         raise LogError(f"{log.path}: design {name!r}: {log.incomplete} "
                        f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
                        "the run was interrupted: `python -m pipeline run --resume` completes it")
-    if expand:
+    if restore:
         restore_gains(manifest, {name: log})
     return log
 
 
-def belongs(log: DesignLog, name: str, manifest: dict, entry: dict) -> None:
-    """Raise :class:`LogError` unless ``log`` is design ``name``'s log of the run the manifest describes."""
-    params = manifest["params"]
+def belongs(log: DesignLog, name: str, manifest: Manifest) -> None:
+    """Raise :class:`LogError` unless ``log`` is design ``name``'s log of the run the manifest describes
+    (and, when the manifest says the design ended, holds the trials it says)."""
+    params = manifest.params
     expected = {"design": name, "seed": str(params.get("seed")), "trials": str(params.get("trials")), "N": str(params.get("N"))}
     wrong = [f"{k} {log.metadata.get(k)!r} (the run's: {v!r})" for k, v in expected.items() if log.metadata.get(k) != v]
     if wrong:
         raise LogError(f"{log.path}: not the log of design {name!r} of this run: its metadata has {', '.join(wrong)}")
-    if entry.get("status") in ("complete", "failed") and not log.incomplete and len(log.trials) != entry.get("trials_completed"):
+    entry = manifest.designs.get(name)
+    if entry is not None and entry.ended and not log.incomplete and len(log.trials) != entry.trials_completed:
         raise LogError(f"{log.path}: design {name!r}: {len(log.trials)} complete trials, the manifest says "
-                       f"{entry.get('trials_completed')}")
+                       f"{entry.trials_completed}")
 
 
 def table_path(run_dir: Path, name: str) -> Path:
@@ -164,20 +166,18 @@ def tables_current(run_dir: Path) -> bool:
 
 def _stale(run_dir: Path, tables) -> bool:
     oldest = min(p.stat().st_mtime_ns for p in tables)
-    sources = [run_dir / "manifest.json", *run_dir.glob("*.mcap")]
+    sources = [run_dir / MANIFEST, *run_dir.glob("*.mcap")]
     return any(p.stat().st_mtime_ns > oldest for p in sources if p.is_file())
 
 
-def rebuild_design(manifest: dict, name: str, log: DesignLog, overrides: Sequence[str] = (), source: str = MANIFEST) -> Design:
+def rebuild_design(manifest: Manifest, name: str, log: DesignLog, overrides: Sequence[str] = (),
+                   source: str = MANIFEST) -> Design:
     """The design ``name`` built from the manifest's parameters (plus overrides) and the log's dimensions."""
-    params = manifest.get("params")
-    if not isinstance(params, dict):
-        raise ConfigError(f"{source}: no 'params' entry to rebuild the designs from")
-    inputs = manifest.get("inputs") or {}
+    inputs = {key: info.model_dump() for key, info in manifest.inputs.items()}
     changed = check_inputs(inputs)
     if changed:
         raise ConfigError(f"{source}: the run's input files are not as they were: {', '.join(changed)}")
-    params = copy.deepcopy(params)
+    params = copy.deepcopy(manifest.params)
     for key, info in inputs.items():  # the files the run read, wherever replay is run from
         *parents, last = key.split(".")
         node = params
@@ -197,10 +197,10 @@ def rebuild_design(manifest: dict, name: str, log: DesignLog, overrides: Sequenc
 
 
 def restored_gain(design: Design, rec, log: DesignLog) -> Artifact:
-    """The gain of ``rec`` with every matrix: a compact logged gain (``P``, ``L`` as digests) is
-    recomputed by the design stage from the logged model and must match its digests."""
+    """The gain of ``rec`` with every matrix: a digest-only logged gain (``P``, ``L`` as SHA-256
+    digests) is recomputed by the design stage from the logged model and must match its digests."""
     gain = rec.gain
-    if gain.expanded:
+    if not gain.digest_only:
         return gain
     new = design.design(rec.model)
     if new.for_log() != gain:
@@ -210,10 +210,10 @@ def restored_gain(design: Design, rec, log: DesignLog) -> Artifact:
     return new
 
 
-def restore_gains(manifest: dict, logs: dict[str, DesignLog]) -> None:
-    """Replace every compact logged gain by the full one (see :func:`full_gain`), in place."""
+def restore_gains(manifest: Manifest, logs: dict[str, DesignLog]) -> None:
+    """Replace every digest-only logged gain by the full one (see :func:`restored_gain`), in place."""
     for name, log in logs.items():
-        if all(rec.gain.expanded for rec in log.trials):
+        if not any(rec.gain.digest_only for rec in log.trials):
             continue
         built = rebuild_design(manifest, name, log)
         first = log.trials[0].trial

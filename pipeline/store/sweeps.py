@@ -8,9 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.config import LOCATION_KEYS, differing_keys
-from pipeline.errors import RunDirError
+from pipeline.errors import LogError, RunDirError
 from pipeline.store.inputs import check_inputs
-from pipeline.store.manifest import MANIFEST
+from pipeline.store.manifest import MANIFEST, Status, read_manifest
 from pipeline.store.rundir import tables_current
 
 
@@ -25,22 +25,22 @@ def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
     stale), ``incomplete`` (interrupted: resumable), ``failed`` (a design failed), ``missing``; when
     ``params`` are given: ``foreign`` if the run's differ (but for ``out``), ``stale`` if it is
     complete but one of its input files changed since."""
-
     path = Path(run_dir) / MANIFEST
-    try:
-        manifest = json.loads(path.read_text())
-        status = manifest["status"]
-    except (OSError, ValueError, KeyError, TypeError):
+    if not path.is_file():
         return "missing"
-    if params is not None and foreign_keys(manifest.get("params"), params):
+    try:
+        manifest = read_manifest(run_dir)
+    except LogError:
+        return "missing"
+    status = manifest.status
+    if params is not None and foreign_keys(manifest.params, params):
         return "foreign"
-    if status == "complete" and params is not None:
-
-        if check_inputs(manifest.get("inputs")):
+    if status == Status.COMPLETE and params is not None:
+        if check_inputs({k: v.model_dump() for k, v in manifest.inputs.items()}):
             return "stale"  # an input file changed since: the run is re-done
-    if status == "complete":
+    if status == Status.COMPLETE:
         return "complete" if tables_current(run_dir) else "analyse"
-    return {"running": "incomplete", "failed": "failed"}.get(status, "missing")
+    return {Status.RUNNING: "incomplete", Status.FAILED: "failed"}.get(status, "missing")
 
 
 def foreign_keys(recorded: Any, params: dict[str, Any]) -> list[str]:

@@ -107,9 +107,11 @@ class PoilcGain(Artifact):
     - ``solver``, ``residual`` (relative Riccati residual), ``iterations``
       (0 for ``exact``), ``gamma``;
     - ``P_sha256``, ``L_sha256``: digests of ``P`` and ``L``
-      (:func:`stages.artifacts.array_digest`); ``compact``: the log holds only the
-      digests (``P`` and ``L`` logged as empty arrays, see ``poilc.gain_storage``);
-      the design stage on the logged model gives them back bit for bit.
+      (:func:`stages.artifacts.array_digest`); ``compact``: true for a digest-only
+      gain, whose log holds only the digests (``P`` and ``L`` logged as empty
+      arrays, ``poilc.gain_storage: digest``); the design stage on the logged model
+      gives them back bit for bit (the field keeps its name: it is part of the
+      log's schema).
     """
 
     trial: int
@@ -132,9 +134,10 @@ class PoilcGain(Artifact):
         return dataclasses.replace(self, P=empty, L=empty)
 
     @property
-    def expanded(self) -> bool:
-        """Whether ``P`` and ``L`` are present (always, except in a compact gain read from a log)."""
-        return self.L.size > 0
+    def digest_only(self) -> bool:
+        """Whether ``P`` and ``L`` are absent, only their digests logged (a gain read from a log
+        written with ``poilc.gain_storage: digest``)."""
+        return self.L.size == 0
 
 
 def weight_matrix(value, size: int, key: str) -> np.ndarray:
