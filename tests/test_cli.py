@@ -162,10 +162,23 @@ def test_a_diverging_design_fails_alone(tmp_path, capsys):
 
 
 def test_help_lists_the_commands():
+    """Every command has a line of its own in ``--help`` with its description, and nothing else is listed."""
+    import re
+
+    from pipeline.cli import COMMANDS
+
     done = run_cli("--help")
-    assert done.returncode == 0 and "run" in done.stdout and "analyse" in done.stdout
+    assert done.returncode == 0, done.stderr
+    section = done.stdout.split("positional arguments:")[1].split("options:")[0]
+    listed = re.findall(r"^ {4}([a-z]+)(?: \(([a-z]+)\))?(?: {2,}\S|$)", section, re.M)
+    names = {name for name, _ in listed} | {alias for _, alias in listed if alias}
+    assert names == set(COMMANDS), (names, section)
+    for name, _ in listed:  # each command's own --help works and describes it
+        sub = run_cli(name, "--help")
+        assert sub.returncode == 0 and sub.stdout.startswith(f"usage: python -m pipeline {name}"), (name, sub.stderr)
     done = run_cli("run", "--help")
-    assert "--set" in done.stdout and "--force" in done.stdout
+    for option in ("--set", "--force", "--resume", "--params", "--out", "--log-only", "--no-figures", "--no-view"):
+        assert re.search(rf"^\s+(\S+, )?{option}\b", done.stdout, re.M), option
 
 
 @pytest.mark.parametrize("window, starts", [("current", [0, 1, 2, 3]), ("all", [0, 0, 0, 0]), ("2", [0, 0, 1, 2])])

@@ -503,6 +503,13 @@ def _processes_of(out: Path) -> list[int]:
     return found
 
 
+def _text(path: Path) -> str:
+    try:
+        return path.read_text()
+    except OSError:
+        return ""
+
+
 def _gone(out: Path, within: float) -> bool:
     deadline = time.monotonic() + within
     while _processes_of(out) and time.monotonic() < deadline:
@@ -512,21 +519,30 @@ def _gone(out: Path, within: float) -> bool:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
                     reason="the run's helper processes are forked on Linux with two cores")
-@pytest.mark.parametrize("sig, delay", [(signal.SIGINT, 1.0), (signal.SIGINT, 3.0), (signal.SIGINT, 4.0),
-                                        (signal.SIGKILL, 2.0)])
-def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, delay, tmp_path):
+@pytest.mark.parametrize("sig, phase", [(signal.SIGINT, "trials"), (signal.SIGINT, "analysis"),
+                                        (signal.SIGINT, "figures"), (signal.SIGKILL, "analysis")])
+def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, phase, tmp_path):
     """Ctrl-C (SIGINT to the run) during the trials, the analysis or the figures: exit 130, the
     helpers are closed and no temporary file is left; SIGKILL: the helpers notice their parent is
-    gone and exit by themselves."""
+    gone and exit by themselves.  The signal is sent once the run is seen in that phase (the first
+    log written; every design ended; the tables written), and the run must not have finished."""
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "--out", str(out), "--no-progress"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(delay)
+    reached = {"trials": lambda: (out / "poilc.mcap").is_file(),
+               "analysis": lambda: '"status": "complete"' in _text(out / "manifest.json"),
+               "figures": lambda: (out / "metrics.parquet").is_file()}[phase]
+    deadline = time.monotonic() + 120
+    while not reached() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert proc.poll() is None, f"the run ended before its {phase} were seen"
+    helpers = [pid for pid in _processes_of(out) if pid != proc.pid]
+    assert len(helpers) == 2, helpers  # the two helpers are there to be closed
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     if sig == signal.SIGINT:
-        assert proc.returncode in (130, 0), err  # 0: the run was faster than the signal
+        assert proc.returncode == 130, err
         assert "Traceback" not in err
     else:
         assert proc.returncode == -signal.SIGKILL
