@@ -29,6 +29,11 @@ comparison: computing ``L^1`` from ``P^0 = 0`` would give ``L^1 = L^0 = 0`` and 
 literal stopping test would return ``L = 0`` (SPEC section 3's trap).
 
 Both require ``0 < gamma < 1`` and symmetric positive definite ``Q`` and ``R``.
+The entry points (:func:`solve`, :func:`solve_exact`, :func:`solve_iteration`,
+:func:`residual`) check the shapes of their arguments, and nothing else, before
+any arithmetic: ``G`` is ``(N*m, N*l)``, ``Q`` and ``P`` are ``(N*m, N*m)``, ``R``
+is ``(N*l, N*l)`` and ``gamma`` a scalar; a wrong shape raises
+:class:`~stages.errors.ShapeError` naming the argument.
 """
 
 from __future__ import annotations
@@ -37,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+
+from stages._checks import check_shape
 
 SOLVERS = ("exact", "iteration")
 
@@ -66,8 +73,45 @@ def sqrt_and_inv_sqrt(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return (V * r) @ V.T, (V / r) @ V.T
 
 
+def _check_problem(G, Q, R, gamma) -> tuple[int, int]:
+    Nm, Nl = check_shape("G", G, "N*m", "N*l")
+    check_shape("Q", Q, Nm, Nm)
+    check_shape("R", R, Nl, Nl)
+    check_shape("gamma", gamma)
+    return Nm, Nl
+
+
 def residual(P: np.ndarray, G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> float:
-    """``||P - (Q + gamma P - gamma P G (R + G^T P G)^{-1} G^T P)||_F / ||P||_F``."""
+    """Relative residual of eq. 39 at ``P``.
+
+    ``||P - (Q + gamma P - gamma P G (R + G^T P G)^{-1} G^T P)||_F / ||P||_F``
+    (SPEC section 3); zero, up to rounding, at the solution.
+
+    Parameters
+    ----------
+    P : ndarray, shape (N*m, N*m)
+        Candidate solution of eq. 39.
+    G : ndarray, shape (N*m, N*l)
+        The lifted model (eq. 29).
+    Q : ndarray, shape (N*m, N*m)
+        Error weight of the cost (25), symmetric positive definite.
+    R : ndarray, shape (N*l, N*l)
+        Input-change weight of the cost (25), symmetric positive definite.
+    gamma : float
+        Discount factor, ``0 < gamma < 1``.
+
+    Returns
+    -------
+    float
+        The relative residual in the Frobenius norm.
+
+    Raises
+    ------
+    ShapeError
+        If an argument has the wrong shape (``P`` is checked last).
+    """
+    Nm, _ = _check_problem(G, Q, R, gamma)
+    check_shape("P", P, Nm, Nm)
     PG = P @ G
     M = R + G.T @ PG
     try:
@@ -100,7 +144,37 @@ def scalar_riccati_root(s: np.ndarray, gamma: float) -> np.ndarray:
 
 
 def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> RiccatiSolution:
-    """Closed-form solution of eq. 39 by one SVD (see the module docstring)."""
+    """Closed-form solution of eq. 39 by one SVD, and the gain of eq. 38.
+
+    With ``H = Q^{1/2} G R^{-1/2} = U S V^T``, ``P = Q^{1/2} U diag(p) U^T Q^{1/2}``
+    and ``L = R^{-1/2} V diag(s p / (1 + s^2 p)) U^T Q^{1/2}``, ``p`` the positive
+    root of ``s^2 p^2 + ((1 - gamma) - s^2) p - 1 = 0`` per singular value ``s``
+    (see the module docstring and SPEC section 3).
+
+    Parameters
+    ----------
+    G : ndarray, shape (N*m, N*l)
+        The lifted model (eq. 29); any rank, tall or wide.
+    Q : ndarray, shape (N*m, N*m)
+        Error weight of the cost (25), symmetric positive definite.
+    R : ndarray, shape (N*l, N*l)
+        Input-change weight of the cost (25), symmetric positive definite.
+    gamma : float
+        Discount factor, ``0 < gamma < 1``.
+
+    Returns
+    -------
+    RiccatiSolution
+        ``P`` (eq. 39), ``L`` (eq. 38), the relative :func:`residual` and
+        ``iterations=0``.
+
+    Raises
+    ------
+    ShapeError
+        If ``G`` is not 2-D, ``Q`` not ``(N*m, N*m)``, ``R`` not ``(N*l, N*l)`` or
+        ``gamma`` not a scalar.
+    """
+    _check_problem(G, Q, R, gamma)
     Qh, _ = sqrt_and_inv_sqrt(Q)
     _, Rih = sqrt_and_inv_sqrt(R)
     diagonal = _is_diagonal(Qh) and _is_diagonal(Rih)  # the usual case: scale rows and columns, no products
@@ -135,9 +209,41 @@ def solve_iteration(
 ) -> RiccatiSolution:
     """The paper's value iteration (eqs. 40-41) from ``P^0 = 0``, ``L^0 = 0``.
 
-    Returns ``converged=False`` (with the last iterate) if ``max_iterations`` is reached.
+    ``P^{j+1} = Q + gamma L^{jT} R L^j + gamma (I - G L^j)^T P^j (I - G L^j)``
+    (eq. 41), then ``L^{j+1} = (R + G^T P^{j+1} G)^{-1} G^T P^{j+1}`` (eq. 40),
+    until both ``||L^{j+1} - L^j||_F <= tol ||L^{j+1}||_F`` and
+    ``||P^{j+1} - P^j||_F <= tol ||P^{j+1}||_F``.
+
+    Parameters
+    ----------
+    G : ndarray, shape (N*m, N*l)
+        The lifted model (eq. 29).
+    Q : ndarray, shape (N*m, N*m)
+        Error weight of the cost (25), symmetric positive definite.
+    R : ndarray, shape (N*l, N*l)
+        Input-change weight of the cost (25), symmetric positive definite.
+    gamma : float
+        Discount factor, ``0 < gamma < 1``.
+    tol : float, optional
+        Relative tolerance of the stopping test; ``0`` stops only at an exact
+        fixed point.
+    max_iterations : int, optional
+        Give up after this many iterations.
+
+    Returns
+    -------
+    RiccatiSolution
+        The last ``P`` and ``L``, the relative :func:`residual`, the number of
+        iterations, and ``converged=False`` (with the last iterate) if
+        ``max_iterations`` was reached before the stopping test held.
+
+    Raises
+    ------
+    ShapeError
+        If ``G`` is not 2-D, ``Q`` not ``(N*m, N*m)``, ``R`` not ``(N*l, N*l)`` or
+        ``gamma`` not a scalar.
     """
-    Nm, Nl = G.shape
+    Nm, Nl = _check_problem(G, Q, R, gamma)
     P = np.zeros((Nm, Nm))
     L = np.zeros((Nl, Nm))
     eye = np.eye(Nm)
@@ -159,7 +265,35 @@ def solve_iteration(
 
 
 def solve(G, Q, R, gamma, solver="exact", tol=1e-10, max_iterations=100_000) -> RiccatiSolution:
-    """Dispatch to :func:`solve_exact` or :func:`solve_iteration`."""
+    """Solve eq. 39 for ``P`` and the gain ``L`` of eq. 38 with the chosen solver.
+
+    Parameters
+    ----------
+    G : ndarray, shape (N*m, N*l)
+        The lifted model (eq. 29).
+    Q : ndarray, shape (N*m, N*m)
+        Error weight of the cost (25), symmetric positive definite.
+    R : ndarray, shape (N*l, N*l)
+        Input-change weight of the cost (25), symmetric positive definite.
+    gamma : float
+        Discount factor, ``0 < gamma < 1``.
+    solver : {"exact", "iteration"}, optional
+        :func:`solve_exact` (the default) or :func:`solve_iteration` (eqs. 40-41).
+    tol, max_iterations : optional
+        Passed to :func:`solve_iteration`; unused by ``"exact"``.
+
+    Returns
+    -------
+    RiccatiSolution
+        As returned by the chosen solver.
+
+    Raises
+    ------
+    ValueError
+        If ``solver`` is not one of :data:`SOLVERS`.
+    ShapeError
+        If an array argument has the wrong shape (see the solvers).
+    """
     if solver == "exact":
         return solve_exact(G, Q, R, gamma)
     if solver == "iteration":
