@@ -55,18 +55,23 @@ def test_ddoilc_estimate_approaches_the_true_lifted_matrix(rng):
 
 
 def test_ddpilc_estimate_approaches_the_true_direct_gain(rng):
+    """From G_0 = 0.3, away from the truth CB = 1 (same sign: no reset), the estimate moves to CB."""
     N = 10
-    design = Ddpilc(DdpilcParams(eta=0.05), N, np.eye(3)[0])
+    CB = (PLANT.C @ PLANT.B).item()
+    G0 = 0.3
+    design = Ddpilc(DdpilcParams(eta=0.05, G0=G0), N, np.eye(3)[0])
     model = None
     trials = excited_trials(rng, 1500, N)
     estimates = []
     for a, b in zip(trials, trials[1:]):
         model = design.identify([a, b], model)
         estimates.append(model.G)
+    assert model.estimated and not model.reset.any()
     late = np.mean(estimates[-500:], axis=0)  # the other Markov terms act as noise: average
-    CB = (PLANT.C @ PLANT.B).item()
     assert abs(np.mean(late) - CB) < 0.05 and np.max(np.abs(late - CB)) < 0.15
-    assert abs(np.mean(estimates[0]) - CB) > abs(np.mean(late) - CB) or np.allclose(estimates[0], CB)
+    # it started near G_0, not at the truth, and closed more than 90 % of the gap
+    assert np.max(np.abs(estimates[0] - G0)) < 0.1
+    assert abs(np.mean(late) - CB) < 0.1 * abs(G0 - CB)
 
 
 @pytest.mark.parametrize(
