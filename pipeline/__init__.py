@@ -1,8 +1,11 @@
-"""The logging-first POILC pipeline: runner, configuration, MCAP log and analysis.
+"""The logging-first POILC pipeline: it sequences the stages, logs every artifact and reads the logs back.
 
 ``python -m pipeline --help`` lists the commands.  The numerics live in the
-``stages`` package; this package sequences them, logs every artifact and reads
-the logs back.
+``stages`` package.  This package is in layers whose imports run one way (from
+the bottom): the base (``errors``, ``seeds``, ``config``, ``cores``), ``store``
+(what a run leaves on disk), ``analysis`` (numbers from the store alone),
+``outputs`` (figures, timeline) beside ``audit`` (replay, check), ``execution``
+(the trial loop, resume, sweeps) and ``cli``; ``tests/test_layers.py`` keeps it so.
 """
 
 __version__ = "0.1.0"

@@ -110,9 +110,9 @@ def single_threaded_blas_by_default() -> None:
     results.  Takes effect only before numpy is first imported, which is why the
     commands import it lazily; the manifest's ``blas`` entry records the setting.
     Lifted matrices from ``N * max(l, m) = 500`` on use every core instead
-    (:func:`pipeline.parallel.blas_threads`), the same in a run, its resume and
+    (:func:`blas_threads`), the same in a run, its resume and
     its replay.
     """
     if "numpy" not in sys.modules and not any(v in os.environ for v in BLAS_THREAD_VARIABLES):
         os.environ["OPENBLAS_NUM_THREADS"] = "1"
-        os.environ["POILC_BLAS_AUTO"] = "1"  # pipeline.parallel.blas_threads: every core for large matrices
+        os.environ["POILC_BLAS_AUTO"] = "1"  # blas_threads: every core for large matrices

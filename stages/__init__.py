@@ -7,6 +7,6 @@
 
 Each ILC law (``stages.laws``) supplies its own identify / design / update built
 from these parts.  Nothing in this package does file I/O, logging or printing, and
-nothing here holds global mutable state: the runner in :mod:`pipeline.runner` is the
+nothing here holds global mutable state: the runner in :mod:`pipeline.execution.trials` is the
 only place that sequences stages.
 """

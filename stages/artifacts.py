@@ -3,7 +3,7 @@
 An artifact is a frozen dataclass whose fields are numpy arrays or scalars
 (``int``, ``float``, ``str``, ``bool``).  Arrays are stored C-ordered and read-only, so
 that an artifact cannot change after a stage returned it.  Each artifact class has
-exactly one schema in the log (``pipeline.schema`` derives a protobuf message from
+exactly one schema in the log (``pipeline.store.schema`` derives a protobuf message from
 the field list), and encoding then decoding it is lossless, bit for bit.
 
 Conventions (SPEC section 1): a trial has ``N`` samples; inputs ``u(0..N-1)`` with

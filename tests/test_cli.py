@@ -214,7 +214,7 @@ def test_a_user_plant_with_wrong_shapes_is_refused_before_any_trial(tmp_path, ca
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the run's helper processes need two cores")
 def test_run_with_helper_processes_writes_what_a_run_without_them_writes(tmp_path):
     """`run` on two cores analyses, draws and writes the timeline in two forked helpers
-    (pipeline.derive); with POILC_WORKERS=1 it does everything in order in one process.  The
+    (pipeline.execution.postrun); with POILC_WORKERS=1 it does everything in order in one process.  The
     tables are equal, the figures byte for byte."""
     import polars as pl
 

@@ -54,7 +54,7 @@ def test_blas_threads_policy(monkeypatch):
     assert cores.blas_threads(cores.BLAS_THREADS_FROM) == cores.cores()
 
 
-# ----------------------------------------------------------------------------- helpers (pipeline.derive)
+# ----------------------------------------------------------------------------- helpers (pipeline.execution.helpers, postrun)
 
 
 class Unpicklable(Exception):

@@ -1,4 +1,4 @@
-"""The rerun file of a run (pipeline.view), read back with rerun's own RRD reader."""
+"""The rerun file of a run (pipeline.outputs.timeline), read back with rerun's own RRD reader."""
 
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ in the run directory by :func:`write_tables`:
     ``modelling_error_ahead`` (the model after trial ``k-1``, the one the gain of
     ``u_k`` was designed with: one-trial-ahead), null where the design has no
     model or it cannot predict; ``J`` (eq. 34, ``e_k^T P_k e_k``, null without a
-    ``P``); the bound-check columns of :mod:`pipeline.bounds`; then every scalar
+    ``P``); the bound-check columns of :mod:`pipeline.analysis.bounds`; then every scalar
     field of the design's model and gain artifacts (for POILC
     ``spectral_radius``, ``condition_number``, ``kept_previous``, ``residual``,
     ``iterations``, ...).
@@ -22,7 +22,7 @@ in the run directory by :func:`write_tables`:
     or no input).
 ``bounds.parquet``, one row per design x check of Theorems 4.1 and 4.2:
     ``design``, ``check``, ``observed``, ``limit``, ``holds``, ``margin``, ``C``,
-    ``note`` (see :func:`pipeline.bounds.checks`).
+    ``note`` (see :func:`pipeline.analysis.bounds.checks`).
 """
 
 from __future__ import annotations
@@ -193,7 +193,7 @@ def assemble(results) -> Tables:
 
 def analyse(run_dir: Path, workers: int | None = None) -> Tables:
     """Build the tables of the run at ``run_dir`` from its logs (one worker process per design, see
-    :mod:`pipeline.parallel`; ``workers=1``: all in this process)."""
+    :mod:`pipeline.cores`; ``workers=1``: all in this process)."""
     from pipeline.cores import map_ordered
 
     from pipeline.cores import BLAS_THREADS_FROM

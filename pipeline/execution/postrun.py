@@ -1,10 +1,10 @@
 """What ``python -m pipeline run`` writes after the logs: tables, figures, timeline.
 
-:func:`run_and_derive` runs the designs (:func:`pipeline.runner.run`) and then
-writes the analysis tables (:mod:`pipeline.analysis`), the figures
-(:mod:`pipeline.figures`) and ``run.rrd`` (:mod:`pipeline.view`), each from the
+:func:`run_and_derive` runs the designs (:func:`pipeline.execution.trials.run`) and then
+writes the analysis tables (:mod:`pipeline.analysis.tables`), the figures
+(:mod:`pipeline.outputs.figures`) and ``run.rrd`` (:mod:`pipeline.outputs.timeline`), each from the
 logs as the separate commands would.  On two or more cores it forks two helper
-processes before the first trial (:class:`pipeline.parallel.Helper`): while the
+processes before the first trial (:class:`pipeline.execution.helpers.Helper`): while the
 trials run here, one imports matplotlib and the other rerun and matplotlib, and
 each design's analysis starts in one of them as soon as its log is complete;
 then one draws fig7 while the other writes the timeline and draws the other
@@ -114,7 +114,7 @@ class _Helpers:
         """Fork the helpers, or None where they would not help or could not be forked safely: one
         core, ``POILC_WORKERS=1``, long trials (whose analysis uses every core for one design at a
         time), or a process that already has threads or imported polars or rerun (say, a
-        notebook: :func:`pipeline.parallel.fork_is_safe`)."""
+        notebook: :func:`pipeline.execution.helpers.fork_is_safe`)."""
         from pipeline.cores import BLAS_THREADS_FROM, workers
         from pipeline.execution.helpers import Helper, fork_is_safe
 

@@ -2,7 +2,7 @@
 
 ``python -m pipeline sweep --seeds N [--grid KEY=V1,V2 ...]`` plans the runs,
 validates every one of their configurations before anything starts, and runs
-each missing run as one Dask task: the run itself (``pipeline.runner.run``)
+each missing run as one Dask task: the run itself (``pipeline.execution.trials.run``)
 and its analysis tables, in the run's own directory::
 
     SWEEP_DIR/sweep.json                       the plan and every run's status
@@ -118,7 +118,7 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
     """Every run of the sweep with its validated configuration; a bad value names the grid point.
 
     Each run's configuration is resolved as a run resolves it (plant, reference,
-    input files, designs: :func:`pipeline.runner.prepare`), so a value that only
+    input files, designs: :func:`pipeline.execution.case.prepare`), so a value that only
     a run would reject is reported here, before anything is written."""
     from pipeline.config import load_config
     from pipeline.execution.case import prepare

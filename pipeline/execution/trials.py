@@ -1,8 +1,10 @@
-"""The runner: the only place that sequences the stages.
+"""The trial loop: the only place that sequences the stages.
 
-``prepare`` resolves everything a run needs (plant, reference, initial input, the
-designs with their parameters) and raises :class:`~pipeline.errors.ConfigError`
-before anything is written.  ``run`` then, for each design, loops over trials:
+:func:`pipeline.execution.case.prepare` resolves everything a run needs (plant,
+reference, initial input, the designs with their parameters) and raises
+:class:`~pipeline.errors.ConfigError` before anything is written.  ``run`` then
+takes the run directory's lock (:class:`pipeline.store.rundir.RunLock`) and, for
+each design, loops over trials:
 
     simulate -> /trial -> identify -> /model -> design -> /gain -> update -> /input -> /trial_end
 
@@ -11,8 +13,9 @@ A stage error (divergence, a rejected model, a failed Riccati solve) ends that
 design: its earlier trials stay in the log, the manifest records the failure, and
 the other designs still run.
 
-``run(..., resume=True)`` continues an interrupted run in the same directory:
-the parameters must equal the manifest's; each design that did not finish
+``run(..., resume=True)`` continues an interrupted run in the same directory
+(:func:`pipeline.execution.resume.plan_resume`): the parameters must equal the
+manifest's; each design that did not finish
 continues after the last complete trial of its log (:meth:`LogWriter.resume`),
 from the logged state (the last model, the last trials, the next input), so
 the logs end with the same decoded content as an uninterrupted run's.

@@ -1,7 +1,7 @@
 """Figures of section 5 (fig2-fig6) and the bound checks (fig7), as PNG files.
 
 Everything is drawn from the analysis tables alone (``metrics``, ``samples``,
-``bounds``; see :mod:`pipeline.analysis`), with matplotlib's object API: each
+``bounds``; see :mod:`pipeline.analysis.tables`), with matplotlib's object API: each
 figure is a :class:`matplotlib.figure.Figure` on its own
 :class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`, so nothing here
 depends on, or changes, the pyplot backend or the global rc settings.
@@ -112,7 +112,7 @@ def make_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFr
 
 def save_png_atomic(fig: Figure, path: Path) -> None:
     """Save ``fig`` as PNG to ``path`` through a temporary file and a rename
-    (:func:`pipeline.files.atomic_path`: nothing is left behind if it fails)."""
+    (:func:`pipeline.store.atomic.atomic_path`: nothing is left behind if it fails)."""
     from pipeline.store.atomic import atomic_path
 
     with atomic_path(Path(path)) as tmp:
