@@ -395,6 +395,10 @@ COMMANDS = {"check": cmd_check, "run": cmd_run, "sweep": cmd_sweep, "analyse": c
 
 def main(argv: list[str] | None = None) -> int:
     single_threaded_blas_by_default()
+    # the figures are drawn on matplotlib's Agg canvas, never through pyplot: the backend variable
+    # is of no use here, and a value matplotlib does not know would make its import fail (also in
+    # the helper processes, which import it ahead)
+    os.environ.pop("MPLBACKEND", None)
     args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)

@@ -126,6 +126,8 @@ def save_png_atomic(fig: Figure, path: Path) -> None:
 def fig_trials(samples: pl.DataFrame, column: str, *, reference: bool) -> Figure | None:
     """fig2 (``column="y"``, with the reference) or fig3 (``"e"``): POILC, every trial."""
     import polars as pl
+
+    _import_matplotlib()
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
     from matplotlib.ticker import MaxNLocator
@@ -384,6 +386,7 @@ def _figure(
     between rows/columns, room for a title or tick labels and an axis label)
     instead of a layout engine, which would lay every figure out twice when saved.
     """
+    _import_matplotlib()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -398,6 +401,24 @@ def _figure(
         wspace=wgap / ax_w, hspace=hgap / ax_h,
     )
     return fig, fig.subplots(nrows, ncols, squeeze=False, **subplot_kw)
+
+
+def _import_matplotlib() -> None:
+    """Import matplotlib without reading ``MPLBACKEND``: the figures are drawn on the Agg canvas
+    itself (pyplot, whose backend that variable chooses, is never used), so a value matplotlib does
+    not know (``MPLBACKEND=garbage``, which makes ``import matplotlib`` raise) is ignored, and the
+    environment is left as it was."""
+    import os
+    import sys
+
+    if "matplotlib" in sys.modules:
+        return
+    value = os.environ.pop("MPLBACKEND", None)
+    try:
+        import matplotlib  # noqa: F401
+    finally:
+        if value is not None:
+            os.environ["MPLBACKEND"] = value
 
 
 def _design_frame(metrics, design: str):
