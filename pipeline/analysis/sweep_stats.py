@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 
 
 
-from pipeline.errors import LogError
+from pipeline.errors import RunDirError, UserError
 
 if TYPE_CHECKING:  # pragma: no cover
     import polars as pl
@@ -69,12 +69,17 @@ def run_tables(sweep_dir: Path) -> tuple[dict, pl.DataFrame, pl.DataFrame]:
         if (designs is None and entry.get("status") != "complete") or designs == []:
             continue  # nothing of this run counts: not run (yet), foreign, or no design completed
         run_dir = Path(sweep_dir) / name
+        parts = name.split("/")  # read_sweep checked the name: a run of the sweep is a directory in it
+        link = next((p for p in (Path(sweep_dir).joinpath(*parts[:i]) for i in range(1, len(parts) + 1))
+                     if p.is_symlink()), None)
+        if link is not None:
+            raise RunDirError(f"run {name} of the sweep: {link} is a symbolic link, not a directory of the sweep")
         if run_state(run_dir) not in ("complete", "analyse", "failed"):
             continue
         try:
             tables = load_tables(run_dir)
-        except LogError as exc:
-            raise LogError(f"run {name} of the sweep: {exc}") from None
+        except UserError as exc:  # a damaged log, a directory where a table belongs, ...: name the run
+            raise type(exc)(f"run {name} of the sweep: {exc}") from None
         keep = pl.lit(True) if designs is None else pl.col("design").is_in(list(designs))
         tag = [pl.lit(entry.get("point", "")).alias("point"), pl.lit(int(entry.get("seed_index", 0))).alias("seed_index"),
                pl.lit(name).alias("run")]
@@ -142,25 +147,73 @@ def write_sweep_tables(sweep_dir: Path, tables: SweepTables) -> list[Path]:
     paths = []
     for name in SWEEP_TABLES:
         path = sweep_table_path(sweep_dir, name)
-        with atomic_path(path) as tmp:
-            getattr(tables, name.removeprefix("sweep_")).write_parquet(tmp)
+        try:
+            with atomic_path(path) as tmp:
+                getattr(tables, name.removeprefix("sweep_")).write_parquet(tmp)
+        except OSError as exc:  # e.g. a directory in its place
+            raise RunDirError(f"{path}: cannot write the {name} table ({exc.strerror or exc})") from None
         paths.append(path)
     return paths
 
 
-def load_sweep_tables(sweep_dir: Path) -> SweepTables:
-    """The sweep tables from their files when present and newer than ``sweep.json``, else aggregated (and written)."""
+def sweep_schemas() -> dict[str, dict[str, str]]:
+    """``{table: {column: dtype name}}`` of the three sweep tables, as :func:`aggregate` writes them."""
     import polars as pl
 
-    from pipeline.store.sweeps import SWEEP_FILE
+    tag = {"point": pl.String, "seed_index": pl.Int64, "run": pl.String, "design": pl.String}
+    metrics = metric_statistics(pl.DataFrame(schema={**tag, "trial": pl.Int64, **{c: pl.Float64 for c in METRICS}}))
+    bounds = bound_shares(pl.DataFrame(schema={**tag, "check": pl.String, "holds": pl.Boolean}))
+    runs = {"run": "String", "point": "String", "seed_index": "Int64", "status": "String", "designs_complete": "String",
+            "error": "String", "seconds": "Float64"}
+    return {"sweep_metrics": {c: str(t) for c, t in metrics.schema.items()},
+            "sweep_bounds": {c: str(t) for c, t in bounds.schema.items()}, "sweep_runs": runs}
 
+
+def sweep_table_problem(name: str, frame, schemas: dict[str, dict[str, str]] | None = None) -> str | None:
+    """What is wrong with the sweep table ``name`` (a column missing or of another type), or None."""
+    schema = frame.schema
+    for column, dtype in (schemas or sweep_schemas())[name].items():
+        if column not in schema:
+            return f"no column {column!r} (not a {name} table of this package)"
+        if str(schema[column]) != dtype:
+            return f"column {column!r} is {schema[column]}, expected {dtype}"
+    return None
+
+
+def load_sweep_tables(sweep_dir: Path) -> SweepTables:
+    """The sweep tables from their files when present, newer than ``sweep.json`` and valid, else
+    aggregated from the runs (and written): as :func:`pipeline.analysis.tables.load_tables` does
+    for a run, a table that is not a regular file, not readable as parquet or not of its schema
+    (:func:`sweep_table_problem`) is rebuilt, with a warning naming the file and why."""
+    import sys
+
+    from pipeline.analysis.tables import TableError, read_table
+    from pipeline.store.regular import regular_kind
+    from pipeline.store.sweeps import SWEEP_FILE, read_sweep
+
+    read_sweep(sweep_dir)  # the record is valid (one line naming the file and the run otherwise)
     paths = {name: sweep_table_path(sweep_dir, name) for name in SWEEP_TABLES}
+    for name, path in paths.items():
+        if regular_kind(path) == "a directory":
+            raise RunDirError(f"{path}: a directory where the {name} table belongs; remove it")
+    why = [f"{p}: {k}, not a regular file" for p in paths.values() if (k := regular_kind(p)) not in (None, "missing")]
     record = Path(sweep_dir) / SWEEP_FILE
-    if record.is_file() and all(p.is_file() and p.stat().st_mtime_ns >= record.stat().st_mtime_ns for p in paths.values()):
-        try:
-            return SweepTables(**{name.removeprefix("sweep_"): pl.read_parquet(p, glob=False) for name, p in paths.items()})
-        except (OSError, pl.exceptions.PolarsError):
-            pass  # unreadable: rebuilt below
+    if not why and all(p.is_file() and p.stat().st_mtime_ns >= record.stat().st_mtime_ns for p in paths.values()):
+        frames, schemas = {}, sweep_schemas()
+        for name, path in paths.items():
+            try:
+                frames[name.removeprefix("sweep_")] = frame = read_table(path)
+            except TableError as exc:
+                why.append(str(exc))
+                continue
+            problem = sweep_table_problem(name, frame, schemas)
+            if problem:
+                why.append(f"{path}: {problem}")
+        if not why:
+            return SweepTables(**frames)
+    if why:
+        print(f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
+              "rebuilding the sweep tables from its runs", file=sys.stderr)
     tables = aggregate(sweep_dir)
     write_sweep_tables(sweep_dir, tables)
     return tables

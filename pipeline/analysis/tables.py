@@ -225,18 +225,114 @@ def write_tables(run_dir: Path, tables: Tables) -> list[Path]:
 
 
 def load_tables(run_dir: Path) -> Tables:
-    """The tables from the run's parquet files; built from the logs (and written) when
-    any is missing or older than a log or the manifest."""
-    import polars as pl
+    """The tables from the run's parquet files; built from the logs (and written) when any is
+    missing or older than a log or the manifest, and also, with a warning on standard error that
+    names the file and why, when any is not a regular file (a FIFO, a link to a device), cannot be
+    read as parquet, or is not what :func:`analyse` writes (:func:`table_problem`: a column
+    missing or of another type, rows of other designs or trials than the logs').  Every derived
+    table can be rebuilt from the logs, so a wrong one is replaced, never used.  A directory in
+    a table's place is not replaced: :class:`RunDirError` names it."""
+    import sys
+
+    from pipeline.store.regular import regular_kind
 
     paths = {name: table_path(run_dir, name) for name in TABLES}
-    if tables_current(run_dir):
-        try:
-            return Tables(**{name: pl.read_parquet(p, glob=False) for name, p in paths.items()})
-        except (OSError, pl.exceptions.PolarsError) as exc:
-            raise LogError(f"{run_dir}: cannot read the analysis tables ({exc}); delete them to rebuild from the logs") from None
+    for name, path in paths.items():
+        if regular_kind(path) == "a directory":
+            raise RunDirError(f"{path}: a directory where the {name} table belongs; remove it and run "
+                              f"`python -m pipeline analyse {run_dir}`")
+    why = [f"{p}: {k}, not a regular file" for p in paths.values() if (k := regular_kind(p)) not in (None, "missing")]
+    if not why and tables_current(run_dir):
+        manifest = read_manifest(run_dir)
+        frames = {}
+        for name, path in paths.items():
+            try:
+                frames[name] = read_table(path)
+            except TableError as exc:
+                why.append(str(exc))
+                continue
+            problem = table_problem(name, frames[name], manifest)
+            if problem:
+                why.append(f"{path}: {problem}")
+        if not why:
+            return Tables(**frames)
+    if why:
+        print(f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
+              "rebuilding the tables from the logs", file=sys.stderr)
     tables = analyse(run_dir)
     write_tables(run_dir, tables)
     return tables
+
+
+class TableError(LogError):
+    """A table file that cannot be read: not a regular file, or not parquet."""
+
+
+def read_table(path: Path):
+    """The parquet table at ``path`` as a polars DataFrame; :class:`TableError` naming the file when
+    it is not a regular file (refused without being opened) or cannot be read as parquet."""
+    import io
+
+    import polars as pl
+
+    from pipeline.store.regular import NotRegularFile, read_regular
+
+    try:
+        data = read_regular(path)
+    except NotRegularFile as exc:
+        raise TableError(f"{path}: {exc.kind}, not a regular file") from None
+    except OSError as exc:
+        raise TableError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        return pl.read_parquet(io.BytesIO(data))
+    except (OSError, pl.exceptions.PolarsError, pl.exceptions.PanicException) as exc:
+        text = str(exc).strip().splitlines()
+        raise TableError(f"{path}: not a readable parquet table ({text[0] if text else type(exc).__name__})") from None
+
+
+#: the per-trial bound-check columns: present in ``metrics`` when a design with a ``lifted`` hook has trials
+_TRIAL_DTYPES = ("Float64", "Null")
+
+
+def table_problem(name: str, frame, manifest: Manifest | None = None) -> str | None:
+    """What is wrong with the table ``name`` (``metrics``, ``samples``, ``bounds``) as :func:`analyse`
+    writes it, or None: a column of :data:`METRICS_SCHEMA` / :data:`SAMPLES_SCHEMA` /
+    :data:`BOUNDS_SCHEMA` missing or of another type (and in ``metrics`` the bound-check columns
+    :data:`pipeline.analysis.bounds.TRIAL_COLUMNS` when a design with a ``lifted`` hook has trials);
+    with the ``manifest``, a design it does not list, or, per design, other trials than its
+    ``trials_completed`` (``0 .. n-1``) in ``metrics`` and ``samples``."""
+    import polars as pl
+
+    spec = {"metrics": METRICS_SCHEMA, "samples": SAMPLES_SCHEMA, "bounds": BOUNDS_SCHEMA}[name]
+    schema = frame.schema
+    for column, dtype in spec.items():
+        if column not in schema:
+            return f"no column {column!r} (not a {name} table of this package)"
+        if str(schema[column]) != dtype:
+            return f"column {column!r} is {schema[column]}, expected {dtype}"
+    if manifest is None:
+        return None
+    trials = {d: e.trials_completed for d, e in manifest.designs.items()}
+    if name == "metrics" and any(n and DESIGNS.get(d) is not None and DESIGNS[d].lifted is not None
+                                 for d, n in trials.items()):
+        for column in bc.TRIAL_COLUMNS:
+            if column not in schema:
+                return f"no column {column!r} (a design with a lifted model has trials)"
+            if str(schema[column]) not in _TRIAL_DTYPES:
+                return f"column {column!r} is {schema[column]}, expected Float64"
+    found = frame.get_column("design").unique().to_list()
+    other = sorted(str(d) for d in found if d not in trials)
+    if other:
+        return f"rows of design {other[0]!r}, which the run does not have"
+    if name == "bounds":
+        return None
+    for design, n in trials.items():
+        got = frame.filter(pl.col("design") == design).get_column("trial").unique().sort().to_list()
+        if got != list(range(n)):
+            shown = f"{len(got)} trials ({got[0]} to {got[-1]})" if got else "no rows"
+            return f"design {design!r} has {shown}, its log {n} complete trials" + (f" (0 to {n - 1})" if n else "")
+        if name == "metrics" and frame.filter(pl.col("design") == design).height != n:
+            return f"design {design!r} has {frame.filter(pl.col('design') == design).height} rows for {n} trials"
+    return None
 
 

@@ -110,31 +110,45 @@ def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str
 
 
 def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
+    """The derived files: each table a regular file, readable parquet and of its schema (and its
+    designs and trials those of the manifest), the figures directory a directory of whole PNG
+    files, ``run.rrd`` a regular file rerun reads.  Nothing that is not a regular file is opened."""
+    from pipeline.analysis.tables import TableError, read_table, table_problem
+    from pipeline.store.regular import regular_kind
+
     out = []
+    try:
+        manifest = read_manifest(run_dir)
+    except LogError:
+        manifest = None  # reported by check()
     for name in TABLES:
         path = table_path(run_dir, name)
-        if not path.is_file():
+        kind = regular_kind(path)
+        if kind == "missing":
             out.append(Finding("warning", f"{path}: missing; `python -m pipeline analyse {run_dir}` writes it"))
             continue
-        try:
-            import polars as pl
-
-            pl.read_parquet(path, glob=False)
-        except Exception as exc:  # polars and the OS raise several types for a damaged file
-            out.append(Finding("problem", f"{path}: unreadable ({type(exc).__name__}: {exc})"))
+        if kind is not None:
+            out.append(Finding("problem", f"{path}: {kind}, not a regular file (remove it; "
+                                          f"`python -m pipeline analyse {run_dir}` writes the table)"))
             continue
-        if path.stat().st_mtime_ns < logs_mtime:
+        try:
+            problem = table_problem(name, read_table(path), manifest)
+        except TableError as exc:
+            out.append(Finding("problem", f"{exc}; `python -m pipeline analyse {run_dir}` rebuilds it"))
+            continue
+        if problem:
+            out.append(Finding("problem", f"{path}: {problem}; `python -m pipeline analyse {run_dir}` rebuilds it"))
+        elif path.stat().st_mtime_ns < logs_mtime:
             out.append(Finding("warning", f"{path}: older than the logs; `python -m pipeline analyse {run_dir}` rebuilds it"))
         else:
             out.append(Finding("ok", f"{path}: readable"))
-    figures = sorted((run_dir / "figures").glob("*.png")) if (run_dir / "figures").is_dir() else []
-    broken = [p for p in figures if not _whole_png(p)]
-    for p in broken:
-        out.append(Finding("problem", f"{p}: not a whole PNG file"))
-    if figures and not broken:
-        out.append(Finding("ok", f"{run_dir / 'figures'}: {len(figures)} PNG files"))
+    out += _check_figures(run_dir / "figures")
     rrd = run_dir / "run.rrd"
-    if rrd.is_file():
+    kind = regular_kind(rrd)
+    if kind not in (None, "missing"):
+        out.append(Finding("problem", f"{rrd}: {kind}, not a regular file (remove it; "
+                                      f"`python -m pipeline view {run_dir}` writes the timeline)"))
+    elif kind is None:
         try:
             from rerun.chunk import RrdReader
 
@@ -145,9 +159,41 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
     return out
 
 
+def _check_figures(directory: Path) -> list[Finding]:
+    """The PNG files in ``directory`` (a run's or a sweep's ``figures``): each a regular file, a whole PNG."""
+    from pipeline.store.regular import regular_kind
+
+    kind = regular_kind(directory)
+    if kind == "missing":
+        return []
+    if kind != "a directory":
+        return [Finding("problem", f"{directory}: {'a regular file' if kind is None else kind}, not the figures directory")]
+    figures = sorted(p for p in directory.iterdir() if p.name.endswith(".png"))
+    out = []
+    for p in figures:
+        why = _png_problem(p)
+        if why:
+            out.append(Finding("problem", f"{p}: {why}"))
+    if figures and not out:
+        out.append(Finding("ok", f"{directory}: {len(figures)} PNG files"))
+    return out
+
+
+def _png_problem(path: Path) -> str | None:
+    """Why ``path`` is not a whole PNG file (nothing but a regular file is opened), or None."""
+    from pipeline.store.regular import NotRegularFile, read_regular_ends
+
+    try:
+        head, tail = read_regular_ends(path, len(PNG_SIGNATURE), len(PNG_END))
+    except NotRegularFile as exc:
+        return f"{exc.kind}, not a regular file"
+    except OSError as exc:
+        return f"unreadable ({exc.strerror or exc})"
+    return None if head == PNG_SIGNATURE and tail == PNG_END else "not a whole PNG file"
+
+
 def _whole_png(path: Path) -> bool:
-    data = path.read_bytes()
-    return data.startswith(PNG_SIGNATURE) and data.endswith(PNG_END)
+    return _png_problem(path) is None
 
 
 def compare_runs(a: Path, b: Path) -> list[Finding]:
@@ -184,11 +230,15 @@ def check_sweep(sweep_dir: Path) -> list[Finding]:
     sweep record's own status of each run: a run it calls failed or missing is a problem."""
     from pipeline.store.sweeps import read_sweep
 
-    record = read_sweep(sweep_dir)
+    record = read_sweep(sweep_dir)  # every run name plain, every entry an object (RunDirError otherwise)
     found: list[Finding] = []
     for name, entry in record["runs"].items():
         run_dir = Path(sweep_dir) / name
         status = entry.get("status")
+        link = next((p for p in (Path(sweep_dir) / part for part in _prefixes(name)) if p.is_symlink()), None)
+        if link is not None:  # it would lead out of the sweep directory
+            found.append(Finding("problem", f"{name}: {link} is a symbolic link, not a directory of the sweep"))
+            continue
         if status != "complete":
             error = f": {entry['error']}" if entry.get("error") else ""
             found.append(Finding("problem", f"{name}: the sweep records it as {status}{error}"))
@@ -199,4 +249,39 @@ def check_sweep(sweep_dir: Path) -> list[Finding]:
             continue
         found += [Finding(f.level, f"{name}: {f.message}") for f in check(run_dir)]
     found.append(Finding("ok", f"{len(record['runs'])} runs in the sweep record"))
+    found += _check_sweep_derived(Path(sweep_dir))
     return found
+
+
+def _prefixes(name: str) -> list[str]:
+    """``a/b`` -> ``["a", "a/b"]``."""
+    parts = name.split("/")
+    return ["/".join(parts[:i]) for i in range(1, len(parts) + 1)]
+
+
+def _check_sweep_derived(sweep_dir: Path) -> list[Finding]:
+    """The sweep's statistics tables (present: regular files, readable parquet of their schema) and figures."""
+    from pipeline.analysis.sweep_stats import SWEEP_TABLES, sweep_schemas, sweep_table_path, sweep_table_problem
+    from pipeline.analysis.tables import TableError, read_table
+    from pipeline.store.regular import regular_kind
+
+    out = []
+    schemas = sweep_schemas()
+    for name in SWEEP_TABLES:
+        path = sweep_table_path(sweep_dir, name)
+        kind = regular_kind(path)
+        if kind == "missing":
+            continue  # written by `analyse SWEEP_DIR`
+        if kind is not None:
+            out.append(Finding("problem", f"{path}: {kind}, not a regular file (remove it; "
+                                          f"`python -m pipeline analyse {sweep_dir}` writes the table)"))
+            continue
+        try:
+            problem = sweep_table_problem(name, read_table(path), schemas)
+        except TableError as exc:
+            problem = str(exc).removeprefix(f"{path}: ")
+        if problem:
+            out.append(Finding("problem", f"{path}: {problem}; `python -m pipeline analyse {sweep_dir}` rebuilds it"))
+        else:
+            out.append(Finding("ok", f"{path}: readable"))
+    return out + _check_figures(sweep_dir / "figures")

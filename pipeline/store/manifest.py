@@ -249,12 +249,16 @@ def read_manifest(run_dir: Path) -> Manifest:
     the first invalid field (``designs.poilc.status``, ``params.N``, ...); :class:`LogError` when
     there is no run directory or no manifest, or it is of another format version."""
     path = Path(run_dir) / MANIFEST
+    from pipeline.store.regular import NotRegularFile, read_regular
+
     if not Path(run_dir).is_dir():
         raise LogError(f"{run_dir}: run directory not found")
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_regular(path))  # a FIFO or a device there is refused, never opened
     except FileNotFoundError:
         raise LogError(f"{path}: manifest not found: {run_dir} is not a run directory") from None
+    except NotRegularFile as exc:
+        raise LogError(f"{path}: the manifest is {exc.kind}, not a regular file") from None
     except (OSError, ValueError) as exc:
         raise LogError(f"{path}: cannot read the manifest ({exc})") from None
     return manifest_from_json(data, path)

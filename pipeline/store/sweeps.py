@@ -4,6 +4,7 @@ of each run directory in it, as the sweep, its statistics and ``check`` read the
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -53,17 +54,92 @@ def foreign_keys(recorded: Any, params: dict[str, Any]) -> list[str]:
     return differing_keys(strip(recorded), strip(params), "")
 
 
+#: the statuses a sweep records for a run (``pipeline.execution.sweep``)
+RUN_STATUSES = ("complete", "pending", "failed", "interrupted")
+
+
+#: a grid point's directory name (``pipeline.execution.sweep.point_label``) and a run's (``seed-NNNN``)
+_POINT_NAME = re.compile(r"[A-Za-z0-9._=,+\-()]+")
+
+
+_SEED_NAME = re.compile(r"seed-[0-9]{4,}")
+
+
+def _run_name_problem(name: str, grid: bool) -> str | None:
+    """Why ``name`` is not the name of a run of a sweep (with or without ``grid`` points), or None.
+
+    A sweep names its runs ``seed-NNNN``, or ``POINT/seed-NNNN`` with a grid: plain names, never
+    ``..``, ``.``, an absolute path, an empty part or a NUL, so a run is always a directory of the sweep's."""
+    parts = name.split("/")
+    expected = "POINT/seed-NNNN" if grid else "seed-NNNN"
+    if len(parts) != (2 if grid else 1) or not _SEED_NAME.fullmatch(parts[-1]):
+        return f"not a run name of this sweep (expected {expected})"
+    if grid and (parts[0] in (".", "..") or not _POINT_NAME.fullmatch(parts[0])):
+        return f"{parts[0]!r} is not a grid point's directory name (expected {expected})"
+    return None
+
+
+def _entry_problem(entry: Any) -> str | None:
+    """Why a run's entry of the sweep record is not one the sweep writes, or None."""
+    if not isinstance(entry, dict):
+        return f"a JSON {_json_type(entry)}, expected an object"
+    is_int = lambda v: isinstance(v, int) and not isinstance(v, bool)  # noqa: E731
+    status = entry.get("status")
+    if not isinstance(status, str) or status not in RUN_STATUSES:
+        return f"status {status!r}, expected one of {', '.join(RUN_STATUSES)}"
+    checks = {
+        "point": (lambda v: isinstance(v, str), "a string"),
+        "grid": (lambda v: isinstance(v, dict), "an object"),
+        "seed_index": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
+        "spawn_key": (lambda v: isinstance(v, list) and all(is_int(k) and k >= 0 for k in v), "a list of integers >= 0"),
+        "designs_complete": (lambda v: v is None or (isinstance(v, list) and all(isinstance(d, str) for d in v)),
+                             "null or a list of design names"),
+        "error": (lambda v: v is None or isinstance(v, str), "null or a string"),
+        "seconds": (lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)), "null or a number"),
+    }
+    for key, (valid, what) in checks.items():
+        if key in entry and not valid(entry[key]):
+            return f"{key} {entry[key]!r}, expected {what}"
+    return None
+
+
+def _json_type(value: Any) -> str:
+    return {dict: "object", list: "array", str: "string", bool: "boolean", int: "number", float: "number",
+            type(None): "null"}.get(type(value), type(value).__name__)
+
+
 def read_sweep(out: Path) -> dict[str, Any]:
-    """``SWEEP_DIR/sweep.json``; :class:`RunDirError` when missing or unreadable."""
+    """``SWEEP_DIR/sweep.json``, validated; :class:`RunDirError` naming the file (and the run) when it
+    is missing, not a regular file, unreadable, or not a record the sweep writes: every run named
+    as the sweep names them (:func:`_run_name_problem`), every entry an object of the right fields."""
+    from pipeline.store.regular import NotRegularFile, read_regular
+
     path = Path(out) / SWEEP_FILE
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_regular(path))  # a FIFO or a device there is refused, never opened
     except FileNotFoundError:
         raise RunDirError(f"{out}: not a sweep directory ({SWEEP_FILE} not found)") from None
+    except NotRegularFile as exc:
+        raise RunDirError(f"{path}: the sweep record is {exc.kind}, not a regular file") from None
     except (OSError, ValueError) as exc:
         raise RunDirError(f"{path}: cannot read the sweep record ({exc})") from None
-    if not isinstance(data, dict) or data.get("format") != SWEEP_FORMAT or not isinstance(data.get("runs"), dict):
-        raise RunDirError(f"{path}: not a sweep record of format {SWEEP_FORMAT}")
+    if not isinstance(data, dict):
+        raise RunDirError(f"{path}: a JSON {_json_type(data)}, expected an object (not a sweep record)")
+    if data.get("format") != SWEEP_FORMAT:
+        raise RunDirError(f"{path}: not a sweep record of format {SWEEP_FORMAT} (format {data.get('format')!r})")
+    spec = data.get("spec")
+    grid = bool(spec.get("grid")) if isinstance(spec, dict) else False
+    for section in ("runs", "outside_plan"):
+        runs = data.get(section)
+        if section == "outside_plan" and runs is None:
+            continue
+        if not isinstance(runs, dict):
+            raise RunDirError(f"{path}: {section!r} is a JSON {_json_type(runs)}, expected an object of runs "
+                              f"(not a sweep record of format {SWEEP_FORMAT})")
+        for name, entry in runs.items():
+            problem = _run_name_problem(name, grid) or _entry_problem(entry)
+            if problem:
+                raise RunDirError(f"{path}: {'run' if section == 'runs' else 'outside_plan run'} {name!r}: {problem}")
     return data
 
 
