@@ -15,6 +15,7 @@ model from :data:`stages.laws.DESIGNS`.
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -29,8 +30,49 @@ from stages.laws.base import FiniteFloat
 DEFAULT_PARAMS = Path("params.yaml")
 
 
+class DuplicateKeyError(yaml.constructor.ConstructorError):
+    """A mapping in YAML text has the same key twice (YAML forbids it; PyYAML would keep the last)."""
+
+
 class _Loader(yaml.SafeLoader):
-    """PyYAML's safe loader, reading ``1e-6`` as a float as YAML 1.2 does (1.1 reads a string)."""
+    """PyYAML's safe loader, reading ``1e-6`` as a float as YAML 1.2 does (1.1 reads a string), and
+    refusing a key given twice in one mapping (:class:`DuplicateKeyError`, naming the key and both lines)."""
+
+    def construct_document(self, node):
+        _refuse_duplicate_keys(node, ())
+        return super().construct_document(node)
+
+    def construct_yaml_int(self, node):
+        try:
+            return super().construct_yaml_int(node)
+        except ValueError:  # Python refuses to read an integer of more than 4300 digits
+            raise yaml.constructor.ConstructorError(
+                None, None, f"an integer of {len(node.value)} characters is too long to read", node.start_mark) from None
+
+
+_Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
+
+
+def _refuse_duplicate_keys(node, path: tuple) -> None:
+    """Walk the composed YAML tree; a key twice in one mapping is a :class:`DuplicateKeyError`."""
+    if isinstance(node, yaml.MappingNode):
+        seen: dict = {}
+        for key, value in node.value:
+            name = key.value if isinstance(key, yaml.ScalarNode) else None
+            if name is not None and key.tag != "tag:yaml.org,2002:merge":
+                if name in seen:
+                    dotted = ".".join((*path, str(name)))
+                    first = seen[name]
+                    raise DuplicateKeyError(
+                        None, None,
+                        f"key {dotted!r} given twice (line {first.line + 1}, column {first.column + 1} and line "
+                        f"{key.start_mark.line + 1}, column {key.start_mark.column + 1})",
+                        key.start_mark)
+                seen[name] = key.start_mark
+            _refuse_duplicate_keys(value, (*path, str(name)))
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _refuse_duplicate_keys(item, (*path[:-1], f"{path[-1]}[{i}]") if path else (f"[{i}]",))
 
 
 _Loader.add_implicit_resolver(
@@ -58,7 +100,8 @@ def is_dotted_key(key: str) -> bool:
 
 
 class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    #: no float may be inf or NaN: the manifest (strict JSON) could not record it
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class PlantParams(Section):
@@ -174,6 +217,8 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
         raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE with a dotted KEY such as poilc.gamma=0.9")
     try:
         value = parse_yaml(raw) if raw.strip() else None
+    except DuplicateKeyError as exc:
+        raise ConfigError(f"--set {assignment!r}: {exc.problem}") from None
     except yaml.YAMLError:
         value = raw  # not YAML: take the text as a string, the schema decides
     node = data
@@ -291,16 +336,30 @@ def load_array(key: str, path: str | Path) -> np.ndarray:
     if not p.is_file():
         raise ConfigError(f"{key}: file {str(path)!r} not found")
     try:
-        if p.suffix == ".npy":
-            array = np.load(p, allow_pickle=False)
-        else:
-            array = np.loadtxt(p, delimiter=",", ndmin=1)
-        array = np.asarray(array, dtype=float)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # loadtxt's "input contained no data": an empty array, refused below
+            if p.suffix == ".npy":
+                array = np.load(p, allow_pickle=False)
+            else:
+                array = np.loadtxt(p, delimiter=",", ndmin=1)
     except (OSError, ValueError, TypeError) as exc:
         raise ConfigError(f"{key}: cannot read {str(path)!r} as a numeric array ({exc})") from None
+    if not isinstance(array, np.ndarray):  # an .npz archive
+        raise ConfigError(f"{key}: {str(path)!r} is not a single array")
+    if array.dtype.kind not in "iuf":  # never drop an imaginary part or read booleans, text or records as numbers
+        raise ConfigError(f"{key}: {str(path)!r} holds values of type {array.dtype} ({_KINDS.get(array.dtype.kind, 'not numbers')}); "
+                          "expected real numbers (float or integer)")
+    if array.size == 0:
+        raise ConfigError(f"{key}: {str(path)!r} holds no values")
+    with np.errstate(all="ignore"):  # a float128 beyond float64's range becomes inf, refused below
+        array = array.astype(float)
     if not np.all(np.isfinite(array)):
         raise ConfigError(f"{key}: {str(path)!r} contains non-finite values (NaN or inf)")
     return array
+
+
+_KINDS = {"c": "complex numbers", "b": "booleans", "U": "text", "S": "bytes", "V": "records", "O": "objects", "M": "dates",
+          "m": "time spans"}
 
 
 def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:

@@ -61,6 +61,79 @@ def cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def physical_memory() -> int | None:
+    """The machine's physical memory in bytes (``SC_PHYS_PAGES * SC_PAGE_SIZE``), None where unknown.
+
+    The total, not what is free now (``MemAvailable``): a configuration is refused only when it
+    could not run on this machine at all, and the answer does not change from one run to the next.
+    """
+    try:
+        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return None
+    return pages * size if pages > 0 and size > 0 else None
+
+
+def footprint(config, n: int, l: int, m: int) -> list[tuple[str, str, int]]:  # noqa: E741
+    """``[(keys, what, bytes)]``: a lower bound of the memory of each design of ``config`` (its trial loop
+    and the analysis of one of its trials) on an ``(n, l, m)`` plant, largest first."""
+    from stages.laws import DESIGNS
+    from stages.laws.base import Dims
+
+    N = config.N
+    dims = Dims(N=N, n=n, l=l, m=m, trials=config.trials)
+    # one trial: x, y, u, e, r and the plant's Jacobians along it; the bound checks of one trial: the
+    # plant's lifted Jacobian J_k, L_k and I - L_k J_k
+    trial = N * (n * n + n * l + m * n + 2 * n + 3 * m + l)
+    analysis = 3 * (N * max(l, m)) ** 2
+    out = []
+    for name in config.designs:
+        hook = DESIGNS[name].footprint
+        parts = [("N", "one trial and its Jacobians", trial), ("N", "the bound checks of one trial: J_k, L_k, I - L_k J_k", analysis)]
+        parts += hook(getattr(config, name), dims) if hook is not None else []
+        keys, what, _ = max(parts, key=lambda part: part[2])
+        out.append((keys, f"{name}: {what}", 8 * sum(part[2] for part in parts)))
+    return sorted(out, key=lambda part: -part[2])
+
+
+def check_memory(config, n: int, l: int, m: int) -> None:  # noqa: E741
+    """Refuse a configuration whose designs need more memory
+    than the machine has (:func:`physical_memory`), before anything is allocated: a
+    :class:`~pipeline.errors.ConfigError` naming the keys that size the largest part."""
+    from pipeline.errors import ConfigError
+
+    limit = physical_memory()
+    if limit is None or not config.designs:
+        return
+    keys, what, need = footprint(config, n, l, m)[0]
+    if need > limit:
+        values = ", ".join(f"{key} = {_show(_value(config, key))}" for key in keys.split(", "))
+        raise ConfigError(f"{values}: the run would need at least {_bytes(need)} of memory ({what}), more than this "
+                          f"machine's {_bytes(limit)} of physical memory")
+
+
+def _value(config, key: str):
+    node = config
+    for part in key.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def _show(value) -> str:
+    if isinstance(value, int) and value.bit_length() > 64:
+        return f"an integer of about 10^{int((value.bit_length() - 1) * 0.30103)}"
+    return str(value)
+
+
+def _bytes(b: int) -> str:
+    if b >= 1 << 90:  # (str() of an int of more than 4300 digits raises)
+        return f"about 10^{int((b.bit_length() - 1) * 0.30103)} bytes"
+    for unit, size in (("TiB", 1 << 40), ("GiB", 1 << 30), ("MiB", 1 << 20)):
+        if b >= size:
+            return f"{b / size:.3g} {unit}"
+    return f"{b} bytes"
+
+
 def workers(jobs: int) -> int:
     """How many worker processes to use for ``jobs`` independent jobs (1: in this process)."""
     if jobs <= 1 or not sys.platform.startswith("linux"):  # fork is unsafe on macOS, absent on Windows

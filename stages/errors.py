@@ -67,3 +67,16 @@ class RiccatiError(StageError):
     def __init__(self, trial: int, reason: str):
         self.trial = trial
         super().__init__(f"trial {trial}: Riccati solve failed: {reason}")
+
+
+class PlantError(StageError):
+    """The plant (a user's ``module:attribute``) raised, or returned what it did not declare, during a trial.
+
+    ``call`` names the method (``step``, ``output``, ``jacobians``, ...), ``sample``
+    the sample ``t`` of the call, ``traceback`` the plant's own traceback (its last
+    frames; empty when it returned a wrong value rather than raising).
+    """
+
+    def __init__(self, trial: int, sample: int, call: str, what: str, traceback: str = ""):
+        self.trial, self.sample, self.call, self.what, self.traceback = trial, sample, call, what, traceback
+        super().__init__(f"trial {trial}: the plant's {call}() {what} at sample t={sample}")

@@ -20,6 +20,9 @@ def import_attribute(spec: str, key: str, known: Iterable[str]):
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ParameterError(key, repr(spec), f"an importable module ({exc})") from None
+    except Exception as exc:  # the module itself fails (SyntaxError, ZeroDivisionError, ...): the user's to fix
+        raise ParameterError(key, repr(spec), f"a module that imports; importing {module_name!r} raised "
+                             f"{type(exc).__name__}: {exc}") from None
     try:
         return getattr(module, attribute)
     except AttributeError:

@@ -79,6 +79,23 @@ class TrialMatrices:
     e: np.ndarray
 
 
+def _finite_only(fn):
+    """``fn`` on the finite matrices of ``stack`` only, NaN for the others (a plant's non-finite
+    Jacobian: LAPACK would not converge on it, and its norm is undetermined)."""
+    def wrapper(stack: list[np.ndarray]) -> np.ndarray:
+        finite = [bool(np.all(np.isfinite(M))) for M in stack]
+        if all(finite):
+            return fn(stack)
+        out = np.full(len(stack), np.nan)
+        keep = [i for i, ok in enumerate(finite) if ok]
+        if keep:
+            out[keep] = fn([stack[i] for i in keep])
+        return out
+    wrapper.__doc__ = fn.__doc__
+    return wrapper
+
+
+@_finite_only
 def _norms(stack: list[np.ndarray]) -> np.ndarray:
     """Spectral norms of equally shaped matrices: one batched decomposition when they are small."""
     if stack and max(stack[0].shape) <= DENSE_MAX:
@@ -111,13 +128,15 @@ def per_trial(trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None 
     out["contraction_plant_input"][:] = _norms(M42)
     out["norm_L"][:] = _norms([t.L for t in trials])
     out["norm_J"][:] = _norms([t.J for t in trials])
-    out["norm_d_tilde"][:] = [float(np.linalg.norm(t.y - t.J @ t.u)) for t in trials]
+    with np.errstate(all="ignore"):  # NaN for a non-finite J_k
+        out["norm_d_tilde"][:] = [float(np.linalg.norm(t.y - t.J @ t.u)) for t in trials]
     out["norm_u"][:] = [float(np.linalg.norm(t.u)) for t in trials]
     out["norm_y"][:] = [float(np.linalg.norm(t.y)) for t in trials]
     out["norm_e"][:] = [float(np.linalg.norm(t.e)) for t in trials]
     return out
 
 
+@_finite_only
 def _radii(stack: list[np.ndarray]) -> np.ndarray:
     """Spectral radii of equally shaped square matrices: one batched call when they are small."""
     if stack[0].shape[0] <= DENSE_MAX:
@@ -225,6 +244,10 @@ def checks(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndar
     what = {"beta_G": "max ||G_k||", "beta_d": "max ||d_k||", "beta_L": "max ||L_k||", "beta_r": "||r||",
             "beta_u0": "||u_0||", "beta_x0": "||x_0||", "beta_G~": "max ||J_k|| (G~_k)", "beta_d~": "max ||y_k - J_k u_k|| (d~_k)"}
     for name, value in beta.items():
+        if np.isnan(value) and name in ("beta_G~", "beta_d~"):  # every design has J_k: it is not finite
+            row(f"Assumption 1: {name} = {what[name]}", value, float("inf"), holds="undetermined",
+                note="undetermined: the plant's Jacobian J_k is not finite on the logged trials")
+            continue
         if np.isnan(value):
             continue  # a design without a model has no beta_G, beta_d
         row(f"Assumption 1: {name} = {what[name]}", value, float("inf"), holds=bool(np.isfinite(value)), note="finite over the logged trials")
@@ -245,11 +268,13 @@ def checks(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndar
     for label, s in spans.items():
         env = fit_envelope(s.worst)
         fits[label] = env
-        ok = bool(np.isfinite(env.lam) and env.lam < 1) if K >= 2 else "undetermined"
+        ok = bool(env.lam < 1) if K >= 2 and np.isfinite(env.lam) else "undetermined"
         row(f"({label}) fitted: ||prod_(i=j..k) (I - {'L_i J_i' if label == '42' else 'J_i L_i'})|| <= C lambda^(k-j)",
             env.lam, 1.0, holds=ok, C=env.C,
-            note=(f"lambda from {K} span lengths over {K * (K + 1) // 2} products; worst single span s(0) = {s.worst[0]:.4g}"
-                  if K >= 2 else "undetermined: a decay rate needs at least 2 trials"))
+            note=("undetermined: a decay rate needs at least 2 trials" if K < 2 else
+                  "undetermined: a product is not finite (the plant's Jacobian J_k, or L_k, is not finite)"
+                  if not np.isfinite(env.lam) else
+                  f"lambda from {K} span lengths over {K * (K + 1) // 2} products; worst single span s(0) = {s.worst[0]:.4g}"))
 
     X = beta["beta_L"] * (beta["beta_r"] + beta["beta_d~"])
     observed_u = nanmax(cols["norm_u"])

@@ -31,16 +31,21 @@ ARPACK_MAXITER = 300
 
 
 def spectral_norm(M: np.ndarray) -> float:
-    """``||M||_2``, the largest singular value."""
+    """``||M||_2``, the largest singular value (NaN for a non-finite ``M``)."""
     if min(M.shape) == 0:
         return 0.0
+    if not np.all(np.isfinite(M)):
+        return float("nan")
     return float(np.linalg.svd(M, compute_uv=False)[0])
 
 
 def spectral_radius(M: np.ndarray) -> float:
-    """Largest eigenvalue modulus (NaN when, for a large matrix, the Arnoldi iteration does not converge)."""
+    """Largest eigenvalue modulus (NaN for a non-finite ``M``, or when, for a large matrix, the Arnoldi
+    iteration does not converge)."""
     if min(M.shape) == 0:
         return 0.0
+    if not np.all(np.isfinite(M)):
+        return float("nan")
     if M.shape[0] <= DENSE_MAX:
         return float(np.max(np.abs(np.linalg.eigvals(M))))
     from scipy.sparse.linalg import ArpackNoConvergence, eigs

@@ -3,17 +3,20 @@ the reference, the initial state and input, the random streams and the built des
 
 from __future__ import annotations
 
+import math
+import sys
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from pipeline import config as cfg
+from pipeline.cores import check_memory
 from pipeline.errors import ConfigError
 from pipeline.seeds import Streams
-from stages.errors import ParameterError
+from stages.errors import ParameterError, PlantError
 from stages.laws import DESIGNS, Design, Setup
-from stages.simulate import Plant, resolve_plant, resolve_reference
+from stages.simulate import Plant, resolve_plant, resolve_reference, vector
 
 
 @dataclass
@@ -40,6 +43,7 @@ def prepare(config) -> Case:
 def _prepare(config) -> Case:
     plant = resolve_plant(config.plant.name)
     N, n, l, m = config.N, plant.n, plant.l, plant.m
+    check_memory(config, n, l, m)
     r = resolve_reference(config.reference.name, N, m)
     if config.plant.x0 is None:
         x0 = np.zeros(n)
@@ -58,6 +62,9 @@ def _prepare(config) -> Case:
     else:
         if not ii.low < ii.high:
             raise ParameterError("initial_input.high", repr(ii.high), f"a value above initial_input.low={ii.low}")
+        if not math.isfinite(ii.high - ii.low):
+            raise ParameterError("initial_input.high", f"{ii.high!r} with initial_input.low={ii.low!r}",
+                                 f"a range high - low below {sys.float_info.max:.4g}, the largest float")
         u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
     check_plant(plant, config.plant.name, x0, u0[0])
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
@@ -69,8 +76,15 @@ def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:
     """Call the plant once and check the shapes it returns against its declared n, m."""
     for method, args, size in (("step", (x0, u), plant.n), ("output", (x0,), plant.m)):
         try:
-            value = np.asarray(getattr(plant, method)(*args), dtype=float)
+            with np.errstate(all="ignore"):
+                value = getattr(plant, method)(*args)
         except Exception as exc:  # a user plant failing on its first call is a parameter problem
-            raise ParameterError("plant.name", f"{name!r} whose {method}() raised {exc!r}", "a working plant") from None
-        if value.shape != (size,):
-            raise ParameterError("plant.name", f"{name!r} whose {method}() returns shape {value.shape}", f"shape ({size},)")
+            raise ParameterError("plant.name", f"{name!r} whose {method}() raised {type(exc).__name__}: {exc}",
+                                 "a working plant") from None
+        shape = np.shape(value) if isinstance(value, np.ndarray) else None
+        if shape is not None and shape != (size,):
+            raise ParameterError("plant.name", f"{name!r} whose {method}() returns shape {shape}", f"shape ({size},)")
+        try:
+            vector(value, (size,), 0, 0, method)
+        except PlantError as exc:
+            raise ParameterError("plant.name", f"{name!r} whose {method}() {exc.what}", f"real numbers of shape ({size},)") from None

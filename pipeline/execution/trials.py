@@ -25,9 +25,12 @@ from __future__ import annotations
 
 import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
+
+import numpy as np
 
 from pipeline.cores import blas_limits, lifted_size
 from pipeline.errors import RunDirError
@@ -50,11 +53,19 @@ class DesignOutcome:
     error: str | None = None
     seconds: float = 0.0
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    #: the traceback of an error the stages did not raise on purpose (a user plant's, a numerical failure)
+    traceback: str | None = None
 
 
 def run_design(case: Case, name: str, design: Design, writer: LogWriter, progress,
                done: list[TrialRecord] = ()) -> DesignOutcome:
-    """Run the trials of one design after those in ``done``, logging every artifact; stage errors end the design."""
+    """Run the trials of one design after those in ``done``, logging every artifact; stage errors end the design.
+
+    So do a user plant's errors (:class:`~stages.errors.PlantError`, its traceback in the outcome) and
+    numerical failures of a stage (``numpy.linalg.LinAlgError``, e.g. an SVD that does not converge on
+    non-finite data; ``OverflowError`` of Python float arithmetic).  Floating-point warnings are silenced: a non-finite result is caught as a
+    divergence, a rejected model or a failed design, naming the trial.
+    """
     cfgc = case.config
     outcome = DesignOutcome(design=name, trials=len(done), stage_seconds=dict.fromkeys(("simulate", "identify", "design", "update", "log"), 0.0))
     clock = outcome.stage_seconds
@@ -65,39 +76,49 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
     model = done[-1].model if done else None
     u = done[-1].input.u if done else case.u0
     start = time.perf_counter()
+    k, stage = len(done), "simulate"
     try:
-        for k in range(len(done), cfgc.trials):
-            t0 = time.perf_counter()
-            trial = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
-            t1 = time.perf_counter()
-            writer.write("/trial", trial)
-            t2 = time.perf_counter()
-            history.append(trial)
-            if memory is not None:
-                del history[:-memory]
-            model = design.identify(history, model)
-            t3 = time.perf_counter()
-            writer.write("/model", model)
-            t4 = time.perf_counter()
-            gain = design.design(model)
-            t5 = time.perf_counter()
-            writer.write("/gain", gain)
-            t6 = time.perf_counter()
-            nxt = design.update(trial, gain)
-            t7 = time.perf_counter()
-            writer.write("/input", nxt)
-            writer.end_trial()
-            t8 = time.perf_counter()
-            clock["simulate"] += t1 - t0
-            clock["identify"] += t3 - t2
-            clock["design"] += t5 - t4
-            clock["update"] += t7 - t6
-            clock["log"] += (t2 - t1) + (t4 - t3) + (t6 - t5) + (t8 - t7)
-            outcome.trials = k + 1
-            u = nxt.u
-            progress.update(1)
+        with np.errstate(all="ignore"):
+            for k in range(len(done), cfgc.trials):
+                stage = "simulate"
+                t0 = time.perf_counter()
+                trial = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
+                t1 = time.perf_counter()
+                writer.write("/trial", trial)
+                t2 = time.perf_counter()
+                history.append(trial)
+                if memory is not None:
+                    del history[:-memory]
+                stage = "identify"
+                model = design.identify(history, model)
+                t3 = time.perf_counter()
+                writer.write("/model", model)
+                t4 = time.perf_counter()
+                stage = "design"
+                gain = design.design(model)
+                t5 = time.perf_counter()
+                writer.write("/gain", gain)
+                t6 = time.perf_counter()
+                stage = "update"
+                nxt = design.update(trial, gain)
+                t7 = time.perf_counter()
+                writer.write("/input", nxt)
+                writer.end_trial()
+                t8 = time.perf_counter()
+                clock["simulate"] += t1 - t0
+                clock["identify"] += t3 - t2
+                clock["design"] += t5 - t4
+                clock["update"] += t7 - t6
+                clock["log"] += (t2 - t1) + (t4 - t3) + (t6 - t5) + (t8 - t7)
+                outcome.trials = k + 1
+                u = nxt.u
+                progress.update(1)
     except StageError as exc:
         outcome.error = f"design {name!r}: {exc}"
+        outcome.traceback = getattr(exc, "traceback", None) or None
+    except (np.linalg.LinAlgError, OverflowError) as exc:  # a numerical failure of this design, not of the run
+        outcome.error = f"design {name!r}: trial {k}: {stage} stage: numerical failure ({type(exc).__name__}: {exc})"
+        outcome.traceback = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__, limit=-20))
     outcome.seconds = time.perf_counter() - start
     return outcome
 
@@ -172,6 +193,8 @@ def _run(case: Case, config, out: Path, manifest: Manifest, done: dict, repair: 
             entry.log, entry.trials_completed, entry.trials_requested = path.name, outcome.trials, config.trials
             entry.status = Status.FAILED if outcome.error else Status.COMPLETE
             entry.error = outcome.error
+            if outcome.traceback:
+                entry.traceback = outcome.traceback
             entry.seconds = round(outcome.seconds, 4)
             entry.stage_seconds = {k: round(v, 4) for k, v in outcome.stage_seconds.items()}
             write_manifest(out, manifest)

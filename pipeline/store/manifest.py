@@ -137,6 +137,9 @@ class DesignEntry(_Record):
     trials_requested: Annotated[int, Field(ge=0)]
     status: Status = Status.PENDING
     error: str | None = None
+    #: the traceback of the error that ended the design when the stages did not raise it on purpose
+    #: (a user plant's own error, a numerical failure); absent otherwise (older manifests have none)
+    traceback: str | None = None
     #: wall time of the design's trials (after a resume: of the resumed trials), and per stage
     seconds: Annotated[Finite, Field(ge=0)] | None = None
     stage_seconds: dict[str, Annotated[Finite, Field(ge=0)]] | None = None

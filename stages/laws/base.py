@@ -34,7 +34,9 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 class Params(BaseModel):
     """Base of a design's parameter section: unknown keys are errors, values are strict."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    #: no float may be inf or NaN (the manifest, strict JSON, could not record it): a limit
+    #: such as ``poilc.max_condition`` is a finite number, ``1e300`` for practically none
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,22 @@ LiftedHook = Callable[[Trial, Artifact, Artifact], "tuple[np.ndarray | None, np.
 #: the predicted one (None for trial 0).  Returns None when the model cannot
 #: predict (e.g. a data model of trial differences with no previous trial).
 PredictHook = Callable[[Artifact, Artifact, "Trial | None", np.ndarray], "np.ndarray | None"]
+#: ``footprint(params, dims) -> [(keys, what, elements), ...]``: the float64 arrays the design
+#: certainly holds at once during a trial (a lower bound of its memory), each with the parameter
+#: keys that size it (``"N"``, ``"ddpilc.n_p"``) and what it is; pure arithmetic on Python ints,
+#: so that a configuration too large for the machine is refused before anything is allocated
+FootprintHook = Callable[[Params, "Dims"], "list[tuple[str, str, int]]"]
+
+
+@dataclass(frozen=True)
+class Dims:
+    """The sizes a footprint depends on: ``N``, the plant's ``n``, ``l``, ``m`` and the ``trials`` per design."""
+
+    N: int
+    n: int
+    l: int  # noqa: E741
+    m: int
+    trials: int
 
 
 @dataclass(frozen=True)
@@ -99,6 +117,7 @@ class DesignSpec:
     summary: str
     lifted: LiftedHook | None = None
     predict: PredictHook | None = None
+    footprint: FootprintHook | None = None
 
 
 def single_input_output(name: str, setup: Setup) -> None:

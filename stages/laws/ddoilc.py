@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
-from stages.laws.base import Design, DesignSpec, Params, Setup, single_input_output
+from stages.laws.base import Dims, Design, DesignSpec, Params, Setup, single_input_output
 from stages.identify.estimators import projection_update, reset_mask, trial_differences
 from stages.update import lifted_update
 
@@ -112,8 +112,13 @@ def predict(model: DdoilcModel, gain: DdoilcGain, previous: Trial | None, u: np.
     return previous.y + (model.Phi @ (u - previous.u).reshape(-1)).reshape(previous.y.shape)
 
 
+def footprint(params: DdoilcParams, dims: Dims) -> list[tuple[str, str, int]]:
+    """``Phi_0``, ``Phi_k`` and ``L_k``: three ``(N, N)`` matrices."""
+    return [("N", "Phi_0, Phi_k and L_k, (N, N) each", 3 * dims.N * dims.N)]
+
+
 SPEC = DesignSpec(
     name="ddoilc", params=DdoilcParams, build=build, model=DdoilcModel, gain=DdoilcGain,
     summary="data-driven norm-optimal ILC with a lifted lower-triangular Phi_k (eqs. 67-68)",
-    lifted=lifted, predict=predict,
+    lifted=lifted, predict=predict, footprint=footprint,
 )

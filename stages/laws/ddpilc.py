@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
-from stages.laws.base import Design, DesignSpec, FiniteFloat, Params, Setup, single_input_output
+from stages.laws.base import Dims, Design, DesignSpec, FiniteFloat, Params, Setup, single_input_output
 from stages.errors import ParameterError
 from stages.identify.estimators import projection_update, reset_mask, trial_differences
 
@@ -125,7 +125,8 @@ class Ddpilc(Design):
 def build(params: DdpilcParams, setup: Setup) -> Ddpilc:
     single_input_output("ddpilc", setup)
     if params.Gamma0 == "persistence":
-        Gamma0 = np.eye(params.n_p)[0]
+        Gamma0 = np.zeros(params.n_p)  # [1, 0, .., 0], without an (n_p, n_p) identity
+        Gamma0[0] = 1.0
     elif params.Gamma0 == "zero":
         Gamma0 = np.zeros(params.n_p)
     else:
@@ -147,8 +148,14 @@ def predict(model: DdpilcModel, gain: DdpilcGain, previous: Trial | None, u: np.
     return previous.y + model.G[:, None] * (u - previous.u)
 
 
+def footprint(params: DdpilcParams, dims: Dims) -> list[tuple[str, str, int]]:
+    """``Xi`` and ``Gamma`` of the previous and the new model, ``(N, n_p)`` each, and the horizon ``(N, m)``."""
+    return [("ddpilc.n_p", "Xi and Gamma of two models, (N, ddpilc.n_p) each", 4 * dims.N * params.n_p),
+            ("ddpilc.m", "the horizon G^m, (N, ddpilc.m)", dims.N * params.m)]
+
+
 SPEC = DesignSpec(
     name="ddpilc", params=DdpilcParams, build=build, model=DdpilcModel, gain=DdpilcGain,
     summary="data-driven predictive ILC, per time step, with a trial-direction predictor (eqs. 60-65)",
-    lifted=lifted, predict=predict,
+    lifted=lifted, predict=predict, footprint=footprint,
 )

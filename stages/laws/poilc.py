@@ -16,6 +16,7 @@ The performance index ``J_k = e_k^T P_k e_k`` (eq. 34) is computed from the log.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Annotated, Literal, Sequence
 
 import numpy as np
@@ -23,13 +24,15 @@ from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, array_digest, artifact
 from stages.design import markov_blocks, free_response, solve, toeplitz
-from stages.laws.base import Design, DesignSpec, FiniteFloat, Params, Setup
+from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup
 from stages.errors import BadModelError, ParameterError, RiccatiError
 from stages.identify import Lifting, edmd
 from stages.update import lifted_update
 
 #: ``poilc.gain_storage: auto`` logs ``P`` and ``L`` in full up to this ``N*m``
 GAIN_STORAGE_AUTO_MAX = 500
+#: the largest magnitude of an entry of ``poilc.Q`` or ``poilc.R``: its square is finite
+WEIGHT_MAX = float(np.sqrt(np.finfo(float).max))
 #: a weight: ``q`` (meaning ``q I``), a diagonal as a list, or a full matrix
 Weight = FiniteFloat | list[FiniteFloat] | list[list[FiniteFloat]]
 
@@ -156,8 +159,18 @@ def weight_matrix(value, size: int, key: str) -> np.ndarray:
         raise ParameterError(key, f"a matrix of shape {M.shape}", f"a number, a diagonal of length {size} or a {size}x{size} matrix")
     if np.max(np.abs(M - M.T)) > 1e-12 * max(1.0, np.max(np.abs(M))):
         raise ParameterError(key, "a non-symmetric matrix", "a symmetric positive definite weight")
-    M = 0.5 * (M + M.T)
-    smallest = float(np.linalg.eigvalsh(M)[0])
+    largest = float(np.max(np.abs(M))) if M.size else 0.0
+    if largest > WEIGHT_MAX:
+        raise ParameterError(key, f"a weight with an entry of magnitude {largest:.3g}",
+                             f"entries at most {WEIGHT_MAX:.3g} in magnitude (the Riccati equation multiplies them: "
+                             "their squares must be finite)")
+    if np.any(M != M.T):  # (an exactly symmetric M is kept as it is: M + M.T may overflow)
+        M = 0.5 * (M + M.T)
+    try:
+        smallest = float(np.linalg.eigvalsh(M)[0])
+    except np.linalg.LinAlgError:
+        raise ParameterError(key, f"a weight whose eigenvalues cannot be computed (max |entry| {np.max(np.abs(M)):.3g})",
+                             "a symmetric positive definite weight with finite eigenvalues") from None
     if not smallest > 0:
         raise ParameterError(key, f"a weight with smallest eigenvalue {smallest:.3g}", "a symmetric positive definite weight")
     return M
@@ -243,6 +256,9 @@ def build(params: PoilcParams, setup: Setup) -> Poilc:
         else:
             if not lp.centers_low < lp.centers_high:
                 raise ParameterError("poilc.lifting.centers_high", repr(lp.centers_high), f"a value above poilc.lifting.centers_low={lp.centers_low}")
+            if not np.isfinite(lp.centers_high - lp.centers_low):
+                raise ParameterError("poilc.lifting.centers_high", f"{lp.centers_high!r} with poilc.lifting.centers_low={lp.centers_low!r}",
+                                     f"a range centers_high - centers_low below {np.finfo(float).max:.4g}, the largest float")
             centers = setup.rng("poilc.centers").uniform(lp.centers_low, lp.centers_high, size=(lp.n_centers, setup.n))
     else:
         centers = np.zeros((0, setup.n))
@@ -268,7 +284,40 @@ def predict(model: KoopmanModel, gain: PoilcGain, previous: Trial | None, u: np.
     return (toeplitz(gain.markov) @ u.reshape(-1) + gain.d).reshape(N, m)
 
 
+def lifting_size(lp: LiftingParams, n: int, n_centers: int | None = None) -> int:
+    """``N_psi`` of the lifting ``lp`` of an ``n``-state plant, by arithmetic alone."""
+    size = n if lp.include_state else 0
+    if lp.basis in ("tps", "gaussian"):
+        size += lp.n_centers if n_centers is None else n_centers
+    elif lp.basis == "polynomial":  # the monomials of degrees 2 (1 without the state) .. degree
+        first = 2 if lp.include_state else 1
+        size += math.comb(n + lp.degree, lp.degree) - math.comb(n + first - 1, first - 1)
+    return size + (1 if lp.constant else 0)
+
+
+def footprint(params: PoilcParams, dims: Dims) -> list[tuple[str, str, int]]:
+    """``Q``, ``R`` and the design's ``G_k``, ``P_k``, ``L_k``; the EDMD data of the window and ``A_k``."""
+    N, n, l, m = dims.N, dims.n, dims.l, dims.m  # noqa: E741
+    w = params.window
+    trials = 1 if w == "current" else dims.trials if w == "all" else min(w, dims.trials)
+    T = N * trials  # samples in the data window
+    size = lifting_size(params.lifting, n)
+    radial = params.lifting.basis in ("tps", "gaussian")
+    data_keys = "poilc.lifting.n_centers" if radial else "poilc.lifting.degree" if params.lifting.basis == "polynomial" else "N"
+    if w != "current":
+        data_keys += ", poilc.window" + (", trials" if w == "all" else "")
+    out = [
+        ("N", "Q, R, G_k, P_k and L_k, (N*m) x (N*l) or square", (N * m) ** 2 * 2 + (N * l) ** 2 + 2 * N * m * N * l),
+        (data_keys, "the lifted data X1, X2, [X1; U] of the window and A_k", 3 * size * T + size * size),
+    ]
+    if radial:
+        out.append(("poilc.lifting.n_centers", "the squared distances to the centres, (N+1) x n_centers x n",
+                    (N + 1) * params.lifting.n_centers * n))
+    return out
+
+
 SPEC = DesignSpec(
     name="poilc", params=PoilcParams, build=build, model=KoopmanModel, gain=PoilcGain,
     summary="Koopman-based predictive optimal ILC (Algorithm 1)", lifted=lifted, predict=predict,
+    footprint=footprint,
 )

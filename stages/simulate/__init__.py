@@ -9,11 +9,13 @@ convergence theorems need it and only this stage knows the plant.
 
 from __future__ import annotations
 
+import traceback
+
 import numpy as np
 
 from stages.artifacts import Trial
 from stages.artifacts import chain_jacobians
-from stages.errors import DivergenceError, ShapeError
+from stages.errors import DivergenceError, PlantError, ShapeError
 from stages.simulate.plants import PLANTS, CaseStudyPlant, LinearPlant, Plant, resolve_plant
 from stages.simulate.references import REFERENCES, resolve_reference
 
@@ -27,6 +29,7 @@ __all__ = [
     "resolve_plant",
     "resolve_reference",
     "simulate",
+    "vector",
 ]
 
 #: default bound on ``max |x(t)|`` beyond which a trial counts as diverged
@@ -59,23 +62,69 @@ def simulate(
     x = np.empty((N + 1, n))
     y = np.empty((N, m))
     x[0] = x0
-    y0 = np.asarray(plant.output(x[0]), dtype=float).reshape(m)
     limit = min(bound, np.finfo(float).max)  # |v| <= limit: finite and within the bound
     with np.errstate(all="ignore"):
+        try:
+            y0 = plant.output(x[0])
+        except Exception as exc:  # the plant's own error ends the design (PlantError), never the run
+            raise plant_error(exc, trial, 0, "output") from None
+        y0 = vector(y0, (m,), trial, 0, "output")
+        if not np.abs(y0).max() <= limit:
+            raise DivergenceError(trial, 0, f"output {_first_bad(y0, bound)}")
         for t in range(N):
-            x[t + 1] = plant.step(x[t], u[t])
-            y[t] = plant.output(x[t + 1])
+            try:
+                step = plant.step(x[t], u[t])
+            except Exception as exc:
+                raise plant_error(exc, trial, t, "step") from None
+            # the built-in plants return float arrays of the declared shape: one cheap test
+            x[t + 1] = step if type(step) is np.ndarray and step.shape == (n,) and step.dtype.kind == "f" \
+                else vector(step, (n,), trial, t, "step")
+            try:
+                out = plant.output(x[t + 1])
+            except Exception as exc:
+                raise plant_error(exc, trial, t + 1, "output") from None
+            y[t] = out if type(out) is np.ndarray and out.shape == (m,) and out.dtype.kind == "f" \
+                else vector(out, (m,), trial, t + 1, "output")
             # one comparison per sample: a NaN or infinite maximum fails it
             if not (np.abs(x[t + 1]).max() <= limit and np.abs(y[t]).max() <= limit):
                 for what, value in (("state", x[t + 1]), ("output", y[t])):
                     bad = _first_bad(value, bound)
                     if bad:
                         raise DivergenceError(trial, t + 1, f"{what} {bad}")
-    fx, fu, hx, method = linearisation(plant, x, u)
+    fx, fu, hx, method = linearisation(plant, x, u, trial)
     return Trial(
         trial=trial, u=u, x=x, y0=y0, y=y, r=np.asarray(r, dtype=float), e=r - y,
         fx=fx, fu=fu, hx=hx, jacobian_method=method,
     )
+
+
+def plant_error(exc: Exception, trial: int, sample: int, call: str) -> PlantError:
+    """The :class:`PlantError` for an exception the plant raised, with its last frames as the traceback."""
+    frames = traceback.format_exception(type(exc), exc, exc.__traceback__, limit=-PLANT_TRACEBACK_FRAMES)
+    return PlantError(trial, sample, call, f"raised {type(exc).__name__}: {_short(exc)}", "".join(frames))
+
+
+#: frames of the plant's traceback kept in the error (a recursion has a thousand)
+PLANT_TRACEBACK_FRAMES = 20
+
+
+def _short(exc: Exception, limit: int = 200) -> str:
+    text = " ".join(str(exc).split()) or "(no message)"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def vector(value, shape: tuple[int, ...], trial: int, sample: int, call: str) -> np.ndarray:
+    """``value``, returned by the plant's ``call``, as a float array of ``shape``: real numbers of
+    exactly that shape (a list is fine; complex, text, objects or another shape are a :class:`PlantError`)."""
+    try:
+        array = np.asarray(value)
+    except Exception as exc:  # a ragged sequence, an object whose __array__ raises
+        raise PlantError(trial, sample, call, f"returned {type(value).__name__} that is not an array ({_short(exc)})") from None
+    if array.dtype.kind not in "iuf":
+        raise PlantError(trial, sample, call, f"returned values of type {array.dtype} ({_short(repr(value), 80)}), not real numbers")
+    if array.shape != shape:
+        raise PlantError(trial, sample, call, f"returned shape {array.shape}, not {shape} as the plant declares (n, l, m)")
+    return array.astype(float, copy=False)
 
 
 def _first_bad(v: np.ndarray, bound: float) -> str:
@@ -86,26 +135,39 @@ def _first_bad(v: np.ndarray, bound: float) -> str:
     return ""
 
 
-def linearisation(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+def linearisation(plant: Plant, x: np.ndarray, u: np.ndarray, trial: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
     """``(fx, fu, hx, method)`` along the trajectory ``x(0..N)`` driven by ``u(0..N-1)``.
 
     ``fx[t] = df/dx``, ``fu[t] = df/du`` at ``(x(t), u(t))``, ``hx[t] = dh/dx`` at
     ``x(t+1)``: the plant's own Jacobians when it has them, central differences
     otherwise.  :func:`stages.artifacts.chain_jacobians` turns them into the
-    lifted ``d y / d u``.
+    lifted ``d y / d u``.  What the plant raises or returns wrongly is a
+    :class:`PlantError` naming ``trial``; a non-finite Jacobian is kept (the bound
+    checks of that trial are then undetermined).
     """
     n, l, m = plant.n, plant.l, plant.m
     N = u.shape[0]
     analytic = getattr(plant, "has_jacobians", False)
     fx, fu, hx = np.empty((N, n, n)), np.empty((N, n, l)), np.empty((N, m, n))
-    for t in range(N):
-        if analytic:
-            fx[t], fu[t] = plant.jacobians(x[t], u[t])
-            hx[t] = plant.output_jacobian(x[t + 1])
-        else:
-            fx[t], fu[t] = _fd_step_jacobians(plant, x[t], u[t])
-            hx[t] = _fd_output_jacobian(plant, x[t + 1])
+    with np.errstate(all="ignore"):
+        for t in range(N):
+            call = "jacobians" if analytic else "step"
+            try:
+                A, B = plant.jacobians(x[t], u[t]) if analytic else _fd_step_jacobians(plant, x[t], u[t])
+                call = "output_jacobian" if analytic else "output"
+                H = plant.output_jacobian(x[t + 1]) if analytic else _fd_output_jacobian(plant, x[t + 1])
+            except Exception as exc:
+                raise plant_error(exc, trial, t, call) from None
+            fx[t] = _matrix(A, (n, n), trial, t, "jacobians")
+            fu[t] = _matrix(B, (n, l), trial, t, "jacobians")
+            hx[t] = _matrix(H, (m, n), trial, t, "output_jacobian")
     return fx, fu, hx, "analytic" if analytic else "finite-difference"
+
+
+def _matrix(value, shape: tuple[int, int], trial: int, sample: int, call: str) -> np.ndarray:
+    if type(value) is np.ndarray and value.shape == shape and value.dtype.kind == "f":
+        return value
+    return vector(value, shape, trial, sample, call)
 
 
 def lifted_jacobian(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, str]:
@@ -125,11 +187,11 @@ def _fd_step_jacobians(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.n
     for i in range(plant.n):
         d = np.zeros_like(x)
         d[i] = hx[i]
-        fx[:, i] = (plant.step(x + d, u) - plant.step(x - d, u)) / (2 * hx[i])
+        fx[:, i] = (np.asarray(plant.step(x + d, u)) - np.asarray(plant.step(x - d, u))) / (2 * hx[i])
     for j in range(plant.l):
         d = np.zeros_like(u)
         d[j] = hu[j]
-        fu[:, j] = (plant.step(x, u + d) - plant.step(x, u - d)) / (2 * hu[j])
+        fu[:, j] = (np.asarray(plant.step(x, u + d)) - np.asarray(plant.step(x, u - d))) / (2 * hu[j])
     return fx, fu
 
 

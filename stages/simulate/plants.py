@@ -12,6 +12,7 @@ Plants are named in ``params.yaml`` (``plant.name``) either by a key of
 
 from __future__ import annotations
 
+import inspect
 from typing import Callable
 
 import numpy as np
@@ -132,9 +133,21 @@ def resolve_plant(spec: str, key: str = "plant.name") -> Plant:
         plant = PLANTS[spec]()
     else:
         obj = import_attribute(spec, key, PLANTS)
-        plant = obj() if isinstance(obj, type) or (callable(obj) and not hasattr(obj, "step")) else obj
+        if isinstance(obj, type) or (callable(obj) and not hasattr(obj, "step")):
+            if inspect.isbuiltin(obj):  # os:system, os:abort: never a plant factory, and not to be called
+                raise ParameterError(key, f"{spec!r}, a built-in function", "a Plant instance, or a class or function that returns one")
+            try:
+                plant = obj()
+            except Exception as exc:  # the user's factory fails: a parameter problem, reported in one line
+                raise ParameterError(key, f"{spec!r}, whose call with no arguments raised {type(exc).__name__}: {exc}",
+                                     "a Plant instance, or a class or function that returns one") from None
+        else:
+            plant = obj
     for attr in ("n", "l", "m"):
-        value = getattr(plant, attr, None)
+        try:
+            value = getattr(plant, attr, None)
+        except Exception:  # a property that raises
+            value = None
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
             raise ParameterError(key, repr(spec), f"a plant with a positive integer attribute {attr!r}, found {value!r}")
     for method in ("step", "output"):

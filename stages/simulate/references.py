@@ -47,9 +47,13 @@ def resolve_reference(spec: str, N: int, m: int, key: str = "reference.name") ->
     else:
         fn = import_attribute(spec, key, REFERENCES)
     try:
-        r = np.asarray(fn(N, m), dtype=float)
+        with np.errstate(all="ignore"):
+            r = np.asarray(fn(N, m))
     except Exception as exc:  # a user function failing is a parameter problem
         raise ParameterError(key, repr(spec), f"a reference function (N, m) -> array; it raised {exc!r}") from None
+    if r.dtype.kind not in "iuf":  # never drop an imaginary part, nor read text or booleans as numbers
+        raise ParameterError(key, f"{spec!r} returning values of type {r.dtype}", "real numbers")
+    r = r.astype(float)
     if r.ndim == 1 and m == 1:
         r = r[:, None]
     if r.shape != (N, m):
