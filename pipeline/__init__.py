@@ -15,4 +15,5 @@ __version__ = "0.1.0"
 #: 2: the metadata record carries its own CRC, the data section a CRC.
 #: 3: a trial holds the plant's per-sample Jacobians, not the lifted N x N one;
 #:    POILC's gain may hold digests of P and L instead of the matrices.
-LOG_FORMAT_VERSION = 3
+#: 4: the metadata carries the SHA-256 of the run's parameters (``params_sha256``).
+LOG_FORMAT_VERSION = 4

@@ -29,6 +29,13 @@ EPILOG = ("Exit codes: 0 success; 1 a design or a sweep's run failed, a replayed
 STAGE_NAMES = ("identify", "design", "update")
 
 
+def _path(value: str) -> Path:
+    """A path argument: an empty one (``--out ''``) is refused, not read as the current directory."""
+    if not value.strip():
+        raise argparse.ArgumentTypeError("an empty path; name a file or directory")
+    return Path(value)
+
+
 def _overrides(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
                    help=f"override one parameter{what}; dotted KEY, YAML VALUE (repeatable), e.g. --set poilc.gamma=0.9")
@@ -54,7 +61,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--params", metavar="FILE", help="parameter file (default: ./params.yaml, else the built-in defaults)")
     _overrides(run, "")
-    run.add_argument("--out", metavar="DIR", help="run directory (same as --set out=DIR; default data/runs/paper)")
+    run.add_argument("--out", metavar="DIR", type=lambda v: str(_path(v)), help="run directory (same as --set out=DIR; default data/runs/paper)")
     again = run.add_mutually_exclusive_group()
     again.add_argument("--force", action="store_true", help="replace an existing run directory")
     again.add_argument("--resume", action="store_true",
@@ -83,7 +90,7 @@ def _parser() -> argparse.ArgumentParser:
                     "(its workers must see the sweep directory); default a local cluster")
     sw.add_argument("--workers", type=int, metavar="N", help="size of the local cluster (default: sweep.workers, "
                     "else one per core)")
-    sw.add_argument("--out", metavar="DIR", type=Path, help="sweep directory (default: sweep.out, data/sweeps/seeds)")
+    sw.add_argument("--out", metavar="DIR", type=_path, help="sweep directory (default: sweep.out, data/sweeps/seeds)")
     sw.add_argument("--force", action="store_true", help="replace a sweep directory that holds another sweep")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--no-figures", action="store_true", help="do not draw the sweep figures")
@@ -96,7 +103,7 @@ def _parser() -> argparse.ArgumentParser:
         "statistics (sweep_metrics/sweep_bounds/sweep_runs.parquet).",
         epilog=EPILOG,
     )
-    an.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a run directory, or a sweep directory")
+    an.add_argument("run_dir", metavar="RUN_DIR", type=_path, help="a run directory, or a sweep directory")
     an.add_argument("--format", choices=("table", "json"), default="table",
                     help="table (readable summary, default) or json (the per-trial rows as a JSON array on stdout, nothing else)")
     an.add_argument("--bounds", action="store_true",
@@ -108,8 +115,8 @@ def _parser() -> argparse.ArgumentParser:
         "for a sweep directory, fig6 and fig5 with median lines and inter-quartile bands.",
         epilog=EPILOG,
     )
-    fg.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a run directory, or a sweep directory")
-    fg.add_argument("--out", metavar="DIR", type=Path, help="directory for the PNG files (default RUN_DIR/figures)")
+    fg.add_argument("run_dir", metavar="RUN_DIR", type=_path, help="a run directory, or a sweep directory")
+    fg.add_argument("--out", metavar="DIR", type=_path, help="directory for the PNG files (default RUN_DIR/figures)")
 
     vw = sub.add_parser(
         "view", help="write the rerun timeline RUN_DIR/run.rrd (and open it with --spawn)",
@@ -117,8 +124,8 @@ def _parser() -> argparse.ArgumentParser:
         "signals, per-trial metrics and identified matrices.  Open it with `rerun RUN_DIR/run.rrd`.",
         epilog=EPILOG,
     )
-    vw.add_argument("run_dir", metavar="RUN_DIR", type=Path)
-    vw.add_argument("--out", metavar="FILE", type=Path, help="the .rrd file to write (default RUN_DIR/run.rrd)")
+    vw.add_argument("run_dir", metavar="RUN_DIR", type=_path)
+    vw.add_argument("--out", metavar="FILE", type=_path, help="the .rrd file to write (default RUN_DIR/run.rrd)")
     vw.add_argument("--spawn", action="store_true", help="open the viewer on the file when a display exists")
 
     st = sub.add_parser(
@@ -129,7 +136,7 @@ def _parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 identical (or, with --set, replayed and compared); 1 differs without --set; 2 bad input.",
     )
     st.add_argument("stage", choices=STAGE_NAMES, metavar="STAGE", help="identify, design or update")
-    st.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    st.add_argument("run_dir", metavar="RUN_DIR", type=_path)
     st.add_argument("--design", required=True, help="design name, e.g. poilc")
     st.add_argument("--trial", required=True, type=int, help="trial index k")
     _overrides(st, " for the replayed stage (e.g. --set poilc.solver=iteration)")
@@ -142,8 +149,8 @@ def _parser() -> argparse.ArgumentParser:
         "they were made in different environments).",
         epilog="Exit codes: 0 no problem (warnings allowed); 1 a problem found; 2 no such run directory.",
     )
-    ck.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a run directory, or a sweep directory (each run checked)")
-    ck.add_argument("--against", metavar="OTHER_RUN", type=Path, help="a run to compare the decoded logs with")
+    ck.add_argument("run_dir", metavar="RUN_DIR", type=_path, help="a run directory, or a sweep directory (each run checked)")
+    ck.add_argument("--against", metavar="OTHER_RUN", type=_path, help="a run to compare the decoded logs with")
     ck.add_argument("--quiet", "-q", action="store_true", help="print only warnings and problems")
 
     rp = sub.add_parser(
@@ -152,7 +159,7 @@ def _parser() -> argparse.ArgumentParser:
         "print one line per design and a verdict; exit 1 on any mismatch.",
         epilog=EPILOG,
     )
-    rp.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    rp.add_argument("run_dir", metavar="RUN_DIR", type=_path)
     rp.add_argument("--design", action="append", dest="designs", metavar="D", help="only this design (repeatable)")
     return p
 
@@ -192,6 +199,13 @@ def cmd_sweep(args) -> int:
         from pipeline.errors import ConfigError
 
         raise ConfigError(f"--workers {workers}: at least one worker is needed")
+    if workers is not None and args.scheduler is None:
+        from pipeline.cores import cores
+        from pipeline.errors import ConfigError
+
+        if workers > cores():
+            raise ConfigError(f"--workers {workers}: a local cluster has at most {cores()} here (one single-threaded "
+                              "worker per core: more only compete for the cores and each takes memory)")
     out = args.out if args.out is not None else Path(defaults.out)
     plan = plan_sweep(args.params, list(args.overrides), grid, seeds, out)
     _require_dask()
@@ -241,15 +255,16 @@ def _not_for_sweeps(path: Path, command: str) -> None:
 
 
 def cmd_analyse(args) -> int:
+    from pipeline.analysis.report import bounds_report, json_rows, run_summary
     from pipeline.analysis.tables import analyse, write_tables
-    from pipeline.analysis.report import json_rows
-    from pipeline.analysis.report import bounds_report, run_summary
+    from pipeline.store.rundir import writing_to
     from pipeline.store.sweeps import is_sweep
 
     if is_sweep(args.run_dir):
         return _analyse_sweep(args)
-    tables = analyse(args.run_dir)
-    write_tables(args.run_dir, tables)
+    with writing_to(args.run_dir):
+        tables = analyse(args.run_dir)
+        write_tables(args.run_dir, tables)
     if args.format == "json":
         json.dump(json_rows(tables.metrics), sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
@@ -282,6 +297,7 @@ def _analyse_sweep(args) -> int:
 def cmd_figures(args) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.outputs.figures import draw_figures
+    from pipeline.store.rundir import FIGURES_DIR, sources_digest, writing_to
     from pipeline.store.sweeps import is_sweep
 
     if is_sweep(args.run_dir):
@@ -292,9 +308,10 @@ def cmd_figures(args) -> int:
         for path in paths:
             print(path)
         return 0
-    tables = load_tables(args.run_dir)
-    out = args.out or Path(args.run_dir) / "figures"
-    paths = draw_figures(tables.metrics, tables.samples, tables.bounds, out)
+    with writing_to(args.run_dir):
+        tables = load_tables(args.run_dir)
+        out = args.out or Path(args.run_dir) / FIGURES_DIR
+        paths = draw_figures(tables.metrics, tables.samples, tables.bounds, out, sources=sources_digest(args.run_dir))
     for path in paths:
         print(path)
     return 0
@@ -304,9 +321,11 @@ def cmd_view(args) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.execution.postrun import write_view
     from pipeline.outputs.viewer import spawn_viewer
+    from pipeline.store.rundir import writing_to
 
     _not_for_sweeps(args.run_dir, "view")
-    path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
+    with writing_to(args.run_dir):
+        path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
     print(f"wrote {path}")
     if args.spawn:
         print(spawn_viewer(path).message)

@@ -135,7 +135,7 @@ class CommonParams(Section):
     trials: Annotated[int, Field(ge=1)] = 100
     N: Annotated[int, Field(ge=2)] = 50
     designs: list[str] = ["poilc", "ptype", "ddoilc", "ddpilc"]
-    out: str = "data/runs/paper"
+    out: Annotated[str, Field(min_length=1, pattern=r"\S")] = "data/runs/paper"  # never empty: "" is not "."
     plant: PlantParams = PlantParams()
     reference: ReferenceParams = ReferenceParams()
     initial_input: InitialInputParams = InitialInputParams()
@@ -163,7 +163,7 @@ class SweepParams(Section):
 
     seeds: Annotated[int, Field(ge=1)] = 8
     grid: dict[str, list[Any]] = {}
-    out: str = "data/sweeps/seeds"
+    out: Annotated[str, Field(min_length=1, pattern=r"\S")] = "data/sweeps/seeds"
     workers: Annotated[int, Field(ge=1)] | None = None
 
     @field_validator("grid")

@@ -54,6 +54,8 @@ def _edit(data: dict, path: str, value) -> dict:
     ("designs.poilc.status", "done", "designs.poilc.status = 'done'"),
     ("designs.poilc.trials_completed", -1, "designs.poilc.trials_completed = -1"),
     ("designs.poilc.log", "../poilc.mcap", "designs.poilc.log = '../poilc.mcap'"),
+    ("designs.poilc.log", "thesis.tex", "designs.poilc.log = 'thesis.tex': expected 'poilc.mcap'"),
+    ("params.designs", ["ptype"], "designs.poilc: not one of the run's designs"),
     ("designs.poilc.seconds", float("inf"), "designs.poilc.seconds = inf"),
     ("status", None, "status = None"),
     ("designs", KeyError, "no 'designs' entry"),

@@ -424,9 +424,11 @@ def test_malformed_manifests_are_reported_in_one_line(small_run, tmp_path, capsy
 def test_a_directory_left_by_a_run_killed_before_its_manifest_is_reused(tmp_path):
     out = tmp_path / "run"
     out.mkdir()
-    (out / ".manifest.json.tmp").write_text("{")
+    tmp = out / ".manifest.json.4242.0123abcd.tmp"  # as pipeline.store.atomic.temporary_name names it
+    tmp.write_text("{")
+    (out / ".lock").write_text("4242")
     assert main(["run", "--out", str(out), "--set", "designs=[ptype]", "--set", "trials=2", "--set", "N=5", "--log-only"]) == 0
-    assert not (out / ".manifest.json.tmp").exists()
+    assert not tmp.exists()
 
 
 def test_a_run_directory_in_use_is_refused(reference, tmp_path, capsys):

@@ -34,12 +34,12 @@ from typing import TYPE_CHECKING
 
 
 from pipeline.errors import RunDirError, UserError
+from pipeline.store.sweeps import SWEEP_TABLES
 
 if TYPE_CHECKING:  # pragma: no cover
     import polars as pl
 
 METRICS = ("rmse", "modelling_error", "modelling_error_ahead")
-SWEEP_TABLES = ("sweep_metrics", "sweep_bounds", "sweep_runs")
 QUARTILES = {"q25": 0.25, "q75": 0.75}
 
 

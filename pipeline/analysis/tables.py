@@ -38,7 +38,8 @@ from pipeline.errors import LogError, RunDirError
 from pipeline.store.atomic import atomic_path
 from pipeline.store.log import DesignLog, TrialRecord
 from pipeline.store.manifest import Manifest, read_manifest
-from pipeline.store.rundir import TABLES, finished_designs, read_design, table_path, tables_current
+from pipeline.store.rundir import (SOURCES_KEY, TABLES, finished_designs, read_design, sources_digest, table_path,
+                                    tables_current)
 from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
 
@@ -211,13 +212,15 @@ def metrics(run_dir: Path):
 
 
 def write_tables(run_dir: Path, tables: Tables) -> list[Path]:
-    """Write the tables as parquet, each through a temporary file and a rename."""
+    """Write the tables as parquet, each through a temporary file and a rename, each stamped with the
+    identity of the logs they come from (:func:`pipeline.store.rundir.sources_digest`)."""
     paths = []
+    stamp = {SOURCES_KEY: sources_digest(run_dir)}
     for name in TABLES:
         path = table_path(run_dir, name)
         try:
             with atomic_path(path) as tmp:
-                getattr(tables, name).write_parquet(tmp)
+                getattr(tables, name).write_parquet(tmp, metadata=stamp)
         except OSError as exc:
             raise RunDirError(f"{path}: cannot write the {name} table ({exc.strerror or exc})") from None
         paths.append(path)

@@ -21,7 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.store.rundir import TABLES, belongs, table_path
+from pipeline.store.rundir import (FIGURE_FILES, FIGURES_DIR, RRD_FILE, SOURCES_ENTITY, SOURCES_KEY, TABLES, belongs,
+                                    foreign_entries, sources_digest, symlinked_entries, table_path)
 from pipeline.errors import LogError, RunDirError
 from pipeline.store.log import TOPICS, DesignLog, read_log
 from pipeline.store.manifest import ENDED, MANIFEST, DesignEntry, Manifest, Status, read_manifest
@@ -81,7 +82,82 @@ def check(run_dir: Path) -> list[Finding]:
     if statuses and all(s in ENDED for s in statuses) and manifest.status in (Status.RUNNING, Status.PENDING):
         problem(f"{run_dir / MANIFEST}: status {manifest.status.value!r} but every design has ended")
     found.extend(_check_derived(run_dir, logs_mtime))
+    found.extend(_check_sources(run_dir, manifest))
+    found.extend(_check_entries(run_dir, manifest))
     return found
+
+
+def _check_entries(run_dir: Path, manifest: Manifest) -> list[Finding]:
+    """Links and wrong kinds where a file of ours belongs are problems (nothing writes through them);
+    files a run does not write are warnings (``run --force`` would refuse the directory)."""
+    wrong = symlinked_entries(run_dir)
+    out = [Finding("problem", f"{run_dir / w.split(' ')[0]}: {w.partition(' ')[2].strip('()')} where this package "
+                              "writes a file of its own") for w in wrong]
+    foreign = [f for f in foreign_entries(run_dir, manifest) if "(" not in f]
+    if foreign:
+        out.append(Finding("warning", f"{run_dir}: holds what a run does not write ({', '.join(foreign[:5])}"
+                                      f"{' ...' if len(foreign) > 5 else ''}): `run --force` refuses to replace it"))
+    return out
+
+
+def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
+    """Each derived file (tables, figures, timeline) against the logs it claims to come from: its
+    recorded :func:`pipeline.store.rundir.sources_digest` must be the one of the logs in the directory."""
+    current = sources_digest(run_dir, manifest)
+    out = []
+    paths = [table_path(run_dir, name) for name in TABLES]
+    paths += [run_dir / FIGURES_DIR / name for name in FIGURE_FILES]
+    paths.append(run_dir / RRD_FILE)
+    for path in paths:
+        if not path.is_file() or path.is_symlink():
+            continue  # missing or of the wrong kind: reported elsewhere
+        try:
+            recorded = _recorded_sources(path)
+        except Exception:  # noqa: BLE001 - unreadable: _check_derived reports it
+            continue
+        if recorded is None:
+            out.append(Finding("warning", f"{path}: does not record which logs it was made from (made by an older "
+                                          "version); rebuild it to check it against the logs"))
+        elif recorded != current:
+            out.append(Finding("problem", f"{path}: made from other logs than those in {run_dir} (recorded "
+                                          f"{recorded[:12]}..., the logs' {current[:12]}...); rebuild it with "
+                                          "`python -m pipeline analyse`, `figures` or `view`"))
+    if paths and not any(f.level != "ok" for f in out):
+        out.append(Finding("ok", f"{run_dir}: every derived file present was made from these logs"))
+    return out
+
+
+def _recorded_sources(path: Path) -> str | None:
+    """The sources stamp a derived file carries (None when it has none)."""
+    if path.suffix == ".parquet":
+        import polars as pl
+
+        return pl.read_parquet_metadata(path).get(SOURCES_KEY)
+    if path.suffix == ".png":
+        return _png_text(path.read_bytes()).get(SOURCES_KEY)
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path.lstrip("/") == SOURCES_ENTITY:
+            texts = chunk.to_record_batch().column("TextDocument:text").to_pylist()
+            return texts[-1][0] if texts and texts[-1] else None
+    return None
+
+
+def _png_text(data: bytes) -> dict[str, str]:
+    """The ``tEXt`` chunks of a PNG file."""
+    import struct
+
+    out, pos = {}, len(PNG_SIGNATURE)
+    while pos + 8 <= len(data):
+        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        if kind == b"tEXt":
+            key, _, value = data[pos + 8:pos + 8 + length].partition(b"\0")
+            out[key.decode("latin-1")] = value.decode("latin-1")
+        if kind == b"IEND":
+            break
+        pos += 12 + length
+    return out
 
 
 def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str) -> list[Finding]:

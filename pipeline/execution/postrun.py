@@ -19,6 +19,8 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
+from pipeline.store.rundir import FIGURES_DIR, sources_digest
+
 #: modules each helper imports while the trials run
 FIGURE_MODULES = ("polars", "matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.collections")
 VIEW_MODULES = ("polars", "rerun", "pipeline.outputs.timeline")
@@ -31,17 +33,23 @@ def run_and_derive(config, source: str, *, force: bool = False, resume: bool = F
                    derive: bool = True, figures: bool = True, view: bool = True,
                    on_run_done: Callable[[], None] | None = None):
     """Run the designs of ``config``, then (with ``derive``) write the tables and, as asked, the
-    figures and the timeline; returns ``(manifest, tables or None)``.  ``on_run_done()`` is
-    called between the two."""
+    figures and the timeline, all under the run's lock; returns ``(manifest, tables or None)``.
+    ``on_run_done()`` is called between the two."""
     from pipeline.execution.trials import run
 
     helpers = _Helpers.start(config, figures, view) if derive else None
-    try:
-        manifest = run(config, source, force=force, show_progress=show_progress, resume=resume,
-                       on_design_done=helpers.analyse if helpers else None)
+    tables = None
+
+    def derive_all(_manifest) -> None:
+        nonlocal tables
         if on_run_done is not None:
             on_run_done()
-        tables = derive_outputs(Path(config.out), figures, view, helpers) if derive else None
+        if derive:
+            tables = derive_outputs(Path(config.out), figures, view, helpers)
+
+    try:
+        manifest = run(config, source, force=force, show_progress=show_progress, resume=resume,
+                       on_design_done=helpers.analyse if helpers else None, after=derive_all)
     finally:
         if helpers is not None:
             helpers.close()
@@ -204,7 +212,8 @@ def draw_figures_of(run_dir: Path, tables=None, names=None) -> list[Path]:
 
     if tables is None:
         tables = load_tables(run_dir)
-    return draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / "figures", names)
+    return draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / FIGURES_DIR, names,
+                        sources_digest(run_dir))
 
 
 def write_view_of(run_dir: Path) -> Path:
@@ -222,4 +231,4 @@ def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
     from pipeline.outputs.timeline import write_rrd
 
     manifest, logs = read_run(run_dir, restore=True)
-    return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest)
+    return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest, sources=sources_digest(run_dir, manifest))

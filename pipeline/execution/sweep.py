@@ -37,6 +37,7 @@ import os
 import re
 import shutil
 import signal
+import tempfile
 import threading
 import time
 import traceback
@@ -46,7 +47,8 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import ConfigError, PipelineError, RunDirError, UserError
-from pipeline.store.sweeps import SWEEP_FILE, SWEEP_FORMAT, foreign_keys, is_sweep, read_sweep, run_state
+from pipeline.store.sweeps import (SWEEP_FILE, SWEEP_FORMAT, clear_sweep_dir, foreign_keys, is_sweep, owned_sweep_dir,
+                                   read_sweep, run_state)
 
 #: keys of a run's configuration that the sweep sets itself
 OWN_KEYS = ("out", "spawn_key")
@@ -114,6 +116,10 @@ class Plan:
     runs: list[PlannedRun] = field(default_factory=list)
 
 
+#: the most runs one sweep may plan (seeds x grid points): its record, its plan and its directory grow with it
+MAX_RUNS = 10_000
+
+
 def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, list[Any]], seeds: int, out: Path) -> Plan:
     """Every run of the sweep with its validated configuration; a bad value names the grid point.
 
@@ -126,6 +132,13 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
     for key in grid:
         if key in (*OWN_KEYS, "seed"):
             raise ConfigError(f"grid key {key}: it is set by the sweep (use --set seed=S for another root seed)")
+    points = 1
+    for values in grid.values():
+        points *= max(1, len(values))
+    if seeds * points > MAX_RUNS:
+        raise ConfigError(f"--seeds {seeds} x {points} grid point(s) = {seeds * points} runs: a sweep holds at most "
+                          f"{MAX_RUNS} (each run of the case study writes about 7 MB and takes seconds; split it into "
+                          "several sweeps)")
     base, source = load_config(params_file, overrides)
     base_params = {k: v for k, v in base.model_dump(mode="json", by_alias=True).items() if k not in OWN_KEYS}
     spec = {"params_source": source, "params": base_params, "grid": grid, "root_seed": base.seed}
@@ -227,6 +240,7 @@ def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
         if not is_sweep(out):
             raise RunDirError(f"{out}: not empty and not a sweep directory (no {SWEEP_FILE}); choose another --out")
         if force:
+            owned_sweep_dir(out)  # --force replaces only a directory that holds nothing but the sweep
             return record
         old = read_sweep(out)
         old_spec = old.get("spec", {})
@@ -282,9 +296,13 @@ def _client(scheduler: str | None, workers: int | None):
     # its own KeyboardInterrupt.
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() else None
     try:
-        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        # Dask's scratch space (worker directories, their lock files) in a directory of this sweep's
+        # own, removed when the cluster closes: nothing is left in the system's temporary directory
+        scratch = tempfile.mkdtemp(prefix="poilc-dask-")
+        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0, "temporary-directory": scratch}):
             cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.ERROR)
+                                   dashboard_address=":0", silence_logs=logging.ERROR, local_directory=scratch)
+        cluster.poilc_scratch = scratch
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
@@ -297,7 +315,7 @@ def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = No
 
     A scheduler that cannot be reached is reported before anything is written;
     a local cluster is started only when some run is to be done."""
-    from pipeline.store.rundir import RunLock, clear_run_dir
+    from pipeline.store.rundir import RunLock
 
     prepare_sweep_dir(plan, force)  # refuse early, before connecting; checked again under the lock
     connection = _Connection(scheduler, workers)
@@ -314,7 +332,7 @@ def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = No
                     shutil.rmtree(plan.out, ignore_errors=True)
                 raise
             if force:
-                clear_run_dir(plan.out)  # everything but the lock, as for a run directory
+                clear_sweep_dir(plan.out)  # the sweep's own files and runs, nothing else
             return _run_locked(plan, record, connection, show_progress)
     finally:
         connection.close()
@@ -337,6 +355,7 @@ class _Connection:
             self._client.close()
         if self._cluster is not None:
             self._cluster.close()
+            shutil.rmtree(getattr(self._cluster, "poilc_scratch", ""), ignore_errors=True)
 
 
 def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress: bool) -> SweepResult:

@@ -38,9 +38,9 @@ from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import plan_resume
 from pipeline.store.inputs import input_files
 from pipeline.store.log import LogWriter, TrialRecord, log_path
-from pipeline.store.manifest import (MANIFEST, DesignEntry, Manifest, Resumed, Status, fingerprint, new_manifest,
-                                     utc_now, write_manifest)
-from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir
+from pipeline.store.manifest import (MANIFEST, PARAMS_DIGEST, DesignEntry, Manifest, Resumed, Status, encode_manifest,
+                                     fingerprint, new_manifest, params_digest, utc_now, write_manifest)
+from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_links
 from stages.errors import StageError
 from stages.laws import Design
 from stages.simulate import simulate
@@ -124,13 +124,16 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
 
 
 def run(config, source: str, force: bool = False, show_progress: bool = True, resume: bool = False,
-        on_design_done: Callable[[str], None] | None = None) -> Manifest:
+        on_design_done: Callable[[str], None] | None = None,
+        after: Callable[[Manifest], None] | None = None) -> Manifest:
     """Run every design of ``config``; returns the manifest (also written to the run directory).
 
     With ``resume``, continue the interrupted run in ``config.out`` instead
     (designs already complete or failed are left as they are).  ``on_design_done(name)``
     is called when a design has finished (complete or failed), its log closed and the
-    manifest saying so written (:mod:`pipeline.execution.postrun` starts its analysis then).
+    manifest saying so written (:mod:`pipeline.execution.postrun` starts its analysis then);
+    ``after(manifest)`` when every design has, still under the run's lock (the tables,
+    figures and timeline are written then, so that no second run can write between them).
     """
     case = prepare(config)
     out = Path(config.out)
@@ -138,8 +141,12 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
         raise RunDirError(f"{out}: no run to resume ({MANIFEST} not found); run without --resume")
     if not resume:
         prepare_run_dir(out, force)
-    with RunLock(out):  # held from here to the end: no second run writes beside this one
-        return _start(case, config, source, out, resume, show_progress, on_design_done)
+    with RunLock(out):  # held from here to the last derived file: no second run writes beside this one
+        refuse_links(out)
+        manifest = _start(case, config, source, out, resume, show_progress, on_design_done)
+        if after is not None:
+            after(manifest)
+        return manifest
 
 
 def _start(case: Case, config, source: str, out: Path, resume: bool, show_progress: bool,
@@ -155,22 +162,27 @@ def _start(case: Case, config, source: str, out: Path, resume: bool, show_progre
                                                        from_trial={d: len(r) for d, r in done.items()})]
         manifest.status = Status.RUNNING
     else:
+        # everything that can fail is done before anything is deleted: the input files are read, the
+        # manifest is built and encoded, and the directory is checked (again, under the lock) to hold
+        # nothing but a run of ours
         params = config.model_dump(mode="json", by_alias=True)
         inputs = input_files(params)
-        clear_run_dir(out)
         manifest = new_manifest(params, source, config.seed, config.spawn_key)
         manifest.inputs = inputs
         manifest.seeds.streams = case.streams.used
         for name in case.designs:
             manifest.designs[name] = DesignEntry(log=log_path(out, name).name, trials_completed=0,
                                                  trials_requested=config.trials, status=Status.PENDING, error=None)
+        encode_manifest(manifest)
+        clear_run_dir(out)
         done, repair = {name: [] for name in case.designs}, {}
     return _run(case, config, out, manifest, done, repair, show_progress, on_design_done)
 
 
 def _run(case: Case, config, out: Path, manifest: Manifest, done: dict, repair: dict, show_progress: bool,
          on_design_done: Callable[[str], None] | None) -> Manifest:
-    meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N)}
+    meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N),
+            PARAMS_DIGEST: params_digest(manifest.params)}
     for name, records in repair.items():
         LogWriter.resume(log_path(out, name), name, meta, records).close()
     write_manifest(out, manifest)

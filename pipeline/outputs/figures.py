@@ -34,6 +34,8 @@ import numpy as np
 
 from pipeline.analysis.report import DESIGN_ORDER, ordered_designs
 from pipeline.outputs.palette import DESIGN_COLOURS, design_colours
+from pipeline.store.rundir import FIGURE_FILES, SOURCES_KEY
+from pipeline.store.sweeps import SWEEP_FIGURES
 
 if TYPE_CHECKING:  # pragma: no cover
     import polars as pl
@@ -59,21 +61,14 @@ FIGSIZE = (6.4, 4.0)
 DPI = 150
 TRIAL_CMAP = "viridis"
 
-FILES = (
-    "fig2_output.png",
-    "fig3_error.png",
-    "fig4_cost.png",
-    "fig5_modelling_error.png",
-    "fig6_rmse.png",
-    "fig7_bounds.png",
-)
+FILES = FIGURE_FILES
 
 
 # ----------------------------------------------------------------------------- public
 
 
 def draw_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame, out_dir: Path,
-                 names: Sequence[str] | None = None) -> list[Path]:
+                 names: Sequence[str] | None = None, sources: str | None = None) -> list[Path]:
     """Draw every figure that the tables have data for into ``out_dir`` (of ``names`` only, when
     given: file names of :data:`FILES`).
 
@@ -86,7 +81,7 @@ def draw_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFr
     written = []
     for name, fig in make_figures(metrics, samples, bounds, names).items():
         path = out_dir / name
-        save_png_atomic(fig, path)
+        save_png_atomic(fig, path, sources)
         written.append(path)
     return written
 
@@ -110,14 +105,16 @@ def make_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFr
     return {name: fig for name, fig in figures.items() if fig is not None}
 
 
-def save_png_atomic(fig: Figure, path: Path) -> None:
+def save_png_atomic(fig: Figure, path: Path, sources: str | None = None) -> None:
     """Save ``fig`` as PNG to ``path`` through a temporary file and a rename
-    (:func:`pipeline.store.atomic.atomic_path`: nothing is left behind if it fails)."""
+    (:func:`pipeline.store.atomic.atomic_path`: nothing is left behind if it fails); ``sources``
+    (the identity of the run's logs) is written in a text chunk."""
     from pipeline.store.atomic import atomic_path
 
+    metadata = {SOURCES_KEY: sources} if sources else None
     with atomic_path(Path(path)) as tmp:
-        with open(tmp, "wb") as f:
-            fig.savefig(f, format="png", dpi=fig.dpi, pil_kwargs={"compress_level": 3})
+        with open(tmp, "xb") as f:
+            fig.savefig(f, format="png", dpi=fig.dpi, metadata=metadata, pil_kwargs={"compress_level": 3})
 
 
 # ----------------------------------------------------------------------------- figures
@@ -550,7 +547,7 @@ def _no_data(ax: Axes) -> None:
 # ----------------------------------------------------------------------------- sweeps
 
 #: the figures of a sweep directory (``figures SWEEP_DIR``), from ``sweep_metrics.parquet``
-SWEEP_FILES = ("fig5_modelling_error_sweep.png", "fig6_rmse_sweep.png")
+SWEEP_FILES = SWEEP_FIGURES
 
 
 def draw_sweep_figures(stats: pl.DataFrame, out_dir: Path) -> list[Path]:

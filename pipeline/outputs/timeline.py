@@ -98,6 +98,7 @@ from pipeline.errors import PipelineError, UserError
 from pipeline.outputs.blueprint import blueprint
 from pipeline.outputs.palette import design_rgb
 from pipeline.store.manifest import Manifest
+from pipeline.store.rundir import RRD_FILE, SOURCES_ENTITY
 from stages.artifacts import field_kinds
 
 if TYPE_CHECKING:
@@ -105,7 +106,7 @@ if TYPE_CHECKING:
 
     from pipeline.store.log import DesignLog
 
-RRD_NAME = "run.rrd"
+RRD_NAME = RRD_FILE
 APPLICATION_ID = "poilc"
 TRIAL = "trial"
 T = "t"
@@ -381,7 +382,7 @@ class _Writer:
 
 
 def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, path: Path | None = None,
-              *, manifest: Mapping | None = None) -> Path:
+              *, manifest: Mapping | None = None, sources: str | None = None) -> Path:
     """Write the rerun recording of a run to ``path`` (default ``run_dir/run.rrd``); return the path.
 
     ``logs`` and ``metrics`` are what :func:`pipeline.analysis.read_run` and
@@ -429,6 +430,8 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
         if manifest is not None:
             rec.log("run/manifest", rr.TextDocument(json.dumps(manifest, indent=2, default=str),
                                                     media_type="text/plain"), static=True, strict=True)
+        if sources:  # the identity of the logs it was made from (pipeline.store.rundir.sources_digest)
+            rec.log(SOURCES_ENTITY, rr.TextDocument(sources, media_type="text/plain"), static=True, strict=True)
         per_design = {key[0] if isinstance(key, tuple) else key: rows
                       for key, rows in metrics.partition_by("design", as_dict=True).items()} if metrics.height else {}
         colours = design_rgb(list(logs))

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import os
+import stat
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -12,6 +14,26 @@ def temporary_name(path: Path) -> Path:
     """A temporary file beside ``path`` (``.<name>.<pid>.<random>.tmp``): unique to this writer."""
     path = Path(path)
     return path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
+
+
+def create_new(path: Path):
+    """Open ``path`` for writing as a new regular file (binary), never through a symbolic link: a
+    regular file there is replaced, anything else (a link, a directory, a FIFO) refused with
+    :class:`pipeline.errors.RunDirError`."""
+    from pipeline.errors import RunDirError
+
+    path = Path(path)
+    try:
+        if stat.S_ISREG(os.lstat(path).st_mode):
+            os.unlink(path)
+    except FileNotFoundError:
+        pass
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except OSError as exc:
+        why = "something that is not a regular file is there" if exc.errno in (errno.EEXIST, errno.ELOOP) else exc.strerror
+        raise RunDirError(f"{path}: cannot create the file ({why}); refusing to write through it") from None
+    return os.fdopen(fd, "wb")
 
 
 @contextmanager

@@ -40,6 +40,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from pipeline import LOG_FORMAT_VERSION, __version__
 from pipeline.errors import LogError
+from pipeline.store.atomic import create_new, temporary_name
 from pipeline.store.schema import artifact_classes, encode, decode, message_class, schema_name
 from stages.artifacts import Artifact, NextInput, Trial, TrialEnd
 
@@ -73,7 +74,7 @@ class LogWriter:
 
     def __init__(self, path: Path, design: str, metadata: dict[str, str], *, _file=None):
         self.path = Path(path)
-        self._file = _file if _file is not None else open(self.path, "wb")
+        self._file = _file if _file is not None else create_new(self.path)
         self._writer = Writer(self._file, chunk_size=2**40, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile="", library=f"poilc-pipeline {__version__}")
         meta = {"format_version": str(LOG_FORMAT_VERSION), "design": design, **metadata}
@@ -134,8 +135,8 @@ class LogWriter:
         appending to the renamed file.
         """
         path = Path(path)
-        tmp = path.with_name(f".{path.name}.resume.tmp")
-        f = open(tmp, "wb")
+        tmp = temporary_name(path)
+        f = create_new(tmp)
         try:
             writer = cls(path, design, metadata, _file=f)
             for rec in records:
@@ -203,7 +204,8 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
     path = Path(path)
     name = design or path.stem
     if not path.is_file():
-        raise LogError(f"{path}: log of design {name!r} not found")
+        what = "not found" if not os.path.lexists(path) else "not a regular file"
+        raise LogError(f"{path}: log of design {name!r} {what}")
     classes = artifact_classes()
     log = DesignLog(path=path, metadata={})
     schemas: dict[int, type[Artifact]] = {}

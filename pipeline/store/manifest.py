@@ -21,10 +21,10 @@ from pathlib import Path
 from enum import StrEnum
 from typing import Annotated, Any, Sequence
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from pipeline import LOG_FORMAT_VERSION, __version__
-from pipeline.config import config_from_params
+from pipeline.config import LOCATION_KEYS, config_from_params
 from pipeline.errors import ConfigError, LogError
 from pipeline.store.atomic import atomic_path
 
@@ -67,13 +67,16 @@ def blas_fingerprint() -> dict[str, Any]:
 
 def git_commit() -> str | None:
     """The commit of the checkout this package runs from, with ``+dirty`` if modified."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parent.parent.parent
+    # GIT_OPTIONAL_LOCKS=0: `git status` then reads the checkout without refreshing (writing) its index
+    env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}
     try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                              env=env)
         if head.returncode != 0:
             return None
         dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5)
+                               capture_output=True, text=True, timeout=5, env=env)
         return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
@@ -117,7 +120,9 @@ class ManifestError(LogError):
 class _Record(BaseModel):
     """Strict about what it holds (unknown fields are errors), checked again on every assignment."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # ser_json_inf_nan="constants": an infinite value stays one in to_json(), so that encoding it fails
+    # (allow_nan=False) instead of pydantic's default silently writing null
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, ser_json_inf_nan="constants")
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -201,6 +206,18 @@ class Manifest(_Record):
     inputs: dict[str, InputFile] = Field(default_factory=dict)
     resumed: list[Resumed] = Field(default_factory=list)
 
+    @model_validator(mode="after")
+    def _designs_of_the_params(self) -> "Manifest":
+        """Every design entry is one of the run's designs, logged to ``<design>.mcap`` (so the files a
+        manifest names are always a run's own: ``--force`` deletes them)."""
+        listed = self.params.get("designs")
+        for name, entry in self.designs.items():
+            if isinstance(listed, list) and name not in listed:
+                raise ValueError(f"designs.{name}: not one of the run's designs (params.designs = {listed!r})")
+            if entry.log != f"{name}.mcap":
+                raise ValueError(f"designs.{name}.log = {entry.log!r}: expected {name + '.mcap'!r}")
+        return self
+
     def config(self, source: str = MANIFEST, overrides: Sequence[str] = ()):
         """The run's parameters as a typed configuration (with ``--set`` overrides)."""
         return config_from_params(self.params, source, list(overrides))
@@ -234,9 +251,33 @@ def new_manifest(params: dict, source: str, seed: int, spawn_key: Sequence[int] 
     )
 
 
+def encode_manifest(manifest: Manifest) -> str:
+    """The JSON text of ``manifest``; :class:`ManifestError` when it cannot be written (a value JSON
+    cannot hold), raised before anything is written."""
+    try:
+        return json.dumps(manifest.to_json(), indent=2, sort_keys=False, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as exc:
+        raise ManifestError(f"{MANIFEST}: cannot be written as JSON ({exc})") from None
+
+
 def write_manifest(run_dir: Path, manifest: Manifest) -> None:
     """Write ``run_dir/manifest.json`` atomically."""
-    write_json_atomic(Path(run_dir) / MANIFEST, manifest.to_json())
+    text = encode_manifest(manifest)
+    with atomic_path(Path(run_dir) / MANIFEST) as tmp:
+        with open(tmp, "x") as f:
+            f.write(text)
+
+
+#: log metadata key: the SHA-256 of the run's parameters (:func:`params_digest`)
+PARAMS_DIGEST = "params_sha256"
+
+
+def params_digest(params: dict[str, Any]) -> str:
+    """SHA-256 of a run's resolved parameters as canonical JSON, where it is written (``out``) aside:
+    it is recorded in every log's metadata, and a log whose digest differs from its manifest's
+    parameters is not that run's log."""
+    body = {k: v for k, v in params.items() if k not in LOCATION_KEYS}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -288,8 +329,10 @@ def manifest_from_json(data: Any, path: Path | str = MANIFEST) -> Manifest:
 
 def _one_line(exc: ValidationError, path: Path | str) -> str:
     err = exc.errors()[0]
-    field = ".".join(str(part) for part in err["loc"]) or "manifest"
+    field = ".".join(str(part) for part in err["loc"])
     more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    if not field:  # a check of the whole manifest: its message names the field
+        return f"{path}: {err['msg'].removeprefix('Value error, ')}{more}"
     if err["type"] == "missing":
         return f"{path}: no {field!r} entry{more}"
     if err["type"] == "extra_forbidden":

@@ -12,12 +12,16 @@ stage on the logged model (:func:`restore_gains`), checked against the digests.
 from __future__ import annotations
 
 import copy
+import errno
+import hashlib
 import fcntl
 import os
-import shutil
+import re
+import stat
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 from pipeline.config import config_from_params, load_array
 from pipeline.cores import blas_limits, lifted_size
@@ -25,33 +29,60 @@ from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
 from pipeline.seeds import Streams
 from pipeline.store.inputs import check_inputs
 from pipeline.store.log import DesignLog, read_log
-from pipeline.store.manifest import MANIFEST, Manifest, read_manifest
+from pipeline.store.manifest import MANIFEST, PARAMS_DIGEST, Manifest, params_digest, read_manifest
 from stages.artifacts import Artifact
 from stages.errors import ParameterError
 from stages.laws import DESIGNS, Design, Setup
 
 
+#: the run's lock: an exclusive ``flock`` held from the first check of the directory to the last derived file
 LOCK = ".lock"
+TABLES = ("metrics", "samples", "bounds")
+FIGURES_DIR = "figures"
+#: the figures a run draws (:mod:`pipeline.outputs.figures` draws exactly these)
+FIGURE_FILES = ("fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png",
+                "fig7_bounds.png")
+RRD_FILE = "run.rrd"
+#: a temporary file of this package: ``.<name>.<pid>.<random>.tmp`` (:func:`pipeline.store.atomic.temporary_name`),
+#: or rerun's ``.<name>.<random>.tmp``
+_TEMPORARY = re.compile(r"^\.(?P<name>.+?)\.(?:\d+\.)?[0-9a-f]{8,32}\.tmp$")
+
+
+def temporary_of(name: str) -> str | None:
+    """The file whose temporary ``name`` is, or None when ``name`` is not one of this package's temporaries."""
+    m = _TEMPORARY.match(name)
+    return m.group("name") if m else None
 
 
 class RunLock:
     """An exclusive ``flock`` on ``RUN_DIR/.lock`` while a run writes there: a second ``run``,
-    ``--force`` or ``--resume`` on the same directory is refused instead of writing beside it."""
+    ``--force`` or ``--resume`` on the same directory is refused instead of writing beside it.
+
+    The lock file is opened without following a symbolic link (a link there is refused) and
+    holds the pid of the process that has it."""
 
     def __init__(self, out: Path):
         self.path = Path(out) / LOCK
         self._f = None
 
     def __enter__(self):
-        self._f = open(self.path, "a+")
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise RunDirError(f"{self.path}: cannot open the run's lock ({_why(self.path, exc)})") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise RunDirError(f"{self.path}: the run's lock is not a regular file; refusing to use {self.path.parent}")
+        self._f = os.fdopen(fd, "r+")
         try:
             fcntl.flock(self._f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             self._f.seek(0)
-            pid = self._f.read().strip() or "?"
+            pid = self._f.read(32).strip() or "?"
             self._f.close()
             raise RunDirError(f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); "
                               "wait for it or choose another --out") from None
+        self._f.seek(0)
         self._f.truncate(0)
         self._f.write(str(os.getpid()))
         self._f.flush()
@@ -63,21 +94,127 @@ class RunLock:
         self._f.close()
 
 
-def _ours_and_temporary(p: Path) -> bool:
-    """A temporary file this package writes (``.<name>.tmp``) or the lock: left by a killed run."""
-    return p.name == LOCK or (p.name.startswith(".") and p.name.endswith(".tmp"))
+@contextmanager
+def writing_to(run_dir: Path) -> Iterator[None]:
+    """For a command that writes derived files into an existing run directory (``analyse``,
+    ``figures``, ``view``): the run's lock (refused while a run writes there), and none of our file
+    names a symbolic link.  A directory that does not exist is left to the command to report."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        yield
+        return
+    with RunLock(run_dir):
+        refuse_links(run_dir)
+        yield
+
+
+def _why(path: Path, exc: OSError) -> str:
+    if exc.errno == errno.ELOOP:
+        return "it is a symbolic link"
+    return exc.strerror or str(exc)
+
+
+def entry_kind(path: Path) -> str:
+    """``file``, ``directory``, ``symlink``, ``FIFO``, ``socket``, ``device`` or ``missing``, without following links."""
+    try:
+        mode = path.lstat().st_mode
+    except FileNotFoundError:
+        return "missing"
+    if stat.S_ISLNK(mode):
+        return "symlink"
+    if stat.S_ISREG(mode):
+        return "file"
+    if stat.S_ISDIR(mode):
+        return "directory"
+    return "FIFO" if stat.S_ISFIFO(mode) else "socket" if stat.S_ISSOCK(mode) else "device"
+
+
+def own_files(manifest: Manifest | None) -> set[str]:
+    """The names of the regular files a run writes at the top of its directory (with ``manifest``: its logs too)."""
+    names = {MANIFEST, RRD_FILE, *(f"{t}.parquet" for t in TABLES)}
+    if manifest is not None:
+        names |= {entry.log for entry in manifest.designs.values()}
+    return names
+
+
+def foreign_entries(out: Path, manifest: Manifest | None) -> list[str]:
+    """What in the run directory ``out`` a run of ``manifest`` does not write, or is not of the kind it
+    writes (a symbolic link, a directory or a FIFO where a file of ours belongs): each as
+    ``name (why)``.  Nothing is followed or opened."""
+    files = own_files(manifest)
+    found = []
+    for p in sorted(Path(out).iterdir()):
+        name, kind = p.name, entry_kind(p)
+        if name == FIGURES_DIR:
+            if kind != "directory":
+                found.append(f"{name} (a {kind}, not the figures directory)")
+                continue
+            for q in sorted(p.iterdir()):
+                inner = temporary_of(q.name) or q.name
+                if inner not in FIGURE_FILES:
+                    found.append(f"{name}/{q.name}")
+                elif entry_kind(q) != "file":
+                    found.append(f"{name}/{q.name} (a {entry_kind(q)}, not a file)")
+            continue
+        target = temporary_of(name) or name
+        if target not in files and name != LOCK:
+            found.append(name)
+        elif kind != "file":
+            found.append(f"{name} (a {kind}, not a file)")
+    return found
+
+
+def symlinked_entries(out: Path) -> list[str]:
+    """Our own file names in ``out`` that are symbolic links or not regular files (the figures
+    directory: not a directory); a run or a command that writes there refuses them."""
+    wrong = []
+    for name in sorted(own_files(None) | {LOCK} | {p.name for p in Path(out).glob("*.mcap")}):
+        kind = entry_kind(Path(out) / name)
+        if kind not in ("missing", "file"):
+            wrong.append(f"{name} (a {kind})")
+    fig = Path(out) / FIGURES_DIR
+    kind = entry_kind(fig)
+    if kind not in ("missing", "directory"):
+        wrong.append(f"{FIGURES_DIR} (a {kind})")
+    elif kind == "directory":
+        wrong += [f"{FIGURES_DIR}/{n} (a {entry_kind(fig / n)})" for n in FIGURE_FILES if entry_kind(fig / n) not in ("missing", "file")]
+    return wrong
+
+
+def refuse_links(out: Path) -> None:
+    """Raise :class:`RunDirError` when a file of ours in ``out`` is a symbolic link or of the wrong kind."""
+    wrong = symlinked_entries(out)
+    if wrong:
+        raise RunDirError(f"{out}: {', '.join(wrong[:5])}{' ...' if len(wrong) > 5 else ''} where this package "
+                          "writes a file of its own; refusing to write through it (remove it)")
+
+
+def _only_temporaries(out: Path) -> bool:
+    """Whether ``out`` holds nothing but the lock and temporary files of ours (a run killed before its first
+    manifest leaves only those)."""
+    ours = own_files(None)
+    return all((p.name == LOCK or temporary_of(p.name) in ours) and entry_kind(p) == "file" for p in Path(out).iterdir())
 
 
 def prepare_run_dir(out: Path, force: bool) -> None:
     """Check that ``out`` can take a new run, or raise :class:`RunDirError`; changes nothing
-    (:func:`clear_run_dir` empties it, under the run's lock)."""
-    if out.exists() and not out.is_dir():
+    (:func:`clear_run_dir` empties it, under the run's lock).
+
+    ``out`` is taken when it is missing, empty, or holds only the lock and temporaries
+    of a run killed before its first manifest.  With ``force`` it is also taken when it
+    is a run directory: a valid manifest of this package's format, and nothing in it
+    that a run does not write (:func:`foreign_entries`); otherwise nothing is deleted.
+    """
+    if str(out) == "":
+        raise RunDirError("--out '': an empty path; name a run directory")
+    if entry_kind(out) not in ("missing", "directory") and not out.is_dir():
         raise RunDirError(f"{out}: exists and is not a directory")
-    if out.is_dir() and any(not _ours_and_temporary(p) for p in out.iterdir()):  # a run killed before its first manifest leaves only temporaries
+    if out.is_dir():
+        refuse_links(out)
+    if out.is_dir() and not _only_temporaries(out):
         if not force:
             raise RunDirError(f"{out}: run directory exists; use --force to replace it or choose another with --out")
-        if not (out / MANIFEST).is_file():
-            raise RunDirError(f"{out}: not empty and not a run directory (no {MANIFEST}); refusing to delete it with --force")
+        owned_run_dir(out)
     probe_parent = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
     try:
         with tempfile.TemporaryFile(dir=probe_parent):
@@ -90,18 +227,45 @@ def prepare_run_dir(out: Path, force: bool) -> None:
         raise RunDirError(f"{out}: cannot create the run directory ({exc.strerror or exc})") from None
 
 
+def owned_run_dir(out: Path) -> Manifest | None:
+    """The manifest of the run directory ``out`` when everything in it is ours (None when it holds only
+    temporaries); :class:`RunDirError` naming what is not, when anything is not."""
+    if _only_temporaries(out):
+        return None
+    if entry_kind(Path(out) / MANIFEST) == "missing":
+        raise RunDirError(f"{out}: not empty and not a run directory (no {MANIFEST}); refusing to delete anything")
+    try:
+        manifest = read_manifest(out)
+    except LogError as exc:
+        raise RunDirError(f"{out}: not a run directory of this package ({exc}); refusing to delete anything") from None
+    foreign = foreign_entries(out, manifest)
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+        raise RunDirError(f"{out}: holds what a run does not write: {shown}; refusing to delete anything "
+                          "(move them away, or choose another --out)")
+    return manifest
+
+
 def clear_run_dir(out: Path) -> None:
-    """Delete everything in ``out`` but the lock held by this run."""
-    for p in out.iterdir():
+    """Delete the files of the run in ``out`` (the lock held by this run excepted), after checking
+    again that everything there is ours (:func:`owned_run_dir`): never a file that is not, and never
+    through a symbolic link."""
+    manifest = owned_run_dir(out)
+    files = own_files(manifest)
+    for p in Path(out).iterdir():
         if p.name == LOCK:
             continue
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
+        if p.name == FIGURES_DIR:
+            remove_figures(p)
+        elif p.name in files or temporary_of(p.name) in files:
             p.unlink()
 
 
-TABLES = ("metrics", "samples", "bounds")
+def remove_figures(figures: Path) -> None:
+    """Delete a figures directory already checked to hold only figure files of ours."""
+    for q in figures.iterdir():
+        q.unlink()
+    figures.rmdir()
 
 
 def read_run(run_dir: Path, restore: bool = False) -> tuple[Manifest, dict[str, DesignLog]]:
@@ -146,12 +310,40 @@ def belongs(log: DesignLog, name: str, manifest: Manifest) -> None:
     params = manifest.params
     expected = {"design": name, "seed": str(params.get("seed")), "trials": str(params.get("trials")), "N": str(params.get("N"))}
     wrong = [f"{k} {log.metadata.get(k)!r} (the run's: {v!r})" for k, v in expected.items() if log.metadata.get(k) != v]
+    if not wrong and log.metadata.get(PARAMS_DIGEST) != params_digest(params):
+        wrong = [f"the digest of other parameters ({PARAMS_DIGEST} {str(log.metadata.get(PARAMS_DIGEST))[:12]}..., "
+                 f"the run's {params_digest(params)[:12]}...)"]
     if wrong:
         raise LogError(f"{log.path}: not the log of design {name!r} of this run: its metadata has {', '.join(wrong)}")
     entry = manifest.designs.get(name)
     if entry is not None and entry.ended and not log.incomplete and len(log.trials) != entry.trials_completed:
         raise LogError(f"{log.path}: design {name!r}: {len(log.trials)} complete trials, the manifest says "
                        f"{entry.trials_completed}")
+
+
+#: key of the sources stamp in a derived file (parquet key-value metadata, a PNG text chunk, the
+#: timeline's ``run/sources`` document)
+SOURCES_KEY = "poilc.sources"
+#: the timeline's static document holding the identity of the logs it was made from
+SOURCES_ENTITY = "run/sources"
+
+
+def sources_digest(run_dir: Path, manifest: Manifest | None = None) -> str:
+    """The identity of the logs a derived file is made from: SHA-256 over each design's log file (name
+    and content, in the manifest's order).  Every table, figure and timeline records it, and ``check``
+    compares it with the logs in the directory: a derived file of other logs is reported."""
+    run_dir = Path(run_dir)
+    manifest = manifest if manifest is not None else read_manifest(run_dir)
+    h = hashlib.sha256()
+    for name, entry in manifest.designs.items():
+        h.update(f"{name}\0{entry.log}\0".encode())
+        path = run_dir / entry.log
+        if entry_kind(path) != "file":  # missing, a link, a FIFO: never opened (check reports it)
+            h.update(entry_kind(path).encode())
+            continue
+        with open(path, "rb") as f:
+            h.update(hashlib.file_digest(f, "sha256").digest())
+    return h.hexdigest()
 
 
 def table_path(run_dir: Path, name: str) -> Path:

@@ -12,13 +12,15 @@ from pipeline.config import LOCATION_KEYS, differing_keys
 from pipeline.errors import LogError, RunDirError
 from pipeline.store.inputs import check_inputs
 from pipeline.store.manifest import MANIFEST, Status, read_manifest
-from pipeline.store.rundir import tables_current
+from pipeline.store.rundir import (FIGURES_DIR, LOCK, RunLock, entry_kind, clear_run_dir, owned_run_dir, remove_figures,
+                                    tables_current, temporary_of)
 
 
 SWEEP_FILE = "sweep.json"
-
-
 SWEEP_FORMAT = 1
+#: a sweep's statistics tables (``<name>.parquet``) and figures (in ``figures/``)
+SWEEP_TABLES = ("sweep_metrics", "sweep_bounds", "sweep_runs")
+SWEEP_FIGURES = ("fig5_modelling_error_sweep.png", "fig6_rmse_sweep.png")
 
 
 def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
@@ -56,12 +58,8 @@ def foreign_keys(recorded: Any, params: dict[str, Any]) -> list[str]:
 
 #: the statuses a sweep records for a run (``pipeline.execution.sweep``)
 RUN_STATUSES = ("complete", "pending", "failed", "interrupted")
-
-
 #: a grid point's directory name (``pipeline.execution.sweep.point_label``) and a run's (``seed-NNNN``)
 _POINT_NAME = re.compile(r"[A-Za-z0-9._=,+\-()]+")
-
-
 _SEED_NAME = re.compile(r"seed-[0-9]{4,}")
 
 
@@ -145,3 +143,63 @@ def read_sweep(out: Path) -> dict[str, Any]:
 
 def is_sweep(path: Path) -> bool:
     return (Path(path) / SWEEP_FILE).is_file()
+
+
+def owned_sweep_dir(out: Path) -> dict[str, Any]:
+    """The record of the sweep directory ``out`` when everything in it is ours: ``sweep.json``, the
+    statistics tables and figures, the lock, temporaries, and the run directories the record names,
+    each of them all ours (:func:`pipeline.store.rundir.owned_run_dir`); :class:`RunDirError` naming
+    what is not, otherwise.  Nothing is changed."""
+    record = read_sweep(out)
+    runs = [Path(name) for name in record["runs"]]
+    top = {r.parts[0] for r in runs}
+    files = {SWEEP_FILE, *(f"{t}.parquet" for t in SWEEP_TABLES)}
+    foreign = []
+    for p in sorted(Path(out).iterdir()):
+        name, kind = p.name, entry_kind(p)
+        if name == FIGURES_DIR and kind == "directory":
+            foreign += [f"{name}/{q.name}" for q in sorted(p.iterdir())
+                        if (temporary_of(q.name) or q.name) not in SWEEP_FIGURES or entry_kind(q) != "file"]
+        elif name in top and kind == "directory":
+            continue
+        elif (name in files or name == LOCK or temporary_of(name) in files) and kind == "file":
+            continue
+        else:
+            foreign.append(name if kind in ("file", "directory") else f"{name} (a {kind})")
+    for run in runs:  # grid points: POINT/seed-NNNN; the POINT directory holds only its runs
+        if len(run.parts) == 2:
+            point = Path(out) / run.parts[0]
+            if entry_kind(point) == "directory":
+                own = {r.parts[1] for r in runs if r.parts[0] == run.parts[0]}
+                foreign += [f"{run.parts[0]}/{q.name}" for q in sorted(point.iterdir())
+                            if q.name not in own or entry_kind(q) != "directory"]
+    if foreign:
+        foreign = sorted(set(foreign))
+        raise RunDirError(f"{out}: holds what a sweep does not write: {', '.join(foreign[:5])}"
+                          f"{' and %d more' % (len(foreign) - 5) if len(foreign) > 5 else ''}; refusing to delete anything")
+    for run in runs:
+        run_dir = Path(out) / run
+        if entry_kind(run_dir) == "directory" and any(run_dir.iterdir()):
+            owned_run_dir(run_dir)
+    return record
+
+
+def clear_sweep_dir(out: Path) -> None:
+    """Delete the sweep in ``out`` (its lock excepted), after checking that everything there is ours
+    (:func:`owned_sweep_dir`); each run directory is cleared under its own lock."""
+    record = owned_sweep_dir(out)
+    for name in record["runs"]:
+        run_dir = Path(out) / name
+        if entry_kind(run_dir) == "directory":
+            with RunLock(run_dir):
+                clear_run_dir(run_dir)
+            run_dir.rmdir()
+    for p in sorted(Path(out).iterdir(), key=lambda q: q.name):
+        if p.name == LOCK:
+            continue
+        if p.name == FIGURES_DIR:
+            remove_figures(p)
+        elif entry_kind(p) == "directory":
+            p.rmdir()  # a grid point's directory, empty now
+        else:
+            p.unlink()

@@ -1,0 +1,305 @@
+"""File safety: a run never deletes what is not its own, never writes through a symbolic link,
+deletes nothing before everything that can fail has run, holds its lock to the last derived file,
+and every reader checks that a log belongs to the run's parameters (docs/reliability.md, "File
+safety")."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+from pipeline.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = ["--set", "trials=2", "--set", "designs=[ptype]", "--set", "N=5"]
+
+
+def snapshot(root: Path) -> dict[str, bytes | str]:
+    """Every entry below ``root`` (not following links): file bytes, link targets, directories."""
+    out: dict[str, bytes | str] = {}
+    for p in sorted(root.rglob("*")):
+        key = str(p.relative_to(root))
+        out[key] = f"-> {os.readlink(p)}" if p.is_symlink() else "<dir>" if p.is_dir() else p.read_bytes()
+    return out
+
+
+@pytest.fixture()
+def small(tmp_path):
+    """A finished run of ptype, 2 trials of N=5, with its tables, figures and timeline."""
+    out = tmp_path / "small"
+    assert main(["run", "--out", str(out), *SMALL, "--no-progress"]) == 0
+    return out
+
+
+# --- 1, 2: only our own files are ever deleted --------------------------------------------------
+
+def test_force_refuses_a_directory_that_only_names_its_file_manifest_json(tmp_path, capsys):
+    d = tmp_path / "d"
+    (d / "src").mkdir(parents=True)
+    (d / "thesis.tex").write_text("x")
+    (d / "src" / "main.c").write_text("x")
+    (d / "manifest.json").write_text('{"name": "ext"}')
+    before = snapshot(d)
+    assert main(["run", "--out", str(d), *SMALL, "--log-only", "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "not a run directory" in err and "refusing to delete anything" in err and len(err.splitlines()) == 1
+    assert snapshot(d) == before
+
+
+def test_force_refuses_a_run_directory_holding_a_file_of_the_user(small, capsys):
+    (small / "thesis.tex").write_text("mine")
+    (small / "figures" / "my_plot.png").write_bytes(b"mine")
+    (small / "notes").mkdir()
+    before = snapshot(small)
+    assert main(["run", "--out", str(small), *SMALL, "--log-only", "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "figures/my_plot.png" in err and "notes" in err and "thesis.tex" in err and "refusing to delete anything" in err
+    assert snapshot(small) == before
+
+
+def test_force_replaces_a_run_directory_of_ours(small):
+    assert main(["run", "--out", str(small), "--set", "trials=3", "--set", "designs=[ptype]", "--set", "N=5",
+                 "--force", "--no-progress"]) == 0
+    assert json.loads((small / "manifest.json").read_text())["params"]["trials"] == 3
+
+
+def test_temporaries_that_are_not_ours_are_kept(tmp_path, capsys):
+    h = tmp_path / "h"
+    (h / ".cache.tmp").mkdir(parents=True)
+    (h / ".cache.tmp" / "blob").write_text("a")
+    (h / ".notes.tmp").write_text("b")
+    (h / ".manifest.json.1.0123abcd.tmp").mkdir()  # our temporary's name, but a directory
+    before = snapshot(h)
+    assert main(["run", "--out", str(h), *SMALL, "--log-only"]) == 2
+    assert "run directory exists" in capsys.readouterr().err
+    assert main(["run", "--out", str(h), *SMALL, "--log-only", "--force"]) == 2
+    assert snapshot(h) == before
+
+
+# --- 3: everything that can fail fails before anything is deleted --------------------------------
+
+@pytest.mark.parametrize("setting", ["poilc.max_condition=.inf", "initial_input.file=/nonexistent/u0.npy",
+                                     "plant.name=no_such_module:Plant"])
+def test_a_failing_configuration_deletes_nothing(small, setting, capsys):
+    before = snapshot(small)
+    assert main(["run", "--out", str(small), "--set", "trials=3", "--set", setting, "--force"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert snapshot(small) == before
+
+
+def test_a_manifest_that_cannot_be_written_is_refused_before_clearing(small, monkeypatch):
+    """Even a value that validation let through: the new manifest is encoded before anything is deleted."""
+    from pipeline.store import manifest as mf
+
+    before = snapshot(small)
+    real = mf.new_manifest
+
+    def with_inf(*args, **kwargs):
+        m = real(*args, **kwargs)
+        m.params["poilc"] = {**m.params.get("poilc", {}), "max_condition": float("inf")}
+        return m
+
+    monkeypatch.setattr("pipeline.execution.trials.new_manifest", with_inf)
+    assert main(["run", "--out", str(small), *SMALL, "--force"]) == 2
+    assert snapshot(small) == before
+
+
+# --- 4: the lock covers the derived files, and check compares them with the logs -----------------
+
+def test_the_lock_is_held_until_the_last_derived_file(tmp_path):
+    from pipeline.config import load_config
+    from pipeline.errors import RunDirError
+    from pipeline.execution.postrun import run_and_derive
+    from pipeline.store.rundir import RunLock
+
+    out = tmp_path / "run"
+    config, source = load_config(None, ["trials=2", "designs=[ptype]", "N=5", f"out={out}"])
+    seen = []
+
+    def second_run() -> None:  # between the logs and the derived files
+        with pytest.raises(RunDirError, match="another run or sweep is writing there now"):
+            with RunLock(out):
+                pass
+        seen.append(True)
+
+    run_and_derive(config, source, show_progress=False, on_run_done=second_run)
+    assert seen == [True]
+    with RunLock(out):  # released at the end
+        pass
+
+
+def test_check_finds_derived_files_made_from_other_logs(small, tmp_path, capsys):
+    other = tmp_path / "other"
+    assert main(["run", "--out", str(other), "--set", "trials=3", "--set", "designs=[ptype]", "--set", "N=5",
+                 "--no-progress"]) == 0
+    assert main(["check", str(small)]) == 0
+    for name in ("metrics.parquet", "figures/fig6_rmse.png", "run.rrd"):
+        shutil.copy2(other / name, small / name)
+    capsys.readouterr()
+    assert main(["check", str(small)]) == 1
+    out = capsys.readouterr().out
+    for name in ("metrics.parquet", "fig6_rmse.png", "run.rrd"):
+        assert f"{name}: made from other logs" in out, (name, out)
+    assert "samples.parquet: made from other logs" not in out
+
+
+# --- 5: never through a symbolic link ----------------------------------------------------------
+
+def test_a_symlinked_lock_is_not_followed(tmp_path, capsys):
+    lk = tmp_path / "lk"
+    lk.mkdir()
+    victim = tmp_path / "victim"
+    victim.write_text("mine")
+    (lk / ".lock").symlink_to(victim)
+    assert main(["run", "--out", str(lk), *SMALL, "--log-only"]) == 2
+    assert ".lock (a symlink)" in capsys.readouterr().err
+    from pipeline.errors import RunDirError
+    from pipeline.store.rundir import RunLock
+
+    with pytest.raises(RunDirError, match="it is a symbolic link"):  # the lock itself never follows one either
+        with RunLock(lk):
+            pass
+    assert victim.read_text() == "mine"
+
+
+def test_a_symlinked_log_is_not_followed_on_resume(small, tmp_path, capsys):
+    outside = tmp_path / "outside.bin"
+    outside.write_bytes(b"precious")
+    manifest = json.loads((small / "manifest.json").read_text())
+    manifest["designs"]["ptype"]["status"] = "running"
+    manifest["status"] = "running"
+    (small / "manifest.json").write_text(json.dumps(manifest))
+    (small / "ptype.mcap").unlink()
+    (small / "ptype.mcap").symlink_to(outside)
+    assert main(["run", "--out", str(small), *SMALL, "--resume", "--log-only"]) == 2
+    assert "ptype.mcap (a symlink)" in capsys.readouterr().err
+    assert outside.read_bytes() == b"precious"
+
+
+@pytest.mark.parametrize("command, target", [("figures", "figures"), ("analyse", "metrics.parquet"),
+                                             ("view", "run.rrd")])
+def test_derived_files_are_not_written_through_a_symlink(small, tmp_path, command, target, capsys):
+    outside = tmp_path / "outside"
+    if target == "figures":
+        outside.mkdir()
+    else:
+        outside.write_bytes(b"precious")
+    path = small / target
+    shutil.rmtree(path) if path.is_dir() else path.unlink()
+    path.symlink_to(outside)
+    before = snapshot(tmp_path / "outside") if outside.is_dir() else outside.read_bytes()
+    assert main([command, str(small)]) == 2
+    assert f"{target} (a symlink)" in capsys.readouterr().err
+    assert (snapshot(outside) if outside.is_dir() else outside.read_bytes()) == before
+
+
+def test_force_refuses_a_run_directory_with_a_symlink_where_a_file_of_ours_belongs(small, tmp_path, capsys):
+    outside = tmp_path / "keep.parquet"
+    outside.write_bytes(b"keep")
+    (small / "samples.parquet").unlink()
+    (small / "samples.parquet").symlink_to(outside)
+    assert main(["run", "--out", str(small), *SMALL, "--force"]) == 2
+    assert "samples.parquet (a symlink" in capsys.readouterr().err
+    assert outside.read_bytes() == b"keep" and (small / "samples.parquet").is_symlink()
+
+
+# --- 12: a log carries the identity of its parameters ---------------------------------------------
+
+def test_a_log_of_other_parameters_is_refused_by_every_reader(small, tmp_path, capsys):
+    other = tmp_path / "other"
+    assert main(["run", "--out", str(other), *SMALL, "--set", "ptype.alpha=0.5", "--log-only"]) == 0
+    shutil.copy2(other / "ptype.mcap", small / "ptype.mcap")
+    for command in (["analyse", str(small)], ["replay", str(small)], ["figures", str(small)], ["view", str(small)]):
+        for p in small.glob("*.parquet"):
+            p.unlink()  # so that figures and view rebuild the tables from the logs
+        capsys.readouterr()
+        assert main(command) == 2, command
+        assert "digest of other parameters" in capsys.readouterr().err, command
+    assert main(["check", str(small)]) == 1
+    assert "digest of other parameters" in capsys.readouterr().out
+
+
+def test_the_parameters_digest_ignores_where_the_run_is(small, tmp_path):
+    moved = tmp_path / "moved"
+    shutil.copytree(small, moved)
+    assert main(["check", str(moved)]) == 0  # the manifest's out names the old place: still its run
+
+
+# --- 15, 16: empty paths, unbounded sweeps, nothing left outside ----------------------------------
+
+@pytest.mark.parametrize("argv", [["run", "--out", ""], ["run", "--set", "out=''"], ["sweep", "--out", ""],
+                                  ["figures", "x", "--out", ""], ["view", "x", "--out", " "], ["analyse", ""]])
+def test_an_empty_path_is_refused(argv, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        raise SystemExit(main(argv))
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "empty path" in err or "out = ''" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sweeps_are_bounded(tmp_path, capsys):
+    assert main(["sweep", "--seeds", str(10**12), "--out", str(tmp_path / "s")]) == 2
+    assert "a sweep holds at most" in capsys.readouterr().err
+    assert main(["sweep", "--seeds", "1", "--workers", str(10**5), "--out", str(tmp_path / "s")]) == 2
+    assert "a local cluster has at most" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    """The command line in a process of its own (a sweep imports Dask, which should not load into the
+    test process: it changes how exceptions pickle for the forked helpers of later tests)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=ROOT,
+                          env=env, timeout=600)
+
+
+def test_a_sweep_leaves_nothing_in_the_temporary_directory_and_force_keeps_foreign_files(tmp_path):
+    before = set(os.listdir(tempfile.gettempdir()))
+    out = tmp_path / "sweep"
+    args = ["sweep", "--seeds", "1", *SMALL, "--out", str(out), "--workers", "1", "--no-progress", "--no-figures"]
+    done = cli(*args)
+    assert done.returncode == 0, done.stderr
+    new = set(os.listdir(tempfile.gettempdir())) - before
+    assert not [n for n in new if "dask" in n], new
+    (out / "mine.txt").write_text("mine")
+    (out / "seed-0000" / "notes.md").write_text("mine")
+    done = cli(*args, "--force")
+    assert done.returncode == 2 and "mine.txt" in done.stderr and "refusing to delete anything" in done.stderr
+    (out / "mine.txt").unlink()
+    done = cli(*args, "--force")
+    assert done.returncode == 2 and "notes.md" in done.stderr, done.stderr
+    (out / "seed-0000" / "notes.md").unlink()
+    done = cli(*args, "--force")
+    assert done.returncode == 0, done.stderr
+
+
+def test_sweep_force_refuses_a_directory_that_only_names_its_file_sweep_json(tmp_path, capsys):
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "sweep.json").write_text(json.dumps({"format": 1, "spec": {}, "runs": {}}))
+    (d / "thesis.tex").write_text("x")
+    before = snapshot(d)
+    done = cli("sweep", "--seeds", "1", *SMALL, "--out", str(d), "--force", "--no-progress")
+    assert done.returncode == 2 and "thesis.tex" in done.stderr, done.stderr
+    assert snapshot(d) == before
+
+
+def test_check_reports_links_and_foreign_files(small, tmp_path, capsys):
+    outside = tmp_path / "x.rrd"
+    outside.write_bytes(b"x")
+    (small / "run.rrd").unlink()
+    (small / "run.rrd").symlink_to(outside)
+    (small / "thesis.tex").write_text("mine")
+    assert main(["check", str(small)]) == 1
+    out = capsys.readouterr().out
+    assert "run.rrd: a symlink where this package writes a file of its own" in out
+    assert "holds what a run does not write (thesis.tex)" in out
