@@ -70,6 +70,15 @@ def test_force_replaces_a_run_directory_of_ours(small):
     assert json.loads((small / "manifest.json").read_text())["params"]["trials"] == 3
 
 
+def test_a_file_named_like_one_of_ours_with_tmp_is_not_taken_for_our_temporary(tmp_path, capsys):
+    h = tmp_path / "h"
+    h.mkdir()
+    (h / ".metrics.parquet.tmp").write_text("the user's")  # ours are .<name>.<pid>.<random>.tmp
+    assert main(["run", "--out", str(h), *SMALL, "--log-only"]) == 2
+    assert "run directory exists" in capsys.readouterr().err
+    assert (h / ".metrics.parquet.tmp").read_text() == "the user's"
+
+
 def test_temporaries_that_are_not_ours_are_kept(tmp_path, capsys):
     h = tmp_path / "h"
     (h / ".cache.tmp").mkdir(parents=True)
@@ -303,3 +312,14 @@ def test_check_reports_links_and_foreign_files(small, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "run.rrd: a symlink where this package writes a file of its own" in out
     assert "holds what a run does not write (thesis.tex)" in out
+
+
+def test_stage_with_overrides_is_refused_when_it_needs_more_memory_than_the_machine(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--out", str(out), "--set", "trials=2", "--set", "designs=[poilc]", "--set", "N=5",
+                 "--log-only"]) == 0
+    capsys.readouterr()
+    assert main(["stage", "identify", str(out), "--design", "poilc", "--trial", "1",
+                 "--set", "poilc.lifting.n_centers=10000000000"]) == 2
+    err = capsys.readouterr().err
+    assert "poilc.lifting.n_centers" in err and "physical memory" in err and len(err.splitlines()) == 1

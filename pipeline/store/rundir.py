@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 from pipeline.config import config_from_params, load_array
-from pipeline.cores import blas_limits, lifted_size
+from pipeline.cores import blas_limits, check_memory, lifted_size
 from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
 from pipeline.seeds import Streams
 from pipeline.store.inputs import check_inputs
@@ -381,7 +381,10 @@ def rebuild_design(manifest: Manifest, name: str, log: DesignLog, overrides: Seq
         raise ReplayError(f"{log.path}: design {name!r} has no complete trial to replay")
     first = log.trials[0].trial
     N, l = first.u.shape  # noqa: E741
-    setup = Setup(N=N, n=first.x.shape[1], l=l, m=first.y.shape[1], x0=first.x[0], rng=Streams(config.seed, config.spawn_key), load_array=load_array)
+    n, m = first.x.shape[1], first.y.shape[1]
+    if overrides:  # `stage --set` may ask for more than the run did (ddpilc.n_p, poilc.lifting.n_centers, ...)
+        check_memory(config, n, l, m)
+    setup = Setup(N=N, n=n, l=l, m=m, x0=first.x[0], rng=Streams(config.seed, config.spawn_key), load_array=load_array)
     try:
         return DESIGNS[name].build(getattr(config, name), setup)
     except ParameterError as exc:
