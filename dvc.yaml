@@ -58,6 +58,7 @@ stages:
       - ${out}/bounds.parquet
       - pipeline/outputs/figures.py
       - pipeline/outputs/palette.py
+      - pipeline/store/rundir.py
     outs:
       - ${out}/figures
   view:
@@ -72,6 +73,7 @@ stages:
       - pipeline/outputs/timeline.py
       - pipeline/outputs/blueprint.py
       - pipeline/outputs/palette.py
+      - pipeline/store/rundir.py
     outs:
       - ${out}/run.rrd
   sweep:
