@@ -2,8 +2,8 @@
 
 The MCAP log and its protobuf schemas (``log``, ``schema``), the manifest
 (``manifest``), a run directory read, locked and cleared (``rundir``), a sweep's
-record (``sweeps``), the input files a run read (``inputs``), and atomic writes
-(``atomic``).  The bottom layer of :mod:`pipeline`: it imports only
+record (``sweeps``), the input files a run read (``inputs``), atomic writes
+(``atomic``) and reads of regular files only (``regular``).  The bottom layer of :mod:`pipeline`: it imports only
 :mod:`pipeline.config`, :mod:`pipeline.errors`, :mod:`pipeline.seeds`,
 :mod:`pipeline.cores` and :mod:`stages`, never a layer above it
 (``tests/test_layers.py``).
