@@ -169,7 +169,8 @@ def cmd_run(args) -> int:
     from pipeline.config import load_config
     from pipeline.execution.postrun import run_and_derive
 
-    overrides = list(args.overrides) + ([f"out={args.out}"] if args.out else [])
+    # --out as a JSON string (valid YAML): the path exactly as given, never read as YAML (`#`, `~`, newlines)
+    overrides = list(args.overrides) + ([f"out={json.dumps(args.out)}"] if args.out else [])
     config, source = load_config(args.params, overrides)
     manifest, tables = run_and_derive(config, source, force=args.force, resume=args.resume,
                                       show_progress=not args.no_progress, derive=not args.log_only,
@@ -232,15 +233,17 @@ def _require_dask() -> None:
 def _sweep_products(sweep_dir: Path, figures: bool = True):
     from pipeline.analysis.sweep_stats import aggregate, write_sweep_tables
     from pipeline.analysis.report import sweep_summary
+    from pipeline.store.sweeps import writing_to_sweep
 
-    tables = aggregate(sweep_dir)
-    write_sweep_tables(sweep_dir, tables)
-    print(f"tables: {sweep_dir}/{{sweep_metrics,sweep_bounds,sweep_runs}}.parquet")
-    if figures and tables.metrics.height:
-        from pipeline.outputs.figures import draw_sweep_figures
+    with writing_to_sweep(sweep_dir):
+        tables = aggregate(sweep_dir)
+        write_sweep_tables(sweep_dir, tables)
+        print(f"tables: {sweep_dir}/{{sweep_metrics,sweep_bounds,sweep_runs}}.parquet")
+        if figures and tables.metrics.height:
+            from pipeline.outputs.figures import draw_sweep_figures
 
-        paths = draw_sweep_figures(tables.metrics, Path(sweep_dir) / "figures")
-        print(f"figures: {len(paths)} PNG files in {Path(sweep_dir) / 'figures'}")
+            paths = draw_sweep_figures(tables.metrics, Path(sweep_dir) / "figures")
+            print(f"figures: {len(paths)} PNG files in {Path(sweep_dir) / 'figures'}")
     print(sweep_summary(tables))
     return tables
 
@@ -279,12 +282,13 @@ def cmd_analyse(args) -> int:
 
 
 def _analyse_sweep(args) -> int:
+    from pipeline.analysis.report import json_rows, sweep_summary
     from pipeline.analysis.sweep_stats import aggregate, write_sweep_tables
-    from pipeline.analysis.report import sweep_summary
-    from pipeline.analysis.report import json_rows
+    from pipeline.store.sweeps import writing_to_sweep
 
-    tables = aggregate(args.run_dir)
-    write_sweep_tables(args.run_dir, tables)
+    with writing_to_sweep(args.run_dir):
+        tables = aggregate(args.run_dir)
+        write_sweep_tables(args.run_dir, tables)
     if args.format == "json":
         json.dump(json_rows(tables.bounds if args.bounds else tables.metrics), sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
@@ -297,17 +301,24 @@ def _analyse_sweep(args) -> int:
 def cmd_figures(args) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.outputs.figures import draw_figures
-    from pipeline.store.rundir import FIGURES_DIR, sources_digest, writing_to
+    from pipeline.store.rundir import FIGURES_DIR, refuse_output_inside_a_run, sources_digest, writing_to
     from pipeline.store.sweeps import is_sweep
 
     if is_sweep(args.run_dir):
         from pipeline.analysis.sweep_stats import load_sweep_tables
         from pipeline.outputs.figures import draw_sweep_figures
 
-        paths = draw_sweep_figures(load_sweep_tables(args.run_dir).metrics, args.out or Path(args.run_dir) / "figures")
+        from pipeline.store.sweeps import writing_to_sweep
+
+        if args.out is not None:
+            refuse_output_inside_a_run(args.out, Path(args.run_dir) / FIGURES_DIR)
+        with writing_to_sweep(args.run_dir):
+            paths = draw_sweep_figures(load_sweep_tables(args.run_dir).metrics, args.out or Path(args.run_dir) / "figures")
         for path in paths:
             print(path)
         return 0
+    if args.out is not None:
+        refuse_output_inside_a_run(args.out, Path(args.run_dir) / FIGURES_DIR)
     with writing_to(args.run_dir):
         tables = load_tables(args.run_dir)
         out = args.out or Path(args.run_dir) / FIGURES_DIR
@@ -321,9 +332,11 @@ def cmd_view(args) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.execution.postrun import write_view
     from pipeline.outputs.viewer import spawn_viewer
-    from pipeline.store.rundir import writing_to
+    from pipeline.store.rundir import RRD_FILE, refuse_output_inside_a_run, writing_to
 
     _not_for_sweeps(args.run_dir, "view")
+    if args.out is not None:
+        refuse_output_inside_a_run(args.out, Path(args.run_dir) / RRD_FILE)
     with writing_to(args.run_dir):
         path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
     print(f"wrote {path}")

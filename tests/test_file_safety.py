@@ -323,3 +323,133 @@ def test_stage_with_overrides_is_refused_when_it_needs_more_memory_than_the_mach
                  "--set", "poilc.lifting.n_centers=10000000000"]) == 2
     err = capsys.readouterr().err
     assert "poilc.lifting.n_centers" in err and "physical memory" in err and len(err.splitlines()) == 1
+
+
+# --- found by a further probe: user-named outputs, hard links, the lock, sweeps -------------------
+
+def test_view_out_never_replaces_a_device_or_fifo(small, tmp_path, capsys):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    assert main(["view", str(small), "--out", str(fifo)]) == 2
+    assert "a FIFO, not a file; refusing to replace it" in capsys.readouterr().err
+    assert fifo.is_fifo()
+    from pipeline.errors import RunDirError
+    from pipeline.store.atomic import atomic_path
+
+    with pytest.raises(RunDirError, match="a device"):
+        with atomic_path(Path("/dev/null")):
+            pass
+    assert Path("/dev/null").is_char_device()
+
+
+@pytest.mark.parametrize("argv", [["view", "{run}", "--out", "{run}/manifest.json"],
+                                  ["view", "{run}", "--out", "{run}/ptype.mcap"],
+                                  ["figures", "{run}", "--out", "{run}"],
+                                  ["figures", "{run}", "--out", "{run}/plots"]])
+def test_outputs_named_inside_a_run_directory_are_refused(small, argv, capsys):
+    before = snapshot(small)
+    assert main([a.format(run=small) for a in argv]) == 2
+    assert "holds only its own files" in capsys.readouterr().err
+    assert snapshot(small) == before
+
+
+def test_a_hard_linked_lock_is_refused_and_its_other_name_kept(small, tmp_path, capsys):
+    victim = tmp_path / "victim"
+    victim.write_text("precious")
+    os.link(victim, small / ".lock")
+    for argv in (["run", "--out", str(small), *SMALL, "--force"], ["analyse", str(small)], ["figures", str(small)]):
+        assert main(argv) == 2, argv
+        assert "a hard link to another file" in capsys.readouterr().err
+    assert victim.read_text() == "precious"
+
+
+def test_one_lock_holder_at_a_time_even_while_holders_remove_the_lock_file(tmp_path):
+    """Several processes take and release the lock in a loop (each release removes the file); at no
+    moment may two hold it (the holder checks that the file it locked is still the lock's)."""
+    out = tmp_path / "d"
+    out.mkdir()
+    code = (
+        "import os, sys, time\n"
+        "from pathlib import Path\n"
+        "from pipeline.errors import RunDirError\n"
+        "from pipeline.store.rundir import RunLock\n"
+        "out, mark = Path(sys.argv[1]), Path(sys.argv[1]) / 'holders'\n"
+        "end, held, overlap = time.monotonic() + 3, 0, 0\n"
+        "while time.monotonic() < end:\n"
+        "    try:\n"
+        "        with RunLock(out):\n"
+        "            fd = os.open(mark, os.O_CREAT | os.O_EXCL | os.O_WRONLY)\n"
+        "            os.close(fd)\n"
+        "            held += 1\n"
+        "            os.unlink(mark)\n"
+        "    except FileExistsError:\n"
+        "        overlap += 1\n"
+        "    except RunDirError:\n"
+        "        pass\n"
+        "print(held, overlap)\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True, env=env)
+             for _ in range(4)]
+    results = [tuple(map(int, p.communicate(timeout=60)[0].split())) for p in procs]
+    assert sum(h for h, _ in results) > 0 and all(o == 0 for _, o in results), results
+
+
+def test_figures_and_view_rebuild_tables_made_from_other_logs(small, tmp_path, capsys):
+    other = tmp_path / "other"
+    assert main(["run", "--out", str(other), *SMALL, "--set", "ptype.alpha=0.6", "--no-progress"]) == 0
+    for name in ("metrics", "samples", "bounds"):
+        shutil.copy2(other / f"{name}.parquet", small / f"{name}.parquet")
+        os.utime(small / f"{name}.parquet")  # newer than the logs: only the stamp tells
+    capsys.readouterr()
+    assert main(["figures", str(small)]) == 0
+    assert "not made from the logs" in capsys.readouterr().err
+    assert main(["check", str(small)]) == 0  # rebuilt: every derived file is this run's again
+
+
+def test_an_out_is_taken_as_the_path_given_not_as_yaml(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    name = "x #not a comment"
+    assert main(["run", "--out", name, *SMALL, "--log-only"]) == 0
+    assert (tmp_path / name / "manifest.json").is_file() and not (tmp_path / "x").exists()
+
+
+def test_a_sweep_never_writes_through_a_linked_run_directory(tmp_path):
+    out = tmp_path / "sweep"
+    args = ["sweep", "--seeds", "2", *SMALL, "--out", str(out), "--workers", "1", "--no-progress", "--no-figures"]
+    (out).mkdir()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (out / "seed-0001").symlink_to(elsewhere)
+    done = cli(*args)
+    assert done.returncode == 2 and "seed-0001 (a symlink)" in done.stderr, done.stderr
+    assert list(elsewhere.iterdir()) == [] and not (out / "sweep.json").exists()
+
+
+def test_a_sweep_s_statistics_and_figures_are_not_written_through_links_nor_while_it_runs(tmp_path):
+    out = tmp_path / "sweep"
+    args = ["sweep", "--seeds", "1", *SMALL, "--out", str(out), "--workers", "1", "--no-progress"]
+    assert cli(*args).returncode == 0
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    shutil.rmtree(out / "figures")
+    (out / "figures").symlink_to(elsewhere)
+    done = cli("figures", str(out))
+    assert done.returncode == 2 and "figures (a symlink)" in done.stderr, done.stderr
+    assert list(elsewhere.iterdir()) == []
+    (out / "figures").unlink()
+    from pipeline.store.rundir import RunLock
+
+    with RunLock(out):  # as a running sweep holds it
+        for command in ("analyse", "figures"):
+            done = cli(command, str(out))
+            assert done.returncode == 2 and "another run or sweep is writing there now" in done.stderr, done.stderr
+
+
+def test_sweep_force_takes_its_own_runs_outside_the_plan(tmp_path):
+    out = tmp_path / "sweep"
+    base = [*SMALL, "--out", str(out), "--workers", "1", "--no-progress", "--no-figures"]
+    assert cli("sweep", "--seeds", "2", *base).returncode == 0
+    assert cli("sweep", "--seeds", "1", *base).returncode == 0  # seed-0001 now outside the plan
+    done = cli("sweep", "--seeds", "1", *base, "--force")
+    assert done.returncode == 0, done.stderr
+    assert not (out / "seed-0001").exists()

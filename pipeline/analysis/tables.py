@@ -211,6 +211,16 @@ def metrics(run_dir: Path):
     return analyse(run_dir).metrics
 
 
+def table_sources(path: Path) -> str | None:
+    """The sources stamp (:data:`pipeline.store.rundir.SOURCES_KEY`) a table file records, or None."""
+    import polars as pl
+
+    try:
+        return pl.read_parquet_metadata(path).get(SOURCES_KEY)
+    except (OSError, pl.exceptions.PolarsError, pl.exceptions.PanicException):
+        return None
+
+
 def write_tables(run_dir: Path, tables: Tables) -> list[Path]:
     """Write the tables as parquet, each through a temporary file and a rename, each stamped with the
     identity of the logs they come from (:func:`pipeline.store.rundir.sources_digest`)."""
@@ -247,6 +257,7 @@ def load_tables(run_dir: Path) -> Tables:
     why = [f"{p}: {k}, not a regular file" for p in paths.values() if (k := regular_kind(p)) not in (None, "missing")]
     if not why and tables_current(run_dir):
         manifest = read_manifest(run_dir)
+        logs = sources_digest(run_dir, manifest)
         frames = {}
         for name, path in paths.items():
             try:
@@ -255,6 +266,8 @@ def load_tables(run_dir: Path) -> Tables:
                 why.append(str(exc))
                 continue
             problem = table_problem(name, frames[name], manifest)
+            if problem is None and table_sources(path) != logs:  # copied from another run, or stripped of its stamp
+                problem = f"not made from the logs in {run_dir} (its {SOURCES_KEY} differs)"
             if problem:
                 why.append(f"{path}: {problem}")
         if not why:

@@ -115,9 +115,9 @@ def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
             recorded = _recorded_sources(path)
         except Exception:  # noqa: BLE001 - unreadable: _check_derived reports it
             continue
-        if recorded is None:
-            out.append(Finding("warning", f"{path}: does not record which logs it was made from (made by an older "
-                                          "version); rebuild it to check it against the logs"))
+        if recorded is None:  # every derived file of a format-4 run records it: a stripped or foreign one
+            out.append(Finding("problem", f"{path}: does not record which logs it was made from; rebuild it with "
+                                          "`python -m pipeline analyse`, `figures` or `view`"))
         elif recorded != current:
             out.append(Finding("problem", f"{path}: made from other logs than those in {run_dir} (recorded "
                                           f"{recorded[:12]}..., the logs' {current[:12]}...); rebuild it with "

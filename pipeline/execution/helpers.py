@@ -162,7 +162,10 @@ class Helper:
         idle = self._reader.ident is not None and not self.pending  # asked to stop between jobs
         self._process.join(5.0 if idle else 0.05)
         if self._process.is_alive():
-            self._process.terminate()
+            if self._reader.ident is None:  # never given a job (still importing): nothing of its own to clean
+                self._process.kill()  # up, and SIGTERM inside an import prints "Exception ignored ..." lines
+            else:
+                self._process.terminate()
             self._process.join()
         if self._reader.ident is not None:
             self._reader.join(5.0)

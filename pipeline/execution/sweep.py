@@ -48,7 +48,7 @@ from typing import Any
 
 from pipeline.errors import ConfigError, PipelineError, RunDirError, UserError
 from pipeline.store.sweeps import (SWEEP_FILE, SWEEP_FORMAT, clear_sweep_dir, foreign_keys, is_sweep, owned_sweep_dir,
-                                   read_sweep, run_state)
+                                   read_sweep, refuse_sweep_links, run_state)
 
 #: keys of a run's configuration that the sweep sets itself
 OWN_KEYS = ("out", "spawn_key")
@@ -235,6 +235,8 @@ def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
     out = plan.out
     if out.exists() and not out.is_dir():
         raise RunDirError(f"{out}: exists and is not a directory")
+    if out.is_dir():  # no run of the plan, nor the record, tables or figures, behind a link
+        refuse_sweep_links(out, [r.name for r in plan.runs])
     record = {"format": SWEEP_FORMAT, "spec": plan.spec, "runs": {}}
     if out.is_dir() and any(p.name != LOCK for p in out.iterdir()):
         if not is_sweep(out):

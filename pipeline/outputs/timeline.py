@@ -97,6 +97,7 @@ import numpy as np
 from pipeline.errors import PipelineError, UserError
 from pipeline.outputs.blueprint import blueprint
 from pipeline.outputs.palette import design_rgb
+from pipeline.store.atomic import replaceable
 from pipeline.store.manifest import Manifest
 from pipeline.store.rundir import RRD_FILE, SOURCES_ENTITY
 from stages.artifacts import field_kinds
@@ -408,6 +409,7 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
     manifest = _as_json(manifest)
     if not path.parent.is_dir():
         raise ViewError(f"{path}: cannot write the rerun file (no directory {path.parent})")
+    replaceable(path)  # never a device or FIFO (`view --out /dev/null`) replaced by a file
     # created by rerun itself (so with the usual permissions); the random part keeps
     # concurrent writers apart, the leading dot keeps it out of the way
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
@@ -452,6 +454,7 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
         _check_rrd(tmp, rid, path)
         with open(tmp, "r+b") as f:
             os.fsync(f.fileno())
+        replaceable(path)
         os.replace(tmp, path)
     except BaseException as exc:
         if rec is not None:

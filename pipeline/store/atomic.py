@@ -40,11 +40,29 @@ def create_new(path: Path):
 def atomic_path(path: Path) -> Iterator[Path]:
     """A temporary path to write ``path``'s new content to; when the block ends without an error
     the file is synced and renamed over ``path``, and in every case the temporary file is gone."""
+    replaceable(path)
     tmp = temporary_name(path)
     try:
         yield tmp
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
+        replaceable(path)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def replaceable(path: Path) -> None:
+    """Raise :class:`pipeline.errors.RunDirError` unless ``path`` is missing, a regular file or a symbolic
+    link (which a rename replaces, never writes through): a device, a FIFO, a socket or a directory
+    is never replaced by a file."""
+    from pipeline.errors import RunDirError
+
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
+        kind = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                else "a socket" if stat.S_ISSOCK(mode) else "a device")
+        raise RunDirError(f"{path}: {kind}, not a file; refusing to replace it")

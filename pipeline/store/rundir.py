@@ -66,27 +66,45 @@ class RunLock:
         self._f = None
 
     def __enter__(self):
+        for _ in range(100):  # the lock file may be unlinked by its holder between our open and our flock
+            f = self._open()
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.seek(0)
+                pid = f.read(32).strip() or "?"
+                f.close()
+                raise RunDirError(f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); "
+                                  "wait for it or choose another --out") from None
+            try:
+                now = os.lstat(self.path)
+            except FileNotFoundError:
+                now = None
+            held = os.fstat(f.fileno())
+            if now is not None and (now.st_ino, now.st_dev) == (held.st_ino, held.st_dev):
+                break
+            f.close()  # we locked a file its holder has just removed: try the one there now
+        else:
+            raise RunDirError(f"{self.path}: the run's lock keeps being replaced; refusing to use {self.path.parent}")
+        self._f = f
+        f.seek(0)
+        f.truncate(0)
+        f.write(str(os.getpid()))
+        f.flush()
+        return self
+
+    def _open(self):
+        """The lock file, opened without following a link; refused unless it is a regular file of one name."""
         try:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
         except OSError as exc:
             raise RunDirError(f"{self.path}: cannot open the run's lock ({_why(self.path, exc)})") from None
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
             os.close(fd)
-            raise RunDirError(f"{self.path}: the run's lock is not a regular file; refusing to use {self.path.parent}")
-        self._f = os.fdopen(fd, "r+")
-        try:
-            fcntl.flock(self._f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            self._f.seek(0)
-            pid = self._f.read(32).strip() or "?"
-            self._f.close()
-            raise RunDirError(f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); "
-                              "wait for it or choose another --out") from None
-        self._f.seek(0)
-        self._f.truncate(0)
-        self._f.write(str(os.getpid()))
-        self._f.flush()
-        return self
+            what = "not a regular file" if not stat.S_ISREG(st.st_mode) else "a hard link to another file"
+            raise RunDirError(f"{self.path}: the run's lock is {what}; refusing to use {self.path.parent}")
+        return os.fdopen(fd, "r+")
 
     def __exit__(self, *exc):
         self.path.unlink(missing_ok=True)
@@ -106,6 +124,19 @@ def writing_to(run_dir: Path) -> Iterator[None]:
     with RunLock(run_dir):
         refuse_links(run_dir)
         yield
+
+
+def refuse_output_inside_a_run(path: Path, default: Path) -> None:
+    """A path the user names for an output (``figures --out DIR``, ``view --out FILE``) may be anywhere
+    but inside a run or sweep directory, unless it is the output's own place there (``default``):
+    otherwise it would overwrite a run's files or leave files a run does not write."""
+    path, default = Path(os.path.abspath(path)), Path(os.path.abspath(default))
+    if path == default:
+        return
+    for parent in [path, *path.parents]:
+        if (parent / MANIFEST).is_file() or (parent / "sweep.json").is_file():
+            raise RunDirError(f"{path}: inside the run or sweep directory {parent}, which holds only its own files; "
+                              f"write there only to {default}, or choose a path outside it")
 
 
 def _why(path: Path, exc: OSError) -> str:

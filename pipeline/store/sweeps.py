@@ -4,9 +4,10 @@ of each run directory in it, as the sweep, its statistics and ``check`` read the
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from pipeline.config import LOCATION_KEYS, differing_keys
 from pipeline.errors import LogError, RunDirError
@@ -145,13 +146,59 @@ def is_sweep(path: Path) -> bool:
     return (Path(path) / SWEEP_FILE).is_file()
 
 
+def sweep_links(out: Path, runs: list[str] = ()) -> list[str]:
+    """Our names in the sweep directory ``out`` that are symbolic links or of the wrong kind: the record,
+    the statistics tables, ``figures/`` and its figures, the lock, and each run's directory (and its
+    grid point's) named in ``runs``."""
+    out = Path(out)
+    wrong = []
+    for name in (SWEEP_FILE, LOCK, *(f"{t}.parquet" for t in SWEEP_TABLES)):
+        kind = entry_kind(out / name)
+        if kind not in ("missing", "file"):
+            wrong.append(f"{name} (a {kind})")
+    kind = entry_kind(out / FIGURES_DIR)
+    if kind not in ("missing", "directory"):
+        wrong.append(f"{FIGURES_DIR} (a {kind})")
+    elif kind == "directory":
+        wrong += [f"{FIGURES_DIR}/{n} (a {entry_kind(out / FIGURES_DIR / n)})" for n in SWEEP_FIGURES
+                  if entry_kind(out / FIGURES_DIR / n) not in ("missing", "file")]
+    for name in runs:
+        parts = Path(name).parts
+        for i in range(1, len(parts) + 1):
+            part = Path(*parts[:i])
+            kind = entry_kind(out / part)
+            if kind not in ("missing", "directory"):
+                wrong.append(f"{part} (a {kind})")
+                break
+    return sorted(set(wrong))
+
+
+def refuse_sweep_links(out: Path, runs: list[str] = ()) -> None:
+    """Raise :class:`RunDirError` when a name of ours in the sweep directory is a link or of the wrong kind
+    (nothing of a sweep is written through a link: a run directory that is one would put a run outside)."""
+    wrong = sweep_links(out, runs)
+    if wrong:
+        raise RunDirError(f"{out}: {', '.join(wrong[:5])}{' ...' if len(wrong) > 5 else ''} where the sweep writes "
+                          "its own; refusing to write through it (remove it)")
+
+
+@contextmanager
+def writing_to_sweep(out: Path) -> Iterator[None]:
+    """For a command that writes a sweep's statistics or figures: the sweep's lock (refused while the
+    sweep runs) and none of its names a link."""
+    out = Path(out)
+    with RunLock(out):
+        refuse_sweep_links(out)
+        yield
+
+
 def owned_sweep_dir(out: Path) -> dict[str, Any]:
     """The record of the sweep directory ``out`` when everything in it is ours: ``sweep.json``, the
     statistics tables and figures, the lock, temporaries, and the run directories the record names,
     each of them all ours (:func:`pipeline.store.rundir.owned_run_dir`); :class:`RunDirError` naming
     what is not, otherwise.  Nothing is changed."""
     record = read_sweep(out)
-    runs = [Path(name) for name in record["runs"]]
+    runs = [Path(name) for name in [*record["runs"], *(record.get("outside_plan") or {})]]
     top = {r.parts[0] for r in runs}
     files = {SWEEP_FILE, *(f"{t}.parquet" for t in SWEEP_TABLES)}
     foreign = []
@@ -188,7 +235,7 @@ def clear_sweep_dir(out: Path) -> None:
     """Delete the sweep in ``out`` (its lock excepted), after checking that everything there is ours
     (:func:`owned_sweep_dir`); each run directory is cleared under its own lock."""
     record = owned_sweep_dir(out)
-    for name in record["runs"]:
+    for name in [*record["runs"], *(record.get("outside_plan") or {})]:
         run_dir = Path(out) / name
         if entry_kind(run_dir) == "directory":
             with RunLock(run_dir):
