@@ -1,4 +1,4 @@
-"""How work uses the machine's cores: the BLAS thread policy and pools of independent jobs.
+"""How work uses the machine: the BLAS thread policy, pools of independent jobs, and the memory check.
 
 BLAS runs single-threaded for small lifted matrices and on every core from
 :data:`BLAS_THREADS_FROM` (:func:`lifted_size`), when the command line chose the
@@ -11,7 +11,8 @@ Linux only, elsewhere the jobs run in this process); those jobs compute with
 numpy only (a forked child must not call into polars, whose thread pool the fork
 may leave locked).  With one core, one job, or ``POILC_WORKERS=1`` the jobs run
 one after the other in this process.  The run's helper processes are
-:mod:`pipeline.execution.helpers`.
+:mod:`pipeline.execution.helpers`.  :func:`check_memory` refuses a configuration whose
+designs would need more than the machine's physical memory (:func:`footprint`).
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ def footprint(config, n: int, l: int, m: int) -> list[tuple[str, str, int]]:  # 
     # one trial: x, y, u, e, r and the plant's Jacobians along it; the bound checks of one trial: the
     # plant's lifted Jacobian J_k, L_k and I - L_k J_k
     trial = N * (n * n + n * l + m * n + 2 * n + 3 * m + l)
-    analysis = 3 * (N * max(l, m)) ** 2
+    analysis = 3 * lifted_size(N, l, m) ** 2
     out = []
     for name in config.designs:
         hook = DESIGNS[name].footprint

@@ -369,3 +369,14 @@ def test_an_infinite_limit_is_refused_before_anything_is_written(tmp_path, capsy
     out = tmp_path / "fresh"
     line = refused(["run", "--out", str(out), "--log-only", "--set", "poilc.max_condition=.inf"], out, capsys)
     assert line == "error: parameters: poilc.max_condition = inf: Input should be a finite number"
+
+
+@pytest.mark.parametrize("low, high, key", [
+    ("initial_input.low=1", "initial_input.high=0", "initial_input.high: expected a value above initial_input.low=1.0"),
+    ("poilc.lifting.centers_low=2", "poilc.lifting.centers_high=2",
+     "poilc.lifting.centers_high: expected a value above poilc.lifting.centers_low=2.0"),
+])
+def test_an_empty_range_to_draw_from_is_refused(low, high, key, tmp_path, capsys):
+    err = refused(["run", "--out", str(tmp_path / "r"), *QUICK, "--set", "designs=[poilc]", "--set", low, "--set", high],
+                  tmp_path / "r", capsys)
+    assert key in err, err

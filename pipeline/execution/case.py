@@ -3,8 +3,6 @@ the reference, the initial state and input, the random streams and the built des
 
 from __future__ import annotations
 
-import math
-import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,6 +14,7 @@ from pipeline.errors import ConfigError
 from pipeline.seeds import Streams
 from stages.errors import ParameterError, PlantError
 from stages.laws import DESIGNS, Design, Setup
+from stages.laws.base import check_range
 from stages.simulate import Plant, resolve_plant, resolve_reference, vector
 
 
@@ -60,11 +59,7 @@ def _prepare(config) -> Case:
         if u0.shape != (N, l):
             raise ParameterError("initial_input.file", f"{ii.file!r} of shape {u0.shape}", f"shape ({N},) or ({N}, {l}) for N={N}, l={l}")
     else:
-        if not ii.low < ii.high:
-            raise ParameterError("initial_input.high", repr(ii.high), f"a value above initial_input.low={ii.low}")
-        if not math.isfinite(ii.high - ii.low):
-            raise ParameterError("initial_input.high", f"{ii.high!r} with initial_input.low={ii.low!r}",
-                                 f"a range high - low below {sys.float_info.max:.4g}, the largest float")
+        check_range("initial_input.low", ii.low, "initial_input.high", ii.high)
         u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
     check_plant(plant, config.plant.name, x0, u0[0])
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)

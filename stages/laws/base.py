@@ -120,6 +120,17 @@ class DesignSpec:
     footprint: FootprintHook | None = None
 
 
+def check_range(low_key: str, low: float, high_key: str, high: float) -> None:
+    """Refuse a range ``[low, high)`` to draw from (``initial_input``, ``poilc.lifting.centers_*``) that is
+    empty or whose width ``high - low`` overflows: :class:`ParameterError` naming ``high_key``."""
+    if not low < high:
+        raise ParameterError(high_key, repr(high), f"a value above {low_key}={low}")
+    if not np.isfinite(high - low):
+        width = f"{high_key.rpartition('.')[2]} - {low_key.rpartition('.')[2]}"
+        raise ParameterError(high_key, f"{high!r} with {low_key}={low!r}",
+                             f"a range {width} below {np.finfo(float).max:.4g}, the largest float")
+
+
 def single_input_output(name: str, setup: Setup) -> None:
     """Refuse plants with more than one input or output (data-driven SISO laws)."""
     if setup.l != 1 or setup.m != 1:

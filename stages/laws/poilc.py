@@ -24,7 +24,7 @@ from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, array_digest, artifact
 from stages.design import markov_blocks, free_response, solve, toeplitz
-from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup
+from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, check_range
 from stages.errors import BadModelError, ParameterError, RiccatiError
 from stages.identify import Lifting, edmd
 from stages.update import lifted_update
@@ -254,11 +254,7 @@ def build(params: PoilcParams, setup: Setup) -> Poilc:
             if centers.ndim != 2 or centers.shape[1] != setup.n:
                 raise ParameterError("poilc.lifting.centers_file", f"{lp.centers_file!r} of shape {centers.shape}", f"shape (n_centers, {setup.n})")
         else:
-            if not lp.centers_low < lp.centers_high:
-                raise ParameterError("poilc.lifting.centers_high", repr(lp.centers_high), f"a value above poilc.lifting.centers_low={lp.centers_low}")
-            if not np.isfinite(lp.centers_high - lp.centers_low):
-                raise ParameterError("poilc.lifting.centers_high", f"{lp.centers_high!r} with poilc.lifting.centers_low={lp.centers_low!r}",
-                                     f"a range centers_high - centers_low below {np.finfo(float).max:.4g}, the largest float")
+            check_range("poilc.lifting.centers_low", lp.centers_low, "poilc.lifting.centers_high", lp.centers_high)
             centers = setup.rng("poilc.centers").uniform(lp.centers_low, lp.centers_high, size=(lp.n_centers, setup.n))
     else:
         centers = np.zeros((0, setup.n))

@@ -76,15 +76,12 @@ def simulate(
                 step = plant.step(x[t], u[t])
             except Exception as exc:
                 raise plant_error(exc, trial, t, "step") from None
-            # the built-in plants return float arrays of the declared shape: one cheap test
-            x[t + 1] = step if type(step) is np.ndarray and step.shape == (n,) and step.dtype.kind == "f" \
-                else vector(step, (n,), trial, t, "step")
+            x[t + 1] = _declared(step, (n,), trial, t, "step")
             try:
                 out = plant.output(x[t + 1])
             except Exception as exc:
                 raise plant_error(exc, trial, t + 1, "output") from None
-            y[t] = out if type(out) is np.ndarray and out.shape == (m,) and out.dtype.kind == "f" \
-                else vector(out, (m,), trial, t + 1, "output")
+            y[t] = _declared(out, (m,), trial, t + 1, "output")
             # one comparison per sample: a NaN or infinite maximum fails it
             if not (np.abs(x[t + 1]).max() <= limit and np.abs(y[t]).max() <= limit):
                 for what, value in (("state", x[t + 1]), ("output", y[t])):
@@ -158,13 +155,15 @@ def linearisation(plant: Plant, x: np.ndarray, u: np.ndarray, trial: int = 0) ->
                 H = plant.output_jacobian(x[t + 1]) if analytic else _fd_output_jacobian(plant, x[t + 1])
             except Exception as exc:
                 raise plant_error(exc, trial, t, call) from None
-            fx[t] = _matrix(A, (n, n), trial, t, "jacobians")
-            fu[t] = _matrix(B, (n, l), trial, t, "jacobians")
-            hx[t] = _matrix(H, (m, n), trial, t, "output_jacobian")
+            fx[t] = _declared(A, (n, n), trial, t, "jacobians")
+            fu[t] = _declared(B, (n, l), trial, t, "jacobians")
+            hx[t] = _declared(H, (m, n), trial, t, "output_jacobian")
     return fx, fu, hx, "analytic" if analytic else "finite-difference"
 
 
-def _matrix(value, shape: tuple[int, int], trial: int, sample: int, call: str) -> np.ndarray:
+def _declared(value, shape: tuple[int, ...], trial: int, sample: int, call: str) -> np.ndarray:
+    """:func:`vector`, with one cheap test first for what the built-in plants return (a float array of
+    the declared shape)."""
     if type(value) is np.ndarray and value.shape == shape and value.dtype.kind == "f":
         return value
     return vector(value, shape, trial, sample, call)
