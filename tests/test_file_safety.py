@@ -453,3 +453,12 @@ def test_sweep_force_takes_its_own_runs_outside_the_plan(tmp_path):
     done = cli("sweep", "--seeds", "1", *base, "--force")
     assert done.returncode == 0, done.stderr
     assert not (out / "seed-0001").exists()
+
+
+def test_check_reports_a_derived_file_of_the_wrong_kind_once(small, capsys):
+    (small / "metrics.parquet").unlink()
+    os.mkfifo(small / "metrics.parquet")
+    assert main(["check", str(small)]) == 1
+    problems = [line for line in capsys.readouterr().out.splitlines()
+                if line.startswith("problem:") and "metrics.parquet" in line]
+    assert len(problems) == 1 and "a FIFO" in problems[0], problems

@@ -212,13 +212,11 @@ def metrics(run_dir: Path):
 
 
 def table_sources(path: Path) -> str | None:
-    """The sources stamp (:data:`pipeline.store.rundir.SOURCES_KEY`) a table file records, or None."""
+    """The sources stamp (:data:`pipeline.store.rundir.SOURCES_KEY`) a table file records, or None
+    (read from its parquet metadata: polars' errors for a file that is not parquet propagate)."""
     import polars as pl
 
-    try:
-        return pl.read_parquet_metadata(path).get(SOURCES_KEY)
-    except (OSError, pl.exceptions.PolarsError, pl.exceptions.PanicException):
-        return None
+    return pl.read_parquet_metadata(path).get(SOURCES_KEY)
 
 
 def write_tables(run_dir: Path, tables: Tables) -> list[Path]:

@@ -90,7 +90,10 @@ def check(run_dir: Path) -> list[Finding]:
 def _check_entries(run_dir: Path, manifest: Manifest) -> list[Finding]:
     """Links and wrong kinds where a file of ours belongs are problems (nothing writes through them);
     files a run does not write are warnings (``run --force`` would refuse the directory)."""
-    wrong = symlinked_entries(run_dir)
+    derived = {*(f"{t}.parquet" for t in TABLES), RRD_FILE, FIGURES_DIR}
+    # a derived file of the wrong kind (not a link) is reported by _check_derived already
+    wrong = [w for w in symlinked_entries(run_dir)
+             if "(a symlink)" in w or w.split(" ")[0].split("/")[0] not in derived]
     out = [Finding("problem", f"{run_dir / w.split(' ')[0]}: {w.partition(' ')[2].strip('()')} where this package "
                               "writes a file of its own") for w in wrong]
     foreign = [f for f in foreign_entries(run_dir, manifest) if "(" not in f]
@@ -130,9 +133,9 @@ def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
 def _recorded_sources(path: Path) -> str | None:
     """The sources stamp a derived file carries (None when it has none)."""
     if path.suffix == ".parquet":
-        import polars as pl
+        from pipeline.analysis.tables import table_sources
 
-        return pl.read_parquet_metadata(path).get(SOURCES_KEY)
+        return table_sources(path)
     if path.suffix == ".png":
         return _png_text(path.read_bytes()).get(SOURCES_KEY)
     from rerun.chunk import RrdReader
