@@ -236,9 +236,12 @@ def test_a_log_of_other_parameters_is_refused_by_every_reader(small, tmp_path, c
 
 
 def test_the_parameters_digest_ignores_where_the_run_is(small, tmp_path):
-    moved = tmp_path / "moved"
-    shutil.copytree(small, moved)
-    assert main(["check", str(moved)]) == 0  # the manifest's out names the old place: still its run
+    """Where a run was written (``out``) is not what it computed: the log of the same parameters run
+    elsewhere is this run's log, bit for bit."""
+    elsewhere = tmp_path / "elsewhere"
+    assert main(["run", "--out", str(elsewhere), *SMALL, "--log-only"]) == 0
+    shutil.copy2(elsewhere / "ptype.mcap", small / "ptype.mcap")
+    assert main(["replay", str(small)]) == 0
 
 
 # --- 15, 16: empty paths, unbounded sweeps, nothing left outside ----------------------------------
