@@ -63,7 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     _overrides(run, "")
     run.add_argument("--out", metavar="DIR", type=lambda v: str(_path(v)), help="run directory (same as --set out=DIR; default data/runs/paper)")
     again = run.add_mutually_exclusive_group()
-    again.add_argument("--force", action="store_true", help="replace an existing run directory")
+    again.add_argument("--force", action="store_true",
+                       help="replace an existing run directory (only one holding nothing but a run's own files)")
     again.add_argument("--resume", action="store_true",
                        help="continue the interrupted run in the run directory after the last complete trial of each "
                        "design (the parameters must be the run's)")
@@ -91,7 +92,8 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, metavar="N", help="size of the local cluster (default: sweep.workers, "
                     "else one per core)")
     sw.add_argument("--out", metavar="DIR", type=_path, help="sweep directory (default: sweep.out, data/sweeps/seeds)")
-    sw.add_argument("--force", action="store_true", help="replace a sweep directory that holds another sweep")
+    sw.add_argument("--force", action="store_true",
+                    help="replace a sweep directory that holds another sweep (only one holding nothing but the sweep's own files)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--no-figures", action="store_true", help="do not draw the sweep figures")
 
@@ -144,7 +146,8 @@ def _parser() -> argparse.ArgumentParser:
     ck = sub.add_parser(
         "check", help="verify a run directory: files readable, checksums, trial sequence, manifest",
         description="Verify RUN_DIR without changing it: the manifest, every log (all checksums, trials in "
-        "sequence, as many as the manifest says, finished), and the derived files (tables, figures, run.rrd). "
+        "sequence, as many as the manifest says, finished), and the derived files (tables, figures, run.rrd: "
+        "of the right kind and schema, and made from these logs), links or foreign files in the directory. "
         "With --against OTHER_RUN, also compare the decoded logs of the two runs bit for bit (and warn when "
         "they were made in different environments).",
         epilog="Exit codes: 0 no problem (warnings allowed); 1 a problem found; 2 no such run directory.",
