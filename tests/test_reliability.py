@@ -526,13 +526,15 @@ def _gone(out: Path, within: float) -> bool:
 def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, phase, tmp_path):
     """Ctrl-C (SIGINT to the run) during the trials, the analysis or the figures: exit 130, the
     helpers are closed and no temporary file is left; SIGKILL: the helpers notice their parent is
-    gone and exit by themselves.  The signal is sent once the run is seen in that phase (the first
-    log written; every design ended; the tables written), and the run must not have finished."""
+    gone and exit by themselves.  The signal is sent once the run is seen in that phase (the third
+    log started; every design ended; the tables written), and the run must not have finished."""
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "--out", str(out), "--no-progress"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    reached = {"trials": lambda: (out / "poilc.mcap").is_file(),
+    # "trials": once the third design has started, when the run's lazy imports are done (a SIGINT inside
+    # an import can be swallowed by importlib's own clean-up: a limit in docs/reliability.md)
+    reached = {"trials": lambda: (out / "ddoilc.mcap").is_file(),
                "analysis": lambda: '"status": "complete"' in _text(out / "manifest.json"),
                "figures": lambda: (out / "metrics.parquet").is_file()}[phase]
     deadline = time.monotonic() + 120
