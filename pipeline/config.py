@@ -17,11 +17,11 @@ from __future__ import annotations
 import re
 import warnings
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
 from pipeline.errors import ConfigError
 from stages.laws import DESIGNS
@@ -104,13 +104,75 @@ class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
+#: ``plant.name`` of a plant the pipeline does not simulate: its trials are measured on a machine and
+#: recorded one at a time (``python -m pipeline record``, :mod:`pipeline.execution.campaign`)
+EXTERNAL = "external"
+
+
 class PlantParams(Section):
-    """``plant.*``: ``name`` (registry key or ``module:attribute``), ``x0`` (default zeros),
-    ``bound`` on ``max |x(t)|`` and ``max |y(t)|`` beyond which a trial has diverged."""
+    """``plant.*``: ``name`` (registry key, ``module:attribute``, or ``external`` for a machine whose
+    trials are measured), ``x0`` (default zeros), ``bound`` on ``max |x(t)|`` and ``max |y(t)|``
+    beyond which a trial has diverged; for ``external`` only, the declared channel counts ``n``
+    (measured states, may be 0), ``l`` (inputs), ``m`` (outputs), and ``dt``, the sample period in
+    seconds (the time grid a ROS 2 bag is resampled onto)."""
 
     name: str = "case_study"
     x0: list[FiniteFloat] | None = None
     bound: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1e6
+    n: Annotated[int, Field(ge=0)] | None = None
+    l: Annotated[int, Field(ge=1)] | None = None  # noqa: E741
+    m: Annotated[int, Field(ge=1)] | None = None
+    dt: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+
+    @model_validator(mode="after")
+    def _dimensions_of_external_only(self) -> "PlantParams":
+        given = [key for key in ("n", "l", "m") if getattr(self, key) is not None]
+        if self.name == EXTERNAL:
+            missing = [key for key in ("n", "l", "m") if getattr(self, key) is None]
+            if missing:
+                raise ValueError(f"plant.name: external needs the declared channel counts; set "
+                                 f"{', '.join('plant.' + k for k in missing)} (n may be 0: no measured state)")
+        elif given:
+            raise ValueError(f"{', '.join('plant.' + k for k in given)}: declared only for plant.name: external "
+                             f"(plant {self.name!r} declares its own dimensions); remove them")
+        return self
+
+
+class SignalSource(Section):
+    """Where one measured signal is in a ROS 2 bag: the ``topic`` and the ``field`` path in its message
+    (attribute names and indices, e.g. ``data``, ``position``, ``position[1]``, ``position[0:2]``):
+    a number or an array of numbers, one per channel."""
+
+    topic: Annotated[str, Field(min_length=1)]
+    field: Annotated[str, Field(min_length=1)]
+
+
+class MeasurementParams(Section):
+    """``measurement.*``: how ``record`` reads a measured trial of ``plant.name: external`` from a ROS 2
+    bag (a CSV names its columns itself; see ``docs/rig.md``).
+
+    ``y`` (required for a bag), ``x`` (when states are measured, ``plant.n > 0``) and ``u`` (the
+    applied input, optional) are :class:`SignalSource`.  ``start``: sample 0 is the first message of
+    ``u`` (``input``) or ``start_time`` seconds on the bag's clock (``time``).  ``clock``: a message's
+    time is its ``header.stamp`` (``header``), the bag's receive time (``log``), or the stamp when the
+    message has a header (``auto``).  ``max_gap``: the longest gap between two messages a sample may
+    be interpolated across, in sample periods.  ``u_tolerance``: a measured applied input must equal
+    the logged one to ``u_tolerance * max(1, |u|)``, else the trial is refused."""
+
+    y: SignalSource | None = None
+    x: SignalSource | None = None
+    u: SignalSource | None = None
+    start: Literal["input", "time"] = "input"
+    start_time: FiniteFloat | None = None
+    clock: Literal["auto", "header", "log"] = "auto"
+    max_gap: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 2.5
+    u_tolerance: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1e-6
+
+    @model_validator(mode="after")
+    def _start_time_with_time(self) -> "MeasurementParams":
+        if self.start == "time" and self.start_time is None:
+            raise ValueError("measurement.start: time needs measurement.start_time (seconds on the bag's clock)")
+        return self
 
 
 class ReferenceParams(Section):
@@ -139,6 +201,7 @@ class CommonParams(Section):
     plant: PlantParams = PlantParams()
     reference: ReferenceParams = ReferenceParams()
     initial_input: InitialInputParams = InitialInputParams()
+    measurement: MeasurementParams = MeasurementParams()
 
     @field_validator("designs")
     @classmethod

@@ -35,3 +35,9 @@ class LogError(UserError):
 
 class ReplayError(UserError):
     """A replay request that cannot be served (unknown design, trial out of range)."""
+
+
+class MeasurementError(UserError):
+    """A measured trial that cannot be recorded (a file of the wrong kind, samples or channels missing,
+    values not finite, an applied input other than the logged one, a gap too long): the message names
+    the file and what is wrong, and nothing was recorded."""

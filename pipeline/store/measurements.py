@@ -1,0 +1,177 @@
+"""Reading a measured trial: a CSV file or a ROS 2 bag in MCAP, checked and put onto the trial's samples.
+
+:func:`read_measurement` is the one entry point: it reads the file a user gives to ``python -m
+pipeline record`` (or :meth:`pipeline.campaign.Campaign.record`), checks everything about it and
+returns a :class:`Measurement`, or raises :class:`~pipeline.errors.MeasurementError` with one line
+that names the file and what is wrong.  Nothing here writes anything.
+
+CSV (``.csv``): a header, then one row per sample ``t = 0 .. N``.  Columns by name, in any order:
+``t`` (the sample index, exactly ``0, 1, .., N``); the outputs ``y`` (or ``y1 .. ym``); the states
+``x1 .. xn`` when ``plant.n > 0``; optionally the applied input ``u`` (or ``u1 .. ul``), empty in
+the last row.  Unknown columns are refused (a misspelt name would otherwise be ignored).
+
+ROS 2 bag (``.mcap``, or a bag directory holding ``metadata.yaml`` and one ``.mcap`` file): the
+topics and fields of ``measurement.*`` (:class:`pipeline.config.MeasurementParams`), decoded by
+``mcap-ros2-support``, and cut and resampled onto ``N + 1`` samples of ``plant.dt`` by
+:func:`stages.measure.align.align` (the rule is documented there and in ``docs/rig.md``).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import MeasurementError
+from pipeline.store.regular import NotRegularFile, read_regular
+
+#: the file formats ``record`` reads
+FORMATS = ("csv", "ros2-mcap")
+
+
+@dataclass(frozen=True)
+class Dims:
+    """What the campaign declares: ``N`` samples, ``n`` measured states, ``l`` inputs, ``m`` outputs, ``dt`` seconds."""
+
+    N: int
+    n: int
+    l: int  # noqa: E741
+    m: int
+    dt: float
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One measured trial on the sample grid, and where it came from.
+
+    - ``y``: ``y(0..N)``, ``(N+1, m)``; ``x``: ``x(0..N)``, ``(N+1, n)`` (``n`` may be 0);
+      ``u``: the applied input ``u(0..N-1)``, ``(N, l)``, or None when it was not measured;
+    - ``path``: the file as read (resolved); ``sha256``: of its bytes (of the ``.mcap`` file for a
+      bag directory); ``format``: one of :data:`FORMATS`;
+    - ``topics``: ``signal=topic:field`` for each signal read from a bag, ``;``-separated (``""`` for CSV);
+    - ``t_start``, ``t_end``: the times of samples 0 and ``N`` on the file's clock, seconds (for CSV
+      the sample indices 0 and ``N`` times ``dt``);
+    - ``max_gap``: the longest gap between two messages a sample was interpolated across, in sample
+      periods (0 for CSV); ``messages``: messages (bag) or rows (CSV) read.
+    """
+
+    y: np.ndarray
+    x: np.ndarray
+    u: np.ndarray | None
+    path: Path
+    sha256: str
+    format: str
+    topics: str = ""
+    t_start: float = 0.0
+    t_end: float = 0.0
+    max_gap: float = 0.0
+    messages: int = 0
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+def file_sha256(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def read_measurement(path: Path, dims: Dims, spec) -> Measurement:
+    """The measured trial in the file at ``path`` for a campaign of ``dims``; ``spec`` is the run's
+    :class:`pipeline.config.MeasurementParams` (used for bags).  Raises :class:`MeasurementError`."""
+    path = Path(path)
+    if not path.exists() and not path.is_symlink():
+        raise MeasurementError(f"{path}: file not found")
+    if path.is_dir():
+        from pipeline.store.bags import read_bag
+
+        return read_bag(path, dims, spec)
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        return read_csv(path, dims)
+    if suffix == ".mcap":
+        from pipeline.store.bags import read_bag
+
+        return read_bag(path, dims, spec)
+    raise MeasurementError(f"{path}: not a measured trial this package reads (a .csv file, a ROS 2 bag's .mcap "
+                           "file or a ROS 2 bag directory)")
+
+
+def _names(prefix: str, count: int) -> list[str]:
+    """The column names of ``count`` channels: ``prefix`` alone for one, else ``prefix1 .. prefixN``."""
+    return [prefix] if count == 1 else [f"{prefix}{i}" for i in range(1, count + 1)]
+
+
+def read_csv(path: Path, dims: Dims) -> Measurement:
+    """A measured trial in CSV (see the module docstring)."""
+    try:
+        data = read_regular(path)
+    except NotRegularFile as exc:
+        raise MeasurementError(f"{path}: {exc.kind}, not a regular file") from None
+    except OSError as exc:
+        raise MeasurementError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    sha = hashlib.sha256(data).hexdigest()
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise MeasurementError(f"{path}: not a CSV file (not UTF-8 text)") from None
+    if "\0" in text:
+        raise MeasurementError(f"{path}: not a CSV file (binary data)")
+    rows = [row for row in csv.reader(io.StringIO(text)) if row and any(cell.strip() for cell in row)]
+    if not rows:
+        raise MeasurementError(f"{path}: empty; expected a header and {dims.N + 1} rows (t = 0 .. {dims.N})")
+    header = [cell.strip() for cell in rows[0]]
+    N, n, l, m = dims.N, dims.n, dims.l, dims.m  # noqa: E741
+    y_names, x_names, u_names = _names("y", m), [f"x{i}" for i in range(1, n + 1)], _names("u", l)
+    allowed = ["t", *y_names, *x_names, *u_names]
+    for i, name in enumerate(header):
+        if name in header[:i]:
+            raise MeasurementError(f"{path}: column {name!r} given twice")
+    unknown = [name for name in header if name not in allowed]
+    if unknown:
+        raise MeasurementError(f"{path}: unknown column {unknown[0]!r}; this campaign (n={n}, l={l}, m={m}) reads "
+                               f"the columns {', '.join(allowed)} (the u columns optional)")
+    missing = [name for name in ("t", *y_names, *x_names) if name not in header]
+    if missing:
+        raise MeasurementError(f"{path}: no column {missing[0]!r}; this campaign (n={n}, l={l}, m={m}) needs "
+                               f"{', '.join(['t', *y_names, *x_names])}")
+    has_u = [name for name in u_names if name in header]
+    if has_u and len(has_u) != l:
+        raise MeasurementError(f"{path}: the applied input has columns {', '.join(has_u)}; expected all of "
+                               f"{', '.join(u_names)} or none")
+    body = rows[1:]
+    if len(body) != N + 1:
+        raise MeasurementError(f"{path}: {len(body)} samples; expected {N + 1} rows (t = 0 .. {N}, N = {N})")
+    col = {name: j for j, name in enumerate(header)}
+    values = np.full((N + 1, len(header)), np.nan)
+    for i, row in enumerate(body):
+        if len(row) != len(header):
+            raise MeasurementError(f"{path}: row {i + 2} has {len(row)} fields, the header {len(header)}")
+        for j, cell in enumerate(row):
+            cell = cell.strip()
+            last_u = i == N and header[j] in u_names
+            if cell == "":
+                if last_u:
+                    continue
+                raise MeasurementError(f"{path}: row {i + 2}, column {header[j]!r} is empty")
+            if last_u:
+                raise MeasurementError(f"{path}: row {i + 2} (t = {N}), column {header[j]!r}: the applied input has "
+                                       f"samples t = 0 .. {N - 1}; leave the last row's empty")
+            try:
+                v = float(cell)
+            except ValueError:
+                raise MeasurementError(f"{path}: row {i + 2}, column {header[j]!r}: {cell[:40]!r} is not a number") from None
+            if not np.isfinite(v):
+                raise MeasurementError(f"{path}: row {i + 2}, column {header[j]!r}: {cell!r} is not finite")
+            values[i, j] = v
+    t = values[:, col["t"]]
+    if not np.array_equal(t, np.arange(N + 1)):
+        bad = int(np.flatnonzero(t != np.arange(N + 1))[0])
+        raise MeasurementError(f"{path}: row {bad + 2}: t = {t[bad]:g}; expected the sample indices t = 0, 1, .., {N} in order")
+    y = values[:, [col[c] for c in y_names]]
+    x = values[:, [col[c] for c in x_names]] if n else np.zeros((N + 1, 0))
+    u = values[:N, [col[c] for c in u_names]] if has_u else None
+    return Measurement(y=y, x=x, u=u, path=path.resolve(), sha256=sha, format="csv", t_start=0.0,
+                       t_end=N * dims.dt, messages=N + 1)

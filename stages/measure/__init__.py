@@ -1,0 +1,46 @@
+"""Measure stage: the trial of a machine the pipeline does not simulate, from what was measured.
+
+The alternative to :mod:`stages.simulate` for ``plant.name: external``: the rig played the input
+``u_k`` the pipeline wrote and measured the outputs ``y_k(0..N)`` (and, when it can, the states
+``x_k(0..N)``).  :func:`measured_trial` makes the :class:`~stages.artifacts.Trial` the identify,
+design and update stages consume, exactly as a simulated one: ``u`` the logged input, ``y0 = y(0)``,
+``y = y(1..N)``, ``e = r - y``.  A measured plant has no Jacobian: ``fx``, ``fu``, ``hx`` are empty
+(their first axis has length 0) and ``jacobian_method`` is :data:`UNAVAILABLE`, so that the bound
+checks that need ``J_k`` report it as not available.
+
+:mod:`stages.measure.align` puts time-stamped messages onto the trial's sample grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stages.artifacts import Trial
+from stages.errors import ShapeError
+
+#: ``Trial.jacobian_method`` of a measured trial: the plant's linearisation is not known
+UNAVAILABLE = "unavailable"
+
+
+def measured_trial(trial: int, u: np.ndarray, y: np.ndarray, x: np.ndarray, r: np.ndarray) -> Trial:
+    """The trial ``trial`` from the input ``u`` (``(N, l)``) it was run with, the measured outputs
+    ``y(0..N)`` (``(N+1, m)``) and states ``x(0..N)`` (``(N+1, n)``, ``n`` may be 0), and the
+    reference ``r(1..N)`` (``(N, m)``)."""
+    u, y, x, r = (np.asarray(a, dtype=float) for a in (u, y, x, r))
+    N, l = u.shape  # noqa: E741
+    m = r.shape[1]
+    if y.shape != (N + 1, m):
+        raise ShapeError("y", (N + 1, m), y.shape)
+    if x.ndim != 2 or x.shape[0] != N + 1:
+        raise ShapeError("x", (N + 1, "n"), x.shape)
+    if r.shape != (N, m):
+        raise ShapeError("r", (N, m), r.shape)
+    n = x.shape[1]
+    return Trial(trial=trial, u=u, x=x, y0=y[0], y=y[1:], r=r, e=r - y[1:],
+                 fx=np.zeros((0, n, n)), fu=np.zeros((0, n, l)), hx=np.zeros((0, m, n)),
+                 jacobian_method=UNAVAILABLE)
+
+
+def is_measured(trial: Trial) -> bool:
+    """Whether ``trial`` was measured (no linearisation of the plant is known)."""
+    return trial.jacobian_method == UNAVAILABLE
