@@ -1,7 +1,8 @@
 """Command line: ``python -m pipeline COMMAND ...`` (see ``--help`` of each command).
 
 Commands: ``run`` (simulate and log, then analyse, figures and view; ``--resume``
-continues an interrupted run), ``sweep`` (one run per seed and grid point on
+continues an interrupted run; with ``plant.name: external`` it starts a campaign on a machine),
+``record`` (a campaign's next measured trial), ``sweep`` (one run per seed and grid point on
 Dask), ``analyse`` (tables and bound checks from the logs; statistics of a
 sweep), ``figures``, ``view`` (rerun), ``stage`` (re-run one stage from its
 logged inputs), ``replay`` (every stage) and ``check`` (verify a run or sweep directory).
@@ -72,6 +73,27 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     run.add_argument("--no-view", action="store_true", help="do not write run.rrd")
     run.add_argument("--log-only", action="store_true", help="only the logs and the manifest: no tables, figures or run.rrd")
+
+    rc = sub.add_parser(
+        "record", help="record a trial measured on the machine as the next trial of a campaign",
+        description="Record the measured trial in FILE (a .csv, a ROS 2 bag's .mcap file or its directory) as the "
+        "next trial of DESIGN in the campaign CAMPAIGN_DIR (started with `run --set plant.name=external ...`): "
+        "check it, log it with its provenance (file name, SHA-256, topics, time span), identify, design and "
+        "update, write the next input CAMPAIGN_DIR/inputs/DESIGN/u_KKKK.csv (and .npy), then the tables, figures "
+        "and timeline; print the RMSE so far and what to do next.  A file already recorded, out of order, or not "
+        "a measured trial of this campaign is refused and nothing changes.  See docs/rig.md.",
+        epilog="Exit codes: 0 recorded (or the campaign completed); 1 the design's stages failed on this trial; "
+        "2 bad input (the file, the campaign directory), nothing recorded.",
+    )
+    rc.add_argument("run_dir", metavar="CAMPAIGN_DIR", type=_path, help="the campaign's run directory")
+    rc.add_argument("file", metavar="FILE", type=_path, help="the measured trial: .csv, .mcap, or a ROS 2 bag directory")
+    rc.add_argument("--design", metavar="D", help="the design the trial was run with (needed when the campaign has several)")
+    rc.add_argument("--no-figures", action="store_true", help="do not draw the figures")
+    rc.add_argument("--no-view", action="store_true", help="do not write run.rrd")
+    rc.add_argument("--log-only", action="store_true", help="only the log, the manifest and the next input: no tables, "
+                    "figures or run.rrd")
+    rc.add_argument("--connect", metavar="URL", help="also stream the timeline to the rerun viewer at URL, e.g. "
+                    "rerun+http://127.0.0.1:9876/proxy (start one with: rerun)")
 
     sw = sub.add_parser(
         "sweep", help="one independent run per seed (and grid point) on Dask, then their statistics",
@@ -169,12 +191,14 @@ def _parser() -> argparse.ArgumentParser:
 
 def cmd_run(args) -> int:
     from pipeline.analysis.report import rmse_summary
-    from pipeline.config import load_config
+    from pipeline.config import EXTERNAL, load_config
     from pipeline.execution.postrun import run_and_derive
 
     # --out as a JSON string (valid YAML): the path exactly as given, never read as YAML (`#`, `~`, newlines)
     overrides = list(args.overrides) + ([f"out={json.dumps(args.out)}"] if args.out else [])
     config, source = load_config(args.params, overrides)
+    if config.plant.name == EXTERNAL:
+        return _start_campaign(args, config, source)
     manifest, tables = run_and_derive(config, source, force=args.force, resume=args.resume,
                                       show_progress=not args.no_progress, derive=not args.log_only,
                                       figures=not args.no_figures, view=not args.no_view,
@@ -185,6 +209,52 @@ def cmd_run(args) -> int:
     for message in errors:
         print(f"error: {message}", file=sys.stderr)
     return 1 if errors else 0
+
+
+def _start_campaign(args, config, source: str) -> int:
+    from pipeline.errors import UserError
+    from pipeline.execution.campaign import next_steps, start
+
+    if args.resume:
+        raise UserError(f"{config.out}: --resume continues a simulated run; a campaign (plant.name: external) "
+                        "continues with python -m pipeline record")
+    manifest = start(config, source, force=args.force)
+    names = list(manifest.designs)
+    print(f"campaign directory: {config.out}  ({source})")
+    print(f"  {', '.join(names)}: {config.trials} trials each of N = {config.N} samples (dt = {config.plant.dt:g} s), "
+          f"n = {config.plant.n} measured states, l = {config.plant.l} inputs, m = {config.plant.m} outputs")
+    for name in names:
+        print(next_steps(Path(config.out), name, 0, len(names) > 1))
+    return 0
+
+
+def cmd_record(args) -> int:
+    from pipeline.execution.campaign import next_steps, record_and_derive
+
+    result = record_and_derive(args.run_dir, args.file, args.design, derive=not args.log_only,
+                               figures=not args.no_figures, view=not args.no_view, connect=args.connect)
+    for line in result.repaired:
+        print(f"repaired: {line}")
+    k = result.trial
+    if result.error:
+        print(f"error: {result.error}", file=sys.stderr)
+        print(f"design {result.design!r} failed on trial {k + 1}; its {k + 1} earlier trials stay in the log")
+        return 1
+    if result.completed_interrupted:
+        print(f"trial {k} of {result.design!r} was recorded from this file by a record that was interrupted; completed it")
+    else:
+        print(f"recorded trial {k} of {result.design!r} from {args.file}")
+    shown = ", ".join(f"{j}: {v:.4g}" for j, v in list(enumerate(result.rmse))[-5:])
+    print(f"RMSE by trial ({len(result.rmse)} of {result.trials}): {'..., ' if len(result.rmse) > 5 else ''}{shown}")
+    if result.complete:
+        print(f"campaign complete: {result.trials} of {result.trials} trials of {result.design!r} recorded; "
+              f"analyse, figures, view, replay and check take {args.run_dir}")
+    else:
+        from pipeline.store.manifest import read_manifest
+
+        several = len(read_manifest(args.run_dir).designs) > 1
+        print(next_steps(args.run_dir, result.design, k + 1, several))
+    return 0
 
 
 def cmd_sweep(args) -> int:
@@ -424,7 +494,7 @@ def cmd_check(args) -> int:
     return 1 if problems else 0
 
 
-COMMANDS = {"check": cmd_check, "run": cmd_run, "sweep": cmd_sweep, "analyse": cmd_analyse, "analyze": cmd_analyse, "figures": cmd_figures,
+COMMANDS = {"check": cmd_check, "record": cmd_record, "run": cmd_run, "sweep": cmd_sweep, "analyse": cmd_analyse, "analyze": cmd_analyse, "figures": cmd_figures,
             "view": cmd_view, "stage": cmd_stage, "replay": cmd_replay}
 
 

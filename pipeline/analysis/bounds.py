@@ -72,7 +72,7 @@ class TrialMatrices:
 
     G: np.ndarray | None
     L: np.ndarray
-    J: np.ndarray
+    J: np.ndarray | None  # None for a measured trial: the plant's Jacobian is not known
     d: np.ndarray | None
     u: np.ndarray
     y: np.ndarray
@@ -136,6 +136,54 @@ def per_trial(trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None 
     return out
 
 
+#: the per-trial columns that need the plant's Jacobian ``J_k`` (null for measured trials)
+PLANT_COLUMNS = ("contraction_plant", "contraction_plant_input", "model_error_jacobian", "product_42", "product_50",
+                 "norm_J", "norm_d_tilde")
+#: the note of every check that needs ``J_k`` on measured trials
+NOT_AVAILABLE = "not available: measured trials (plant.name: external) have no plant Jacobian J_k"
+
+
+def per_trial_without_plant(trials: Sequence[TrialMatrices]) -> dict[str, np.ndarray]:
+    """The per-trial columns of measured trials: those of the design's own ``G_k``, ``L_k``, ``d_k`` and
+    of ``u_k``, ``y_k``, ``e_k``; NaN (null) for :data:`PLANT_COLUMNS`."""
+    K = len(trials)
+    out = {name: np.full(K, np.nan) for name in TRIAL_COLUMNS}
+    with_model = [k for k, t in enumerate(trials) if t.G is not None]
+    if with_model:
+        M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
+        out["contraction_model"][with_model] = _norms(M)
+        out["contraction_model_rho"][with_model] = _radii(M)
+        out["norm_G"][with_model] = _norms([trials[k].G for k in with_model])
+    for k, t in enumerate(trials):
+        if t.d is not None:
+            out["norm_d"][k] = float(np.linalg.norm(t.d))
+    out["norm_L"][:] = _norms([t.L for t in trials])
+    out["norm_u"][:] = [float(np.linalg.norm(t.u)) for t in trials]
+    out["norm_y"][:] = [float(np.linalg.norm(t.y)) for t in trials]
+    out["norm_e"][:] = [float(np.linalg.norm(t.e)) for t in trials]
+    return out
+
+
+def checks_without_plant(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndarray], r: np.ndarray,
+                         x0: np.ndarray) -> list[dict]:
+    """The check rows of measured trials: Assumption 1's bounds of the design's own quantities and the
+    model's contraction, as :func:`checks` gives them; every row that needs ``J_k`` (``beta_G~``,
+    ``beta_d~``, Remarks 1 and 2, the fitted products (42) and (50), the bounds of Theorems 4.1 and
+    4.2) present, with ``holds`` null, ``observed`` NaN and the note :data:`NOT_AVAILABLE`."""
+    rows = [row for row in checks(design, trials, cols, {}, r, x0)
+            if not row["check"].startswith(("Assumption 1: beta_G~", "Assumption 1: beta_d~"))]
+    nan = float("nan")
+    for check in ("Assumption 1: beta_G~ = max ||J_k|| (G~_k)", "Assumption 1: beta_d~ = max ||y_k - J_k u_k|| (d~_k)",
+                  "Remark 1: ||I - L_k J_k|| < 1", "Remark 2: ||I - J_k L_k|| < 1",
+                  "(42) fitted: ||prod_(i=j..k) (I - L_i J_i)|| <= C lambda^(k-j)",
+                  "(50) fitted: ||prod_(i=j..k) (I - J_i L_i)|| <= C lambda^(k-j)",
+                  "Theorem 4.1: sup ||u_k|| <= beta_u", "Theorem 4.1: sup ||y_k|| <= beta_y",
+                  "Theorem 4.2: sup ||e_k|| <= beta_e", "Theorem 4.2: lim ||e_k|| <= eq. 52"):
+        rows.append({"design": design, "check": check, "observed": nan, "limit": nan, "holds": None, "margin": nan,
+                     "C": None, "note": NOT_AVAILABLE})
+    return rows
+
+
 @_finite_only
 def _radii(stack: list[np.ndarray]) -> np.ndarray:
     """Spectral radii of equally shaped square matrices: one batched call when they are small."""
@@ -166,9 +214,16 @@ def _is_scaled_identity(L: np.ndarray) -> bool:
 
 
 def design_bounds(design: str, trials: Sequence[TrialMatrices], r: np.ndarray, x0: np.ndarray) -> tuple[dict[str, np.ndarray], list[dict]]:
-    """The per-trial columns (with ``product_42``/``product_50``) and the check rows of one design."""
+    """The per-trial columns (with ``product_42``/``product_50``) and the check rows of one design.
+
+    Measured trials (a campaign's, ``J`` None: the plant's Jacobian is not known) give the columns
+    and rows that need only the design's own matrices, and the others as not available
+    (:func:`checks_without_plant`)."""
     if not trials:
         return per_trial(trials), []
+    if any(t.J is None for t in trials):
+        cols = per_trial_without_plant(trials)
+        return cols, checks_without_plant(design, trials, cols, r, x0)
     M42, M50 = contraction_matrices(trials)
     cols = per_trial(trials, M42, M50)
     spans = products(trials, M42, M50)
@@ -261,8 +316,9 @@ def checks(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndar
         row(check, worst, 1.0, holds=worst < 1, note=f"{note}; fails on {failing} of {K} trials" if failing else note)
 
     per_trial_row("model: ||I - G_k L_k|| < 1", "contraction_model", "the contraction the design's own model promises")
-    per_trial_row("Remark 1: ||I - L_k J_k|| < 1", "contraction_plant_input", "per-trial form of (42)")
-    per_trial_row("Remark 2: ||I - J_k L_k|| < 1", "contraction_plant", "per-trial form of (50)")
+    if spans:
+        per_trial_row("Remark 1: ||I - L_k J_k|| < 1", "contraction_plant_input", "per-trial form of (42)")
+        per_trial_row("Remark 2: ||I - J_k L_k|| < 1", "contraction_plant", "per-trial form of (50)")
 
     fits = {}
     for label, s in spans.items():
@@ -276,6 +332,8 @@ def checks(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndar
                   if not np.isfinite(env.lam) else
                   f"lambda from {K} span lengths over {K * (K + 1) // 2} products; worst single span s(0) = {s.worst[0]:.4g}"))
 
+    if not spans:  # measured trials: no product of the plant's matrices (checks_without_plant)
+        return rows
     X = beta["beta_L"] * (beta["beta_r"] + beta["beta_d~"])
     observed_u = nanmax(cols["norm_u"])
     observed_y = nanmax(cols["norm_y"])

@@ -42,6 +42,7 @@ from pipeline.store.rundir import (SOURCES_KEY, TABLES, finished_designs, read_d
                                     tables_current)
 from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
+from stages.measure import is_measured
 
 
 def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:
@@ -61,7 +62,8 @@ def lifted_trials(name: str, records: list[TrialRecord]) -> list[bc.TrialMatrice
         G, L = spec.lifted(rec.trial, rec.model, rec.gain)
         d = getattr(rec.gain, "d", None)
         t = rec.trial
-        out.append(bc.TrialMatrices(G=G, L=L, J=t.jacobian, d=d, u=t.u.reshape(-1), y=t.y.reshape(-1), e=t.e.reshape(-1)))
+        J = None if is_measured(t) else t.jacobian  # a measured plant's Jacobian is not known
+        out.append(bc.TrialMatrices(G=G, L=L, J=J, d=d, u=t.u.reshape(-1), y=t.y.reshape(-1), e=t.e.reshape(-1)))
     return out
 
 

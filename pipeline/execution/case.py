@@ -15,6 +15,7 @@ from pipeline.seeds import Streams
 from stages.errors import ParameterError, PlantError
 from stages.laws import DESIGNS, Design, Setup
 from stages.laws.base import check_range
+from stages.measure import ExternalPlant
 from stages.simulate import Plant, resolve_plant, resolve_reference, vector
 
 
@@ -23,7 +24,8 @@ class Case:
     """Everything a run needs, resolved and validated."""
 
     config: Any
-    plant: Plant
+    #: the simulated plant, or a campaign's :class:`~stages.measure.ExternalPlant` (its dimensions only)
+    plant: Plant | ExternalPlant
     r: np.ndarray
     x0: np.ndarray
     u0: np.ndarray
@@ -40,7 +42,11 @@ def prepare(config) -> Case:
 
 
 def _prepare(config) -> Case:
-    plant = resolve_plant(config.plant.name)
+    external = config.plant.name == cfg.EXTERNAL
+    if external:  # a campaign on a machine: only the declared dimensions (pipeline.execution.campaign)
+        plant = ExternalPlant(n=config.plant.n, l=config.plant.l, m=config.plant.m)
+    else:
+        plant = resolve_plant(config.plant.name)
     N, n, l, m = config.N, plant.n, plant.l, plant.m
     check_memory(config, n, l, m)
     r = resolve_reference(config.reference.name, N, m)
@@ -61,7 +67,8 @@ def _prepare(config) -> Case:
     else:
         check_range("initial_input.low", ii.low, "initial_input.high", ii.high)
         u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
-    check_plant(plant, config.plant.name, x0, u0[0])
+    if not external:
+        check_plant(plant, config.plant.name, x0, u0[0])
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
     designs = {name: DESIGNS[name].build(getattr(config, name), setup) for name in config.designs}
     return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams)

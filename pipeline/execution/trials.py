@@ -33,7 +33,8 @@ from typing import Callable
 import numpy as np
 
 from pipeline.cores import blas_limits, lifted_size
-from pipeline.errors import RunDirError
+from pipeline.config import EXTERNAL
+from pipeline.errors import ConfigError, RunDirError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import plan_resume
 from pipeline.store.inputs import input_files
@@ -135,6 +136,10 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
     ``after(manifest)`` when every design has, still under the run's lock (the tables,
     figures and timeline are written then, so that no second run can write between them).
     """
+    if config.plant.name == EXTERNAL:
+        raise ConfigError("plant.name = 'external': a campaign's trials are measured on the machine, not simulated; "
+                          "start it with python -m pipeline run and record each trial with python -m pipeline record "
+                          "(docs/rig.md); a sweep cannot run it")
     case = prepare(config)
     out = Path(config.out)
     if resume and not (out / MANIFEST).is_file():
@@ -179,10 +184,15 @@ def _start(case: Case, config, source: str, out: Path, resume: bool, show_progre
     return _run(case, config, out, manifest, done, repair, show_progress, on_design_done)
 
 
+def log_metadata(config, manifest: Manifest) -> dict[str, str]:
+    """The metadata record of every design log of the run (checked by :func:`pipeline.store.rundir.belongs`)."""
+    return {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N),
+            PARAMS_DIGEST: params_digest(manifest.params)}
+
+
 def _run(case: Case, config, out: Path, manifest: Manifest, done: dict, repair: dict, show_progress: bool,
          on_design_done: Callable[[str], None] | None) -> Manifest:
-    meta = {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N),
-            PARAMS_DIGEST: params_digest(manifest.params)}
+    meta = log_metadata(config, manifest)
     for name, records in repair.items():
         LogWriter.resume(log_path(out, name), name, meta, records).close()
     write_manifest(out, manifest)

@@ -5,6 +5,7 @@ resume, a replay or a sweep re-uses the run."""
 from __future__ import annotations
 
 import hashlib
+import re
 from pathlib import Path
 
 from pipeline.errors import ConfigError
@@ -40,3 +41,71 @@ def check_inputs(recorded: dict) -> list[str]:
         if digest != info.get("sha256"):
             changed.append(f"{key} ({path} changed since the run)")
     return changed
+
+
+# ------------------------------------------------------------------ a campaign's input files
+
+#: a campaign's input files (``plant.name: external``): ``inputs/<design>/u_KKKK.csv`` and ``.npy``,
+#: the input of trial ``KKKK`` for the machine to play
+INPUTS_DIR = "inputs"
+_INPUT_FILE = re.compile(r"^u_\d{4,}\.(csv|npy)$")
+
+
+def is_input_file(name: str) -> bool:
+    """Whether ``name`` is the name of a campaign's input file (``u_KKKK.csv``, ``u_KKKK.npy``)."""
+    return bool(_INPUT_FILE.match(name))
+
+
+def campaign_input(run_dir: Path, design: str, trial: int, suffix: str = ".csv") -> Path:
+    """``RUN_DIR/inputs/<design>/u_KKKK.csv`` (or ``.npy``): the input of trial ``trial`` for the machine to play."""
+    return Path(run_dir) / INPUTS_DIR / design / f"u_{trial:04d}{suffix}"
+
+
+def input_csv_text(u) -> str:
+    """An input file's text: a header ``t,u`` (``t,u1,..,ul`` for several inputs), then one row per
+    sample ``t = 0 .. N-1``, each value as the shortest decimal that reads back to the same float."""
+    import numpy as np
+
+    u = np.asarray(u, dtype=float)
+    names = ["u"] if u.shape[1] == 1 else [f"u{i}" for i in range(1, u.shape[1] + 1)]
+    lines = [",".join(["t", *names])]
+    lines += [",".join([str(t), *(repr(float(v)) for v in row)]) for t, row in enumerate(u)]
+    return "\n".join(lines) + "\n"
+
+
+def write_campaign_input(run_dir: Path, design: str, trial: int, u) -> Path:
+    """Write the input ``u`` (``(N, l)``) of trial ``trial`` as ``u_KKKK.csv`` and ``u_KKKK.npy``, each
+    atomically (a reader never sees half a file); returns the CSV's path."""
+    import io
+
+    import numpy as np
+
+    from pipeline.store.atomic import atomic_path
+
+    path = campaign_input(run_dir, design, trial)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path.with_suffix(".npy")) as tmp:
+        buffer = io.BytesIO()
+        np.save(buffer, np.asarray(u, dtype=float), allow_pickle=False)
+        with open(tmp, "xb") as f:
+            f.write(buffer.getvalue())
+    with atomic_path(path) as tmp:
+        with open(tmp, "x") as f:
+            f.write(input_csv_text(u))
+    return path
+
+
+def campaign_input_matches(run_dir: Path, design: str, trial: int, u) -> bool:
+    """Whether both input files of trial ``trial`` exist and hold exactly ``u``."""
+    import numpy as np
+
+    from pipeline.store.regular import read_regular
+
+    path = campaign_input(run_dir, design, trial)
+    try:
+        text = read_regular(path).decode()
+        npy = np.load(path.with_suffix(".npy"), allow_pickle=False)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    u = np.asarray(u, dtype=float)
+    return text == input_csv_text(u) and npy.dtype == u.dtype and npy.shape == u.shape and npy.tobytes() == u.tobytes()

@@ -46,6 +46,9 @@ from stages.artifacts import Artifact, NextInput, Trial, TrialEnd
 
 #: topic -> attribute of :class:`TrialRecord`, in the order a trial writes them
 TOPICS = {"/trial": "trial", "/model": "model", "/gain": "gain", "/input": "input"}
+#: the topic of a measured trial's provenance (:class:`stages.measure.Provenance`), written before its
+#: ``/trial``; a simulated trial has none
+MEASUREMENT_TOPIC = "/measurement"
 END_TOPIC = "/trial_end"
 METADATA_NAME = "poilc.run"
 NS_PER_TRIAL = 1_000_000_000
@@ -121,6 +124,31 @@ class LogWriter:
         os.fsync(self._file.fileno())
         self._trial, self._pending = None, []
 
+    def write_record(self, rec: "TrialRecord") -> None:
+        """Write one complete trial (its provenance first when it was measured) and end it."""
+        if rec.measurement is not None:
+            self.write(MEASUREMENT_TOPIC, rec.measurement)
+        for topic, attr in TOPICS.items():
+            self.write(topic, getattr(rec, attr))
+        self.end_trial()
+
+    @classmethod
+    def rewrite(cls, path: Path, design: str, metadata: dict[str, str], records: list["TrialRecord"]) -> None:
+        """Write ``records`` as the finished log at ``path`` in one step: a temporary file beside it,
+        synced, then renamed over it, so that ``path`` holds either its old trials or these."""
+        path = Path(path)
+        tmp = temporary_name(path)
+        f = create_new(tmp)
+        try:
+            with cls(path, design, metadata, _file=f) as writer:
+                for rec in records:
+                    writer.write_record(rec)
+            os.replace(tmp, path)
+        except BaseException:
+            f.close()
+            tmp.unlink(missing_ok=True)
+            raise
+
     def abandon_trial(self) -> None:
         """Drop the trial in progress (its stages failed): it is not written."""
         self._trial, self._pending = None, []
@@ -140,9 +168,7 @@ class LogWriter:
         try:
             writer = cls(path, design, metadata, _file=f)
             for rec in records:
-                for topic, attr in TOPICS.items():
-                    writer.write(topic, getattr(rec, attr))
-                writer.end_trial()
+                writer.write_record(rec)
             os.replace(tmp, path)
         except BaseException:
             f.close()
@@ -175,6 +201,8 @@ class TrialRecord:
     model: Artifact
     gain: Artifact
     input: NextInput
+    #: a measured trial's provenance (:class:`stages.measure.Provenance`); None for a simulated trial
+    measurement: Artifact | None = None
 
 
 @dataclass
@@ -261,10 +289,11 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
                     if topic == END_TOPIC:
                         log.trials.append(_complete(pending, obj, fail, log))
                         pending = {}
-                    elif topic in TOPICS:
-                        if TOPICS[topic] in pending:
+                    elif topic in TOPICS or topic == MEASUREMENT_TOPIC:
+                        attr = TOPICS.get(topic, "measurement")
+                        if attr in pending:
                             raise fail(f"two messages on {topic} in trial {obj.trial}")
-                        pending[TOPICS[topic]] = obj
+                        pending[attr] = obj
                     else:
                         raise fail(f"unknown topic {topic!r}")
             finished = True
@@ -371,8 +400,8 @@ def _complete(pending: dict[str, Artifact], end: TrialEnd, fail, log: DesignLog)
     missing = [attr for attr in TOPICS.values() if attr not in pending]
     if missing:
         raise fail(f"trial {end.trial} ends without {', '.join(missing)}")
-    if end.messages != len(TOPICS):
-        raise fail(f"trial {end.trial}: end marker counts {end.messages} messages, found {len(TOPICS)}")
+    if end.messages != len(pending):
+        raise fail(f"trial {end.trial}: end marker counts {end.messages} messages, found {len(pending)}")
     if any(obj.trial != end.trial for obj in pending.values()):
         raise fail(f"trial {end.trial} holds artifacts of another trial")
     expected = log.trials[-1].trial.trial + 1 if log.trials else 0

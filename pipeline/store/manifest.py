@@ -107,10 +107,14 @@ class Status(StrEnum):
     RUNNING = "running"
     COMPLETE = "complete"
     FAILED = "failed"
+    #: a campaign's design (``plant.name: external``) waiting for its next measured trial: its log is
+    #: closed and holds ``trials_completed`` trials; ``python -m pipeline record`` appends the next
+    WAITING = "waiting"
 
 
-#: the states of a design that has ended: its log is closed and holds every trial it will
-ENDED = (Status.COMPLETE, Status.FAILED)
+#: the states of a design whose log is closed and holds the trials the manifest says (complete, failed,
+#: or a campaign's design waiting for its next measured trial): it can be read, analysed and replayed
+ENDED = (Status.COMPLETE, Status.FAILED, Status.WAITING)
 
 
 class ManifestError(LogError):

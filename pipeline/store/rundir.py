@@ -27,7 +27,7 @@ from pipeline.config import config_from_params, load_array
 from pipeline.cores import blas_limits, check_memory, lifted_size
 from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
 from pipeline.seeds import Streams
-from pipeline.store.inputs import check_inputs
+from pipeline.store.inputs import INPUTS_DIR, check_inputs, is_input_file
 from pipeline.store.log import DesignLog, read_log
 from pipeline.store.manifest import MANIFEST, PARAMS_DIGEST, Manifest, params_digest, read_manifest
 from stages.artifacts import Artifact
@@ -187,11 +187,35 @@ def foreign_entries(out: Path, manifest: Manifest | None) -> list[str]:
                 elif entry_kind(q) != "file":
                     found.append(f"{name}/{q.name} (a {entry_kind(q)}, not a file)")
             continue
+        if name == INPUTS_DIR and manifest is not None:
+            found += _foreign_inputs(p, manifest)
+            continue
         target = temporary_of(name) or name
         if target not in files and name != LOCK:
             found.append(name)
         elif kind != "file":
             found.append(f"{name} (a {kind}, not a file)")
+    return found
+
+
+def _foreign_inputs(inputs: Path, manifest: Manifest) -> list[str]:
+    """What in a campaign's ``inputs/`` is not a design's directory of input files, or not of their kind."""
+    if entry_kind(inputs) != "directory":
+        return [f"{INPUTS_DIR} (a {entry_kind(inputs)}, not the inputs directory)"]
+    found = []
+    for d in sorted(inputs.iterdir()):
+        where = f"{INPUTS_DIR}/{d.name}"
+        if d.name not in manifest.designs:
+            found.append(where)
+            continue
+        if entry_kind(d) != "directory":
+            found.append(f"{where} (a {entry_kind(d)}, not a directory)")
+            continue
+        for q in sorted(d.iterdir()):
+            if not is_input_file(temporary_of(q.name) or q.name):
+                found.append(f"{where}/{q.name}")
+            elif entry_kind(q) != "file":
+                found.append(f"{where}/{q.name} (a {entry_kind(q)}, not a file)")
     return found
 
 
@@ -209,6 +233,17 @@ def symlinked_entries(out: Path) -> list[str]:
         wrong.append(f"{FIGURES_DIR} (a {kind})")
     elif kind == "directory":
         wrong += [f"{FIGURES_DIR}/{n} (a {entry_kind(fig / n)})" for n in FIGURE_FILES if entry_kind(fig / n) not in ("missing", "file")]
+    inputs = Path(out) / INPUTS_DIR
+    kind = entry_kind(inputs)
+    if kind not in ("missing", "directory"):
+        wrong.append(f"{INPUTS_DIR} (a {kind})")
+    elif kind == "directory":
+        for d in sorted(inputs.iterdir()):
+            if entry_kind(d) != "directory":
+                wrong.append(f"{INPUTS_DIR}/{d.name} (a {entry_kind(d)})")
+                continue
+            wrong += [f"{INPUTS_DIR}/{d.name}/{q.name} (a {entry_kind(q)})" for q in sorted(d.iterdir())
+                      if is_input_file(q.name) and entry_kind(q) != "file"]
     return wrong
 
 
@@ -288,6 +323,8 @@ def clear_run_dir(out: Path) -> None:
             continue
         if p.name == FIGURES_DIR:
             remove_figures(p)
+        elif p.name == INPUTS_DIR:
+            remove_inputs(p)
         elif p.name in files or temporary_of(p.name) in files:
             p.unlink()
 
@@ -297,6 +334,15 @@ def remove_figures(figures: Path) -> None:
     for q in figures.iterdir():
         q.unlink()
     figures.rmdir()
+
+
+def remove_inputs(inputs: Path) -> None:
+    """Delete a campaign's inputs directory, already checked to hold only input files of ours."""
+    for d in inputs.iterdir():
+        for q in d.iterdir():
+            q.unlink()
+        d.rmdir()
+    inputs.rmdir()
 
 
 def read_run(run_dir: Path, restore: bool = False) -> tuple[Manifest, dict[str, DesignLog]]:
@@ -393,9 +439,10 @@ def _stale(run_dir: Path, tables) -> bool:
     return any(p.stat().st_mtime_ns > oldest for p in sources if p.is_file())
 
 
-def rebuild_design(manifest: Manifest, name: str, log: DesignLog, overrides: Sequence[str] = (),
-                   source: str = MANIFEST) -> Design:
-    """The design ``name`` built from the manifest's parameters (plus overrides) and the log's dimensions."""
+def run_config(manifest: Manifest, overrides: Sequence[str] = (), source: str = MANIFEST):
+    """The run's configuration (plus ``--set`` overrides) with the input files it read
+    (``initial_input.file``, ...) at the absolute paths the manifest recorded, wherever the command runs
+    from; :class:`ConfigError` when one of them is gone or changed since."""
     inputs = {key: info.model_dump() for key, info in manifest.inputs.items()}
     changed = check_inputs(inputs)
     if changed:
@@ -407,7 +454,13 @@ def rebuild_design(manifest: Manifest, name: str, log: DesignLog, overrides: Seq
         for part in parents:
             node = node[part]
         node[last] = info["path"]
-    config = config_from_params(params, source if not overrides else f"{source} with --set {' '.join(overrides)}", list(overrides))
+    return config_from_params(params, source if not overrides else f"{source} with --set {' '.join(overrides)}", list(overrides))
+
+
+def rebuild_design(manifest: Manifest, name: str, log: DesignLog, overrides: Sequence[str] = (),
+                   source: str = MANIFEST) -> Design:
+    """The design ``name`` built from the manifest's parameters (plus overrides) and the log's dimensions."""
+    config = run_config(manifest, overrides, source)
     if not log.trials:
         raise ReplayError(f"{log.path}: design {name!r} has no complete trial to replay")
     first = log.trials[0].trial

@@ -106,7 +106,9 @@ def decode(cls: type[Artifact], data: bytes) -> Artifact:
 
 def artifact_classes() -> dict[str, type[Artifact]]:
     """Every artifact class the log may hold, by schema name."""
-    classes = [Trial, NextInput, TrialEnd]
+    from stages.measure import Provenance
+
+    classes = [Trial, NextInput, TrialEnd, Provenance]
     for spec in DESIGNS.values():
         classes += [spec.model, spec.gain]
     return {schema_name(c): c for c in classes}

@@ -13,13 +13,53 @@ checks that need ``J_k`` report it as not available.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from stages.artifacts import Trial
+from stages.artifacts import Artifact, Trial, artifact
 from stages.errors import ShapeError
 
 #: ``Trial.jacobian_method`` of a measured trial: the plant's linearisation is not known
 UNAVAILABLE = "unavailable"
+
+
+@dataclass(frozen=True)
+class ExternalPlant:
+    """A machine the pipeline does not simulate (``plant.name: external``): only what it declares,
+    ``n`` measured states (may be 0), ``l`` inputs and ``m`` outputs."""
+
+    n: int
+    l: int  # noqa: E741
+    m: int
+    has_jacobians = False
+
+
+@artifact
+class Provenance(Artifact):
+    """Where measured trial ``trial`` came from (logged on ``/measurement`` before its ``/trial``).
+
+    - ``file``: the file's name as recorded, ``sha256``: of its bytes (of the ``.mcap`` of a bag
+      directory), ``format``: ``csv`` or ``ros2-mcap``;
+    - ``topics``: ``signal=topic:field`` per signal read from a bag, ``;``-separated (empty for CSV);
+    - ``t_start``, ``t_end``: the times of samples 0 and ``N`` on the file's clock, seconds;
+    - ``max_gap``: the longest gap between messages a sample was interpolated across, in sample
+      periods (0 for CSV); ``messages``: messages (bag) or rows (CSV) read;
+    - ``input_measured``: whether the file held the applied input (then checked against the logged one).
+
+    No wall-clock time and no directory is logged: recording the same files gives the same log.
+    """
+
+    trial: int
+    file: str
+    sha256: str
+    format: str
+    topics: str
+    t_start: float
+    t_end: float
+    max_gap: float
+    messages: int
+    input_measured: bool
 
 
 def measured_trial(trial: int, u: np.ndarray, y: np.ndarray, x: np.ndarray, r: np.ndarray) -> Trial:

@@ -1,0 +1,373 @@
+"""Campaigns on a machine the pipeline does not simulate: trials measured one at a time.
+
+A campaign is a run directory of ``plant.name: external`` (see ``docs/rig.md``).  :func:`start`
+(``python -m pipeline run --set plant.name=external ...``) resolves the case as any run does (the
+same random streams: the same ``u_0`` and POILC centres as a simulated run of the same seed),
+writes the manifest (each design ``waiting``), an empty finished log per design and the first input
+``inputs/<design>/u_0000.csv`` (and ``.npy``), and stops.  The machine plays the input; the user
+records what was measured with :func:`record` (``python -m pipeline record DIR FILE``), which
+
+1. takes the run directory's lock and repairs what an interrupted record left (:func:`repair`);
+2. reads and checks the file (:func:`pipeline.store.measurements.read_measurement`): refused, with
+   nothing changed, when it is not a measured trial of this campaign, was recorded before (same
+   SHA-256), or holds an applied input other than the logged one (a trial out of order);
+3. makes the measured :class:`~stages.artifacts.Trial` (:func:`stages.measure.measured_trial`) and
+   runs the identify, design and update stages on it, exactly as :func:`pipeline.execution.trials.run_design`
+   does for a simulated trial;
+4. rewrites the design's log with the new trial in one step (a temporary file renamed over it:
+   :meth:`pipeline.store.log.LogWriter.rewrite`), the commit point: before it the trial is not in
+   the campaign, after it it is;
+5. writes the next input file, then the manifest, then (as asked) the tables, figures and timeline.
+
+A record killed at any moment leaves the log with the trial or without it.  The next record (or
+:func:`repair` through :meth:`pipeline.campaign.Campaign.open`) brings the manifest and the input
+files back in line with the log; recording the same file again after a record that was killed
+once its trial was in completes that record instead of refusing the file as a duplicate.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import EXTERNAL
+from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError, UserError
+from pipeline.execution.case import Case, prepare
+from pipeline.execution.trials import log_metadata
+from pipeline.store.inputs import campaign_input, campaign_input_matches, input_files, write_campaign_input
+from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
+from pipeline.store.manifest import (MANIFEST, DesignEntry, Manifest, Status, encode_manifest, new_manifest, read_manifest,
+                                     write_manifest)
+from pipeline.store.measurements import Dims, Measurement, read_measurement
+from pipeline.store.rundir import RunLock, belongs, clear_run_dir, prepare_run_dir, refuse_links, run_config
+from stages.errors import StageError
+from stages.measure import Provenance, measured_trial
+
+
+class CampaignComplete(UserError):
+    """``record`` on a design whose campaign has all its trials (exit code 2, nothing changed)."""
+
+
+def is_campaign(manifest: Manifest) -> bool:
+    """Whether the run of ``manifest`` is a campaign (``plant.name: external``)."""
+    plant = manifest.params.get("plant")
+    return isinstance(plant, dict) and plant.get("name") == EXTERNAL
+
+
+def dims_of(config) -> Dims:
+    return Dims(N=config.N, n=config.plant.n, l=config.plant.l, m=config.plant.m, dt=config.plant.dt)
+
+
+# ----------------------------------------------------------------------------------------- start
+
+
+def start(config, source: str, force: bool = False) -> Manifest:
+    """Start the campaign of ``config`` (``plant.name: external``) in ``config.out``: the manifest,
+    an empty log per design and each design's first input file; returns the manifest.
+
+    Everything that can fail (the parameters, the case, the input files the parameters name, the
+    run directory) is checked before anything is written; ``force`` replaces a run directory of
+    ours, as ``run --force`` does.
+    """
+    if config.plant.name != EXTERNAL:
+        raise ConfigError(f"plant.name = {config.plant.name!r}: a campaign is of plant.name: external")
+    case = prepare(config)
+    out = Path(config.out)
+    prepare_run_dir(out, force)
+    with RunLock(out):
+        refuse_links(out)
+        params = config.model_dump(mode="json", by_alias=True)
+        manifest = new_manifest(params, source, config.seed, config.spawn_key)
+        manifest.inputs = input_files(params)
+        manifest.seeds.streams = case.streams.used
+        for name in case.designs:
+            manifest.designs[name] = DesignEntry(log=log_path(out, name).name, trials_completed=0,
+                                                 trials_requested=config.trials, status=Status.WAITING)
+        manifest.status = Status.WAITING
+        encode_manifest(manifest)
+        clear_run_dir(out)
+        # the manifest first: a start killed after it is completed by the first record's repair
+        write_manifest(out, manifest)
+        meta = log_metadata(config, manifest)
+        for name in case.designs:
+            LogWriter.rewrite(log_path(out, name), name, meta, [])
+            write_campaign_input(out, name, 0, case.u0)
+    return manifest
+
+
+# ---------------------------------------------------------------------------------------- record
+
+
+@dataclass
+class RecordResult:
+    """What :func:`record` did: the design, the trial it recorded, the RMSE of every trial so far,
+    the next input file (None when the campaign is complete or the design failed), and the error
+    that ended the design (its stages failed on this trial)."""
+
+    design: str
+    trial: int
+    rmse: list[float]
+    trials: int
+    next_input: Path | None
+    error: str | None = None
+    #: the record completed one that was killed after its trial was in the log (the same file)
+    completed_interrupted: bool = False
+    #: what :func:`repair` brought back in line before recording
+    repaired: list[str] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return self.error is None and len(self.rmse) >= self.trials
+
+
+@dataclass
+class _State:
+    """A campaign read under its lock: manifest, configuration, case, and the design's complete trials."""
+
+    run_dir: Path
+    manifest: Manifest
+    config: object
+    case: Case
+    design: str
+    records: list[TrialRecord]
+    repaired: list[str]
+
+
+def campaign_config(run_dir: Path, manifest: Manifest):
+    """The campaign's configuration; :class:`RunDirError` when the run is not a campaign."""
+    if not is_campaign(manifest):
+        plant = manifest.params.get("plant", {}).get("name") if isinstance(manifest.params.get("plant"), dict) else None
+        raise RunDirError(f"{run_dir}: a run of plant {plant!r}, not a campaign; record takes the directory of a "
+                          "campaign started with python -m pipeline run --set plant.name=external ...")
+    return manifest.config(str(Path(run_dir) / "manifest.json"))
+
+
+def choose_design(run_dir: Path, manifest: Manifest, design: str | None) -> str:
+    names = list(manifest.designs)
+    if design is None:
+        if len(names) != 1:
+            raise UserError(f"{run_dir}: the campaign has designs {', '.join(names)}; name one with --design")
+        return names[0]
+    if design not in manifest.designs:
+        raise UserError(f"--design {design}: not a design of the campaign in {run_dir} (its designs: {', '.join(names)})")
+    return design
+
+
+def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> tuple[list[TrialRecord], list[str]]:
+    """Bring design ``name``'s manifest entry and input files in line with its log (under the lock);
+    returns the log's complete trials and what was repaired.
+
+    The log is the campaign's record: a log that ends early (a record killed while writing it in
+    an older version, or a start killed before it) is rewritten with its complete trials; a
+    manifest that counts fewer trials than the log (a record killed after its commit) is
+    updated; a missing or different next input file is written again.  A log with fewer trials
+    than the manifest counts, or of another run, is a :class:`LogError`: never repaired.
+    """
+    run_dir = Path(run_dir)
+    entry = manifest.designs[name]
+    path = run_dir / entry.log
+    repaired: list[str] = []
+    meta = log_metadata(config, manifest)
+    if not path.exists() and entry.trials_completed == 0:
+        LogWriter.rewrite(path, name, meta, [])
+        repaired.append(f"created the empty log {path.name}")
+    log = read_log(path, name)
+    if log.metadata or log.trials:
+        belongs(log, name, manifest.model_copy(update={"designs": {}}))  # its trials are checked below
+    records = log.trials
+    if len(records) < entry.trials_completed:
+        raise LogError(f"{path}: design {name!r}: {len(records)} complete trials, the manifest says "
+                       f"{entry.trials_completed}; the log was altered or replaced")
+    if log.incomplete or not log.metadata:
+        LogWriter.rewrite(path, name, meta, records)
+        repaired.append(f"rewrote {path.name} with its {len(records)} complete trials ({log.incomplete})")
+    if len(records) > entry.trials_completed:
+        repaired.append(f"the manifest counted {entry.trials_completed} trials of {name!r}, the log holds {len(records)}")
+        entry.trials_completed = len(records)
+    k = len(records)
+    if entry.status != Status.FAILED:
+        entry.status = Status.COMPLETE if k >= config.trials else Status.WAITING
+    if k < config.trials and entry.status != Status.FAILED:
+        u = records[-1].input.u if records else case.u0
+        if not campaign_input_matches(run_dir, name, k, u):
+            write_campaign_input(run_dir, name, k, u)
+            repaired.append(f"wrote {campaign_input(run_dir, name, k).relative_to(run_dir)} again")
+    manifest.status = _campaign_status(manifest)
+    if repaired:
+        write_manifest(run_dir, manifest)
+    return records, repaired
+
+
+def _campaign_status(manifest: Manifest) -> Status:
+    statuses = [entry.status for entry in manifest.designs.values()]
+    if any(s == Status.FAILED for s in statuses):
+        return Status.FAILED if all(s in (Status.FAILED, Status.COMPLETE) for s in statuses) else Status.WAITING
+    return Status.COMPLETE if all(s == Status.COMPLETE for s in statuses) else Status.WAITING
+
+
+def open_campaign(run_dir: Path, design: str | None) -> _State:
+    """Read the campaign at ``run_dir`` for design ``design`` and repair it (call under its lock)."""
+    run_dir = Path(run_dir)
+    manifest = read_manifest(run_dir)
+    config = campaign_config(run_dir, manifest)
+    name = choose_design(run_dir, manifest, design)
+    case = prepare(run_config(manifest, source=str(run_dir / MANIFEST)))
+    records, repaired = repair(run_dir, manifest, config, case, name)
+    return _State(run_dir, manifest, config, case, name, records, repaired)
+
+
+def record(run_dir: Path, file: Path, design: str | None = None) -> RecordResult:
+    """Record the measured trial in ``file`` as design ``design``'s next trial (see the module
+    docstring); returns what was done.  Bad input raises a :class:`UserError` (exit 2) and changes
+    nothing but what :func:`repair` brings in line."""
+    return record_and_derive(run_dir, file, design, derive=False)
+
+
+def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, derive: bool = True,
+                      figures: bool = True, view: bool = True, connect: str | None = None) -> RecordResult:
+    """:func:`record`, then (with ``derive``) the tables and, as asked, the figures and ``run.rrd``, and
+    (with ``connect``) the timeline streamed to the rerun viewer at that address, all under the
+    campaign's lock, as ``python -m pipeline record`` does."""
+    run_dir, file = Path(run_dir), Path(file)
+    if not run_dir.is_dir():
+        raise RunDirError(f"{run_dir}: campaign directory not found")
+    with RunLock(run_dir):
+        refuse_links(run_dir)
+        state = open_campaign(run_dir, design)
+        result = _record(state, file)
+        if derive or connect:
+            _derive(run_dir, derive, figures, view, connect)
+    return result
+
+
+def _derive(run_dir: Path, derive: bool, figures: bool, view: bool, connect: str | None) -> None:
+    from pipeline.execution.postrun import derive_outputs
+
+    if derive:
+        tables = derive_outputs(run_dir, figures, view)
+        metrics = tables.metrics
+    else:
+        from pipeline.analysis.tables import analyse
+
+        metrics = analyse(run_dir, workers=1).metrics
+    if connect:
+        from pipeline.outputs.timeline import stream_view
+
+        stream_view(run_dir, metrics, connect)
+        print(f"timeline: streamed to {connect}")
+
+
+def _record(state: _State, file: Path) -> RecordResult:
+    run_dir, manifest, config, case, name = state.run_dir, state.manifest, state.config, state.case, state.design
+    records, entry = state.records, state.manifest.designs[state.design]
+    k = len(records)
+    if entry.status == Status.FAILED:
+        raise UserError(f"{run_dir}: design {name!r} failed at trial {k} ({entry.error}); nothing more can be recorded")
+    measurement = read_measurement(file, dims_of(config), config.measurement)
+    for rec in records:
+        if rec.measurement is not None and rec.measurement.sha256 == measurement.sha256:
+            j = rec.trial.trial
+            if j == k - 1 and state.repaired:  # the same file again after a record killed once its trial was in
+                return _result(state, records, completed_interrupted=True)
+            raise MeasurementError(f"{file}: already recorded as trial {j} of design {name!r} "
+                                   f"(the same SHA-256, {measurement.sha256[:12]}..., as {rec.measurement.file!r})")
+    if k >= config.trials:
+        raise CampaignComplete(f"{run_dir}: the campaign of design {name!r} is complete ({k} of {config.trials} "
+                               f"trials); nothing recorded (--set trials=... starts a longer campaign)")
+    u = records[-1].input.u if records else case.u0
+    _check_applied_input(file, measurement, u, k, records, case, config.measurement.u_tolerance)
+    design = case.designs[name]
+    trial = measured_trial(k, u, measurement.y, measurement.x, case.r)
+    history = [rec.trial for rec in records]
+    if design.memory is not None:
+        history = history[-(design.memory - 1):] if design.memory > 1 else []
+    history.append(trial)
+    previous = records[-1].model if records else None
+    stage = "identify"
+    try:
+        with np.errstate(all="ignore"):
+            model = design.identify(history, previous)
+            stage = "design"
+            gain = design.design(model)
+            stage = "update"
+            nxt = design.update(trial, gain)
+    except StageError as exc:
+        return _failed(state, f"design {name!r}: {exc}")
+    except (np.linalg.LinAlgError, OverflowError) as exc:
+        return _failed(state, f"design {name!r}: trial {k}: {stage} stage: numerical failure ({type(exc).__name__}: {exc})")
+    provenance = Provenance(trial=k, file=file.name, sha256=measurement.sha256, format=measurement.format,
+                            topics=measurement.topics, t_start=measurement.t_start, t_end=measurement.t_end,
+                            max_gap=measurement.max_gap, messages=measurement.messages,
+                            input_measured=measurement.u is not None)
+    new = TrialRecord(trial=trial, model=model, gain=gain, input=nxt, measurement=provenance)
+    records = [*records, new]
+    LogWriter.rewrite(run_dir / entry.log, name, log_metadata(config, manifest), records)  # the commit point
+    if k + 1 < config.trials:
+        write_campaign_input(run_dir, name, k + 1, nxt.u)
+    entry.trials_completed = k + 1
+    entry.status = Status.COMPLETE if k + 1 >= config.trials else Status.WAITING
+    manifest.status = _campaign_status(manifest)
+    write_manifest(run_dir, manifest)
+    return _result(state, records)
+
+
+def _check_applied_input(file: Path, measurement: Measurement, u: np.ndarray, k: int, records: list[TrialRecord],
+                         case: Case, tolerance: float) -> None:
+    """A measured applied input must be the logged input of trial ``k``; when it is another trial's, say which."""
+    if measurement.u is None:
+        return
+    if measurement.u.shape != u.shape:
+        raise MeasurementError(f"{file}: the applied input has shape {measurement.u.shape}, the campaign's {u.shape}")
+
+    def close(a: np.ndarray, b: np.ndarray) -> bool:
+        return bool(np.all(np.abs(a - b) <= tolerance * np.maximum(1.0, np.abs(b))))
+
+    if close(measurement.u, u):
+        return
+    inputs = [case.u0] + [rec.input.u for rec in records]
+    other = [j for j, v in enumerate(inputs) if j != k and close(measurement.u, v)]
+    worst = int(np.argmax(np.abs(measurement.u - u).max(axis=1)))
+    if other:
+        raise MeasurementError(f"{file}: the applied input is that of trial {other[-1]} (u_{other[-1]:04d}), not of trial "
+                               f"{k}, the next to record: a trial out of order")
+    raise MeasurementError(f"{file}: the applied input differs from the logged input of trial {k} (u_{k:04d}): at "
+                           f"t = {worst}, {measurement.u[worst].tolist()} against {u[worst].tolist()} (tolerance "
+                           f"measurement.u_tolerance = {tolerance:g}, relative above 1)")
+
+
+def _failed(state: _State, error: str) -> RecordResult:
+    """The design's stages failed on the measured trial: it ends, as in a simulated run (its earlier
+    trials stay in the log, the manifest records the failure)."""
+    entry = state.manifest.designs[state.design]
+    entry.status, entry.error = Status.FAILED, error
+    state.manifest.status = _campaign_status(state.manifest)
+    write_manifest(state.run_dir, state.manifest)
+    result = _result(state, state.records)
+    result.error = error
+    result.next_input = None
+    return result
+
+
+def _result(state: _State, records: list[TrialRecord], completed_interrupted: bool = False) -> RecordResult:
+    rmse = [float(np.sqrt(np.mean(rec.trial.e ** 2))) for rec in records]
+    k = len(records)
+    trials = state.config.trials
+    nxt = campaign_input(state.run_dir, state.design, k) if k < trials else None
+    return RecordResult(design=state.design, trial=k - 1, rmse=rmse, trials=trials, next_input=nxt,
+                        completed_interrupted=completed_interrupted, repaired=state.repaired)
+
+
+def next_steps(run_dir: Path, design: str, k: int, several: bool) -> str:
+    """What the user does next for design ``design`` whose next trial is ``k``."""
+    option = f" --design {design}" if several else ""
+    path = campaign_input(run_dir, design, k)
+    return (f"next: play {path} (or {path.with_suffix('.npy').name}) on the machine, then record what was measured:\n"
+            f"  python -m pipeline record {run_dir} MEASURED_FILE{option}\n"
+            "(MEASURED_FILE: a .csv, a ROS 2 bag's .mcap or its directory; docs/rig.md)")
+
+
+def warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr)
