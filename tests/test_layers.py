@@ -11,7 +11,7 @@ each holds):
 - ``outputs`` (figures, timeline, viewer) and ``audit`` (replay, check), beside
   each other, neither importing the other;
 - ``execution``: the trial loop, resume, post-run work, helpers, sweeps;
-- ``cli`` (and ``__main__``) on top.
+- ``cli`` (and ``__main__``, and ``campaign``, the Python API of a campaign) on top.
 
 A module may import its own layer or one below it, never one above, and the
 module graph has no circle.
@@ -64,7 +64,7 @@ def imports(path: Path, known: set[str]) -> set[str]:
 def layer(module: str) -> str:
     if module in BASE:
         return "base"
-    if module in ("pipeline.cli", "pipeline.__main__"):
+    if module in ("pipeline.cli", "pipeline.__main__", "pipeline.campaign"):
         return "cli"
     parts = module.split(".")
     if len(parts) >= 2 and parts[1] in RANKS:

@@ -8,7 +8,7 @@ writes the manifest (each design ``waiting``), an empty finished log per design 
 records what was measured with :func:`record` (``python -m pipeline record DIR FILE``), which
 
 1. takes the run directory's lock and repairs what an interrupted record left (:func:`repair`);
-2. reads and checks the file (:func:`pipeline.store.measurements.read_measurement`): refused, with
+2. reads and checks the file (:func:`pipeline.store.measured.read_measurement`): refused, with
    nothing changed, when it is not a measured trial of this campaign, was recorded before (same
    SHA-256), or holds an applied input other than the logged one (a trial out of order);
 3. makes the measured :class:`~stages.artifacts.Trial` (:func:`stages.measure.measured_trial`) and
@@ -41,7 +41,8 @@ from pipeline.store.inputs import campaign_input, campaign_input_matches, input_
 from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
 from pipeline.store.manifest import (MANIFEST, DesignEntry, Manifest, Status, encode_manifest, new_manifest, read_manifest,
                                      write_manifest)
-from pipeline.store.measurements import Dims, Measurement, read_measurement
+from pipeline.store.measured import read_measurement
+from pipeline.store.measurements import Dims, Measurement
 from pipeline.store.rundir import RunLock, belongs, clear_run_dir, prepare_run_dir, refuse_links, run_config
 from stages.errors import StageError
 from stages.measure import Provenance, measured_trial
@@ -241,6 +242,23 @@ def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, d
         if derive or connect:
             _derive(run_dir, derive, figures, view, connect)
     return result
+
+
+def next_input(run_dir: Path, design: str | None = None) -> tuple[str, int, np.ndarray | None]:
+    """``(design, k, u)``: the design, the index of its next trial and that trial's input (None when
+    its campaign is complete or it failed), after :func:`repair` under the campaign's lock (so the
+    input files are there and match the log)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunDirError(f"{run_dir}: campaign directory not found")
+    with RunLock(run_dir):
+        refuse_links(run_dir)
+        state = open_campaign(run_dir, design)
+    entry = state.manifest.designs[state.design]
+    k = len(state.records)
+    if entry.status == Status.FAILED or k >= state.config.trials:
+        return state.design, k, None
+    return state.design, k, state.records[-1].input.u if state.records else state.case.u0
 
 
 def _derive(run_dir: Path, derive: bool, figures: bool, view: bool, connect: str | None) -> None:

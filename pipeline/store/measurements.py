@@ -1,9 +1,11 @@
 """Reading a measured trial: a CSV file or a ROS 2 bag in MCAP, checked and put onto the trial's samples.
 
-:func:`read_measurement` is the one entry point: it reads the file a user gives to ``python -m
-pipeline record`` (or :meth:`pipeline.campaign.Campaign.record`), checks everything about it and
-returns a :class:`Measurement`, or raises :class:`~pipeline.errors.MeasurementError` with one line
-that names the file and what is wrong.  Nothing here writes anything.
+The data of a measured trial (:class:`Measurement`, :class:`Dims`) and the CSV reader;
+:func:`pipeline.store.measured.read_measurement` is the one entry point (it dispatches a bag to
+:mod:`pipeline.store.bags`): it reads the file a user gives to ``python -m pipeline record`` (or
+:meth:`pipeline.campaign.Campaign.record`), checks everything about it and returns a
+:class:`Measurement`, or raises :class:`~pipeline.errors.MeasurementError` with one line that
+names the file and what is wrong.  Nothing here writes anything.
 
 CSV (``.csv``): a header, then one row per sample ``t = 0 .. N``.  Columns by name, in any order:
 ``t`` (the sample index, exactly ``0, 1, .., N``); the outputs ``y`` (or ``y1 .. ym``); the states
@@ -76,27 +78,6 @@ class Measurement:
 def file_sha256(path: Path) -> str:
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
-
-
-def read_measurement(path: Path, dims: Dims, spec) -> Measurement:
-    """The measured trial in the file at ``path`` for a campaign of ``dims``; ``spec`` is the run's
-    :class:`pipeline.config.MeasurementParams` (used for bags).  Raises :class:`MeasurementError`."""
-    path = Path(path)
-    if not path.exists() and not path.is_symlink():
-        raise MeasurementError(f"{path}: file not found")
-    if path.is_dir():
-        from pipeline.store.bags import read_bag
-
-        return read_bag(path, dims, spec)
-    suffix = path.suffix.lower()
-    if suffix == ".csv":
-        return read_csv(path, dims)
-    if suffix == ".mcap":
-        from pipeline.store.bags import read_bag
-
-        return read_bag(path, dims, spec)
-    raise MeasurementError(f"{path}: not a measured trial this package reads (a .csv file, a ROS 2 bag's .mcap "
-                           "file or a ROS 2 bag directory)")
 
 
 def _names(prefix: str, count: int) -> list[str]:
