@@ -197,6 +197,8 @@ def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> 
             write_campaign_input(run_dir, name, k, u)
             repaired.append(f"wrote {campaign_input(run_dir, name, k).relative_to(run_dir)} again")
     manifest.status = _campaign_status(manifest)
+    if manifest.outputs_pending:
+        repaired.append("the tables, figures and timeline of the last record were not written")
     if repaired:
         write_manifest(run_dir, manifest)
     return records, repaired
@@ -238,9 +240,13 @@ def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, d
     with RunLock(run_dir):
         refuse_links(run_dir)
         state = open_campaign(run_dir, design)
+        if derive or connect:
+            state.manifest.outputs_pending = True  # written with the trial's manifest: cleared once the outputs are
         result = _record(state, file)
         if derive or connect:
             _derive(run_dir, derive, figures, view, connect)
+            state.manifest.outputs_pending = False
+            write_manifest(run_dir, state.manifest)
     return result
 
 

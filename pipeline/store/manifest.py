@@ -209,6 +209,9 @@ class Manifest(_Record):
     status: Status
     inputs: dict[str, InputFile] = Field(default_factory=dict)
     resumed: list[Resumed] = Field(default_factory=list)
+    #: a campaign's record has logged its trial but not yet written the tables, figures and timeline
+    #: it was asked for (true while it writes them; a record killed then leaves it set)
+    outputs_pending: bool = False
 
     @model_validator(mode="after")
     def _designs_of_the_params(self) -> "Manifest":

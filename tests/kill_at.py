@@ -1,0 +1,64 @@
+"""Run ``python -m pipeline ARGS`` in this process and SIGKILL it at a named point of a record.
+
+``python tests/kill_at.py POINT COUNT ARGS...``: the process kills itself (SIGKILL: no cleanup, no
+``finally``) on the COUNT-th time it reaches POINT.  The package's own functions run unchanged; the
+points only say when to die:
+
+- ``rewrite``: on entering the log's one-step rewrite (before the trial's commit);
+- ``write_record``: inside the rewrite, on writing the COUNT-th trial to the temporary file;
+- ``replaced``: right after the temporary log was renamed over the log (the trial is in);
+- ``input``: on writing the next input file (after the commit);
+- ``manifest``: on writing the manifest (after the commit and the input file);
+- ``tables``: on writing the analysis tables (after everything of the record itself).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import pipeline.analysis.tables as tables  # noqa: E402
+import pipeline.execution.campaign as campaign  # noqa: E402
+import pipeline.store.log as log  # noqa: E402
+
+
+def main() -> int:
+    point, count, argv = sys.argv[1], int(sys.argv[2]), sys.argv[3:]
+    calls = [0]
+
+    def die_on(original, after: bool = False):
+        def wrapper(*args, **kwargs):
+            calls[0] += 1
+            if calls[0] == count and not after:
+                os.kill(os.getpid(), signal.SIGKILL)
+            result = original(*args, **kwargs)
+            if calls[0] == count and after:
+                os.kill(os.getpid(), signal.SIGKILL)
+            return result
+        return wrapper
+
+    if point == "rewrite":
+        original = log.LogWriter.rewrite.__func__
+        log.LogWriter.rewrite = classmethod(die_on(original))
+    elif point == "write_record":
+        log.LogWriter.write_record = die_on(log.LogWriter.write_record)
+    elif point == "replaced":
+        log.os.replace = die_on(os.replace, after=True)
+    elif point == "input":
+        campaign.write_campaign_input = die_on(campaign.write_campaign_input)
+    elif point == "manifest":
+        campaign.write_manifest = die_on(campaign.write_manifest)
+    elif point == "tables":
+        tables.write_tables = die_on(tables.write_tables)
+    else:
+        raise SystemExit(f"unknown point {point!r}")
+    from pipeline.cli import main as cli
+
+    return cli(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,336 @@
+"""Campaigns on a machine the pipeline does not simulate (``plant.name: external``, ``record``).
+
+The machine is stood in for by the case-study plant run here (``measure``) or, end to end, by the
+rig emulator process (``examples/rig_emulator.py``, tests/test_rig.py).  Oracles: a noise-free
+campaign with the state measured carries exactly the numbers of the simulated run of the same
+seed (its decoded artifacts equal bit for bit); every bad input is refused with exit 2 and a line
+naming the file and what is wrong, and no file of the campaign changes (SHA-256 of each before
+and after); a record killed at any point and recorded again leaves the log byte for byte the
+uninterrupted campaign's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.campaign import Campaign
+from pipeline.errors import MeasurementError, RunDirError, UserError
+from pipeline.store.log import read_log
+from stages.simulate.plants import PLANTS
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+CASE = ["plant.n=2", "plant.l=1", "plant.m=1", "designs=[poilc]", "trials=4"]
+
+
+def pipeline(*args, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd or ROOT, env=ENV, timeout=300)
+
+
+def measure(u: np.ndarray, path: Path, plant: str = "case_study", states: bool = True, applied: bool = True,
+            x0=None) -> Path:
+    """Play ``u`` on the plant as the machine would and write the measured trial as CSV."""
+    p = PLANTS[plant]()
+    N = len(u)
+    x = np.zeros((N + 1, p.n))
+    if x0 is not None:
+        x[0] = x0
+    for t in range(N):
+        x[t + 1] = p.step(x[t], u[t])
+    y = np.array([p.output(v) for v in x])
+    cols = {"t": [str(t) for t in range(N + 1)]}
+    names = ["y"] if p.m == 1 else [f"y{i + 1}" for i in range(p.m)]
+    for i, name in enumerate(names):
+        cols[name] = [repr(float(v)) for v in y[:, i]]
+    if states:
+        for i in range(p.n):
+            cols[f"x{i + 1}"] = [repr(float(v)) for v in x[:, i]]
+    if applied:
+        unames = ["u"] if p.l == 1 else [f"u{i + 1}" for i in range(p.l)]
+        for i, name in enumerate(unames):
+            cols[name] = [repr(float(v)) for v in u[:, i]] + [""]
+    path.write_text(",".join(cols) + "\n" + "\n".join(",".join(row) for row in zip(*cols.values())) + "\n")
+    return path
+
+
+def digests(directory: Path) -> dict[str, str]:
+    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+def run_campaign(out: Path, measured: Path, trials: int, overrides=CASE, **measure_kw) -> Campaign:
+    campaign = Campaign.start(out, overrides=[*overrides[:-1], f"trials={trials}"] if overrides is CASE else overrides)
+    measured.mkdir(exist_ok=True)
+    while not campaign.complete:
+        nxt = campaign.next_input()
+        campaign.record(measure(nxt.u, measured / f"trial_{nxt.trial:04d}.csv", **measure_kw))
+    return campaign
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "run"
+    r = pipeline("run", "--out", out, "--set", "designs=[poilc]", "--set", "trials=6", "--log-only", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
+    out = tmp_path / "rig"
+    r = pipeline("run", "--out", out, "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
+    assert r.returncode == 0, r.stderr
+    assert f"{out}/inputs/poilc/u_0000.csv" in r.stdout and "python -m pipeline record" in r.stdout
+    lines = (out / "inputs/poilc/u_0000.csv").read_text().splitlines()
+    assert lines[0] == "t,u" and len(lines) == 51
+    assert [int(line.split(",")[0]) for line in lines[1:]] == list(range(50))
+    u_csv = np.array([[float(line.split(",")[1])] for line in lines[1:]])
+    u_npy = np.load(out / "inputs/poilc/u_0000.npy")
+    u_sim = read_log(simulated / "poilc.mcap").trials[0].trial.u
+    assert np.array_equal(u_csv, u_sim) and np.array_equal(u_npy, u_sim)  # the same stream, the same u_0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["designs"]["poilc"]["status"] == "waiting" and manifest["designs"]["poilc"]["trials_completed"] == 0
+    assert read_log(out / "poilc.mcap").trials == []
+    # a campaign directory is a run directory of ours: check passes, analyse gives empty tables
+    assert pipeline("check", out).returncode == 0
+    assert pipeline("analyse", out).returncode == 0
+
+
+def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simulated):
+    campaign = run_campaign(tmp_path / "rig", tmp_path / "measured", trials=6)
+    assert campaign.complete and campaign.next_input() is None
+    sim, rig = read_log(simulated / "poilc.mcap"), read_log(tmp_path / "rig/poilc.mcap")
+    assert len(rig.trials) == 6
+    for a, b in zip(sim.trials, rig.trials):
+        assert a.model == b.model and a.gain == b.gain and a.input == b.input
+        for field in ("u", "x", "y0", "y", "r", "e"):
+            assert np.array_equal(getattr(a.trial, field), getattr(b.trial, field)), field
+        assert b.trial.jacobian_method == "unavailable" and b.measurement.file == f"trial_{b.trial.trial:04d}.csv"
+        assert b.measurement.sha256 == hashlib.sha256((tmp_path / "measured" / b.measurement.file).read_bytes()).hexdigest()
+    assert pipeline("replay", tmp_path / "rig").returncode == 0
+
+
+def test_every_command_reads_a_campaign_and_the_plant_checks_are_not_available(tmp_path):
+    import polars as pl
+
+    out = tmp_path / "rig"
+    run_campaign(out, tmp_path / "measured", trials=3)
+    for command in (("analyse", out), ("figures", out), ("view", out), ("replay", out), ("check", out)):
+        r = pipeline(*command)
+        assert r.returncode == 0, (command, r.stdout, r.stderr)
+    bounds = pl.read_parquet(out / "bounds.parquet")
+    na = bounds.filter(pl.col("note").str.starts_with("not available"))
+    assert {"Remark 2: ||I - J_k L_k|| < 1", "Theorem 4.2: sup ||e_k|| <= beta_e"} <= set(na["check"])
+    assert na["holds"].is_null().all()
+    model = bounds.filter(pl.col("check") == "model: ||I - G_k L_k|| < 1")
+    assert model.height == 1 and model["holds"][0] is not None  # what needs only the model still runs
+    metrics = pl.read_parquet(out / "metrics.parquet")
+    assert metrics["contraction_plant"].is_null().all() and metrics["contraction_model"].is_not_null().all()
+
+
+def test_record_prints_the_rmse_and_the_next_step_then_says_complete(tmp_path):
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=2"])
+    first = measure(campaign.next_input().u, tmp_path / "a.csv")
+    r = pipeline("record", out, first, "--no-figures", "--no-view")
+    assert r.returncode == 0, r.stderr
+    assert "recorded trial 0" in r.stdout and "RMSE by trial (1 of 2): 0: 1.95" in r.stdout
+    assert f"{out}/inputs/poilc/u_0001.csv" in r.stdout
+    assert (out / "metrics.parquet").is_file() and not (out / "run.rrd").exists()
+    second = measure(campaign.next_input().u, tmp_path / "b.csv")
+    r = pipeline("record", out, second, "--log-only")
+    assert r.returncode == 0 and "campaign complete: 2 of 2" in r.stdout
+    assert not (out / "inputs/poilc/u_0002.csv").exists()
+    r = pipeline("record", out, measure(np.zeros((50, 1)), tmp_path / "c.csv"))
+    assert r.returncode == 2 and "is complete" in r.stderr
+
+
+def test_a_mimo_campaign_without_the_applied_input(tmp_path):
+    over = ["plant.n=4", "plant.l=2", "plant.m=2", "designs=[poilc]", "trials=3", "poilc.lifting.basis=state"]
+    campaign = run_campaign(tmp_path / "rig", tmp_path / "m", 3, overrides=over, plant="mimo_linear", applied=False)
+    sim = tmp_path / "sim"
+    r = pipeline("run", "--out", sim, "--set", "plant.name=mimo_linear",
+                 *[a for kv in over[3:] for a in ("--set", kv)], "--log-only")
+    assert r.returncode == 0, r.stderr
+    for a, b in zip(read_log(sim / "poilc.mcap").trials, read_log(campaign.path / "poilc.mcap").trials):
+        assert a.model == b.model and a.input == b.input
+        assert not b.measurement.input_measured
+    assert (campaign.path / "inputs/poilc/u_0001.csv").read_text().startswith("t,u1,u2\n0,")
+
+
+# ------------------------------------------------------------------------------------ bad input
+
+
+@pytest.fixture
+def one_trial(tmp_path) -> tuple[Path, Path]:
+    """A campaign with one trial recorded (from ``done.csv``) and the next one's correct measurement."""
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=CASE)
+    done = measure(campaign.next_input().u, tmp_path / "done.csv")
+    campaign.record(done)
+    good = measure(campaign.next_input().u, tmp_path / "good.csv")
+    return out, good
+
+
+def _rows(path: Path) -> list[list[str]]:
+    return [line.split(",") for line in path.read_text().splitlines()]
+
+
+def _write(path: Path, rows) -> Path:
+    path.write_text("\n".join(",".join(r) for r in rows) + "\n")
+    return path
+
+
+def _bad(kind: str, good: Path, tmp: Path) -> tuple[Path, str]:
+    rows = _rows(good)
+    if kind == "too few samples":
+        return _write(tmp / "short.csv", rows[:-1]), "50 samples; expected 51 rows"
+    if kind == "a column missing":
+        return _write(tmp / "nox.csv", [r[:3] + r[4:] for r in rows]), "no column 'x2'"
+    if kind == "an unknown column":
+        return _write(tmp / "extra.csv", [r + (["w"] if i == 0 else ["1"]) for i, r in enumerate(rows)]), "unknown column 'w'"
+    if kind == "NaN":
+        rows[7][1] = "nan"
+        return _write(tmp / "nan.csv", rows), "row 8, column 'y': 'nan' is not finite"
+    if kind == "inf":
+        rows[3][2] = "-inf"
+        return _write(tmp / "inf.csv", rows), "'-inf' is not finite"
+    if kind == "text":
+        rows[3][2] = "oops"
+        return _write(tmp / "text.csv", rows), "'oops' is not a number"
+    if kind == "t out of order":
+        rows[4][0], rows[5][0] = rows[5][0], rows[4][0]
+        return _write(tmp / "t.csv", rows), "expected the sample indices"
+    if kind == "another applied input":
+        rows[10][4] = repr(float(rows[10][4]) + 0.01)
+        return _write(tmp / "u.csv", rows), "the applied input differs from the logged input of trial 1"
+    if kind == "a trial out of order":
+        return tmp / "done.csv", "already recorded as trial 0"
+    if kind == "binary named .csv":
+        (tmp / "bin.csv").write_bytes(bytes(range(256)) * 4)
+        return tmp / "bin.csv", "not a CSV file"
+    if kind == "CSV named .mcap":
+        (tmp / "trial.mcap").write_bytes(good.read_bytes())
+        return tmp / "trial.mcap", "trial.mcap"
+    if kind == "another extension":
+        (tmp / "trial.txt").write_bytes(good.read_bytes())
+        return tmp / "trial.txt", "not a measured trial this package reads"
+    if kind == "missing":
+        return tmp / "nothing.csv", "file not found"
+    raise AssertionError(kind)
+
+
+BAD = ["too few samples", "a column missing", "an unknown column", "NaN", "inf", "text", "t out of order",
+       "another applied input", "a trial out of order", "binary named .csv", "CSV named .mcap", "another extension",
+       "missing"]
+
+
+@pytest.mark.parametrize("kind", BAD)
+def test_bad_measured_files_are_refused_and_change_nothing(kind, one_trial, tmp_path):
+    out, good = one_trial
+    bad, message = _bad(kind, good, tmp_path)
+    before = digests(out)
+    r = pipeline("record", out, bad)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    line = r.stderr.strip()
+    assert len(line.splitlines()) == 1 and "Traceback" not in r.stderr
+    assert str(bad) in line and message in line, line
+    assert digests(out) == before
+    assert pipeline("record", out, good, "--log-only").returncode == 0  # and the campaign goes on
+
+
+def test_an_input_of_another_trial_is_named(tmp_path):
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=CASE)
+    u0 = campaign.next_input().u
+    campaign.record(measure(u0, tmp_path / "a.csv"))
+    # the rig played u_0000 again (a trial out of order), with another measurement (noise)
+    rows = _rows(measure(u0, tmp_path / "b.csv"))
+    rows[5][1] = repr(float(rows[5][1]) + 1e-3)
+    before = digests(out)
+    with pytest.raises(MeasurementError, match=r"the applied input is that of trial 0 \(u_0000\), not of trial 1"):
+        campaign.record(_write(tmp_path / "b.csv", rows))
+    assert digests(out) == before
+
+
+def test_record_refuses_what_is_not_a_campaign(tmp_path, simulated):
+    good = measure(np.zeros((50, 1)), tmp_path / "m.csv")
+    before = digests(simulated)
+    r = pipeline("record", simulated, good)
+    assert r.returncode == 2 and "not a campaign" in r.stderr and digests(simulated) == before
+    r = pipeline("record", tmp_path / "nowhere", good)
+    assert r.returncode == 2 and "campaign directory not found" in r.stderr
+    with pytest.raises(RunDirError, match="not a campaign"):
+        Campaign.open(simulated)
+
+
+def test_design_choice_and_the_other_commands_refusals(tmp_path):
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=[*CASE[:3], "designs=[poilc, ptype]", "trials=2"])
+    good = measure(campaign.next_input("ptype").u, tmp_path / "m.csv")
+    before = digests(out)
+    r = pipeline("record", out, good)
+    assert r.returncode == 2 and "name one with --design" in r.stderr
+    r = pipeline("record", out, good, "--design", "ddoilc")
+    assert r.returncode == 2 and "not a design of the campaign" in r.stderr
+    assert digests(out) == before
+    r = pipeline("record", out, good, "--design", "ptype", "--log-only")
+    assert r.returncode == 0, r.stderr
+    assert campaign.trials_completed("ptype") == 1 and campaign.trials_completed("poilc") == 0
+    r = pipeline("run", "--out", out, "--resume", "--set", "plant.name=external", *[a for kv in CASE[:3] for a in ("--set", kv)])
+    assert r.returncode == 2 and "continues with python -m pipeline record" in r.stderr
+    with pytest.raises(UserError):
+        from pipeline.config import load_config
+        from pipeline.execution.trials import run
+
+        run(load_config(None, ["plant.name=external", *CASE, f"out={tmp_path / 'x'}"])[0], "test")
+
+
+def test_the_declared_dimensions_are_checked(tmp_path):
+    r = pipeline("run", "--out", tmp_path / "a", "--set", "plant.name=external", "--set", "plant.n=2")
+    assert r.returncode == 2 and "set plant.l, plant.m" in r.stderr
+    r = pipeline("run", "--out", tmp_path / "b", "--set", "plant.n=2")
+    assert r.returncode == 2 and "declared only for plant.name: external" in r.stderr
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+# ------------------------------------------------------------------------------ crash safety
+
+POINTS = [("rewrite", 1), ("write_record", 2), ("replaced", 1), ("input", 1), ("manifest", 1), ("tables", 1)]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> tuple[Path, Path]:
+    base = tmp_path_factory.mktemp("whole")
+    campaign = run_campaign(base / "rig", base / "measured", trials=3)
+    return campaign.path, base / "measured"
+
+
+@pytest.mark.parametrize("point,count", POINTS)
+def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path, uninterrupted):
+    whole, measured = uninterrupted
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=3"])
+    campaign.record(measured / "trial_0000.csv")
+    killed = subprocess.run([sys.executable, str(ROOT / "tests/kill_at.py"), point, str(count), "record", str(out),
+                             str(measured / "trial_0001.csv"), "--no-figures", "--no-view"],
+                            capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
+    assert killed.returncode == -9, (killed.stdout, killed.stderr)
+    log = read_log(out / "poilc.mcap")
+    assert len(log.trials) in (1, 2) and log.incomplete is None  # the trial is in, or it is not
+    again = pipeline("record", out, measured / "trial_0001.csv", "--log-only")
+    assert again.returncode == 0, again.stderr
+    assert ("was recorded from this file by a record that was interrupted" in again.stdout) == (len(log.trials) == 2)
+    assert pipeline("record", out, measured / "trial_0002.csv", "--log-only").returncode == 0
+    assert (out / "poilc.mcap").read_bytes() == (whole / "poilc.mcap").read_bytes()
+    assert json.loads((out / "manifest.json").read_text())["designs"]["poilc"]["status"] == "complete"
+    r = pipeline("check", out)
+    assert r.returncode == 0, r.stdout
