@@ -34,6 +34,7 @@ poilc:
     degree: 2            # polynomial: highest monomial degree
     include_state: true  # psi(x) starts with x itself
     constant: false      # append the constant observable 1
+    delays: null         # null: lift the state x; d >= 1: lift [y(t)..y(t-d+1), u(t-1)..u(t-d+1)] (outputs only)
   window: current        # trials fed to EDMD: current | all | an integer w (the last w)
   rcond: null            # pseudo-inverse cut-off; null = max(shape) * eps
   bad_model: fail        # on a rejected model: fail | keep_previous

@@ -27,6 +27,7 @@ from stages.design import markov_blocks, free_response, solve, toeplitz
 from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, check_range
 from stages.errors import BadModelError, ParameterError, RiccatiError
 from stages.identify import Lifting, edmd
+from stages.identify.delays import delay_size, delay_trial
 from stages.update import lifted_update
 
 #: ``poilc.gain_storage: auto`` logs ``P`` and ``L`` in full up to this ``N*m``
@@ -38,7 +39,12 @@ Weight = FiniteFloat | list[FiniteFloat] | list[list[FiniteFloat]]
 
 
 class LiftingParams(Params):
-    """``poilc.lifting.*``: the observables ``psi(x)`` (see :mod:`stages.identify.lifting`)."""
+    """``poilc.lifting.*``: the observables ``psi(x)`` (see :mod:`stages.identify.lifting`).
+
+    ``delays``: None lifts the plant's state ``x``; an integer ``d`` lifts the delay vector
+    ``z(t) = [y(t), .., y(t-d+1), u(t-1), .., u(t-d+1)]`` of the outputs and inputs instead
+    (:mod:`stages.identify.delays`), for plants whose state is not measured.
+    """
 
     basis: Literal["tps", "gaussian", "polynomial", "state"] = "tps"
     n_centers: Annotated[int, Field(ge=1)] = 10
@@ -49,6 +55,7 @@ class LiftingParams(Params):
     degree: Annotated[int, Field(ge=1)] = 2
     include_state: bool = True
     constant: bool = False
+    delays: Annotated[int, Field(ge=1)] | None = None
 
 
 class PoilcParams(Params):
@@ -77,8 +84,9 @@ class KoopmanModel(Artifact):
     """The EDMD model in use after trial ``trial`` (eq. 27).
 
     - ``A``: ``(N_psi, N_psi)``, ``B``: ``(N_psi, l)``, ``C``: ``(m, N_psi)``;
-    - ``z0``: ``psi(x_k(0))``, ``(N_psi,)``;
-    - ``basis``, ``centers`` (``(n_centers, n)``, empty for non-radial bases);
+    - ``z0``: ``psi(x_k(0))``, ``(N_psi,)`` (``psi(z_k(0))`` with ``poilc.lifting.delays``);
+    - ``basis``, ``centers`` (``(n_centers, n)``, empty for non-radial bases; ``n`` is the
+      delay vector's length ``d*m + (d-1)*l`` with ``poilc.lifting.delays``);
     - ``window_start``: first trial of the data window;
     - ``spectral_radius`` of ``A`` and ``condition_number`` of ``[X1; U]`` for this
       trial's fit;
@@ -191,13 +199,19 @@ class Poilc(Design):
         """The trials EDMD fits on: the last ``memory`` of ``history`` (all when None)."""
         return history if self.memory is None else history[-self.memory :]
 
+    def lifted_view(self, trial: Trial) -> Trial:
+        """``trial`` with ``x`` the vectors the lifting takes: the state itself, or the delay vectors
+        (:func:`stages.identify.delays.delay_trial`) with ``poilc.lifting.delays``."""
+        d = self.params.lifting.delays
+        return trial if d is None else delay_trial(trial, d)
+
     def identify(self, history: Sequence[Trial], previous: KoopmanModel | None) -> KoopmanModel:
-        data = self.window(history)
+        data = [self.lifted_view(t) for t in self.window(history)]
         k = history[-1].trial
         fit = edmd(data, self.lifting, self.params.rcond)
         rejection = self.reject(fit)
         fields = dict(
-            trial=k, z0=self.lifting(history[-1].x[0])[0], basis=self.lifting.basis,
+            trial=k, z0=self.lifting(data[-1].x[0])[0], basis=self.lifting.basis,
             centers=self.lifting.centers, window_start=data[0].trial,
             spectral_radius=fit.spectral_radius, condition_number=fit.condition_number,
         )
@@ -244,24 +258,37 @@ class Poilc(Design):
         return NextInput(trial=trial.trial, u=lifted_update(trial.u, trial.e, gain.L))
 
 
+def lifted_dimension(lp: LiftingParams, n: int, l: int, m: int) -> int:  # noqa: E741
+    """The length of the vectors the lifting ``lp`` takes: the state's ``n``, or the delay vector's
+    ``d*m + (d-1)*l`` with ``poilc.lifting.delays = d``."""
+    return n if lp.delays is None else delay_size(lp.delays, l, m)
+
+
 def build(params: PoilcParams, setup: Setup) -> Poilc:
     lp = params.lifting
+    if lp.delays is None and setup.n == 0:
+        raise ParameterError("poilc.lifting.delays", "null with a plant of no measured state (n = 0)",
+                             "an integer d >= 1: POILC lifts the state, and this plant has no measured state; "
+                             "set poilc.lifting.delays to lift the delayed outputs and inputs instead")
+    n = lifted_dimension(lp, setup.n, setup.l, setup.m)
     if lp.basis in ("tps", "gaussian"):
         if lp.centers_file is not None:
             centers = setup.load_array("poilc.lifting.centers_file", lp.centers_file)
-            if centers.ndim == 1 and setup.n == 1:
+            if centers.ndim == 1 and n == 1:
                 centers = centers[:, None]
-            if centers.ndim != 2 or centers.shape[1] != setup.n:
-                raise ParameterError("poilc.lifting.centers_file", f"{lp.centers_file!r} of shape {centers.shape}", f"shape (n_centers, {setup.n})")
+            if centers.ndim != 2 or centers.shape[1] != n:
+                raise ParameterError("poilc.lifting.centers_file", f"{lp.centers_file!r} of shape {centers.shape}",
+                                     f"shape (n_centers, {n})" + ("" if lp.delays is None else
+                                                                       f" ({n} = d*m + (d-1)*l, the delay vector's length)"))
         else:
             check_range("poilc.lifting.centers_low", lp.centers_low, "poilc.lifting.centers_high", lp.centers_high)
-            centers = setup.rng("poilc.centers").uniform(lp.centers_low, lp.centers_high, size=(lp.n_centers, setup.n))
+            centers = setup.rng("poilc.centers").uniform(lp.centers_low, lp.centers_high, size=(lp.n_centers, n))
     else:
-        centers = np.zeros((0, setup.n))
+        centers = np.zeros((0, n))
     if lp.basis == "state" and not lp.include_state:
         raise ParameterError("poilc.lifting.include_state", "false with basis 'state'", "true (the lifting would be empty)")
     lifting = Lifting(
-        basis=lp.basis, n=setup.n, centers=centers, sigma=lp.sigma, degree=lp.degree,
+        basis=lp.basis, n=n, centers=centers, sigma=lp.sigma, degree=lp.degree,
         include_state=lp.include_state, constant=lp.constant,
     )
     Q = weight_matrix(params.Q, setup.N * setup.m, "poilc.Q")
@@ -281,7 +308,8 @@ def predict(model: KoopmanModel, gain: PoilcGain, previous: Trial | None, u: np.
 
 
 def lifting_size(lp: LiftingParams, n: int, n_centers: int | None = None) -> int:
-    """``N_psi`` of the lifting ``lp`` of an ``n``-state plant, by arithmetic alone."""
+    """``N_psi`` of the lifting ``lp`` of vectors of length ``n`` (the state's, or the delay vector's:
+    :func:`lifted_dimension`), by arithmetic alone."""
     size = n if lp.include_state else 0
     if lp.basis in ("tps", "gaussian"):
         size += lp.n_centers if n_centers is None else n_centers
@@ -293,13 +321,17 @@ def lifting_size(lp: LiftingParams, n: int, n_centers: int | None = None) -> int
 
 def footprint(params: PoilcParams, dims: Dims) -> list[tuple[str, str, int]]:
     """``Q``, ``R`` and the design's ``G_k``, ``P_k``, ``L_k``; the EDMD data of the window and ``A_k``."""
-    N, n, l, m = dims.N, dims.n, dims.l, dims.m  # noqa: E741
+    N, l, m = dims.N, dims.l, dims.m  # noqa: E741
+    lp = params.lifting
+    n = lifted_dimension(lp, dims.n, l, m)  # the lifting's argument: the state, or the delay vector
     w = params.window
     trials = 1 if w == "current" else dims.trials if w == "all" else min(w, dims.trials)
     T = N * trials  # samples in the data window
-    size = lifting_size(params.lifting, n)
-    radial = params.lifting.basis in ("tps", "gaussian")
-    data_keys = "poilc.lifting.n_centers" if radial else "poilc.lifting.degree" if params.lifting.basis == "polynomial" else "N"
+    size = lifting_size(lp, n)
+    radial = lp.basis in ("tps", "gaussian")
+    delays = "" if lp.delays is None else ", poilc.lifting.delays"
+    data_keys = "poilc.lifting.n_centers" if radial else "poilc.lifting.degree" if lp.basis == "polynomial" else "N"
+    data_keys += delays
     if w != "current":
         data_keys += ", poilc.window" + (", trials" if w == "all" else "")
     out = [
@@ -307,8 +339,11 @@ def footprint(params: PoilcParams, dims: Dims) -> list[tuple[str, str, int]]:
         (data_keys, "the lifted data X1, X2, [X1; U] of the window and A_k", 3 * size * T + size * size),
     ]
     if radial:
-        out.append(("poilc.lifting.n_centers", "the squared distances to the centres, (N+1) x n_centers x n",
-                    (N + 1) * params.lifting.n_centers * n))
+        out.append(("poilc.lifting.n_centers" + delays, "the squared distances to the centres, (N+1) x n_centers x n",
+                    (N + 1) * lp.n_centers * n))
+    if lp.delays is not None:
+        out.append(("poilc.lifting.delays" + ("" if w == "current" else ", poilc.window" + (", trials" if w == "all" else "")),
+                    "the delay vectors of the window, (N+1) x (d*m + (d-1)*l) per trial", (N + 1) * trials * n))
     return out
 
 
