@@ -36,14 +36,14 @@ import numpy as np
 from pipeline.errors import MeasurementError
 from pipeline.store.measurements import Dims, Measurement
 from pipeline.store.regular import kind
-from stages.measure.align import AlignmentError, Signal, align
+from stages.measure.align import AlignmentError, Signal, align, seconds
 
 FORMAT = "ros2-mcap"
 NS = 1_000_000_000
 #: the first bytes of a zstd frame: a message rosbag2 compressed one by one (``--compression-mode message``)
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
-#: the first bytes of an MCAP file
-MCAP_MAGIC = b"\x89MCAP"
+#: the first and the last bytes of an MCAP file
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 _NAME = r"[A-Za-z_][A-Za-z0-9_]*"
 _SEGMENT = re.compile(rf"({_NAME})(?:\[(\d+)\]|\[(\d*):(\d*)\])?")
@@ -312,7 +312,7 @@ def _check_channels(where: str, sources: list[_Source], channels: dict, schemas:
 
 def _damaged(where: str, exc: BaseException) -> MeasurementError:
     text = " ".join(str(exc).split())[:160] or type(exc).__name__
-    return MeasurementError(f"{where}: a damaged or incomplete MCAP file ({text})")
+    return MeasurementError(f"{where}: a damaged MCAP file ({text})")
 
 
 def read_bag(path: Path, dims: Dims, spec) -> Measurement:
@@ -334,6 +334,10 @@ def read_bag(path: Path, dims: Dims, spec) -> Measurement:
         if head != MCAP_MAGIC:
             what = "an empty file" if not head else "not an MCAP file (it does not begin with the MCAP magic bytes)"
             raise MeasurementError(f"{where}: {what}; expected a ROS 2 bag recorded in MCAP (ros2 bag record -s mcap)")
+        f.seek(max(0, before.st_size - len(MCAP_MAGIC)))
+        if before.st_size < 2 * len(MCAP_MAGIC) or f.read() != MCAP_MAGIC:
+            raise MeasurementError(f"{where}: an incomplete MCAP file (it does not end with the MCAP magic bytes: "
+                                   f"truncated, or still being recorded?)")
         f.seek(0)
         try:
             reader = make_reader(f, validate_crcs=True)
@@ -401,7 +405,7 @@ def _read_messages(where: str, reader, by_topic: dict[str, list[_Source]], clock
         topic = channel.topic
         number = seen[topic] = seen.get(topic, 0) + 1
         count += 1
-        at = f"message {number} on {topic!r} (log time {message.log_time / NS:.9f} s)"
+        at = f"message {number} on {topic!r} (log time {seconds(message.log_time)})"
         decoder = decoders.get(channel.id)
         if decoder is None:
             try:
@@ -448,9 +452,10 @@ def _read_messages(where: str, reader, by_topic: dict[str, list[_Source]], clock
                 if source.values:
                     raise MeasurementError(f"{where}: measurement.{source.name}.field {source.field!r}: {at} gives "
                                            f"{got}, the earlier messages {len(source.values[0])}")
+                hint = (f" (select them with an index or a slice, e.g. {source.steps[-1].name}[0:{source.channels}])"
+                        if len(values) > source.channels and source.steps[-1].slice is None else "")
                 raise MeasurementError(f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r} gives "
-                                       f"{got} per message; the campaign declares {source.what} (select them with "
-                                       f"an index or a slice, e.g. {source.steps[-1].name}[0:{source.channels}])")
+                                       f"{got} per message; the campaign declares {source.what}{hint}")
             source.stamps.append(t)
             source.values.append(values)
     return count
