@@ -52,9 +52,11 @@ from pathlib import Path
 import numpy as np
 
 try:
+    from stages.errors import StageError
     from stages.simulate import resolve_plant, simulate
 except ImportError:  # run from a checkout without the package installed
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from stages.errors import StageError
     from stages.simulate import resolve_plant, simulate
 
 NS = 1_000_000_000
@@ -154,7 +156,10 @@ def read_input(path: Path, N: int, l: int) -> np.ndarray:  # noqa: E741
 
 def run_plant(plant_name: str, params: dict, u: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """``(x(0..N), y(0..N))`` of the plant driven by ``u``, as :func:`stages.simulate.simulate`."""
-    plant = resolve_plant(plant_name, "--plant")
+    try:
+        plant = resolve_plant(plant_name, "--plant")
+    except Exception as exc:  # an unknown key, a module that does not import
+        raise RigError(str(exc)) from None
     declared = params["plant"]
     for key in ("l", "m"):
         if getattr(plant, key) != declared.get(key):
@@ -166,7 +171,10 @@ def run_plant(plant_name: str, params: dict, u: np.ndarray, k: int) -> tuple[np.
     x0 = np.zeros(plant.n) if declared.get("x0") is None else np.asarray(declared["x0"], dtype=float)
     if x0.shape != (plant.n,):
         raise RigError(f"plant.x0 has {x0.size} values; --plant {plant_name} has n = {plant.n} states")
-    trial = simulate(plant, u, x0, np.zeros((u.shape[0], plant.m)), k, bound=declared.get("bound") or 1e6)
+    try:
+        trial = simulate(plant, u, x0, np.zeros((u.shape[0], plant.m)), k, bound=declared.get("bound") or 1e6)
+    except StageError as exc:  # the plant diverged or raised
+        raise RigError(f"the machine (--plant {plant_name}) failed: {exc}") from None
     return trial.x, np.vstack([trial.y0[None, :], trial.y])
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from pipeline.errors import MeasurementError
 from pipeline.store.measurements import Dims, Measurement
 from pipeline.store.regular import kind
-from stages.measure.align import AlignmentError, Signal, align, seconds
+from stages.measure.align import INT64_MAX, AlignmentError, Signal, align, seconds
 
 FORMAT = "ros2-mcap"
 NS = 1_000_000_000
@@ -441,6 +441,8 @@ def _read_messages(where: str, reader, by_topic: dict[str, list[_Source]], clock
                 raise MeasurementError(f"{where}: {at} has no header.stamp (sec, nanosec)") from None
         else:
             t = int(message.log_time)
+        if not -INT64_MAX <= t <= INT64_MAX:
+            raise MeasurementError(f"{where}: {at} has the time {t} ns, beyond what a stamp holds")
         for source in by_topic[topic]:
             try:
                 values = extract(decoded, source.steps, source.field)
