@@ -235,6 +235,33 @@ def test_zstd_message_compression_and_chunk_compression(tmp_path, trial):
     assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
 
 
+def test_an_mcap_without_summary_or_index(tmp_path, trial):
+    """An MCAP with no summary section (a writer that could not seek back): read by reading through."""
+    from mcap.writer import IndexType
+    from mcap.writer import Writer as McapWriter
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    y, x, u = trial
+    definition = STORE.generate_msgdef(MULTIARRAY, ros_version=2)[0]
+    encode = serialize_dynamic(MULTIARRAY, definition)[MULTIARRAY]
+    path = tmp_path / "plain.mcap"
+    with open(path, "wb") as f:
+        writer = McapWriter(f, index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False,
+                            use_statistics=False, use_summary_offsets=False, use_chunking=False)
+        writer.start("ros2", "test")
+        schema = writer.register_schema(MULTIARRAY, "ros2msg", definition.encode())
+        ids = {}
+        for topic, stamp, msg in grid_messages(trial):
+            if topic not in ids:
+                ids[topic] = writer.register_channel(topic, "cdr", schema)
+            data = encode({"layout": {"dim": [], "data_offset": 0}, "data": msg.data.tolist()})
+            writer.add_message(ids[topic], stamp, data, stamp)
+        writer.finish()
+    got = read_measurement(path, DIMS, spec())
+    assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+    refused(path, r"no topic '/nope'", measurement=spec(y=SignalSource(topic="/nope", field="data")))
+
+
 # --- resampling ------------------------------------------------------------------------------
 
 def test_one_dropped_message_is_bridged(tmp_path, trial):
