@@ -14,9 +14,24 @@ plant:
   name: case_study       # a registered plant, or module:attribute
   x0: null               # initial state x_k(0); null = zeros
   bound: 1.0e+6          # |x(t)| or |y(t)| above this ends the design as diverged
+  # plant.name: external -- a machine whose trials are measured and recorded (docs/rig.md):
+  n: null                # measured states (0: outputs only); external only, as l and m
+  l: null                # inputs
+  m: null                # outputs
+  dt: 1.0                # sample period, seconds (the grid a ROS 2 bag is resampled onto)
 
 reference:
   name: case_study       # 0.8 sin(2 pi t/50) + 2 sin(2 pi t/25) + sin(2 pi t/10)
+
+measurement:             # how `record` reads a ROS 2 bag of plant.name: external (a CSV names its columns)
+  y: null                # {topic: /plant/y, field: data}: the outputs (required for a bag)
+  x: null                # likewise the measured states, when plant.n > 0
+  u: null                # likewise the applied input (optional; the trigger of start: input)
+  start: input           # sample 0 at the first u message (input) or at start_time (time)
+  start_time: null       # seconds on the bag's clock, for start: time
+  clock: auto            # a message's time: header.stamp (header), receive time (log), auto: header if it has one
+  max_gap: 2.5           # longest gap between messages a sample may be interpolated across, in periods
+  u_tolerance: 1.0e-6    # a measured applied input must equal the logged one to this * max(1, |u|)
 
 initial_input:
   file: null             # .npy/.csv of shape (N,) or (N, l); null = draw U[low, high]

@@ -146,6 +146,18 @@ class SignalSource(Section):
     topic: Annotated[str, Field(min_length=1)]
     field: Annotated[str, Field(min_length=1)]
 
+    @field_validator("field")
+    @classmethod
+    def _field_path(cls, value: str) -> str:
+        if not FIELD_PATH.fullmatch(value):
+            raise ValueError(f"{value!r} is not a field path: attribute names separated by dots, each optionally "
+                             "indexed [i] or sliced [i:j], e.g. data, position[1], position[0:2]")
+        return value
+
+
+#: a field path in a ROS 2 message (``position``, ``position[1]``, ``position[0:2]``, ``points[0].x``)
+FIELD_PATH = re.compile(r"[A-Za-z_]\w*(\[\d*(:\d*)?\])?(\.[A-Za-z_]\w*(\[\d*(:\d*)?\])?)*")
+
 
 class MeasurementParams(Section):
     """``measurement.*``: how ``record`` reads a measured trial of ``plant.name: external`` from a ROS 2
@@ -202,6 +214,12 @@ class CommonParams(Section):
     reference: ReferenceParams = ReferenceParams()
     initial_input: InitialInputParams = InitialInputParams()
     measurement: MeasurementParams = MeasurementParams()
+
+    @model_validator(mode="after")
+    def _measured_states_declared(self):
+        if self.measurement.x is not None and self.plant.name == EXTERNAL and self.plant.n == 0:
+            raise ValueError("measurement.x: set, but plant.n = 0 declares no measured state; remove it or set plant.n")
+        return self
 
     @field_validator("designs")
     @classmethod
@@ -325,6 +343,8 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
         return f"{source}: unknown parameter {key!r} (value {found!r}); check the spelling against params.yaml"
     expected = "; or ".join(dict.fromkeys(e["msg"].removeprefix("Value error, ") for e in errs))
     more = f" (and {len(grouped) - 1} more invalid parameter(s))" if len(grouped) > 1 else ""
+    if errs[0]["type"] == "value_error" and isinstance(found, dict):  # a check across a section: its message names the keys
+        return f"{source}: {expected}{more}"
     return f"{source}: {key or 'parameters'} = {found!r}: {expected}{more}"
 
 
