@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -17,7 +18,7 @@ from rerun.chunk import RrdReader  # noqa: E402
 from pipeline.outputs import timeline as view  # noqa: E402
 from pipeline.outputs import viewer  # noqa: E402
 from pipeline.analysis.tables import metrics  # noqa: E402
-from pipeline.store.rundir import read_run
+from pipeline.store.rundir import read_run  # noqa: E402
 from stages.design import toeplitz  # noqa: E402
 
 SIGNALS = ("y", "r", "u", "e")
@@ -66,6 +67,53 @@ def tensor_at(chunks, entity, trial, name="Tensor:data"):
             buffer = cell["buffer"]
             return np.asarray(buffer.value.values).reshape(cell["shape"].as_py())
     raise AssertionError(f"{entity}: no tensor at trial {trial}")
+
+
+_MESSAGE = re.compile(r"^StoreInfo \{\n\s+store_id: StoreId\(\n\s+(?P<info>\w+),"
+                      r"|^Chunk\((?P<chunk>[^)\s]+)\)|^(?P<activation>BlueprintActivationCommand\(.*\))$", re.M)
+
+
+def rrd_messages(path):
+    """The messages of the .rrd (or saved stream) at ``path`` in file order, as ``(kind, store)``:
+    kind ``info`` (a store's SetStoreInfo), ``chunk`` or ``activation`` (BlueprintActivationCommand,
+    store ``blueprint``, with its text as third element), store ``recording`` or ``blueprint``.
+
+    The order is that of ``rerun rrd print`` (rerun's own decoder, which prints the messages as it
+    reads them); which store a chunk belongs to comes from the chunk ids of rerun's RrdReader for each
+    store (every printed chunk must be in exactly one of them).
+    """
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a saved stream has no footer: rerun warns, then scans it
+        reader = RrdReader(path)
+        stores = {kind: set() for kind in ("recording", "blueprint")}
+        for entry in reader.recordings() + reader.blueprints():
+            stores[entry.kind] |= {chunk.id for chunk in reader.stream(store=entry).to_chunks()}
+    out = subprocess.run([str(viewer.rerun_executable()), "rrd", "print", str(path)],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    messages = []
+    for m in _MESSAGE.finditer(out):
+        if m["info"]:
+            messages.append(("info", m["info"].lower()))
+        elif m["chunk"]:
+            (store,) = [kind for kind, ids in stores.items() if m["chunk"] in ids]
+            messages.append(("chunk", store))
+        else:
+            messages.append(("activation", "blueprint", m["activation"]))
+    assert sum(kind == "chunk" for kind, *_ in messages) == sum(map(len, stores.values()))
+    return messages
+
+
+def assert_blueprint_first(messages):
+    """The blueprint (its store info, chunks and activation command) before any recording chunk."""
+    chunks = [i for i, (kind, store, *_) in enumerate(messages) if kind == "chunk" and store == "recording"]
+    blueprint = [i for i, (_, store, *_) in enumerate(messages) if store == "blueprint"]
+    activation = [m for m in messages if m[0] == "activation"]
+    assert chunks and blueprint and activation
+    assert max(blueprint) < min(chunks), messages[: max(blueprint) + 1]
+    # the layout is the default one, not forced over what the user arranged
+    assert all("make_active: false, make_default: true" in m[2] for m in activation)
 
 
 @pytest.fixture(scope="module")
@@ -327,3 +375,30 @@ def test_multi_channel_signals_get_one_entity_per_channel(tmp_path):
     assert scalar_rows(chunks, "mimo/signals/y/1")[(2, 3)] == records[2].trial.y[2, 1]
     assert scalar_rows(chunks, "mimo/signals/u/2")[(1, 0)] == records[1].trial.u[0, 2]
     assert "mimo/profile/u/2" in chunks and "mimo/metrics_log10/rmse" in chunks
+
+
+def test_the_blueprint_comes_before_the_data(written):
+    """A viewer reading the file (or a stream) as it arrives has the layout before the first data."""
+    path, chunks, reader = written
+    messages = rrd_messages(path)
+    assert_blueprint_first(messages)
+    # every message of the recording is there (the same chunks the reader decodes)
+    assert sum(1 for kind, store, *_ in messages if kind == "chunk" and store == "recording") == \
+        len(reader.stream().to_chunks())
+
+
+def test_the_order_check_sees_a_blueprint_sent_last(tmp_path):
+    """The check of the test above on a file whose blueprint is sent after the data (as it was): it fails."""
+    import rerun.blueprint as rrb
+
+    rec = rr.RecordingStream("order-check", recording_id="00000000-0000-4000-8000-000000000001", send_properties=False)
+    rec.save(tmp_path / "late.rrd")
+    rec.send_columns("a/s", indexes=[rr.TimeColumn("trial", sequence=np.arange(3))],
+                     columns=rr.Scalars.columns(scalars=np.arange(3.0)))
+    rec.flush()
+    rec.send_blueprint(rrb.Blueprint(rrb.TimeSeriesView(origin="a")), make_active=False, make_default=True)
+    rec.flush()
+    rec.disconnect()
+    with pytest.raises(AssertionError):
+        assert_blueprint_first(rrd_messages(tmp_path / "late.rrd"))
+

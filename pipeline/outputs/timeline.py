@@ -58,6 +58,17 @@ and of ``e`` of the current trial for POILC (the first design if there is no
 POILC); right, tabs with POILC's ``A_k``, ``G_k``, ``L_k`` and the plant
 Jacobian as tensors (the ones of these that exist, for another focus design).
 
+The blueprint is made from the entities actually logged, and still goes first: the
+recording is logged into the stream's buffer with no sink attached, then the sink
+(the file) is attached with the blueprint as its default, and rerun
+sends the blueprint's store, chunks and activation command (``make_active=False,
+make_default=True``) before the buffered recording.  A viewer reading the file or
+the stream as it arrives shows this layout from the first data on, not its own
+heuristic one until the end.  The price is that the whole recording is held in
+memory before it is written: for the default run (an 11 MB ``run.rrd``) the peak
+resident size of writing it went from 234 to 251 MB, the time stayed 0.7 s, and
+``rerun rrd compare --unordered`` finds the data of the two files equal.
+
 Recording
 ---------
 Application id ``poilc``; the recording id is a UUID5 of the manifest's
@@ -80,6 +91,7 @@ it starts the ``rerun`` binary of the installed ``rerun-sdk`` on the file,
 detached (own session, no stdin/stdout/stderr) and returns at once.  Without one
 it starts nothing and the message says to run ``rerun <path>`` on a machine with
 a display.
+
 """
 
 from __future__ import annotations
@@ -382,23 +394,8 @@ class _Writer:
 # ------------------------------------------------------------------------- entry
 
 
-def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, path: Path | None = None,
-              *, manifest: Mapping | None = None, sources: str | None = None) -> Path:
-    """Write the rerun recording of a run to ``path`` (default ``run_dir/run.rrd``); return the path.
-
-    ``logs`` and ``metrics`` are what :func:`pipeline.analysis.read_run` and
-    :func:`pipeline.analysis.metrics` give; ``manifest`` defaults to the run
-    directory's (used for the recording id, name and start time, and logged as
-    ``run/manifest``; a missing manifest is not an error).  The file is written
-    to a temporary file in the same directory and renamed into place, so
-    ``path`` is either the previous file or the complete new one; the temporary
-    file is removed on failure.  Raises :class:`ViewError` when the file cannot
-    be written (an unwritable directory, rerun disabled by ``RERUN=off``).
-    """
-    import rerun as rr
-
-    run_dir = Path(run_dir)
-    path = Path(path) if path is not None else run_dir / RRD_NAME
+def _manifest_of(run_dir: Path, manifest: "Manifest | Mapping | None") -> Mapping | None:
+    """``manifest`` as JSON, or the run directory's when None (a missing manifest is not an error)."""
     if manifest is None:
         try:
             from pipeline.store.manifest import read_manifest
@@ -406,25 +403,27 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
             manifest = read_manifest(run_dir)
         except PipelineError:
             manifest = None
-    manifest = _as_json(manifest)
-    if not path.parent.is_dir():
-        raise ViewError(f"{path}: cannot write the rerun file (no directory {path.parent})")
-    replaceable(path)  # never a device or FIFO (`view --out /dev/null`) replaced by a file
-    # created by rerun itself (so with the usual permissions); the random part keeps
-    # concurrent writers apart, the leading dot keeps it out of the way
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
-    rec = None
+    return _as_json(manifest)
+
+
+def _record(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, manifest: Mapping | None,
+            sources: str | None, what: str):
+    """A recording stream holding the whole run, not yet attached to a sink, and its blueprint.
+
+    A new stream buffers what is logged until a sink is attached; the sink is then
+    attached with the blueprint as its default (``save(..., default_blueprint=)``),
+    and rerun writes the blueprint first,
+    then the buffered recording.  So the blueprint is made from the entities actually
+    logged and still comes before the data.  ``what`` names the destination in errors.
+    """
+    import rerun as rr
+
+    rid = recording_id(manifest, run_dir)
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
+    if not rr.is_enabled(recording=rec):
+        raise ViewError(f"{what}: rerun logging is disabled (RERUN={os.environ.get('RERUN', '')!r}); unset RERUN")
     try:
-        rid = recording_id(manifest, run_dir)
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
-        if not rr.is_enabled(recording=rec):
-            rec = None
-            raise ViewError(f"{path}: rerun logging is disabled (RERUN={os.environ.get('RERUN', '')!r}); unset RERUN")
         writer = _Writer(rec)
-        try:
-            rec.save(tmp)
-        except RuntimeError as exc:  # rerun's "Failed to create file: ..."
-            raise ViewError(f"{path}: cannot write the rerun file ({exc})") from exc
         rec.send_recording_name(run_dir.name or str(run_dir))
         nanos = _created_nanos(manifest)
         if nanos is not None:
@@ -445,9 +444,48 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
             writer.signals(name, log)
             writer.matrices(name, log)
         designs = [name for name, log in logs.items() if log.trials]
-        # sent last, from the entities actually logged; default, not active: a
-        # layout the user changed in the viewer is kept until "reset blueprint"
-        rec.send_blueprint(blueprint(designs, writer.entities, TRIAL), make_active=False, make_default=True)
+        rec.flush()  # everything into the stream's buffer, ahead of the sink
+    except BaseException:
+        try:
+            rec.disconnect()
+        except Exception:
+            pass
+        raise
+    return rec, rid, blueprint(designs, writer.entities, TRIAL)
+
+
+def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, path: Path | None = None,
+              *, manifest: Mapping | None = None, sources: str | None = None) -> Path:
+    """Write the rerun recording of a run to ``path`` (default ``run_dir/run.rrd``); return the path.
+
+    ``logs`` and ``metrics`` are what :func:`pipeline.analysis.read_run` and
+    :func:`pipeline.analysis.metrics` give; ``manifest`` defaults to the run
+    directory's (used for the recording id, name and start time, and logged as
+    ``run/manifest``; a missing manifest is not an error).  The blueprint is the
+    file's first message, before the data.  The file is written
+    to a temporary file in the same directory and renamed into place, so
+    ``path`` is either the previous file or the complete new one; the temporary
+    file is removed on failure.  Raises :class:`ViewError` when the file cannot
+    be written (an unwritable directory, rerun disabled by ``RERUN=off``).
+    """
+    run_dir = Path(run_dir)
+    path = Path(path) if path is not None else run_dir / RRD_NAME
+    manifest = _manifest_of(run_dir, manifest)
+    if not path.parent.is_dir():
+        raise ViewError(f"{path}: cannot write the rerun file (no directory {path.parent})")
+    replaceable(path)  # never a device or FIFO (`view --out /dev/null`) replaced by a file
+    # created by rerun itself (so with the usual permissions); the random part keeps
+    # concurrent writers apart, the leading dot keeps it out of the way
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    rec = None
+    try:
+        rec, rid, bp = _record(run_dir, logs, metrics, manifest, sources, str(path))
+        # default, not active: a layout the user changed in the viewer is kept until
+        # "reset blueprint"; rerun writes it first, then the buffered recording
+        try:
+            rec.save(tmp, default_blueprint=bp)
+        except RuntimeError as exc:  # rerun's "Failed to create file: ..."
+            raise ViewError(f"{path}: cannot write the rerun file ({exc})") from exc
         rec.flush()
         rec.disconnect()  # finalizes the file sink: footer written, file closed
         rec = None
