@@ -216,7 +216,7 @@ def test_recording_and_blueprint(run, written, tmp_path):
                 bp.setdefault(name, []).extend(batch.column(name).to_pylist())
     names = {n for cell in bp["ViewBlueprint:display_name"] for n in cell}
     assert {"log10 RMSE per trial", "POILC y vs r over t (current trial)",
-            "POILC A_k", "POILC G_k", "POILC L_k"} <= names
+            "POILC A_k", "POILC G_k", "POILC L_k", "POILC plant Jacobian"} <= names
     queries = {q for cell in bp["ViewContents:query"] for q in cell}
     assert "+ /ddpilc/metrics_log10/rmse" in queries and "+ /poilc/profile/y" in queries
     assert bp["TimePanelBlueprint:timeline"] == [["trial"]]
@@ -402,3 +402,70 @@ def test_the_order_check_sees_a_blueprint_sent_last(tmp_path):
     with pytest.raises(AssertionError):
         assert_blueprint_first(rrd_messages(tmp_path / "late.rrd"))
 
+
+#: the metrics columns of checks that need the plant's Jacobian: null for a measured trial
+BOUND_COLUMNS = ("contraction_plant", "contraction_plant_input", "model_error_jacobian", "product_42",
+                 "product_50", "norm_J", "norm_d_tilde")
+
+
+@pytest.fixture(scope="module")
+def measured(run, tmp_path_factory):
+    """The small run's POILC and DDOILC trials as measured ones (no Jacobian), through a log and back."""
+    from dataclasses import replace
+
+    from pipeline.store.log import LogWriter, read_log
+    from stages.measure import is_measured, measured_trial
+
+    run_dir, manifest, logs, frame = run
+    out = tmp_path_factory.mktemp("measured")
+    decoded = {}
+    for design in ("poilc", "ddoilc"):
+        records = []
+        for rec in logs[design].trials:
+            t = rec.trial
+            trial = measured_trial(t.trial, t.u, np.vstack([t.y0[None, :], t.y]), t.x, t.r)
+            records.append(replace(rec, trial=trial))
+        LogWriter.rewrite(out / f"{design}.mcap", design, dict(logs[design].metadata), records)
+        decoded[design] = read_log(out / f"{design}.mcap", design)
+        assert all(is_measured(r.trial) and r.trial.fx.shape[0] == 0 for r in decoded[design].trials)
+    # the campaign's metrics: the bound-check columns null (of type Null, as analyse writes them when
+    # no trial has a value), and one numeric column null for some trials only
+    rows = frame.filter(pl.col("design").is_in(list(decoded)))
+    rows = rows.with_columns(*(pl.lit(None, dtype=pl.Null).alias(c) for c in BOUND_COLUMNS if c in rows.columns),
+                             all_null=pl.lit(None, dtype=pl.Float64),
+                             J=pl.when(pl.col("trial") % 2 == 0).then(pl.col("J")).otherwise(None))
+    assert rows.schema["norm_J"] == pl.Null
+    path = view.write_rrd(out, decoded, rows, out / "run.rrd", manifest=manifest)
+    return decoded, rows, path
+
+
+def test_measured_trials_have_no_plant_jacobian(measured, written):
+    decoded, rows, path = measured
+    chunks, reader = read_rrd(path)
+    assert not [e for e in chunks if "/plant/" in e]
+    assert "poilc/plant/jacobian" in written[1] and "ddoilc/plant/jacobian" in written[1]  # simulated: there
+    names = set()
+    for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            names |= {n for cell in batch.column("ViewBlueprint:display_name").to_pylist() for n in cell}
+    assert {"POILC A_k", "POILC G_k", "POILC L_k"} <= names
+    assert not [n for n in names if "Jacobian" in n]
+    # everything else is logged as for a simulated trial
+    log = decoded["poilc"]
+    assert scalar_rows(chunks, "poilc/signals/y")[(2, 5)] == log.trials[2].trial.y[4, 0]
+    np.testing.assert_array_equal(tensor_at(chunks, "poilc/model/A", 1), log.trials[1].model.A)
+
+
+def test_null_metric_columns_of_measured_trials(measured):
+    decoded, rows, path = measured
+    chunks, _ = read_rrd(path)
+    for design in decoded:
+        for name in (*BOUND_COLUMNS, "all_null"):
+            assert f"{design}/metrics/{name}" not in chunks
+        own = rows.filter(pl.col("design") == design)
+        expected = {(k, None): v for k, v in zip(own["trial"], own["J"]) if v is not None}
+        if design == "poilc":  # J null for the odd trials: only the others logged
+            assert expected and scalar_rows(chunks, "poilc/metrics/J") == expected
+            assert {k for k, _ in scalar_rows(chunks, "poilc/metrics_log10/J")} == {k for k, _ in expected}
+        assert sorted(column(chunks, f"{design}/metrics/rmse", "trial")) == [r.trial.trial for r in decoded[design].trials]

@@ -44,8 +44,13 @@ Entity tree (``<d>`` is the design name, ``<f>`` a field name)
   ``<d>/model/G``, the lifted model ``G_k`` (their block Toeplitz matrix).
 - ``<d>/plant/jacobian``: ``Tensor`` on ``trial``, the plant's lifted Jacobian
   along the trial, for POILC and DDOILC (to compare with ``G_k`` and ``Phi_k``;
-  :data:`JACOBIAN_DESIGNS`).
+  :data:`JACOBIAN_DESIGNS`).  Simulated trials only: a measured trial (a campaign's,
+  ``jacobian_method == "unavailable"``, :func:`stages.measure.is_measured`) has no
+  Jacobian, so a campaign has no ``plant`` entities.  Its bound-check metrics are
+  null and, as any null, not logged.
 - ``run/manifest``: static ``TextDocument``, the manifest as JSON.
+- ``run/sources``: static ``TextDocument``, the SHA-256 of the logs it was made from
+  (:func:`pipeline.store.rundir.sources_digest`; ``check`` compares it).
 
 Arrays are logged as they are in the log (float64), so values round-trip exactly.
 
@@ -56,7 +61,8 @@ changed is kept) opens on the ``trial`` timeline with: left, ``log10 RMSE`` and
 ``RMSE`` of all designs against the trial; middle, bar charts of ``y`` and ``r``
 and of ``e`` of the current trial for POILC (the first design if there is no
 POILC); right, tabs with POILC's ``A_k``, ``G_k``, ``L_k`` and the plant
-Jacobian as tensors (the ones of these that exist, for another focus design).
+Jacobian as tensors (the ones of these that exist, for another focus design; no
+plant Jacobian when no trial has one, as in a campaign).
 
 The blueprint is made from the entities actually logged, and still goes first: the
 recording is logged into the stream's buffer with no sink attached, then the sink
@@ -113,6 +119,7 @@ from pipeline.store.atomic import replaceable
 from pipeline.store.manifest import Manifest
 from pipeline.store.rundir import RRD_FILE, SOURCES_ENTITY
 from stages.artifacts import field_kinds
+from stages.measure import is_measured
 
 if TYPE_CHECKING:
     import polars as pl
@@ -353,7 +360,7 @@ class _Writer:
             markov = getattr(rec.gain, "markov", None)
             if isinstance(markov, np.ndarray) and markov.ndim == 3 and "G" not in field_kinds(type(rec.model)):
                 groups.setdefault(("model", "G"), []).append((k, toeplitz(markov)))
-            if design in JACOBIAN_DESIGNS:
+            if design in JACOBIAN_DESIGNS and not is_measured(rec.trial):  # a measured plant has none
                 groups.setdefault(("plant", "jacobian"), []).append((k, np.asarray(rec.trial.jacobian)))
         for (part, field), pairs in groups.items():
             pairs = [(k, a) for k, a in pairs if a.ndim and a.size]  # empty: e.g. no centers
