@@ -3,7 +3,9 @@
 :func:`write_rrd` turns the decoded design logs and the per-trial metrics table
 into one rerun recording (an ``.rrd`` file) with a default blueprint;
 :func:`spawn_viewer` opens the viewer on it when there is a display.  Nothing in
-:func:`write_rrd` touches the network or starts a viewer.
+:func:`write_rrd` touches the network or starts a viewer.  :func:`stream_rrd` and
+:func:`stream_view` send the same recording to a viewer that is already running
+(``--connect``; see Streaming below).
 
 Timelines
 ---------
@@ -66,7 +68,7 @@ plant Jacobian when no trial has one, as in a campaign).
 
 The blueprint is made from the entities actually logged, and still goes first: the
 recording is logged into the stream's buffer with no sink attached, then the sink
-(the file) is attached with the blueprint as its default, and rerun
+(the file, or a viewer) is attached with the blueprint as its default, and rerun
 sends the blueprint's store, chunks and activation command (``make_active=False,
 make_default=True``) before the buffered recording.  A viewer reading the file or
 the stream as it arrives shows this layout from the first data on, not its own
@@ -98,6 +100,28 @@ detached (own session, no stdin/stdout/stderr) and returns at once.  Without one
 it starts nothing and the message says to run ``rerun <path>`` on a machine with
 a display.
 
+Streaming
+---------
+:func:`stream_view` ``(run_dir, metrics, url)`` reads the run as
+:func:`pipeline.execution.postrun.write_view` does and calls :func:`stream_rrd`,
+which sends the recording (blueprint first) to the rerun gRPC server at ``url``:
+a native viewer started with ``rerun`` (it listens on
+``rerun+http://127.0.0.1:9876/proxy``, :data:`DEFAULT_URL`), ``rerun --serve-grpc``
+(which keeps the data for viewers that connect later), or a viewer on another
+machine.  ``url`` is a ``rerun+http://HOST:PORT/proxy`` URL (``rerun+https://``,
+``rerun://``: TLS), a port (on this machine) or None (:func:`grpc_url`).  The
+recording id is the run's (:func:`recording_id`), so every update of a campaign
+(``record --connect`` after each trial) goes into one recording that grows; each
+update sends the whole run again (the viewer then holds the earlier trials' rows
+more than once, with equal values).
+
+rerun's ``connect_grpc`` does not fail when nothing listens (it retries in the
+background and drops the data), so the address is probed first
+(:func:`probe_viewer`: a TCP connection and, for ``rerun+http``, the HTTP/2
+preface answered with the server's SETTINGS frame, within
+:data:`CONNECT_TIMEOUT`); no viewer there, or something that is not one, is a
+:class:`ViewError` (exit code 2, one line) before the logs are read.  Nothing is
+written to the run directory.
 """
 
 from __future__ import annotations
@@ -418,8 +442,8 @@ def _record(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, ma
     """A recording stream holding the whole run, not yet attached to a sink, and its blueprint.
 
     A new stream buffers what is logged until a sink is attached; the sink is then
-    attached with the blueprint as its default (``save(..., default_blueprint=)``),
-    and rerun writes the blueprint first,
+    attached with the blueprint as its default (``save(..., default_blueprint=)``,
+    ``connect_grpc(..., default_blueprint=)``), and rerun writes the blueprint first,
     then the buffered recording.  So the blueprint is made from the entities actually
     logged and still comes before the data.  ``what`` names the destination in errors.
     """
@@ -512,6 +536,146 @@ def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, 
             raise ViewError(f"{path}: cannot write the rerun file ({exc.strerror or exc})") from exc
         raise
     return path
+
+
+# --------------------------------------------------------------------- streaming
+
+#: rerun's default viewer address (a native viewer started with ``rerun`` listens there)
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+#: the port of a rerun address that names none (rerun's own default)
+DEFAULT_PORT = 9876
+#: seconds to wait for the connection and the viewer's answer to the probe (:func:`probe_viewer`)
+CONNECT_TIMEOUT = 5.0
+#: seconds :func:`stream_rrd` waits for rerun's flush
+SEND_TIMEOUT = 60.0
+_SCHEMES = {"rerun+http": False, "rerun+https": True, "rerun": True}  # scheme -> TLS
+#: the HTTP/2 client preface, an empty SETTINGS frame, and a GOAWAY (no error) to leave
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+_H2_GOAWAY = b"\x00\x00\x08\x07\x00\x00\x00\x00\x00" + bytes(8)
+_H2_SETTINGS = 0x04
+
+
+def grpc_url(url: "str | int | None") -> tuple[str, str, int, bool]:
+    """``(url, host, port, tls)`` of a rerun gRPC address: a URL ``rerun+http://HOST[:PORT]/proxy``
+    (or ``rerun+https://``, ``rerun://``: TLS), a port (``9876``: on this machine), or None
+    (:data:`DEFAULT_URL`), as rerun's ``--connect`` takes them.  Raises :class:`ViewError`."""
+    from urllib.parse import urlsplit
+
+    if url is None:
+        url = DEFAULT_URL
+    text = str(url).strip()
+    if text.isdigit():
+        text = f"rerun+http://127.0.0.1:{text}/proxy"
+    try:
+        parts = urlsplit(text)
+        port = parts.port
+    except ValueError as exc:
+        raise ViewError(f"{url}: not a rerun viewer address ({exc}); e.g. {DEFAULT_URL}") from None
+    if parts.scheme not in _SCHEMES or not parts.hostname or parts.path != "/proxy" or parts.query or parts.fragment:
+        raise ViewError(f"{url}: not a rerun viewer address; expected rerun+http://HOST:PORT/proxy "
+                        f"(or rerun+https://, rerun://) or a port, e.g. {DEFAULT_URL}")
+    port = DEFAULT_PORT if port is None else port
+    if not 0 < port < 65536:
+        raise ViewError(f"{url}: port {port} out of range")
+    return text, parts.hostname, port, _SCHEMES[parts.scheme]
+
+
+def probe_viewer(url: "str | int | None", timeout: float = CONNECT_TIMEOUT) -> str:
+    """Check that a rerun gRPC server (a viewer, or ``rerun --serve-grpc``) listens at ``url``;
+    return the address (:func:`grpc_url`).  Raises :class:`ViewError` (one line) otherwise.
+
+    rerun's ``connect_grpc`` never fails: with no server it retries in the background and
+    drops the data, and a peer that accepts the connection but does not speak HTTP/2 makes
+    it wait for ever when the stream is closed.  So the address is probed first: a TCP
+    connection within ``timeout`` seconds and, for ``rerun+http``, the HTTP/2 preface
+    answered with the server's SETTINGS frame (what rerun's server sends first).  A TLS
+    address (``rerun+https``, ``rerun``) is only probed for the TCP connection.  Not
+    caught: a peer that answers the preface and then takes nothing (rerun 0.41 then
+    waits without end when the stream is closed).
+    """
+    import socket
+
+    url, host, port, tls = grpc_url(url)
+    start = "start one with `rerun` (a viewer) or `rerun --serve-grpc`"
+    try:
+        sock = socket.create_connection((host, port), timeout=timeout)
+    except socket.timeout:
+        raise ViewError(f"{url}: no rerun viewer answered within {timeout:g} s; {start}") from None
+    except OSError as exc:
+        raise ViewError(f"{url}: no rerun viewer listens there ({exc.strerror or exc}); {start}") from None
+    with sock:
+        if tls:
+            return url
+        try:
+            sock.sendall(_H2_PREFACE)
+            head = b""
+            while len(head) < 9:
+                data = sock.recv(9 - len(head))
+                if not data:
+                    break
+                head += data
+            try:
+                sock.sendall(_H2_GOAWAY)
+            except OSError:
+                pass
+        except socket.timeout:
+            raise ViewError(f"{url}: something listens there but did not answer as a rerun viewer within "
+                            f"{timeout:g} s (no HTTP/2); {start}") from None
+        except OSError as exc:
+            raise ViewError(f"{url}: the connection failed ({exc.strerror or exc}); {start}") from None
+    if len(head) < 9 or head[3] != _H2_SETTINGS:
+        raise ViewError(f"{url}: something listens there but it is not a rerun viewer (no HTTP/2 answer); {start}")
+    return url
+
+
+def stream_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, url: "str | int | None" = None,
+               *, manifest: Mapping | None = None, sources: str | None = None,
+               timeout: float = SEND_TIMEOUT) -> str:
+    """Send the recording :func:`write_rrd` writes (the same recording id, blueprint first, then
+    the data) to the rerun viewer or gRPC server at ``url`` (:func:`grpc_url`; default
+    :data:`DEFAULT_URL`); return the address.
+
+    Every call sends the whole run again under the run's recording id
+    (:func:`recording_id`), so a viewer shows one recording that grows with each update
+    (trials it already had are sent again, as equal rows) rather than one per update.
+    Returns once rerun has handed the data to the server (closing the connection waits
+    for it; ``timeout`` bounds the probe, at most :data:`CONNECT_TIMEOUT`, and the
+    flush).  Raises :class:`ViewError` (exit code 2, one line) when no rerun viewer
+    listens at ``url`` (:func:`probe_viewer`), the connection fails while sending, or
+    rerun is disabled; rerun itself may then also log its own error lines on stderr.
+    Nothing is written to the run directory.
+    """
+    run_dir = Path(run_dir)
+    url = probe_viewer(url, min(timeout, CONNECT_TIMEOUT))
+    manifest = _manifest_of(run_dir, manifest)
+    rec, _, bp = _record(run_dir, logs, metrics, manifest, sources, url)
+    try:
+        # default, not active, as in the file: a layout the user changed is kept; the
+        # blueprint goes first, then the buffered recording
+        rec.connect_grpc(url, default_blueprint=bp)
+        rec.flush(timeout_sec=timeout)
+    except RuntimeError as exc:  # rerun's "gRPC connection severed ...", "invalid endpoint ..."
+        raise ViewError(f"{url}: cannot stream the timeline ({str(exc).splitlines()[0] if str(exc) else exc})") from None
+    finally:
+        rec.disconnect()  # waits for the gRPC client to hand over what is queued
+    return url
+
+
+def stream_view(run_dir: Path, metrics: pl.DataFrame, url: "str | int | None" = None,
+                *, timeout: float = SEND_TIMEOUT) -> str:
+    """:func:`stream_rrd` of the run at ``run_dir`` from its logs (read as
+    :func:`pipeline.execution.postrun.write_view` reads them) and ``metrics``; return the address.
+
+    For ``record --connect`` / ``view --connect``: call it after each recorded trial (under the
+    run's lock, like ``write_view``); the viewer shows the run as one recording that grows.
+    """
+    from pipeline.store.rundir import read_run, sources_digest
+
+    run_dir = Path(run_dir)
+    url = probe_viewer(url, min(timeout, CONNECT_TIMEOUT))  # before reading the logs: fail fast
+    manifest, logs = read_run(run_dir, restore=True)
+    return stream_rrd(run_dir, logs, metrics, url, manifest=manifest, sources=sources_digest(run_dir, manifest),
+                      timeout=timeout)
 
 
 # ------------------------------------------------------------------------ viewer
