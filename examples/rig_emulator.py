@@ -5,7 +5,7 @@ It stands in for a real machine when trying out a campaign (``plant.name: extern
 
     python examples/rig_emulator.py CAMPAIGN_DIR [--design D] [--format bag|bag-dir|csv]
         [--message multiarray|joint_state] [--noise SIGMA] [--jitter FRACTION_OF_PERIOD] [--seed S]
-        [--plant case_study] [--out-dir DIR] [--trials K] [--record]
+        [--plant case_study] [--out-dir DIR] [--trials K] [--record [--record-args ARGS]]
 
 For the next trial ``k`` of design ``D`` (``designs.D.trials_completed`` of CAMPAIGN_DIR/manifest.json)
 it reads the input ``CAMPAIGN_DIR/inputs/D/u_KKKK.csv``, runs the plant (``--plant``: a key of the
@@ -42,6 +42,7 @@ import csv
 import io
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -380,6 +381,9 @@ def parse_args(argv):
     parser.add_argument("--trials", metavar="K", type=int, default=1, help="trials to play (and record) in a row")
     parser.add_argument("--record", action="store_true",
                         help="record each trial: python -m pipeline record CAMPAIGN_DIR FILE --design D")
+    parser.add_argument("--record-args", metavar="ARGS", default="",
+                        help="more options for each record, e.g. --record-args='--log-only' (faster: no tables, "
+                        "figures or timeline after each trial)")
     args = parser.parse_args(argv)
     if not (args.noise >= 0 and np.isfinite(args.noise)):
         parser.error("--noise: expected a finite SIGMA >= 0")
@@ -415,8 +419,8 @@ def main(argv=None) -> int:
         if not args.record:
             print(line, flush=True)
             continue
-        done = subprocess.run([sys.executable, "-m", "pipeline", "record", str(campaign), str(path), "--design", design],
-                              capture_output=True, text=True)
+        done = subprocess.run([sys.executable, "-m", "pipeline", "record", str(campaign), str(path), "--design", design,
+                               *shlex.split(args.record_args)], capture_output=True, text=True)
         if done.returncode != 0:
             said = (done.stderr.strip() or done.stdout.strip() or "(no message)").splitlines()[-1]
             print(f"{line}; record exited {done.returncode}: {said}", flush=True)
