@@ -92,8 +92,9 @@ def _parser() -> argparse.ArgumentParser:
     rc.add_argument("--no-view", action="store_true", help="do not write run.rrd")
     rc.add_argument("--log-only", action="store_true", help="only the log, the manifest and the next input: no tables, "
                     "figures or run.rrd")
-    rc.add_argument("--connect", metavar="URL", help="also stream the timeline to the rerun viewer at URL, e.g. "
-                    "rerun+http://127.0.0.1:9876/proxy (start one with: rerun)")
+    rc.add_argument("--connect", metavar="URL", nargs="?", const="rerun+http://127.0.0.1:9876/proxy",
+                    help="also stream the timeline to the rerun viewer at URL after the trial (default "
+                    "rerun+http://127.0.0.1:9876/proxy; start one with: rerun); checked before anything is recorded")
 
     sw = sub.add_parser(
         "sweep", help="one independent run per seed (and grid point) on Dask, then their statistics",
@@ -151,6 +152,9 @@ def _parser() -> argparse.ArgumentParser:
     vw.add_argument("run_dir", metavar="RUN_DIR", type=_path)
     vw.add_argument("--out", metavar="FILE", type=_path, help="the .rrd file to write (default RUN_DIR/run.rrd)")
     vw.add_argument("--spawn", action="store_true", help="open the viewer on the file when a display exists")
+    vw.add_argument("--connect", metavar="URL", nargs="?", const="rerun+http://127.0.0.1:9876/proxy",
+                    help="instead of writing the file, stream the timeline to the rerun viewer at URL (default "
+                    "rerun+http://127.0.0.1:9876/proxy; start one with: rerun)")
 
     st = sub.add_parser(
         "stage", help="re-run one stage of one trial from its logged inputs and compare",
@@ -408,6 +412,14 @@ def cmd_view(args) -> int:
     from pipeline.store.rundir import RRD_FILE, refuse_output_inside_a_run, writing_to
 
     _not_for_sweeps(args.run_dir, "view")
+    if args.connect:
+        from pipeline.outputs.timeline import probe_viewer, stream_view
+
+        probe_viewer(args.connect)
+        with writing_to(args.run_dir):
+            address = stream_view(args.run_dir, load_tables(args.run_dir).metrics, args.connect)
+        print(f"streamed {args.run_dir} to the rerun viewer at {address}")
+        return 0
     if args.out is not None:
         refuse_output_inside_a_run(args.out, Path(args.run_dir) / RRD_FILE)
     with writing_to(args.run_dir):

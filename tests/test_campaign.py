@@ -334,3 +334,18 @@ def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path
     assert json.loads((out / "manifest.json").read_text())["designs"]["poilc"]["status"] == "complete"
     r = pipeline("check", out)
     assert r.returncode == 0, r.stdout
+
+
+def test_record_with_no_viewer_at_the_address_records_nothing(one_trial):
+    import socket
+
+    out, good = one_trial
+    with socket.socket() as s:  # a free port: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    before = digests(out)
+    r = pipeline("record", out, good, "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
+    assert r.returncode == 2 and "no rerun viewer listens there" in r.stderr, r.stderr
+    assert digests(out) == before
+    r = pipeline("view", out, "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
+    assert r.returncode == 2 and "no rerun viewer listens there" in r.stderr

@@ -237,6 +237,10 @@ def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, d
     run_dir, file = Path(run_dir), Path(file)
     if not run_dir.is_dir():
         raise RunDirError(f"{run_dir}: campaign directory not found")
+    if connect:  # no viewer there: refused before anything is recorded
+        from pipeline.outputs.timeline import probe_viewer
+
+        probe_viewer(connect)
     with RunLock(run_dir):
         refuse_links(run_dir)
         state = open_campaign(run_dir, design)
@@ -280,8 +284,14 @@ def _derive(run_dir: Path, derive: bool, figures: bool, view: bool, connect: str
     if connect:
         from pipeline.outputs.timeline import stream_view
 
-        stream_view(run_dir, metrics, connect)
-        print(f"timeline: streamed to {connect}")
+        from pipeline.outputs.timeline import ViewError
+
+        try:
+            address = stream_view(run_dir, metrics, connect)
+        except ViewError as exc:  # the trial is recorded: the viewer's failure is not the record's
+            warn(f"{exc}; the trial is recorded, `python -m pipeline view {run_dir} --connect {connect}` sends it again")
+        else:
+            print(f"timeline: streamed to {address}")
 
 
 def _record(state: _State, file: Path) -> RecordResult:
