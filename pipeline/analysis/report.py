@@ -77,9 +77,11 @@ def run_summary(tables) -> str:
         sub = bounds.filter(pl.col("design") == design)
         failed = sub.filter(pl.col("holds") == False)["check"].to_list()  # noqa: E712 (null: undetermined)
         held = sub.filter(pl.col("holds") == True).height  # noqa: E712
-        undetermined = sub.height - held - len(failed)
+        unavailable = sub.filter(pl.col("note").str.starts_with("not available")).height
+        undetermined = sub.height - held - len(failed) - unavailable
         lines.append(f"{design}: {held} of {sub.height} bound checks hold"
                      + (f", {undetermined} undetermined" if undetermined else "")
+                     + (f", {unavailable} not available (measured trials: no plant Jacobian)" if unavailable else "")
                      + (f"; fails: {'; '.join(failed)}" if failed else ""))
     return "\n".join(lines)
 
