@@ -349,3 +349,10 @@ def test_record_with_no_viewer_at_the_address_records_nothing(one_trial):
     assert digests(out) == before
     r = pipeline("view", out, "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
     assert r.returncode == 2 and "no rerun viewer listens there" in r.stderr
+
+
+def test_a_sweep_of_a_campaign_is_refused_before_anything_is_written(tmp_path):
+    r = pipeline("sweep", "--seeds", 2, "--out", tmp_path / "sweep", "--no-progress", "--set", "plant.name=external",
+                 *[a for kv in CASE[:3] for a in ("--set", kv)])
+    assert r.returncode == 2 and "a sweep cannot run it" in r.stderr, r.stderr
+    assert not (tmp_path / "sweep").exists()

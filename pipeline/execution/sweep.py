@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipeline.config import EXTERNAL
 from pipeline.errors import ConfigError, PipelineError, RunDirError, UserError
 from pipeline.store.sweeps import (SWEEP_FILE, SWEEP_FORMAT, clear_sweep_dir, foreign_keys, is_sweep, owned_sweep_dir,
                                    read_sweep, refuse_sweep_links, run_state)
@@ -159,6 +160,10 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
             where = f"grid point {label}: " if label else ""
             try:
                 config, _ = load_config(params_file, [*overrides, *assignments, f"out={run_dir}", f"spawn_key=[{i}]"])
+                if config.plant.name == EXTERNAL:
+                    raise ConfigError(f"plant.name = {EXTERNAL!r}: a campaign's trials "
+                                      "are measured on the machine, not simulated; a sweep cannot run it (start a "
+                                      "campaign with python -m pipeline run, docs/rig.md)")
                 prepare(config)  # what a run checks at its start (its draws depend on the seed too)
             except ConfigError as exc:
                 raise ConfigError(f"{where}{exc}") from None
