@@ -356,3 +356,19 @@ def test_a_sweep_of_a_campaign_is_refused_before_anything_is_written(tmp_path):
                  *[a for kv in CASE[:3] for a in ("--set", kv)])
     assert r.returncode == 2 and "a sweep cannot run it" in r.stderr, r.stderr
     assert not (tmp_path / "sweep").exists()
+
+
+def test_a_design_whose_stages_fail_on_a_measured_trial_ends_as_in_a_run(tmp_path):
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=[*CASE, "poilc.max_spectral_radius=0.01"])
+    first = measure(campaign.next_input().u, tmp_path / "a.csv")
+    r = pipeline("record", out, first, "--no-figures", "--no-view")
+    assert r.returncode == 1 and "spectral radius" in r.stderr, (r.stdout, r.stderr)
+    manifest = json.loads((out / "manifest.json").read_text())
+    entry = manifest["designs"]["poilc"]
+    assert entry["status"] == "failed" and "trial 0" in entry["error"] and entry["trials_completed"] == 0
+    assert manifest["status"] == "failed" and campaign.complete and campaign.next_input() is None
+    assert read_log(out / "poilc.mcap").trials == []
+    r = pipeline("record", out, first)
+    assert r.returncode == 2 and "failed at trial 0" in r.stderr
+    assert pipeline("check", out).returncode == 0
