@@ -235,21 +235,28 @@ def _start_campaign(args, config, source: str) -> int:
 def cmd_record(args) -> int:
     from pipeline.execution.campaign import next_steps, record_and_derive
 
+    def recorded(result) -> None:  # printed before the tables, figures and timeline are written
+        for line in result.repaired:
+            print(f"repaired: {line}")
+        k = result.trial
+        if result.error:
+            return
+        if result.completed_interrupted:
+            print(f"trial {k} of {result.design!r} was recorded from this file by a record that was interrupted; "
+                  "completed it")
+        else:
+            print(f"recorded trial {k} of {result.design!r} from {args.file}")
+        shown = ", ".join(f"{j}: {v:.4g}" for j, v in list(enumerate(result.rmse))[-5:])
+        print(f"RMSE by trial ({len(result.rmse)} of {result.trials}): {'..., ' if len(result.rmse) > 5 else ''}{shown}")
+
     result = record_and_derive(args.run_dir, args.file, args.design, derive=not args.log_only,
-                               figures=not args.no_figures, view=not args.no_view, connect=args.connect)
-    for line in result.repaired:
-        print(f"repaired: {line}")
+                               figures=not args.no_figures, view=not args.no_view, connect=args.connect,
+                               on_recorded=recorded)
     k = result.trial
     if result.error:
         print(f"error: {result.error}", file=sys.stderr)
         print(f"design {result.design!r} failed on trial {k + 1}; its {k + 1} earlier trials stay in the log")
         return 1
-    if result.completed_interrupted:
-        print(f"trial {k} of {result.design!r} was recorded from this file by a record that was interrupted; completed it")
-    else:
-        print(f"recorded trial {k} of {result.design!r} from {args.file}")
-    shown = ", ".join(f"{j}: {v:.4g}" for j, v in list(enumerate(result.rmse))[-5:])
-    print(f"RMSE by trial ({len(result.rmse)} of {result.trials}): {'..., ' if len(result.rmse) > 5 else ''}{shown}")
     if result.complete:
         print(f"campaign complete: {result.trials} of {result.trials} trials of {result.design!r} recorded; "
               f"analyse, figures, view, replay and check take {args.run_dir}")

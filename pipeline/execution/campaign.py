@@ -30,6 +30,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -230,10 +231,12 @@ def record(run_dir: Path, file: Path, design: str | None = None) -> RecordResult
 
 
 def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, derive: bool = True,
-                      figures: bool = True, view: bool = True, connect: str | None = None) -> RecordResult:
+                      figures: bool = True, view: bool = True, connect: str | None = None,
+                      on_recorded: Callable[[RecordResult], None] | None = None) -> RecordResult:
     """:func:`record`, then (with ``derive``) the tables and, as asked, the figures and ``run.rrd``, and
     (with ``connect``) the timeline streamed to the rerun viewer at that address, all under the
-    campaign's lock, as ``python -m pipeline record`` does."""
+    campaign's lock, as ``python -m pipeline record`` does; ``on_recorded(result)`` is called
+    between the two."""
     run_dir, file = Path(run_dir), Path(file)
     if not run_dir.is_dir():
         raise RunDirError(f"{run_dir}: campaign directory not found")
@@ -247,6 +250,8 @@ def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, d
         if derive or connect:
             state.manifest.outputs_pending = True  # written with the trial's manifest: cleared once the outputs are
         result = _record(state, file)
+        if on_recorded is not None:
+            on_recorded(result)
         if derive or connect:
             _derive(run_dir, derive, figures, view, connect)
             state.manifest.outputs_pending = False
