@@ -372,3 +372,25 @@ def test_a_design_whose_stages_fail_on_a_measured_trial_ends_as_in_a_run(tmp_pat
     r = pipeline("record", out, first)
     assert r.returncode == 2 and "failed at trial 0" in r.stderr
     assert pipeline("check", out).returncode == 0
+
+
+def test_check_and_analyse_on_a_campaign_left_by_an_interrupted_record(tmp_path, uninterrupted):
+    _, measured = uninterrupted
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=3"])
+    campaign.record(measured / "trial_0000.csv", derive=True, figures=False)  # tables and run.rrd of 1 trial
+    killed = subprocess.run([sys.executable, str(ROOT / "tests/kill_at.py"), "input", "1", "record", str(out),
+                             str(measured / "trial_0001.csv"), "--log-only"], capture_output=True, text=True,
+                            env=ENV, cwd=ROOT, timeout=300)
+    assert killed.returncode == -9
+    r = pipeline("check", out)
+    assert r.returncode == 1 and "record the same file again to complete it" in r.stdout, r.stdout
+    r = pipeline("analyse", out)
+    assert r.returncode == 2 and "record the same file again" in r.stderr
+    assert pipeline("record", out, measured / "trial_0001.csv", "--log-only").returncode == 0
+    r = pipeline("check", out)  # the tables and run.rrd of one trial are stale: warnings, not problems
+    assert r.returncode == 0 and "of fewer trials of this campaign" in r.stdout, r.stdout
+    (out / "inputs/poilc/u_0002.csv").unlink()
+    r = pipeline("check", out)
+    assert r.returncode == 0 and "the next record writes it again" in r.stdout
+    assert campaign.next_input().csv.is_file()  # and next_input did

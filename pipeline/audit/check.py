@@ -107,6 +107,7 @@ def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
     """Each derived file (tables, figures, timeline) against the logs it claims to come from: its
     recorded :func:`pipeline.store.rundir.sources_digest` must be the one of the logs in the directory."""
     current = sources_digest(run_dir, manifest)
+    campaign = _is_campaign(manifest)
     out = []
     paths = [table_path(run_dir, name) for name in TABLES]
     paths += [run_dir / FIGURES_DIR / name for name in FIGURE_FILES]
@@ -120,6 +121,10 @@ def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
             continue
         if recorded is None:  # every derived file of a format-4 run records it: a stripped or foreign one
             out.append(Finding("problem", f"{path}: does not record which logs it was made from; rebuild it with "
+                                          "`python -m pipeline analyse`, `figures` or `view`"))
+        elif recorded != current and campaign:  # a record with --log-only leaves the earlier outputs behind
+            out.append(Finding("warning", f"{path}: made from other logs than those in {run_dir} (of fewer trials "
+                                          "of this campaign, or another run's); rebuild it with "
                                           "`python -m pipeline analyse`, `figures` or `view`"))
         elif recorded != current:
             out.append(Finding("problem", f"{path}: made from other logs than those in {run_dir} (recorded "
@@ -173,18 +178,66 @@ def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str
         out.append(Finding("problem", f"{where}: {log.incomplete} after {n} complete trials "
                                       f"(last complete trial {last}); `python -m pipeline run --resume` continues it"))
     if entry.ended and n != entry.trials_completed:
-        out.append(Finding("problem", f"{where}: {n} complete trials in the log, the manifest says {entry.trials_completed}"))
+        hint = ("; a record was interrupted after its trial was logged: record the same file again to complete it"
+                if entry.status == Status.WAITING and n == entry.trials_completed + 1 else "")
+        out.append(Finding("problem", f"{where}: {n} complete trials in the log, the manifest says "
+                                      f"{entry.trials_completed}{hint}"))
     if status == Status.COMPLETE and n != entry.trials_requested:
         out.append(Finding("problem", f"{where}: complete with {n} of {entry.trials_requested} trials"))
     if status == Status.FAILED and not entry.error:
         out.append(Finding("problem", f"{where}: failed, but the manifest records no error"))
-    try:
-        belongs(log, name, manifest)
+    try:  # the log's metadata (its trial count against the manifest's is reported above)
+        belongs(log, name, manifest.model_copy(update={"designs": {}}))
     except LogError as exc:
         out.append(Finding("problem", str(exc)))
+    out += _check_campaign(log, entry, manifest, name)
     if not any(f.level == "problem" for f in out):
         state = f", ended: {entry.error}" if status == Status.FAILED else ""
         out.append(Finding("ok", f"{where}: {n} complete trials, checksums valid, status {status.value!r}{state}"))
+    return out
+
+
+def _is_campaign(manifest: Manifest | None) -> bool:
+    from pipeline.config import EXTERNAL
+
+    plant = manifest.params.get("plant") if manifest is not None else None
+    return isinstance(plant, dict) and plant.get("name") == EXTERNAL
+
+
+def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str) -> list[Finding]:
+    """A campaign's log (``plant.name: external``): every trial measured, with its provenance, no file
+    recorded twice; and the input file of the next trial there and equal to the logged input (a
+    warning otherwise: the next record writes it again).  A simulated run's log has no measured trial."""
+    from pipeline.store.inputs import campaign_input, campaign_input_matches
+    from stages.measure import is_measured
+
+    campaign = _is_campaign(manifest)
+    where = f"{log.path}: design {name!r}"
+    out = []
+    for rec in log.trials:
+        k = rec.trial.trial
+        if campaign and (rec.measurement is None or not is_measured(rec.trial)):
+            out.append(Finding("problem", f"{where}: trial {k} of a campaign is not a measured trial with its provenance"))
+        elif not campaign and (rec.measurement is not None or is_measured(rec.trial)):
+            out.append(Finding("problem", f"{where}: trial {k} is a measured trial in a simulated run"))
+    if not campaign:
+        return out
+    seen: dict[str, int] = {}
+    for rec in log.trials:
+        if rec.measurement is not None:
+            first = seen.setdefault(rec.measurement.sha256, rec.trial.trial)
+            if first != rec.trial.trial:
+                out.append(Finding("problem", f"{where}: trials {first} and {rec.trial.trial} were recorded from the "
+                                              f"same file (SHA-256 {rec.measurement.sha256[:12]}...)"))
+    k = len(log.trials)
+    if entry.status == Status.WAITING and k < entry.trials_requested:
+        run_dir = log.path.parent
+        path = campaign_input(run_dir, name, k)
+        if k and not campaign_input_matches(run_dir, name, k, log.trials[-1].input.u):
+            out.append(Finding("warning", f"{path}: the next input is missing or differs from the logged input of "
+                                          f"trial {k} (a record was interrupted); the next record writes it again"))
+        elif not k and not path.is_file():
+            out.append(Finding("warning", f"{path}: the first input is missing; the first record writes it again"))
     return out
 
 
@@ -215,9 +268,14 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
         except TableError as exc:
             out.append(Finding("problem", f"{exc}; `python -m pipeline analyse {run_dir}` rebuilds it"))
             continue
-        if problem:
+        stale = path.stat().st_mtime_ns < logs_mtime
+        if problem and stale and _is_campaign(manifest) and "trials" in problem:
+            # a campaign recorded more trials since (record --log-only): the table is of fewer trials
+            out.append(Finding("warning", f"{path}: {problem}, older than the logs; `python -m pipeline analyse "
+                                          f"{run_dir}` rebuilds it"))
+        elif problem:
             out.append(Finding("problem", f"{path}: {problem}; `python -m pipeline analyse {run_dir}` rebuilds it"))
-        elif path.stat().st_mtime_ns < logs_mtime:
+        elif stale:
             out.append(Finding("warning", f"{path}: older than the logs; `python -m pipeline analyse {run_dir}` rebuilds it"))
         else:
             out.append(Finding("ok", f"{path}: readable"))

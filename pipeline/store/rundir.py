@@ -29,7 +29,7 @@ from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
 from pipeline.seeds import Streams
 from pipeline.store.inputs import INPUTS_DIR, check_inputs, is_input_file
 from pipeline.store.log import DesignLog, read_log
-from pipeline.store.manifest import MANIFEST, PARAMS_DIGEST, Manifest, params_digest, read_manifest
+from pipeline.store.manifest import MANIFEST, PARAMS_DIGEST, Manifest, Status, params_digest, read_manifest
 from stages.artifacts import Artifact
 from stages.errors import ParameterError
 from stages.laws import DESIGNS, Design, Setup
@@ -394,8 +394,12 @@ def belongs(log: DesignLog, name: str, manifest: Manifest) -> None:
         raise LogError(f"{log.path}: not the log of design {name!r} of this run: its metadata has {', '.join(wrong)}")
     entry = manifest.designs.get(name)
     if entry is not None and entry.ended and not log.incomplete and len(log.trials) != entry.trials_completed:
+        hint = ""
+        if entry.status == Status.WAITING and len(log.trials) == entry.trials_completed + 1:
+            hint = ("; a record was interrupted after its trial was logged: record the same file again "
+                    "(python -m pipeline record) to complete it")
         raise LogError(f"{log.path}: design {name!r}: {len(log.trials)} complete trials, the manifest says "
-                       f"{entry.trials_completed}")
+                       f"{entry.trials_completed}{hint}")
 
 
 #: key of the sources stamp in a derived file (parquet key-value metadata, a PNG text chunk, the
