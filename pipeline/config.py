@@ -320,7 +320,7 @@ def _key_path(model: type[BaseModel], loc: tuple) -> tuple[str, tuple]:
         if isinstance(current, type) and issubclass(current, BaseModel) and isinstance(part, str):
             keys.append(part)
             field = current.model_fields.get(part)
-            current = field.annotation if field is not None else None
+            current = _optional_model(field.annotation) if field is not None else None
         elif isinstance(part, int):
             if keys:
                 keys[-1] += f"[{part}]"
@@ -329,6 +329,18 @@ def _key_path(model: type[BaseModel], loc: tuple) -> tuple[str, tuple]:
         else:
             return ".".join(keys), loc[i:]
     return ".".join(keys), ()
+
+
+def _optional_model(annotation):
+    """``Model`` for an annotation ``Model | None`` (pydantic's error locations walk into it), else the annotation."""
+    import types
+    import typing
+
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
+        models = [a for a in typing.get_args(annotation) if isinstance(a, type) and issubclass(a, BaseModel)]
+        if len(models) == 1 and type(None) in typing.get_args(annotation):
+            return models[0]
+    return annotation
 
 
 def format_validation_error(exc: ValidationError, source: str) -> str:

@@ -461,8 +461,12 @@ def test_topics_and_fields(exact_bag, tmp_path, trial):
                        r"plant\.n = 3 states", dims=Dims(N, 3, l, m, DT))
     refused(exact_bag, r"measurement\.y\.field 'data\[1\]' on '/rig/y': data\[1\] is out of range: data has 1 element",
             measurement=spec(y=SignalSource(topic="/rig/y", field="data[1]")))
-    refused(exact_bag, r"measurement\.y\.field: 'data\[' is not a field path",
-            measurement=spec(y=SignalSource(topic="/rig/y", field="data[")))
+    # a path that is not one is refused when the parameters are read, naming the key
+    from pipeline.config import load_config
+    from pipeline.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"measurement\.y\.field = 'data\[': 'data\[' is not a field path"):
+        load_config(None, ["measurement.y={topic: /rig/y, field: 'data['}"])
     # layout.data_offset is a number (an integer): one channel, read as it is
     got = read_measurement(exact_bag, DIMS, spec(y=SignalSource(topic="/rig/y", field="layout.data_offset")))
     assert np.array_equal(got.y, np.zeros((N + 1, 1)))
