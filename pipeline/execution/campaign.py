@@ -127,7 +127,9 @@ class RecordResult:
 
 @dataclass
 class _State:
-    """A campaign read under its lock: manifest, configuration, case, and the design's complete trials."""
+    """A campaign read under its lock: manifest, configuration, case, and the design's complete trials;
+    ``repaired``: what :func:`repair` brought in line (every design's), ``own_repaired``: whether
+    anything of this design was (the sign of a record of it that was interrupted)."""
 
     run_dir: Path
     manifest: Manifest
@@ -136,6 +138,7 @@ class _State:
     design: str
     records: list[TrialRecord]
     repaired: list[str]
+    own_repaired: bool = False
 
 
 def campaign_config(run_dir: Path, manifest: Manifest):
@@ -213,14 +216,20 @@ def _campaign_status(manifest: Manifest) -> Status:
 
 
 def open_campaign(run_dir: Path, design: str | None) -> _State:
-    """Read the campaign at ``run_dir`` for design ``design`` and repair it (call under its lock)."""
+    """Read the campaign at ``run_dir`` for design ``design`` and repair it (call under its lock):
+    every design, not only this one (the tables a record writes read every log, and a record of
+    another design that was interrupted leaves its manifest entry behind its log)."""
     run_dir = Path(run_dir)
     manifest = read_manifest(run_dir)
     config = campaign_config(run_dir, manifest)
     name = choose_design(run_dir, manifest, design)
     case = prepare(run_config(manifest, source=str(run_dir / MANIFEST)))
     records, repaired = repair(run_dir, manifest, config, case, name)
-    return _State(run_dir, manifest, config, case, name, records, repaired)
+    own = bool(repaired)
+    for other in manifest.designs:
+        if other != name:
+            repaired += [line for line in repair(run_dir, manifest, config, case, other)[1] if line not in repaired]
+    return _State(run_dir, manifest, config, case, name, records, repaired, own)
 
 
 def record(run_dir: Path, file: Path, design: str | None = None) -> RecordResult:
@@ -309,7 +318,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     for rec in records:
         if rec.measurement is not None and rec.measurement.sha256 == measurement.sha256:
             j = rec.trial.trial
-            if j == k - 1 and state.repaired:  # the same file again after a record killed once its trial was in
+            if j == k - 1 and state.own_repaired:  # the same file again after a record killed once its trial was in
                 return _result(state, records, completed_interrupted=True)
             raise MeasurementError(f"{file}: already recorded as trial {j} of design {name!r} "
                                    f"(the same SHA-256, {measurement.sha256[:12]}..., as {rec.measurement.file!r})")
