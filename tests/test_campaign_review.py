@@ -9,9 +9,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
 
 from pipeline.campaign import Campaign
 from pipeline.store.log import read_log
+from pipeline.store.measurements import Dims, read_csv
 from tests.test_campaign import CASE, ENV, ROOT, digests, measure, pipeline
 
 TWO = [*CASE[:3], "designs=[poilc, ptype]", "trials=3"]
@@ -66,3 +71,62 @@ def test_a_start_killed_before_every_log_was_written_is_completed_by_a_record_of
     assert r.returncode == 0, (r.stdout, r.stderr)
     assert read_log(out / "ptype.mcap").trials == [] and (out / "inputs/ptype/u_0000.csv").is_file()
     assert pipeline("check", out).returncode == 0
+
+
+# ------------------------------------------------------------------------------------ CSV files
+
+
+@pytest.fixture
+def next_trial(tmp_path) -> tuple[Path, Path]:
+    """A campaign with one trial recorded and the correct measurement of the next."""
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=CASE)
+    campaign.record(measure(campaign.next_input().u, tmp_path / "done.csv"))
+    return out, measure(campaign.next_input().u, tmp_path / "good.csv")
+
+
+def _refused(out: Path, bad: Path, message: str) -> None:
+    before = digests(out)
+    r = pipeline("record", out, bad, "--log-only")
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert str(bad) in r.stderr and message in r.stderr, r.stderr
+    assert digests(out) == before
+
+
+def test_a_csv_the_csv_module_cannot_parse_is_one_line(next_trial, tmp_path):
+    out, good = next_trial
+    text = good.read_text()
+    bad = tmp_path / "huge_cell.csv"
+    bad.write_text(text.replace("\n5,", "\n" + "5" * 200_000 + ",", 1))  # beyond csv's field size limit
+    _refused(out, bad, "not a CSV file this package reads (line 7: field larger than field limit")
+
+
+def test_a_csv_with_old_mac_line_ends_is_read(next_trial, tmp_path):
+    out, good = next_trial
+    cr = tmp_path / "cr.csv"
+    cr.write_bytes(good.read_bytes().replace(b"\n", b"\r"))
+    r = pipeline("record", out, cr, "--log-only")
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    rec = read_log(out / "poilc.mcap").trials[-1]
+    lf = read_csv(good, Dims(N=50, n=2, l=1, m=1, dt=1.0))
+    assert np.array_equal(rec.trial.y, lf.y[1:]) and np.array_equal(rec.trial.x, lf.x)
+
+
+def test_a_bad_cell_is_named_by_its_line_in_the_file(next_trial, tmp_path):
+    out, good = next_trial
+    lines = good.read_text().splitlines()
+    cells = lines[20].split(",")
+    cells[1] = "oops"
+    lines[20] = ",".join(cells)
+    bad = tmp_path / "blank_lines.csv"
+    bad.write_text("\n\n".join(lines) + "\n")  # a blank line after every row: row 21 is line 41
+    _refused(out, bad, "row 41, column 'y': 'oops' is not a number")
+
+
+def test_a_csv_of_far_too_many_rows_is_refused_without_reading_them_all(next_trial, tmp_path):
+    out, good = next_trial
+    lines = good.read_text().splitlines()
+    bad = tmp_path / "long.csv"
+    bad.write_text("\n".join(lines[:1] + lines[1:] * 2000) + "\n")
+    _refused(out, bad, "more than 51 samples; expected 51 rows")

@@ -95,16 +95,29 @@ def read_csv(path: Path, dims: Dims) -> Measurement:
         raise MeasurementError(f"{path}: cannot read it ({exc.strerror or exc})") from None
     sha = hashlib.sha256(data).hexdigest()
     try:
-        text = data.decode("utf-8-sig")
+        data.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise MeasurementError(f"{path}: not a CSV file (not UTF-8 text)") from None
-    if "\0" in text:
+    if b"\0" in data:
         raise MeasurementError(f"{path}: not a CSV file (binary data)")
-    rows = [row for row in csv.reader(io.StringIO(text)) if row and any(cell.strip() for cell in row)]
+    N, n, l, m = dims.N, dims.n, dims.l, dims.m  # noqa: E741
+    # the non-blank rows with their line numbers in the file (blank lines skipped), decoded as they
+    # are read and read no further than one row too many; lines end in \n, \r\n or \r
+    reader = csv.reader(io.TextIOWrapper(io.BytesIO(data), encoding="utf-8-sig", newline=""))
+    rows: list[list[str]] = []
+    lines: list[int] = []
+    try:
+        for row in reader:
+            if row and any(cell.strip() for cell in row):
+                rows.append(row)
+                lines.append(reader.line_num)
+                if len(rows) > N + 2:
+                    break
+    except csv.Error as exc:
+        raise MeasurementError(f"{path}: not a CSV file this package reads (line {reader.line_num}: {exc})") from None
     if not rows:
         raise MeasurementError(f"{path}: empty; expected a header and {dims.N + 1} rows (t = 0 .. {dims.N})")
     header = [cell.strip() for cell in rows[0]]
-    N, n, l, m = dims.N, dims.n, dims.l, dims.m  # noqa: E741
     y_names, x_names, u_names = _names("y", m), [f"x{i}" for i in range(1, n + 1)], _names("u", l)
     allowed = ["t", *y_names, *x_names, *u_names]
     for i, name in enumerate(header):
@@ -122,35 +135,36 @@ def read_csv(path: Path, dims: Dims) -> Measurement:
     if has_u and len(has_u) != l:
         raise MeasurementError(f"{path}: the applied input has columns {', '.join(has_u)}; expected all of "
                                f"{', '.join(u_names)} or none")
-    body = rows[1:]
+    body, lines = rows[1:], lines[1:]
     if len(body) != N + 1:
-        raise MeasurementError(f"{path}: {len(body)} samples; expected {N + 1} rows (t = 0 .. {N}, N = {N})")
+        count = f"more than {N + 1}" if len(body) > N + 1 else len(body)
+        raise MeasurementError(f"{path}: {count} samples; expected {N + 1} rows (t = 0 .. {N}, N = {N})")
     col = {name: j for j, name in enumerate(header)}
     values = np.full((N + 1, len(header)), np.nan)
-    for i, row in enumerate(body):
+    for i, (row, line) in enumerate(zip(body, lines)):
         if len(row) != len(header):
-            raise MeasurementError(f"{path}: row {i + 2} has {len(row)} fields, the header {len(header)}")
+            raise MeasurementError(f"{path}: row {line} has {len(row)} fields, the header {len(header)}")
         for j, cell in enumerate(row):
             cell = cell.strip()
             last_u = i == N and header[j] in u_names
             if cell == "":
                 if last_u:
                     continue
-                raise MeasurementError(f"{path}: row {i + 2}, column {header[j]!r} is empty")
+                raise MeasurementError(f"{path}: row {line}, column {header[j]!r} is empty")
             if last_u:
-                raise MeasurementError(f"{path}: row {i + 2} (t = {N}), column {header[j]!r}: the applied input has "
+                raise MeasurementError(f"{path}: row {line} (t = {N}), column {header[j]!r}: the applied input has "
                                        f"samples t = 0 .. {N - 1}; leave the last row's empty")
             try:
                 v = float(cell)
             except ValueError:
-                raise MeasurementError(f"{path}: row {i + 2}, column {header[j]!r}: {cell[:40]!r} is not a number") from None
+                raise MeasurementError(f"{path}: row {line}, column {header[j]!r}: {cell[:40]!r} is not a number") from None
             if not np.isfinite(v):
-                raise MeasurementError(f"{path}: row {i + 2}, column {header[j]!r}: {cell!r} is not finite")
+                raise MeasurementError(f"{path}: row {line}, column {header[j]!r}: {cell!r} is not finite")
             values[i, j] = v
     t = values[:, col["t"]]
     if not np.array_equal(t, np.arange(N + 1)):
         bad = int(np.flatnonzero(t != np.arange(N + 1))[0])
-        raise MeasurementError(f"{path}: row {bad + 2}: t = {t[bad]:g}; expected the sample indices t = 0, 1, .., {N} in order")
+        raise MeasurementError(f"{path}: row {lines[bad]}: t = {t[bad]:g}; expected the sample indices t = 0, 1, .., {N} in order")
     y = values[:, [col[c] for c in y_names]]
     x = values[:, [col[c] for c in x_names]] if n else np.zeros((N + 1, 0))
     u = values[:N, [col[c] for c in u_names]] if has_u else None
