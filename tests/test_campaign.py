@@ -99,9 +99,16 @@ def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["designs"]["poilc"]["status"] == "waiting" and manifest["designs"]["poilc"]["trials_completed"] == 0
     assert read_log(out / "poilc.mcap").trials == []
+    handed = manifest["designs"]["poilc"]["next_input"]  # the input handed to the machine, recorded
+    assert handed == {"trial": 0, "csv_sha256": hashlib.sha256((out / "inputs/poilc/u_0000.csv").read_bytes()).hexdigest(),
+                      "npy_sha256": hashlib.sha256((out / "inputs/poilc/u_0000.npy").read_bytes()).hexdigest()}
     # a campaign directory is a run directory of ours: check passes, analyse gives empty tables
     assert pipeline("check", out).returncode == 0
     assert pipeline("analyse", out).returncode == 0
+    # an input file changed after it was handed out is reported, and written again by the next record
+    (out / "inputs/poilc/u_0000.csv").write_text("t,u\n")
+    r = pipeline("check", out)
+    assert "not the file handed to the machine" in r.stdout, r.stdout
 
 
 def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simulated):

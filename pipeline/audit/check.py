@@ -208,7 +208,7 @@ def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name
     """A campaign's log (``plant.name: external``): every trial measured, with its provenance, no file
     recorded twice; and the input file of the next trial there and equal to the logged input (a
     warning otherwise: the next record writes it again).  A simulated run's log has no measured trial."""
-    from pipeline.store.inputs import campaign_input, campaign_input_matches
+    from pipeline.store.inputs import campaign_input, campaign_input_digests, campaign_input_matches
     from stages.measure import is_measured
 
     campaign = _is_campaign(manifest)
@@ -230,14 +230,21 @@ def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name
                 out.append(Finding("problem", f"{where}: trials {first} and {rec.trial.trial} were recorded from the "
                                               f"same file (SHA-256 {rec.measurement.sha256[:12]}...)"))
     k = len(log.trials)
-    if entry.status == Status.WAITING and k < entry.trials_requested:
-        run_dir = log.path.parent
-        path = campaign_input(run_dir, name, k)
-        if k and not campaign_input_matches(run_dir, name, k, log.trials[-1].input.u):
-            out.append(Finding("warning", f"{path}: the next input is missing or differs from the logged input of "
-                                          f"trial {k} (a record was interrupted); the next record writes it again"))
-        elif not k and not path.is_file():
-            out.append(Finding("warning", f"{path}: the first input is missing; the first record writes it again"))
+    if entry.status != Status.WAITING or k >= entry.trials_requested:
+        return out
+    run_dir = log.path.parent
+    path = campaign_input(run_dir, name, k)
+    handed = entry.next_input
+    if handed is None or handed.trial != k:
+        out.append(Finding("warning", f"{run_dir / 'manifest.json'}: design {name!r}: the next input recorded is "
+                                      f"{'none' if handed is None else 'of trial ' + str(handed.trial)}, its log holds "
+                                      f"{k} trials (a record was interrupted); the next record repairs it"))
+    elif campaign_input_digests(run_dir, name, k) != (handed.csv_sha256, handed.npy_sha256):
+        out.append(Finding("warning", f"{path}: the next input (or its .npy) is missing or not the file handed to "
+                                      "the machine (its SHA-256 differs from the manifest's); the next record writes "
+                                      "it again"))
+    elif k and not campaign_input_matches(run_dir, name, k, log.trials[-1].input.u):
+        out.append(Finding("problem", f"{path}: the manifest's next input is not the logged input of trial {k}"))
     return out
 
 

@@ -38,10 +38,11 @@ from pipeline.config import EXTERNAL
 from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError, UserError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.trials import log_metadata
-from pipeline.store.inputs import campaign_input, campaign_input_matches, input_files, write_campaign_input
+from pipeline.store.inputs import (campaign_input, campaign_input_matches, input_digests, input_files,
+                                   write_campaign_input)
 from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
-from pipeline.store.manifest import (MANIFEST, DesignEntry, Manifest, Status, encode_manifest, new_manifest, read_manifest,
-                                     write_manifest)
+from pipeline.store.manifest import (MANIFEST, DesignEntry, HandedOut, Manifest, Status, encode_manifest,
+                                     new_manifest, read_manifest, write_manifest)
 from pipeline.store.measured import read_measurement
 from pipeline.store.measurements import Dims, Measurement
 from pipeline.store.rundir import RunLock, belongs, clear_run_dir, prepare_run_dir, refuse_links, run_config
@@ -87,7 +88,8 @@ def start(config, source: str, force: bool = False) -> Manifest:
         manifest.seeds.streams = case.streams.used
         for name in case.designs:
             manifest.designs[name] = DesignEntry(log=log_path(out, name).name, trials_completed=0,
-                                                 trials_requested=config.trials, status=Status.WAITING)
+                                                 trials_requested=config.trials, status=Status.WAITING,
+                                                 next_input=handed_out(0, case.u0))
         manifest.status = Status.WAITING
         encode_manifest(manifest)
         clear_run_dir(out)
@@ -200,6 +202,12 @@ def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> 
         if not campaign_input_matches(run_dir, name, k, u):
             write_campaign_input(run_dir, name, k, u)
             repaired.append(f"wrote {campaign_input(run_dir, name, k).relative_to(run_dir)} again")
+        if entry.next_input != handed_out(k, u):
+            entry.next_input = handed_out(k, u)
+            repaired.append(f"the manifest's next input of {name!r} is trial {k}'s")
+    elif entry.next_input is not None:
+        entry.next_input = None
+        repaired.append(f"design {name!r} has no next input")
     manifest.status = _campaign_status(manifest)
     if manifest.outputs_pending:
         repaired.append("the tables, figures and timeline of the last record were not written")
@@ -355,6 +363,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     LogWriter.rewrite(run_dir / entry.log, name, log_metadata(config, manifest), records)  # the commit point
     if k + 1 < config.trials:
         write_campaign_input(run_dir, name, k + 1, nxt.u)
+    entry.next_input = handed_out(k + 1, nxt.u) if k + 1 < config.trials else None
     entry.trials_completed = k + 1
     entry.status = Status.COMPLETE if k + 1 >= config.trials else Status.WAITING
     manifest.status = _campaign_status(manifest)
@@ -386,11 +395,17 @@ def _check_applied_input(file: Path, measurement: Measurement, u: np.ndarray, k:
                            f"measurement.u_tolerance = {tolerance:g}, relative above 1)")
 
 
+def handed_out(trial: int, u: np.ndarray) -> HandedOut:
+    """What the manifest records of the input file handed to the machine for ``trial``."""
+    csv, npy = input_digests(u)
+    return HandedOut(trial=trial, csv_sha256=csv, npy_sha256=npy)
+
+
 def _failed(state: _State, error: str) -> RecordResult:
     """The design's stages failed on the measured trial: it ends, as in a simulated run (its earlier
     trials stay in the log, the manifest records the failure)."""
     entry = state.manifest.designs[state.design]
-    entry.status, entry.error = Status.FAILED, error
+    entry.status, entry.error, entry.next_input = Status.FAILED, error, None
     state.manifest.status = _campaign_status(state.manifest)
     write_manifest(state.run_dir, state.manifest)
     result = _result(state, state.records)

@@ -73,39 +73,54 @@ def input_csv_text(u) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_campaign_input(run_dir: Path, design: str, trial: int, u) -> Path:
-    """Write the input ``u`` (``(N, l)``) of trial ``trial`` as ``u_KKKK.csv`` and ``u_KKKK.npy``, each
-    atomically (a reader never sees half a file); returns the CSV's path."""
+def input_file_bytes(u) -> tuple[bytes, bytes]:
+    """The bytes of an input's ``u_KKKK.csv`` and ``u_KKKK.npy``."""
     import io
 
     import numpy as np
 
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(u, dtype=float), allow_pickle=False)
+    return input_csv_text(u).encode(), buffer.getvalue()
+
+
+def input_digests(u) -> tuple[str, str]:
+    """The SHA-256 of an input's ``u_KKKK.csv`` and ``u_KKKK.npy`` (recorded in the manifest)."""
+    csv, npy = input_file_bytes(u)
+    return hashlib.sha256(csv).hexdigest(), hashlib.sha256(npy).hexdigest()
+
+
+def write_campaign_input(run_dir: Path, design: str, trial: int, u) -> Path:
+    """Write the input ``u`` (``(N, l)``) of trial ``trial`` as ``u_KKKK.csv`` and ``u_KKKK.npy``, each
+    atomically (a reader never sees half a file); returns the CSV's path."""
     from pipeline.store.atomic import atomic_path
 
     path = campaign_input(run_dir, design, trial)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path.with_suffix(".npy")) as tmp:
-        buffer = io.BytesIO()
-        np.save(buffer, np.asarray(u, dtype=float), allow_pickle=False)
-        with open(tmp, "xb") as f:
-            f.write(buffer.getvalue())
-    with atomic_path(path) as tmp:
-        with open(tmp, "x") as f:
-            f.write(input_csv_text(u))
+    csv, npy = input_file_bytes(u)
+    for target, data in ((path.with_suffix(".npy"), npy), (path, csv)):
+        with atomic_path(target) as tmp:
+            with open(tmp, "xb") as f:
+                f.write(data)
     return path
 
 
-def campaign_input_matches(run_dir: Path, design: str, trial: int, u) -> bool:
-    """Whether both input files of trial ``trial`` exist and hold exactly ``u``."""
-    import numpy as np
-
+def campaign_input_digests(run_dir: Path, design: str, trial: int) -> tuple[str | None, str | None]:
+    """The SHA-256 of trial ``trial``'s input files as they are on disk (None for one that is missing,
+    not a regular file or unreadable)."""
     from pipeline.store.regular import read_regular
 
     path = campaign_input(run_dir, design, trial)
-    try:
-        text = read_regular(path).decode()
-        npy = np.load(path.with_suffix(".npy"), allow_pickle=False)
-    except (OSError, ValueError, UnicodeDecodeError):
-        return False
-    u = np.asarray(u, dtype=float)
-    return text == input_csv_text(u) and npy.dtype == u.dtype and npy.shape == u.shape and npy.tobytes() == u.tobytes()
+    out = []
+    for target in (path, path.with_suffix(".npy")):
+        try:
+            out.append(hashlib.sha256(read_regular(target)).hexdigest())
+        except OSError:
+            out.append(None)
+    return out[0], out[1]
+
+
+def campaign_input_matches(run_dir: Path, design: str, trial: int, u) -> bool:
+    """Whether both input files of trial ``trial`` exist and hold exactly ``u`` (byte for byte what
+    :func:`write_campaign_input` writes)."""
+    return campaign_input_digests(run_dir, design, trial) == input_digests(u)

@@ -138,6 +138,15 @@ def _plain_file_name(value: str) -> str:
     return value
 
 
+class HandedOut(_Record):
+    """The input file a campaign handed to the machine for its next trial: ``trial`` and the SHA-256
+    of ``inputs/<design>/u_KKKK.csv`` and ``.npy`` as written (:mod:`pipeline.store.inputs`)."""
+
+    trial: Annotated[int, Field(ge=0)]
+    csv_sha256: str
+    npy_sha256: str
+
+
 class DesignEntry(_Record):
     """One design of the run: its log, how far it got, and how it ended."""
 
@@ -152,6 +161,8 @@ class DesignEntry(_Record):
     #: wall time of the design's trials (after a resume: of the resumed trials), and per stage
     seconds: Annotated[Finite, Field(ge=0)] | None = None
     stage_seconds: dict[str, Annotated[Finite, Field(ge=0)]] | None = None
+    #: a campaign's design: the input file of its next trial, as handed to the machine (None once complete)
+    next_input: HandedOut | None = None
 
     @property
     def ended(self) -> bool:
