@@ -401,3 +401,20 @@ def test_check_and_analyse_on_a_campaign_left_by_an_interrupted_record(tmp_path,
     r = pipeline("check", out)
     assert r.returncode == 0 and "the next record writes it again" in r.stdout
     assert campaign.next_input().csv.is_file()  # and next_input did
+
+
+def test_column_order_does_not_matter(one_trial, tmp_path):
+    out, good = one_trial
+    rows = _rows(good)
+    order = [4, 2, 0, 3, 1]  # u, x1, t, x2, y
+    shuffled = _write(tmp_path / "shuffled.csv", [[r[i] for i in order] for r in rows])
+    assert shuffled.read_text().startswith("u,x1,t,x2,y\n")
+    before = read_log(out / "poilc.mcap").trials
+    r = pipeline("record", out, shuffled, "--log-only")
+    assert r.returncode == 0, r.stderr
+    other = tmp_path / "other"
+    Campaign.start(other, overrides=CASE).record(tmp_path / "done.csv")
+    Campaign.open(other).record(good)
+    a, b = read_log(out / "poilc.mcap").trials, read_log(other / "poilc.mcap").trials
+    assert len(a) == len(b) == len(before) + 1
+    assert a[-1].trial == b[-1].trial and a[-1].model == b[-1].model and a[-1].input == b[-1].input

@@ -142,3 +142,20 @@ def test_outputs_only_with_delay_coordinates(tmp_path):
     print(f"outputs only, d = 2: RMSE at trial 20: {got[20]:.4g}")
     assert got[20] < 0.02  # the order of the full state's 0.0134 at trial 20
     assert read_log(out / "poilc.mcap").trials[0].trial.x.shape == (51, 0)
+
+
+def test_a_bag_without_the_campaigns_topic_is_refused_through_the_command(tmp_path):
+    import hashlib
+
+    first = tmp_path / "first"
+    start(first, *TOPICS)
+    r = emulator(first, "--format", "bag", "--out-dir", tmp_path / "m")
+    assert r.returncode == 0, r.stderr
+    bag = tmp_path / "m" / "poilc-trial0000.mcap"
+    other = tmp_path / "other"
+    start(other, "measurement.y={topic: /arm/y, field: data}", *TOPICS[1:])
+    before = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in other.rglob("*") if p.is_file()}
+    r = pipeline("record", other, bag)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert str(bag) in r.stderr and "no topic '/arm/y'" in r.stderr and "/plant/y" in r.stderr
+    assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in other.rglob("*") if p.is_file()} == before
