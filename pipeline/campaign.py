@@ -71,8 +71,14 @@ class Campaign:
 
     @classmethod
     def open(cls, path: str | Path) -> "Campaign":
-        """The existing campaign at ``path`` (to go on recording where it stopped, in any process)."""
-        return cls(path)
+        """The existing campaign at ``path`` (to go on recording where it stopped, in any process),
+        first brought in line with its logs under its lock, as a record does: after a record killed
+        once its trial was in, ``complete`` and ``trials_completed`` are then those of the log."""
+        campaign = cls(path)
+        designs = campaign.designs
+        if designs:
+            next_input(campaign.path, designs[0])  # repairs every design
+        return campaign
 
     @property
     def manifest(self) -> Manifest:

@@ -130,3 +130,17 @@ def test_a_csv_of_far_too_many_rows_is_refused_without_reading_them_all(next_tri
     bad = tmp_path / "long.csv"
     bad.write_text("\n".join(lines[:1] + lines[1:] * 2000) + "\n")
     _refused(out, bad, "more than 51 samples; expected 51 rows")
+
+
+def test_campaign_open_after_the_last_record_was_killed_says_complete(tmp_path):
+    # the loop of docs/rig.md in a new process after the last record was killed once its trial was
+    # in: Campaign.open brings the manifest in line (complete, trials_completed), so the loop ends
+    # instead of asking next_input() for an input there is none of (None)
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=2"])
+    campaign.record(measure(campaign.next_input().u, tmp_path / "a.csv"))
+    last = measure(campaign.next_input().u, tmp_path / "b.csv")
+    assert kill_at("manifest", 1, "record", out, last, "--log-only").returncode == -9
+    again = Campaign.open(out)
+    assert again.complete and again.trials_completed() == 2 and again.next_input() is None
+    assert pipeline("check", out).returncode == 0
