@@ -52,7 +52,9 @@ poilc:
     delays: null         # null: lift the state x; d >= 1: lift [y(t)..y(t-d+1), u(t-1)..u(t-d+1)] (outputs only)
   window: current        # trials fed to EDMD: current | all | an integer w (the last w)
   rcond: null            # pseudo-inverse cut-off; null = max(shape) * eps
-  bad_model: fail        # on a rejected model: fail | keep_previous
+  alpha: 0.0             # EDMD Tikhonov (ridge) parameter >= 0; 0 = plain least squares
+  rank: null             # EDMD truncated SVD: keep at most this many singular values (1 .. N_psi + l); null = rcond alone
+  bad_model: fail        # on a rejected model: fail | keep_previous | stabilise (scale A's eigenvalues onto max_spectral_radius)
   max_spectral_radius: 10.0  # reject a fit whose A has a larger spectral radius
   max_condition: 1.0e+12     # reject a fit whose regressor [X1; U] is worse conditioned
   solver: exact          # exact (closed form, one SVD) | iteration (the paper's eqs. 40-41)

@@ -11,6 +11,18 @@ The pseudo-inverses use one SVD each, with singular values at or below
 ``rcond * s_max`` treated as zero (``rcond`` defaults to ``max(shape) * eps``, the
 LAPACK ``gelsd`` convention; numpy's ``pinv`` cuts the same way).
 
+Regularisation (issue 16, :func:`filtered_pinv`), from the same SVD ``M = U S V^T``:
+
+- ``rank = r`` keeps at most the ``r`` largest singular values (truncated SVD),
+  never one the ``rcond`` rule drops; a matrix with fewer singular values keeps
+  all it has (the design refuses ``r > N_psi + l`` when it is built);
+- ``alpha > 0`` (Tikhonov, ridge) replaces ``1/s`` by the filter factor
+  ``s / (s^2 + alpha)`` on the kept directions: ``M^T (M M^T + alpha I)^-1``
+  without forming ``M M^T``;
+- ``alpha = 0`` and ``rank = None`` is :func:`pinv_svd` itself, bit for bit.
+
+:func:`stabilise` scales the eigenvalues of an ``A`` outside a bound onto it.
+
 :func:`edmd` and :func:`pinv_svd` check the shapes of their arguments, and nothing
 else, before any arithmetic; a wrong shape raises
 :class:`~stages.errors.ShapeError` naming the argument.
@@ -38,6 +50,11 @@ class EdmdFit:
     C: np.ndarray
     spectral_radius: float
     condition_number: float
+
+
+#: :func:`stabilise` falls back to scaling the whole ``A`` when its eigenvector matrix is
+#: worse conditioned than this (``A`` is not diagonalisable to working precision)
+EIGENVECTOR_CONDITION_MAX = 1e12
 
 
 def pinv_svd(M: np.ndarray, rcond: float | None = None) -> tuple[np.ndarray, float]:
@@ -76,7 +93,108 @@ def pinv_svd(M: np.ndarray, rcond: float | None = None) -> tuple[np.ndarray, flo
     return inv, cond
 
 
-def edmd(trials: Sequence[Trial], lifting: Lifting, rcond: float | None = None) -> EdmdFit:
+def filtered_pinv(M: np.ndarray, rcond: float | None = None, alpha: float = 0.0,
+                  rank: int | None = None) -> tuple[np.ndarray, float]:
+    """The regularised pseudo-inverse of ``M`` by one SVD, and the condition number of ``M``.
+
+    ``V F U^T`` with the filter factors ``F = 1/s`` (``alpha = 0``) or
+    ``s / (s^2 + alpha)`` (ridge: ``M^T (M M^T + alpha I)^-1``) on the kept singular
+    values: those above ``rcond * s[0]`` (see :func:`pinv_svd`), and of them at most
+    the ``rank`` largest.  ``alpha = 0`` with ``rank = None`` is :func:`pinv_svd`,
+    bit for bit; so is ``alpha = 0`` with a ``rank`` that keeps every direction the
+    ``rcond`` rule keeps.
+
+    Parameters
+    ----------
+    M : ndarray, shape (p, q)
+    rcond : float, optional
+        Relative cut-off; ``max(p, q) * eps`` if None.
+    alpha : float
+        Tikhonov parameter, ``>= 0``.
+    rank : int, optional
+        Keep at most this many singular values (``>= 1``); all of them (that pass
+        ``rcond``) if None, or if ``M`` has fewer.
+
+    Returns
+    -------
+    inv : ndarray, shape (q, p)
+    cond : float
+        ``s[0] / s[-1]`` of ``M`` itself (the data, not the regularised problem).
+
+    Raises
+    ------
+    ShapeError
+        If ``M`` is not 2-D.
+    ValueError
+        If ``alpha < 0`` or ``rank < 1``.
+    """
+    if not alpha >= 0:
+        raise ValueError(f"alpha: expected a number >= 0, found {alpha!r}")
+    if rank is not None and rank < 1:
+        raise ValueError(f"rank: expected an integer >= 1 or None, found {rank!r}")
+    if alpha == 0 and rank is None:
+        return pinv_svd(M, rcond)
+    check_shape("M", M, "p", "q")
+    U, s, Vt = np.linalg.svd(M, full_matrices=False)
+    if rcond is None:
+        rcond = max(M.shape) * np.finfo(float).eps
+    keep = s > rcond * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
+    if rank is not None:
+        keep[rank:] = False  # s is sorted: the rank largest are the first
+    if alpha == 0:
+        inv = (Vt[keep].T / s[keep]) @ U[:, keep].T
+    else:
+        sk = s[keep]
+        inv = (Vt[keep].T * (sk / (sk * sk + alpha))) @ U[:, keep].T
+    cond = float(s[0] / s[-1]) if s.size and s[-1] > 0 else float("inf")
+    return inv, cond
+
+
+def stabilise(A: np.ndarray, bound: float) -> tuple[np.ndarray, str]:
+    """``A`` with its eigenvalues outside ``|lambda| <= bound`` scaled onto the bound.
+
+    By the eigendecomposition ``A = V diag(lambda) V^-1``: each ``lambda`` with
+    ``|lambda| > bound`` becomes ``lambda * bound / |lambda|`` (same argument, same
+    eigenvector); the others and the eigenvectors are unchanged.  A complex
+    conjugate pair has one modulus, so it is scaled as a pair and the result is
+    real (its imaginary rounding residue is dropped).  When ``V`` is worse
+    conditioned than :data:`EIGENVECTOR_CONDITION_MAX` (``A`` not diagonalisable to
+    working precision), or not finite, the whole ``A`` is scaled by
+    ``bound / rho(A)`` instead (every eigenvalue shrinks by that factor).
+
+    Parameters
+    ----------
+    A : ndarray, shape (p, p)
+        A finite square matrix.
+    bound : float
+        The spectral radius to scale onto, ``> 0``.
+
+    Returns
+    -------
+    A_stable : ndarray, shape (p, p)
+        Real, with spectral radius ``bound`` (to rounding) if ``rho(A) > bound``;
+        ``A`` itself otherwise.
+    method : str
+        ``"eigenvalues"``, ``"whole matrix"`` (the fall-back) or ``""`` (nothing to do).
+    """
+    check_shape("A", A, "p", "p")
+    lam, V = np.linalg.eig(A)
+    modulus = np.abs(lam)
+    rho = float(np.max(modulus)) if lam.size else 0.0
+    if not rho > bound:
+        return A, ""
+    outside = modulus > bound
+    with np.errstate(all="ignore"):
+        cond_V = np.linalg.cond(V)
+    if np.isfinite(cond_V) and cond_V <= EIGENVECTOR_CONDITION_MAX:
+        scaled = np.where(outside, lam * (bound / np.where(outside, modulus, 1.0)), lam)
+        A_stable = np.linalg.solve(V.T, (V * scaled).T).T  # V diag(scaled) V^-1
+        return np.ascontiguousarray(A_stable.real), "eigenvalues"
+    return A * (bound / rho), "whole matrix"
+
+
+def edmd(trials: Sequence[Trial], lifting: Lifting, rcond: float | None = None,
+         alpha: float = 0.0, rank: int | None = None) -> EdmdFit:
     """Fit ``(A, B, C)`` on the pairs of all ``trials`` (eqs. 10-18, SPEC section 2).
 
     ``[A, B] = X2 [X1; U]^+`` (eq. 15) and ``C = Y X1^+`` (eq. 18), the columns of
@@ -92,6 +210,14 @@ def edmd(trials: Sequence[Trial], lifting: Lifting, rcond: float | None = None) 
         The observables ``psi``: ``(T, n) -> (T, N_psi)``.
     rcond : float, optional
         Relative cut-off of both pseudo-inverses (see :func:`pinv_svd`).
+    alpha : float
+        Tikhonov parameter of both pseudo-inverses (see :func:`filtered_pinv`):
+        ``[A, B] = X2 M^T (M M^T + alpha I)^-1`` with ``M = [X1; U]``, and ``C``
+        likewise with ``X1``.  0 (the default) is today's least-squares fit, bit for bit.
+    rank : int, optional
+        Keep at most the ``rank`` largest singular values of ``[X1; U]``, and of
+        ``X1`` (which has ``l`` fewer rows: all of its at most ``N_psi``, when
+        ``rank >= N_psi``); None: the ``rcond`` rule alone.
 
     Returns
     -------
@@ -114,9 +240,9 @@ def edmd(trials: Sequence[Trial], lifting: Lifting, rcond: float | None = None) 
     Y = np.hstack([np.column_stack([t.y0[:, None], t.y[:-1].T]) for t in trials])
     regressor = np.vstack([X1, U])
     with np.errstate(all="ignore"):
-        regressor_pinv, cond = pinv_svd(regressor, rcond)
+        regressor_pinv, cond = filtered_pinv(regressor, rcond, alpha, rank)
         AB = X2 @ regressor_pinv
-        X1_pinv, _ = pinv_svd(X1, rcond)
+        X1_pinv, _ = filtered_pinv(X1, rcond, alpha, rank)
         C = Y @ X1_pinv
     n_psi = X1.shape[0]
     A, B = AB[:, :n_psi], AB[:, n_psi:]

@@ -3,8 +3,11 @@
 On every trial ``k``:
 
 1. identify: EDMD on the lifting ``psi`` over the data window gives ``(A_k, B_k, C_k)``
-   (eqs. 15, 18); the bad-model policy rejects non-finite fits, or fits whose
-   spectral radius or regressor condition number exceed their limits;
+   (eqs. 15, 18), optionally regularised (``poilc.alpha``: ridge, ``poilc.rank``:
+   truncated SVD); the bad-model policy rejects non-finite fits, or fits whose
+   spectral radius or regressor condition number exceed their limits (or, with
+   ``poilc.bad_model: stabilise``, scales an ``A`` of too large a spectral radius
+   onto the limit);
 2. design: the lifted model ``G_k``, ``d_k`` (eqs. 29-30) and the discounted
    Riccati equation (39) for ``P_k`` and ``L_k`` (eq. 38), by the ``exact`` or the
    ``iteration`` solver;
@@ -27,6 +30,7 @@ from stages.design import markov_blocks, free_response, solve, toeplitz
 from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, check_range
 from stages.errors import BadModelError, ParameterError, RiccatiError
 from stages.identify import Lifting, edmd
+from stages.identify.edmd import stabilise
 from stages.identify.delays import delay_size, delay_trial
 from stages.update import lifted_update
 
@@ -59,12 +63,22 @@ class LiftingParams(Params):
 
 
 class PoilcParams(Params):
-    """``poilc.*``: identification window, bad-model policy, weights and solver."""
+    """``poilc.*``: identification window, regularisation, bad-model policy, weights and solver.
+
+    ``alpha``: Tikhonov (ridge) parameter of EDMD, 0 for plain least squares; ``rank``: keep at
+    most the ``rank`` largest singular values of ``[X1; U]`` (and of ``X1``), None for the
+    ``rcond`` rule alone; ``rank > N_psi + l`` (more than ``[X1; U]`` has rows) is refused when
+    the design is built.  ``bad_model``: ``fail``, ``keep_previous``, or ``stabilise`` (an ``A``
+    whose spectral radius exceeds ``max_spectral_radius`` has those eigenvalues scaled onto it,
+    :func:`stages.identify.edmd.stabilise`; a non-finite or badly conditioned fit fails).
+    """
 
     lifting: LiftingParams = LiftingParams()
     window: Literal["current", "all"] | Annotated[int, Field(ge=1)] = "current"
     rcond: Annotated[float, Field(gt=0, lt=1)] | None = None
-    bad_model: Literal["fail", "keep_previous"] = "fail"
+    alpha: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    rank: Annotated[int, Field(ge=1)] | None = None
+    bad_model: Literal["fail", "keep_previous", "stabilise"] = "fail"
     max_spectral_radius: Annotated[float, Field(gt=0)] = 10.0
     max_condition: Annotated[float, Field(gt=1)] = 1e12
     solver: Literal["exact", "iteration"] = "exact"
@@ -91,7 +105,10 @@ class KoopmanModel(Artifact):
     - ``spectral_radius`` of ``A`` and ``condition_number`` of ``[X1; U]`` for this
       trial's fit;
     - ``kept_previous``: this trial's fit was rejected and the previous model kept,
-      ``rejection`` says why (empty when accepted).
+      ``rejection`` says why (empty when accepted).  With ``poilc.bad_model: stabilise``
+      a fit whose spectral radius is too large is kept stabilised: ``A`` is the
+      stabilised matrix, ``kept_previous`` stays False, ``spectral_radius`` is the fit's
+      (before stabilising) and ``rejection`` starts with ``"stabilised: "`` and says how.
     """
 
     trial: int
@@ -208,7 +225,8 @@ class Poilc(Design):
     def identify(self, history: Sequence[Trial], previous: KoopmanModel | None) -> KoopmanModel:
         data = [self.lifted_view(t) for t in self.window(history)]
         k = history[-1].trial
-        fit = edmd(data, self.lifting, self.params.rcond)
+        p = self.params
+        fit = edmd(data, self.lifting, p.rcond, p.alpha, p.rank)
         rejection = self.reject(fit)
         fields = dict(
             trial=k, z0=self.lifting(data[-1].x[0])[0], basis=self.lifting.basis,
@@ -217,17 +235,28 @@ class Poilc(Design):
         )
         if not rejection:
             return KoopmanModel(A=fit.A, B=fit.B, C=fit.C, kept_previous=False, rejection="", **fields)
+        if p.bad_model == "stabilise":
+            rejection = self.reject(fit, radius=False)  # a non-finite or badly conditioned fit still fails
+            if not rejection:
+                bound = p.max_spectral_radius
+                A, method = stabilise(fit.A, bound)
+                how = (f"eigenvalues beyond {bound:g} scaled onto {bound:g}" if method == "eigenvalues" else
+                       f"A not diagonalisable: the whole A scaled by {bound:g}/{fit.spectral_radius:.4g}")
+                note = f"stabilised: spectral radius {fit.spectral_radius:.4g} > poilc.max_spectral_radius={bound:g}, {how}"
+                return KoopmanModel(A=A, B=fit.B, C=fit.C, kept_previous=False, rejection=note, **fields)
+            raise BadModelError(k, rejection + " (poilc.bad_model=stabilise acts on the spectral radius only)")
         if self.params.bad_model == "keep_previous" and previous is not None:
             return KoopmanModel(A=previous.A, B=previous.B, C=previous.C, kept_previous=True, rejection=rejection, **fields)
         if self.params.bad_model == "keep_previous":
             rejection += " (poilc.bad_model=keep_previous, but there is no previous model)"
         raise BadModelError(k, rejection)
 
-    def reject(self, fit) -> str:
-        """Why the bad-model policy rejects ``fit``, or ``""`` when it is acceptable."""
+    def reject(self, fit, radius: bool = True) -> str:
+        """Why the bad-model policy rejects ``fit``, or ``""`` when it is acceptable (without the
+        spectral-radius test when ``radius`` is false)."""
         if not all(np.all(np.isfinite(M)) for M in (fit.A, fit.B, fit.C)):
             return "A, B or C is not finite"
-        if fit.spectral_radius > self.params.max_spectral_radius:
+        if radius and fit.spectral_radius > self.params.max_spectral_radius:
             return f"spectral radius of A {fit.spectral_radius:.4g} > poilc.max_spectral_radius={self.params.max_spectral_radius:g}"
         if fit.condition_number > self.params.max_condition:
             return f"condition number of [X1; U] {fit.condition_number:.4g} > poilc.max_condition={self.params.max_condition:g}"
@@ -291,6 +320,10 @@ def build(params: PoilcParams, setup: Setup) -> Poilc:
         basis=lp.basis, n=n, centers=centers, sigma=lp.sigma, degree=lp.degree,
         include_state=lp.include_state, constant=lp.constant,
     )
+    if params.rank is not None and params.rank > lifting.size + setup.l:
+        raise ParameterError("poilc.rank", f"{params.rank}",
+                             f"null or an integer from 1 to N_psi + l = {lifting.size} + {setup.l} = {lifting.size + setup.l} "
+                             "(the rows of [X1; U], the most singular values it has)")
     Q = weight_matrix(params.Q, setup.N * setup.m, "poilc.Q")
     R = weight_matrix(params.R, setup.N * setup.l, "poilc.R")
     return Poilc(params, lifting, Q, R, setup.N)
