@@ -144,3 +144,34 @@ def test_campaign_open_after_the_last_record_was_killed_says_complete(tmp_path):
     again = Campaign.open(out)
     assert again.complete and again.trials_completed() == 2 and again.next_input() is None
     assert pipeline("check", out).returncode == 0
+
+
+def test_records_without_outputs_clear_the_pending_outputs_of_a_killed_record(tmp_path):
+    # a record killed while writing its tables leaves outputs_pending; the records after it with
+    # --log-only must not carry it on, or every later one says it repaired the outputs and takes
+    # the design's last file again as the completion of an interrupted record
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=CASE)
+    first = measure(campaign.next_input().u, tmp_path / "a.csv")
+    assert kill_at("tables", 1, "record", out, first, "--no-figures", "--no-view").returncode == -9
+    assert json.loads((out / "manifest.json").read_text())["outputs_pending"]
+    second = measure(campaign.next_input().u, tmp_path / "b.csv")
+    r = pipeline("record", out, second, "--log-only")
+    assert r.returncode == 0 and "recorded trial 1" in r.stdout, (r.stdout, r.stderr)
+    assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]
+    before = digests(out)
+    r = pipeline("record", out, second, "--log-only")
+    assert r.returncode == 2 and "already recorded as trial 1" in r.stderr, (r.stdout, r.stderr)
+    assert "repaired" not in r.stdout and digests(out) == before
+
+
+def test_the_same_file_again_without_outputs_completes_a_record_killed_writing_them_once(tmp_path):
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=CASE)
+    first = measure(campaign.next_input().u, tmp_path / "a.csv")
+    assert kill_at("tables", 1, "record", out, first, "--no-figures", "--no-view").returncode == -9
+    r = pipeline("record", out, first, "--log-only")
+    assert r.returncode == 0 and "completed it" in r.stdout, (r.stdout, r.stderr)
+    assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]
+    r = pipeline("record", out, first, "--log-only")
+    assert r.returncode == 2 and "already recorded as trial 0" in r.stderr, (r.stdout, r.stderr)

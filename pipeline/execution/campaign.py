@@ -264,14 +264,17 @@ def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, d
     with RunLock(run_dir):
         refuse_links(run_dir)
         state = open_campaign(run_dir, design)
-        if derive or connect:
-            state.manifest.outputs_pending = True  # written with the trial's manifest: cleared once the outputs are
+        # written with the trial's manifest: cleared once the outputs are; a record that writes none
+        # (--log-only) is the last record, and the outputs of an earlier one are no longer pending
+        state.manifest.outputs_pending = bool(derive or connect)
         result = _record(state, file)
         if on_recorded is not None:
             on_recorded(result)
         if derive or connect:
             _derive(run_dir, derive, figures, view, connect)
             state.manifest.outputs_pending = False
+            write_manifest(run_dir, state.manifest)
+        elif result.completed_interrupted:  # nothing else writes the manifest then
             write_manifest(run_dir, state.manifest)
     return result
 
