@@ -119,11 +119,175 @@ def mimo_linear() -> LinearPlant:
     return LinearPlant(A, B, C)
 
 
+def rk4_step(dynamics, x, u, dt, substeps=1, jacobians=False):
+    """``substeps`` classical RK4 steps of ``x' = F(x, u)`` over ``dt``, ``u`` held (zero-order hold).
+
+    ``dynamics(x, u, jacobians)`` returns ``F`` or, with ``jacobians``, ``(F, dF/dx, dF/du)``.
+    With ``jacobians`` the result is ``(x(t + dt), dx(t + dt)/dx(t), dx(t + dt)/du)``: the chain
+    rule through the four stages of each substep and through the substeps, the exact Jacobian
+    of the discrete map (not of the continuous flow).
+    """
+    h = dt / substeps
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if not jacobians:
+        for _ in range(substeps):
+            k1 = dynamics(x, u, False)
+            k2 = dynamics(x + 0.5 * h * k1, u, False)
+            k3 = dynamics(x + 0.5 * h * k2, u, False)
+            k4 = dynamics(x + h * k3, u, False)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
+    n, l = x.shape[0], u.shape[0]
+    eye = np.eye(n)
+    Jx, Ju = eye.copy(), np.zeros((n, l))  # d x / d x(t), d x / d u along the substeps
+    for _ in range(substeps):
+        k1, A1, B1 = dynamics(x, u, True)
+        K1x, K1u = A1, B1
+        k2, A2, B2 = dynamics(x + 0.5 * h * k1, u, True)
+        K2x, K2u = A2 @ (eye + 0.5 * h * K1x), A2 @ (0.5 * h * K1u) + B2
+        k3, A3, B3 = dynamics(x + 0.5 * h * k2, u, True)
+        K3x, K3u = A3 @ (eye + 0.5 * h * K2x), A3 @ (0.5 * h * K2u) + B3
+        k4, A4, B4 = dynamics(x + h * k3, u, True)
+        K4x, K4u = A4 @ (eye + h * K3x), A4 @ (h * K3u) + B4
+        Sx = eye + (h / 6.0) * (K1x + 2.0 * K2x + 2.0 * K3x + K4x)  # this substep's d x+ / d x
+        Su = (h / 6.0) * (K1u + 2.0 * K2u + 2.0 * K3u + K4u)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        Jx, Ju = Sx @ Jx, Sx @ Ju + Su
+    return x, Jx, Ju
+
+
+class VanDerPolPlant(Plant):
+    """A forced Van der Pol oscillator, sampled: ``x1' = x2``, ``x2' = mu (1 - x1^2) x2 - x1 + u``, ``y = x1``.
+
+    Discretised with ``substeps`` classical RK4 steps per sample period ``dt`` (seconds), ``u``
+    held over the period; :meth:`jacobians` is the exact Jacobian of that discrete map (chain
+    rule through the RK4 stages).  Defaults ``mu = 1``, ``dt = 0.1`` s, one RK4 step per sample:
+    the limit cycle (amplitude about 2.01) has a period of about 6.66 s, so ``N = 50`` samples
+    (5 s) cover three quarters of a cycle.  See ``docs/plants.md``.
+    """
+
+    n, l, m = 2, 1, 1
+    has_jacobians = True
+    _C = np.array([[1.0, 0.0]])
+
+    def __init__(self, mu: float = 1.0, dt: float = 0.1, substeps: int = 1):
+        self.mu, self.dt, self.substeps = float(mu), float(dt), int(substeps)
+
+    def dynamics(self, x, u, jacobians=False):
+        """The continuous-time vector field ``F(x, u)`` (and ``dF/dx``, ``dF/du``)."""
+        x1, x2 = x
+        F = np.array([x2, self.mu * (1.0 - x1 * x1) * x2 - x1 + u[0]])
+        if not jacobians:
+            return F
+        A = np.array([[0.0, 1.0], [-2.0 * self.mu * x1 * x2 - 1.0, self.mu * (1.0 - x1 * x1)]])
+        return F, A, np.array([[0.0], [1.0]])
+
+    def step(self, x, u):
+        return rk4_step(self.dynamics, x, u, self.dt, self.substeps)
+
+    def output(self, x):
+        return self._C @ x
+
+    def jacobians(self, x, u):
+        _, fx, fu = rk4_step(self.dynamics, x, u, self.dt, self.substeps, jacobians=True)
+        return fx, fu
+
+    def output_jacobian(self, x):
+        return self._C
+
+
+class TwoLinkArmPlant(Plant):
+    """A two-link planar arm: ``M(q) q'' + C(q, q') q' + D q' + g(q) = tau``, ``y = q``.
+
+    State ``x = (q1, q2, q1', q2')`` (rad, rad/s; ``q2`` relative to link 1), input the joint
+    torques ``tau`` (N m), output the joint angles.  Uniform rods of masses ``m1``, ``m2`` (kg)
+    and lengths ``l1``, ``l2`` (m): centres of mass at half length, inertias ``m l^2 / 12``
+    about them; viscous joint friction ``D = damping * I`` (N m s/rad); ``gravity`` (m/s^2)
+    acts in the plane along ``-y`` with ``q1`` measured from ``+x`` (default 0: the arm moves
+    in a horizontal plane).  Discretised with ``substeps`` classical RK4 steps per sample
+    period ``dt`` (s), the torque held over the period; :meth:`jacobians` is the exact Jacobian
+    of that map (chain rule through the stages, ``d(M^-1)/dq2 = -M^-1 (dM/dq2) M^-1``).
+    Defaults: 1 kg, 1 m links, damping 0.1, no gravity, ``dt = 0.05`` s (``N = 50``: 2.5 s).
+    """
+
+    n, l, m = 4, 2, 2
+    has_jacobians = True
+    _C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+
+    def __init__(self, m1=1.0, m2=1.0, l1=1.0, l2=1.0, damping=0.1, gravity=0.0, dt=0.05, substeps=1):
+        self.m1, self.m2, self.l1, self.l2 = float(m1), float(m2), float(l1), float(l2)
+        self.damping, self.gravity, self.dt, self.substeps = float(damping), float(gravity), float(dt), int(substeps)
+        lc1, lc2 = self.l1 / 2, self.l2 / 2
+        I1, I2 = self.m1 * self.l1**2 / 12, self.m2 * self.l2**2 / 12
+        # M(q) = [[a + 2 b cos q2, d + b cos q2], [d + b cos q2, d]]
+        self._a = I1 + I2 + self.m1 * lc1**2 + self.m2 * (self.l1**2 + lc2**2)
+        self._b = self.m2 * self.l1 * lc2
+        self._d = I2 + self.m2 * lc2**2
+        # g(q) = [g1 cos q1 + g2 cos(q1 + q2), g2 cos(q1 + q2)]
+        self._g1 = (self.m1 * lc1 + self.m2 * self.l1) * self.gravity
+        self._g2 = self.m2 * lc2 * self.gravity
+
+    def mass_matrix(self, q):
+        c2 = np.cos(q[1])
+        off = self._d + self._b * c2
+        return np.array([[self._a + 2 * self._b * c2, off], [off, self._d]])
+
+    def energy(self, x):
+        """Kinetic plus potential energy (J), conserved without torque and damping."""
+        q, w = x[:2], x[2:]
+        potential = self._g1 * np.sin(q[0]) + self._g2 * np.sin(q[0] + q[1])
+        return 0.5 * w @ self.mass_matrix(q) @ w + potential
+
+    def dynamics(self, x, u, jacobians=False):
+        """The continuous-time vector field ``F(x, u) = (q', q'')`` (and ``dF/dx``, ``dF/du``)."""
+        q1, q2, w1, w2 = x
+        s2, c2 = np.sin(q2), np.cos(q2)
+        s12, c12 = np.sin(q1 + q2), np.cos(q1 + q2)
+        h = self._b * s2
+        coriolis = np.array([-h * (2 * w1 * w2 + w2 * w2), h * w1 * w1])
+        grav = np.array([self._g1 * np.cos(q1) + self._g2 * c12, self._g2 * c12])
+        M = self.mass_matrix(x[:2])
+        Minv = np.linalg.inv(M)
+        rhs = u - coriolis - self.damping * x[2:] - grav
+        qdd = Minv @ rhs
+        F = np.concatenate([x[2:], qdd])
+        if not jacobians:
+            return F
+        hp = self._b * c2  # dh/dq2
+        drhs_dq = np.array([  # d rhs / d(q1, q2)
+            [self._g1 * np.sin(q1) + self._g2 * s12, self._g2 * s12 + hp * (2 * w1 * w2 + w2 * w2)],
+            [self._g2 * s12, self._g2 * s12 - hp * w1 * w1],
+        ])
+        dM_dq2 = np.array([[-2 * self._b * s2, -self._b * s2], [-self._b * s2, 0.0]])
+        dqdd_dq = Minv @ drhs_dq
+        dqdd_dq[:, 1] -= Minv @ (dM_dq2 @ qdd)  # d(M^-1)/dq2 rhs = -M^-1 (dM/dq2) M^-1 rhs
+        dcor_dw = np.array([[-2 * h * w2, -2 * h * (w1 + w2)], [2 * h * w1, 0.0]])
+        dqdd_dw = Minv @ (-dcor_dw - self.damping * np.eye(2))
+        A = np.block([[np.zeros((2, 2)), np.eye(2)], [dqdd_dq, dqdd_dw]])
+        return F, A, np.vstack([np.zeros((2, 2)), Minv])
+
+    def step(self, x, u):
+        return rk4_step(self.dynamics, x, u, self.dt, self.substeps)
+
+    def output(self, x):
+        return self._C @ x
+
+    def jacobians(self, x, u):
+        _, fx, fu = rk4_step(self.dynamics, x, u, self.dt, self.substeps, jacobians=True)
+        return fx, fu
+
+    def output_jacobian(self, x):
+        return self._C
+
+
 #: registered plants: name -> factory with no arguments
 PLANTS: dict[str, Callable[[], Plant]] = {
     "case_study": CaseStudyPlant,
     "mass_spring_damper": mass_spring_damper,
     "mimo_linear": mimo_linear,
+    "van_der_pol": VanDerPolPlant,
+    "two_link_arm": TwoLinkArmPlant,
 }
 
 

@@ -34,9 +34,34 @@ def smooth_step(N: int, m: int = 1) -> np.ndarray:
     return np.repeat(y[:, None], m, axis=1)
 
 
+def van_der_pol(N: int, m: int = 1) -> np.ndarray:
+    """``0.75 (1 - cos(2 pi t / N))``: one smooth excursion from 0 (at rest) to 1.5 and back.
+
+    With the ``van_der_pol`` plant's ``dt = 0.1`` s and ``N = 50`` it is a 5 s swing that
+    crosses ``|x1| = 1``, where the oscillator's damping changes sign.
+    """
+    t = np.arange(1, N + 1) / N
+    y = 0.75 * (1.0 - np.cos(2 * np.pi * t))
+    return np.repeat(y[:, None], m, axis=1)
+
+
+def two_link_arm(N: int, m: int = 2) -> np.ndarray:
+    """Joint angles (rad) from rest at ``q = 0``: ``q1`` a minimum-jerk move to 1 over the trial,
+    ``q2`` the out-and-back ``0.4 (1 - cos(2 pi t / N))`` (to 0.8 and back).
+
+    Both start with zero velocity, so the arm at rest at ``x0 = 0`` is on the reference.  With
+    ``m != 2`` the columns cycle through these two curves.
+    """
+    s = np.arange(1, N + 1) / N
+    curves = [s**3 * (10 - 15 * s + 6 * s * s), 0.4 * (1.0 - np.cos(2 * np.pi * s))]
+    return np.stack([curves[i % 2] for i in range(m)], axis=1)
+
+
 REFERENCES: dict[str, Callable[[], Callable]] = {
     "case_study": lambda: case_study,
     "smooth_step": lambda: smooth_step,
+    "van_der_pol": lambda: van_der_pol,
+    "two_link_arm": lambda: two_link_arm,
 }
 
 
