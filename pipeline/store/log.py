@@ -136,18 +136,7 @@ class LogWriter:
     def rewrite(cls, path: Path, design: str, metadata: dict[str, str], records: list["TrialRecord"]) -> None:
         """Write ``records`` as the finished log at ``path`` in one step: a temporary file beside it,
         synced, then renamed over it, so that ``path`` holds either its old trials or these."""
-        path = Path(path)
-        tmp = temporary_name(path)
-        f = create_new(tmp)
-        try:
-            with cls(path, design, metadata, _file=f) as writer:
-                for rec in records:
-                    writer.write_record(rec)
-            os.replace(tmp, path)
-        except BaseException:
-            f.close()
-            tmp.unlink(missing_ok=True)
-            raise
+        cls._replace(path, design, metadata, records, finish=True)
 
     def abandon_trial(self) -> None:
         """Drop the trial in progress (its stages failed): it is not written."""
@@ -162,6 +151,13 @@ class LogWriter:
         every moment ``path`` holds every complete trial, and the writer goes on
         appending to the renamed file.
         """
+        return cls._replace(path, design, metadata, records, finish=False)
+
+    @classmethod
+    def _replace(cls, path: Path, design: str, metadata: dict[str, str], records: list["TrialRecord"],
+                 finish: bool) -> "LogWriter":
+        """A writer holding ``records`` on a temporary file beside ``path`` (closed first when
+        ``finish``), renamed over ``path``; on any failure the temporary file is removed."""
         path = Path(path)
         tmp = temporary_name(path)
         f = create_new(tmp)
@@ -169,6 +165,8 @@ class LogWriter:
             writer = cls(path, design, metadata, _file=f)
             for rec in records:
                 writer.write_record(rec)
+            if finish:
+                writer.close()
             os.replace(tmp, path)
         except BaseException:
             f.close()
