@@ -155,12 +155,32 @@ def imap(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = 
         for i, a in enumerate(jobs):
             yield i, fn(*a)
         return
-    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork")) as pool:
+    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork"),
+                             initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures: dict[Future, int] = {pool.submit(fn, *a): i for i, a in enumerate(jobs)}
         from concurrent.futures import as_completed
 
         for future in as_completed(futures):
             yield futures[future], future.result()
+
+
+#: seconds between a pool worker's checks that the process that started it is still there
+PARENT_CHECK = 0.2
+
+
+def exit_with_parent(parent: int) -> None:
+    """A pool worker's initializer: a thread that ends the worker as soon as ``parent``, the process
+    that started it, is gone (even killed).  A worker left behind would wait for jobs forever, and a
+    forked one holds the run directory's lock it inherited: no command could write there again."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_CHECK)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent watch", daemon=True).start()
 
 
 def map_ordered(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = None) -> list[Any]:

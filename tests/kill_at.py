@@ -9,7 +9,9 @@ points only say when to die:
 - ``replaced``: right after the temporary log was renamed over the log (the trial is in);
 - ``input``: on writing the next input file (after the commit);
 - ``manifest``: on writing the manifest (after the commit and the input file);
-- ``tables``: on writing the analysis tables (after everything of the record itself).
+- ``tables``: on writing the analysis tables (after everything of the record itself);
+- ``analysis``: when a design's analysis starts in a worker process (a fork of this one: the
+  worker kills this process and goes on; COUNT is not used).
 """
 
 from __future__ import annotations
@@ -23,6 +25,17 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import pipeline.analysis.tables as tables  # noqa: E402
 import pipeline.execution.campaign as campaign  # noqa: E402
 import pipeline.store.log as log  # noqa: E402
+
+
+#: the pid of this process and the analysis job, for :func:`analysis_in_a_worker`
+_analysis: list = []
+
+
+def analysis_in_a_worker(*args, **kwargs):
+    """A design's analysis (sent to a worker by name, so at module level) that first kills this process."""
+    main_pid, job = _analysis
+    os.kill(main_pid, signal.SIGKILL)  # the worker itself goes on, as one would
+    return job(*args, **kwargs)
 
 
 def main() -> int:
@@ -53,6 +66,9 @@ def main() -> int:
         campaign.write_manifest = die_on(campaign.write_manifest)
     elif point == "tables":
         tables.write_tables = die_on(tables.write_tables)
+    elif point == "analysis":
+        _analysis.extend([os.getpid(), tables._design_job])
+        tables._design_job = analysis_in_a_worker
     else:
         raise SystemExit(f"unknown point {point!r}")
     from pipeline.cli import main as cli

@@ -175,3 +175,24 @@ def test_the_same_file_again_without_outputs_completes_a_record_killed_writing_t
     assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]
     r = pipeline("record", out, first, "--log-only")
     assert r.returncode == 2 and "already recorded as trial 0" in r.stderr, (r.stdout, r.stderr)
+
+
+def test_a_record_killed_while_its_workers_analyse_leaves_no_process_holding_the_lock(tmp_path):
+    # the tables are computed by forked worker processes (one per design); killed with their
+    # parent they waited for jobs forever, with the campaign's lock they inherited: every later
+    # record was refused ("another run or sweep is writing there now") until they were killed
+    import time
+
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=TWO)
+    a = measure(campaign.next_input("poilc").u, tmp_path / "a.csv")
+    killed = kill_at("analysis", 1, "record", out, a, "--design", "poilc", "--no-figures", "--no-view")
+    assert killed.returncode == -9, (killed.stdout, killed.stderr)
+    deadline = time.monotonic() + 20
+    while True:
+        r = pipeline("record", out, a, "--design", "poilc", "--no-figures", "--no-view")
+        if r.returncode == 0 or "another run or sweep is writing there" not in r.stderr or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert r.returncode == 0 and "completed it" in r.stdout, (r.stdout, r.stderr)
+    assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]

@@ -17,7 +17,7 @@ import weakref
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Callable, Iterable
 
-from pipeline.cores import workers
+from pipeline.cores import exit_with_parent, workers
 from pipeline.errors import PipelineError
 
 
@@ -31,7 +31,8 @@ def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
     """
     if workers(2) < 2:
         return lambda: fn(*args)
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=exit_with_parent, initargs=(os.getpid(),))
     future = pool.submit(fn, *args)
 
     def wait() -> Any:
