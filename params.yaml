@@ -63,6 +63,7 @@ poilc:
   gamma: 0.99            # discount, 0 < gamma < 1
   tol: 1.0e-10           # iteration: stop when L and P both change by <= tol (relative, Frobenius)
   max_iterations: 100000 # iteration: give up (the design fails) after this many
+  gain_storage: auto     # log P_k, L_k in full, or only their digests (digest); auto: full up to N*m = 500
 
 ptype:
   alpha: 0.02            # u_{k+1}(t) = u_k(t) + alpha e_k(t+1)

@@ -19,6 +19,18 @@ def test_params_yaml_repeats_the_built_in_defaults():
     assert config.model_dump() == Config().model_dump()
     assert load_sweep_params(ROOT / "params.yaml") == SweepParams()
     assert set(read_yaml(ROOT / "params.yaml")) == set(Config.model_fields) | {"sweep"}
+    # every key, at every depth, is written out (params.yaml documents them all)
+
+    def keys(data, prefix=""):
+        out = set()
+        for key, value in data.items():
+            out.add(prefix + key)
+            if isinstance(value, dict) and value:
+                out |= keys(value, f"{prefix}{key}.")
+        return out
+
+    written = keys({k: v for k, v in read_yaml(ROOT / "params.yaml").items() if k != "sweep"})
+    assert sorted(keys(Config().model_dump(mode="json", by_alias=True)) - written) == []
 
 
 def test_a_run_ignores_the_sweep_section_and_sweep_errors_name_the_key(tmp_path):
