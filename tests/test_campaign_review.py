@@ -196,3 +196,30 @@ def test_a_record_killed_while_its_workers_analyse_leaves_no_process_holding_the
         time.sleep(0.5)
     assert r.returncode == 0 and "completed it" in r.stdout, (r.stdout, r.stderr)
     assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]
+
+
+def test_a_rig_script_recording_with_outputs_is_not_run_again_by_the_timeline_process(tmp_path):
+    # Campaign.record(derive=True) writes run.rrd in a spawned process; spawned, it ran the user's
+    # script again from its top (as __mp_main__: the loop of docs/rig.md has no __main__ guard),
+    # the machine's code with it, and the record failed (BrokenProcessPool) after its trial was in
+    script = tmp_path / "rig_script.py"
+    script.write_text(f"""
+import sys
+sys.path.insert(0, {str(ROOT)!r})
+from pathlib import Path
+from pipeline.campaign import Campaign
+from tests.test_campaign import measure
+
+here = Path({str(tmp_path)!r})
+with open(here / "runs.txt", "a") as f:  # what the machine does at the top of the script
+    f.write("ran\\n")
+campaign = Campaign.start(here / "rig", overrides={[*CASE[:-1], "trials=1"]!r})
+nxt = campaign.next_input()
+result = campaign.record(measure(nxt.u, here / "a.csv"), derive=True, figures=False)
+print("recorded", result.trial)
+""")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=ENV, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0 and "recorded 0" in r.stdout, (r.stdout, r.stderr)
+    assert (tmp_path / "runs.txt").read_text() == "ran\n"
+    assert (tmp_path / "rig/run.rrd").is_file()
+    assert not json.loads((tmp_path / "rig/manifest.json").read_text())["outputs_pending"]

@@ -27,9 +27,10 @@ def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
 
     Spawned, not forked: the job may use libraries with thread pools of their own
     (polars, rerun), which a fork of this process could leave locked.  ``fn`` and
-    ``args`` must be picklable (a module-level function, paths).
+    ``args`` must be picklable (a module-level function, paths).  Run here too when a
+    spawned process would run this process's main script again (:func:`spawn_runs_main`).
     """
-    if workers(2) < 2:
+    if workers(2) < 2 or spawn_runs_main():
         return lambda: fn(*args)
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                                initializer=exit_with_parent, initargs=(os.getpid(),))
@@ -42,6 +43,19 @@ def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
             pool.shutdown()
 
     return wait
+
+
+def spawn_runs_main() -> bool:
+    """Whether a spawned process would import this process's main module again, as ``__mp_main__``
+    (multiprocessing's rule: a script, ``python -m module``; not a package's ``__main__`` such as
+    ``python -m pipeline``, nor ``python -c`` or an interactive session).  A user's script that
+    calls the package (``Campaign.record(..., derive=True)``) would then run again from its top,
+    all of it without an ``if __name__ == "__main__":`` guard."""
+    main = sys.modules.get("__main__")
+    name = getattr(getattr(main, "__spec__", None), "name", None)
+    if name is not None:
+        return not (name == "__main__" or name.endswith(".__main__"))
+    return getattr(main, "__file__", None) is not None
 
 
 #: libraries with thread pools of their own: a process that has imported one must not fork
