@@ -223,3 +223,18 @@ print("recorded", result.trial)
     assert (tmp_path / "runs.txt").read_text() == "ran\n"
     assert (tmp_path / "rig/run.rrd").is_file()
     assert not json.loads((tmp_path / "rig/manifest.json").read_text())["outputs_pending"]
+
+
+@pytest.mark.parametrize("command", ["record", "analyse", "figures", "view"])
+def test_a_directory_that_is_not_a_run_keeps_a_lock_file_of_another_program(command, tmp_path):
+    # the run's lock is RUN_DIR/.lock; taken in a directory without a manifest, a .lock of another
+    # program there was truncated and then deleted, before the command found it was no run directory
+    other = tmp_path / "project"
+    other.mkdir()
+    (other / ".lock").write_text("held by another program\n")
+    (other / "notes.txt").write_text("mine\n")
+    before = digests(other)
+    args = [command, other] + ([measure(np.zeros((50, 1)), tmp_path / "m.csv")] if command == "record" else [])
+    r = pipeline(*args)
+    assert r.returncode == 2 and "not a run directory" in r.stderr, (r.stdout, r.stderr)
+    assert digests(other) == before and sorted(p.name for p in other.iterdir()) == [".lock", "notes.txt"]

@@ -257,6 +257,7 @@ def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, d
     run_dir, file = Path(run_dir), Path(file)
     if not run_dir.is_dir():
         raise RunDirError(f"{run_dir}: campaign directory not found")
+    campaign_config(run_dir, read_manifest(run_dir))  # a directory of another kind: refused before its .lock is touched
     if connect:  # no viewer there: refused before anything is recorded
         from pipeline.outputs.timeline import probe_viewer
 
@@ -286,6 +287,7 @@ def next_input(run_dir: Path, design: str | None = None) -> tuple[str, int, np.n
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise RunDirError(f"{run_dir}: campaign directory not found")
+    campaign_config(run_dir, read_manifest(run_dir))  # a directory of another kind: refused before its .lock is touched
     with RunLock(run_dir):
         refuse_links(run_dir)
         state = open_campaign(run_dir, design)

@@ -116,9 +116,10 @@ class RunLock:
 def writing_to(run_dir: Path) -> Iterator[None]:
     """For a command that writes derived files into an existing run directory (``analyse``,
     ``figures``, ``view``): the run's lock (refused while a run writes there), and none of our file
-    names a symbolic link.  A directory that does not exist is left to the command to report."""
+    names a symbolic link.  A directory that does not exist, or is not a run directory (no
+    manifest: a ``.lock`` there is not ours to take or remove), is left to the command to report."""
     run_dir = Path(run_dir)
-    if not run_dir.is_dir():
+    if not run_dir.is_dir() or entry_kind(run_dir / MANIFEST) == "missing":
         yield
         return
     with RunLock(run_dir):
