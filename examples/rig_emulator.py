@@ -283,8 +283,11 @@ def bag_messages(params: dict, k: int, y: np.ndarray, x: np.ndarray | None, u: n
 
 def write_bag(directory: Path, messages: list[tuple[int, str, dict]], message: str) -> None:
     """A rosbag2 directory (MCAP storage) at ``directory`` holding ``messages``."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
+    try:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:
+        raise RigError("writing a ROS 2 bag needs rosbags: pip install -e \".[rig]\" (or use --format csv)") from None
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     types = store.types
@@ -427,6 +430,9 @@ def main(argv=None) -> int:
             return done.returncode
         rmse = [s for s in done.stdout.splitlines() if "RMSE" in s or "rmse" in s]
         print(f"{line}; recorded{f' ({rmse[0].strip()})' if rmse else ''}", flush=True)
+        for said in done.stdout.splitlines():
+            if said.startswith("campaign complete"):
+                print(said, flush=True)
     return 0
 
 

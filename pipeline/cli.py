@@ -57,7 +57,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Run the designs listed in the parameters for `trials` trials each, logging every "
         "artifact to RUN_DIR/<design>.mcap and writing RUN_DIR/manifest.json; then (unless told not to) "
         "write the analysis tables (metrics/samples/bounds.parquet), the figures (RUN_DIR/figures/*.png) "
-        "and the rerun timeline (RUN_DIR/run.rrd), and print RMSE per design.",
+        "and the rerun timeline (RUN_DIR/run.rrd), and print RMSE per design.  With --set plant.name=external "
+        "(and plant.n, plant.l, plant.m) it starts a campaign on a machine instead: it writes the first input "
+        "RUN_DIR/inputs/<design>/u_0000.csv and stops; `record` adds each measured trial (docs/rig.md).",
         epilog=EPILOG,
     )
     run.add_argument("--params", metavar="FILE", help="parameter file (default: ./params.yaml, else the built-in defaults)")

@@ -498,12 +498,18 @@ def test_values_that_are_not_finite(tmp_path, trial, bad):
 
 
 def test_missing_measurement_settings(exact_bag):
-    refused(exact_bag, r"set measurement\.y\.topic and measurement\.y\.field", measurement=spec(y=None))
+    refused(exact_bag, r"started without measurement\.y: record its trials as CSV, or start the campaign with "
+                       r"--set 'measurement\.y=", measurement=spec(y=None))
     refused(exact_bag, r"plant\.n = 2\): set measurement\.x\.topic and measurement\.x\.field", measurement=spec(x=None))
     refused(exact_bag, r"measurement\.start: input .*set measurement\.u\.topic and measurement\.u\.field",
             measurement=spec(u=None))
-    with pytest.raises(MeasurementError, match=r"set measurement\.y\.topic"):
+    with pytest.raises(MeasurementError, match=r"started without measurement\.y"):
         read_bag(exact_bag, DIMS, None)
+    # a file that is no MCAP is said so first, whatever the campaign's settings
+    fake = exact_bag.parent / "fake.mcap"
+    fake.write_text("t,y\n0,1\n")
+    with pytest.raises(MeasurementError, match=r"not an MCAP file"):
+        read_bag(fake, DIMS, spec(y=None))
 
 
 def test_topics_that_miss_samples(tmp_path, trial):

@@ -66,7 +66,8 @@ def test_a_bag_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simul
     start(out, *TOPICS)
     r = emulator(out, "--format", "bag", "--record", "--trials", TRIALS, "--record-args=--log-only")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert len(r.stdout.splitlines()) == TRIALS
+    lines = r.stdout.splitlines()
+    assert len(lines) == TRIALS + 1 and lines[-1].startswith(f"campaign complete: {TRIALS} of {TRIALS} trials")
     np.testing.assert_allclose(rmse(out), rmse(simulated), rtol=1e-12, atol=0)
     for a, b in zip(read_log(simulated / "poilc.mcap").trials, read_log(out / "poilc.mcap").trials):
         assert a.model == b.model and a.gain == b.gain and a.input == b.input  # in fact bit for bit

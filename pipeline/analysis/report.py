@@ -24,7 +24,8 @@ def bounds_report(rows: Sequence[dict]) -> str:
         limit = "" if not np.isfinite(r["limit"]) else f" vs {r['limit']:.4g}"
         margin = "" if not np.isfinite(r["margin"]) else f" (margin {r['margin']:+.3g})"
         C = "" if r["C"] is None else f", C = {r['C']:.4g}"
-        lines.append(f"  {verdict:<6} {r['check']}: {r['observed']:.4g}{limit}{margin}{C}")
+        observed = "" if r["holds"] is None and not np.isfinite(r["observed"]) else f": {r['observed']:.4g}"
+        lines.append(f"  {verdict:<6} {r['check']}{observed}{limit}{margin}{C}")
         if r["note"]:
             lines.append(f"         {r['note']}")
     return "\n".join(lines)

@@ -124,12 +124,10 @@ def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
                                           "`python -m pipeline analyse`, `figures` or `view`"))
         elif recorded != current and campaign:  # a record with --log-only leaves the earlier outputs behind
             out.append(Finding("warning", f"{path}: made from other logs than those in {run_dir} (of fewer trials "
-                                          "of this campaign, or another run's); rebuild it with "
-                                          "`python -m pipeline analyse`, `figures` or `view`"))
+                                          f"of this campaign, or another run's); {_rebuild(path, run_dir)}"))
         elif recorded != current:
             out.append(Finding("problem", f"{path}: made from other logs than those in {run_dir} (recorded "
-                                          f"{recorded[:12]}..., the logs' {current[:12]}...); rebuild it with "
-                                          "`python -m pipeline analyse`, `figures` or `view`"))
+                                          f"{recorded[:12]}..., the logs' {current[:12]}...); {_rebuild(path, run_dir)}"))
     if paths and not any(f.level != "ok" for f in out):
         out.append(Finding("ok", f"{run_dir}: every derived file present was made from these logs"))
     return out
@@ -195,6 +193,12 @@ def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str
         state = f", ended: {entry.error}" if status == Status.FAILED else ""
         out.append(Finding("ok", f"{where}: {n} complete trials, checksums valid, status {status.value!r}{state}"))
     return out
+
+
+def _rebuild(path: Path, run_dir: Path) -> str:
+    """The command that rebuilds the derived file at ``path``."""
+    command = "view" if path.name == RRD_FILE else "figures" if path.parent.name == FIGURES_DIR else "analyse"
+    return f"`python -m pipeline {command} {run_dir}` rebuilds it"
 
 
 def _is_campaign(manifest: Manifest | None) -> bool:

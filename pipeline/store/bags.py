@@ -237,8 +237,9 @@ def _sources(where: str, dims: Dims, spec) -> list[_Source]:
     """The signals to read, checked against the campaign before the file is opened."""
     y, x, u = (getattr(spec, key, None) for key in ("y", "x", "u"))
     if y is None:
-        raise MeasurementError(f"{where}: a ROS 2 bag needs to know where the outputs are: set measurement.y.topic "
-                               f"and measurement.y.field (e.g. /joint_states and position[0])")
+        raise MeasurementError(f"{where}: a ROS 2 bag needs to know where the outputs are, and this campaign was "
+                               "started without measurement.y: record its trials as CSV, or start the campaign with "
+                               "--set 'measurement.y={topic: /joint_states, field: position[0]}' (docs/rig.md)")
     if dims.n > 0 and x is None:
         raise MeasurementError(f"{where}: the campaign measures {dims.n} state{'s' if dims.n != 1 else ''} "
                                f"(plant.n = {dims.n}): set measurement.x.topic and measurement.x.field")
@@ -325,7 +326,6 @@ def read_bag(path: Path, dims: Dims, spec) -> Measurement:
     path = Path(path)
     mcap = bag_file(path)
     where = str(mcap)
-    sources = _sources(where, dims, spec)
     with _open_regular(mcap) as f:
         before = os.fstat(f.fileno())
         sha = hashlib.file_digest(f, "sha256").hexdigest()
@@ -338,6 +338,7 @@ def read_bag(path: Path, dims: Dims, spec) -> Measurement:
         if before.st_size < 2 * len(MCAP_MAGIC) or f.read() != MCAP_MAGIC:
             raise MeasurementError(f"{where}: an incomplete MCAP file (it does not end with the MCAP magic bytes: "
                                    f"truncated, or still being recorded?)")
+        sources = _sources(where, dims, spec)  # a file that is no MCAP at all is said so first
         f.seek(0)
         try:
             reader = make_reader(f, validate_crcs=True)
