@@ -383,3 +383,22 @@ def test_the_certificate_never_clears_a_product_that_is_not_smaller(seed, n, exp
 def test_non_finite_products_give_nan_spans():
     spans = sp.span_norms([np.eye(2), np.full((2, 2), np.nan)])
     assert np.isnan(spans.worst).all() and np.isnan(spans.first).all()
+
+
+def test_the_envelope_of_a_long_campaign_is_computed_without_overflow():
+    """Issue 17: at 1600 trials a product that decays to zero made ``s / lambda^h`` overflow in
+    ``fit_envelope`` (a RuntimeWarning on the user's terminal) and the sums of beta_u, beta_e
+    invalid.  Now C comes from logarithms: finite where it is, an upper envelope everywhere."""
+    import warnings
+
+    from pipeline.analysis.bounds import TINY, _sup_e, _sup_u, fit_envelope
+
+    h = np.arange(1600)
+    for worst in (np.maximum(0.5 ** h, 0.0), np.r_[np.ones(800), np.zeros(800)], 0.99 ** h):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            env = fit_envelope(worst)
+            bounds = _sup_u(env.C, env.lam, 2.0, 1.0, 1600), _sup_e(env.C, env.lam, 2.0, 1.0, 1600)
+        assert np.isfinite(env.C) and 0 < env.lam < 1 and all(np.isfinite(b) for b in bounds)
+        logs = np.log(np.maximum(worst, TINY))
+        assert np.all(np.log(env.C) + h * np.log(env.lam) >= logs - 1e-9 * np.maximum(1, np.abs(logs)))

@@ -245,24 +245,30 @@ def fit_envelope(worst: np.ndarray) -> Envelope:
     h = np.arange(len(s))
     if len(s) < 2:
         return Envelope(C=float(s[0]) if len(s) else float("nan"), lam=float("nan"))
-    slope = np.polyfit(h, np.log(s), 1)[0]
+    log_s = np.log(s)
+    slope = np.polyfit(h, log_s, 1)[0]
     lam = float(np.exp(slope))
-    C = float(np.max(s * np.exp(-slope * h)))
+    # C = max_h s(h) / lambda^h, taken in logarithms: s(h) and lambda^h may each be far outside the
+    # floats (a product that decays to zero over a long campaign) while their ratio is not
+    with np.errstate(over="ignore"):
+        C = float(np.exp(np.max(log_s - slope * h)))
     return Envelope(C=C, lam=lam)
 
 
 def _sup_u(C1: float, lam1: float, beta_u0: float, X: float, K: int) -> float:
     """``max_k C1 lam1^k beta_u0 + ((1 - lam1^k) / (1 - lam1) C1 + 1) X`` (eq. 47), over ``k <= K`` and the limit."""
     k = np.arange(K + 1)
-    values = C1 * lam1**k * beta_u0 + ((1 - lam1**k) / (1 - lam1) * C1 + 1) * X
-    return float(max(values.max(), (C1 / (1 - lam1) + 1) * X))
+    with np.errstate(under="ignore", over="ignore", invalid="ignore"):  # inf where a bound is infinite
+        values = C1 * lam1**k * beta_u0 + ((1 - lam1**k) / (1 - lam1) * C1 + 1) * X
+    return float(max(np.nanmax(values), (C1 / (1 - lam1) + 1) * X))
 
 
 def _sup_e(C2: float, lam2: float, beta_e0: float, Y: float, K: int) -> float:
     """``max_k C2 lam2^k beta_e0 + Y ((1 - lam2^k) / (1 - lam2) C2 + 1)`` (eq. 57)."""
     k = np.arange(K + 1)
-    values = C2 * lam2**k * beta_e0 + Y * ((1 - lam2**k) / (1 - lam2) * C2 + 1)
-    return float(max(values.max(), Y * (C2 / (1 - lam2) + 1)))
+    with np.errstate(under="ignore", over="ignore", invalid="ignore"):
+        values = C2 * lam2**k * beta_e0 + Y * ((1 - lam2**k) / (1 - lam2) * C2 + 1)
+    return float(max(np.nanmax(values), Y * (C2 / (1 - lam2) + 1)))
 
 
 def checks(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndarray], spans: dict[str, SpanNorms],
