@@ -418,3 +418,15 @@ def test_column_order_does_not_matter(one_trial, tmp_path):
     a, b = read_log(out / "poilc.mcap").trials, read_log(other / "poilc.mcap").trials
     assert len(a) == len(b) == len(before) + 1
     assert a[-1].trial == b[-1].trial and a[-1].model == b[-1].model and a[-1].input == b[-1].input
+
+
+def test_a_users_file_in_inputs_is_foreign_but_blocks_nothing(one_trial):
+    out, good = one_trial
+    (out / "inputs" / "notes.txt").write_text("rig log book\n")
+    r = pipeline("record", out, good, "--no-figures", "--no-view")
+    assert r.returncode == 0, r.stderr
+    r = pipeline("check", out)
+    assert r.returncode == 0 and "holds what a run does not write (inputs/notes.txt)" in r.stdout
+    r = pipeline("run", "--out", out, "--force", "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
+    assert r.returncode == 2 and "inputs/notes.txt" in r.stderr
+    assert (out / "inputs" / "notes.txt").read_text() == "rig log book\n"

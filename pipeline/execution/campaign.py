@@ -420,7 +420,8 @@ def _failed(state: _State, error: str) -> RecordResult:
 
 
 def _result(state: _State, records: list[TrialRecord], completed_interrupted: bool = False) -> RecordResult:
-    rmse = [float(np.sqrt(np.mean(rec.trial.e ** 2))) for rec in records]
+    with np.errstate(over="ignore"):  # a measurement near the float limit: its RMSE is inf, said as such
+        rmse = [float(np.sqrt(np.mean(rec.trial.e ** 2))) for rec in records]
     k = len(records)
     trials = state.config.trials
     nxt = campaign_input(state.run_dir, state.design, k) if k < trials else None

@@ -240,8 +240,11 @@ def symlinked_entries(out: Path) -> list[str]:
         wrong.append(f"{INPUTS_DIR} (a {kind})")
     elif kind == "directory":
         for d in sorted(inputs.iterdir()):
-            if entry_kind(d) != "directory":
-                wrong.append(f"{INPUTS_DIR}/{d.name} (a {entry_kind(d)})")
+            kind = entry_kind(d)
+            if kind == "file":  # nothing of ours is written there: foreign (check warns), not a way out
+                continue
+            if kind != "directory":
+                wrong.append(f"{INPUTS_DIR}/{d.name} (a {kind})")
                 continue
             wrong += [f"{INPUTS_DIR}/{d.name}/{q.name} (a {entry_kind(q)})" for q in sorted(d.iterdir())
                       if is_input_file(q.name) and entry_kind(q) != "file"]
