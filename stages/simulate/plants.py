@@ -157,31 +157,19 @@ def rk4_step(dynamics, x, u, dt, substeps=1, jacobians=False):
     return x, Jx, Ju
 
 
-class VanDerPolPlant(Plant):
-    """A forced Van der Pol oscillator, sampled: ``x1' = x2``, ``x2' = mu (1 - x1^2) x2 - x1 + u``, ``y = x1``.
+class SampledPlant(Plant):
+    """A continuous-time plant ``x' = F(x, u)``, ``y = C x`` sampled every ``dt`` by :func:`rk4_step`
+    (``substeps`` RK4 steps, ``u`` held): subclasses give ``dynamics(x, u, jacobians)``, ``dt``,
+    ``substeps`` and the output matrix ``_C``; the step's Jacobians are those of the discrete map."""
 
-    Discretised with ``substeps`` classical RK4 steps per sample period ``dt`` (seconds), ``u``
-    held over the period; :meth:`jacobians` is the exact Jacobian of that discrete map (chain
-    rule through the RK4 stages).  Defaults ``mu = 1``, ``dt = 0.1`` s, one RK4 step per sample:
-    the limit cycle (amplitude about 2.01) has a period of about 6.66 s, so ``N = 50`` samples
-    (5 s) cover three quarters of a cycle.  See ``docs/plants.md``.
-    """
-
-    n, l, m = 2, 1, 1
     has_jacobians = True
-    _C = np.array([[1.0, 0.0]])
-
-    def __init__(self, mu: float = 1.0, dt: float = 0.1, substeps: int = 1):
-        self.mu, self.dt, self.substeps = float(mu), float(dt), int(substeps)
+    _C: np.ndarray
+    dt: float
+    substeps: int
 
     def dynamics(self, x, u, jacobians=False):
-        """The continuous-time vector field ``F(x, u)`` (and ``dF/dx``, ``dF/du``)."""
-        x1, x2 = x
-        F = np.array([x2, self.mu * (1.0 - x1 * x1) * x2 - x1 + u[0]])
-        if not jacobians:
-            return F
-        A = np.array([[0.0, 1.0], [-2.0 * self.mu * x1 * x2 - 1.0, self.mu * (1.0 - x1 * x1)]])
-        return F, A, np.array([[0.0], [1.0]])
+        """``F(x, u)``, with ``jacobians`` also ``(F, dF/dx, dF/du)``."""
+        raise NotImplementedError
 
     def step(self, x, u):
         return rk4_step(self.dynamics, x, u, self.dt, self.substeps)
@@ -197,7 +185,33 @@ class VanDerPolPlant(Plant):
         return self._C
 
 
-class TwoLinkArmPlant(Plant):
+class VanDerPolPlant(SampledPlant):
+    """A forced Van der Pol oscillator, sampled: ``x1' = x2``, ``x2' = mu (1 - x1^2) x2 - x1 + u``, ``y = x1``.
+
+    Discretised with ``substeps`` classical RK4 steps per sample period ``dt`` (seconds), ``u``
+    held over the period; :meth:`jacobians` is the exact Jacobian of that discrete map (chain
+    rule through the RK4 stages).  Defaults ``mu = 1``, ``dt = 0.1`` s, one RK4 step per sample:
+    the limit cycle (amplitude about 2.01) has a period of about 6.66 s, so ``N = 50`` samples
+    (5 s) cover three quarters of a cycle.  See ``docs/plants.md``.
+    """
+
+    n, l, m = 2, 1, 1
+    _C = np.array([[1.0, 0.0]])
+
+    def __init__(self, mu: float = 1.0, dt: float = 0.1, substeps: int = 1):
+        self.mu, self.dt, self.substeps = float(mu), float(dt), int(substeps)
+
+    def dynamics(self, x, u, jacobians=False):
+        """The continuous-time vector field ``F(x, u)`` (and ``dF/dx``, ``dF/du``)."""
+        x1, x2 = x
+        F = np.array([x2, self.mu * (1.0 - x1 * x1) * x2 - x1 + u[0]])
+        if not jacobians:
+            return F
+        A = np.array([[0.0, 1.0], [-2.0 * self.mu * x1 * x2 - 1.0, self.mu * (1.0 - x1 * x1)]])
+        return F, A, np.array([[0.0], [1.0]])
+
+
+class TwoLinkArmPlant(SampledPlant):
     """A two-link planar arm: ``M(q) q'' + C(q, q') q' + D q' + g(q) = tau``, ``y = q``.
 
     State ``x = (q1, q2, q1', q2')`` (rad, rad/s; ``q2`` relative to link 1), input the joint
@@ -212,7 +226,6 @@ class TwoLinkArmPlant(Plant):
     """
 
     n, l, m = 4, 2, 2
-    has_jacobians = True
     _C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
     def __init__(self, m1=1.0, m2=1.0, l1=1.0, l2=1.0, damping=0.1, gravity=0.0, dt=0.05, substeps=1):
@@ -266,19 +279,6 @@ class TwoLinkArmPlant(Plant):
         dqdd_dw = Minv @ (-dcor_dw - self.damping * np.eye(2))
         A = np.block([[np.zeros((2, 2)), np.eye(2)], [dqdd_dq, dqdd_dw]])
         return F, A, np.vstack([np.zeros((2, 2)), Minv])
-
-    def step(self, x, u):
-        return rk4_step(self.dynamics, x, u, self.dt, self.substeps)
-
-    def output(self, x):
-        return self._C @ x
-
-    def jacobians(self, x, u):
-        _, fx, fu = rk4_step(self.dynamics, x, u, self.dt, self.substeps, jacobians=True)
-        return fx, fu
-
-    def output_jacobian(self, x):
-        return self._C
 
 
 #: registered plants: name -> factory with no arguments
