@@ -74,8 +74,9 @@ class RunLock:
                 f.seek(0)
                 pid = f.read(32).strip() or "?"
                 f.close()
-                raise RunDirError(f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); "
-                                  "wait for it or choose another --out") from None
+                raise RunDirError(f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); wait "
+                                  "for it (it may also be a campaign's record, or a command writing the tables), or "
+                                  "choose another directory") from None
             try:
                 now = os.lstat(self.path)
             except FileNotFoundError:
