@@ -70,7 +70,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="replace an existing run directory (only one holding nothing but a run's own files)")
     again.add_argument("--resume", action="store_true",
                        help="continue the interrupted run in the run directory after the last complete trial of each "
-                       "design (the parameters must be the run's)")
+                       "design (the parameters must be the run's, except trials, which may grow: --set trials=K2 "
+                       "extends a finished run)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when stderr is not a terminal)")
     run.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     run.add_argument("--no-view", action="store_true", help="do not write run.rrd")

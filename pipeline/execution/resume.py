@@ -10,13 +10,17 @@ from pipeline.config import LOCATION_KEYS, differing_keys
 from pipeline.errors import ConfigError, LogError, RunDirError
 from pipeline.store.inputs import check_inputs, input_files
 from pipeline.store.log import TrialRecord, log_path, read_log
-from pipeline.store.manifest import MANIFEST, Manifest, read_manifest
+from pipeline.store.manifest import MANIFEST, Manifest, Status, read_manifest
 from pipeline.store.rundir import belongs
 
 
 def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord]], dict[str, list[TrialRecord]]]:
     """The manifest of the interrupted run at ``out``, the complete trials of each design to resume,
     and the finished designs whose log lost only its summary (to be rewritten whole).
+
+    ``trials`` is the one parameter that may differ, and only upwards: the run is then extended
+    (its complete designs go on to the new number of trials, the failed ones stay as they
+    ended, and the manifest's parameters become the new ones).
 
     Raises, having changed nothing: :class:`RunDirError` (no run there),
     :class:`ConfigError` (parameters differ from the manifest's, naming the
@@ -36,7 +40,11 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
                 for k, v in now.items() if v["path"] != recorded.get(k, {}).get("path")]
     if changed:
         raise ConfigError(f"{out}: --resume with input files that differ from the run's: {', '.join(changed)}")
-    if differ:
+    extend = differ == ["trials"]
+    if extend and params["trials"] < logged["trials"]:
+        raise ConfigError(f"{out}: --resume with trials = {params['trials']}: a run can only be extended (it has "
+                          f"trials = {logged['trials']}); start a new run for fewer trials")
+    if differ and not extend:
         shown = ", ".join(f"{k} (run: {_lookup(logged, k)!r}, now: {_lookup(params, k)!r})" for k in differ[:5])
         more = f" and {len(differ) - 5} more" if len(differ) > 5 else ""
         raise ConfigError(f"{out}: --resume with parameters that differ from the run's: {shown}{more}; "
@@ -52,7 +60,9 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
             if len(log.trials) != entry.trials_completed:
                 raise LogError(f"{path}: design {name!r}: the manifest says {entry.trials_completed} complete "
                                f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
-            if log.incomplete:  # every trial there, only the summary lost: rewrite the file whole
+            if extend and entry.status == Status.COMPLETE:  # it goes on to the new number of trials
+                done[name] = log.trials
+            elif log.incomplete or extend:  # rewritten whole: only the summary lost, or the new trials in its metadata
                 repair[name] = log.trials
             continue
         if path.is_file():
@@ -62,6 +72,8 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
             done[name] = log.trials
         else:
             done[name] = []
+    if extend:  # the manifest and the logs' metadata are the extended run's from here on
+        manifest.params = params
     return manifest, done, repair
 
 

@@ -163,8 +163,13 @@ def _start(case: Case, config, source: str, out: Path, resume: bool, show_progre
             print(f"warning: {out}: resuming in another environment than the run's (fingerprint {now['digest'][:12]}, "
                   f"run {manifest.fingerprint.digest[:12]}): the resumed trials may differ "
                   "in the last bits from an uninterrupted run", file=sys.stderr)
+        before = manifest.designs and next(iter(manifest.designs.values())).trials_requested
+        extended = [before, config.trials] if before and before != config.trials else None
         manifest.resumed = [*manifest.resumed, Resumed(at=utc_now(), fingerprint=now["digest"],
-                                                       from_trial={d: len(r) for d, r in done.items()})]
+                                                       from_trial={d: len(r) for d, r in done.items()},
+                                                       **({"trials": extended} if extended else {}))]
+        for entry in manifest.designs.values():
+            entry.trials_requested = config.trials
         manifest.status = Status.RUNNING
     else:
         # everything that can fail is done before anything is deleted: the input files are read, the

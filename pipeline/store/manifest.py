@@ -189,11 +189,13 @@ class InputFile(_Record):
 
 
 class Resumed(_Record):
-    """One resume of an interrupted run: when, in which environment, and from which trial per design."""
+    """One resume of an interrupted run: when, in which environment, and from which trial per design;
+    ``trials``: the ``trials`` the resume extended the run from and to (absent when it only continued)."""
 
     at: str
     fingerprint: str
     from_trial: dict[str, Annotated[int, Field(ge=0)]]
+    trials: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=2)] | None = None
 
 
 class Manifest(_Record):
