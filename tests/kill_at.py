@@ -1,4 +1,4 @@
-"""Run ``python -m pipeline ARGS`` in this process and SIGKILL it at a named point of a record.
+"""Run ``python -m pipeline ARGS`` in this process and SIGKILL it at a named point (of a record, or a run).
 
 ``python tests/kill_at.py POINT COUNT ARGS...``: the process kills itself (SIGKILL: no cleanup, no
 ``finally``) on the COUNT-th time it reaches POINT.  The package's own functions run unchanged; the
@@ -11,7 +11,8 @@ points only say when to die:
 - ``manifest``: on writing the manifest (after the commit and the input file);
 - ``tables``: on writing the analysis tables (after everything of the record itself);
 - ``analysis``: when a design's analysis starts in a worker process (a fork of this one: the
-  worker kills this process and goes on; COUNT is not used).
+  worker kills this process and goes on; COUNT is not used);
+- ``end_trial``: on ending the COUNT-th trial written to any log (of a run or a resume too).
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ def main() -> int:
         campaign.write_campaign_input = die_on(campaign.write_campaign_input)
     elif point == "manifest":
         campaign.write_manifest = die_on(campaign.write_manifest)
+    elif point == "end_trial":  # a trial's chunk about to be written (a run, a resume, a rewrite alike)
+        log.LogWriter.end_trial = die_on(log.LogWriter.end_trial)
     elif point == "tables":
         tables.write_tables = die_on(tables.write_tables)
     elif point == "analysis":

@@ -71,3 +71,23 @@ def test_a_failed_design_stays_as_it_ended_when_the_run_is_extended(tmp_path):
     assert manifest["designs"]["ptype"]["status"] == "complete" and manifest["designs"]["ptype"]["trials_completed"] == 5
     r = pipeline("check", out)
     assert r.returncode == 0, r.stdout  # both logs carry the extended run's metadata
+
+
+def test_an_extension_killed_midway_is_finished_by_the_next_resume(tmp_path):
+    """Killed while the first design is being extended (the others not reached yet, still complete
+    with the old number of trials and their logs' old metadata), the next resume finishes it."""
+    designs = "designs=[poilc, ptype, ddoilc]"
+    out = tmp_path / "run"
+    assert run(out, designs, "trials=4").returncode == 0
+    killed = subprocess.run([sys.executable, str(ROOT / "tests/kill_at.py"), "end_trial", "6", "run", "--out", str(out),
+                             "--resume", "--set", designs, "--set", "trials=7", "--log-only", "--no-progress"],
+                            capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
+    assert killed.returncode == -9, killed.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["params"]["trials"] == 7 and manifest["designs"]["ptype"]["trials_completed"] == 4
+    r = run(out, designs, "trials=7", resume=True)
+    assert r.returncode == 0, r.stderr
+    assert run(tmp_path / "fresh", designs, "trials=7").returncode == 0
+    for name in ("poilc", "ptype", "ddoilc"):
+        assert (out / f"{name}.mcap").read_bytes() == (tmp_path / "fresh" / f"{name}.mcap").read_bytes()
+    assert pipeline("check", out).returncode == 0

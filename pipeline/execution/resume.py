@@ -60,8 +60,8 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
             if len(log.trials) != entry.trials_completed:
                 raise LogError(f"{path}: design {name!r}: the manifest says {entry.trials_completed} complete "
                                f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
-            if extend and entry.status == Status.COMPLETE:  # it goes on to the new number of trials
-                done[name] = log.trials
+            if entry.status == Status.COMPLETE and len(log.trials) < params["trials"]:
+                done[name] = log.trials  # it goes on to the new number of trials (also after an extension was cut short)
             elif log.incomplete or extend:  # rewritten whole: only the summary lost, or the new trials in its metadata
                 repair[name] = log.trials
             continue

@@ -198,9 +198,9 @@ def log_metadata(config, manifest: Manifest) -> dict[str, str]:
 def _run(case: Case, config, out: Path, manifest: Manifest, done: dict, repair: dict, show_progress: bool,
          on_design_done: Callable[[str], None] | None) -> Manifest:
     meta = log_metadata(config, manifest)
+    write_manifest(out, manifest)  # first: a log rewritten below for an extended run is then one of its logs
     for name, records in repair.items():
         LogWriter.resume(log_path(out, name), name, meta, records).close()
-    write_manifest(out, manifest)
     from tqdm import tqdm
 
     todo = {name: design for name, design in case.designs.items() if name in done}

@@ -386,10 +386,22 @@ def read_design(run_dir: Path, name: str, manifest: Manifest, restore: bool = Fa
     return log
 
 
+def _extension_of(manifest: Manifest, trials: str | None) -> bool:
+    """Whether ``trials`` is a number of trials the run had before or during an extension (recorded
+    in its manifest's ``resumed`` entries)."""
+    numbers = {str(t) for r in manifest.resumed if r.trials for t in r.trials}
+    return trials is not None and trials in numbers
+
+
 def belongs(log: DesignLog, name: str, manifest: Manifest) -> None:
     """Raise :class:`LogError` unless ``log`` is design ``name``'s log of the run the manifest describes
     (and, when the manifest says the design ended, holds the trials it says)."""
     params = manifest.params
+    logged_trials = log.metadata.get("trials")
+    if logged_trials != str(params.get("trials")) and _extension_of(manifest, logged_trials):
+        # a log written before the run was extended (run --resume --set trials=K2), or while it was:
+        # the same run's, with the other number of trials
+        params = {**params, "trials": int(logged_trials)}
     expected = {"design": name, "seed": str(params.get("seed")), "trials": str(params.get("trials")), "N": str(params.get("N"))}
     wrong = [f"{k} {log.metadata.get(k)!r} (the run's: {v!r})" for k, v in expected.items() if log.metadata.get(k) != v]
     if not wrong and log.metadata.get(PARAMS_DIGEST) != params_digest(params):
