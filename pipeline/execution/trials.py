@@ -168,6 +168,8 @@ def _start(case: Case, config, source: str, out: Path, resume: bool, show_progre
         manifest.resumed = [*manifest.resumed, Resumed(at=utc_now(), fingerprint=now["digest"],
                                                        from_trial={d: len(r) for d, r in done.items()},
                                                        **({"trials": extended} if extended else {}))]
+        if extended:  # the parameters are the extension's now (the resumed entry keeps the earlier trials)
+            manifest.params_source = source
         for entry in manifest.designs.values():
             entry.trials_requested = config.trials
         manifest.status = Status.RUNNING
