@@ -30,8 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.execution.campaign import (RecordResult, campaign_config, choose_design, is_campaign, next_input,
-                                         record_and_derive)
+from pipeline.execution.campaign import RecordResult, campaign_config, choose_design, next_input, record_and_derive
 from pipeline.store.inputs import campaign_input
 from pipeline.store.manifest import Manifest, Status, read_manifest
 
@@ -126,11 +125,3 @@ class Campaign:
         manifest = self.manifest
         done = ", ".join(f"{d} {e.trials_completed}/{e.trials_requested} {e.status.value}" for d, e in manifest.designs.items())
         return f"Campaign({str(self.path)!r}: {done})"
-
-
-def is_campaign_dir(path: str | Path) -> bool:
-    """Whether ``path`` is a campaign directory."""
-    try:
-        return is_campaign(read_manifest(Path(path)))
-    except Exception:  # noqa: BLE001 - not a run directory at all
-        return False

@@ -107,7 +107,7 @@ def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
     """Each derived file (tables, figures, timeline) against the logs it claims to come from: its
     recorded :func:`pipeline.store.rundir.sources_digest` must be the one of the logs in the directory."""
     current = sources_digest(run_dir, manifest)
-    campaign = _is_campaign(manifest)
+    campaign = manifest.campaign
     out = []
     paths = [table_path(run_dir, name) for name in TABLES]
     paths += [run_dir / FIGURES_DIR / name for name in FIGURE_FILES]
@@ -201,13 +201,6 @@ def _rebuild(path: Path, run_dir: Path) -> str:
     return f"`python -m pipeline {command} {run_dir}` rebuilds it"
 
 
-def _is_campaign(manifest: Manifest | None) -> bool:
-    from pipeline.config import EXTERNAL
-
-    plant = manifest.params.get("plant") if manifest is not None else None
-    return isinstance(plant, dict) and plant.get("name") == EXTERNAL
-
-
 def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str) -> list[Finding]:
     """A campaign's log (``plant.name: external``): every trial measured, with its provenance, no file
     recorded twice; and the input file of the next trial there and equal to the logged input (a
@@ -215,7 +208,7 @@ def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name
     from pipeline.store.inputs import campaign_input, campaign_input_digests, campaign_input_matches
     from stages.measure import is_measured
 
-    campaign = _is_campaign(manifest)
+    campaign = manifest.campaign
     where = f"{log.path}: design {name!r}"
     out = []
     for rec in log.trials:
@@ -280,7 +273,7 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
             out.append(Finding("problem", f"{exc}; `python -m pipeline analyse {run_dir}` rebuilds it"))
             continue
         stale = path.stat().st_mtime_ns < logs_mtime
-        if problem and stale and _is_campaign(manifest) and "trials" in problem:
+        if problem and stale and manifest is not None and manifest.campaign and "trials" in problem:
             # a campaign recorded more trials since (record --log-only): the table is of fewer trials
             out.append(Finding("warning", f"{path}: {problem}, older than the logs; `python -m pipeline analyse "
                                           f"{run_dir}` rebuilds it"))

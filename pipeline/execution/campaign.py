@@ -54,12 +54,6 @@ class CampaignComplete(UserError):
     """``record`` on a design whose campaign has all its trials (exit code 2, nothing changed)."""
 
 
-def is_campaign(manifest: Manifest) -> bool:
-    """Whether the run of ``manifest`` is a campaign (``plant.name: external``)."""
-    plant = manifest.params.get("plant")
-    return isinstance(plant, dict) and plant.get("name") == EXTERNAL
-
-
 def dims_of(config) -> Dims:
     return Dims(N=config.N, n=config.plant.n, l=config.plant.l, m=config.plant.m, dt=config.plant.dt)
 
@@ -145,7 +139,7 @@ class _State:
 
 def campaign_config(run_dir: Path, manifest: Manifest):
     """The campaign's configuration; :class:`RunDirError` when the run is not a campaign."""
-    if not is_campaign(manifest):
+    if not manifest.campaign:
         plant = manifest.params.get("plant", {}).get("name") if isinstance(manifest.params.get("plant"), dict) else None
         raise RunDirError(f"{run_dir}: a run of plant {plant!r}, not a campaign; record takes the directory of a "
                           "campaign started with python -m pipeline run --set plant.name=external ...")

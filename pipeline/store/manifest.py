@@ -24,7 +24,7 @@ from typing import Annotated, Any, Sequence
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from pipeline import LOG_FORMAT_VERSION, __version__
-from pipeline.config import LOCATION_KEYS, config_from_params
+from pipeline.config import EXTERNAL, LOCATION_KEYS, config_from_params
 from pipeline.errors import ConfigError, LogError
 from pipeline.store.atomic import atomic_path
 
@@ -250,6 +250,12 @@ class Manifest(_Record):
     def ended(self) -> bool:
         """Every design has ended (complete or failed)."""
         return all(entry.ended for entry in self.designs.values())
+
+    @property
+    def campaign(self) -> bool:
+        """Whether the run is a campaign on a machine (``plant.name: external``, docs/rig.md)."""
+        plant = self.params.get("plant")
+        return isinstance(plant, dict) and plant.get("name") == EXTERNAL
 
 
 def new_manifest(params: dict, source: str, seed: int, spawn_key: Sequence[int] = ()) -> Manifest:
