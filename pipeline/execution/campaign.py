@@ -38,7 +38,7 @@ from pipeline.config import EXTERNAL
 from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError, UserError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.trials import log_metadata
-from pipeline.store.inputs import (campaign_input, campaign_input_matches, input_digests, input_files,
+from pipeline.store.inputs import (campaign_input, campaign_input_digests, input_digests, input_files,
                                    write_campaign_input)
 from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
 from pipeline.store.manifest import (MANIFEST, DesignEntry, HandedOut, Manifest, Status, encode_manifest,
@@ -92,7 +92,7 @@ def start(config, source: str, force: bool = False) -> Manifest:
         meta = log_metadata(config, manifest)
         for name in case.designs:
             LogWriter.rewrite(log_path(out, name), name, meta, [])
-            write_campaign_input(out, name, 0, case.u0)
+            write_campaign_input(out, name, 0, case.u0)  # the digests the manifest already records
     return manifest
 
 
@@ -193,11 +193,12 @@ def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> 
         entry.status = Status.COMPLETE if k >= config.trials else Status.WAITING
     if k < config.trials and entry.status != Status.FAILED:
         u = records[-1].input.u if records else case.u0
-        if not campaign_input_matches(run_dir, name, k, u):
+        expected = handed_out(k, u)
+        if campaign_input_digests(run_dir, name, k) != (expected.csv_sha256, expected.npy_sha256):
             write_campaign_input(run_dir, name, k, u)
             repaired.append(f"wrote {campaign_input(run_dir, name, k).relative_to(run_dir)} again")
-        if entry.next_input != handed_out(k, u):
-            entry.next_input = handed_out(k, u)
+        if entry.next_input != expected:
+            entry.next_input = expected
             repaired.append(f"the manifest's next input of {name!r} is trial {k}'s")
     elif entry.next_input is not None:
         entry.next_input = None
@@ -249,9 +250,7 @@ def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, d
     campaign's lock, as ``python -m pipeline record`` does; ``on_recorded(result)`` is called
     between the two."""
     run_dir, file = Path(run_dir), Path(file)
-    if not run_dir.is_dir():
-        raise RunDirError(f"{run_dir}: campaign directory not found")
-    campaign_config(run_dir, read_manifest(run_dir))  # a directory of another kind: refused before its .lock is touched
+    _refuse_other_directories(run_dir)
     if connect:  # no viewer there: refused before anything is recorded
         from pipeline.outputs.timeline import probe_viewer
 
@@ -279,9 +278,7 @@ def next_input(run_dir: Path, design: str | None = None) -> tuple[str, int, np.n
     its campaign is complete or it failed), after :func:`repair` under the campaign's lock (so the
     input files are there and match the log)."""
     run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise RunDirError(f"{run_dir}: campaign directory not found")
-    campaign_config(run_dir, read_manifest(run_dir))  # a directory of another kind: refused before its .lock is touched
+    _refuse_other_directories(run_dir)
     with RunLock(run_dir):
         refuse_links(run_dir)
         state = open_campaign(run_dir, design)
@@ -290,6 +287,13 @@ def next_input(run_dir: Path, design: str | None = None) -> tuple[str, int, np.n
     if entry.status == Status.FAILED or k >= state.config.trials:
         return state.design, k, None
     return state.design, k, state.records[-1].input.u if state.records else state.case.u0
+
+
+def _refuse_other_directories(run_dir: Path) -> None:
+    """A missing directory, or one that is not a campaign's, refused before its ``.lock`` is touched."""
+    if not run_dir.is_dir():
+        raise RunDirError(f"{run_dir}: campaign directory not found")
+    campaign_config(run_dir, read_manifest(run_dir))
 
 
 def _derive(run_dir: Path, derive: bool, figures: bool, view: bool, connect: str | None) -> None:
@@ -303,9 +307,7 @@ def _derive(run_dir: Path, derive: bool, figures: bool, view: bool, connect: str
 
         metrics = analyse(run_dir, workers=1).metrics
     if connect:
-        from pipeline.outputs.timeline import stream_view
-
-        from pipeline.outputs.timeline import ViewError
+        from pipeline.outputs.timeline import ViewError, stream_view
 
         try:
             address = stream_view(run_dir, metrics, connect)
@@ -360,9 +362,10 @@ def _record(state: _State, file: Path) -> RecordResult:
     new = TrialRecord(trial=trial, model=model, gain=gain, input=nxt, measurement=provenance)
     records = [*records, new]
     LogWriter.rewrite(run_dir / entry.log, name, log_metadata(config, manifest), records)  # the commit point
+    entry.next_input = None
     if k + 1 < config.trials:
-        write_campaign_input(run_dir, name, k + 1, nxt.u)
-    entry.next_input = handed_out(k + 1, nxt.u) if k + 1 < config.trials else None
+        csv, npy = write_campaign_input(run_dir, name, k + 1, nxt.u)
+        entry.next_input = HandedOut(trial=k + 1, csv_sha256=csv, npy_sha256=npy)
     entry.trials_completed = k + 1
     entry.status = Status.COMPLETE if k + 1 >= config.trials else Status.WAITING
     manifest.status = _campaign_status(manifest)

@@ -90,9 +90,9 @@ def input_digests(u) -> tuple[str, str]:
     return hashlib.sha256(csv).hexdigest(), hashlib.sha256(npy).hexdigest()
 
 
-def write_campaign_input(run_dir: Path, design: str, trial: int, u) -> Path:
+def write_campaign_input(run_dir: Path, design: str, trial: int, u) -> tuple[str, str]:
     """Write the input ``u`` (``(N, l)``) of trial ``trial`` as ``u_KKKK.csv`` and ``u_KKKK.npy``, each
-    atomically (a reader never sees half a file); returns the CSV's path."""
+    atomically (a reader never sees half a file); returns their SHA-256 (:func:`input_digests`)."""
     from pipeline.store.atomic import atomic_path
 
     path = campaign_input(run_dir, design, trial)
@@ -102,7 +102,7 @@ def write_campaign_input(run_dir: Path, design: str, trial: int, u) -> Path:
         with atomic_path(target) as tmp:
             with open(tmp, "xb") as f:
                 f.write(data)
-    return path
+    return hashlib.sha256(csv).hexdigest(), hashlib.sha256(npy).hexdigest()
 
 
 def campaign_input_digests(run_dir: Path, design: str, trial: int) -> tuple[str | None, str | None]:
