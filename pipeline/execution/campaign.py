@@ -37,7 +37,7 @@ import numpy as np
 from pipeline.config import EXTERNAL
 from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError, UserError
 from pipeline.execution.case import Case, prepare
-from pipeline.execution.trials import log_metadata
+from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
 from pipeline.store.inputs import (campaign_input, campaign_input_digests, input_digests, input_files,
                                    write_campaign_input)
 from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
@@ -353,8 +353,8 @@ def _record(state: _State, file: Path) -> RecordResult:
             nxt = design.update(trial, gain)
     except StageError as exc:
         return _failed(state, f"design {name!r}: {exc}")
-    except (np.linalg.LinAlgError, OverflowError) as exc:
-        return _failed(state, f"design {name!r}: trial {k}: {stage} stage: numerical failure ({type(exc).__name__}: {exc})")
+    except NUMERICAL_FAILURES as exc:
+        return _failed(state, numerical_failure(name, k, stage, exc))
     provenance = Provenance(trial=k, file=file.name, sha256=measurement.sha256, format=measurement.format,
                             topics=measurement.topics, t_start=measurement.t_start, t_end=measurement.t_end,
                             max_gap=measurement.max_gap, messages=measurement.messages,

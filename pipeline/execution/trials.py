@@ -58,6 +58,16 @@ class DesignOutcome:
     traceback: str | None = None
 
 
+#: what a stage raises on a numerical failure of its own (an SVD that does not converge on non-finite
+#: data, Python float overflow): it ends the design, as a stage error does, never the run
+NUMERICAL_FAILURES = (np.linalg.LinAlgError, OverflowError)
+
+
+def numerical_failure(name: str, k: int, stage: str, exc: Exception) -> str:
+    """The manifest's error of design ``name`` whose ``stage`` failed numerically on trial ``k``."""
+    return f"design {name!r}: trial {k}: {stage} stage: numerical failure ({type(exc).__name__}: {exc})"
+
+
 def run_design(case: Case, name: str, design: Design, writer: LogWriter, progress,
                done: list[TrialRecord] = ()) -> DesignOutcome:
     """Run the trials of one design after those in ``done``, logging every artifact; stage errors end the design.
@@ -117,8 +127,8 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
     except StageError as exc:
         outcome.error = f"design {name!r}: {exc}"
         outcome.traceback = getattr(exc, "traceback", None) or None
-    except (np.linalg.LinAlgError, OverflowError) as exc:  # a numerical failure of this design, not of the run
-        outcome.error = f"design {name!r}: trial {k}: {stage} stage: numerical failure ({type(exc).__name__}: {exc})"
+    except NUMERICAL_FAILURES as exc:  # a numerical failure of this design, not of the run
+        outcome.error = numerical_failure(name, k, stage, exc)
         outcome.traceback = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__, limit=-20))
     outcome.seconds = time.perf_counter() - start
     return outcome
