@@ -336,6 +336,8 @@ def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path
     again = pipeline("record", out, measured / "trial_0001.csv", "--log-only")
     assert again.returncode == 0, again.stderr
     assert ("was recorded from this file by a record that was interrupted" in again.stdout) == (len(log.trials) == 2)
+    assert json.loads((out / "manifest.json").read_text())["designs"]["poilc"]["trials_completed"] == 2
+    assert pipeline("check", out, "-q").returncode == 0  # the campaign is whole again after each record
     assert pipeline("record", out, measured / "trial_0002.csv", "--log-only").returncode == 0
     assert (out / "poilc.mcap").read_bytes() == (whole / "poilc.mcap").read_bytes()
     assert json.loads((out / "manifest.json").read_text())["designs"]["poilc"]["status"] == "complete"
