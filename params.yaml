@@ -33,6 +33,25 @@ measurement:             # how `record` reads a ROS 2 bag of plant.name: externa
   max_gap: 2.5           # longest gap between messages a sample may be interpolated across, in periods
   u_tolerance: 1.0e-6    # a measured applied input must equal the logged one to this * max(1, |u|)
 
+uncertainty:             # what makes a simulated trial unlike the last (docs/robustness.md); all off by default
+  output_noise: 0.0      # std of Gaussian noise on the measured y(0..N): a number or one per output; fresh each trial
+  repeating_disturbance: # d(t), the same every trial, added to the output or the state
+    size: 0.0            # amplitude (sine) or std (random); 0 = off; a number for the whole key is this
+    to: output           # output: y = h(x) + d | state: x(t+1) = f(x, u) + d
+    signal: sine         # sine: size sin(2 pi t / period) | random: size N(0, 1), drawn once
+    period: 20.0         # samples, for sine
+  process_noise: 0.0     # std of Gaussian w(t) added to every state step: a number or one per state; fresh each trial
+  x0_std: 0.0            # x_k(0) = plant.x0 + x0_std N(0, I): a number or one per state; fresh each trial
+  drift: 0.0             # the plant's drift_parameter scaled by 1 + drift * k on trial k
+
+update:                  # applied to every design's next input (docs/robustness.md); the defaults change nothing
+  learning_rate: 1.0     # a_k: u_{k+1} = u_k + a_k Q du_k, du_k the change the design asks for
+  decay_after: null      # from this trial on, a_k = learning_rate * decay_after / k; null = constant
+  q_filter:
+    cutoff: null         # zero-phase Butterworth low-pass (filtfilt), fraction of Nyquist in (0, 1); null = off
+    order: 2
+    target: update       # what is filtered -- update: u_k + a_k Q du_k | input: Q (u_k + a_k du_k)
+
 initial_input:
   file: null             # .npy/.csv of shape (N,) or (N, l); null = draw U[low, high]
   low: -0.5

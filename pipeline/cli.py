@@ -329,10 +329,17 @@ def _sweep_products(sweep_dir: Path, figures: bool = True):
         if figures and tables.metrics.height:
             from pipeline.outputs.figures import draw_sweep_figures
 
-            paths = draw_sweep_figures(tables.metrics, Path(sweep_dir) / "figures")
+            paths = draw_sweep_figures(tables.metrics, Path(sweep_dir) / "figures", _sweep_grid(sweep_dir))
             print(f"figures: {len(paths)} PNG files in {Path(sweep_dir) / 'figures'}")
     print(sweep_summary(tables))
     return tables
+
+
+def _sweep_grid(sweep_dir: Path) -> dict[str, dict]:
+    """Each grid point's parameter values, ``{point: {key: value}}``, from the sweep's record."""
+    from pipeline.store.sweeps import read_sweep
+
+    return {e.get("point", ""): e.get("grid") or {} for e in read_sweep(sweep_dir)["runs"].values()}
 
 
 def _not_for_sweeps(path: Path, command: str) -> None:
@@ -400,7 +407,8 @@ def cmd_figures(args) -> int:
         if args.out is not None:
             refuse_output_inside_a_run(args.out, Path(args.run_dir) / FIGURES_DIR)
         with writing_to_sweep(args.run_dir):
-            paths = draw_sweep_figures(load_sweep_tables(args.run_dir).metrics, args.out or Path(args.run_dir) / "figures")
+            paths = draw_sweep_figures(load_sweep_tables(args.run_dir).metrics, args.out or Path(args.run_dir) / "figures",
+                                       _sweep_grid(args.run_dir))
         for path in paths:
             print(path)
         return 0

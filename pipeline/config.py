@@ -202,6 +202,92 @@ class InitialInputParams(Section):
     high: FiniteFloat = 0.5
 
 
+#: a standard deviation: one number for every channel, or one per channel
+Spread = Annotated[float, Field(ge=0, allow_inf_nan=False)] | list[Annotated[float, Field(ge=0, allow_inf_nan=False)]]
+
+
+class RepeatingDisturbanceParams(Section):
+    """``uncertainty.repeating_disturbance.*``: a disturbance ``d(t)``, the same on every trial, added to
+    the plant's output (``to: output``, ``y(t) = h(x(t)) + d(t)``) or state (``to: state``,
+    ``x(t+1) = f(x(t), u(t)) + d(t)``).  ``signal: sine`` is ``size * sin(2 pi t / period)`` on every
+    channel (``t = 1..N`` for the output, ``0..N-1`` for the state); ``signal: random`` is ``size`` times
+    standard normal numbers, drawn once from the stream ``uncertainty.repeating_disturbance``.
+    ``size: 0`` is off.  A number given for the whole key is its ``size``."""
+
+    size: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    to: Literal["output", "state"] = "output"
+    signal: Literal["sine", "random"] = "sine"
+    period: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 20.0
+
+
+class UncertaintyParams(Section):
+    """``uncertainty.*``: what makes a simulated trial unlike the last (docs/robustness.md); every model is
+    off by default, and a run with all of them off is the noise-free run, bit for bit.
+
+    ``output_noise``: the standard deviation of Gaussian noise on the measured output ``y(0..N)`` (a number,
+    or one per output channel), fresh each trial: the designs see the noisy output, ``rmse`` is against
+    the true one.  ``repeating_disturbance``: see :class:`RepeatingDisturbanceParams`.  ``process_noise``:
+    the standard deviation of a Gaussian ``w(t)`` added to every state step, fresh each trial (a number or
+    one per state).  ``x0_std``: ``x_k(0) = plant.x0 + x0_std * N(0, I)``, fresh each trial.  ``drift``:
+    the plant's drifting coefficient (its ``drift_parameter``) is scaled by ``1 + drift * k`` on trial
+    ``k``.  Trial ``k``'s draws come from the child ``[k]`` of the model's named stream, the same for
+    every design (common random numbers)."""
+
+    output_noise: Spread = 0.0
+    repeating_disturbance: RepeatingDisturbanceParams = RepeatingDisturbanceParams()
+    process_noise: Spread = 0.0
+    x0_std: Spread = 0.0
+    drift: FiniteFloat = 0.0
+
+    @field_validator("repeating_disturbance", mode="before")
+    @classmethod
+    def _size_alone(cls, value):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return {"size": float(value)}
+        return value
+
+    @property
+    def active(self) -> bool:
+        """Whether any model is on (a trial then logs its realisation on ``/uncertainty``)."""
+        def on(spread) -> bool:
+            return any(v > 0 for v in spread) if isinstance(spread, list) else spread > 0
+        return (on(self.output_noise) or self.repeating_disturbance.size > 0 or on(self.process_noise)
+                or on(self.x0_std) or self.drift != 0)
+
+
+class QFilterParams(Section):
+    """``update.q_filter.*``: a zero-phase low-pass Q-filter on every design's input: a Butterworth filter
+    of ``order`` with cut-off ``cutoff`` (a fraction of the Nyquist frequency, ``0 < cutoff < 1``) run
+    forwards and backwards (``scipy.signal.filtfilt``, odd extension at the ends), so its response is
+    ``|H(e^jw)|^2``, real and non-negative: no phase shift.  ``target: update`` filters the change the design
+    asks for (``u_{k+1} = u_k + a_k Q du_k``); ``target: input`` filters the whole next input, the textbook
+    robust form (``u_{k+1} = Q (u_k + a_k du_k)``).  ``cutoff: null`` is off."""
+
+    cutoff: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] | None = None
+    order: Annotated[int, Field(ge=1, le=8)] = 2
+    target: Literal["update", "input"] = "update"
+
+
+class UpdateParams(Section):
+    """``update.*``: what the update stage does to every design's next input (docs/robustness.md).
+
+    The design asks for ``du_k = u_{k+1} - u_k``; the input applied next is ``u_k + a_k Q du_k`` (or
+    ``Q (u_k + a_k du_k)``, see :class:`QFilterParams`), with the learning rate ``a_k =
+    learning_rate`` up to trial ``decay_after`` and ``learning_rate * decay_after / k`` from then on
+    (a harmonic decay: the sum of the ``a_k`` diverges, so learning never stops, the sum of their
+    squares does not, so noise stops accumulating).  The defaults (``1``, ``null``, no filter) leave every
+    design's update as it is, bit for bit."""
+
+    learning_rate: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    decay_after: Annotated[int, Field(ge=1)] | None = None
+    q_filter: QFilterParams = QFilterParams()
+
+    @property
+    def active(self) -> bool:
+        """Whether the update differs from the design's own."""
+        return self.learning_rate != 1.0 or self.decay_after is not None or self.q_filter.cutoff is not None
+
+
 class CommonParams(Section):
     seed: Annotated[int, Field(ge=0)] = 0
     #: the run's place below the root ``seed``: ``[]`` for a single run, ``[i]`` for seed ``i`` of a sweep
@@ -214,11 +300,16 @@ class CommonParams(Section):
     reference: ReferenceParams = ReferenceParams()
     initial_input: InitialInputParams = InitialInputParams()
     measurement: MeasurementParams = MeasurementParams()
+    uncertainty: UncertaintyParams = UncertaintyParams()
+    update: UpdateParams = UpdateParams()
 
     @model_validator(mode="after")
     def _measured_states_declared(self):
         if self.measurement.x is not None and self.plant.name == EXTERNAL and self.plant.n == 0:
             raise ValueError("measurement.x: set, but plant.n = 0 declares no measured state; remove it or set plant.n")
+        if self.plant.name == EXTERNAL and self.uncertainty.active:
+            raise ValueError("uncertainty.*: simulated uncertainty is for simulated plants; a campaign's trials are "
+                             "measured on the machine, with its own noise (set every uncertainty key to 0)")
         return self
 
     @field_validator("designs")

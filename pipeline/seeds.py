@@ -10,6 +10,11 @@ run-level spawn key ``(i,)`` (parameter ``spawn_key: [i]``), which prefixes each
 of its named streams' keys, so that run's streams are
 ``SeedSequence(seed).spawn(...)`` descendants of child ``i`` and no two runs
 share a stream.  A single run has the empty prefix.
+
+A stream drawn afresh on every trial (the noise of ``uncertainty.*``) has one child per
+trial: trial ``k`` draws from the key of its name followed by ``k``
+(:meth:`Streams.child`), so trial ``k``'s draws depend on nothing but the seed, the name
+and ``k``.
 """
 
 from __future__ import annotations
@@ -37,3 +42,10 @@ class Streams:
         key = self.prefix + spawn_key(name)
         self.used[name] = list(key)
         return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=key))
+
+    def child(self, name: str, k: int) -> np.random.Generator:
+        """Child ``k`` of stream ``name`` (trial ``k``'s draws); recorded in :attr:`used` as ``name[k]``
+        with the key of ``name`` (the child's key is that followed by ``k``)."""
+        key = self.prefix + spawn_key(name)
+        self.used[f"{name}[k]"] = list(key)
+        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=key + (int(k),)))

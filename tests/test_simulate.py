@@ -17,6 +17,7 @@ class NoJacobianCaseStudy(Plant):
     step = CaseStudyPlant.step
     output = CaseStudyPlant.output
     _C = CaseStudyPlant._C
+    coupling = CaseStudyPlant.coupling
 
 
 def test_case_study_trajectory_follows_the_equations(rng):

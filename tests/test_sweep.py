@@ -266,7 +266,7 @@ def test_a_sweep_on_an_existing_cluster_and_a_scheduler_that_is_not_there(tmp_pa
 def test_statistics_treat_nan_as_missing_as_numpy_nanfunctions_do():
     values = [1.0, 2.0, float("nan"), 4.0, None, 7.5]
     frame = pl.DataFrame({"point": [""] * 6, "seed_index": list(range(6)), "run": [f"r{i}" for i in range(6)],
-                          "design": ["poilc"] * 6, "trial": [0] * 6, "rmse": values,
+                          "design": ["poilc"] * 6, "trial": [0] * 6, "rmse": values, "rmse_measured": values,
                           "modelling_error": [None] * 6, "modelling_error_ahead": [float("nan")] * 6},
                          schema_overrides={"rmse": pl.Float64, "modelling_error": pl.Float64})
     row = metric_statistics(frame).row(0, named=True)

@@ -6,7 +6,7 @@ its logs when its tables are missing or stale) and writes, in ``SWEEP_DIR``:
 
 ``sweep_metrics.parquet``
     one row per grid point x design x trial: ``runs`` (how many runs have the
-    trial), and for each of ``rmse``, ``modelling_error`` and
+    trial), and for each of ``rmse``, ``rmse_measured``, ``modelling_error`` and
     ``modelling_error_ahead`` its ``_median``, ``_q25``, ``_q75`` (quartiles,
     linear interpolation as ``numpy.quantile``), ``_min``, ``_max`` and ``_n``
     (runs with a value; the statistics ignore missing values).
@@ -39,7 +39,7 @@ from pipeline.store.sweeps import SWEEP_TABLES
 if TYPE_CHECKING:  # pragma: no cover
     import polars as pl
 
-METRICS = ("rmse", "modelling_error", "modelling_error_ahead")
+METRICS = ("rmse", "rmse_measured", "modelling_error", "modelling_error_ahead")
 QUARTILES = {"q25": 0.25, "q75": 0.75}
 
 

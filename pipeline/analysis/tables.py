@@ -6,7 +6,10 @@ pure analysis hooks (``lifted``, ``predict``).  Three tables, written as parquet
 in the run directory by :func:`write_tables`:
 
 ``metrics.parquet``, one row per design x trial:
-    ``design``, ``trial``; ``rmse`` (eq. 70 over the ``N*m`` entries of ``e_k``);
+    ``design``, ``trial``; ``rmse`` (eq. 70 over the ``N*m`` entries of ``e_k``, the error of
+    the true output); ``rmse_measured`` (the same of the error the design saw, against the
+    measured output: different only under ``uncertainty.output_noise``; in a campaign, whose
+    true output is unknown, both are the measured one's);
     ``modelling_error`` (eq. 69, ``||y_k - y_m|| / ||y_k||`` with ``y_m`` the output
     of the model identified after trial ``k`` driven by ``u_k``: in-sample) and
     ``modelling_error_ahead`` (the model after trial ``k-1``, the one the gain of
@@ -18,8 +21,12 @@ in the run directory by :func:`write_tables`:
     ``iterations``, ...).
 ``samples.parquet``, one row per design x trial x sample x channel:
     ``design``, ``trial``, ``t`` (1..N), ``channel``; ``r``, ``y``, ``e`` at time
-    ``t`` and ``u``, the input ``u_k(t-1)`` (null where the channel has no output
-    or no input).
+    ``t`` (the true output and its error), ``y_measured`` (what the design saw) and ``u``,
+    the input ``u_k(t-1)`` (null where the channel has no output or no input).
+
+Under uncertainty (:mod:`stages.simulate.uncertainty`) every quantity but ``rmse_measured``
+and ``y_measured`` is of the true output: the modelling errors, ``J`` and the bound checks
+too.
 ``bounds.parquet``, one row per design x check of Theorems 4.1 and 4.2:
     ``design``, ``check``, ``observed``, ``limit``, ``holds``, ``margin``, ``C``,
     ``note`` (see :func:`pipeline.analysis.bounds.checks`).
@@ -43,6 +50,7 @@ from pipeline.store.rundir import (SOURCES_KEY, TABLES, finished_designs, read_d
 from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
 from stages.measure import is_measured
+from stages.update import UpdateRule, update_rule
 
 
 def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:
@@ -52,44 +60,62 @@ def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:
     return float(np.linalg.norm(y - y_model) / np.linalg.norm(y))
 
 
-def lifted_trials(name: str, records: list[TrialRecord]) -> list[bc.TrialMatrices] | None:
-    """Each trial's lifted ``G_k``, ``L_k``, ``J_k``, ``d_k`` (None when the design has no ``lifted`` hook)."""
+def true_output(rec: TrialRecord) -> tuple[np.ndarray, np.ndarray]:
+    """``(y, e)`` of the trial's true output, ``(N, m)`` each: the realisation's under uncertainty, else the trial's own."""
+    t, real = rec.trial, rec.uncertainty
+    if real is None:
+        return t.y, t.e
+    return real.y_true, t.r - real.y_true
+
+
+def lifted_trials(name: str, records: list[TrialRecord], rule: UpdateRule | None = None) -> list[bc.TrialMatrices] | None:
+    """Each trial's lifted ``G_k``, ``L_k``, ``J_k``, ``d_k`` (None when the design has no ``lifted`` hook, or
+    when ``rule``, the run's ``update.*``, filters the whole input: its update is not ``u + L e``).
+    ``L_k`` is the learning matrix of the update applied (:meth:`UpdateRule.effective_gain`)."""
     spec = DESIGNS.get(name)
     if spec is None or spec.lifted is None:
+        return None
+    if rule is not None and rule.effective_gain(np.zeros((1, 1)), 0, 1) is None:
         return None
     out = []
     for rec in records:
         G, L = spec.lifted(rec.trial, rec.model, rec.gain)
-        d = getattr(rec.gain, "d", None)
         t = rec.trial
+        if rule is not None:
+            L = rule.effective_gain(L, t.trial, t.u.shape[1])
+        d = getattr(rec.gain, "d", None)
         J = None if is_measured(t) else t.jacobian  # a measured plant's Jacobian is not known
-        out.append(bc.TrialMatrices(G=G, L=L, J=J, d=d, u=t.u.reshape(-1), y=t.y.reshape(-1), e=t.e.reshape(-1)))
+        y, e = true_output(rec)
+        out.append(bc.TrialMatrices(G=G, L=L, J=J, d=d, u=t.u.reshape(-1), y=y.reshape(-1), e=e.reshape(-1)))
     return out
 
 
-def design_tables(name: str, log: DesignLog) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
-    """The metrics rows, the samples columns and the bound-check rows of one design."""
+def design_tables(name: str, log: DesignLog, rule: UpdateRule | None = None) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
+    """The metrics rows, the samples columns and the bound-check rows of one design (``rule``: the run's
+    ``update.*``, see :func:`lifted_trials`)."""
     spec = DESIGNS.get(name)
     predict = spec.predict if spec is not None else None
     records = log.trials
     rows = []
     for k, rec in enumerate(records):
         t = rec.trial
-        e = t.e.reshape(-1)
+        y_true, e_true = true_output(rec)
+        e = e_true.reshape(-1)
         previous = records[k - 1] if k else None
-        row: dict[str, Any] = {"design": name, "trial": t.trial, "rmse": float(np.sqrt(np.mean(e**2)))}
+        row: dict[str, Any] = {"design": name, "trial": t.trial, "rmse": float(np.sqrt(np.mean(e**2))),
+                               "rmse_measured": float(np.sqrt(np.mean(t.e**2)))}
         if predict is not None:
             prev_trial = previous.trial if previous else None
-            row["modelling_error"] = modelling_error(t.y, predict(rec.model, rec.gain, prev_trial, t.u))
+            row["modelling_error"] = modelling_error(y_true, predict(rec.model, rec.gain, prev_trial, t.u))
             row["modelling_error_ahead"] = (
-                modelling_error(t.y, predict(previous.model, previous.gain, prev_trial, t.u)) if previous else None
+                modelling_error(y_true, predict(previous.model, previous.gain, prev_trial, t.u)) if previous else None
             )
         else:
             row["modelling_error"] = row["modelling_error_ahead"] = None
         P = getattr(rec.gain, "P", None)
         row["J"] = float(e @ P @ e) if P is not None else None
         rows.append(row)
-    lifted = lifted_trials(name, records)
+    lifted = lifted_trials(name, records, rule)
     check_rows: list[dict] = []
     if lifted is not None and records:
         cols, check_rows = bc.design_bounds(name, lifted, records[0].trial.r, records[0].trial.x[0])
@@ -119,14 +145,16 @@ def samples_columns(name: str, records: list[TrialRecord]) -> dict[str, np.ndarr
 
     stack = lambda attr: np.stack([getattr(rec.trial, attr) for rec in records])  # noqa: E731
     trial = np.array([rec.trial.trial for rec in records])
+    true = [true_output(rec) for rec in records]
     return {
         "design": np.full(K * N * c, name, dtype=object),
         "trial": np.repeat(trial, N * c),
         "t": np.tile(np.repeat(np.arange(1, N + 1), c), K),
         "channel": np.tile(np.arange(c), K * N),
         "r": padded(stack("r"), m).reshape(-1),
-        "y": padded(stack("y"), m).reshape(-1),
-        "e": padded(stack("e"), m).reshape(-1),
+        "y": padded(np.stack([y for y, _ in true]), m).reshape(-1),
+        "e": padded(np.stack([e for _, e in true]), m).reshape(-1),
+        "y_measured": padded(stack("y"), m).reshape(-1),
         "u": padded(stack("u"), l).reshape(-1),
         "valid_y": np.tile(np.arange(c) < m, K * N),
         "valid_u": np.tile(np.arange(c) < l, K * N),
@@ -142,12 +170,12 @@ class Tables:
     bounds: Any
 
 
-METRICS_SCHEMA = {"design": "String", "trial": "Int64", "rmse": "Float64", "modelling_error": "Float64",
+METRICS_SCHEMA = {"design": "String", "trial": "Int64", "rmse": "Float64", "rmse_measured": "Float64", "modelling_error": "Float64",
                   "modelling_error_ahead": "Float64", "J": "Float64"}
 BOUNDS_SCHEMA = {"design": "String", "check": "String", "observed": "Float64", "limit": "Float64",
                  "holds": "Boolean", "margin": "Float64", "C": "Float64", "note": "String"}
 SAMPLES_SCHEMA = {"design": "String", "trial": "Int64", "t": "Int64", "channel": "Int64",
-                  "r": "Float64", "y": "Float64", "e": "Float64", "u": "Float64"}
+                  "r": "Float64", "y": "Float64", "e": "Float64", "y_measured": "Float64", "u": "Float64"}
 
 
 def _schema(spec: dict[str, str]):
@@ -167,8 +195,10 @@ def _design_job(run_dir: Path, name: str, manifest: Manifest):
 
     log = read_design(run_dir, name, manifest, restore=True)
     first = log.trials[0].trial if log.trials else None
+    config = manifest.config()
+    rule = update_rule(config.update, config.N)
     with blas_limits(0 if first is None else lifted_size(*first.u.shape, first.y.shape[1])):
-        return design_tables(name, log)
+        return design_tables(name, log, rule)
 
 
 def assemble(results) -> Tables:
@@ -183,7 +213,7 @@ def assemble(results) -> Tables:
         if samples:
             frame = pl.DataFrame({k: v for k, v in samples.items() if not k.startswith("valid_")})
             frame = frame.with_columns(
-                [pl.when(pl.Series(samples["valid_y"])).then(pl.col(c)).otherwise(None).alias(c) for c in ("r", "y", "e")]
+                [pl.when(pl.Series(samples["valid_y"])).then(pl.col(c)).otherwise(None).alias(c) for c in ("r", "y", "e", "y_measured")]
                 + [pl.when(pl.Series(samples["valid_u"])).then(pl.col("u")).otherwise(None).alias("u")]
             )
             sample_frames.append(frame.cast(_schema(SAMPLES_SCHEMA)))

@@ -11,12 +11,14 @@ import numpy as np
 from pipeline import config as cfg
 from pipeline.cores import check_memory
 from pipeline.errors import ConfigError
-from pipeline.seeds import Streams
+from pipeline.seeds import Streams, spawn_key
 from stages.errors import ParameterError, PlantError
 from stages.laws import DESIGNS, Design, Setup
 from stages.laws.base import check_range
 from stages.measure import ExternalPlant
-from stages.simulate import Plant, resolve_plant, resolve_reference, vector
+from stages.simulate import Plant, Uncertainty, resolve_plant, resolve_reference, vector
+from stages.update import update_rule, with_update_rule
+from stages.simulate.uncertainty import DISTURBANCE_STREAM, STREAMS, repeating_disturbance, spread
 
 
 @dataclass
@@ -31,6 +33,8 @@ class Case:
     u0: np.ndarray
     designs: dict[str, Design]
     streams: Streams
+    #: the uncertainty models of a simulated run (``uncertainty.*``), None when all are off
+    uncertainty: Uncertainty | None = None
 
 
 def prepare(config) -> Case:
@@ -70,8 +74,45 @@ def _prepare(config) -> Case:
     if not external:
         check_plant(plant, config.plant.name, x0, u0[0])
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
-    designs = {name: DESIGNS[name].build(getattr(config, name), setup) for name in config.designs}
-    return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams)
+    rule = update_rule(config.update, N)
+    designs = {name: with_update_rule(DESIGNS[name].build(getattr(config, name), setup), rule) for name in config.designs}
+    uncertainty = None if external else build_uncertainty(config, plant, streams)
+    return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams,
+                uncertainty=uncertainty)
+
+
+def build_uncertainty(config, plant: Plant, streams: Streams) -> Uncertainty | None:
+    """The :class:`~stages.simulate.Uncertainty` of ``config.uncertainty`` (None when every model is off);
+    :class:`ParameterError` naming the key of a list of the wrong length or a drift the plant cannot do."""
+    unc = config.uncertainty
+    if not unc.active:
+        return None
+    N, n, m = config.N, plant.n, plant.m
+    if unc.drift != 0:
+        if getattr(plant, "drift_parameter", None) is None and getattr(type(plant), "drifted", Plant.drifted) is Plant.drifted:
+            raise ParameterError("uncertainty.drift", repr(unc.drift),
+                                 f"0 for plant {config.plant.name!r}, which declares no drift_parameter (docs/robustness.md)")
+        last = 1.0 + unc.drift * (config.trials - 1)
+        if not last > 0:
+            raise ParameterError("uncertainty.drift", repr(unc.drift),
+                                 f"a drift that keeps the factor 1 + drift * k positive up to trial {config.trials - 1} (it reaches {last:g})")
+    rd = unc.repeating_disturbance
+    d_state, d_out = np.zeros((N, n)), np.zeros((N, m))
+    if rd.size > 0:
+        channels, first = (m, 1) if rd.to == "output" else (n, 0)
+        d = repeating_disturbance(rd.signal, rd.size, rd.period, N, channels, first, lambda: streams(DISTURBANCE_STREAM))
+        if rd.to == "output":
+            d_out = d
+        else:
+            d_state = d
+    for name in STREAMS.values():  # the per-trial streams in use, recorded in the manifest
+        value = getattr(unc, name.rpartition(".")[2])
+        if np.any(np.asarray(value) > 0):
+            streams.used[f"{name}[k]"] = list(streams.prefix + spawn_key(name))
+    return Uncertainty(output_noise=spread("uncertainty.output_noise", unc.output_noise, m, "output channel"),
+                       process_noise=spread("uncertainty.process_noise", unc.process_noise, n, "state"),
+                       x0_std=spread("uncertainty.x0_std", unc.x0_std, n, "state"),
+                       d_state=d_state, d_out=d_out, drift=unc.drift, trial_rng=streams.child)
 
 
 def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:

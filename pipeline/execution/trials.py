@@ -38,7 +38,7 @@ from pipeline.errors import ConfigError, RunDirError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import plan_resume
 from pipeline.store.inputs import input_files
-from pipeline.store.log import LogWriter, TrialRecord, log_path
+from pipeline.store.log import UNCERTAINTY_TOPIC, LogWriter, TrialRecord, log_path
 from pipeline.store.manifest import (MANIFEST, PARAMS_DIGEST, DesignEntry, Manifest, Resumed, Status, encode_manifest,
                                      fingerprint, new_manifest, params_digest, utc_now, write_manifest)
 from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_links
@@ -93,8 +93,13 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
             for k in range(len(done), cfgc.trials):
                 stage = "simulate"
                 t0 = time.perf_counter()
-                trial = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
-                t1 = time.perf_counter()
+                if case.uncertainty is None:
+                    trial = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
+                    t1 = time.perf_counter()
+                else:
+                    trial, realisation = case.uncertainty.run(simulate, case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
+                    t1 = time.perf_counter()
+                    writer.write(UNCERTAINTY_TOPIC, realisation)
                 writer.write("/trial", trial)
                 t2 = time.perf_counter()
                 history.append(trial)

@@ -27,8 +27,9 @@ of a curve, and its legend entry says how many trials were left out.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -550,8 +551,10 @@ def _no_data(ax: Axes) -> None:
 SWEEP_FILES = SWEEP_FIGURES
 
 
-def draw_sweep_figures(stats: pl.DataFrame, out_dir: Path) -> list[Path]:
-    """fig6 and fig5 of a sweep (median lines, inter-quartile bands) into ``out_dir``; the paths written."""
+def draw_sweep_figures(stats: pl.DataFrame, out_dir: Path, grid: dict[str, dict] | None = None) -> list[Path]:
+    """fig6 and fig5 of a sweep (median lines, inter-quartile bands) into ``out_dir``, and for a
+    one-parameter grid (``grid``: each point's ``{key: value}``, see :func:`grid_axis`) the RMSE against
+    that parameter (:func:`fig_grid`); the paths written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     figures = {
@@ -559,6 +562,7 @@ def draw_sweep_figures(stats: pl.DataFrame, out_dir: Path) -> list[Path]:
                                                     "Fig. 5 over seeds: modelling error (eq. 69), in sample",
                                                     "‖y − y_m‖ / ‖y‖ (-)"),
         "fig6_rmse_sweep.png": fig_sweep(stats, "rmse", None, "Fig. 6 over seeds: RMSE (eq. 70)", "RMSE (-)"),
+        GRID_FIGURE: fig_grid(stats, grid_axis(grid)),
     }
     written = []
     for name, fig in figures.items():
@@ -614,4 +618,85 @@ def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str
         _grid(ax)
     if ncols > 1:
         fig.suptitle(title)
+    return fig
+
+
+#: the figure of a one-parameter grid: RMSE at trial 20 and at the last trial against the parameter
+GRID_FIGURE = "fig_grid_rmse.png"
+#: the earlier trial the grid figure shows beside the last one (0-based: the 21st trial)
+GRID_EARLY_TRIAL = 20
+
+
+def grid_axis(grid: dict[str, dict] | None) -> tuple[str, list[tuple[str, Any]]] | None:
+    """``(key, [(point, value), ...])`` ordered by value when the sweep's grid varies exactly one key over
+    at least two values (``grid``: point label -> ``{key: value}``, as ``sweep.json`` records it), else None."""
+    if not grid:
+        return None
+    keys = {k for values in grid.values() for k in values}
+    if len(keys) != 1:
+        return None
+    key = keys.pop()
+    points = sorted({(p, json.dumps(v.get(key), sort_keys=True)) for p, v in grid.items()}, key=lambda pv: pv[0])
+    if len(points) < 2:
+        return None
+    pairs = [(p, json.loads(v)) for p, v in points]
+    if all(_is_number(v) for _, v in pairs):
+        pairs.sort(key=lambda pv: pv[1])
+    return key, pairs
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None) -> Figure | None:
+    """The RMSE (true output, ``rmse``) at trial :data:`GRID_EARLY_TRIAL` and at the last trial against the
+    grid's one parameter: per design the median over the runs with its inter-quartile band; log RMSE axis,
+    the parameter's values on a linear axis (categories, evenly spaced, when they are not all numbers)."""
+    import polars as pl
+
+    if axis is None or stats is None or not stats.height or "rmse_median" not in stats.columns:
+        return None
+    key, pairs = axis
+    numeric = all(_is_number(v) for _, v in pairs)
+    xs = [float(v) if numeric else float(i) for i, (_, v) in enumerate(pairs)]
+    designs = ordered_designs(stats.get_column("design").to_list())
+    colours = design_colours(designs)
+    last = int(stats.get_column("trial").max())
+    panels = [t for t in (GRID_EARLY_TRIAL, last) if t <= last]
+    fig, axes = _figure((FIGSIZE[0] * 1.6, FIGSIZE[1]), 1, len(panels))
+    drawn_any = False
+    for ax, trial in zip(axes[0], panels):
+        drawn = False
+        for d in designs:
+            rows = []
+            for x, (point, _) in zip(xs, pairs):
+                f = stats.filter((pl.col("point") == point) & (pl.col("design") == d) & (pl.col("trial") == trial))
+                if f.height:
+                    rows.append((x, *(f.get_column(f"rmse_{s}").cast(pl.Float64).item() for s in ("median", "q25", "q75")),
+                                 int(f.get_column("runs").item())))
+            rows = [r for r in rows if r[1] is not None and np.isfinite(r[1]) and r[1] > 0]
+            if not rows:
+                continue
+            x, med, lo, hi, runs = (np.array(c, dtype=float) for c in zip(*rows))
+            band = np.isfinite(lo) & np.isfinite(hi) & (lo > 0)
+            ax.fill_between(x[band], lo[band], hi[band], color=colours[d], alpha=0.25, linewidth=0)
+            ax.plot(x, med, color=colours[d], linewidth=1.4, marker="o", markersize=3,
+                    label=f"{_label(d)} (median, {int(runs.min())} runs)")
+            drawn = True
+        if not drawn:
+            _no_data(ax)
+            continue
+        drawn_any = True
+        _log_y(ax)
+        if not numeric:
+            ax.set_xticks(xs, [json.dumps(v) for _, v in pairs], fontsize="small")
+        ax.set_xlabel(key)
+        ax.set_ylabel("RMSE of the true output (-)")
+        ax.set_title(f"trial {trial}" + (" (the last)" if trial == last else ""), fontsize="medium", y=1.0)
+        ax.legend(fontsize="x-small", title="bands: interquartile range", title_fontsize="x-small")
+        _grid(ax)
+    if not drawn_any:
+        return None
+    fig.suptitle(f"RMSE against {key}")
     return fig

@@ -49,6 +49,11 @@ TOPICS = {"/trial": "trial", "/model": "model", "/gain": "gain", "/input": "inpu
 #: the topic of a measured trial's provenance (:class:`stages.measure.Provenance`), written before its
 #: ``/trial``; a simulated trial has none
 MEASUREMENT_TOPIC = "/measurement"
+#: the topic of a simulated trial's uncertainty as drawn (:class:`stages.simulate.Realisation`), written
+#: before its ``/trial`` when any ``uncertainty.*`` model is on; a noise-free trial has none
+UNCERTAINTY_TOPIC = "/uncertainty"
+#: optional topics -> attribute of :class:`TrialRecord`
+OPTIONAL_TOPICS = {MEASUREMENT_TOPIC: "measurement", UNCERTAINTY_TOPIC: "uncertainty"}
 END_TOPIC = "/trial_end"
 METADATA_NAME = "poilc.run"
 NS_PER_TRIAL = 1_000_000_000
@@ -126,8 +131,9 @@ class LogWriter:
 
     def write_record(self, rec: "TrialRecord") -> None:
         """Write one complete trial (its provenance first when it was measured) and end it."""
-        if rec.measurement is not None:
-            self.write(MEASUREMENT_TOPIC, rec.measurement)
+        for topic, attr in OPTIONAL_TOPICS.items():
+            if getattr(rec, attr) is not None:
+                self.write(topic, getattr(rec, attr))
         for topic, attr in TOPICS.items():
             self.write(topic, getattr(rec, attr))
         self.end_trial()
@@ -201,6 +207,8 @@ class TrialRecord:
     input: NextInput
     #: a measured trial's provenance (:class:`stages.measure.Provenance`); None for a simulated trial
     measurement: Artifact | None = None
+    #: a simulated trial's uncertainty as drawn (:class:`stages.simulate.Realisation`); None when noise-free
+    uncertainty: Artifact | None = None
 
 
 @dataclass
@@ -287,8 +295,8 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
                     if topic == END_TOPIC:
                         log.trials.append(_complete(pending, obj, fail, log))
                         pending = {}
-                    elif topic in TOPICS or topic == MEASUREMENT_TOPIC:
-                        attr = TOPICS.get(topic, "measurement")
+                    elif topic in TOPICS or topic in OPTIONAL_TOPICS:
+                        attr = TOPICS.get(topic) or OPTIONAL_TOPICS[topic]
                         if attr in pending:
                             raise fail(f"two messages on {topic} in trial {obj.trial}")
                         pending[attr] = obj

@@ -33,6 +33,7 @@ from pipeline.store.manifest import MANIFEST, PARAMS_DIGEST, Manifest, Status, p
 from stages.artifacts import Artifact
 from stages.errors import ParameterError
 from stages.laws import DESIGNS, Design, Setup
+from stages.update import update_rule, with_update_rule
 
 
 #: the run's lock: an exclusive ``flock`` held from the first check of the directory to the last derived file
@@ -491,7 +492,7 @@ def rebuild_design(manifest: Manifest, name: str, log: DesignLog, overrides: Seq
         check_memory(config, n, l, m)
     setup = Setup(N=N, n=n, l=l, m=m, x0=first.x[0], rng=Streams(config.seed, config.spawn_key), load_array=load_array)
     try:
-        return DESIGNS[name].build(getattr(config, name), setup)
+        return with_update_rule(DESIGNS[name].build(getattr(config, name), setup), update_rule(config.update, N))
     except ParameterError as exc:
         raise ConfigError(str(exc)) from None
 

@@ -107,8 +107,9 @@ def decode(cls: type[Artifact], data: bytes) -> Artifact:
 def artifact_classes() -> dict[str, type[Artifact]]:
     """Every artifact class the log may hold, by schema name."""
     from stages.measure import Provenance
+    from stages.simulate import Realisation
 
-    classes = [Trial, NextInput, TrialEnd, Provenance]
+    classes = [Trial, NextInput, TrialEnd, Provenance, Realisation]
     for spec in DESIGNS.values():
         classes += [spec.model, spec.gain]
     return {schema_name(c): c for c in classes}

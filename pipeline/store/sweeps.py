@@ -21,7 +21,7 @@ SWEEP_FILE = "sweep.json"
 SWEEP_FORMAT = 1
 #: a sweep's statistics tables (``<name>.parquet``) and figures (in ``figures/``)
 SWEEP_TABLES = ("sweep_metrics", "sweep_bounds", "sweep_runs")
-SWEEP_FIGURES = ("fig5_modelling_error_sweep.png", "fig6_rmse_sweep.png")
+SWEEP_FIGURES = ("fig5_modelling_error_sweep.png", "fig6_rmse_sweep.png", "fig_grid_rmse.png")
 
 
 def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:

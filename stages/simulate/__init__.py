@@ -18,6 +18,7 @@ from stages.artifacts import chain_jacobians
 from stages.errors import DivergenceError, PlantError, ShapeError
 from stages.simulate.plants import PLANTS, CaseStudyPlant, LinearPlant, Plant, resolve_plant
 from stages.simulate.references import REFERENCES, resolve_reference
+from stages.simulate.uncertainty import Realisation, Uncertainty
 
 __all__ = [
     "PLANTS",
@@ -25,6 +26,8 @@ __all__ = [
     "CaseStudyPlant",
     "LinearPlant",
     "Plant",
+    "Realisation",
+    "Uncertainty",
     "lifted_jacobian",
     "resolve_plant",
     "resolve_reference",
@@ -43,10 +46,14 @@ def simulate(
     r: np.ndarray,
     trial: int,
     bound: float = DEFAULT_BOUND,
+    w: np.ndarray | None = None,
+    d: np.ndarray | None = None,
 ) -> Trial:
     """Run one trial.  ``u``: ``(N, l)``, ``x0``: ``(n,)``, ``r``: ``(N, m)``.
 
-    Raises :class:`DivergenceError` naming the trial and the first sample whose
+    ``w`` (``(N, n)``) is added to every state step, ``x(t+1) = f(x(t), u(t)) + w(t)``, and ``d``
+    (``(N, m)``) to the output, ``y(t+1) = h(x(t+1)) + d(t)`` (:mod:`stages.simulate.uncertainty`);
+    the Jacobians are the plant's, unchanged by either.  Raises :class:`DivergenceError` naming the trial and the first sample whose
     state or output is non-finite or exceeds ``bound`` in absolute value.
     """
     n, l, m = plant.n, plant.l, plant.m
@@ -58,6 +65,10 @@ def simulate(
         raise ShapeError("x0", (n,), np.shape(x0))
     if np.shape(r) != (N, m):
         raise ShapeError("r", (N, m), np.shape(r))
+    if w is not None and np.shape(w) != (N, n):
+        raise ShapeError("w", (N, n), np.shape(w))
+    if d is not None and np.shape(d) != (N, m):
+        raise ShapeError("d", (N, m), np.shape(d))
 
     x = np.empty((N + 1, n))
     y = np.empty((N, m))
@@ -77,11 +88,15 @@ def simulate(
             except Exception as exc:
                 raise plant_error(exc, trial, t, "step") from None
             x[t + 1] = _declared(step, (n,), trial, t, "step")
+            if w is not None:
+                x[t + 1] += w[t]
             try:
                 out = plant.output(x[t + 1])
             except Exception as exc:
                 raise plant_error(exc, trial, t + 1, "output") from None
             y[t] = _declared(out, (m,), trial, t + 1, "output")
+            if d is not None:
+                y[t] += d[t]
             # one comparison per sample: a NaN or infinite maximum fails it
             if not (np.abs(x[t + 1]).max() <= limit and np.abs(y[t]).max() <= limit):
                 for what, value in (("state", x[t + 1]), ("output", y[t])):

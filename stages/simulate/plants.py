@@ -12,6 +12,7 @@ Plants are named in ``params.yaml`` (``plant.name``) either by a key of
 
 from __future__ import annotations
 
+import copy
 import inspect
 from typing import Callable
 
@@ -30,6 +31,18 @@ class Plant:
     m: int
     #: whether :meth:`jacobians` and :meth:`output_jacobian` are implemented
     has_jacobians: bool = False
+    #: the attribute holding the coefficient ``uncertainty.drift`` scales, or None: the plant does not drift
+    drift_parameter: str | None = None
+
+    def drifted(self, scale: float) -> "Plant":
+        """This plant with its drifting coefficient (the attribute named by :attr:`drift_parameter`)
+        multiplied by ``scale``: a shallow copy with that attribute replaced.  A plant whose
+        coefficient enters constants computed once overrides this."""
+        if self.drift_parameter is None:
+            raise NotImplementedError(f"{type(self).__name__} declares no drift_parameter")
+        new = copy.copy(self)
+        setattr(new, self.drift_parameter, getattr(self, self.drift_parameter) * scale)
+        return new
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``f(x, u)``: the next state, shape ``(n,)``."""
@@ -52,23 +65,25 @@ class CaseStudyPlant(Plant):
     """The nonlinear plant of the paper's section 5.
 
     ``x1(t+1) = cos(x1) + 0.3 x1 x2``, ``x2(t+1) = 0.4 sin(x1) + cos(x2) + u``,
-    ``y = x2``.
+    ``y = x2``.  The coupling ``0.3`` is :attr:`coupling`, the coefficient that drifts.
     """
 
     n, l, m = 2, 1, 1
     has_jacobians = True
+    drift_parameter = "coupling"
+    coupling = 0.3
     _C = np.array([[0.0, 1.0]])
 
     def step(self, x, u):
         x1, x2 = x
-        return np.array([np.cos(x1) + 0.3 * x1 * x2, 0.4 * np.sin(x1) + np.cos(x2) + u[0]])
+        return np.array([np.cos(x1) + self.coupling * x1 * x2, 0.4 * np.sin(x1) + np.cos(x2) + u[0]])
 
     def output(self, x):
         return self._C @ x
 
     def jacobians(self, x, u):
         x1, x2 = x
-        fx = np.array([[-np.sin(x1) + 0.3 * x2, 0.3 * x1], [0.4 * np.cos(x1), -np.sin(x2)]])
+        fx = np.array([[-np.sin(x1) + self.coupling * x2, self.coupling * x1], [0.4 * np.cos(x1), -np.sin(x2)]])
         return fx, np.array([[0.0], [1.0]])
 
     def output_jacobian(self, x):
@@ -76,9 +91,11 @@ class CaseStudyPlant(Plant):
 
 
 class LinearPlant(Plant):
-    """``x(t+1) = A x + B u``, ``y = C x``: the exact oracle for identification tests."""
+    """``x(t+1) = A x + B u``, ``y = C x``: the exact oracle for identification tests.  The input
+    matrix ``B`` drifts (an actuator whose gain changes)."""
 
     has_jacobians = True
+    drift_parameter = "B"
 
     def __init__(self, A, B, C):
         self.A, self.B, self.C = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C))
@@ -192,10 +209,11 @@ class VanDerPolPlant(SampledPlant):
     held over the period; :meth:`jacobians` is the exact Jacobian of that discrete map (chain
     rule through the RK4 stages).  Defaults ``mu = 1``, ``dt = 0.1`` s, one RK4 step per sample:
     the limit cycle (amplitude about 2.01) has a period of about 6.66 s, so ``N = 50`` samples
-    (5 s) cover three quarters of a cycle.  See ``docs/plants.md``.
+    (5 s) cover three quarters of a cycle.  ``mu`` drifts.  See ``docs/plants.md``.
     """
 
     n, l, m = 2, 1, 1
+    drift_parameter = "mu"
     _C = np.array([[1.0, 0.0]])
 
     def __init__(self, mu: float = 1.0, dt: float = 0.1, substeps: int = 1):
@@ -223,10 +241,16 @@ class TwoLinkArmPlant(SampledPlant):
     period ``dt`` (s), the torque held over the period; :meth:`jacobians` is the exact Jacobian
     of that map (chain rule through the stages, ``d(M^-1)/dq2 = -M^-1 (dM/dq2) M^-1``).
     Defaults: 1 kg, 1 m links, damping 0.1, no gravity, ``dt = 0.05`` s (``N = 50``: 2.5 s).
+    The mass ``m2`` of link 2 drifts (a payload that changes).
     """
 
     n, l, m = 4, 2, 2
+    drift_parameter = "m2"
     _C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+
+    def drifted(self, scale):
+        return TwoLinkArmPlant(m1=self.m1, m2=self.m2 * scale, l1=self.l1, l2=self.l2, damping=self.damping,
+                               gravity=self.gravity, dt=self.dt, substeps=self.substeps)
 
     def __init__(self, m1=1.0, m2=1.0, l1=1.0, l2=1.0, damping=0.1, gravity=0.0, dt=0.05, substeps=1):
         self.m1, self.m2, self.l1, self.l2 = float(m1), float(m2), float(l1), float(l2)

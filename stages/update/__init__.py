@@ -3,9 +3,18 @@
 ``lifted_update`` is eq. 24, ``u_{k+1} = u_k + L_k e_k`` on super-vectors;
 ``ptype_update`` is eq. 66 with SPEC section 4's alignment,
 ``u_{k+1}(t) = u_k(t) + alpha e_k(t+1)``.
+
+:class:`UpdateRule` is what the update stage may do to any design's next input
+(parameters ``update.*``, docs/robustness.md): scale the change the design asks for by an
+iteration-varying learning rate ``a_k`` and pass it, or the whole next input, through a
+zero-phase low-pass Q-filter (:func:`q_filter_matrix`).  :func:`with_update_rule` wraps a
+design so that every caller of its ``update`` (the trial loop, a campaign, replay) applies it.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,3 +32,107 @@ def ptype_update(u: np.ndarray, e: np.ndarray, alpha: float) -> np.ndarray:
     ``l == m``.
     """
     return u + alpha * e
+
+
+def butterworth(cutoff: float, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The digital Butterworth low-pass ``(b, a)`` of ``order`` with cut-off ``cutoff`` (a fraction of Nyquist)."""
+    from scipy.signal import butter
+
+    return butter(order, cutoff)
+
+
+def q_filter_matrix(N: int, cutoff: float, order: int) -> np.ndarray:
+    """The ``(N, N)`` matrix ``Q`` of the zero-phase Q-filter on a signal of ``N`` samples: ``Q @ s`` is
+    ``scipy.signal.filtfilt(b, a, s)`` of :func:`butterworth` (forwards, then backwards, odd extension of
+    ``3 * (order + 1)`` samples at each end, shortened for short signals as filtfilt allows).
+
+    Away from the ends its frequency response is :func:`q_response`, real and non-negative (no phase
+    shift); it passes a constant exactly (the odd extension of a constant is that constant).
+    """
+    from scipy.signal import filtfilt
+
+    b, a = butterworth(cutoff, order)
+    padlen = min(3 * max(len(a), len(b)), N - 1)
+    return filtfilt(b, a, np.eye(N), axis=0, padlen=padlen)
+
+
+def q_response(omega: np.ndarray, cutoff: float, order: int) -> np.ndarray:
+    """The response ``|H(e^{j omega})|^2`` the Q-filter claims at ``omega`` (radians per sample, ``0..pi``):
+    the squared magnitude of :func:`butterworth`, ``1 / (1 + (tan(omega/2) / tan(pi cutoff / 2))^(2 order))``."""
+    omega = np.asarray(omega, dtype=float)
+    return 1.0 / (1.0 + (np.tan(omega / 2) / np.tan(np.pi * cutoff / 2)) ** (2 * order))
+
+
+@dataclass(frozen=True)
+class UpdateRule:
+    """``u_{k+1} = u_k + a_k Q du_k`` (``target: update``) or ``Q (u_k + a_k du_k)`` (``target: input``), where
+    ``du_k = u_{k+1} - u_k`` is the change the design asks for, ``Q`` the Q-filter matrix (None: no filter)
+    and ``a_k`` :meth:`rate`."""
+
+    learning_rate: float = 1.0
+    decay_after: int | None = None
+    Q: np.ndarray | None = None
+    target: str = "update"
+
+    def rate(self, k: int) -> float:
+        """``a_k`` for the update after trial ``k``: ``learning_rate`` up to ``decay_after``, then
+        ``learning_rate * decay_after / k``."""
+        if self.decay_after is None or k <= self.decay_after:
+            return self.learning_rate
+        return self.learning_rate * self.decay_after / k
+
+    def apply(self, u: np.ndarray, proposed: np.ndarray, k: int) -> np.ndarray:
+        """The next input from ``u_k`` and the design's ``proposed`` ``u_{k+1}`` (both ``(N, l)``)."""
+        a = self.rate(k)
+        if self.Q is None:
+            return proposed if a == 1.0 else u + a * (proposed - u)
+        if self.target == "update":
+            return u + a * (self.Q @ (proposed - u))
+        return self.Q @ (proposed if a == 1.0 else u + a * (proposed - u))
+
+    def effective_gain(self, L: np.ndarray, k: int, l: int) -> np.ndarray | None:  # noqa: E741
+        """The learning matrix of the update actually applied, ``a_k (Q kron I_l) L`` for a design whose own update
+        is ``u + L e`` (``target: update``); None for ``target: input``, whose ``u_{k+1} = Q u_k + ...`` is not of that form."""
+        if self.Q is not None and self.target == "input":
+            return None
+        a = self.rate(k)
+        if self.Q is None:
+            return L if a == 1.0 else a * L
+        QL = np.kron(self.Q, np.eye(l)) @ L
+        return a * QL
+
+
+def update_rule(params: Any, N: int) -> UpdateRule | None:
+    """The :class:`UpdateRule` of the ``update`` parameter section (``learning_rate``, ``decay_after``,
+    ``q_filter.cutoff/order/target``), None when it leaves every design's update as it is."""
+    q = params.q_filter
+    if params.learning_rate == 1.0 and params.decay_after is None and q.cutoff is None:
+        return None
+    Q = None if q.cutoff is None else q_filter_matrix(N, q.cutoff, q.order)
+    return UpdateRule(learning_rate=params.learning_rate, decay_after=params.decay_after, Q=Q, target=q.target)
+
+
+class RuledDesign:
+    """A design whose next input is its own passed through an :class:`UpdateRule`; everything else is the design's."""
+
+    def __init__(self, design, rule: UpdateRule):
+        self.inner, self.rule = design, rule
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def identify(self, history, previous):
+        return self.inner.identify(history, previous)
+
+    def design(self, model):
+        return self.inner.design(model)
+
+    def update(self, trial, gain):
+        proposed = self.inner.update(trial, gain)
+        u = self.rule.apply(trial.u, proposed.u, trial.trial)
+        return type(proposed)(trial=proposed.trial, u=u)
+
+
+def with_update_rule(design, rule: UpdateRule | None):
+    """``design`` itself when ``rule`` is None, else the design with its update passed through ``rule``."""
+    return design if rule is None else RuledDesign(design, rule)
