@@ -98,3 +98,15 @@ def factory_that_raises():
 
 def complex_reference(N, m):
     return np.ones((N, m)) + 1j
+
+
+class NoDriftPlant:
+    """A user plant (no :class:`~stages.simulate.plants.Plant` base) that declares no drifting coefficient."""
+
+    n, l, m = 2, 1, 1
+
+    def step(self, x, u):
+        return CaseStudyPlant().step(x, u)
+
+    def output(self, x):
+        return x[1:]

@@ -75,7 +75,7 @@ def lifted_trials(name: str, records: list[TrialRecord], rule: UpdateRule | None
     spec = DESIGNS.get(name)
     if spec is None or spec.lifted is None:
         return None
-    if rule is not None and rule.effective_gain(np.zeros((1, 1)), 0, 1) is None:
+    if rule is not None and not rule.lifted_form:
         return None
     out = []
     for rec in records:

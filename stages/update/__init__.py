@@ -90,10 +90,16 @@ class UpdateRule:
             return u + a * (self.Q @ (proposed - u))
         return self.Q @ (proposed if a == 1.0 else u + a * (proposed - u))
 
+    @property
+    def lifted_form(self) -> bool:
+        """Whether the update applied is ``u_k + L' e_k`` when the design's is ``u_k + L e_k``: always but for a
+        Q-filter on the whole input (``target: input``, ``u_{k+1} = Q u_k + ...``)."""
+        return self.Q is None or self.target == "update"
+
     def effective_gain(self, L: np.ndarray, k: int, l: int) -> np.ndarray | None:  # noqa: E741
         """The learning matrix of the update actually applied, ``a_k (Q kron I_l) L`` for a design whose own update
         is ``u + L e`` (``target: update``); None for ``target: input``, whose ``u_{k+1} = Q u_k + ...`` is not of that form."""
-        if self.Q is not None and self.target == "input":
+        if not self.lifted_form:
             return None
         a = self.rate(k)
         if self.Q is None:
