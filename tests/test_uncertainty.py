@@ -354,3 +354,34 @@ def test_a_bad_uncertainty_or_update_parameter_is_refused_naming_the_key_and_wri
     assert named in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
+    """`check` draws every trial's uncertainty again from the seed: a log whose noise was altered (the trial
+    kept consistent with it, as a forger would), or a noise-free run given a realisation, is a problem."""
+    import dataclasses
+    import shutil
+
+    from pipeline.store.log import LogWriter
+
+    def forged(src: Path, name: str, change) -> Path:
+        out = tmp_path / name
+        shutil.copytree(src, out)
+        log = read_log(out / "ptype.mcap")
+        records = [change(rec) if rec.trial.trial == 2 else rec for rec in log.trials]
+        LogWriter.rewrite(out / "ptype.mcap", "ptype", log.metadata, records)
+        return out
+
+    def other_noise(rec):
+        real = rec.uncertainty
+        v = real.v * 1.5
+        trial = dataclasses.replace(rec.trial, y=real.y_true + v[1:], y0=real.y0_true + v[0], e=rec.trial.r - (real.y_true + v[1:]))
+        return dataclasses.replace(rec, trial=trial, uncertainty=dataclasses.replace(real, v=v))
+
+    assert cli("check", str(noisy)).returncode == 0
+    bad = cli("check", str(forged(noisy, "forged", other_noise)))
+    assert bad.returncode == 1 and "trial 2: the logged uncertainty (v) is not what the run's seed draws" in bad.stdout, bad.stdout
+    donor = read_log(noisy / "ptype.mcap").trials[2].uncertainty
+    clean = run_dir(tmp_path, "clean", "designs=[ptype]", trials=4)
+    bad = cli("check", str(forged(clean, "injected", lambda rec: dataclasses.replace(rec, uncertainty=donor))))
+    assert bad.returncode == 1 and "trial 2 has an uncertainty realisation, but every uncertainty.* model of the run is off" in bad.stdout

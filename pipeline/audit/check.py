@@ -189,6 +189,7 @@ def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str
     except LogError as exc:
         out.append(Finding("problem", str(exc)))
     out += _check_campaign(log, entry, manifest, name)
+    out += _check_uncertainty(log, manifest, name)
     if not any(f.level == "problem" for f in out):
         state = f", ended: {entry.error}" if status == Status.FAILED else ""
         out.append(Finding("ok", f"{where}: {n} complete trials, checksums valid, status {status.value!r}{state}"))
@@ -243,6 +244,52 @@ def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name
     elif k and not campaign_input_matches(run_dir, name, k, log.trials[-1].input.u):
         out.append(Finding("problem", f"{path}: the manifest's next input is not the logged input of trial {k}"))
     return out
+
+
+def _check_uncertainty(log: DesignLog, manifest: Manifest, name: str) -> list[Finding]:
+    """A simulated run's uncertainty (``uncertainty.*``): with a model on, every trial has its realisation,
+    drawn again from the run's seed bit for bit (initial state, state and output noise, disturbance, drift
+    factor), and its measured output is the logged true output plus that noise; with every model off, no
+    trial has one."""
+    import numpy as np
+
+    from pipeline.seeds import Streams
+    from stages.simulate.uncertainty import from_params
+
+    if manifest.campaign or not log.trials:
+        return []
+    config = manifest.config()
+    first = log.trials[0].trial
+    N, n, m = first.u.shape[0], first.x.shape[1], first.y.shape[1]
+    where = f"{log.path}: design {name!r}"
+    try:
+        unc = from_params(config.uncertainty, N, n, m, streams := Streams(config.seed, config.spawn_key), streams.child)
+    except Exception as exc:  # a list of the wrong length for the logged dimensions
+        return [Finding("problem", f"{where}: the run's uncertainty.* does not fit its logged trials ({exc})")]
+    x0 = np.zeros(n) if config.plant.x0 is None else np.asarray(config.plant.x0, dtype=float)
+    for rec in log.trials:
+        k, real, t = rec.trial.trial, rec.uncertainty, rec.trial
+        if unc is None:
+            if real is not None:
+                return [Finding("problem", f"{where}: trial {k} has an uncertainty realisation, but every uncertainty.* "
+                                           "model of the run is off")]
+            continue
+        if real is None:
+            return [Finding("problem", f"{where}: trial {k} has no uncertainty realisation (/uncertainty), but the run's "
+                                       "uncertainty.* has a model on")]
+        x0k, w, v = unc.draw(k, x0)
+        drawn = {"x0": x0k, "w": w, "v": v, "d": unc.d_out}
+        wrong = [f for f, a in drawn.items() if getattr(real, f).shape != a.shape or getattr(real, f).tobytes() != a.tobytes()]
+        if real.scale != unc.plant_scale(k):
+            wrong.append("scale")
+        if wrong:
+            return [Finding("problem", f"{where}: trial {k}: the logged uncertainty ({', '.join(wrong)}) is not what the "
+                                       "run's seed draws (the log was altered, or is another run's)")]
+        consistent = (np.array_equal(t.x[0], x0k) and np.array_equal(t.y, real.y_true + v[1:])
+                      and np.array_equal(t.y0, real.y0_true + v[0]) and np.array_equal(t.e, t.r - t.y))
+        if not consistent:
+            return [Finding("problem", f"{where}: trial {k}: the trial is not its true output plus the logged noise")]
+    return [] if unc is None else [Finding("ok", f"{where}: every trial's uncertainty is what the run's seed draws")]
 
 
 def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:

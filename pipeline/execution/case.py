@@ -18,7 +18,7 @@ from stages.laws.base import check_range
 from stages.measure import ExternalPlant
 from stages.simulate import Plant, Uncertainty, resolve_plant, resolve_reference, vector
 from stages.update import update_rule, with_update_rule
-from stages.simulate.uncertainty import DISTURBANCE_STREAM, STREAMS, repeating_disturbance, spread
+from stages.simulate.uncertainty import STREAMS, from_params
 
 
 @dataclass
@@ -82,12 +82,12 @@ def _prepare(config) -> Case:
 
 
 def build_uncertainty(config, plant: Plant, streams: Streams) -> Uncertainty | None:
-    """The :class:`~stages.simulate.Uncertainty` of ``config.uncertainty`` (None when every model is off);
-    :class:`ParameterError` naming the key of a list of the wrong length or a drift the plant cannot do."""
+    """The :class:`~stages.simulate.Uncertainty` of ``config.uncertainty`` (None when every model is off), its
+    per-trial streams recorded in ``streams.used``; :class:`ParameterError` naming the key of a list of the
+    wrong length or of a drift the plant cannot do."""
     unc = config.uncertainty
     if not unc.active:
         return None
-    N, n, m = config.N, plant.n, plant.m
     if unc.drift != 0:
         if getattr(plant, "drift_parameter", None) is None and getattr(type(plant), "drifted", Plant.drifted) is Plant.drifted:
             raise ParameterError("uncertainty.drift", repr(unc.drift),
@@ -96,23 +96,11 @@ def build_uncertainty(config, plant: Plant, streams: Streams) -> Uncertainty | N
         if not last > 0:
             raise ParameterError("uncertainty.drift", repr(unc.drift),
                                  f"a drift that keeps the factor 1 + drift * k positive up to trial {config.trials - 1} (it reaches {last:g})")
-    rd = unc.repeating_disturbance
-    d_state, d_out = np.zeros((N, n)), np.zeros((N, m))
-    if rd.size > 0:
-        channels, first = (m, 1) if rd.to == "output" else (n, 0)
-        d = repeating_disturbance(rd.signal, rd.size, rd.period, N, channels, first, lambda: streams(DISTURBANCE_STREAM))
-        if rd.to == "output":
-            d_out = d
-        else:
-            d_state = d
+    built = from_params(unc, config.N, plant.n, plant.m, streams, streams.child)
     for name in STREAMS.values():  # the per-trial streams in use, recorded in the manifest
-        value = getattr(unc, name.rpartition(".")[2])
-        if np.any(np.asarray(value) > 0):
+        if np.any(np.asarray(getattr(unc, name.rpartition(".")[2])) > 0):
             streams.used[f"{name}[k]"] = list(streams.prefix + spawn_key(name))
-    return Uncertainty(output_noise=spread("uncertainty.output_noise", unc.output_noise, m, "output channel"),
-                       process_noise=spread("uncertainty.process_noise", unc.process_noise, n, "state"),
-                       x0_std=spread("uncertainty.x0_std", unc.x0_std, n, "state"),
-                       d_state=d_state, d_out=d_out, drift=unc.drift, trial_rng=streams.child)
+    return built
 
 
 def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:

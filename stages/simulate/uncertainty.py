@@ -37,7 +37,7 @@ from stages.artifacts import Artifact, Trial, artifact
 from stages.errors import ParameterError
 from stages.simulate.plants import Plant
 
-__all__ = ["DISTURBANCE_STREAM", "Realisation", "Uncertainty", "STREAMS", "repeating_disturbance", "spread"]
+__all__ = ["DISTURBANCE_STREAM", "Realisation", "Uncertainty", "STREAMS", "from_params", "repeating_disturbance", "spread"]
 
 #: the per-trial streams of the models drawn afresh each trial (child ``[k]`` for trial ``k``)
 STREAMS = {"x0": "uncertainty.x0_std", "w": "uncertainty.process_noise", "v": "uncertainty.output_noise"}
@@ -107,11 +107,15 @@ class Uncertainty:
     drift: float
     trial_rng: Callable[[str, int], np.random.Generator]
 
+    def plant_scale(self, k: int) -> float:
+        """The drift factor ``1 + drift * k`` of trial ``k``."""
+        return 1.0 if self.drift == 0 else 1.0 + self.drift * k
+
     def plant(self, plant: Plant, k: int) -> tuple[Plant, float]:
-        """The plant of trial ``k`` and its drift factor ``1 + drift * k``."""
+        """The plant of trial ``k`` and its drift factor (:meth:`plant_scale`)."""
         if self.drift == 0:
             return plant, 1.0
-        scale = 1.0 + self.drift * k
+        scale = self.plant_scale(k)
         return plant.drifted(scale), scale
 
     def draw(self, k: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -144,3 +148,26 @@ class Uncertainty:
                                   y0_true=true.y0, y_true=true.y)
         return measured, realisation
 
+
+
+def from_params(params, N: int, n: int, m: int, rng: Callable[[str], np.random.Generator],
+                child: Callable[[str, int], np.random.Generator]) -> Uncertainty | None:
+    """The :class:`Uncertainty` of an ``uncertainty`` parameter section (``output_noise``, ``process_noise``,
+    ``x0_std``: a number or one per channel; ``repeating_disturbance``: ``size``, ``to``, ``signal``,
+    ``period``; ``drift``) for trials of ``N`` samples of a plant with ``n`` states and ``m`` outputs;
+    None when every model is off.  ``rng(name)`` is the run's stream ``name``, ``child(name, k)`` its child
+    ``[k]``.  A list of the wrong length is a :class:`ParameterError` naming its key."""
+    output_noise = spread("uncertainty.output_noise", params.output_noise, m, "output channel")
+    process_noise = spread("uncertainty.process_noise", params.process_noise, n, "state")
+    x0_std = spread("uncertainty.x0_std", params.x0_std, n, "state")
+    rd = params.repeating_disturbance
+    if not (output_noise.any() or process_noise.any() or x0_std.any() or rd.size > 0 or params.drift != 0):
+        return None
+    d_state, d_out = np.zeros((N, n)), np.zeros((N, m))
+    if rd.size > 0:
+        if rd.to == "output":
+            d_out = repeating_disturbance(rd.signal, rd.size, rd.period, N, m, 1, lambda: rng(DISTURBANCE_STREAM))
+        else:
+            d_state = repeating_disturbance(rd.signal, rd.size, rd.period, N, n, 0, lambda: rng(DISTURBANCE_STREAM))
+    return Uncertainty(output_noise=output_noise, process_noise=process_noise, x0_std=x0_std,
+                       d_state=d_state, d_out=d_out, drift=float(params.drift), trial_rng=child)
