@@ -28,14 +28,14 @@ import polars as pl
 import pytest
 
 from pipeline.config import load_config
-from pipeline.execution.case import build_uncertainty, prepare
+from pipeline.execution.case import build_uncertainty
 from pipeline.execution.trials import run
 from pipeline.seeds import Streams
 from pipeline.store.log import read_log
 from pipeline.store.manifest import blas_fingerprint, read_manifest, versions
 from stages.design.lifted import markov_blocks, toeplitz
 from stages.design.riccati import solve_exact
-from stages.simulate import LinearPlant, simulate
+from stages.simulate import simulate
 from stages.simulate.plants import CaseStudyPlant, TwoLinkArmPlant, VanDerPolPlant, mimo_linear
 from stages.simulate.uncertainty import Uncertainty, repeating_disturbance
 from stages.update import UpdateRule, q_filter_matrix, q_response
