@@ -385,3 +385,15 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
     clean = run_dir(tmp_path, "clean", "designs=[ptype]", trials=4)
     bad = cli("check", str(forged(clean, "injected", lambda rec: dataclasses.replace(rec, uncertainty=donor))))
     assert bad.returncode == 1 and "trial 2 has an uncertainty realisation, but every uncertainty.* model of the run is off" in bad.stdout
+
+
+def test_the_timeline_of_a_noisy_run_shows_the_true_output_beside_the_measured(noisy):
+    from tests.test_view import read_rrd, scalar_rows
+
+    assert cli("view", str(noisy)).returncode == 0
+    chunks, _ = read_rrd(noisy / "run.rrd")
+    rec = read_log(noisy / "poilc.mcap").trials[3]
+    true, measured = scalar_rows(chunks, "poilc/signals/y_true"), scalar_rows(chunks, "poilc/signals/y")
+    assert [true[(3, t)] for t in range(1, 51)] == rec.uncertainty.y_true[:, 0].tolist()
+    assert [measured[(3, t)] for t in range(1, 51)] == rec.trial.y[:, 0].tolist()
+    assert "poilc/profile/y_true" in chunks

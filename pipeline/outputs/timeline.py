@@ -19,7 +19,8 @@ Timelines
 Entity tree (``<d>`` is the design name, ``<f>`` a field name)
 ------------------------------------------------------------
 - ``<d>/signals/{y,r,e,u,x}``: ``Scalars`` at ``(trial=k, t)``, one row per
-  sample; with more than one channel, one entity per channel,
+  sample (``y`` and ``e`` as the design saw them; a run under uncertainty adds
+  ``y_true``, the true output, also as a profile); with more than one channel, one entity per channel,
   ``<d>/signals/y/<j>``.  Plot them with ``t`` as the active timeline.  A
   rerun time-series view always uses the active timeline as its x axis and
   queries every row on it, so on ``t`` it overlays all trials; on ``trial`` it
@@ -159,13 +160,15 @@ RECORDING_NAMESPACE = uuid.UUID("8a0f3c52-6a4e-4b8e-9d0c-0f5b7e2a51c4")
 #: the signals of a :class:`~stages.artifacts.Trial`, with the sample index of their first row
 SIGNALS = {"y": 1, "r": 1, "e": 1, "u": 0, "x": 0}
 #: the signals also logged as per-trial bar charts
-PROFILES = ("y", "r", "e", "u")
+PROFILES = ("y", "r", "e", "u", "y_true")
+#: the signals a run under uncertainty adds (from its ``/uncertainty`` realisations): the true output
+UNCERTAIN_SIGNALS = {"y_true": 1}
 #: designs whose plant Jacobian is logged, next to their lifted-model estimate (``G_k``,
 #: ``Phi_k``); one ``(N*m, N*l)`` matrix per trial is a third of the file otherwise
 JACOBIAN_DESIGNS = ("poilc", "ddoilc")
 #: metric columns that also get a log10 series
 LOG10_COLUMNS = ("rmse", "J")
-SIGNAL_COLORS = {"y": (31, 119, 180), "r": (110, 110, 110), "e": (214, 39, 40), "u": (44, 160, 44),
+SIGNAL_COLORS = {"y_true": (23, 190, 207), "y": (31, 119, 180), "r": (110, 110, 110), "e": (214, 39, 40), "u": (44, 160, 44),
                  "x": (148, 103, 189)}
 
 
@@ -354,8 +357,13 @@ class _Writer:
 
     def signals(self, design: str, log: DesignLog) -> None:
         trials = [rec.trial.trial for rec in log.trials]
-        for name, first in SIGNALS.items():
-            arrays = [np.asarray(getattr(rec.trial, name), dtype=np.float64) for rec in log.trials]
+        uncertain = any(rec.uncertainty is not None for rec in log.trials)
+        for name, first in {**SIGNALS, **(UNCERTAIN_SIGNALS if uncertain else {})}.items():
+            if name in UNCERTAIN_SIGNALS:  # the true output beside the measured y, under uncertainty
+                arrays = [np.asarray(rec.uncertainty.y_true if rec.uncertainty is not None else rec.trial.y, dtype=np.float64)
+                          for rec in log.trials]
+            else:
+                arrays = [np.asarray(getattr(rec.trial, name), dtype=np.float64) for rec in log.trials]
             arrays = [a.reshape(a.shape[0], -1) for a in arrays]
             channels = max(a.shape[1] for a in arrays)
             ks = np.concatenate([np.full(a.shape[0], k, dtype=np.int64) for k, a in zip(trials, arrays)])
