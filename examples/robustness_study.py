@@ -31,7 +31,12 @@ STUDIES = {
     "q_input": ("update.q_filter.cutoff", "null,0.6,0.8,0.9", ["uncertainty.output_noise=0.01", "update.q_filter.target=input"]),
     "q_update": ("update.q_filter.cutoff", "null,0.5,0.8", ["uncertainty.output_noise=0.01"]),
     "alpha": ("poilc.alpha", "0,1e-6,1e-4,1e-2", ["uncertainty.output_noise=0.01", "designs=[poilc]"]),
+    "van_der_pol": ("uncertainty.output_noise", "0,0.01,0.03", ["plant.name=van_der_pol", "reference.name=van_der_pol"]),
+    "two_link_arm": ("uncertainty.output_noise", "0,0.003,0.01", ["plant.name=two_link_arm", "reference.name=two_link_arm",
+                                                               "designs=[poilc,ptype]"]),
 }
+#: the metrics tables show, besides the true-output RMSE (the modelling error for the ``alpha`` study)
+EXTRA_METRICS = {"alpha": "modelling_error"}
 TRIALS = (20, 99)
 
 
@@ -44,26 +49,26 @@ def sweep_command(name: str, seeds: int, out: Path) -> list[str]:
     return cmd
 
 
-def table(name: str, out: Path) -> str:
-    """Markdown: per grid point and design, the median [q25, q75] true-output RMSE at :data:`TRIALS`."""
+def table(name: str, out: Path, metric: str = "rmse", trials=TRIALS) -> str:
+    """Markdown: per grid point and design, the median [q25, q75] of ``metric`` (the true-output RMSE) at ``trials``."""
     key = STUDIES[name][0]
     stats = pl.read_parquet(out / name / "sweep_metrics.parquet")
     points = list(dict.fromkeys(stats["point"].to_list()))
     designs = [d for d in ("poilc", "ptype", "ddoilc", "ddpilc") if d in stats["design"].to_list()]
-    head = f"| `{key}` | " + " | ".join(f"{d} k={t}" for d in designs for t in TRIALS) + " |"
-    lines = [head, "|" + "---|" * (1 + len(designs) * len(TRIALS))]
+    head = f"| `{key}` | " + " | ".join(f"{d} k={t}" for d in designs for t in trials) + " |"
+    lines = [head, "|" + "---|" * (1 + len(designs) * len(trials))]
     for p in points:
         cells = []
         for d in designs:
-            for t in TRIALS:
+            for t in trials:
                 r = stats.filter((pl.col("point") == p) & (pl.col("design") == d) & (pl.col("trial") == t))
-                if not r.height or r["rmse_median"][0] is None:
+                if not r.height or r[f"{metric}_median"][0] is None:
                     cells.append("-")
                 else:
-                    cells.append(f"{r['rmse_median'][0]:.3g} [{r['rmse_q25'][0]:.2g}, {r['rmse_q75'][0]:.2g}]")
+                    cells.append(f"{r[f'{metric}_median'][0]:.3g} [{r[f'{metric}_q25'][0]:.2g}, {r[f'{metric}_q75'][0]:.2g}]")
         lines.append(f"| {p.partition('=')[2]} | " + " | ".join(cells) + " |")
     runs = int(stats["runs"].min())
-    return f"{name} ({runs} runs per point):\n\n" + "\n".join(lines)
+    return f"{name}: {metric} ({runs} runs per point):\n\n" + "\n".join(lines)
 
 
 def main(argv=None) -> int:
@@ -73,6 +78,8 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", choices=sorted(STUDIES), default=None)
     ap.add_argument("--tables-only", action="store_true")
     ap.add_argument("--copy-figures", type=Path, default=None)
+    ap.add_argument("--trials", type=lambda text: tuple(int(k) for k in text.split(",")), default=TRIALS,
+                    help="trials of the tables, comma-separated (default 20,99)")
     args = ap.parse_args(argv)
     names = args.only or list(STUDIES)
     for name in names:
@@ -80,7 +87,9 @@ def main(argv=None) -> int:
             cmd = sweep_command(name, args.seeds, args.out)
             print("$ " + " ".join(cmd), flush=True)
             subprocess.run([sys.executable, *cmd[1:]], check=True, stdout=subprocess.DEVNULL)
-        print(table(name, args.out) + "\n", flush=True)
+        print(table(name, args.out, trials=args.trials) + "\n", flush=True)
+        if name in EXTRA_METRICS:
+            print(table(name, args.out, EXTRA_METRICS[name], args.trials) + "\n", flush=True)
         if args.copy_figures is not None:
             src = args.out / name / "figures" / "fig_grid_rmse.png"
             if src.is_file():

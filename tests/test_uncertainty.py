@@ -150,6 +150,21 @@ def test_the_true_output_replays_from_the_realisation(noisy):
         np.testing.assert_array_equal(again.fx, t.fx)
 
 
+def test_the_noise_of_trial_k_is_child_k_of_its_named_stream(noisy):
+    """The documented contract, computed with numpy alone: trial k's output noise is
+    ``0.01 * standard_normal((N+1, m))`` of ``SeedSequence(seed, spawn_key=key(name) + (k,))``."""
+    from pipeline.seeds import spawn_key
+
+    for rec in read_log(noisy / "ddpilc.mcap").trials:
+        k = rec.trial.trial
+        for name, field, std, shape in (("uncertainty.output_noise", "v", 0.01, (51, 1)),
+                                        ("uncertainty.process_noise", "w", 0.002, (50, 2))):
+            rng = np.random.default_rng(np.random.SeedSequence(0, spawn_key=spawn_key(name) + (k,)))
+            np.testing.assert_array_equal(getattr(rec.uncertainty, field), std * rng.standard_normal(shape))
+        rng = np.random.default_rng(np.random.SeedSequence(0, spawn_key=spawn_key("uncertainty.x0_std") + (k,)))
+        np.testing.assert_array_equal(rec.uncertainty.x0, 0.05 * rng.standard_normal(2))
+
+
 def test_one_model_on_never_changes_another_models_draws(tmp_path, noisy):
     alone = run_dir(tmp_path, "alone", "uncertainty.output_noise=0.01")
     for a, b in zip(read_log(alone / "ptype.mcap").trials, read_log(noisy / "ptype.mcap").trials):
@@ -224,6 +239,13 @@ def test_a_repeating_disturbance_on_an_exact_linear_plant_is_learned_with_the_ex
         if k:
             np.testing.assert_allclose(errors[-1], M @ errors[-2], atol=1e-10)
         u = u + (L @ trial.e.reshape(-1)).reshape(N, l)
+    # trial 0 (u = 0): the error is the reference less the disturbance's own response, by hand
+    x, y_d = np.zeros(n), np.zeros((N, m))
+    for t in range(N):
+        x = plant.A @ x + (d[t] if to == "state" else 0.0)
+        y_d[t] = plant.C @ x + (d[t] if to == "output" else 0.0)
+    np.testing.assert_allclose(errors[0], (r - y_d).reshape(-1), atol=1e-14)
+    assert np.abs(y_d).max() > 0.1
     assert np.linalg.norm(errors[0]) > 1.0  # the disturbance and the reference are there to begin with
     # what the input can reach (the range of G) is learned away; the rest (y(1): relative degree 2) stays as it was
     P = G @ np.linalg.pinv(G)
