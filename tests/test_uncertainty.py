@@ -403,6 +403,9 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
     assert cli("check", str(noisy)).returncode == 0
     bad = cli("check", str(forged(noisy, "forged", other_noise)))
     assert bad.returncode == 1 and "trial 2: the logged uncertainty (v) is not what the run's seed draws" in bad.stdout, bad.stdout
+    bad = cli("check", str(forged(noisy, "rescaled", lambda rec: dataclasses.replace(
+        rec, uncertainty=dataclasses.replace(rec.uncertainty, scale=1.5)))))
+    assert bad.returncode == 1 and "trial 2: the logged uncertainty (scale) is not what" in bad.stdout, bad.stdout
     donor = read_log(noisy / "ptype.mcap").trials[2].uncertainty
     clean = run_dir(tmp_path, "clean", "designs=[ptype]", trials=4)
     bad = cli("check", str(forged(clean, "injected", lambda rec: dataclasses.replace(rec, uncertainty=donor))))
