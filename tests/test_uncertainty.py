@@ -406,6 +406,9 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
     bad = cli("check", str(forged(noisy, "rescaled", lambda rec: dataclasses.replace(
         rec, uncertainty=dataclasses.replace(rec.uncertainty, scale=1.5)))))
     assert bad.returncode == 1 and "trial 2: the logged uncertainty (scale) is not what" in bad.stdout, bad.stdout
+    bad = cli("check", str(forged(noisy, "y0", lambda rec: dataclasses.replace(
+        rec, trial=dataclasses.replace(rec.trial, y0=rec.uncertainty.y0_true)))))
+    assert bad.returncode == 1 and "trial 2: the trial is not its true output plus the logged noise" in bad.stdout, bad.stdout
     donor = read_log(noisy / "ptype.mcap").trials[2].uncertainty
     clean = run_dir(tmp_path, "clean", "designs=[ptype]", trials=4)
     bad = cli("check", str(forged(clean, "injected", lambda rec: dataclasses.replace(rec, uncertainty=donor))))

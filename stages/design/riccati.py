@@ -38,6 +38,8 @@ is ``(N*l, N*l)`` and ``gamma`` a scalar; a wrong shape raises
 
 from __future__ import annotations
 
+import warnings
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,7 +117,9 @@ def residual(P: np.ndarray, G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: 
     PG = P @ G
     M = R + G.T @ PG
     try:
-        K = scipy.linalg.solve(M, PG.T, assume_a="pos")
+        with warnings.catch_warnings():  # an ill-conditioned M (a huge G): the residual says what came of it
+            warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+            K = scipy.linalg.solve(M, PG.T, assume_a="pos")
     except (np.linalg.LinAlgError, ValueError):
         # numerically singular (a huge G): a least-squares solve still gives a residual
         K = scipy.linalg.lstsq(M, PG.T)[0]
