@@ -19,6 +19,9 @@ stages:
       - plant
       - reference
       - initial_input
+      - measurement
+      - uncertainty
+      - update
       - poilc
       - ptype
       - ddoilc
@@ -94,6 +97,9 @@ stages:
       - plant
       - reference
       - initial_input
+      - measurement
+      - uncertainty
+      - update
       - poilc
       - ptype
       - ddoilc

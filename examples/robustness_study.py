@@ -86,7 +86,9 @@ def main(argv=None) -> int:
         if not args.tables_only:
             cmd = sweep_command(name, args.seeds, args.out)
             print("$ " + " ".join(cmd), flush=True)
-            subprocess.run([sys.executable, *cmd[1:]], check=True, stdout=subprocess.DEVNULL)
+            done = subprocess.run([sys.executable, *cmd[1:]], stdout=subprocess.DEVNULL)
+            if done.returncode:  # a run that failed (a diverged design) is recorded; its point still has the others
+                print(f"(the sweep exited {done.returncode}: see {args.out / name}/sweep_runs.parquet)", flush=True)
         print(table(name, args.out, trials=args.trials) + "\n", flush=True)
         if name in EXTRA_METRICS:
             print(table(name, args.out, EXTRA_METRICS[name], args.trials) + "\n", flush=True)

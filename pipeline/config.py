@@ -548,6 +548,19 @@ _KINDS = {"c": "complex numbers", "b": "booleans", "U": "text", "S": "bytes", "V
           "m": "time spans"}
 
 
+def with_defaults(params: Any) -> Any:
+    """A recorded parameter mapping (a manifest's, a sweep record's) with the sections and keys this version
+    added filled in with their defaults, as this version dumps a configuration; the mapping itself when
+    it does not validate (the comparison then names what differs).  A run made before a section existed
+    (``uncertainty``, ``update``) ran with what are now its defaults."""
+    if not isinstance(params, dict):
+        return params
+    try:
+        return Config.model_validate(params).model_dump(mode="json", by_alias=True)
+    except ValidationError:
+        return params
+
+
 def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
     """The dotted keys where two parameter mappings differ."""
     if isinstance(a, dict) and isinstance(b, dict):

@@ -110,3 +110,32 @@ class NoDriftPlant:
 
     def output(self, x):
         return x[1:]
+
+
+class DriftRaises(CaseStudyPlant):
+    """Declares a drift whose drifted() raises."""
+
+    def drifted(self, scale):
+        raise RuntimeError("no drift today")
+
+
+class DriftedReturnsJunk(CaseStudyPlant):
+    """drifted() returns no plant."""
+
+    def drifted(self, scale):
+        return None
+
+
+class DriftMissingAttribute(CaseStudyPlant):
+    """drift_parameter names an attribute the plant does not have."""
+
+    drift_parameter = "stiffness"
+
+
+class DriftFailsLate(CaseStudyPlant):
+    """drifted() fails from trial 3 on (scale above 1 + 2.5 * drift): the design ends there, the run goes on."""
+
+    def drifted(self, scale):
+        if scale > 1.0 + 2.5 * 0.01:
+            raise ValueError(f"scale {scale} out of range")
+        return super().drifted(scale)

@@ -91,3 +91,17 @@ def test_dvc_repro_from_scratch_then_nothing_then_only_what_changed(dvc, tmp_pat
     _set(params, r"^  alpha: [0-9.]+", "  alpha: 0.03")  # ptype.alpha: the run and all that follows from it
     ran, _ = repro()
     assert ran == set(STAGES)
+
+
+def test_the_run_and_sweep_stages_declare_every_section_a_run_reads():
+    """A parameter a run reads but dvc.yaml does not declare would change results without `dvc repro`
+    re-running anything: every top-level key of the configuration but those that say where a run goes
+    (``out`` for the sweep, whose runs it places) and the run's own place (``spawn_key``) is declared."""
+    import yaml
+
+    from pipeline.config import Config
+
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    keys = set(Config.model_fields)
+    assert keys - set(stages["run"]["params"]) == set()
+    assert keys - {p for p in stages["sweep"]["params"] if "." not in p} == {"out", "spawn_key"}

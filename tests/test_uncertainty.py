@@ -281,7 +281,7 @@ def test_a_drifted_plant_scales_its_coefficient_and_keeps_its_jacobians_right(pl
 
 @pytest.mark.parametrize("cutoff,order", [(0.2, 2), (0.5, 4), (0.8, 1)])
 def test_the_q_filter_has_the_zero_phase_response_it_claims(cutoff, order):
-    from scipy.signal import filtfilt
+    from scipy.signal import sosfiltfilt
 
     from stages.update import butterworth
 
@@ -296,9 +296,8 @@ def test_the_q_filter_has_the_zero_phase_response_it_claims(cutoff, order):
         np.testing.assert_allclose(out[inner], q_response(omega, cutoff, order) * s[inner], atol=2e-6)
     assert q_response(np.pi * cutoff, cutoff, order) == pytest.approx(0.5)  # -6 dB at the cut-off (|H| = 1/sqrt 2)
     np.testing.assert_allclose(Q @ np.ones(N), 1.0, atol=1e-12)  # a constant passes
-    b, a = butterworth(cutoff, order)
     s = np.random.default_rng(0).standard_normal(60)
-    np.testing.assert_allclose(q_filter_matrix(60, cutoff, order) @ s, filtfilt(b, a, s), atol=1e-12)
+    np.testing.assert_allclose(q_filter_matrix(60, cutoff, order) @ s, sosfiltfilt(butterworth(cutoff, order), s), atol=1e-12)
 
 
 def test_the_learning_rate_decays_harmonically_after_decay_after():
@@ -368,6 +367,13 @@ def test_a_q_filter_on_the_whole_input_leaves_the_theorem_checks_out_and_says_wh
     (["update.q_filter.cutoff=1.0"], "update.q_filter.cutoff"),
     (["update.learning_rate=0"], "update.learning_rate"),
     (["plant.name=external", "plant.n=0", "plant.l=1", "plant.m=1", "uncertainty.output_noise=0.1"], "uncertainty"),
+    (["uncertainty.output_noise=[]"], "uncertainty.output_noise"),  # a wrong length is wrong with every model off too
+    (["uncertainty.output_noise=[0, 0, 0]"], "uncertainty.output_noise"),
+    (["plant.name=mimo_linear", "designs=[poilc]", "uncertainty.process_noise=[0, 0, 0, 0, 0]"], "uncertainty.process_noise"),
+    (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftRaises"], "uncertainty.drift"),
+    (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftedReturnsJunk"], "uncertainty.drift"),
+    (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftMissingAttribute"], "uncertainty.drift"),
+    (["update.q_filter.cutoff=1e-9"], "update.q_filter.cutoff"),
 ])
 def test_a_bad_uncertainty_or_update_parameter_is_refused_naming_the_key_and_writes_nothing(tmp_path, sets, named):
     out = tmp_path / "run"
@@ -425,3 +431,126 @@ def test_the_timeline_of_a_noisy_run_shows_the_true_output_beside_the_measured(n
     assert [true[(3, t)] for t in range(1, 51)] == rec.uncertainty.y_true[:, 0].tolist()
     assert [measured[(3, t)] for t in range(1, 51)] == rec.trial.y[:, 0].tolist()
     assert "poilc/profile/y_true" in chunks
+
+
+def test_a_drift_that_fails_on_a_later_trial_ends_that_design_naming_the_trial(tmp_path):
+    config, source = load_config(None, [f"out={tmp_path / 'run'}", "trials=5", "designs=[ptype, poilc]",
+                                        "plant.name=tests.bad_plants:DriftFailsLate", "uncertainty.drift=0.01"])
+    with pytest.raises(Exception) as refused:  # the last trial's plant is tried before anything is written
+        run(config, source, show_progress=False)
+    assert "uncertainty.drift" in str(refused.value) and not (tmp_path / "run").exists()
+
+
+def test_a_run_with_the_q_filter_on_the_whole_input_passes_check(tmp_path):
+    out = run_dir(tmp_path, "input", "designs=[ptype, poilc]", "update.q_filter.cutoff=0.7",
+                  "update.q_filter.target=input", trials=3)
+    assert cli("analyse", str(out)).returncode == 0
+    metrics = pl.read_parquet(out / "metrics.parquet")
+    assert metrics["contraction_model"].null_count() == metrics.height  # no theorem checks: the update is not u + L e
+    check = cli("check", str(out))
+    assert check.returncode == 0, check.stdout
+
+
+def test_a_run_made_before_the_new_sections_is_resumed_and_extended_with_their_defaults(tmp_path):
+    """A manifest of the code before ``uncertainty`` and ``update`` existed (the sections absent, the logs
+    naming those parameters) ran with what are now their defaults: extending it is no parameter change."""
+    from pipeline.store.log import LogWriter
+    from pipeline.store.manifest import PARAMS_DIGEST, params_digest
+
+    out = run_dir(tmp_path, "old", "designs=[ptype]", trials=3)
+    path = out / "manifest.json"
+    manifest = json.loads(path.read_text())
+    for section in ("uncertainty", "update"):
+        del manifest["params"][section]
+    path.write_text(json.dumps(manifest))
+    log = read_log(out / "ptype.mcap")
+    meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}
+    meta[PARAMS_DIGEST] = params_digest(manifest["params"])
+    LogWriter.rewrite(out / "ptype.mcap", "ptype", meta, log.trials)
+    assert cli("check", str(out)).returncode == 0
+    ext = cli("run", "--resume", "--out", str(out), "--log-only", "--no-progress", "--set", "trials=4", "--set", "designs=[ptype]")
+    assert ext.returncode == 0, ext.stderr
+    assert len(read_log(out / "ptype.mcap").trials) == 4
+
+
+def test_check_against_compares_the_uncertainty_too(tmp_path, noisy):
+    import dataclasses
+    import shutil
+
+    from pipeline.store.log import LogWriter
+
+    copy = tmp_path / "copy"
+    shutil.copytree(noisy, copy)
+    log = read_log(copy / "ptype.mcap")
+    records = [dataclasses.replace(r, uncertainty=dataclasses.replace(r.uncertainty, y_true=r.uncertainty.y_true + 0.5))
+               if r.trial.trial == 2 else r for r in log.trials]
+    LogWriter.rewrite(copy / "ptype.mcap", "ptype", {k: v for k, v in log.metadata.items()
+                                                      if k not in ("format_version", "design", "crc32")}, records)
+    found = cli("check", str(copy), "--against", str(noisy))
+    assert "design 'ptype': trial 2 differs first in its uncertainty" in found.stdout, found.stdout
+
+
+def test_rmse_of_an_error_whose_squares_overflow_is_finite():
+    from pipeline.analysis.tables import rms
+
+    e = np.array([1e200, -1e200, 0.0, 1e200])
+    assert rms(e) == pytest.approx(1e200 * np.sqrt(0.75))
+    assert rms(np.array([3.0, 4.0])) == float(np.sqrt(12.5))
+
+
+def test_a_ruled_design_copies_and_pickles():
+    import copy
+    import pickle
+
+    from stages.update import RuledDesign
+
+    class Inner:
+        memory = 2
+
+        def update(self, trial, gain):
+            return None
+
+    wrapped = RuledDesign(Inner(), UpdateRule(learning_rate=0.5))
+    assert copy.copy(wrapped).memory == 2 and copy.deepcopy(wrapped).rule.learning_rate == 0.5
+    assert pickle.loads(pickle.dumps(RuledDesign(UpdateRule(), UpdateRule(learning_rate=0.5)))).rule.learning_rate == 0.5
+
+
+# --- the grid figure ----------------------------------------------------------------------------------
+
+
+def test_grid_axis_keeps_the_grid_order_of_categories_and_sorts_numbers():
+    from pipeline.outputs.figures import grid_axis
+
+    grid = {"k=null": {"k": None}, "k=10": {"k": 10}, "k=5": {"k": 5}}
+    assert grid_axis(grid) == ("k", [("k=null", None), ("k=10", 10), ("k=5", 5)])
+    numbers = {"k=10": {"k": 10}, "k=5": {"k": 5}, "k=0.5": {"k": 0.5}}
+    assert grid_axis(numbers) == ("k", [("k=0.5", 0.5), ("k=5", 5), ("k=10", 10)])
+    assert grid_axis({"a=1,b=2": {"a": 1, "b": 2}, "a=2,b=2": {"a": 2, "b": 2}}) is None  # two keys
+    assert grid_axis({"k=1": {"k": 1}}) is None and grid_axis({}) is None and grid_axis(None) is None
+
+
+def _stats(points: dict[str, list[float | None]], trials=(20, 99)):
+    rows = []
+    for point, values in points.items():
+        for trial in trials:
+            for d, v in zip(("poilc", "ptype"), values):
+                if v is not None:
+                    rows.append({"point": point, "design": d, "trial": trial, "runs": 4, "rmse_median": v,
+                                 "rmse_q25": v / 2, "rmse_q75": v * 2})
+    return pl.DataFrame(rows)
+
+
+def test_the_grid_figure_draws_medians_and_bands_per_design_and_marks_a_point_no_run_reached():
+    from pipeline.outputs.figures import fig_grid, grid_axis
+
+    stats = _stats({"s=0": [0.01, 1.0], "s=0.1": [0.02, 1.1], "s=1": [None, None]})
+    fig = fig_grid(stats, grid_axis({"s=0": {"s": 0}, "s=0.1": {"s": 0.1}, "s=1": {"s": 1}}))
+    assert [ax.get_title() for ax in fig.axes] == ["trial 20", "trial 99 (the last)"]
+    ax = fig.axes[1]
+    lines = {line.get_label(): line for line in ax.get_lines() if not line.get_label().startswith("_")}
+    assert lines["POILC (median, 4 runs)"].get_xdata().tolist() == [0, 0.1]
+    assert lines["POILC (median, 4 runs)"].get_ydata().tolist() == [0.01, 0.02]
+    assert [t.get_text() for t in ax.texts] == ["no run reached this trial"]
+    assert ax.get_xlim()[1] >= 1
+    assert fig_grid(_stats({"s=0": [0.1, 1.0], "s=1": [0.2, 1.0]}, trials=(20,)), grid_axis({"s=0": {"s": 0}, "s=1": {"s": 1}})).axes[0].get_title() == "trial 20 (the last)"
+    assert len(fig_grid(_stats({"s=0": [0.1, 1.0], "s=1": [0.2, 1.0]}, trials=(20,)), grid_axis({"s=0": {"s": 0}, "s=1": {"s": 1}})).axes) == 1

@@ -60,6 +60,17 @@ def modelling_error(y: np.ndarray, y_model: np.ndarray | None) -> float | None:
     return float(np.linalg.norm(y - y_model) / np.linalg.norm(y))
 
 
+def rms(e: np.ndarray) -> float:
+    """``sqrt(mean(e^2))`` (eq. 70), and for an error so large that its squares overflow, the same by
+    ``max |e| * sqrt(mean((e / max |e|)^2))``: finite for every finite ``e``."""
+    with np.errstate(over="ignore"):
+        value = float(np.sqrt(np.mean(e**2)))
+    if np.isinf(value) and np.all(np.isfinite(e)):
+        top = float(np.max(np.abs(e)))
+        value = top * float(np.sqrt(np.mean((e / top) ** 2)))
+    return value
+
+
 def true_output(rec: TrialRecord) -> tuple[np.ndarray, np.ndarray]:
     """``(y, e)`` of the trial's true output, ``(N, m)`` each: the realisation's under uncertainty, else the trial's own."""
     t, real = rec.trial, rec.uncertainty
@@ -102,8 +113,7 @@ def design_tables(name: str, log: DesignLog, rule: UpdateRule | None = None) -> 
         y_true, e_true = true_output(rec)
         e = e_true.reshape(-1)
         previous = records[k - 1] if k else None
-        row: dict[str, Any] = {"design": name, "trial": t.trial, "rmse": float(np.sqrt(np.mean(e**2))),
-                               "rmse_measured": float(np.sqrt(np.mean(t.e**2)))}
+        row: dict[str, Any] = {"design": name, "trial": t.trial, "rmse": rms(e), "rmse_measured": rms(t.e.reshape(-1))}
         if predict is not None:
             prev_trial = previous.trial if previous else None
             row["modelling_error"] = modelling_error(y_true, predict(rec.model, rec.gain, prev_trial, t.u))
@@ -121,6 +131,9 @@ def design_tables(name: str, log: DesignLog, rule: UpdateRule | None = None) -> 
         cols, check_rows = bc.design_bounds(name, lifted, records[0].trial.r, records[0].trial.x[0])
         for k, row in enumerate(rows):
             row.update({c: None if np.isnan(cols[c][k]) else float(cols[c][k]) for c in bc.TRIAL_COLUMNS})
+    elif spec is not None and spec.lifted is not None:  # the update is not u + L e (a Q-filter on the whole input)
+        for row in rows:
+            row.update(dict.fromkeys(bc.TRIAL_COLUMNS))
     for row, rec in zip(rows, records):
         for art in (rec.model, rec.gain):
             for field, kind in field_kinds(type(art)).items():

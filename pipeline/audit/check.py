@@ -24,7 +24,7 @@ from pathlib import Path
 from pipeline.store.rundir import (FIGURE_FILES, FIGURES_DIR, RRD_FILE, SOURCES_ENTITY, SOURCES_KEY, TABLES, belongs,
                                     foreign_entries, sources_digest, symlinked_entries, table_path)
 from pipeline.errors import LogError, RunDirError
-from pipeline.store.log import TOPICS, DesignLog, read_log
+from pipeline.store.log import OPTIONAL_TOPICS, TOPICS, DesignLog, read_log
 from pipeline.store.manifest import ENDED, MANIFEST, DesignEntry, Manifest, Status, read_manifest
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -402,7 +402,7 @@ def compare_runs(a: Path, b: Path) -> list[Finding]:
             continue
         ta, tb = la[name].trials, lb[name].trials
         diff = next(((k, attr) for k, (ra, rb) in enumerate(zip(ta, tb))
-                     for attr in TOPICS.values() if getattr(ra, attr) != getattr(rb, attr)), None)
+                     for attr in (*TOPICS.values(), *OPTIONAL_TOPICS.values()) if getattr(ra, attr) != getattr(rb, attr)), None)
         if diff is not None:
             k, attr = diff
             found.append(Finding("problem", f"design {name!r}: trial {k} differs first in its {attr}"))

@@ -18,7 +18,7 @@ from stages.laws.base import check_range
 from stages.measure import ExternalPlant
 from stages.simulate import Plant, Uncertainty, resolve_plant, resolve_reference, vector
 from stages.update import update_rule, with_update_rule
-from stages.simulate.uncertainty import STREAMS, from_params
+from stages.simulate.uncertainty import STREAMS, drifted_plant, from_params
 
 
 @dataclass
@@ -76,17 +76,19 @@ def _prepare(config) -> Case:
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
     rule = update_rule(config.update, N)
     designs = {name: with_update_rule(DESIGNS[name].build(getattr(config, name), setup), rule) for name in config.designs}
-    uncertainty = None if external else build_uncertainty(config, plant, streams)
+    uncertainty = None if external else build_uncertainty(config, plant, streams, x0)
     return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams,
                 uncertainty=uncertainty)
 
 
-def build_uncertainty(config, plant: Plant, streams: Streams) -> Uncertainty | None:
+def build_uncertainty(config, plant: Plant, streams: Streams, x0: np.ndarray | None = None) -> Uncertainty | None:
     """The :class:`~stages.simulate.Uncertainty` of ``config.uncertainty`` (None when every model is off), its
     per-trial streams recorded in ``streams.used``; :class:`ParameterError` naming the key of a list of the
     wrong length or of a drift the plant cannot do."""
     unc = config.uncertainty
-    if not unc.active:
+    x0 = np.zeros(plant.n) if x0 is None else x0
+    built = from_params(unc, config.N, plant.n, plant.m, streams, streams.child)  # checks the lists' lengths, on or off
+    if built is None:
         return None
     if unc.drift != 0:
         if getattr(plant, "drift_parameter", None) is None and getattr(type(plant), "drifted", Plant.drifted) is Plant.drifted:
@@ -96,7 +98,11 @@ def build_uncertainty(config, plant: Plant, streams: Streams) -> Uncertainty | N
         if not last > 0:
             raise ParameterError("uncertainty.drift", repr(unc.drift),
                                  f"a drift that keeps the factor 1 + drift * k positive up to trial {config.trials - 1} (it reaches {last:g})")
-    built = from_params(unc, config.N, plant.n, plant.m, streams, streams.child)
+        try:  # the plant of the last trial, once, before anything is written
+            check_plant(drifted_plant(plant, last, config.trials - 1), config.plant.name, x0, np.zeros(plant.l))
+        except (PlantError, ParameterError) as exc:
+            raise ParameterError("uncertainty.drift", repr(unc.drift),
+                                 f"a drift plant {config.plant.name!r} can do: its drifted({last:g}) fails ({exc})") from None
     for name in STREAMS.values():  # the per-trial streams in use, recorded in the manifest
         if np.any(np.asarray(getattr(unc, name.rpartition(".")[2])) > 0):
             streams.used[f"{name}[k]"] = list(streams.prefix + spawn_key(name))

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pipeline.config import LOCATION_KEYS, differing_keys
+from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
 from pipeline.errors import ConfigError, LogError, RunDirError
 from pipeline.store.inputs import check_inputs, input_files
 from pipeline.store.log import TrialRecord, log_path, read_log
@@ -31,7 +31,7 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
         raise RunDirError(f"{out}: no run to resume ({MANIFEST} not found); run without --resume")
     manifest = read_manifest(out)
     params = config.model_dump(mode="json", by_alias=True)
-    logged = manifest.params
+    logged = with_defaults(manifest.params)
     differ = [k for k in differing_keys(logged, params) if k.split(".")[0] not in LOCATION_KEYS]
     recorded = {k: v.model_dump() for k, v in manifest.inputs.items()}
     changed = check_inputs(recorded)

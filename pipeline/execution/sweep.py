@@ -235,7 +235,7 @@ def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
     """The sweep record to continue (a new one when the directory is new or ``force``); refuses a
     directory that holds something else or a sweep of other parameters.  Changes nothing but ``force``'s clearing."""
     from pipeline.store.rundir import LOCK
-    from pipeline.config import differing_keys
+    from pipeline.config import differing_keys, with_defaults
 
     out = plan.out
     if out.exists() and not out.is_dir():
@@ -251,7 +251,8 @@ def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
             return record
         old = read_sweep(out)
         old_spec = old.get("spec", {})
-        keys = (differing_keys(old_spec["params"], plan.spec["params"], "") if isinstance(old_spec.get("params"), dict)
+        keys = (differing_keys(with_defaults(old_spec["params"]), with_defaults(plan.spec["params"]), "")
+                if isinstance(old_spec.get("params"), dict)
                 else ["the record has no parameters"])
         if old_spec.get("grid") != plan.spec["grid"]:
             keys.append("--grid")

@@ -28,10 +28,12 @@ def blueprint(designs: list[str], entities: Mapping[str, str], timeline: str):
     middle, right = [], []
     if focus is not None:
         label = focus.upper()
-        yr = present([f"{focus}/profile/r", f"{focus}/profile/y"])
-        yr += [p for p in entities if p.startswith((f"{focus}/profile/r/", f"{focus}/profile/y/"))]
+        yr = present([f"{focus}/profile/r", f"{focus}/profile/y", f"{focus}/profile/y_true"])
+        yr += [p for p in entities if p.startswith((f"{focus}/profile/r/", f"{focus}/profile/y/", f"{focus}/profile/y_true/"))]
         if yr:
-            middle.append(rrb.BarChartView(name=f"{label} y vs r over t (current trial)", contents=contents(yr)))
+            noisy = any(p.startswith(f"{focus}/profile/y_true") for p in yr)
+            what = "y (measured), y_true vs r" if noisy else "y vs r"
+            middle.append(rrb.BarChartView(name=f"{label} {what} over t (current trial)", contents=contents(yr)))
         e = present([f"{focus}/profile/e"]) + [p for p in entities if p.startswith(f"{focus}/profile/e/")]
         if e:
             middle.append(rrb.BarChartView(name=f"{label} e over t (current trial)", contents=contents(e)))

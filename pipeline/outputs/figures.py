@@ -636,10 +636,9 @@ def grid_axis(grid: dict[str, dict] | None) -> tuple[str, list[tuple[str, Any]]]
     if len(keys) != 1:
         return None
     key = keys.pop()
-    points = sorted({(p, json.dumps(v.get(key), sort_keys=True)) for p, v in grid.items()}, key=lambda pv: pv[0])
-    if len(points) < 2:
+    pairs = list({p: v.get(key) for p, v in grid.items()}.items())  # the grid's order (the sweep record's)
+    if len(pairs) < 2:
         return None
-    pairs = [(p, json.loads(v)) for p, v in points]
     if all(_is_number(v) for _, v in pairs):
         pairs.sort(key=lambda pv: pv[1])
     return key, pairs
@@ -663,11 +662,12 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
     designs = ordered_designs(stats.get_column("design").to_list())
     colours = design_colours(designs)
     last = int(stats.get_column("trial").max())
-    panels = [t for t in (GRID_EARLY_TRIAL, last) if t <= last]
+    panels = sorted({t for t in (GRID_EARLY_TRIAL, last) if t <= last})
     fig, axes = _figure((FIGSIZE[0] * 1.6, FIGSIZE[1]), 1, len(panels))
     drawn_any = False
     for ax, trial in zip(axes[0], panels):
         drawn = False
+        have: set[float] = set()  # the parameter values some design has a value at
         for d in designs:
             rows = []
             for x, (point, _) in zip(xs, pairs):
@@ -678,6 +678,7 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
             rows = [r for r in rows if r[1] is not None and np.isfinite(r[1]) and r[1] > 0]
             if not rows:
                 continue
+            have.update(r[0] for r in rows)
             x, med, lo, hi, runs = (np.array(c, dtype=float) for c in zip(*rows))
             band = np.isfinite(lo) & np.isfinite(hi) & (lo > 0)
             ax.fill_between(x[band], lo[band], hi[band], color=colours[d], alpha=0.25, linewidth=0)
@@ -689,6 +690,12 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
             continue
         drawn_any = True
         _log_y(ax)
+        # a value where no run reached this trial (every run diverged or failed) is marked, not left out
+        for x in (x for x in xs if x not in have):
+            ax.axvline(x, color="0.5", linestyle=":", linewidth=1)
+            ax.annotate("no run reached this trial", (x, 0.5), xycoords=("data", "axes fraction"), rotation=90,
+                        fontsize="x-small", color="0.35", ha="right", va="center")
+        ax.set_xlim(min(xs) - 0.05 * (max(xs) - min(xs)), max(xs) + 0.05 * (max(xs) - min(xs)))
         if not numeric:
             ax.set_xticks(xs, [json.dumps(v) for _, v in pairs], fontsize="small")
         ax.set_xlabel(key)

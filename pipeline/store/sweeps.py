@@ -9,7 +9,7 @@ import re
 from pathlib import Path
 from typing import Any, Iterator
 
-from pipeline.config import LOCATION_KEYS, differing_keys
+from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
 from pipeline.errors import LogError, RunDirError
 from pipeline.store.inputs import check_inputs
 from pipeline.store.manifest import MANIFEST, Status, read_manifest
@@ -54,7 +54,7 @@ def foreign_keys(recorded: Any, params: dict[str, Any]) -> list[str]:
     if not isinstance(recorded, dict):
         return ["params"]
     strip = lambda d: {k: v for k, v in d.items() if k not in LOCATION_KEYS}  # noqa: E731
-    return differing_keys(strip(recorded), strip(params), "")
+    return differing_keys(strip(with_defaults(recorded)), strip(with_defaults(params)), "")
 
 
 #: the statuses a sweep records for a run (``pipeline.execution.sweep``)

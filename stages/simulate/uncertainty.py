@@ -34,7 +34,7 @@ from typing import Callable
 import numpy as np
 
 from stages.artifacts import Artifact, Trial, artifact
-from stages.errors import ParameterError
+from stages.errors import ParameterError, PlantError
 from stages.simulate.plants import Plant
 
 __all__ = ["DISTURBANCE_STREAM", "Realisation", "Uncertainty", "STREAMS", "from_params", "repeating_disturbance", "spread"]
@@ -69,6 +69,22 @@ class Realisation(Artifact):
     scale: float
     y0_true: np.ndarray
     y_true: np.ndarray
+
+
+def drifted_plant(plant: Plant, scale: float, k: int = 0) -> Plant:
+    """``plant.drifted(scale)``, checked: a :class:`PlantError` of trial ``k`` when it raises or returns no
+    plant of ``plant``'s ``n``, ``l``, ``m`` with ``step`` and ``output``."""
+    from stages.simulate import plant_error
+
+    try:
+        new = plant.drifted(scale)
+    except Exception as exc:
+        raise plant_error(exc, k, 0, "drifted") from None
+    dims = tuple(getattr(new, a, None) for a in ("n", "l", "m"))
+    if dims != (plant.n, plant.l, plant.m) or not all(callable(getattr(new, f, None)) for f in ("step", "output")):
+        raise PlantError(k, 0, "drifted", f"returned {type(new).__name__}, not a plant with step(), output() and "
+                                           f"(n, l, m) = {(plant.n, plant.l, plant.m)}")
+    return new
 
 
 def spread(key: str, value: float | list[float], size: int, what: str) -> np.ndarray:
@@ -112,11 +128,12 @@ class Uncertainty:
         return 1.0 if self.drift == 0 else 1.0 + self.drift * k
 
     def plant(self, plant: Plant, k: int) -> tuple[Plant, float]:
-        """The plant of trial ``k`` and its drift factor (:meth:`plant_scale`)."""
+        """The plant of trial ``k`` and its drift factor (:meth:`plant_scale`); what ``drifted`` raises, or a
+        result that is not a plant of the same dimensions, is a :class:`~stages.errors.PlantError` of trial ``k``."""
         if self.drift == 0:
             return plant, 1.0
         scale = self.plant_scale(k)
-        return plant.drifted(scale), scale
+        return drifted_plant(plant, scale, k), scale
 
     def draw(self, k: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(x_k(0), w, v)`` of trial ``k`` (see :class:`Realisation`)."""

@@ -34,26 +34,29 @@ def ptype_update(u: np.ndarray, e: np.ndarray, alpha: float) -> np.ndarray:
     return u + alpha * e
 
 
-def butterworth(cutoff: float, order: int) -> tuple[np.ndarray, np.ndarray]:
-    """The digital Butterworth low-pass ``(b, a)`` of ``order`` with cut-off ``cutoff`` (a fraction of Nyquist)."""
+def butterworth(cutoff: float, order: int) -> np.ndarray:
+    """The digital Butterworth low-pass of ``order`` with cut-off ``cutoff`` (a fraction of Nyquist), in
+    second-order sections (``scipy.signal.butter(..., output="sos")``: well conditioned at any cut-off)."""
     from scipy.signal import butter
 
-    return butter(order, cutoff)
+    return butter(order, cutoff, output="sos")
 
 
 def q_filter_matrix(N: int, cutoff: float, order: int) -> np.ndarray:
     """The ``(N, N)`` matrix ``Q`` of the zero-phase Q-filter on a signal of ``N`` samples: ``Q @ s`` is
-    ``scipy.signal.filtfilt(b, a, s)`` of :func:`butterworth` (forwards, then backwards, odd extension of
-    ``3 * (order + 1)`` samples at each end, shortened for short signals as filtfilt allows).
+    ``scipy.signal.sosfiltfilt(sos, s)`` of :func:`butterworth` (forwards, then backwards, odd extension
+    at each end of scipy's default length, shortened to ``N - 1`` for short signals).
 
     Away from the ends its frequency response is :func:`q_response`, real and non-negative (no phase
-    shift); it passes a constant exactly (the odd extension of a constant is that constant).
+    shift); it passes a constant (the odd extension of a constant is that constant, and each pass starts
+    in its steady state).  Near the ends it is not a contraction: ``||Q||_2`` is a little above 1
+    (docs/robustness.md).
     """
-    from scipy.signal import filtfilt
+    from scipy.signal import sosfiltfilt
 
-    b, a = butterworth(cutoff, order)
-    padlen = min(3 * max(len(a), len(b)), N - 1)
-    return filtfilt(b, a, np.eye(N), axis=0, padlen=padlen)
+    sos = butterworth(cutoff, order)
+    padlen = 3 * (2 * len(sos) + 1 - min((sos[:, 2] == 0).sum(), (sos[:, 5] == 0).sum()))  # sosfiltfilt's default
+    return sosfiltfilt(sos, np.eye(N), axis=0, padlen=min(padlen, N - 1))
 
 
 def q_response(omega: np.ndarray, cutoff: float, order: int) -> np.ndarray:
@@ -114,7 +117,21 @@ def update_rule(params: Any, N: int) -> UpdateRule | None:
     q = params.q_filter
     if params.learning_rate == 1.0 and params.decay_after is None and q.cutoff is None:
         return None
-    Q = None if q.cutoff is None else q_filter_matrix(N, q.cutoff, q.order)
+    Q = None
+    if q.cutoff is not None:
+        from stages.errors import ParameterError
+
+        what = f"a cut-off whose filter passes a constant over N={N} samples: a higher cut-off or lower order"
+        try:
+            with np.errstate(all="ignore"):
+                Q = q_filter_matrix(N, q.cutoff, q.order)
+                dc = float(np.max(np.abs(Q @ np.ones(N) - 1.0)))
+        except (np.linalg.LinAlgError, ValueError) as exc:  # a pole at 1 to working precision
+            raise ParameterError("update.q_filter.cutoff", f"{q.cutoff!r} with order {q.order}",
+                                 f"{what} (scipy cannot build it: {exc})") from None
+        if not (np.all(np.isfinite(Q)) and dc <= 1e-6):
+            raise ParameterError("update.q_filter.cutoff", f"{q.cutoff!r} with order {q.order}",
+                                 f"{what} (this one is {dc:.3g} away from 1)")
     return UpdateRule(learning_rate=params.learning_rate, decay_after=params.decay_after, Q=Q, target=q.target)
 
 
@@ -124,7 +141,9 @@ class RuledDesign:
     def __init__(self, design, rule: UpdateRule):
         self.inner, self.rule = design, rule
 
-    def __getattr__(self, name):
+    def __getattr__(self, name):  # only for what __init__ did not set (never inner itself: copy and pickle ask first)
+        if name in ("inner", "rule") or name.startswith("__"):
+            raise AttributeError(name)
         return getattr(self.inner, name)
 
     def identify(self, history, previous):
