@@ -9,14 +9,12 @@ convergence theorems need it and only this stage knows the plant.
 
 from __future__ import annotations
 
-import traceback
-
 import numpy as np
 
 from stages.artifacts import Trial
 from stages.artifacts import chain_jacobians
 from stages.errors import DivergenceError, PlantError, ShapeError
-from stages.simulate.plants import PLANTS, CaseStudyPlant, LinearPlant, Plant, resolve_plant
+from stages.simulate.plants import PLANTS, CaseStudyPlant, LinearPlant, Plant, _short, plant_error, resolve_plant
 from stages.simulate.references import REFERENCES, resolve_reference
 from stages.simulate.uncertainty import Realisation, Uncertainty
 
@@ -108,21 +106,6 @@ def simulate(
         trial=trial, u=u, x=x, y0=y0, y=y, r=np.asarray(r, dtype=float), e=r - y,
         fx=fx, fu=fu, hx=hx, jacobian_method=method,
     )
-
-
-def plant_error(exc: Exception, trial: int, sample: int, call: str) -> PlantError:
-    """The :class:`PlantError` for an exception the plant raised, with its last frames as the traceback."""
-    frames = traceback.format_exception(type(exc), exc, exc.__traceback__, limit=-PLANT_TRACEBACK_FRAMES)
-    return PlantError(trial, sample, call, f"raised {type(exc).__name__}: {_short(exc)}", "".join(frames))
-
-
-#: frames of the plant's traceback kept in the error (a recursion has a thousand)
-PLANT_TRACEBACK_FRAMES = 20
-
-
-def _short(exc: Exception, limit: int = 200) -> str:
-    text = " ".join(str(exc).split()) or "(no message)"
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def vector(value, shape: tuple[int, ...], trial: int, sample: int, call: str) -> np.ndarray:

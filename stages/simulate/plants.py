@@ -14,13 +14,30 @@ from __future__ import annotations
 
 import copy
 import inspect
+import traceback
 from typing import Callable
 
 import numpy as np
 import scipy.linalg
 
-from stages.errors import ParameterError
+from stages.errors import ParameterError, PlantError
 from stages.registry import import_attribute
+
+
+def plant_error(exc: Exception, trial: int, sample: int, call: str) -> PlantError:
+    """The :class:`PlantError` for an exception the plant raised, with its last frames as the traceback."""
+    frames = traceback.format_exception(type(exc), exc, exc.__traceback__, limit=-PLANT_TRACEBACK_FRAMES)
+    return PlantError(trial, sample, call, f"raised {type(exc).__name__}: {_short(exc)}", "".join(frames))
+
+
+#: frames of the plant's traceback kept in the error (a recursion has a thousand)
+PLANT_TRACEBACK_FRAMES = 20
+
+
+def _short(exc: Exception, limit: int = 200) -> str:
+    text = " ".join(str(exc).split()) or "(no message)"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
 
 
 class Plant:

@@ -35,7 +35,7 @@ import numpy as np
 
 from stages.artifacts import Artifact, Trial, artifact
 from stages.errors import ParameterError, PlantError
-from stages.simulate.plants import Plant
+from stages.simulate.plants import Plant, plant_error
 
 __all__ = ["DISTURBANCE_STREAM", "Realisation", "Uncertainty", "STREAMS", "from_params", "repeating_disturbance", "spread"]
 
@@ -74,8 +74,6 @@ class Realisation(Artifact):
 def drifted_plant(plant: Plant, scale: float, k: int = 0) -> Plant:
     """``plant.drifted(scale)``, checked: a :class:`PlantError` of trial ``k`` when it raises or returns no
     plant of ``plant``'s ``n``, ``l``, ``m`` with ``step`` and ``output``."""
-    from stages.simulate import plant_error
-
     try:
         new = plant.drifted(scale)
     except Exception as exc:
