@@ -140,7 +140,8 @@ def _parser() -> argparse.ArgumentParser:
     fg = sub.add_parser(
         "figures", help="draw fig2-fig6 of the paper and the bound-check figure",
         description="Draw PNG figures under RUN_DIR/figures/ from the analysis tables (built from the logs if missing); "
-        "for a sweep directory, fig6 and fig5 with median lines and inter-quartile bands.",
+        "for a sweep directory, fig6 and fig5 with median lines and inter-quartile bands, and for a one-parameter "
+        "grid fig_grid_rmse.png (the RMSE at trials 20 and the last against the parameter).",
         epilog=EPILOG,
     )
     fg.add_argument("run_dir", metavar="RUN_DIR", type=_path, help="a run directory, or a sweep directory")
