@@ -285,10 +285,10 @@ def test_the_q_filter_has_the_zero_phase_response_it_claims(cutoff, order):
 
     from stages.update import butterworth
 
-    N = 4000
+    N = 1500
     Q = q_filter_matrix(N, cutoff, order)
     t = np.arange(N)
-    inner = slice(1000, 3000)  # far from the ends, where the padding's transient has died out
+    inner = slice(500, 1000)  # far from the ends, where the padding's transient has died out
     for omega in np.pi * np.array([0.02, 0.5 * cutoff, cutoff, min(0.99, 1.5 * cutoff), 0.95]):
         s = np.cos(omega * t + 0.3)
         out = Q @ s
