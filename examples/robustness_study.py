@@ -67,8 +67,9 @@ def table(name: str, out: Path, metric: str = "rmse", trials=TRIALS) -> str:
                 else:
                     cells.append(f"{r[f'{metric}_median'][0]:.3g} [{r[f'{metric}_q25'][0]:.2g}, {r[f'{metric}_q75'][0]:.2g}]")
         lines.append(f"| {p.partition('=')[2]} | " + " | ".join(cells) + " |")
-    runs = int(stats["runs"].min())
-    return f"{name}: {metric} ({runs} runs per point):\n\n" + "\n".join(lines)
+    runs = sorted(set(stats["runs"].to_list()))
+    count = f"{runs[0]}" if len(runs) == 1 else f"{runs[0]} to {runs[-1]}"
+    return f"{name}: {metric} ({count} runs per point and design):\n\n" + "\n".join(lines)
 
 
 def main(argv=None) -> int:
