@@ -111,6 +111,9 @@ ddpilc:                  # data-driven predictive ILC, per time step (eqs. 60-65
   first: estimator       # first entry of G^m from the estimator | predictor
   eps_reset: 1.0e-4
 
+analysis:                # the bound checks of analyse (docs/analysis.md)
+  horizon: 100           # spans of up to this many trials computed exactly; longer ones bounded above
+
 sweep:                   # python -m pipeline sweep (a run ignores this section)
   seeds: 8               # runs per grid point: child streams [0] .. [seeds-1] of the root seed
   grid: {}               # dotted key: [values]; one set of runs per point of their product

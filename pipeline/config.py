@@ -288,6 +288,15 @@ class UpdateParams(Section):
         return self.learning_rate != 1.0 or self.decay_after is not None or self.q_filter.cutoff is not None
 
 
+class AnalysisParams(Section):
+    """``analysis.*``: ``horizon``, the longest span (in trials) whose products the bound checks
+    (conditions 42 and 50) compute exactly; longer spans are bounded above by a sub-multiplicative
+    chain of exact blocks (:func:`pipeline.analysis.spans.chain_bound`), and the report's row says
+    which.  The default keeps the case study's 100 trials exact (docs/performance.md, section 7)."""
+
+    horizon: Annotated[int, Field(ge=1)] = 100
+
+
 class CommonParams(Section):
     seed: Annotated[int, Field(ge=0)] = 0
     #: the run's place below the root ``seed``: ``[]`` for a single run, ``[i]`` for seed ``i`` of a sweep
@@ -302,6 +311,7 @@ class CommonParams(Section):
     measurement: MeasurementParams = MeasurementParams()
     uncertainty: UncertaintyParams = UncertaintyParams()
     update: UpdateParams = UpdateParams()
+    analysis: AnalysisParams = AnalysisParams()
 
     @model_validator(mode="after")
     def _measured_states_declared(self):

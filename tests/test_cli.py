@@ -28,9 +28,10 @@ def test_run_then_analyse_end_to_end(tmp_path):
     assert "RMSE" in done.stdout and all(d in done.stdout for d in ("poilc", "ptype", "ddoilc", "ddpilc"))
     assert "Traceback" not in done.stderr
     assert sorted(p.name for p in out.iterdir()) == [
-        "bounds.parquet", "ddoilc.mcap", "ddpilc.mcap", "figures", "manifest.json", "metrics.parquet",
-        "poilc.mcap", "ptype.mcap", "run.rrd", "samples.parquet",
-    ]
+        "bounds.parquet", "ddoilc.cache.npz", "ddoilc.mcap", "ddpilc.cache.npz", "ddpilc.mcap", "figures",
+        "manifest.json", "metrics.parquet", "poilc.cache.npz", "poilc.mcap", "ptype.cache.npz", "ptype.mcap", "run.rrd",
+        "samples.parquet",
+    ]  # the analysis caches (<design>.cache.npz) too
     assert sorted(p.name for p in (out / "figures").iterdir()) == [
         "fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png", "fig7_bounds.png",
     ]

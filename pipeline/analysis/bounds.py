@@ -164,13 +164,13 @@ def per_trial_without_plant(trials: Sequence[TrialMatrices]) -> dict[str, np.nda
     return out
 
 
-def checks_without_plant(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndarray], r: np.ndarray,
+def checks_without_plant(design: str, K: int, u0: np.ndarray, cols: dict[str, np.ndarray], r: np.ndarray,
                          x0: np.ndarray) -> list[dict]:
     """The check rows of measured trials: Assumption 1's bounds of the design's own quantities and the
     model's contraction, as :func:`checks` gives them; every row that needs ``J_k`` (``beta_G~``,
     ``beta_d~``, Remarks 1 and 2, the fitted products (42) and (50), the bounds of Theorems 4.1 and
     4.2) present, with ``holds`` null, ``observed`` NaN and the note :data:`NOT_AVAILABLE`."""
-    rows = [row for row in checks(design, trials, cols, {}, r, x0)
+    rows = [row for row in checks(design, K, u0, cols, {}, r, x0)
             if not row["check"].startswith(("Assumption 1: beta_G~", "Assumption 1: beta_d~"))]
     nan = float("nan")
     for check in ("Assumption 1: beta_G~ = max ||J_k|| (G~_k)", "Assumption 1: beta_d~ = max ||y_k - J_k u_k|| (d~_k)",
@@ -200,12 +200,13 @@ def contraction_matrices(trials: Sequence[TrialMatrices]) -> tuple[list[np.ndarr
     return M42, (M42 if same else [identity_minus(t.J, t.L) for t in trials])
 
 
-def products(trials: Sequence[TrialMatrices], M42=None, M50=None) -> dict[str, "SpanNorms"]:
-    """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``."""
+def products(trials: Sequence[TrialMatrices], M42=None, M50=None, horizon: int | None = None) -> dict[str, "SpanNorms"]:
+    """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``: exact up to
+    ``horizon`` trials, bounded above beyond (:func:`pipeline.analysis.spans.span_norms`)."""
     if M42 is None or M50 is None:
         M42, M50 = contraction_matrices(trials)
-    spans = {"42": span_norms(M42)}
-    spans["50"] = spans["42"] if M50 is M42 else span_norms(M50)
+    spans = {"42": span_norms(M42, horizon)}
+    spans["50"] = spans["42"] if M50 is M42 else span_norms(M50, horizon)
     return spans
 
 
@@ -213,7 +214,8 @@ def _is_scaled_identity(L: np.ndarray) -> bool:
     return not np.any(L - L[0, 0] * np.eye(L.shape[0]))
 
 
-def design_bounds(design: str, trials: Sequence[TrialMatrices], r: np.ndarray, x0: np.ndarray) -> tuple[dict[str, np.ndarray], list[dict]]:
+def design_bounds(design: str, trials: Sequence[TrialMatrices], r: np.ndarray, x0: np.ndarray,
+                  horizon: int | None = None) -> tuple[dict[str, np.ndarray], list[dict]]:
     """The per-trial columns (with ``product_42``/``product_50``) and the check rows of one design.
 
     Measured trials (a campaign's, ``J`` None: the plant's Jacobian is not known) give the columns
@@ -223,12 +225,12 @@ def design_bounds(design: str, trials: Sequence[TrialMatrices], r: np.ndarray, x
         return per_trial(trials), []
     if any(t.J is None for t in trials):
         cols = per_trial_without_plant(trials)
-        return cols, checks_without_plant(design, trials, cols, r, x0)
+        return cols, checks_without_plant(design, len(trials), trials[0].u, cols, r, x0)
     M42, M50 = contraction_matrices(trials)
     cols = per_trial(trials, M42, M50)
-    spans = products(trials, M42, M50)
+    spans = products(trials, M42, M50, horizon)
     cols["product_42"], cols["product_50"] = spans["42"].first, spans["50"].first
-    return cols, checks(design, trials, cols, spans, r, x0)
+    return cols, checks(design, len(trials), trials[0].u, cols, spans, r, x0)
 
 
 @dataclass(frozen=True)
@@ -255,6 +257,20 @@ def fit_envelope(worst: np.ndarray) -> Envelope:
     return Envelope(C=C, lam=lam)
 
 
+def span_note(s: SpanNorms) -> str:
+    """The note of a fitted row: how many span lengths and products, which computed exactly and which
+    bounded (spans longer than the horizon, ``analysis.horizon``), and the worst single span."""
+    K = len(s.worst)
+    H = s.exact_spans
+    exact, bounded = s.products
+    tail = f"worst single span s(0) = {s.worst[0]:.4g}"
+    if H >= K:
+        return f"lambda from {K} span lengths over {exact} products; {tail}"
+    return (f"lambda from {K} span lengths: spans of 1 to {H} trials computed exactly ({exact} products), spans of "
+            f"{H + 1} to {K} trials ({bounded} products) bounded above by a sub-multiplicative chain of the exact "
+            f"worst blocks (analysis.horizon = {H}; an upper bound, so C lambda^(k-j) still bounds every product); {tail}")
+
+
 def _sup_u(C1: float, lam1: float, beta_u0: float, X: float, K: int) -> float:
     """``max_k C1 lam1^k beta_u0 + ((1 - lam1^k) / (1 - lam1) C1 + 1) X`` (eq. 47), over ``k <= K`` and the limit."""
     k = np.arange(K + 1)
@@ -271,16 +287,16 @@ def _sup_e(C2: float, lam2: float, beta_e0: float, Y: float, K: int) -> float:
     return float(max(np.nanmax(values), Y * (C2 / (1 - lam2) + 1)))
 
 
-def checks(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndarray], spans: dict[str, SpanNorms],
+def checks(design: str, K: int, u0: np.ndarray | None, cols: dict[str, np.ndarray], spans: dict[str, SpanNorms],
            r: np.ndarray, x0: np.ndarray) -> list[dict]:
-    """One row per hypothesis and bound of Theorems 4.1 and 4.2 for one design.
+    """One row per hypothesis and bound of Theorems 4.1 and 4.2 for one design of ``K`` trials
+    (``u0``: the lifted input of trial 0).
 
     Row keys: ``design``, ``check``, ``observed``, ``limit``, ``holds``, ``margin``
     (``limit - observed`` for an upper bound; positive when it holds; ``holds`` is
     None when undetermined, e.g. a decay rate from one trial), ``C`` (the
     fitted constant of rows ``(42) fitted`` / ``(50) fitted``, else None), ``note``.
     """
-    K = len(trials)
     rows: list[dict] = []
 
     def row(check, observed, limit, holds=None, C=None, note=""):
@@ -299,7 +315,7 @@ def checks(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndar
     nanmax = lambda a: float(np.nanmax(a)) if np.any(np.isfinite(a)) else float("nan")  # noqa: E731
     beta = {
         "beta_G": nanmax(cols["norm_G"]), "beta_d": nanmax(cols["norm_d"]), "beta_L": nanmax(cols["norm_L"]),
-        "beta_r": float(np.linalg.norm(r)), "beta_u0": float(np.linalg.norm(trials[0].u)), "beta_x0": float(np.linalg.norm(x0)),
+        "beta_r": float(np.linalg.norm(r)), "beta_u0": float(np.linalg.norm(u0)), "beta_x0": float(np.linalg.norm(x0)),
         "beta_G~": nanmax(cols["norm_J"]), "beta_d~": nanmax(cols["norm_d_tilde"]),
     }
     what = {"beta_G": "max ||G_k||", "beta_d": "max ||d_k||", "beta_L": "max ||L_k||", "beta_r": "||r||",
@@ -335,8 +351,7 @@ def checks(design: str, trials: Sequence[TrialMatrices], cols: dict[str, np.ndar
             env.lam, 1.0, holds=ok, C=env.C,
             note=("undetermined: a decay rate needs at least 2 trials" if K < 2 else
                   "undetermined: a product is not finite (the plant's Jacobian J_k, or L_k, is not finite)"
-                  if not np.isfinite(env.lam) else
-                  f"lambda from {K} span lengths over {K * (K + 1) // 2} products; worst single span s(0) = {s.worst[0]:.4g}"))
+                  if not np.isfinite(env.lam) else span_note(s)))
 
     if not spans:  # measured trials: no product of the plant's matrices (checks_without_plant)
         return rows

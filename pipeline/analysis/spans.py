@@ -61,13 +61,37 @@ def spectral_radius(M: np.ndarray) -> float:
 class SpanNorms:
     """Norms of the products ``prod_{i=j..j+h} M_i`` (later factors on the left).
 
-    ``first[h]``: the product from ``j = 0`` (``||M_h ... M_0||``); ``worst[h]``:
-    ``s(h) = max_j ||M_{j+h} ... M_j||``; ``argmax[h]``: the ``j`` attaining it.
+    ``first[h]``: the product from ``j = 0`` (``||M_h ... M_0||``), exact for every ``h``;
+    ``worst[h]``: ``s(h) = max_j ||M_{j+h} ... M_j||`` for ``h < exact`` (``argmax[h]``: the
+    smallest ``j`` attaining it), and for ``h >= exact`` (spans longer than the horizon) an
+    upper bound of every product of that span: the best sub-multiplicative chain of the exact
+    worst blocks (:func:`chain_bound`; ``argmax[h]`` is -1 there).  ``running``: the product
+    ``M_{K-1} ... M_0`` (for extending the spans by later trials, :func:`extend_spans`), or None
+    for large matrices.
     """
 
     first: np.ndarray
     worst: np.ndarray
     argmax: np.ndarray
+    exact: int | None = None
+    running: np.ndarray | None = None
+
+    @property
+    def exact_spans(self) -> int:
+        """How many span lengths (from one trial up) were computed exactly."""
+        return len(self.worst) if self.exact is None else self.exact
+
+    @property
+    def products(self) -> tuple[int, int]:
+        """How many products were computed exactly and how many bounded."""
+        K, H = len(self.worst), self.exact_spans
+        exact = H * K - H * (H - 1) // 2
+        return exact, K * (K + 1) // 2 - exact
+
+
+def _horizon(K: int, horizon: int | None) -> int:
+    """The span lengths computed exactly: all ``K`` (``horizon`` None) or the first ``horizon``."""
+    return K if horizon is None else max(0, min(K, int(horizon)))
 
 
 #: a product is skipped only when proved below ``(1 - margin)`` times the largest norm found, the
@@ -142,35 +166,39 @@ def frobenius(P: np.ndarray) -> np.ndarray:
     return fro
 
 
-def _nan_spans(K: int) -> SpanNorms:
-    return SpanNorms(first=np.full(K, np.nan), worst=np.full(K, np.nan), argmax=np.zeros(K, dtype=int))
+def _nan_spans(K: int, horizon: int | None = None) -> SpanNorms:
+    return SpanNorms(first=np.full(K, np.nan), worst=np.full(K, np.nan), argmax=np.zeros(K, dtype=int),
+                     exact=_horizon(K, horizon))
 
 
-def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
-    """Exact spectral norms of the first products and the worst product of every span.
+def span_norms(M: Sequence[np.ndarray], horizon: int | None = None) -> SpanNorms:
+    """Exact spectral norms of the first products and the worst product of every span up to the horizon.
 
-    All ``K (K+1) / 2`` products are formed, one batched matrix product per span
-    length ``h``.  The worst of each span is found exactly without decomposing
-    every product: the first and the one at the previous span's worst ``j`` (the
-    likely worst) are decomposed first; a product
+    The products of up to ``horizon`` trials (all ``K (K+1) / 2`` when ``horizon`` is None or at
+    least ``K``) are formed, one batched matrix product per span length ``h``.  The worst of each
+    span is found exactly without decomposing every product: the first and the one at the
+    previous span's worst ``j`` (the likely worst) are decomposed first; a product
     whose Frobenius norm, or :func:`certified_below`, proves it below the largest
     norm found (by :func:`skip_margin`) is skipped; the rest are decomposed, the
     largest Frobenius norms first, re-certifying the others whenever the largest
     norm found grows.  So ``worst[h]`` is the maximum of every product's
     decomposition and ``argmax[h]`` the smallest ``j`` attaining it, bit for bit
-    as decomposing all of them.  With a non-finite matrix, everything is NaN.
+    as decomposing all of them.  Longer spans get :func:`chain_bound`, an upper bound; the
+    first products ``M_h ... M_0`` are formed and decomposed for every ``h``.  With a
+    non-finite matrix, everything is NaN.
     """
     K = len(M)
+    H = _horizon(K, horizon)
     if K and not all(np.all(np.isfinite(m)) for m in M):
-        return _nan_spans(K)
+        return _nan_spans(K, horizon)
     if K and M[0].shape[0] > DENSE_MAX:
-        return _span_norms_by_chain(M)
+        return _span_norms_by_chain(M, H)
     M = np.asarray(M, dtype=float)
-    first, worst, argmax = np.empty(K), np.empty(K), np.empty(K, dtype=int)
+    first, worst, argmax = np.empty(K), np.empty(K), np.full(K, -1, dtype=int)
     P = M.copy()  # P[j] = M_{j+h} ... M_j
     keep = 1.0 - skip_margin(M.shape[-1]) if K else 1.0
     previous = 0
-    for h in range(K):
+    for h in range(H):
         if h:
             P = np.matmul(M[h:], P[: K - h])
         n = K - h
@@ -202,7 +230,99 @@ def span_norms(M: Sequence[np.ndarray]) -> SpanNorms:
                 candidates = candidates[still]
         worst[h], argmax[h] = best, best_j
         previous = best_j
-    return SpanNorms(first=first, worst=worst, argmax=argmax)
+    running = P[0].copy() if K else None  # M_{H-1} ... M_0, then on to M_{K-1} ... M_0
+    for h in range(max(H, 1), K):
+        running = M[h] @ running
+        first[h] = np.linalg.svd(running[None], compute_uv=False)[0, 0]
+    worst[H:] = chain_bound(worst[:H], K, M.shape[-1] if K else 0)
+    return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=running)
+
+
+def chain_bound(exact: np.ndarray, K: int, n: int) -> np.ndarray:
+    """Upper bounds of every product over the spans ``h = H .. K-1`` (``H = len(exact)`` trials and
+    more), from the exact worst norms ``exact[a-1]`` of the spans of ``a <= H`` trials.
+
+    A product of ``L > H`` consecutive factors splits into pieces of at most ``H`` factors, and
+    ``||P_1 P_2|| <= ||P_1|| ||P_2||`` (sub-multiplicativity): each piece of ``a`` factors is at most
+    ``exact[a-1]``, the worst of its span, whatever trial it starts at.  So
+    ``B(L) = min_{a = 1..H} exact[a-1] B(L - a)`` (with ``B(L) = exact[L-1]`` for ``L <= H``) bounds
+    every product of ``L`` factors; the best chain is found by this dynamic programme, in logarithms
+    (no underflow over thousands of trials), each block's norm raised by :func:`skip_margin` to cover
+    rounding.  Returns ``B(L)`` for ``L = H+1 .. K`` (the spans ``h = L - 1``)."""
+    H = len(exact)
+    if K <= H:
+        return np.empty(0)
+    if H == 0:
+        return np.full(K, np.inf)
+    with np.errstate(divide="ignore"):
+        logs = np.log(np.asarray(exact, dtype=float)) + np.log1p(skip_margin(n))
+    log_b = np.empty(K + 1)  # log_b[L]: the bound of L factors
+    log_b[0] = 0.0
+    log_b[1:H + 1] = logs
+    steps = np.arange(1, H + 1)
+    for L in range(H + 1, K + 1):
+        log_b[L] = np.min(logs + log_b[L - steps])
+    with np.errstate(over="ignore"):
+        return np.exp(log_b[H + 1:])
+
+
+def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon: int | None) -> SpanNorms:
+    """The spans of ``K2`` trials from those of the first ``K`` (``spans``, with its ``running``
+    product) and the matrices ``M[i] = M_{start + i}`` of trials ``start .. K2 - 1``, where ``start
+    <= max(0, K - H + 1)`` (the last ``H - 1`` old trials and every new one): bit for bit what
+    :func:`span_norms` of all ``K2`` matrices gives.
+
+    Only the products that end at a new trial are new: ``M_k ... M_j`` for ``k >= K`` and spans of
+    at most ``H`` trials, each formed as :func:`span_norms` forms it (later factors multiplied on
+    the left, one at a time), the first ``M_k ... M_0`` from the running product.  Each is
+    decomposed unless the Frobenius norm or :func:`certified_below` proves it below the worst of
+    its span already found (a new product starts later than every old one: on a tie the old
+    ``j`` stays the smallest).  Longer spans get :func:`chain_bound` again."""
+    K = len(spans.first)
+    K2 = start + len(M)
+    H = _horizon(K2, horizon)
+    if spans.running is None or K2 < K or start > max(0, K - H + 1) or spans.exact_spans != min(K, H):
+        raise ValueError("these spans cannot be extended by these matrices")
+    if K2 == K:
+        return spans
+    M = np.asarray(M, dtype=float)
+    if not np.all(np.isfinite(M)) or not np.all(np.isfinite(spans.first)):
+        return _nan_spans(K2, horizon)
+    n = M.shape[-1]
+    keep = 1.0 - skip_margin(n)
+    first = np.concatenate([spans.first, np.empty(K2 - K)])
+    worst = list(spans.worst[: spans.exact_spans])
+    argmax = list(spans.argmax[: spans.exact_spans])
+    running = spans.running
+    # the products ending at trial K - 1 of spans 1 .. H - 1 trials, formed from their first factor
+    chains = np.empty((0, n, n))
+    for t in range(max(start, K - H + 1), K):
+        chains = np.concatenate([np.matmul(M[t - start], chains), M[t - start][None]]) if len(chains) else M[t - start][None].copy()
+    for k in range(K, K2):
+        Mk = M[k - start]
+        running = Mk.copy() if k == 0 else Mk @ running
+        first[k] = np.linalg.svd(running[None], compute_uv=False)[0, 0]
+        # chains[i]: the product of spans i + 1 .. trials ending at k - 1, oldest start first
+        new = np.concatenate([np.matmul(Mk, chains), Mk[None]]) if len(chains) else Mk[None].copy()
+        new = new[-H:]  # spans of at most H trials: new[-1 - h] = M_k ... M_{k-h}
+        for h in range(len(new)):
+            P = new[-1 - h]
+            if h == len(worst):  # a span as long as every trial so far (within the horizon): j = 0
+                worst.append(float(np.linalg.svd(P[None], compute_uv=False)[0, 0]))
+                argmax.append(0)
+                continue
+            best = worst[h]
+            if frobenius(P[None])[0] < best * keep:
+                continue
+            if best > 0 and certified_below(_gram((P / best)[None]), 1.0)[0]:
+                continue
+            value = float(np.linalg.svd(P[None], compute_uv=False)[0, 0])
+            if value > best:
+                worst[h], argmax[h] = value, k - h
+        chains = new[-(H - 1):] if H > 1 else np.empty((0, n, n))
+    worst_all = np.concatenate([np.array(worst, dtype=float), chain_bound(np.array(worst, dtype=float), K2, n)])
+    argmax_all = np.concatenate([np.array(argmax, dtype=int), np.full(K2 - len(worst), -1, dtype=int)])
+    return SpanNorms(first=first, worst=worst_all, argmax=argmax_all, exact=len(worst), running=running)
 
 
 def _best(values: np.ndarray, js, best: float, best_j: int) -> tuple[float, int]:
@@ -213,17 +333,20 @@ def _best(values: np.ndarray, js, best: float, best_j: int) -> tuple[float, int]
     return best, best_j
 
 
-def _span_norms_by_chain(M) -> SpanNorms:
+def _span_norms_by_chain(M, H: int) -> SpanNorms:
     """:func:`span_norms` for large matrices: each chain ``j`` formed in turn, one product in memory;
     a product that the Frobenius norm or :func:`certified_below` proves below the worst of its
-    span found so far is not decomposed."""
+    span found so far is not decomposed.  Chains beyond the horizon ``H`` only from ``j = 0``."""
     K = len(M)
     keep = 1.0 - skip_margin(M[0].shape[-1])
-    first, worst, argmax = np.empty(K), np.full(K, -np.inf), np.zeros(K, dtype=int)
+    first, worst, argmax = np.empty(K), np.full(K, -np.inf), np.full(K, -1, dtype=int)
     for j in range(K):
         P = None
-        for h in range(K - j):
+        for h in range(K - j if j == 0 else min(K - j, H)):
             P = M[j] if P is None else M[j + h] @ P
+            if h >= H:  # j = 0 beyond the horizon: the first products only
+                first[h] = spectral_norm(P)
+                continue
             if j and worst[h] > 0 and (frobenius(P) < worst[h] * keep or certified_below([_gram(P / worst[h])], 1.0)[0]):
                 continue
             value = spectral_norm(P)
@@ -231,4 +354,5 @@ def _span_norms_by_chain(M) -> SpanNorms:
                 first[h] = value
             if value > worst[h]:
                 worst[h], argmax[h] = value, j
-    return SpanNorms(first=first, worst=worst, argmax=argmax)
+    worst[H:] = chain_bound(worst[:H], K, M[0].shape[-1])
+    return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=None)

@@ -101,14 +101,22 @@ def lifted_trials(name: str, records: list[TrialRecord], rule: UpdateRule | None
     return out
 
 
-def design_tables(name: str, log: DesignLog, rule: UpdateRule | None = None) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
+def design_tables(name: str, log: DesignLog, rule: UpdateRule | None = None,
+                  horizon: int | None = None) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
     """The metrics rows, the samples columns and the bound-check rows of one design (``rule``: the run's
-    ``update.*``, see :func:`lifted_trials`)."""
+    ``update.*``, see :func:`lifted_trials`; the bound checks' spans exact up to ``horizon`` trials,
+    all when None)."""
+    return outputs(fresh_state(name, log.trials, horizon, log.digests, rule))
+
+
+def _rows(name: str, records: list[TrialRecord], start: int) -> list[dict]:
+    """The metrics rows of trials ``start ..`` (records before ``start - 1`` are not used), without the
+    bound-check columns."""
     spec = DESIGNS.get(name)
     predict = spec.predict if spec is not None else None
-    records = log.trials
     rows = []
-    for k, rec in enumerate(records):
+    for k in range(start, len(records)):
+        rec = records[k]
         t = rec.trial
         y_true, e_true = true_output(rec)
         e = e_true.reshape(-1)
@@ -125,50 +133,166 @@ def design_tables(name: str, log: DesignLog, rule: UpdateRule | None = None) -> 
         P = getattr(rec.gain, "P", None)
         row["J"] = float(e @ P @ e) if P is not None else None
         rows.append(row)
-    lifted = lifted_trials(name, records, rule)
-    check_rows: list[dict] = []
-    if lifted is not None and records:
-        cols, check_rows = bc.design_bounds(name, lifted, records[0].trial.r, records[0].trial.x[0])
-        for k, row in enumerate(rows):
-            row.update({c: None if np.isnan(cols[c][k]) else float(cols[c][k]) for c in bc.TRIAL_COLUMNS})
-    elif spec is not None and spec.lifted is not None:  # the update is not u + L e (a Q-filter on the whole input)
-        for row in rows:
-            row.update(dict.fromkeys(bc.TRIAL_COLUMNS))
+    return rows
+
+
+def _model_fields(rows: list[dict], records: list[TrialRecord]) -> None:
     for row, rec in zip(rows, records):
         for art in (rec.model, rec.gain):
             for field, kind in field_kinds(type(art)).items():
                 if field != "trial" and kind is not np.ndarray:
                     row[field] = getattr(art, field)
-    return rows, samples_columns(name, records), check_rows
 
 
-def samples_columns(name: str, records: list[TrialRecord]) -> dict[str, np.ndarray]:
-    """Columns of ``samples.parquet`` for one design (see the module docstring)."""
-    if not records:
-        return {}
-    N, m = records[0].trial.y.shape
-    l = records[0].trial.u.shape[1]  # noqa: E741
-    c = max(m, l)
+def _signals(records: list[TrialRecord]) -> dict[str, np.ndarray]:
+    """``r``, ``y`` and ``e`` (of the true output), ``y_measured`` (what the design saw) and ``u`` of
+    every trial, stacked."""
+    true = [true_output(rec) for rec in records]
+    return {"r": np.stack([rec.trial.r for rec in records]), "y": np.stack([y for y, _ in true]),
+            "e": np.stack([e for _, e in true]), "y_measured": np.stack([rec.trial.y for rec in records]),
+            "u": np.stack([rec.trial.u for rec in records])}
+
+
+def _no_bound_columns(name: str, rows: list[dict]) -> None:
+    """A design with a ``lifted`` hook whose update is not ``u + L e`` (a Q-filter on the whole input,
+    :func:`lifted_trials`): its bound-check columns null, not absent."""
+    spec = DESIGNS.get(name)
+    if spec is not None and spec.lifted is not None:
+        for row in rows:
+            row.update(dict.fromkeys(bc.TRIAL_COLUMNS))
+
+
+def fresh_state(name: str, records: list[TrialRecord], horizon: int | None, digests: list[str] | None = None,
+                rule: UpdateRule | None = None, context: str = ""):
+    """The analysis of design ``name`` from all its (decoded) trials (``rule``: the run's ``update.*``;
+    ``context``: what else the cache is keyed by): a :class:`pipeline.analysis.cache.DesignState`."""
+    from pipeline.analysis.cache import DesignState
+
     K = len(records)
+    H = K if horizon is None else horizon
+    rows = _rows(name, records, 0)
+    lifted = lifted_trials(name, records, rule)
+    spans, same, plant = None, False, True
+    if lifted is not None and records:
+        plant = all(t.J is not None for t in lifted)
+        if plant:
+            M42, M50 = bc.contraction_matrices(lifted)
+            cols = bc.per_trial(lifted, M42, M50)
+            same = M50 is M42
+            spans = bc.products(lifted, M42, M50, H)
+            cols["product_42"], cols["product_50"] = spans["42"].first, spans["50"].first
+            if same:
+                spans = {"42": spans["42"]}
+        else:
+            cols, spans = bc.per_trial_without_plant(lifted), {}
+        _trial_columns(rows, cols)
+    elif lifted is not None:
+        spans = {}
+    else:
+        _no_bound_columns(name, rows)
+    _model_fields(rows, records)
+    return DesignState(design=name, horizon=H, digests=list(digests) if digests is not None else [""] * K, rows=rows,
+                       signals=_signals(records) if records else {},
+                       x0=records[0].trial.x[0] if records else None, spans=spans, same=same, plant=plant,
+                       context=context)
+
+
+def _trial_columns(rows: list[dict], cols: dict[str, np.ndarray]) -> None:
+    for k, row in enumerate(rows):
+        row.update({c: None if np.isnan(cols[c][k]) else float(cols[c][k]) for c in bc.TRIAL_COLUMNS})
+
+
+def extended_state(state, name: str, records: list, digests: list[str], rule: UpdateRule | None = None):
+    """``state`` (the analysis of the first ``K`` trials) extended by the trials ``K ..`` of
+    ``records`` (decoded from ``max(0, K - H + 1)`` on, the trials before may be
+    :data:`pipeline.store.log.NOT_DECODED`): bit for bit :func:`fresh_state` of all of them
+    (``tests/test_analysis_cache.py``), or None where it cannot be extended (the new trials have
+    the plant's Jacobian and the old ones not, or the other way round; no running product kept)."""
+    from pipeline.analysis.cache import DesignState
+    from pipeline.analysis.spans import extend_spans
+
+    K, K2, H = state.trials, len(records), state.horizon
+    start = max(0, min(K - 1, K - H + 1))  # the earliest trial needed: spans, and the one before a new trial
+    if K == 0 or K2 <= K or any(rec is None for rec in records[start:]):
+        return None
+    rows = _rows(name, records, K)
+    lifted = lifted_trials(name, records[start:], rule)
+    spans = state.spans
+    if lifted is not None:
+        plant = all(t.J is not None for t in lifted)
+        if plant != state.plant or state.spans is None:
+            return None
+        new = lifted[K - start:]
+        if plant:
+            M42, M50 = bc.contraction_matrices(lifted)
+            if (M50 is M42) != state.same:
+                return None
+            cols = bc.per_trial(new, M42[K - start:], M50[K - start:])
+            try:
+                spans = {"42": extend_spans(state.spans["42"], M42, start, H)}
+                if not state.same:
+                    spans["50"] = extend_spans(state.spans["50"], M50, start, H)
+            except ValueError:
+                return None
+            both = spans["42"], spans.get("50", spans["42"])
+            cols["product_42"], cols["product_50"] = both[0].first[K:], both[1].first[K:]
+        else:
+            cols = bc.per_trial_without_plant(new)
+        _trial_columns(rows, cols)
+    elif state.spans is not None:
+        return None
+    else:
+        _no_bound_columns(name, rows)
+    _model_fields(rows, records[K:])
+    new = _signals(records[K:])
+    if set(new) != set(state.signals):
+        return None
+    signals = {k: np.concatenate([state.signals[k], v]) for k, v in new.items()}
+    return DesignState(design=name, horizon=H, digests=list(digests), rows=state.rows + rows, signals=signals,
+                       x0=state.x0, spans=spans, same=state.same, plant=state.plant, context=state.context)
+
+
+def outputs(state) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
+    """The metrics rows, the samples columns and the bound-check rows of a design's analysis."""
+    rows = [dict(row) for row in state.rows]
+    K = len(rows)
+    check_rows: list[dict] = []
+    if state.spans is not None and K:
+        cols = {c: np.array([np.nan if row[c] is None else row[c] for row in rows], dtype=float) for c in bc.TRIAL_COLUMNS}
+        r, x0, u0 = state.signals["r"][0], state.x0, state.signals["u"][0].reshape(-1)
+        if state.plant:
+            spans = dict(state.spans)
+            spans.setdefault("50", spans["42"])
+            check_rows = bc.checks(state.design, K, u0, cols, spans, r, x0)
+        else:
+            check_rows = bc.checks_without_plant(state.design, K, u0, cols, r, x0)
+    return rows, samples_columns(state.design, state.signals, [row["trial"] for row in rows]), check_rows
+
+
+def samples_columns(name: str, signals: dict[str, np.ndarray], trials) -> dict[str, np.ndarray]:
+    """Columns of ``samples.parquet`` for one design (see the module docstring) from its stacked signals."""
+    if not signals or not len(signals["y"]):
+        return {}
+    K, N, m = signals["y"].shape
+    l = signals["u"].shape[2]  # noqa: E741
+    c = max(m, l)
 
     def padded(values: np.ndarray, width: int) -> np.ndarray:  # (K, N, width) -> (K, N, c), NaN padding
         out = np.full((K, N, c), np.nan)
         out[:, :, :width] = values
         return out
 
-    stack = lambda attr: np.stack([getattr(rec.trial, attr) for rec in records])  # noqa: E731
-    trial = np.array([rec.trial.trial for rec in records])
-    true = [true_output(rec) for rec in records]
+    trial = np.asarray(trials)
     return {
         "design": np.full(K * N * c, name, dtype=object),
         "trial": np.repeat(trial, N * c),
         "t": np.tile(np.repeat(np.arange(1, N + 1), c), K),
         "channel": np.tile(np.arange(c), K * N),
-        "r": padded(stack("r"), m).reshape(-1),
-        "y": padded(np.stack([y for y, _ in true]), m).reshape(-1),
-        "e": padded(np.stack([e for _, e in true]), m).reshape(-1),
-        "y_measured": padded(stack("y"), m).reshape(-1),
-        "u": padded(stack("u"), l).reshape(-1),
+        "r": padded(signals["r"], m).reshape(-1),
+        "y": padded(signals["y"], m).reshape(-1),
+        "e": padded(signals["e"], m).reshape(-1),
+        "y_measured": padded(signals["y_measured"], m).reshape(-1),
+        "u": padded(signals["u"], l).reshape(-1),
         "valid_y": np.tile(np.arange(c) < m, K * N),
         "valid_u": np.tile(np.arange(c) < l, K * N),
     }
@@ -203,15 +327,58 @@ def design_job(run_dir: Path, name: str):
     return _design_job(run_dir, name, read_manifest(run_dir))
 
 
-def _design_job(run_dir: Path, name: str, manifest: Manifest):
-    from pipeline.cores import blas_limits, lifted_size
+def horizon_of(manifest: Manifest) -> int:
+    """The run's ``analysis.horizon`` (its default for a manifest written before the key existed)."""
+    return manifest.config().analysis.horizon
 
-    log = read_design(run_dir, name, manifest, restore=True)
-    first = log.trials[0].trial if log.trials else None
+
+def cache_context(manifest: Manifest) -> str:
+    """The run's parameters besides the horizon that the analysis of a log depends on (``update.*``:
+    the learning matrix of the bound checks), as the JSON the analysis cache is keyed by."""
+    import json
+
+    return json.dumps({"update": manifest.config().update.model_dump(mode="json")}, sort_keys=True)
+
+
+def _design_job(run_dir: Path, name: str, manifest: Manifest):
+    """One design's tables, through its analysis cache (:mod:`pipeline.analysis.cache`): the cached
+    results where the log's trials are those it was made from (nothing computed when the log has no
+    other trial), extended by the new trials, or (no cache, or a trial differs) computed afresh;
+    the cache is then written."""
+    from pipeline.analysis import cache
+    from pipeline.cores import blas_limits
+    from pipeline.store.rundir import restore_gains
+
+    horizon = horizon_of(manifest)
     config = manifest.config()
     rule = update_rule(config.update, config.N)
-    with blas_limits(0 if first is None else lifted_size(*first.u.shape, first.y.shape[1])):
-        return design_tables(name, log, rule)
+    context = cache_context(manifest)
+    state = cache.load(run_dir, name, horizon, context)
+    K = state.trials if state is not None else 0
+    start = max(0, min(K - 1, K - horizon + 1))  # what extending the cached analysis needs decoded
+    log = read_design(run_dir, name, manifest, restore=False, decode_from=start if state is not None else 0)
+    result = None
+    if state is not None and len(log.digests) >= K and log.digests[:K] == state.digests:
+        if len(log.digests) == K:
+            return outputs(state)
+        restore_gains(manifest, {name: log})
+        with blas_limits(_size(log)):
+            result = extended_state(state, name, log.trials, log.digests, rule)
+    if result is None:
+        if log.decoded_from:
+            log = read_design(run_dir, name, manifest, restore=False)
+        restore_gains(manifest, {name: log})
+        with blas_limits(_size(log)):
+            result = fresh_state(name, log.trials, horizon, log.digests, rule, context)
+    cache.save(run_dir, result)
+    return outputs(result)
+
+
+def _size(log: DesignLog) -> int:
+    from pipeline.cores import lifted_size
+
+    first = next((rec.trial for rec in log.trials if rec is not None), None)
+    return 0 if first is None else lifted_size(*first.u.shape, first.y.shape[1])
 
 
 def assemble(results) -> Tables:

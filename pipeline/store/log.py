@@ -21,6 +21,7 @@ log to a new file, renames it over the old one and goes on appending to it.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -220,14 +221,27 @@ class DesignLog:
     trials: list[TrialRecord] = field(default_factory=list)
     #: human-readable description of an incomplete tail (None when the file is finished)
     incomplete: str | None = None
+    #: per complete trial, the SHA-256 of its messages (topic and bytes of each, in order, the end
+    #: marker included): what a cache of results computed from the trial is keyed by
+    digests: list[str] = field(default_factory=list)
+    #: trials before this index were not decoded (:func:`read_log`'s ``decode_from``): their records
+    #: are :data:`NOT_DECODED`, only their digests are known
+    decoded_from: int = 0
 
     @property
     def design(self) -> str:
         return self.metadata.get("design", self.path.stem)
 
 
-def read_log(path: Path, design: str | None = None) -> DesignLog:
-    """Decode every complete trial of the log at ``path``.
+#: the record of a trial that :func:`read_log` did not decode (``decode_from``)
+NOT_DECODED = None
+
+
+def read_log(path: Path, design: str | None = None, decode_from: int = 0) -> DesignLog:
+    """Decode every complete trial of the log at ``path`` (from trial ``decode_from`` on: the
+    trials before it are read, their chunks' checksums checked and their digests taken, but not
+    decoded; their records are :data:`NOT_DECODED` and their content is checked by nothing but
+    those digests, which a caller must compare with the digests of a full read).
 
     Raises :class:`LogError` (naming the file, the design and the last complete
     trial) for a missing file, a checksum error, a record that cannot be decoded,
@@ -245,10 +259,11 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
     schemas: dict[int, type[Artifact]] = {}
     channels: dict[int, tuple[str, type[Artifact]]] = {}
     pending: dict[str, Artifact] = {}
+    digest = hashlib.sha256()
     finished = False
 
     def fail(what: str) -> LogError:
-        last = log.trials[-1].trial.trial if log.trials else None
+        last = len(log.trials) - 1 if log.trials else None
         where = f"last complete trial {last}" if last is not None else "no complete trial"
         return LogError(f"{path}: design {name!r}: {what} ({where})")
 
@@ -291,14 +306,21 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
                     if record.channel_id not in channels:
                         raise fail("message on an unknown channel")
                     topic, cls = channels[record.channel_id]
-                    obj = decode(cls, record.data)
+                    digest.update(b"%d\0%s\0" % (len(record.data), topic.encode()))
+                    digest.update(record.data)
+                    skip = len(log.trials) < decode_from and topic != END_TOPIC
+                    obj = None if skip else decode(cls, record.data)
                     if topic == END_TOPIC:
-                        log.trials.append(_complete(pending, obj, fail, log))
-                        pending = {}
+                        if len(log.trials) < decode_from:
+                            log.trials.append(_counted(pending, obj, fail, log))
+                        else:
+                            log.trials.append(_complete(pending, obj, fail, log))
+                        log.digests.append(digest.hexdigest())
+                        pending, digest = {}, hashlib.sha256()
                     elif topic in TOPICS or topic in OPTIONAL_TOPICS:
                         attr = TOPICS.get(topic) or OPTIONAL_TOPICS[topic]
                         if attr in pending:
-                            raise fail(f"two messages on {topic} in trial {obj.trial}")
+                            raise fail(f"two messages on {topic} in trial {len(log.trials)}")
                         pending[attr] = obj
                     else:
                         raise fail(f"unknown topic {topic!r}")
@@ -320,6 +342,7 @@ def read_log(path: Path, design: str | None = None) -> DesignLog:
         raise fail(f"no {METADATA_NAME!r} metadata record: not a log written by this package")
     if pending or not finished:
         log.incomplete = "the file ends inside a trial" if pending else "the file ends before its footer"
+    log.decoded_from = min(decode_from, len(log.trials))
     return log
 
 
@@ -410,7 +433,18 @@ def _complete(pending: dict[str, Artifact], end: TrialEnd, fail, log: DesignLog)
         raise fail(f"trial {end.trial}: end marker counts {end.messages} messages, found {len(pending)}")
     if any(obj.trial != end.trial for obj in pending.values()):
         raise fail(f"trial {end.trial} holds artifacts of another trial")
-    expected = log.trials[-1].trial.trial + 1 if log.trials else 0
+    expected = len(log.trials)  # every trial before it was checked to be in sequence from 0
     if end.trial != expected:
         raise fail(f"trial {end.trial} found where trial {expected} was expected")
     return TrialRecord(**pending)
+
+
+def _counted(pending: dict, end: TrialEnd, fail, log: DesignLog):
+    """A trial read but not decoded: its topics and the end marker's count and index are checked."""
+    missing = [attr for attr in TOPICS.values() if attr not in pending]
+    if missing:
+        raise fail(f"trial {end.trial} ends without {', '.join(missing)}")
+    if end.messages != len(pending) or end.trial != len(log.trials):
+        raise fail(f"trial {end.trial}: found where trial {len(log.trials)} was expected, or its end marker "
+                   f"counts {end.messages} messages, found {len(pending)}")
+    return NOT_DECODED

@@ -44,6 +44,9 @@ FIGURES_DIR = "figures"
 FIGURE_FILES = ("fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png",
                 "fig7_bounds.png")
 RRD_FILE = "run.rrd"
+#: the analysis cache of a design, ``<design>.cache.npz`` (:mod:`pipeline.analysis.cache`): derived from its
+#: log, deleted with the run by ``--force``, and never needed (deleting it changes no result)
+CACHE_SUFFIX = ".cache.npz"
 #: a temporary file of this package: ``.<name>.<pid>.<random>.tmp`` (:func:`pipeline.store.atomic.temporary_name`),
 #: or rerun's ``.<name>.<random>.tmp``
 _TEMPORARY = re.compile(r"^\.(?P<name>.+?)\.(?:\d+\.)?[0-9a-f]{8,32}\.tmp$")
@@ -163,11 +166,18 @@ def entry_kind(path: Path) -> str:
     return "FIFO" if stat.S_ISFIFO(mode) else "socket" if stat.S_ISSOCK(mode) else "device"
 
 
+def cache_path(run_dir: Path, design: str) -> Path:
+    """The analysis cache of ``design`` in the run directory (:data:`CACHE_SUFFIX`)."""
+    return Path(run_dir) / f"{design}{CACHE_SUFFIX}"
+
+
 def own_files(manifest: Manifest | None) -> set[str]:
-    """The names of the regular files a run writes at the top of its directory (with ``manifest``: its logs too)."""
+    """The names of the regular files a run writes at the top of its directory (with ``manifest``: its
+    logs and its designs' analysis caches too)."""
     names = {MANIFEST, RRD_FILE, *(f"{t}.parquet" for t in TABLES)}
     if manifest is not None:
         names |= {entry.log for entry in manifest.designs.values()}
+        names |= {cache_path(Path("."), name).name for name in manifest.designs}
     return names
 
 
@@ -226,7 +236,8 @@ def symlinked_entries(out: Path) -> list[str]:
     """Our own file names in ``out`` that are symbolic links or not regular files (the figures
     directory: not a directory); a run or a command that writes there refuses them."""
     wrong = []
-    for name in sorted(own_files(None) | {LOCK} | {p.name for p in Path(out).glob("*.mcap")}):
+    for name in sorted(own_files(None) | {LOCK} | {p.name for p in Path(out).glob("*.mcap")}
+                       | {p.name for p in Path(out).glob(f"*{CACHE_SUFFIX}")}):
         kind = entry_kind(Path(out) / name)
         if kind not in ("missing", "file"):
             wrong.append(f"{name} (a {kind})")
@@ -372,13 +383,14 @@ def finished_designs(run_dir: Path, manifest: Manifest) -> list[str]:
     return list(manifest.designs)
 
 
-def read_design(run_dir: Path, name: str, manifest: Manifest, restore: bool = False) -> DesignLog:
-    """The decoded, complete log of design ``name``, checked against the manifest."""
+def read_design(run_dir: Path, name: str, manifest: Manifest, restore: bool = False, decode_from: int = 0) -> DesignLog:
+    """The decoded, complete log of design ``name``, checked against the manifest (its trials from
+    ``decode_from`` on decoded: :func:`pipeline.store.log.read_log`)."""
     entry = manifest.designs[name]
-    log = read_log(Path(run_dir) / entry.log, name)
+    log = read_log(Path(run_dir) / entry.log, name, decode_from)
     belongs(log, name, manifest)
     if log.incomplete:
-        last = log.trials[-1].trial.trial if log.trials else None
+        last = len(log.trials) - 1 if log.trials else None
         raise LogError(f"{log.path}: design {name!r}: {log.incomplete} "
                        f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
                        "the run was interrupted: `python -m pipeline run --resume` completes it")
@@ -514,10 +526,11 @@ def restored_gain(design: Design, rec, log: DesignLog) -> Artifact:
 def restore_gains(manifest: Manifest, logs: dict[str, DesignLog]) -> None:
     """Replace every digest-only logged gain by the full one (see :func:`restored_gain`), in place."""
     for name, log in logs.items():
-        if not any(rec.gain.digest_only for rec in log.trials):
+        decoded = [rec for rec in log.trials if rec is not None]  # (a partial read leaves trials undecoded)
+        if not any(rec.gain.digest_only for rec in decoded):
             continue
-        built = rebuild_design(manifest, name, log)
-        first = log.trials[0].trial
+        built = rebuild_design(manifest, name, DesignLog(path=log.path, metadata=log.metadata, trials=decoded))
+        first = decoded[0].trial
         with blas_limits(lifted_size(*first.u.shape, first.y.shape[1])):
-            for rec in log.trials:
+            for rec in decoded:
                 rec.gain = restored_gain(built, rec, log)
