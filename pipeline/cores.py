@@ -147,8 +147,11 @@ def workers(jobs: int) -> int:
     return max(1, min(n, cap) if cap > 0 else n)
 
 
-def imap(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = None) -> Iterator[tuple[int, Any]]:
-    """``(index, fn(*args[index]))`` for each job, in completion order; exceptions propagate."""
+def imap(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = None,
+         meanwhile: Callable[[], Any] | None = None) -> Iterator[tuple[int, Any]]:
+    """``(index, fn(*args[index]))`` for each job, in completion order; exceptions propagate.
+    ``meanwhile()`` is called here once every job is handed to the workers (forked by then: it
+    may start threads); not at all when the jobs run in this process."""
     jobs = list(args)
     n = workers(len(jobs)) if n_workers is None else n_workers
     if n <= 1:
@@ -159,6 +162,9 @@ def imap(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = 
                              initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures: dict[Future, int] = {pool.submit(fn, *a): i for i, a in enumerate(jobs)}
         from concurrent.futures import as_completed
+
+        if meanwhile is not None:
+            meanwhile()
 
         for future in as_completed(futures):
             yield futures[future], future.result()
@@ -183,11 +189,13 @@ def exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="parent watch", daemon=True).start()
 
 
-def map_ordered(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = None) -> list[Any]:
-    """``[fn(*a) for a in args]``, computed in parallel when :func:`workers` allows."""
+def map_ordered(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = None,
+                meanwhile: Callable[[], Any] | None = None) -> list[Any]:
+    """``[fn(*a) for a in args]``, computed in parallel when :func:`workers` allows (``meanwhile``:
+    see :func:`imap`)."""
     jobs = list(args)
     out: list[Any] = [None] * len(jobs)
-    for i, result in imap(fn, jobs, n_workers):
+    for i, result in imap(fn, jobs, n_workers, meanwhile):
         out[i] = result
     return out
 

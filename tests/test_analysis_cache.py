@@ -264,3 +264,23 @@ def test_the_horizon_is_validated_and_the_cache_is_a_file_of_the_run(tmp_path, c
     assert main(["analyse", str(out)]) == 2
     assert "ptype.cache.npz (a symlink)" in capsys.readouterr().err
     assert victim.read_bytes() == b"mine"
+
+
+def test_a_campaign_is_analysed_incrementally_after_each_record(tmp_path, counting):
+    """A measured campaign (its log rewritten whole by each record): after each recorded trial the
+    analysis extends the cache by that trial, with the tables of a fresh analysis."""
+    from pipeline.campaign import Campaign
+    from tests.test_campaign import CASE, measure
+
+    out, measured = tmp_path / "rig", tmp_path / "measured"
+    measured.mkdir()
+    campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=5", "analysis.horizon=2"])
+    for k in range(5):
+        nxt = campaign.next_input()
+        campaign.record(measure(nxt.u, measured / f"trial_{k}.csv"))
+        counting["fresh"] = counting["extended"] = 0
+        tables = analyse(out, workers=1)
+        assert counting == ({"fresh": 1, "extended": 0} if k == 0 else {"fresh": 0, "extended": 1}), k
+    drop_caches(out)
+    assert equal(analyse(out, workers=1), tables)
+    assert tables.bounds.filter(pl.col("note").str.starts_with("not available")).height > 0  # measured: no J_k

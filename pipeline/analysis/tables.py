@@ -411,11 +411,25 @@ def analyse(run_dir: Path, workers: int | None = None) -> Tables:
 
     from pipeline.cores import BLAS_THREADS_FROM
 
+    from pipeline.analysis.cache import code_version
+
     manifest = read_manifest(run_dir)
     names = finished_designs(run_dir, manifest)
     # long trials: one design at a time, each on every core (as its run), not a worker per design
     large = manifest.config().N >= BLAS_THREADS_FROM
-    return assemble(map_ordered(_design_job, [(run_dir, name, manifest) for name in names], 1 if large else workers))
+    code_version()  # once, inherited by the workers
+    jobs = [(run_dir, name, manifest) for name in names]
+    return assemble(map_ordered(_design_job, jobs, 1 if large else workers, meanwhile=_import_polars_beside))
+
+
+def _import_polars_beside() -> None:
+    """Import polars (for :func:`assemble`) in a thread of this process while the workers analyse."""
+    import importlib
+    import sys
+    import threading
+
+    if "polars" not in sys.modules:
+        threading.Thread(target=importlib.import_module, args=("polars",), name="import polars", daemon=True).start()
 
 
 def metrics(run_dir: Path):

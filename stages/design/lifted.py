@@ -78,9 +78,8 @@ def toeplitz(markov: np.ndarray) -> np.ndarray:
     check_shape("markov", markov, "N", "m", "l")
     N, m, l = markov.shape
     G = np.zeros((N, m, N, l))
-    for i in range(N):
-        idx = np.arange(N - i)
-        G[idx + i, :, idx, :] = markov[i]
+    t, s = np.tril_indices(N)  # every block on and below the diagonal, in one assignment
+    G[t, :, s, :] = markov[t - s]
     return G.reshape(N * m, N * l)
 
 
