@@ -113,7 +113,7 @@ def save(run_dir: Path, state: DesignState) -> None:
         if s.running is not None:
             arrays[f"running_{label}"] = s.running
     buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
+    np.savez_compressed(buffer, **arrays)
     path = cache_path(run_dir, state.design)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
