@@ -127,8 +127,12 @@ def _parser() -> argparse.ArgumentParser:
         "analyse", aliases=["analyze"], help="metrics, modelling error and bound checks from the logs alone",
         description="Read RUN_DIR's logs (never the simulator), write RUN_DIR/metrics.parquet (design x trial), "
         "samples.parquet (design x trial x sample) and bounds.parquet (design x convergence-theorem check), "
-        "and print a summary.  Given a sweep directory, combine its runs' tables into per design x trial "
-        "statistics (sweep_metrics/sweep_bounds/sweep_runs.parquet).",
+        "and print a summary.  What it computed is kept in RUN_DIR/<design>.cache.npz, keyed by each logged "
+        "trial's SHA-256: a log that has grown since (an extended run, a campaign's record) is analysed only where "
+        "it is new; deleting the cache changes no result.  The bound checks form the products of spans of up to "
+        "analysis.horizon trials (default 100) and bound longer ones above, saying so in the report.  Given a sweep "
+        "directory, combine its runs' tables into per design x trial statistics "
+        "(sweep_metrics/sweep_bounds/sweep_runs.parquet).",
         epilog=EPILOG,
     )
     an.add_argument("run_dir", metavar="RUN_DIR", type=_path, help="a run directory, or a sweep directory")
