@@ -4,12 +4,13 @@
 
 Beyond the horizon ``H`` the bound checks do not form the products of conditions (42) and (50);
 they bound them above by a sub-multiplicative chain of the exact worst blocks of at most ``H``
-trials (:func:`pipeline.analysis.spans.chain_bound`), and the fitted ``(C, lambda)`` and the
+trials, each the worst of its span from its group of start trials on
+(:func:`pipeline.analysis.spans.chain_bound`), and the fitted ``(C, lambda)`` and the
 theorems' bounds are computed from that upper bound.  For each design and condition of a run (by
 default a fresh run of the four designs with ``--trials`` trials), this prints the exact all-pairs
 fit beside the fit at each horizon, and whether every verdict of the design's bound report
-(``holds`` of each row) is the one of the exact fit.  The exact worst of the spans up to ``H`` is
-the same for every ``H``, so one exact search per condition serves every horizon.
+(``holds`` of each row) is the one of the exact fit: the span norms at each horizon are
+:func:`pipeline.analysis.spans.span_norms`'s, as ``analyse`` computes them.
 """
 
 from __future__ import annotations
@@ -20,20 +21,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
 
 from pipeline.analysis import bounds as bc, spans as sp, tables as analysis
 from pipeline.store.rundir import read_run
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def at_horizon(exact: sp.SpanNorms, H: int, n: int) -> sp.SpanNorms:
-    """The span norms the analysis gives at horizon ``H``, from the exact all-pairs ones."""
-    K = len(exact.worst)
-    H = min(H, K)
-    worst = np.concatenate([exact.worst[:H], sp.chain_bound(exact.worst[:H], K, n)])
-    return sp.SpanNorms(first=exact.first, worst=worst, argmax=exact.argmax, exact=H)
 
 
 def main() -> None:
@@ -62,7 +54,7 @@ def report(run_dir: Path, horizons: list[int]) -> None:
         lifted = analysis.lifted_trials(name, log.trials)
         if not lifted:
             continue
-        K, n = len(lifted), lifted[0].L.shape[0]
+        K = len(lifted)
         M42, M50 = bc.contraction_matrices(lifted)
         exact = {"42": sp.span_norms(M42)}
         exact["50"] = exact["42"] if M50 is M42 else sp.span_norms(M50)
@@ -74,18 +66,21 @@ def report(run_dir: Path, horizons: list[int]) -> None:
             return [(row["check"].split(":")[0], row["holds"]) for row in bc.checks(name, K, u0, cols, spans, r, x0)]
 
         reference = verdicts(exact)
+        at = {}
+        for H in horizons:
+            at[H] = {"42": sp.span_norms(M42, H)}
+            at[H]["50"] = at[H]["42"] if M50 is M42 else sp.span_norms(M50, H)
         for label in ("42", "50"):
             if label == "50" and exact["50"] is exact["42"]:
                 continue
             env = bc.fit_envelope(exact[label].worst)
             cells = []
             for H in horizons:
-                e = bc.fit_envelope(at_horizon(exact[label], H, n).worst)
+                e = bc.fit_envelope(at[H][label].worst)
                 cells.append(f"{e.lam:.4f}, {e.C:.3g}" + (" (**fails**)" if e.lam >= 1 > env.lam else ""))
             print(f"| {name} | ({label}) | {env.lam:.4f}, {env.C:.3g} | " + " | ".join(cells) + " |")
         for H in horizons:
-            spans = {label: at_horizon(s, H, n) for label, s in exact.items()}
-            got = verdicts(spans)
+            got = verdicts(at[H])
             if got != reference:
                 changed.setdefault(name, []).append(
                     f"H = {H}: " + ", ".join(f"{c} {'holds' if a else 'fails' if a is False else 'n/a'} -> "

@@ -171,10 +171,28 @@ def contraction(rng, K, n, scale=0.3):
     return [base + scale * rng.standard_normal((n, n)) / np.sqrt(n) for _ in range(K)]
 
 
+def best_chain(block, L: int, H: int, start: int = 0) -> float:
+    """The smallest product of ``block(j, a)`` over the splits of the ``L`` factors from ``start`` into
+    pieces of at most ``H`` (by enumeration)."""
+    best = np.inf
+    for cut in itertools.product([0, 1], repeat=L - 1):
+        pieces = np.diff([0, *[i + 1 for i, c in enumerate(cut) if c], L])
+        if pieces.max() <= H:
+            starts = start + np.concatenate([[0], np.cumsum(pieces)[:-1]])
+            best = min(best, float(np.prod([block(j, a) for j, a in zip(starts, pieces)])))
+    return best
+
+
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 14), H=st.integers(1, 16))
-def test_the_bound_beyond_the_horizon_bounds_every_product_and_is_the_best_chain(seed, K, H):
-    M = contraction(np.random.default_rng(seed), K, 5)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 13), H=st.integers(1, 15),
+       decay=st.sampled_from([1.0, 0.7]))
+def test_the_bound_beyond_the_horizon_bounds_every_product(seed, K, H, decay):
+    """Every product of a span longer than the horizon is at most the bound, which lies between the
+    best chain of each product's own blocks (exact norms where they start: the tightest such bound)
+    and the best chain of the worst blocks of the whole campaign; with matrices that contract
+    more in later trials (``decay``), the groups of start trials make it tighter than the latter."""
+    rng = np.random.default_rng(seed)
+    M = [m * decay ** (k // max(H, 1)) for k, m in enumerate(contraction(rng, K, 5))]
     spans = sp.span_norms(M, H)
     norms = brute(M)
     worst = np.nanmax(norms, axis=0)
@@ -182,24 +200,34 @@ def test_the_bound_beyond_the_horizon_bounds_every_product_and_is_the_best_chain
     assert spans.exact_spans == h_exact
     np.testing.assert_allclose(spans.worst[:h_exact], worst[:h_exact], rtol=1e-12)
     np.testing.assert_allclose(spans.first, norms[0], rtol=1e-12)
-    assert np.all(spans.worst[h_exact:] >= worst[h_exact:] * (1 - 1e-12))  # an upper bound of every product
-    for h in range(h_exact, K):  # the best split of h + 1 factors into pieces of at most H: by enumeration
-        L = h + 1
-        best = np.inf
-        for cut in itertools.product([0, 1], repeat=L - 1):
-            pieces = np.diff([0, *[i + 1 for i, c in enumerate(cut) if c], L])
-            if pieces.max() <= H:
-                best = min(best, np.prod([worst[a - 1] for a in pieces]))
-        assert spans.worst[h] == pytest.approx(best, rel=1e-8)  # each block raised by the 1e-10 margin
-        assert spans.worst[h] >= best  # rounded up, never down
+    for g in range(spans.groups.shape[0]):  # the worst of each span in each group of start trials, exactly
+        block = norms[g * H:(g + 1) * H, :h_exact]
+        np.testing.assert_allclose(spans.groups[g], np.where(np.isnan(block).all(axis=0), -np.inf,
+                                                             np.nanmax(np.nan_to_num(block, nan=-np.inf), axis=0)), rtol=1e-12)
+    for h in range(h_exact, K):
+        assert np.all(norms[: K - h, h] <= spans.worst[h])  # an upper bound of every product of the span
+        own = max(best_chain(lambda j, a: norms[j, a - 1], h + 1, H, j) for j in range(K - h))
+        campaign = best_chain(lambda j, a: worst[a - 1], h + 1, H)
+        assert own * (1 - 1e-12) <= spans.worst[h] <= campaign * (1 + 1e-8)  # (each block raised by 1e-10)
     assert np.all(spans.argmax[h_exact:] == -1)
     # the fitted envelope of the bounded spans bounds every logged product
     from pipeline.analysis.bounds import fit_envelope
 
     env = fit_envelope(spans.worst)
     if K >= 2:
-        h = np.arange(K)
-        assert np.all(np.nan_to_num(norms, nan=0.0) <= env.C * env.lam ** h * (1 + 1e-9))
+        assert np.all(np.nan_to_num(norms, nan=0.0) <= env.C * env.lam ** np.arange(K) * (1 + 1e-9))
+
+
+def test_groups_of_start_trials_keep_a_late_decay_that_the_campaigns_worst_blocks_lose():
+    """Matrices that expand for 6 trials, then contract hard: with a horizon of 3, the worst blocks
+    of the whole campaign (one group) bound long spans by a growing chain, while groups of start
+    trials see the contraction of the late trials."""
+    rng = np.random.default_rng(4)
+    M = [m * (1.5 if k < 6 else 0.2) for k, m in enumerate(contraction(rng, 14, 4, scale=0.05))]
+    spans = sp.span_norms(M, 3)
+    one_group = sp.chain_bound(spans.groups.max(axis=0), 14, 4)
+    assert np.all(spans.worst[3:] <= one_group) and spans.worst[-1] < 1e-3 * one_group[-1]
+    assert np.all(np.nan_to_num(brute(M)[:, 3:], nan=0.0) <= spans.worst[3:][None])  # and still bounds every product
 
 
 @settings(max_examples=30, deadline=None)
@@ -222,6 +250,7 @@ def test_extending_the_spans_equals_the_search_over_all_matrices_bit_for_bit(see
     for field in ("first", "worst", "argmax"):
         assert np.array_equal(getattr(grown, field), getattr(whole, field)), field
     assert grown.exact == whole.exact and np.array_equal(grown.running, whole.running)
+    assert np.array_equal(grown.groups, whole.groups)
 
 
 def test_the_report_row_says_which_spans_were_computed_and_which_bounded(tmp_path):

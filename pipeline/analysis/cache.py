@@ -6,8 +6,8 @@ One file per design in the run directory, ``<design>.cache.npz``
 (:func:`pipeline.store.rundir.cache_path`), written atomically, read with ``allow_pickle=False``
 (a number array and a JSON document, never code).  It holds the per-trial rows of
 ``metrics.parquet``, the signals of ``samples.parquet``, the span norms of the bound checks (the
-first products, the exact worst of each span up to the horizon, and the running product that the
-next trial extends) and, as its key:
+first products, the exact worst of each span up to the horizon in each group of start trials, and
+the running product that the next trial extends) and, as its key:
 
 - the SHA-256 of every trial's messages in the log (:attr:`pipeline.store.log.DesignLog.digests`):
   the cache serves a log only as far as its trials are the same bytes, trial by trial, so that a
@@ -39,7 +39,7 @@ from pipeline.store.atomic import atomic_path
 from pipeline.store.rundir import cache_path
 
 #: bumped when the file's layout changes (the code version covers the computation)
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 ROOT = Path(__file__).resolve().parent.parent.parent
 
 
@@ -112,6 +112,8 @@ def save(run_dir: Path, state: DesignState) -> None:
         arrays[f"argmax_{label}"] = s.argmax
         if s.running is not None:
             arrays[f"running_{label}"] = s.running
+        if s.groups is not None:
+            arrays[f"groups_{label}"] = s.groups
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     path = cache_path(run_dir, state.design)
@@ -147,7 +149,8 @@ def load(run_dir: Path, design: str, horizon: int, context: str = "") -> DesignS
                 if not len(first) == len(worst) == len(argmax) == K or not 0 <= int(info["exact"]) <= K:
                     return None
                 spans[label] = SpanNorms(first=first, worst=worst, argmax=argmax, exact=int(info["exact"]),
-                                         running=arrays[f"running_{label}"] if info["running"] else None)
+                                         running=arrays[f"running_{label}"] if info["running"] else None,
+                                         groups=arrays.get(f"groups_{label}"))
         signals = {k[len("signal_"):]: v for k, v in arrays.items() if k.startswith("signal_")}
         if len(meta["rows"]) != K or any(len(v) != K for v in signals.values()):
             return None

@@ -64,8 +64,9 @@ class SpanNorms:
     ``first[h]``: the product from ``j = 0`` (``||M_h ... M_0||``), exact for every ``h``;
     ``worst[h]``: ``s(h) = max_j ||M_{j+h} ... M_j||`` for ``h < exact`` (``argmax[h]``: the
     smallest ``j`` attaining it), and for ``h >= exact`` (spans longer than the horizon) an
-    upper bound of every product of that span: the best sub-multiplicative chain of the exact
-    worst blocks (:func:`chain_bound`; ``argmax[h]`` is -1 there).  ``running``: the product
+    upper bound of every product of that span: the best sub-multiplicative chain of exact
+    worst blocks, each block's the worst of its span from its group of start trials on
+    (:func:`chain_bound`; ``argmax[h]`` is -1 there).  ``running``: the product
     ``M_{K-1} ... M_0`` (for extending the spans by later trials, :func:`extend_spans`), or None
     for large matrices.
     """
@@ -75,6 +76,10 @@ class SpanNorms:
     argmax: np.ndarray
     exact: int | None = None
     running: np.ndarray | None = None
+    #: ``groups[g, h]``: the worst product of span ``h < exact`` among those starting at a trial
+    #: ``j`` of group ``g`` (``g H <= j < (g + 1) H``, ``H`` the horizon), ``-inf`` where the group has
+    #: none; what :func:`chain_bound` bounds the longer spans with
+    groups: np.ndarray | None = None
 
     @property
     def exact_spans(self) -> int:
@@ -192,96 +197,125 @@ def span_norms(M: Sequence[np.ndarray], horizon: int | None = None) -> SpanNorms
     if K and not all(np.all(np.isfinite(m)) for m in M):
         return _nan_spans(K, horizon)
     if K and M[0].shape[0] > DENSE_MAX:
-        return _span_norms_by_chain(M, H)
+        return _span_norms_by_chain(M, H, max(K if horizon is None else int(horizon), 1))
     M = np.asarray(M, dtype=float)
     first, worst, argmax = np.empty(K), np.empty(K), np.full(K, -1, dtype=int)
+    S = max(K if horizon is None else int(horizon), 1)  # groups of start trials: a horizon's each (one when all exact)
+    groups = np.full(((K + S - 1) // S, H), -np.inf)
     P = M.copy()  # P[j] = M_{j+h} ... M_j
     keep = 1.0 - skip_margin(M.shape[-1]) if K else 1.0
-    previous = 0
+    previous = np.zeros(len(groups), dtype=int)
     for h in range(H):
         if h:
             P = np.matmul(M[h:], P[: K - h])
         n = K - h
         fro = frobenius(P)
-        seeds = sorted({0, min(previous, n - 1)})
-        values = np.linalg.svd(P[seeds], compute_uv=False)[:, 0]
-        first[h] = values[0]
-        best, best_j = _best(values, seeds, -np.inf, 0)
-        open_ = np.ones(n, dtype=bool)
-        open_[seeds] = False
-        candidates = np.flatnonzero(open_ & ~(fro < best * keep))
-        candidates = candidates[np.argsort(-fro[candidates], kind="stable")]
-        scale, grams = best, None  # grams: of the candidates scaled by 1 / scale
-        if candidates.size and scale > 0:
-            grams = _gram(P[candidates] / scale)
-            still = ~certified_below(grams, 1.0)
-            candidates, grams = candidates[still], grams[still]
-        while candidates.size:
-            batch, candidates = candidates[:SVD_BATCH], candidates[SVD_BATCH:]
-            grams = None if grams is None else grams[SVD_BATCH:]
-            values = np.linalg.svd(P[batch], compute_uv=False)[:, 0]
-            grown = values.max() > best
-            best, best_j = _best(values, batch, best, best_j)
-            if grown and candidates.size:
-                still = ~(fro[candidates] < best * keep)
-                if grams is not None:
-                    still &= ~certified_below(grams, best / scale)
-                    grams = grams[still]
-                candidates = candidates[still]
-        worst[h], argmax[h] = best, best_j
-        previous = best_j
+        best_all, best_all_j = -np.inf, 0
+        for g in range((n + S - 1) // S):
+            lo, hi = g * S, min((g + 1) * S, n)
+            best, best_j, at_lo = _search(P, fro, lo, hi, min(max(previous[g], lo), hi - 1), keep)
+            if g == 0:
+                first[h] = at_lo
+            groups[g, h], previous[g] = best, best_j
+            if best > best_all:  # groups in order of j: on a tie the earlier group's (smaller) j stays
+                best_all, best_all_j = best, best_j
+        worst[h], argmax[h] = best_all, best_all_j
     running = P[0].copy() if K else None  # M_{H-1} ... M_0, then on to M_{K-1} ... M_0
     for h in range(max(H, 1), K):
         running = M[h] @ running
         first[h] = np.linalg.svd(running[None], compute_uv=False)[0, 0]
-    worst[H:] = chain_bound(worst[:H], K, M.shape[-1] if K else 0)
-    return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=running)
+    worst[H:] = chain_bound(groups, K, M.shape[-1] if K else 0)
+    return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=running, groups=groups)
 
 
-def chain_bound(exact: np.ndarray, K: int, n: int) -> np.ndarray:
-    """Upper bounds of every product over the spans ``h = H .. K-1`` (``H = len(exact)`` trials and
-    more), from the exact worst norms ``exact[a-1]`` of the spans of ``a <= H`` trials.
+def _search(P: np.ndarray, fro: np.ndarray, lo: int, hi: int, previous: int, keep: float) -> tuple[float, int, float]:
+    """The largest norm among ``P[lo:hi]``, the smallest ``j`` attaining it, exactly (see
+    :func:`span_norms`), and the norm of ``P[lo]``; ``P[lo]`` and ``P[previous]`` are decomposed first."""
+    seeds = sorted({lo, previous})
+    values = np.linalg.svd(P[seeds], compute_uv=False)[:, 0]
+    at_lo = values[0]
+    best, best_j = _best(values, seeds, -np.inf, 0)
+    open_ = np.zeros(len(P), dtype=bool)
+    open_[lo:hi] = True
+    open_[seeds] = False
+    candidates = np.flatnonzero(open_ & ~(fro < best * keep))
+    candidates = candidates[np.argsort(-fro[candidates], kind="stable")]
+    scale, grams = best, None  # grams: of the candidates scaled by 1 / scale
+    if candidates.size and scale > 0:
+        grams = _gram(P[candidates] / scale)
+        still = ~certified_below(grams, 1.0)
+        candidates, grams = candidates[still], grams[still]
+    while candidates.size:
+        batch, candidates = candidates[:SVD_BATCH], candidates[SVD_BATCH:]
+        grams = None if grams is None else grams[SVD_BATCH:]
+        values = np.linalg.svd(P[batch], compute_uv=False)[:, 0]
+        grown = values.max() > best
+        best, best_j = _best(values, batch, best, best_j)
+        if grown and candidates.size:
+            still = ~(fro[candidates] < best * keep)
+            if grams is not None:
+                still &= ~certified_below(grams, best / scale)
+                grams = grams[still]
+            candidates = candidates[still]
+    return best, best_j, at_lo
+
+
+def chain_bound(groups: np.ndarray, K: int, n: int) -> np.ndarray:
+    """Upper bounds of every product over the spans ``h = H .. K-1`` (``H + 1`` trials and more) from
+    the exact worst ``groups[g, a-1]`` of the products of ``a <= H`` factors starting in group ``g``
+    of ``H`` start trials (:attr:`SpanNorms.groups`; ``n``: the matrices' size).
 
     A product of ``L > H`` consecutive factors splits into pieces of at most ``H`` factors, and
-    ``||P_1 P_2|| <= ||P_1|| ||P_2||`` (sub-multiplicativity): each piece of ``a`` factors is at most
-    ``exact[a-1]``, the worst of its span, whatever trial it starts at.  So
-    ``B(L) = min_{a = 1..H} exact[a-1] B(L - a)`` (with ``B(L) = exact[L-1]`` for ``L <= H``) bounds
-    every product of ``L`` factors; the best chain is found by this dynamic programme, in logarithms
-    (no underflow over thousands of trials), each block's norm raised by :func:`skip_margin` to cover
-    rounding.  Returns ``B(L)`` for ``L = H+1 .. K`` (the spans ``h = L - 1``)."""
-    H = len(exact)
+    ``||P_1 P_2|| <= ||P_1|| ||P_2||`` (sub-multiplicativity).  A piece of ``a`` factors starting at a
+    trial of group ``g`` or later is at most ``W(g, a) = max_{g' >= g} groups[g', a-1]``, so
+    ``B(g, L) = min_{a = 1..H} W(g, a) B(g + floor(a / H), L - a)`` (with ``B(g, L) = W(g, L)`` for
+    ``L <= H``) bounds every product of ``L`` factors that starts in group ``g`` or later: its rest
+    starts ``a`` trials later, in group ``g + floor(a / H)`` or later, and ``B`` does not grow with
+    ``g``.  ``B(0, L)`` bounds every product of ``L`` factors; it takes the decay of the late trials
+    into account where the worst block of the campaign (one group) would not.  Computed by this
+    dynamic programme in logarithms (no underflow over thousands of trials), each block's norm
+    raised by :func:`skip_margin` to cover rounding.  Returns ``B(0, L)`` for ``L = H+1 .. K``."""
+    groups = np.asarray(groups, dtype=float)
+    if groups.ndim == 1:
+        groups = groups[None]
+    G, H = groups.shape
     if K <= H:
         return np.empty(0)
     if H == 0:
         return np.full(K, np.inf)
-    with np.errstate(divide="ignore"):
-        logs = np.log(np.asarray(exact, dtype=float)) + np.log1p(skip_margin(n))
-    log_b = np.empty(K + 1)  # log_b[L]: the bound of L factors
-    log_b[0] = 0.0
-    log_b[1:H + 1] = logs
+    with np.errstate(divide="ignore"):  # log 0 = -inf: no product there (-inf in groups), or an exact zero
+        logs = np.log(np.maximum(groups, 0.0)) + np.log1p(skip_margin(n))
+    W = np.maximum.accumulate(logs[::-1], axis=0)[::-1]  # from group g on
+    log_b = np.empty((G, K + 1))  # log_b[g, L]: the bound of L factors starting in group g or later
+    log_b[:, 0] = 0.0
+    log_b[:, 1:H + 1] = W
     steps = np.arange(1, H + 1)
+    rest = np.minimum(np.arange(G)[:, None] + steps[None, :] // H, G - 1)
     for L in range(H + 1, K + 1):
-        log_b[L] = np.min(logs + log_b[L - steps])
+        log_b[:, L] = np.min(W + log_b[rest, L - steps], axis=1)
     with np.errstate(over="ignore"):
-        return np.exp(log_b[H + 1:])
+        return np.exp(log_b[0, H + 1:])
 
 
 def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon: int | None) -> SpanNorms:
     """The spans of ``K2`` trials from those of the first ``K`` (``spans``, with its ``running``
-    product) and the matrices ``M[i] = M_{start + i}`` of trials ``start .. K2 - 1``, where ``start
-    <= max(0, K - H + 1)`` (the last ``H - 1`` old trials and every new one): bit for bit what
-    :func:`span_norms` of all ``K2`` matrices gives.
+    product and ``groups``) and the matrices ``M[i] = M_{start + i}`` of trials ``start .. K2 - 1``,
+    where ``start <= max(0, K - H + 1)`` (the last ``H - 1`` old trials and every new one): bit for
+    bit what :func:`span_norms` of all ``K2`` matrices gives (``horizon`` None: every span exact,
+    only from a ``spans`` of that kind).
 
     Only the products that end at a new trial are new: ``M_k ... M_j`` for ``k >= K`` and spans of
     at most ``H`` trials, each formed as :func:`span_norms` forms it (later factors multiplied on
     the left, one at a time), the first ``M_k ... M_0`` from the running product.  Each is
     decomposed unless the Frobenius norm or :func:`certified_below` proves it below the worst of
-    its span already found (a new product starts later than every old one: on a tie the old
-    ``j`` stays the smallest).  Longer spans get :func:`chain_bound` again."""
+    its span and group found so far (a new product starts later than every old one: on a tie the
+    old ``j`` stays the smallest).  Longer spans get :func:`chain_bound` again."""
     K = len(spans.first)
     K2 = start + len(M)
-    H = _horizon(K2, horizon)
-    if spans.running is None or K2 < K or start > max(0, K - H + 1) or spans.exact_spans != min(K, H):
+    S = K2 if horizon is None else int(horizon)  # the size of a group of start trials
+    H = min(K2, S)
+    if (spans.running is None or spans.groups is None or K2 < K or start > max(0, K - H + 1)
+            or spans.exact_spans != min(K, H) or (horizon is None and spans.groups.shape[0] > 1)):
         raise ValueError("these spans cannot be extended by these matrices")
     if K2 == K:
         return spans
@@ -293,6 +327,8 @@ def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon:
     first = np.concatenate([spans.first, np.empty(K2 - K)])
     worst = list(spans.worst[: spans.exact_spans])
     argmax = list(spans.argmax[: spans.exact_spans])
+    groups = np.full(((K2 + S - 1) // S, H), -np.inf)
+    groups[: spans.groups.shape[0], : spans.groups.shape[1]] = spans.groups
     running = spans.running
     # the products ending at trial K - 1 of spans 1 .. H - 1 trials, formed from their first factor
     chains = np.empty((0, n, n))
@@ -306,23 +342,29 @@ def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon:
         new = np.concatenate([np.matmul(Mk, chains), Mk[None]]) if len(chains) else Mk[None].copy()
         new = new[-H:]  # spans of at most H trials: new[-1 - h] = M_k ... M_{k-h}
         for h in range(len(new)):
-            P = new[-1 - h]
+            P, j = new[-1 - h], k - h
+            g = j // S
             if h == len(worst):  # a span as long as every trial so far (within the horizon): j = 0
-                worst.append(float(np.linalg.svd(P[None], compute_uv=False)[0, 0]))
+                value = float(np.linalg.svd(P[None], compute_uv=False)[0, 0])
+                worst.append(value)
                 argmax.append(0)
+                groups[0, h] = value
                 continue
-            best = worst[h]
-            if frobenius(P[None])[0] < best * keep:
-                continue
-            if best > 0 and certified_below(_gram((P / best)[None]), 1.0)[0]:
-                continue
+            best = groups[g, h]
+            if np.isfinite(best):
+                if frobenius(P[None])[0] < best * keep:
+                    continue
+                if best > 0 and certified_below(_gram((P / best)[None]), 1.0)[0]:
+                    continue
             value = float(np.linalg.svd(P[None], compute_uv=False)[0, 0])
             if value > best:
-                worst[h], argmax[h] = value, k - h
+                groups[g, h] = value
+            if value > worst[h]:
+                worst[h], argmax[h] = value, j
         chains = new[-(H - 1):] if H > 1 else np.empty((0, n, n))
-    worst_all = np.concatenate([np.array(worst, dtype=float), chain_bound(np.array(worst, dtype=float), K2, n)])
+    worst_all = np.concatenate([np.array(worst, dtype=float), chain_bound(groups, K2, n)])
     argmax_all = np.concatenate([np.array(argmax, dtype=int), np.full(K2 - len(worst), -1, dtype=int)])
-    return SpanNorms(first=first, worst=worst_all, argmax=argmax_all, exact=len(worst), running=running)
+    return SpanNorms(first=first, worst=worst_all, argmax=argmax_all, exact=len(worst), running=running, groups=groups)
 
 
 def _best(values: np.ndarray, js, best: float, best_j: int) -> tuple[float, int]:
@@ -333,26 +375,32 @@ def _best(values: np.ndarray, js, best: float, best_j: int) -> tuple[float, int]
     return best, best_j
 
 
-def _span_norms_by_chain(M, H: int) -> SpanNorms:
+def _span_norms_by_chain(M, H: int, S: int) -> SpanNorms:
     """:func:`span_norms` for large matrices: each chain ``j`` formed in turn, one product in memory;
     a product that the Frobenius norm or :func:`certified_below` proves below the worst of its
-    span found so far is not decomposed.  Chains beyond the horizon ``H`` only from ``j = 0``."""
+    span and group (``S`` start trials each) found so far is not decomposed.  Chains beyond the
+    horizon ``H`` only from ``j = 0``."""
     K = len(M)
     keep = 1.0 - skip_margin(M[0].shape[-1])
     first, worst, argmax = np.empty(K), np.full(K, -np.inf), np.full(K, -1, dtype=int)
+    groups = np.full(((K + S - 1) // S, H), -np.inf)
     for j in range(K):
         P = None
+        g = j // S
         for h in range(K - j if j == 0 else min(K - j, H)):
             P = M[j] if P is None else M[j + h] @ P
             if h >= H:  # j = 0 beyond the horizon: the first products only
                 first[h] = spectral_norm(P)
                 continue
-            if j and worst[h] > 0 and (frobenius(P) < worst[h] * keep or certified_below([_gram(P / worst[h])], 1.0)[0]):
+            best = groups[g, h]
+            if j and best > 0 and (frobenius(P) < best * keep or certified_below([_gram(P / best)], 1.0)[0]):
                 continue
             value = spectral_norm(P)
             if j == 0:
                 first[h] = value
+            if value > best:
+                groups[g, h] = value
             if value > worst[h]:
                 worst[h], argmax[h] = value, j
-    worst[H:] = chain_bound(worst[:H], K, M[0].shape[-1])
-    return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=None)
+    worst[H:] = chain_bound(groups, K, M[0].shape[-1])
+    return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=None, groups=groups)
