@@ -249,7 +249,7 @@ def test_large_matrix_path_agrees_with_the_small_one(monkeypatch):
     rng = np.random.default_rng(7)
     M = [np.eye(8) * 0.9 + 0.1 * rng.standard_normal((8, 8)) for _ in range(6)]
     small = sp.span_norms(M)
-    monkeypatch.setattr(bc, "DENSE_MAX", 4)
+    monkeypatch.setattr(sp, "DENSE_MAX", 4)
     large = sp.span_norms(M)
     np.testing.assert_allclose(large.worst, small.worst, rtol=1e-12)
     np.testing.assert_allclose(large.first, small.first, rtol=1e-12)
@@ -273,7 +273,7 @@ def _brute_span_norms(M):
 
 def _span_norms(M, path, monkeypatch):
     if path == "chain":
-        monkeypatch.setattr(bc, "DENSE_MAX", 0)
+        monkeypatch.setattr(sp, "DENSE_MAX", 0)
     return sp.span_norms(M)
 
 

@@ -313,3 +313,17 @@ def test_a_campaign_is_analysed_incrementally_after_each_record(tmp_path, counti
     drop_caches(out)
     assert equal(analyse(out, workers=1), tables)
     assert tables.bounds.filter(pl.col("note").str.starts_with("not available")).height > 0  # measured: no J_k
+
+
+@pytest.mark.parametrize("H", [1, 3, 20])
+def test_the_large_matrix_path_has_the_same_horizon_rule(H, monkeypatch):
+    """Above DENSE_MAX each chain of products is formed in turn: the same exact spans, groups and
+    bound (up to the rounding of forming the products one by one)."""
+    M = contraction(np.random.default_rng(9), 11, 6)
+    dense = sp.span_norms(M, H)
+    monkeypatch.setattr(sp, "DENSE_MAX", 0)
+    chain = sp.span_norms(M, H)
+    np.testing.assert_allclose(chain.worst, dense.worst, rtol=1e-12)
+    np.testing.assert_allclose(chain.groups, dense.groups, rtol=1e-12)
+    np.testing.assert_allclose(chain.first, dense.first, rtol=1e-12)
+    assert chain.exact == dense.exact == min(11, H) and chain.running is None
