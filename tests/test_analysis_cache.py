@@ -185,12 +185,12 @@ def best_chain(block, L: int, H: int, start: int = 0) -> float:
 
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 13), H=st.integers(1, 15),
-       decay=st.sampled_from([1.0, 0.7]))
+       decay=st.sampled_from([1.0, 0.7, 1.4]))
 def test_the_bound_beyond_the_horizon_bounds_every_product(seed, K, H, decay):
     """Every product of a span longer than the horizon is at most the bound, which lies between the
     best chain of each product's own blocks (exact norms where they start: the tightest such bound)
-    and the best chain of the worst blocks of the whole campaign; with matrices that contract
-    more in later trials (``decay``), the groups of start trials make it tighter than the latter."""
+    and the best chain of the worst blocks of the whole campaign; each group of start trials
+    bounds its blocks by their largest Frobenius norm where that is below the campaign's worst."""
     rng = np.random.default_rng(seed)
     M = [m * decay ** (k // max(H, 1)) for k, m in enumerate(contraction(rng, K, 5))]
     spans = sp.span_norms(M, H)
@@ -200,10 +200,14 @@ def test_the_bound_beyond_the_horizon_bounds_every_product(seed, K, H, decay):
     assert spans.exact_spans == h_exact
     np.testing.assert_allclose(spans.worst[:h_exact], worst[:h_exact], rtol=1e-12)
     np.testing.assert_allclose(spans.first, norms[0], rtol=1e-12)
-    for g in range(spans.groups.shape[0]):  # the worst of each span in each group of start trials, exactly
-        block = norms[g * H:(g + 1) * H, :h_exact]
-        np.testing.assert_allclose(spans.groups[g], np.where(np.isnan(block).all(axis=0), -np.inf,
-                                                             np.nanmax(np.nan_to_num(block, nan=-np.inf), axis=0)), rtol=1e-12)
+    fro = np.full((K, K), -np.inf)  # the Frobenius norm of every product
+    for j in range(K):
+        P = np.eye(5)
+        for h in range(K - j):
+            P = M[j + h] @ P
+            fro[j, h] = np.linalg.norm(P)
+    for g in range(spans.groups.shape[0]):  # each group's largest Frobenius norm per span
+        np.testing.assert_allclose(spans.groups[g], fro[g * H:(g + 1) * H, :h_exact].max(axis=0), rtol=1e-12)
     for h in range(h_exact, K):
         assert np.all(norms[: K - h, h] <= spans.worst[h])  # an upper bound of every product of the span
         own = max(best_chain(lambda j, a: norms[j, a - 1], h + 1, H, j) for j in range(K - h))
@@ -225,7 +229,7 @@ def test_groups_of_start_trials_keep_a_late_decay_that_the_campaigns_worst_block
     rng = np.random.default_rng(4)
     M = [m * (1.5 if k < 6 else 0.2) for k, m in enumerate(contraction(rng, 14, 4, scale=0.05))]
     spans = sp.span_norms(M, 3)
-    one_group = sp.chain_bound(spans.groups.max(axis=0), 14, 4)
+    one_group = sp.chain_bound(spans.worst[:3], 14, 4)  # the worst blocks of the whole campaign
     assert np.all(spans.worst[3:] <= one_group) and spans.worst[-1] < 1e-3 * one_group[-1]
     assert np.all(np.nan_to_num(brute(M)[:, 3:], nan=0.0) <= spans.worst[3:][None])  # and still bounds every product
 

@@ -64,9 +64,10 @@ class SpanNorms:
     ``first[h]``: the product from ``j = 0`` (``||M_h ... M_0||``), exact for every ``h``;
     ``worst[h]``: ``s(h) = max_j ||M_{j+h} ... M_j||`` for ``h < exact`` (``argmax[h]``: the
     smallest ``j`` attaining it), and for ``h >= exact`` (spans longer than the horizon) an
-    upper bound of every product of that span: the best sub-multiplicative chain of exact
-    worst blocks, each block's the worst of its span from its group of start trials on
-    (:func:`chain_bound`; ``argmax[h]`` is -1 there).  ``running``: the product
+    upper bound of every product of that span: the best sub-multiplicative chain of blocks of at
+    most ``exact`` factors, each bounded by the exact worst of its span or, where smaller, the
+    largest Frobenius norm of its span from its group of start trials on (:func:`chain_bound`;
+    ``argmax[h]`` is -1 there).  ``running``: the product
     ``M_{K-1} ... M_0`` (for extending the spans by later trials, :func:`extend_spans`), or None
     for large matrices.
     """
@@ -76,9 +77,10 @@ class SpanNorms:
     argmax: np.ndarray
     exact: int | None = None
     running: np.ndarray | None = None
-    #: ``groups[g, h]``: the worst product of span ``h < exact`` among those starting at a trial
-    #: ``j`` of group ``g`` (``g H <= j < (g + 1) H``, ``H`` the horizon), ``-inf`` where the group has
-    #: none; what :func:`chain_bound` bounds the longer spans with
+    #: ``groups[g, h]``: the largest Frobenius norm (an upper bound of the spectral norm) of the
+    #: products of span ``h < exact`` starting at a trial ``j`` of group ``g`` (``g H <= j < (g + 1) H``,
+    #: ``H`` the horizon), ``-inf`` where the group has none; :func:`chain_bound` bounds the longer
+    #: spans with ``min(groups[g, h], worst[h])``, an upper bound of every product of the group
     groups: np.ndarray | None = None
 
     @property
@@ -204,66 +206,60 @@ def span_norms(M: Sequence[np.ndarray], horizon: int | None = None) -> SpanNorms
     groups = np.full(((K + S - 1) // S, H), -np.inf)
     P = M.copy()  # P[j] = M_{j+h} ... M_j
     keep = 1.0 - skip_margin(M.shape[-1]) if K else 1.0
-    previous = np.zeros(len(groups), dtype=int)
+    previous = 0
     for h in range(H):
         if h:
             P = np.matmul(M[h:], P[: K - h])
         n = K - h
         fro = frobenius(P)
-        best_all, best_all_j = -np.inf, 0
-        for g in range((n + S - 1) // S):
-            lo, hi = g * S, min((g + 1) * S, n)
-            best, best_j, at_lo = _search(P, fro, lo, hi, min(max(previous[g], lo), hi - 1), keep)
-            if g == 0:
-                first[h] = at_lo
-            groups[g, h], previous[g] = best, best_j
-            if best > best_all:  # groups in order of j: on a tie the earlier group's (smaller) j stays
-                best_all, best_all_j = best, best_j
-        worst[h], argmax[h] = best_all, best_all_j
+        _group_max(groups[:, h], fro, S)
+        seeds = sorted({0, min(previous, n - 1)})
+        values = np.linalg.svd(P[seeds], compute_uv=False)[:, 0]
+        first[h] = values[0]
+        best, best_j = _best(values, seeds, -np.inf, 0)
+        open_ = np.ones(n, dtype=bool)
+        open_[seeds] = False
+        candidates = np.flatnonzero(open_ & ~(fro < best * keep))
+        candidates = candidates[np.argsort(-fro[candidates], kind="stable")]
+        scale, grams = best, None  # grams: of the candidates scaled by 1 / scale
+        if candidates.size and scale > 0:
+            grams = _gram(P[candidates] / scale)
+            still = ~certified_below(grams, 1.0)
+            candidates, grams = candidates[still], grams[still]
+        while candidates.size:
+            batch, candidates = candidates[:SVD_BATCH], candidates[SVD_BATCH:]
+            grams = None if grams is None else grams[SVD_BATCH:]
+            values = np.linalg.svd(P[batch], compute_uv=False)[:, 0]
+            grown = values.max() > best
+            best, best_j = _best(values, batch, best, best_j)
+            if grown and candidates.size:
+                still = ~(fro[candidates] < best * keep)
+                if grams is not None:
+                    still &= ~certified_below(grams, best / scale)
+                    grams = grams[still]
+                candidates = candidates[still]
+        worst[h], argmax[h] = best, best_j
+        previous = best_j
     running = P[0].copy() if K else None  # M_{H-1} ... M_0, then on to M_{K-1} ... M_0
     for h in range(max(H, 1), K):
         running = M[h] @ running
         first[h] = np.linalg.svd(running[None], compute_uv=False)[0, 0]
-    worst[H:] = chain_bound(groups, K, M.shape[-1] if K else 0)
+    worst[H:] = chain_bound(np.minimum(groups, worst[None, :H]), K, M.shape[-1] if K else 0)
     return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=running, groups=groups)
 
 
-def _search(P: np.ndarray, fro: np.ndarray, lo: int, hi: int, previous: int, keep: float) -> tuple[float, int, float]:
-    """The largest norm among ``P[lo:hi]``, the smallest ``j`` attaining it, exactly (see
-    :func:`span_norms`), and the norm of ``P[lo]``; ``P[lo]`` and ``P[previous]`` are decomposed first."""
-    seeds = sorted({lo, previous})
-    values = np.linalg.svd(P[seeds], compute_uv=False)[:, 0]
-    at_lo = values[0]
-    best, best_j = _best(values, seeds, -np.inf, 0)
-    open_ = np.zeros(len(P), dtype=bool)
-    open_[lo:hi] = True
-    open_[seeds] = False
-    candidates = np.flatnonzero(open_ & ~(fro < best * keep))
-    candidates = candidates[np.argsort(-fro[candidates], kind="stable")]
-    scale, grams = best, None  # grams: of the candidates scaled by 1 / scale
-    if candidates.size and scale > 0:
-        grams = _gram(P[candidates] / scale)
-        still = ~certified_below(grams, 1.0)
-        candidates, grams = candidates[still], grams[still]
-    while candidates.size:
-        batch, candidates = candidates[:SVD_BATCH], candidates[SVD_BATCH:]
-        grams = None if grams is None else grams[SVD_BATCH:]
-        values = np.linalg.svd(P[batch], compute_uv=False)[:, 0]
-        grown = values.max() > best
-        best, best_j = _best(values, batch, best, best_j)
-        if grown and candidates.size:
-            still = ~(fro[candidates] < best * keep)
-            if grams is not None:
-                still &= ~certified_below(grams, best / scale)
-                grams = grams[still]
-            candidates = candidates[still]
-    return best, best_j, at_lo
+def _group_max(out: np.ndarray, values: np.ndarray, S: int) -> None:
+    """``out[g] = max(out[g], max values[g S : (g + 1) S])`` for every group ``g`` that has values."""
+    n = len(values)
+    if n:
+        starts = np.arange(0, n, S)
+        np.maximum(out[: len(starts)], np.maximum.reduceat(values, starts), out=out[: len(starts)])
 
 
 def chain_bound(groups: np.ndarray, K: int, n: int) -> np.ndarray:
     """Upper bounds of every product over the spans ``h = H .. K-1`` (``H + 1`` trials and more) from
-    the exact worst ``groups[g, a-1]`` of the products of ``a <= H`` factors starting in group ``g``
-    of ``H`` start trials (:attr:`SpanNorms.groups`; ``n``: the matrices' size).
+    ``groups[g, a-1]``, an upper bound of every product of ``a <= H`` factors that starts in group
+    ``g`` of ``H`` start trials (``n``: the matrices' size).
 
     A product of ``L > H`` consecutive factors splits into pieces of at most ``H`` factors, and
     ``||P_1 P_2|| <= ||P_1|| ||P_2||`` (sub-multiplicativity).  A piece of ``a`` factors starting at a
@@ -271,8 +267,8 @@ def chain_bound(groups: np.ndarray, K: int, n: int) -> np.ndarray:
     ``B(g, L) = min_{a = 1..H} W(g, a) B(g + floor(a / H), L - a)`` (with ``B(g, L) = W(g, L)`` for
     ``L <= H``) bounds every product of ``L`` factors that starts in group ``g`` or later: its rest
     starts ``a`` trials later, in group ``g + floor(a / H)`` or later, and ``B`` does not grow with
-    ``g``.  ``B(0, L)`` bounds every product of ``L`` factors; it takes the decay of the late trials
-    into account where the worst block of the campaign (one group) would not.  Computed by this
+    ``g``.  ``B(0, L)`` bounds every product of ``L`` factors; it keeps the decay of the late trials
+    where the worst blocks of the whole campaign (one group) would not.  Computed by this
     dynamic programme in logarithms (no underflow over thousands of trials), each block's norm
     raised by :func:`skip_margin` to cover rounding.  Returns ``B(0, L)`` for ``L = H+1 .. K``."""
     groups = np.asarray(groups, dtype=float)
@@ -308,8 +304,9 @@ def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon:
     at most ``H`` trials, each formed as :func:`span_norms` forms it (later factors multiplied on
     the left, one at a time), the first ``M_k ... M_0`` from the running product.  Each is
     decomposed unless the Frobenius norm or :func:`certified_below` proves it below the worst of
-    its span and group found so far (a new product starts later than every old one: on a tie the
-    old ``j`` stays the smallest).  Longer spans get :func:`chain_bound` again."""
+    its span found so far (a new product starts later than every old one: on a tie the old ``j``
+    stays the smallest); its Frobenius norm joins its group's.  Longer spans get
+    :func:`chain_bound` again."""
     K = len(spans.first)
     K2 = start + len(M)
     S = K2 if horizon is None else int(horizon)  # the size of a group of start trials
@@ -341,28 +338,25 @@ def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon:
         # chains[i]: the product of spans i + 1 .. trials ending at k - 1, oldest start first
         new = np.concatenate([np.matmul(Mk, chains), Mk[None]]) if len(chains) else Mk[None].copy()
         new = new[-H:]  # spans of at most H trials: new[-1 - h] = M_k ... M_{k-h}
+        fro = frobenius(new)
         for h in range(len(new)):
             P, j = new[-1 - h], k - h
-            g = j // S
+            groups[j // S, h] = max(groups[j // S, h], fro[-1 - h])
             if h == len(worst):  # a span as long as every trial so far (within the horizon): j = 0
-                value = float(np.linalg.svd(P[None], compute_uv=False)[0, 0])
-                worst.append(value)
+                worst.append(float(np.linalg.svd(P[None], compute_uv=False)[0, 0]))
                 argmax.append(0)
-                groups[0, h] = value
                 continue
-            best = groups[g, h]
-            if np.isfinite(best):
-                if frobenius(P[None])[0] < best * keep:
-                    continue
-                if best > 0 and certified_below(_gram((P / best)[None]), 1.0)[0]:
-                    continue
+            best = worst[h]
+            if fro[-1 - h] < best * keep:
+                continue
+            if best > 0 and certified_below(_gram((P / best)[None]), 1.0)[0]:
+                continue
             value = float(np.linalg.svd(P[None], compute_uv=False)[0, 0])
             if value > best:
-                groups[g, h] = value
-            if value > worst[h]:
                 worst[h], argmax[h] = value, j
         chains = new[-(H - 1):] if H > 1 else np.empty((0, n, n))
-    worst_all = np.concatenate([np.array(worst, dtype=float), chain_bound(groups, K2, n)])
+    exact = np.array(worst, dtype=float)
+    worst_all = np.concatenate([exact, chain_bound(np.minimum(groups, exact[None]), K2, n)])
     argmax_all = np.concatenate([np.array(argmax, dtype=int), np.full(K2 - len(worst), -1, dtype=int)])
     return SpanNorms(first=first, worst=worst_all, argmax=argmax_all, exact=len(worst), running=running, groups=groups)
 
@@ -378,29 +372,26 @@ def _best(values: np.ndarray, js, best: float, best_j: int) -> tuple[float, int]
 def _span_norms_by_chain(M, H: int, S: int) -> SpanNorms:
     """:func:`span_norms` for large matrices: each chain ``j`` formed in turn, one product in memory;
     a product that the Frobenius norm or :func:`certified_below` proves below the worst of its
-    span and group (``S`` start trials each) found so far is not decomposed.  Chains beyond the
-    horizon ``H`` only from ``j = 0``."""
+    span found so far is not decomposed.  Chains beyond the horizon ``H`` only from ``j = 0``."""
     K = len(M)
     keep = 1.0 - skip_margin(M[0].shape[-1])
     first, worst, argmax = np.empty(K), np.full(K, -np.inf), np.full(K, -1, dtype=int)
     groups = np.full(((K + S - 1) // S, H), -np.inf)
     for j in range(K):
         P = None
-        g = j // S
         for h in range(K - j if j == 0 else min(K - j, H)):
             P = M[j] if P is None else M[j + h] @ P
             if h >= H:  # j = 0 beyond the horizon: the first products only
                 first[h] = spectral_norm(P)
                 continue
-            best = groups[g, h]
-            if j and best > 0 and (frobenius(P) < best * keep or certified_below([_gram(P / best)], 1.0)[0]):
+            fro = float(frobenius(P))
+            groups[j // S, h] = max(groups[j // S, h], fro)
+            if j and worst[h] > 0 and (fro < worst[h] * keep or certified_below([_gram(P / worst[h])], 1.0)[0]):
                 continue
             value = spectral_norm(P)
             if j == 0:
                 first[h] = value
-            if value > best:
-                groups[g, h] = value
             if value > worst[h]:
                 worst[h], argmax[h] = value, j
-    worst[H:] = chain_bound(groups, K, M[0].shape[-1])
+    worst[H:] = chain_bound(np.minimum(groups, worst[None, :H]), K, M[0].shape[-1])
     return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=None, groups=groups)
