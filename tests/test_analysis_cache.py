@@ -61,14 +61,17 @@ def counting(monkeypatch):
     return calls
 
 
-@pytest.mark.parametrize("horizon", [3, 100])
-def test_an_extended_log_is_analysed_incrementally_with_the_tables_of_a_fresh_analysis(tmp_path, horizon, counting):
+@pytest.mark.parametrize("horizon, extra", [(3, ()), (100, ()),
+                                            (3, ("uncertainty.output_noise=0.01", "update.decay_after=2")),
+                                            (3, ("update.q_filter.cutoff=0.5", "update.q_filter.target=input"))])
+def test_an_extended_log_is_analysed_incrementally_with_the_tables_of_a_fresh_analysis(tmp_path, horizon, extra,
+                                                                                       counting):
     """4 trials analysed (the cache written), the run extended to 6 and then 7 trials: each analysis
     extends the cache by the new trials only, and gives the tables of a fresh analysis of the same
     logs bit for bit, which are also those of a run of 7 trials from the start; with horizon 3 the
     spans longer than 3 trials are bounded, with 100 all are exact."""
     out = tmp_path / "run"
-    sets = [DESIGNS, f"analysis.horizon={horizon}"]
+    sets = [DESIGNS, f"analysis.horizon={horizon}", *extra]  # also under noise, a decaying rate, a Q-filter
     config, source = small_config(out, *sets)
     run(config, source, show_progress=False)
     analyse(out, workers=1)
