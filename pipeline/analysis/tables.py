@@ -2,8 +2,10 @@
 
 Nothing here imports the simulator: every number is computed from the artifacts
 in the design logs listed by the run's manifest, through the design modules'
-pure analysis hooks (``lifted``, ``predict``).  Three tables, written as parquet
-in the run directory by :func:`write_tables`:
+pure analysis hooks (``lifted``, ``predict``).  What is computed from each design's log is
+kept in its analysis cache (:mod:`pipeline.analysis.cache`), so that a log that grew is analysed
+only where it is new (:func:`extended_state`, bit for bit :func:`fresh_state`).  Three tables,
+written as parquet in the run directory by :func:`write_tables`:
 
 ``metrics.parquet``, one row per design x trial:
     ``design``, ``trial``; ``rmse`` (eq. 70 over the ``N*m`` entries of ``e_k``, the error of
@@ -406,7 +408,8 @@ def assemble(results) -> Tables:
 
 def analyse(run_dir: Path, workers: int | None = None) -> Tables:
     """Build the tables of the run at ``run_dir`` from its logs (one worker process per design, see
-    :mod:`pipeline.cores`; ``workers=1``: all in this process)."""
+    :mod:`pipeline.cores`; ``workers=1``: all in this process), through each design's analysis
+    cache (written too)."""
     from pipeline.cores import map_ordered
 
     from pipeline.cores import BLAS_THREADS_FROM
