@@ -22,6 +22,7 @@ stages:
       - measurement
       - uncertainty
       - update
+      - analysis
       - poilc
       - ptype
       - ddoilc
@@ -100,6 +101,7 @@ stages:
       - measurement
       - uncertainty
       - update
+      - analysis
       - poilc
       - ptype
       - ddoilc
