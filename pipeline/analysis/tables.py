@@ -343,10 +343,29 @@ def cache_context(manifest: Manifest) -> str:
 
 
 def _design_job(run_dir: Path, name: str, manifest: Manifest):
-    """One design's tables, through its analysis cache (:mod:`pipeline.analysis.cache`): the cached
-    results where the log's trials are those it was made from (nothing computed when the log has no
-    other trial), extended by the new trials, or (no cache, or a trial differs) computed afresh;
-    the cache is then written."""
+    """One design's tables, through its analysis cache (:mod:`pipeline.analysis.cache`), the cache
+    written when it changed (see :func:`_design_state`)."""
+    from pipeline.analysis import cache
+
+    state, changed = _design_state(run_dir, name, manifest)
+    if changed:
+        cache.save(run_dir, state)
+    return outputs(state)
+
+
+def _analysed(run_dir: Path, name: str, manifest: Manifest):
+    """One design's tables and, when its cache changed, the state to write once every design is
+    analysed (:func:`analyse`: a run with one damaged log gets no file written, not even another
+    design's cache)."""
+    state, changed = _design_state(run_dir, name, manifest)
+    return outputs(state), state if changed else None
+
+
+def _design_state(run_dir: Path, name: str, manifest: Manifest):
+    """``(state, changed)``: one design's analysis (a :class:`pipeline.analysis.cache.DesignState`)
+    from its cache where the log's trials are those it was made from (nothing computed when the log
+    has no other trial, ``changed`` false), extended by the new trials, or (no cache, or a trial
+    differs) computed afresh."""
     from pipeline.analysis import cache
     from pipeline.cores import blas_limits
     from pipeline.store.rundir import restore_gains
@@ -362,7 +381,7 @@ def _design_job(run_dir: Path, name: str, manifest: Manifest):
     result = None
     if state is not None and len(log.digests) >= K and log.digests[:K] == state.digests:
         if len(log.digests) == K:
-            return outputs(state)
+            return state, False
         restore_gains(manifest, {name: log})
         with blas_limits(_size(log)):
             result = extended_state(state, name, log.trials, log.digests, rule)
@@ -372,8 +391,7 @@ def _design_job(run_dir: Path, name: str, manifest: Manifest):
         restore_gains(manifest, {name: log})
         with blas_limits(_size(log)):
             result = fresh_state(name, log.trials, horizon, log.digests, rule, context)
-    cache.save(run_dir, result)
-    return outputs(result)
+    return result, True
 
 
 def _size(log: DesignLog) -> int:
@@ -414,6 +432,7 @@ def analyse(run_dir: Path, workers: int | None = None) -> Tables:
 
     from pipeline.cores import BLAS_THREADS_FROM
 
+    from pipeline.analysis import cache
     from pipeline.analysis.cache import code_version
 
     manifest = read_manifest(run_dir)
@@ -422,7 +441,11 @@ def analyse(run_dir: Path, workers: int | None = None) -> Tables:
     large = manifest.config().N >= BLAS_THREADS_FROM
     code_version()  # once, inherited by the workers
     jobs = [(run_dir, name, manifest) for name in names]
-    return assemble(map_ordered(_design_job, jobs, 1 if large else workers, meanwhile=_import_polars_beside))
+    results = list(map_ordered(_analysed, jobs, 1 if large else workers, meanwhile=_import_polars_beside))
+    for _, state in results:  # every design analysed: now its cache
+        if state is not None:
+            cache.save(run_dir, state)
+    return assemble([tables for tables, _ in results])
 
 
 def _import_polars_beside() -> None:
