@@ -27,6 +27,7 @@ from stages.identify import Lifting, edmd, pinv_svd
 from stages.identify.edmd import EdmdFit, filtered_pinv, stabilise
 from stages.simulate import LinearPlant, simulate
 from stages.simulate.plants import mimo_linear
+from tests.test_poilc_linear import poilc_trials
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -85,16 +86,9 @@ def test_filtered_pinv_without_regularisation_is_pinv_svd(rng):
 
 
 def case_models(*overrides, trials=4):
-    config, _ = load_config(None, ["designs=[poilc]", *overrides])
-    case = prepare(config)
-    design = case.designs["poilc"]
-    u, model, out = case.u0, None, []
-    for k in range(trials):
-        trial = simulate(case.plant, u, case.x0, case.r, k)
-        model = design.identify([trial], model)
-        out.append(model)
-        u = design.update(trial, design.design(model)).u
-    return out
+    """POILC's models of the first ``trials`` trials of the case study (the default thin-plate-spline lifting)."""
+    _, out = poilc_trials("poilc.lifting.basis=tps", *overrides, trials=trials)
+    return [model for _, model, _ in out]
 
 
 def test_the_designs_models_on_the_case_study_are_todays_bit_for_bit():
