@@ -282,11 +282,6 @@ class UpdateParams(Section):
     decay_after: Annotated[int, Field(ge=1)] | None = None
     q_filter: QFilterParams = QFilterParams()
 
-    @property
-    def active(self) -> bool:
-        """Whether the update differs from the design's own."""
-        return self.learning_rate != 1.0 or self.decay_after is not None or self.q_filter.cutoff is not None
-
 
 class AnalysisParams(Section):
     """``analysis.*``: ``horizon``, the longest span (in trials) whose products the bound checks

@@ -43,9 +43,13 @@ class Streams:
         self.used[name] = list(key)
         return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=key))
 
-    def child(self, name: str, k: int) -> np.random.Generator:
-        """Child ``k`` of stream ``name`` (trial ``k``'s draws); recorded in :attr:`used` as ``name[k]``
-        with the key of ``name`` (the child's key is that followed by ``k``)."""
+    def child_key(self, name: str) -> tuple[int, ...]:
+        """The key of stream ``name`` whose children are drawn per trial, recorded in :attr:`used` as
+        ``name[k]`` (child ``k``'s key is it followed by ``k``)."""
         key = self.prefix + spawn_key(name)
         self.used[f"{name}[k]"] = list(key)
-        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=key + (int(k),)))
+        return key
+
+    def child(self, name: str, k: int) -> np.random.Generator:
+        """Child ``k`` of stream ``name`` (trial ``k``'s draws), recorded as :meth:`child_key` says."""
+        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=self.child_key(name) + (int(k),)))

@@ -11,14 +11,14 @@ import numpy as np
 from pipeline import config as cfg
 from pipeline.cores import check_memory
 from pipeline.errors import ConfigError
-from pipeline.seeds import Streams, spawn_key
+from pipeline.seeds import Streams
 from stages.errors import ParameterError, PlantError
 from stages.laws import DESIGNS, Design, Setup
 from stages.laws.base import check_range
 from stages.measure import ExternalPlant
 from stages.simulate import Plant, Uncertainty, resolve_plant, resolve_reference, vector
 from stages.update import update_rule, with_update_rule
-from stages.simulate.uncertainty import STREAMS, drifted_plant, from_params
+from stages.simulate.uncertainty import drifted_plant, from_params
 
 
 @dataclass
@@ -103,9 +103,8 @@ def build_uncertainty(config, plant: Plant, streams: Streams, x0: np.ndarray | N
         except (PlantError, ParameterError) as exc:
             raise ParameterError("uncertainty.drift", repr(unc.drift),
                                  f"a drift plant {config.plant.name!r} can do: its drifted({last:g}) fails ({exc})") from None
-    for name in STREAMS.values():  # the per-trial streams in use, recorded in the manifest
-        if np.any(np.asarray(getattr(unc, name.rpartition(".")[2])) > 0):
-            streams.used[f"{name}[k]"] = list(streams.prefix + spawn_key(name))
+    for name in built.per_trial_streams():  # recorded in the manifest before any trial draws from them
+        streams.child_key(name)
     return built
 
 

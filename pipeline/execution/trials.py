@@ -94,11 +94,11 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
                 stage = "simulate"
                 t0 = time.perf_counter()
                 if case.uncertainty is None:
-                    trial = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
-                    t1 = time.perf_counter()
+                    trial, realisation = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound), None
                 else:
                     trial, realisation = case.uncertainty.run(simulate, case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
-                    t1 = time.perf_counter()
+                t1 = time.perf_counter()
+                if realisation is not None:
                     writer.write(UNCERTAINTY_TOPIC, realisation)
                 writer.write("/trial", trial)
                 t2 = time.perf_counter()

@@ -121,6 +121,11 @@ class Uncertainty:
     drift: float
     trial_rng: Callable[[str, int], np.random.Generator]
 
+    def per_trial_streams(self) -> list[str]:
+        """The names of the per-trial streams this uncertainty draws from (:data:`STREAMS` of the models on)."""
+        spreads = {"x0": self.x0_std, "w": self.process_noise, "v": self.output_noise}
+        return [STREAMS[what] for what, std in spreads.items() if np.any(std > 0)]
+
     def plant_scale(self, k: int) -> float:
         """The drift factor ``1 + drift * k`` of trial ``k``."""
         return 1.0 if self.drift == 0 else 1.0 + self.drift * k
@@ -164,20 +169,20 @@ class Uncertainty:
         return measured, realisation
 
 
-
 def from_params(params, N: int, n: int, m: int, rng: Callable[[str], np.random.Generator],
                 child: Callable[[str, int], np.random.Generator]) -> Uncertainty | None:
     """The :class:`Uncertainty` of an ``uncertainty`` parameter section (``output_noise``, ``process_noise``,
     ``x0_std``: a number or one per channel; ``repeating_disturbance``: ``size``, ``to``, ``signal``,
     ``period``; ``drift``) for trials of ``N`` samples of a plant with ``n`` states and ``m`` outputs;
-    None when every model is off.  ``rng(name)`` is the run's stream ``name``, ``child(name, k)`` its child
-    ``[k]``.  A list of the wrong length is a :class:`ParameterError` naming its key."""
+    None when every model is off (``params.active`` false).  ``rng(name)`` is the run's stream ``name``,
+    ``child(name, k)`` its child ``[k]``.  A list of the wrong length is a :class:`ParameterError` naming its
+    key, whether its model is on or off."""
     output_noise = spread("uncertainty.output_noise", params.output_noise, m, "output channel")
     process_noise = spread("uncertainty.process_noise", params.process_noise, n, "state")
     x0_std = spread("uncertainty.x0_std", params.x0_std, n, "state")
-    rd = params.repeating_disturbance
-    if not (output_noise.any() or process_noise.any() or x0_std.any() or rd.size > 0 or params.drift != 0):
+    if not params.active:
         return None
+    rd = params.repeating_disturbance
     d_state, d_out = np.zeros((N, n)), np.zeros((N, m))
     if rd.size > 0:
         if rd.to == "output":

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from stages.errors import ParameterError
+
 
 def lifted_update(u: np.ndarray, e: np.ndarray, L: np.ndarray) -> np.ndarray:
     """``u + L e`` with ``u``: ``(N, l)``, ``e``: ``(N, m)``, ``L``: ``(N*l, N*m)``; returns ``(N, l)``."""
@@ -119,8 +121,6 @@ def update_rule(params: Any, N: int) -> UpdateRule | None:
         return None
     Q = None
     if q.cutoff is not None:
-        from stages.errors import ParameterError
-
         what = f"a cut-off whose filter passes a constant over N={N} samples: a higher cut-off or lower order"
         try:
             with np.errstate(all="ignore"):
