@@ -227,6 +227,8 @@ def test_arbitrary_parameter_values_give_only_config_errors(assignments):
 def damaged_copy(run: Path, tmp_path: Path, how: str) -> Path:
     copy = tmp_path / how
     shutil.copytree(run, copy)
+    for cache in copy.glob("*.cache.npz"):  # whether an earlier test analysed the shared run or not: none
+        cache.unlink()
     log = copy / "poilc.mcap"
     data = log.read_bytes()
     chunks = [(start, end) for opcode, start, end in record_ends(data, with_start=True) if opcode == 0x06]
