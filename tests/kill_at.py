@@ -70,8 +70,8 @@ def main() -> int:
     elif point == "tables":
         tables.write_tables = die_on(tables.write_tables)
     elif point == "analysis":
-        _analysis.extend([os.getpid(), tables._design_job])
-        tables._design_job = analysis_in_a_worker
+        _analysis.extend([os.getpid(), tables._design_state])
+        tables._design_state = analysis_in_a_worker
     else:
         raise SystemExit(f"unknown point {point!r}")
     from pipeline.cli import main as cli
