@@ -511,11 +511,12 @@ def rebuild_design(manifest: Manifest, name: str, log: DesignLog, overrides: Seq
 
 def restored_gain(design: Design, rec, log: DesignLog) -> Artifact:
     """The gain of ``rec`` with every matrix: a digest-only logged gain (``P``, ``L`` as SHA-256
-    digests) is recomputed by the design stage from the logged model and must match its digests."""
+    digests) is recomputed by the design stage from the logged model (:meth:`Design.restore`) and
+    must match its digests."""
     gain = rec.gain
     if not gain.digest_only:
         return gain
-    new = design.design(rec.model)
+    new = design.restore(rec.model, gain)
     if new.for_log() != gain:
         raise LogError(f"{log.path}: design {log.design!r}: trial {rec.trial.trial}: the design stage does not give "
                        "back the logged P and L bit for bit (their digests differ); the environment differs from the "

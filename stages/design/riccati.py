@@ -43,7 +43,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from stages._checks import check_shape
 
@@ -112,6 +111,8 @@ def residual(P: np.ndarray, G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: 
     ShapeError
         If an argument has the wrong shape (``P`` is checked last).
     """
+    import scipy.linalg  # (here, not at the top: reading a log, which imports this module, needs no scipy)
+
     Nm, _ = _check_problem(G, Q, R, gamma)
     check_shape("P", P, Nm, Nm)
     PG = P @ G
@@ -129,6 +130,8 @@ def residual(P: np.ndarray, G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: 
 
 def gain_from_P(P: np.ndarray, G: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Eq. 38 / 40: ``L = (R + G^T P G)^{-1} G^T P``."""
+    import scipy.linalg
+
     GtP = G.T @ P
     return scipy.linalg.solve(R + GtP @ G, GtP, assume_a="pos")
 
@@ -147,7 +150,7 @@ def scalar_riccati_root(s: np.ndarray, gamma: float) -> np.ndarray:
         return np.where(b >= 0, 2.0 / (b + root), (root - b) / (2.0 * s**2))
 
 
-def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> RiccatiSolution:
+def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float, with_residual: bool = True) -> RiccatiSolution:
     """Closed-form solution of eq. 39 by one SVD, and the gain of eq. 38.
 
     With ``H = Q^{1/2} G R^{-1/2} = U S V^T``, ``P = Q^{1/2} U diag(p) U^T Q^{1/2}``
@@ -165,6 +168,8 @@ def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> Ri
         Input-change weight of the cost (25), symmetric positive definite.
     gamma : float
         Discount factor, ``0 < gamma < 1``.
+    with_residual : bool, optional
+        Compute the :func:`residual` (a third of the time at ``N*m = 2000``); NaN without.
 
     Returns
     -------
@@ -200,7 +205,8 @@ def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> Ri
         P = Qh @ Pt @ Qh
         L = (Rih @ (Vt.T * (s * p / (1.0 + s**2 * p)))) @ (U.T @ Qh)
     P = 0.5 * (P + P.T)
-    return RiccatiSolution(P=P, L=L, residual=residual(P, G, Q, R, gamma), iterations=0)
+    res = residual(P, G, Q, R, gamma) if with_residual else float("nan")
+    return RiccatiSolution(P=P, L=L, residual=res, iterations=0)
 
 
 def solve_iteration(
@@ -210,6 +216,7 @@ def solve_iteration(
     gamma: float,
     tol: float = 1e-10,
     max_iterations: int = 100_000,
+    with_residual: bool = True,
 ) -> RiccatiSolution:
     """The paper's value iteration (eqs. 40-41) from ``P^0 = 0``, ``L^0 = 0``.
 
@@ -233,6 +240,8 @@ def solve_iteration(
         fixed point.
     max_iterations : int, optional
         Give up after this many iterations.
+    with_residual : bool, optional
+        Compute the :func:`residual` of the last ``P``; NaN without.
 
     Returns
     -------
@@ -265,10 +274,11 @@ def solve_iteration(
         if step_L <= tol * np.linalg.norm(L) and step_P <= tol * np.linalg.norm(P):
             converged = True
             break
-    return RiccatiSolution(P=P, L=L, residual=residual(P, G, Q, R, gamma), iterations=j, converged=converged)
+    res = residual(P, G, Q, R, gamma) if with_residual else float("nan")
+    return RiccatiSolution(P=P, L=L, residual=res, iterations=j, converged=converged)
 
 
-def solve(G, Q, R, gamma, solver="exact", tol=1e-10, max_iterations=100_000) -> RiccatiSolution:
+def solve(G, Q, R, gamma, solver="exact", tol=1e-10, max_iterations=100_000, with_residual=True) -> RiccatiSolution:
     """Solve eq. 39 for ``P`` and the gain ``L`` of eq. 38 with the chosen solver.
 
     Parameters
@@ -285,6 +295,8 @@ def solve(G, Q, R, gamma, solver="exact", tol=1e-10, max_iterations=100_000) -> 
         :func:`solve_exact` (the default) or :func:`solve_iteration` (eqs. 40-41).
     tol, max_iterations : optional
         Passed to :func:`solve_iteration`; unused by ``"exact"``.
+    with_residual : bool, optional
+        Compute the :func:`residual` (NaN without), passed to the solver.
 
     Returns
     -------
@@ -299,7 +311,7 @@ def solve(G, Q, R, gamma, solver="exact", tol=1e-10, max_iterations=100_000) -> 
         If an array argument has the wrong shape (see the solvers).
     """
     if solver == "exact":
-        return solve_exact(G, Q, R, gamma)
+        return solve_exact(G, Q, R, gamma, with_residual)
     if solver == "iteration":
-        return solve_iteration(G, Q, R, gamma, tol, max_iterations)
+        return solve_iteration(G, Q, R, gamma, tol, max_iterations, with_residual)
     raise ValueError(f"unknown Riccati solver {solver!r}; expected one of {SOLVERS}")

@@ -77,6 +77,12 @@ class Design(ABC):
     def update(self, trial: Trial, gain: Artifact) -> NextInput:
         """The next input from the trial's input and error and the gain."""
 
+    def restore(self, model: Artifact, logged: Artifact) -> Artifact:
+        """The full gain of a trial whose ``logged`` gain is digest-only (:meth:`Artifact.digest_only`):
+        the design stage on ``model`` again, by default; a design may take from ``logged`` what
+        needs no recomputing to check the digests (POILC: its Riccati residual)."""
+        return self.design(model)
+
 
 #: ``lifted(trial, model, gain) -> (G, L)``: the design's lifted model ``G_k``
 #: (``(N*m, N*l)``, None when it has none) and learning matrix ``L_k``

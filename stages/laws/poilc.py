@@ -191,8 +191,8 @@ def weight_matrix(value, size: int, key: str) -> np.ndarray:
                              "their squares must be finite)")
     if np.any(M != M.T):  # (an exactly symmetric M is kept as it is: M + M.T may overflow)
         M = 0.5 * (M + M.T)
-    try:
-        smallest = float(np.linalg.eigvalsh(M)[0])
+    try:  # (a diagonal weight, the usual case, has its diagonal as its eigenvalues)
+        smallest = float(np.min(np.diag(M))) if not np.any(M - np.diag(np.diag(M))) else float(np.linalg.eigvalsh(M)[0])
     except np.linalg.LinAlgError:
         raise ParameterError(key, f"a weight whose eigenvalues cannot be computed (max |entry| {np.max(np.abs(M)):.3g})",
                              "a symmetric positive definite weight with finite eigenvalues") from None
@@ -263,13 +263,24 @@ class Poilc(Design):
         return ""
 
     def design(self, model: KoopmanModel) -> PoilcGain:
+        return self._design(model)
+
+    def restore(self, model: KoopmanModel, logged: PoilcGain) -> PoilcGain:
+        """The design stage on ``model`` with the Riccati residual taken from the ``logged`` gain
+        instead of computed (a third of the time at ``N*m = 2000``): ``P`` and ``L`` are still
+        computed and checked against the logged digests (:func:`pipeline.store.rundir.restored_gain`),
+        and ``replay`` recomputes the residual."""
+        return self._design(model, residual=logged.residual)
+
+    def _design(self, model: KoopmanModel, residual: float | None = None) -> PoilcGain:
         p = self.params
         markov = markov_blocks(model.A, model.B, model.C, self.N)
         d = free_response(model.A, model.C, model.z0, self.N)
         if not (np.all(np.isfinite(markov)) and np.all(np.isfinite(d))):
             raise RiccatiError(model.trial, "the lifted model G_k, d_k is not finite (A_k is unstable over N steps)")
         try:
-            sol = solve(toeplitz(markov), self.Q, self.R, p.gamma, p.solver, p.tol, p.max_iterations)
+            sol = solve(toeplitz(markov), self.Q, self.R, p.gamma, p.solver, p.tol, p.max_iterations,
+                        with_residual=residual is None)
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise RiccatiError(model.trial, f"{p.solver} solver: {exc}") from None
         if not sol.converged:
@@ -279,7 +290,7 @@ class Poilc(Design):
         compact = p.gain_storage == "digest" or (p.gain_storage == "auto" and sol.P.shape[0] > GAIN_STORAGE_AUTO_MAX)
         return PoilcGain(
             trial=model.trial, markov=markov, d=d, P=sol.P, L=sol.L, solver=p.solver,
-            residual=sol.residual, iterations=sol.iterations, gamma=p.gamma,
+            residual=sol.residual if residual is None else residual, iterations=sol.iterations, gamma=p.gamma,
             P_sha256=array_digest(sol.P), L_sha256=array_digest(sol.L), compact=compact,
         )
 

@@ -18,7 +18,6 @@ import traceback
 from typing import Callable
 
 import numpy as np
-import scipy.linalg
 
 from stages.errors import ParameterError, PlantError
 from stages.registry import import_attribute
@@ -139,6 +138,8 @@ def mass_spring_damper(mass=1.0, stiffness=100.0, damping=0.2, dt=0.01) -> Linea
     The defaults (natural frequency 10 rad/s, damping ratio 0.01, 100 Hz) give a
     lightly damped, ill-conditioned lifted model: a stress test for gain design.
     """
+    import scipy.linalg
+
     Ac = np.array([[0.0, 1.0], [-stiffness / mass, -damping / mass]])
     Bc = np.array([[0.0], [1.0 / mass]])
     M = scipy.linalg.expm(np.block([[Ac, Bc], [np.zeros((1, 3))]]) * dt)
