@@ -47,7 +47,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.analysis.spans import DENSE_MAX, SpanNorms, span_norms, spectral_norm, spectral_radius
+from pipeline.analysis.spans import DENSE_MAX, SpanNorms, norm_and_radius, span_norms, spectral_norm, spectral_radius
 
 #: per-trial columns this module adds to ``metrics.parquet``
 TRIAL_COLUMNS = (
@@ -116,16 +116,14 @@ def per_trial(trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None 
         M42, M50 = contraction_matrices(trials)
     with_model = [k for k, t in enumerate(trials) if t.G is not None]
     if with_model:
-        M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
-        out["contraction_model"][with_model] = _norms(M)
-        out["contraction_model_rho"][with_model] = _radii(M)
+        _model_contraction(out, trials, with_model)
         out["model_error_jacobian"][with_model] = _norms([trials[k].J - trials[k].G for k in with_model])
         out["norm_G"][with_model] = _norms([trials[k].G for k in with_model])
     for k, t in enumerate(trials):
         if t.d is not None:
             out["norm_d"][k] = float(np.linalg.norm(t.d))
-    out["contraction_plant"][:] = _norms(M50)
     out["contraction_plant_input"][:] = _norms(M42)
+    out["contraction_plant"][:] = out["contraction_plant_input"] if M50 is M42 else _norms(M50)
     out["norm_L"][:] = _norms([t.L for t in trials])
     out["norm_J"][:] = _norms([t.J for t in trials])
     with np.errstate(all="ignore"):  # NaN for a non-finite J_k
@@ -134,6 +132,20 @@ def per_trial(trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None 
     out["norm_y"][:] = [float(np.linalg.norm(t.y)) for t in trials]
     out["norm_e"][:] = [float(np.linalg.norm(t.e)) for t in trials]
     return out
+
+
+def _model_contraction(out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], with_model: list[int]) -> None:
+    """``contraction_model`` and ``contraction_model_rho``, ``||I - G_k L_k||`` and its spectral radius:
+    batched for small matrices, one matrix at a time (:func:`norm_and_radius`) for large ones."""
+    first = trials[with_model[0]]
+    if first.G.shape[0] <= DENSE_MAX:
+        M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
+        out["contraction_model"][with_model] = _norms(M)
+        out["contraction_model_rho"][with_model] = _radii(M)
+        return
+    for k in with_model:
+        M = identity_minus(trials[k].G, trials[k].L)
+        out["contraction_model"][k], out["contraction_model_rho"][k] = norm_and_radius(M) if np.all(np.isfinite(M)) else (np.nan, np.nan)
 
 
 #: the per-trial columns that need the plant's Jacobian ``J_k`` (null for measured trials)
@@ -150,9 +162,7 @@ def per_trial_without_plant(trials: Sequence[TrialMatrices]) -> dict[str, np.nda
     out = {name: np.full(K, np.nan) for name in TRIAL_COLUMNS}
     with_model = [k for k, t in enumerate(trials) if t.G is not None]
     if with_model:
-        M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
-        out["contraction_model"][with_model] = _norms(M)
-        out["contraction_model_rho"][with_model] = _radii(M)
+        _model_contraction(out, trials, with_model)
         out["norm_G"][with_model] = _norms([trials[k].G for k in with_model])
     for k, t in enumerate(trials):
         if t.d is not None:
@@ -200,13 +210,17 @@ def contraction_matrices(trials: Sequence[TrialMatrices]) -> tuple[list[np.ndarr
     return M42, (M42 if same else [identity_minus(t.J, t.L) for t in trials])
 
 
-def products(trials: Sequence[TrialMatrices], M42=None, M50=None, horizon: int | None = None) -> dict[str, "SpanNorms"]:
+def products(trials: Sequence[TrialMatrices], M42=None, M50=None, horizon: int | None = None,
+             cols: dict[str, np.ndarray] | None = None) -> dict[str, "SpanNorms"]:
     """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``: exact up to
-    ``horizon`` trials, bounded above beyond (:func:`pipeline.analysis.spans.span_norms`)."""
+    ``horizon`` trials, bounded above beyond (:func:`pipeline.analysis.spans.span_norms`); ``cols``:
+    the per-trial columns (:func:`per_trial`) of the same matrices, whose ``||I - L_k J_k||`` and
+    ``||I - J_k L_k||`` are the spans of one trial."""
     if M42 is None or M50 is None:
         M42, M50 = contraction_matrices(trials)
-    spans = {"42": span_norms(M42, horizon)}
-    spans["50"] = spans["42"] if M50 is M42 else span_norms(M50, horizon)
+    cols = cols or {}
+    spans = {"42": span_norms(M42, horizon, cols.get("contraction_plant_input"))}
+    spans["50"] = spans["42"] if M50 is M42 else span_norms(M50, horizon, cols.get("contraction_plant"))
     return spans
 
 
@@ -228,7 +242,7 @@ def design_bounds(design: str, trials: Sequence[TrialMatrices], r: np.ndarray, x
         return cols, checks_without_plant(design, len(trials), trials[0].u, cols, r, x0)
     M42, M50 = contraction_matrices(trials)
     cols = per_trial(trials, M42, M50)
-    spans = products(trials, M42, M50, horizon)
+    spans = products(trials, M42, M50, horizon, cols)
     cols["product_42"], cols["product_50"] = spans["42"].first, spans["50"].first
     return cols, checks(design, len(trials), trials[0].u, cols, spans, r, x0)
 

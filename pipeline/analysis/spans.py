@@ -17,10 +17,10 @@ import numpy as np
 
 
 #: above this matrix size the products of the span norms are formed one chain at a time
-#: (memory ``O(n^2)`` instead of ``O(K n^2)``), and the spectral radius is found by
+#: (memory ``O(n^2)`` instead of ``O(K n^2)``), norms are the square root of the largest
+#: eigenvalue of the Gram matrix (:func:`spectral_norm`), and the spectral radius is found by
 #: Arnoldi iteration (ARPACK), capped at ``ARPACK_MAXITER`` restarts (NaN if it does
-#: not converge).  Norms are always exact: the largest singular value of a dense
-#: decomposition (Lanczos converges too slowly on the clustered spectra here).
+#: not converge).  (Lanczos iteration converges too slowly on the clustered spectra here.)
 DENSE_MAX = 400
 
 
@@ -30,13 +30,39 @@ ARPACK_TOL = 1e-12
 ARPACK_MAXITER = 300
 
 
+#: the relative error of :func:`spectral_norm` above :data:`DENSE_MAX` that the tests hold it to
+#: (against a singular value decomposition); its bound is ``O(n eps)``, ``2e-13`` at ``n = 2000``
+GRAM_NORM_RTOL = 1e-11
+
+
 def spectral_norm(M: np.ndarray) -> float:
-    """``||M||_2``, the largest singular value (NaN for a non-finite ``M``)."""
+    """``||M||_2``, the largest singular value (NaN for a non-finite ``M``).
+
+    Up to :data:`DENSE_MAX` rows and columns, from a singular value decomposition (LAPACK
+    ``gesdd``).  Larger, ``sqrt(lambda_max(G))`` of the Gram matrix ``G`` of the smaller side
+    (``M^T M`` or ``M M^T``) by LAPACK ``syevr`` for its largest eigenvalue alone, a quarter of
+    the time of the decomposition at ``n = 2000``: forming ``G`` and its eigenvalue are backward
+    stable, so the error of ``lambda_max`` is at most ``c n eps ||M||^2``, a relative error of
+    ``O(n eps)`` in the norm whatever the conditioning of ``M`` (``2e-13`` at ``n = 2000``; tested
+    against the decomposition to :data:`GRAM_NORM_RTOL`).
+    """
     if min(M.shape) == 0:
         return 0.0
     if not np.all(np.isfinite(M)):
         return float("nan")
-    return float(np.linalg.svd(M, compute_uv=False)[0])
+    if max(M.shape) <= DENSE_MAX:
+        return float(np.linalg.svd(M, compute_uv=False)[0])
+    from scipy.linalg import eigh
+
+    scale = float(np.max(np.abs(M)))
+    if scale == 0.0:
+        return 0.0
+    if not 1e-140 < scale < 1e140:  # its squares could underflow or overflow: the norm of M / scale
+        return scale * spectral_norm(M / scale)
+    G = M.T @ M if M.shape[1] <= M.shape[0] else M @ M.T
+    n = G.shape[0]
+    top = eigh(G, eigvals_only=True, subset_by_index=[n - 1, n - 1], overwrite_a=True, check_finite=False)[0]
+    return float(np.sqrt(max(top, 0.0)))
 
 
 def spectral_radius(M: np.ndarray) -> float:
@@ -55,6 +81,39 @@ def spectral_radius(M: np.ndarray) -> float:
                                         return_eigenvectors=False, v0=np.ones(M.shape[0])))))
     except ArpackNoConvergence:
         return float("nan")
+
+
+#: :func:`norm_and_radius` takes a large matrix as symmetric when its bound on the error of the
+#: spectral radius so made, ``2 n ||(M - M^T) / 2||_F``, is at most this much of the norm
+SYMMETRIC_RTOL = 1e-8
+
+
+def norm_and_radius(M: np.ndarray) -> tuple[float, float]:
+    """``(||M||_2, rho(M))`` of a square matrix: :func:`spectral_norm` and :func:`spectral_radius`,
+    or, above :data:`DENSE_MAX` when ``M`` is symmetric up to rounding (POILC's ``I - G_k L_k``
+    with ``poilc.Q`` a multiple of the identity: ``Q^{-1/2} U diag(1 / (1 + s^2 p)) U^T Q^{1/2}``),
+    both from the eigenvalues of its symmetric part ``S = (M + M^T) / 2`` (one LAPACK ``syevd``, a
+    quarter of the time of the Arnoldi iteration and the norm at ``n = 2000``), ``max |lambda(S)|``.
+
+    With ``E = (M - M^T) / 2``: ``| ||M|| - ||S|| | <= ||E||_2`` (Weyl), and, ``S`` being normal,
+    every eigenvalue of ``M`` lies within ``||E||_2`` of one of ``S``, each connected union of those
+    discs holding as many of each (Bauer-Fike and continuity), so ``|rho(M) - rho(S)| <= 2 n
+    ||E||_2``.  Taken only when ``2 n ||E||_F <= SYMMETRIC_RTOL ||S||``; both errors are below that
+    (about ``3e-10`` relative at ``n = 2000`` for POILC, the norm's ``1e-13``)."""
+    n = M.shape[0]
+    if n <= DENSE_MAX or M.shape[1] != n or not np.all(np.isfinite(M)):
+        return spectral_norm(M), spectral_radius(M)
+    E = M - M.T
+    E *= 0.5
+    asymmetry = float(np.linalg.norm(E))
+    del E
+    S = M + M.T
+    S *= 0.5
+    lam = np.linalg.eigvalsh(S)
+    norm = float(max(abs(lam[0]), abs(lam[-1])))
+    if 2 * n * asymmetry <= SYMMETRIC_RTOL * norm:
+        return norm, norm
+    return spectral_norm(M), spectral_radius(M)
 
 
 @dataclass(frozen=True)
@@ -133,8 +192,6 @@ def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> n
     It costs a Gram product and a factorisation, about a sixth of a singular
     value decomposition at ``n = 50``.  False means "not certified", not "larger".
     """
-    from scipy.linalg import lapack
-
     out = np.zeros(len(grams), dtype=bool)
     if not len(grams):
         return out
@@ -145,11 +202,31 @@ def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> n
         return out
     diagonal = np.arange(n)
     A[:, diagonal, diagonal] += t
+    factor = _batched_cholesky()
+    if factor is not None:  # one batched LAPACK call; a matrix that is not positive definite comes back NaN
+        with np.errstate(invalid="ignore"):
+            C = factor(A, signature="d->d")
+        return np.all(np.isfinite(C[:, diagonal, diagonal]), axis=-1)
+    from scipy.linalg import lapack
+
     potrf = lapack.dpotrf
-    for i in range(len(A)):  # one LAPACK call each: half the time of numpy's batched cholesky at n = 50
+    for i in range(len(A)):  # one LAPACK call each
         # A[i].T is A[i]'s Fortran-ordered view (no copy); its upper triangle is A[i]'s lower one
         out[i] = potrf(A[i].T, lower=0, clean=0, overwrite_a=1)[1] == 0
     return out
+
+
+def _batched_cholesky():
+    """numpy's batched Cholesky ufunc (``numpy.linalg._umath_linalg.cholesky_lo``, what
+    ``numpy.linalg.cholesky`` calls), which leaves a matrix it cannot factor NaN instead of raising
+    for the whole batch; None where this numpy has no such ufunc (then scipy's LAPACK, one matrix
+    at a time).  Used, rather than scipy's, so that an analysis imports no scipy: a third of the
+    time of a warm ``analyse`` of the case study went to importing it."""
+    try:
+        from numpy.linalg import _umath_linalg
+    except ImportError:
+        return None
+    return getattr(_umath_linalg, "cholesky_lo", None)
 
 
 def _gram(P: np.ndarray) -> np.ndarray:
@@ -178,7 +255,7 @@ def _nan_spans(K: int, horizon: int | None = None) -> SpanNorms:
                      exact=_horizon(K, horizon))
 
 
-def span_norms(M: Sequence[np.ndarray], horizon: int | None = None) -> SpanNorms:
+def span_norms(M: Sequence[np.ndarray], horizon: int | None = None, single: np.ndarray | None = None) -> SpanNorms:
     """Exact spectral norms of the first products and the worst product of every span up to the horizon.
 
     The products of up to ``horizon`` trials (all ``K (K+1) / 2`` when ``horizon`` is None or at
@@ -192,14 +269,16 @@ def span_norms(M: Sequence[np.ndarray], horizon: int | None = None) -> SpanNorms
     decomposition and ``argmax[h]`` the smallest ``j`` attaining it, bit for bit
     as decomposing all of them.  Longer spans get :func:`chain_bound`, an upper bound; the
     first products ``M_h ... M_0`` are formed and decomposed for every ``h``.  With a
-    non-finite matrix, everything is NaN.
+    non-finite matrix, everything is NaN.  ``single``: the norms ``||M_k||`` when already
+    computed by :func:`spectral_norm` or a batched decomposition (the per-trial columns), taken
+    for the span of one trial instead of computed again.
     """
     K = len(M)
     H = _horizon(K, horizon)
     if K and not all(np.all(np.isfinite(m)) for m in M):
         return _nan_spans(K, horizon)
     if K and M[0].shape[0] > DENSE_MAX:
-        return _span_norms_by_chain(M, H, max(K if horizon is None else int(horizon), 1))
+        return _span_norms_by_chain(M, H, max(K if horizon is None else int(horizon), 1), single)
     M = np.asarray(M, dtype=float)
     first, worst, argmax = np.empty(K), np.empty(K), np.full(K, -1, dtype=int)
     S = max(K if horizon is None else int(horizon), 1)  # groups of start trials: a horizon's each (one when all exact)
@@ -213,6 +292,10 @@ def span_norms(M: Sequence[np.ndarray], horizon: int | None = None) -> SpanNorms
         n = K - h
         fro = frobenius(P)
         _group_max(groups[:, h], fro, S)
+        if h == 0 and single is not None and len(single) == K:
+            first[0], worst[0], argmax[0] = single[0], np.max(single), int(np.argmax(single))
+            previous = int(argmax[0])
+            continue
         seeds = sorted({0, min(previous, n - 1)})
         values = np.linalg.svd(P[seeds], compute_uv=False)[:, 0]
         first[h] = values[0]
@@ -369,16 +452,19 @@ def _best(values: np.ndarray, js, best: float, best_j: int) -> tuple[float, int]
     return best, best_j
 
 
-def _span_norms_by_chain(M, H: int, S: int) -> SpanNorms:
-    """:func:`span_norms` for large matrices: each chain ``j`` formed in turn, one product in memory;
-    a product that the Frobenius norm or :func:`certified_below` proves below the worst of its
-    span found so far is not decomposed.  Chains beyond the horizon ``H`` only from ``j = 0``."""
+def _span_norms_by_chain(M, H: int, S: int, single: np.ndarray | None = None) -> SpanNorms:
+    """:func:`span_norms` for large matrices: each chain ``j`` formed in turn (the latest first), one
+    product in memory; a product that the Frobenius norm or :func:`certified_below` proves below the
+    worst of its span found so far has no norm computed (the first products, ``j = 0``, always).
+    Chains beyond the horizon ``H`` only from ``j = 0``; ``single``: the norms of the matrices
+    themselves, when known."""
     K = len(M)
     keep = 1.0 - skip_margin(M[0].shape[-1])
     first, worst, argmax = np.empty(K), np.full(K, -np.inf), np.full(K, -1, dtype=int)
     groups = np.full(((K + S - 1) // S, H), -np.inf)
-    for j in range(K):
-        P = None
+    known = single is not None and len(single) == K
+    for j in reversed(range(K)):  # the latest start first: where a campaign's products grow, the worst
+        P = None                   # of a span is found first and the earlier products are proved below it
         for h in range(K - j if j == 0 else min(K - j, H)):
             P = M[j] if P is None else M[j + h] @ P
             if h >= H:  # j = 0 beyond the horizon: the first products only
@@ -386,12 +472,15 @@ def _span_norms_by_chain(M, H: int, S: int) -> SpanNorms:
                 continue
             fro = float(frobenius(P))
             groups[j // S, h] = max(groups[j // S, h], fro)
-            if j and worst[h] > 0 and (fro < worst[h] * keep or certified_below([_gram(P / worst[h])], 1.0)[0]):
+            if h == 0 and known:
+                value = float(single[j])
+            elif j and worst[h] > 0 and (fro < worst[h] * keep or certified_below([_gram(P / worst[h])], 1.0)[0]):
                 continue
-            value = spectral_norm(P)
+            else:
+                value = spectral_norm(P)
             if j == 0:
                 first[h] = value
-            if value > worst[h]:
+            if value >= worst[h]:  # on a tie the smaller j (as the dense path's smallest j)
                 worst[h], argmax[h] = value, j
     worst[H:] = chain_bound(np.minimum(groups, worst[None, :H]), K, M[0].shape[-1])
     return SpanNorms(first=first, worst=worst, argmax=argmax, exact=H, running=None, groups=groups)

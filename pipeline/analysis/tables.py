@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.analysis import bounds as bc
+from pipeline.analysis import bounds as bc, spans as spans_module
 from pipeline.errors import LogError, RunDirError
 from pipeline.store.atomic import atomic_path
 from pipeline.store.log import DesignLog, TrialRecord
@@ -90,17 +90,46 @@ def lifted_trials(name: str, records: list[TrialRecord], rule: UpdateRule | None
         return None
     if rule is not None and not rule.lifted_form:
         return None
-    out = []
+    return [_trial_matrices(spec, rec, rule) for rec in records]
+
+
+def _trial_matrices(spec, rec: TrialRecord, rule: UpdateRule | None) -> bc.TrialMatrices:
+    G, L = spec.lifted(rec.trial, rec.model, rec.gain)
+    t = rec.trial
+    if rule is not None:
+        L = rule.effective_gain(L, t.trial, t.u.shape[1])
+    d = getattr(rec.gain, "d", None)
+    J = None if is_measured(t) else t.jacobian  # a measured plant's Jacobian is not known
+    y, e = true_output(rec)
+    return bc.TrialMatrices(G=G, L=L, J=J, d=d, u=t.u.reshape(-1), y=y.reshape(-1), e=e.reshape(-1))
+
+
+def _large_trial_columns(name: str, records: list[TrialRecord], rule: UpdateRule | None):
+    """For lifted matrices above :data:`pipeline.analysis.spans.DENSE_MAX`: the per-trial columns and
+    ``I - L_k J_k``, ``I - J_k L_k`` of each trial, computed one trial at a time, its ``G_k`` and
+    ``J_k`` let go before the next (the memory of the long-trial case: ``G_k``, ``J_k``, ``L_k``,
+    ``P_k`` and the two products are 32 MB each at ``N = 2000``); ``(cols, M42, M50, plant)``, the
+    values :func:`pipeline.analysis.bounds.per_trial` gives for all of them at once (it computes
+    large matrices one by one too)."""
+    spec = DESIGNS[name]
+    parts, M42, M50, plant, same = [], [], [], True, True
     for rec in records:
-        G, L = spec.lifted(rec.trial, rec.model, rec.gain)
-        t = rec.trial
-        if rule is not None:
-            L = rule.effective_gain(L, t.trial, t.u.shape[1])
-        d = getattr(rec.gain, "d", None)
-        J = None if is_measured(t) else t.jacobian  # a measured plant's Jacobian is not known
-        y, e = true_output(rec)
-        out.append(bc.TrialMatrices(G=G, L=L, J=J, d=d, u=t.u.reshape(-1), y=y.reshape(-1), e=e.reshape(-1)))
-    return out
+        t = _trial_matrices(spec, rec, rule)
+        plant = plant and t.J is not None
+        if t.J is None:
+            parts.append(bc.per_trial_without_plant([t]))
+        else:
+            m42, m50 = bc.contraction_matrices([t])
+            parts.append(bc.per_trial([t], m42, m50))
+            same = same and m50 is m42
+            M42 += m42
+            M50 += m50
+        del t
+        rec.trial.__dict__.pop("jacobian", None)  # its cached lifted Jacobian (computed again if asked)
+    cols = {c: np.concatenate([part[c] for part in parts]) for c in bc.TRIAL_COLUMNS}
+    if not plant:
+        cols = {c: (np.full(len(records), np.nan) if c in bc.PLANT_COLUMNS else v) for c, v in cols.items()}
+    return cols, M42, (M42 if same else M50), plant
 
 
 def design_tables(name: str, log: DesignLog, rule: UpdateRule | None = None,
@@ -173,25 +202,30 @@ def fresh_state(name: str, records: list[TrialRecord], horizon: int | None, dige
     K = len(records)
     H = K if horizon is None else horizon
     rows = _rows(name, records, 0)
-    lifted = lifted_trials(name, records, rule)
     spans, same, plant = None, False, True
-    if lifted is not None and records:
-        plant = all(t.J is not None for t in lifted)
+    if lifted_trials(name, [], rule) is None:  # no lifted hook, or an update not of the form u + L e
+        _no_bound_columns(name, rows)
+    elif records:
+        if _size_of(records) > spans_module.DENSE_MAX:
+            cols, M42, M50, plant = _large_trial_columns(name, records, rule)
+        else:
+            lifted = lifted_trials(name, records, rule)
+            plant = all(t.J is not None for t in lifted)
+            if plant:
+                M42, M50 = bc.contraction_matrices(lifted)
+                cols = bc.per_trial(lifted, M42, M50)
+            else:
+                cols = bc.per_trial_without_plant(lifted)
+        spans = {}
         if plant:
-            M42, M50 = bc.contraction_matrices(lifted)
-            cols = bc.per_trial(lifted, M42, M50)
             same = M50 is M42
-            spans = bc.products(lifted, M42, M50, H)
+            spans = bc.products([], M42, M50, H, cols)
             cols["product_42"], cols["product_50"] = spans["42"].first, spans["50"].first
             if same:
                 spans = {"42": spans["42"]}
-        else:
-            cols, spans = bc.per_trial_without_plant(lifted), {}
         _trial_columns(rows, cols)
-    elif lifted is not None:
-        spans = {}
     else:
-        _no_bound_columns(name, rows)
+        spans = {}
     _model_fields(rows, records)
     return DesignState(design=name, horizon=H, digests=list(digests) if digests is not None else [""] * K, rows=rows,
                        signals=_signals(records) if records else {},
@@ -392,6 +426,14 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
         with blas_limits(_size(log)):
             result = fresh_state(name, log.trials, horizon, log.digests, rule, context)
     return result, True
+
+
+def _size_of(records: list[TrialRecord]) -> int:
+    """The lifted size ``N * max(l, m)`` of the trials."""
+    from pipeline.cores import lifted_size
+
+    first = records[0].trial
+    return lifted_size(*first.u.shape, first.y.shape[1])
 
 
 def _size(log: DesignLog) -> int:
