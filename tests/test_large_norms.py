@@ -1,0 +1,320 @@
+"""The norms of the bound checks for large lifted matrices (above ``spans.DENSE_MAX``), and the norms
+taken from a decomposition already made instead of computed again (issue 17).
+
+Oracles: a singular value decomposition and numpy's dense eigenvalues of the same matrix; for the
+values taken from elsewhere, the value computed directly, bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pipeline.analysis import bounds as bc, spans as sp
+from stages.design import riccati
+
+
+def _svd_norm(M: np.ndarray) -> float:
+    return float(np.linalg.svd(M, compute_uv=False)[0])
+
+
+def _radius(M: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 12), cols=st.integers(1, 12),
+       log_scale=st.sampled_from([0.0, -200.0, -150.0, -100.0, 100.0, 150.0, 200.0]),
+       rank=st.sampled_from(["full", "one", "zero"]))
+def test_the_gram_norm_of_a_large_matrix_is_its_largest_singular_value(seed, rows, cols, log_scale, rank):
+    """Above DENSE_MAX, ``spectral_norm`` is ``sqrt(lambda_max)`` of the smaller Gram matrix: within
+    GRAM_NORM_RTOL of the decomposition's, tall or wide, of any rank, at scales whose squares
+    underflow or overflow."""
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((rows, cols))
+    if rank == "one":
+        M = np.outer(rng.standard_normal(rows), rng.standard_normal(cols))
+    elif rank == "zero":
+        M = np.zeros((rows, cols))
+    M = M * 10.0**log_scale
+    expected = _svd_norm(M)
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        monkeypatch.setattr(sp, "DENSE_MAX", 0)
+        got = sp.spectral_norm(M)
+    if expected == 0.0:
+        assert got == 0.0
+    else:
+        assert got == pytest.approx(expected, rel=sp.GRAM_NORM_RTOL)
+
+
+def test_the_gram_norm_at_a_real_size():
+    """At n = 600 (above the real DENSE_MAX) against the decomposition, and NaN for a non-finite matrix."""
+    rng = np.random.default_rng(3)
+    n = 600
+    M = np.eye(n) - rng.standard_normal((n, n)) / np.sqrt(n)
+    assert n > sp.DENSE_MAX
+    assert sp.spectral_norm(M) == pytest.approx(_svd_norm(M), rel=sp.GRAM_NORM_RTOL)
+    M[3, 4] = np.inf
+    assert np.isnan(sp.spectral_norm(M))
+
+
+def _poilc_contraction(rng, n: int, Q: np.ndarray) -> np.ndarray:
+    """``I - G L`` with ``L`` POILC's exact Riccati gain for a random causal ``G``."""
+    G = np.tril(rng.standard_normal((n, n))) / np.sqrt(n) + 0.5 * np.eye(n)
+    L = riccati.solve_exact(G, Q, 5.0 * np.eye(n), 0.99).L
+    return bc.identity_minus(G, L)
+
+
+def test_a_symmetric_contraction_takes_its_norm_and_radius_from_one_eigenvalue_decomposition(monkeypatch):
+    """POILC's ``I - G L`` with a scalar ``Q`` is symmetric up to rounding: its norm and spectral radius
+    both from the eigenvalues of the symmetric part (the Arnoldi iteration and the norm not asked),
+    within their stated tolerance of the dense decomposition and eigenvalues."""
+    rng = np.random.default_rng(11)
+    M = _poilc_contraction(rng, 30, np.eye(30))
+    monkeypatch.setattr(sp, "DENSE_MAX", 10)
+
+    def refuse(_):
+        raise AssertionError("the symmetric path computes no separate norm or radius")
+
+    monkeypatch.setattr(sp, "spectral_norm", refuse)
+    monkeypatch.setattr(sp, "spectral_radius", refuse)
+    norm, radius = sp.norm_and_radius(M)
+    assert norm == pytest.approx(_svd_norm(M), rel=1e-12)
+    assert radius == pytest.approx(_radius(M), rel=sp.SYMMETRIC_RTOL)
+    assert norm == radius
+
+
+def test_a_contraction_that_is_not_symmetric_gets_its_own_norm_and_radius(monkeypatch):
+    """A non-scalar ``Q`` makes ``I - G L = Q^{-1/2} (..) Q^{1/2}`` non-symmetric: the norm and the
+    Arnoldi radius are computed, not the symmetric part's (which would be wrong)."""
+    rng = np.random.default_rng(12)
+    M = _poilc_contraction(rng, 30, np.diag(np.linspace(0.1, 10.0, 30)))
+    assert np.linalg.norm(M - M.T) > 1e-3
+    monkeypatch.setattr(sp, "DENSE_MAX", 10)
+    norm, radius = sp.norm_and_radius(M)
+    assert norm == pytest.approx(_svd_norm(M), rel=sp.GRAM_NORM_RTOL)
+    assert radius == pytest.approx(_radius(M), rel=1e-9)
+
+
+def test_large_model_contraction_columns_agree_with_the_small_path(monkeypatch):
+    """The per-trial columns ``contraction_model`` and ``contraction_model_rho`` above DENSE_MAX (the
+    symmetric path for POILC's scalar ``Q``) against the batched small path."""
+    rng = np.random.default_rng(13)
+    trials = []
+    for _ in range(3):
+        n = 24
+        G = np.tril(rng.standard_normal((n, n))) / np.sqrt(n) + 0.5 * np.eye(n)
+        L = riccati.solve_exact(G, np.eye(n), 5.0 * np.eye(n), 0.99).L
+        J = G + 0.01 * rng.standard_normal((n, n))
+        u, y = rng.standard_normal(n), rng.standard_normal(n)
+        trials.append(bc.TrialMatrices(G=G, L=L, J=J, d=np.zeros(n), u=u, y=y, e=-y))
+    small = bc.per_trial(trials)
+    monkeypatch.setattr(bc, "DENSE_MAX", 10)
+    monkeypatch.setattr(sp, "DENSE_MAX", 10)
+    large = bc.per_trial(trials)
+    for column in bc.TRIAL_COLUMNS:
+        if column.startswith("product"):
+            continue
+        tol = sp.SYMMETRIC_RTOL if column == "contraction_model_rho" else sp.GRAM_NORM_RTOL
+        np.testing.assert_allclose(large[column], small[column], rtol=tol, err_msg=column)
+
+
+@pytest.mark.parametrize("path", ["dense", "chain"])
+def test_span_norms_take_the_single_trial_norms_bit_for_bit(path, monkeypatch):
+    """The span of one trial is the per-trial column ``||M_k||``: given it (``single``), the spans are
+    those computed without it, bit for bit, on both paths (ties included: two equal matrices)."""
+    rng = np.random.default_rng(5)
+    M = [np.eye(6) * 0.9 + 0.2 * rng.standard_normal((6, 6)) for _ in range(7)]
+    M[2] = 2.0 * M[2]
+    M[4] = M[2].copy()  # the worst of span 0 twice: the smaller j is its argmax
+    if path == "chain":
+        monkeypatch.setattr(sp, "DENSE_MAX", 0)
+        single = np.array([sp.spectral_norm(m) for m in M])
+    else:
+        single = np.linalg.svd(np.asarray(M), compute_uv=False)[:, 0]
+    for horizon in (None, 3):
+        without = sp.span_norms(M, horizon)
+        given_ = sp.span_norms(M, horizon, single)
+        for field in ("first", "worst", "argmax", "groups"):
+            assert np.array_equal(getattr(given_, field), getattr(without, field)), (field, horizon)
+        assert given_.argmax[0] == 2
+
+
+def test_the_chain_path_breaks_ties_towards_the_earliest_start(monkeypatch):
+    """Every trial's matrix the same: every product of a span is the same matrix, and the chain path
+    (which forms the latest chains first) names the smallest start trial, as the dense path does."""
+    rng = np.random.default_rng(6)
+    A = np.eye(5) * 0.8 + 0.2 * rng.standard_normal((5, 5))
+    M = [A.copy() for _ in range(6)]
+    assert np.array_equal(sp.span_norms(M).argmax, np.zeros(6))
+    monkeypatch.setattr(sp, "DENSE_MAX", 0)
+    assert np.array_equal(sp.span_norms(M).argmax, np.zeros(6))
+
+
+def test_the_per_trial_columns_are_the_spans_of_one_trial():
+    """``contraction_plant_input`` and ``contraction_plant`` are exactly ``worst``/``first`` of span 0 of
+    conditions (42) and (50) (the same decomposition, taken once), and P-type's two conditions share
+    one list of matrices and one column of norms."""
+    rng = np.random.default_rng(8)
+    n, trials = 9, []
+    for _ in range(5):
+        L, J = 0.3 * rng.standard_normal((n, n)), np.tril(rng.standard_normal((n, n)))
+        trials.append(bc.TrialMatrices(G=None, L=L, J=J, d=None, u=rng.standard_normal(n),
+                                       y=rng.standard_normal(n), e=rng.standard_normal(n)))
+    cols, _ = bc.design_bounds("x", trials, np.zeros(n), np.zeros(1))
+    M42, M50 = bc.contraction_matrices(trials)
+    direct42 = np.linalg.svd(np.asarray(M42), compute_uv=False)[:, 0]
+    direct50 = np.linalg.svd(np.asarray(M50), compute_uv=False)[:, 0]
+    assert np.array_equal(cols["contraction_plant_input"], direct42)
+    assert np.array_equal(cols["contraction_plant"], direct50)
+    assert cols["product_42"][0] == direct42[0] and cols["product_50"][0] == direct50[0]
+    ptype = [bc.TrialMatrices(G=None, L=0.5 * np.eye(n), J=t.J, d=None, u=t.u, y=t.y, e=t.e) for t in trials]
+    cols, _ = bc.design_bounds("ptype", ptype, np.zeros(n), np.zeros(1))
+    assert np.array_equal(cols["contraction_plant"], cols["contraction_plant_input"])
+
+
+def test_the_chain_path_finds_the_worst_of_growing_products_first(monkeypatch):
+    """Products that grow with the start trial (a diverging campaign, as the long-trial case's): the
+    chain path, latest start first, decomposes fewer products than there are, and its spans are
+    those of decomposing every product."""
+    rng = np.random.default_rng(21)
+    n, K = 6, 8
+    M = [np.eye(n) * (1.0 + 0.6 * k) + 0.05 * rng.standard_normal((n, n)) for k in range(K)]
+    dense = sp.span_norms(M)
+    monkeypatch.setattr(sp, "DENSE_MAX", 0)
+    calls = []
+    norm = sp.spectral_norm
+    monkeypatch.setattr(sp, "spectral_norm", lambda P: calls.append(1) or norm(P))
+    chain = sp.span_norms(M)
+    np.testing.assert_allclose(chain.worst, dense.worst, rtol=1e-12)
+    np.testing.assert_allclose(chain.first, dense.first, rtol=1e-12)
+    assert np.array_equal(chain.argmax, dense.argmax)
+    # every first product M_h .. M_0 (K) and the worst of each span found at once: far fewer than all
+    assert len(calls) <= 2 * K < K * (K + 1) // 2
+
+
+def test_the_residual_can_be_left_out_and_nothing_else_changes():
+    """``with_residual=False`` (the analysis restoring a digest-only gain) gives the same ``P`` and ``L``,
+    bit for bit, and a NaN residual; both solvers."""
+    rng = np.random.default_rng(2)
+    G = np.tril(rng.standard_normal((12, 12))) + np.eye(12)
+    Q, R = np.eye(12), 5.0 * np.eye(12)
+    for solver in riccati.SOLVERS:
+        full = riccati.solve(G, Q, R, 0.9, solver)
+        short = riccati.solve(G, Q, R, 0.9, solver, with_residual=False)
+        assert np.array_equal(full.P, short.P) and np.array_equal(full.L, short.L)
+        assert np.isnan(short.residual) and full.residual < 1e-10
+
+
+def test_the_fallback_certificate_decides_as_numpys_batched_one(monkeypatch):
+    """Without numpy's batched Cholesky ufunc, scipy's LAPACK decides the same certificates; a batch
+    with one matrix that is not below the bound certifies the others."""
+    rng = np.random.default_rng(4)
+    P = rng.standard_normal((9, 7, 7))
+    norms = np.linalg.svd(P, compute_uv=False)[:, 0]
+    bound = float(np.median(norms))
+    grams = np.matmul(np.swapaxes(P, -1, -2), P) / bound**2
+    expected = norms < bound * (1 - sp.skip_margin(7))
+    batched = sp.certified_below(grams, 1.0)
+    monkeypatch.setattr(sp, "_batched_cholesky", lambda: None)
+    fallback = sp.certified_below(grams, 1.0)
+    assert np.array_equal(batched, expected) and np.array_equal(fallback, expected)
+    assert 0 < expected.sum() < len(expected)
+
+
+def test_an_analysis_imports_no_scipy(small_run, tmp_path):
+    """Reading the logs and analysing the case study import no scipy (a third of a warm ``analyse``):
+    every certificate and norm of the case study is numpy's."""
+    import shutil
+    import subprocess
+    import sys
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(small_run, run_dir)
+    for cache in run_dir.glob("*.cache.npz"):
+        cache.unlink()
+    code = ("import sys; from pipeline.analysis.tables import analyse; analyse(sys.argv[1], workers=1); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))")
+    done = subprocess.run([sys.executable, "-c", code, str(run_dir)], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
+
+
+def test_long_trials_are_analysed_one_trial_at_a_time_with_the_same_columns(small_run, monkeypatch):
+    """Above DENSE_MAX the per-trial columns are computed trial by trial, each trial's ``G_k`` and its
+    cached ``J_k`` let go: the same columns (to the large path's tolerance) as the batched path."""
+    from pipeline.analysis.tables import fresh_state
+    from pipeline.store.manifest import read_manifest
+    from pipeline.store.rundir import read_design
+
+    manifest = read_manifest(small_run)
+    for name in ("poilc", "ptype", "ddoilc", "ddpilc"):
+        small = fresh_state(name, read_design(small_run, name, manifest).trials, 100)
+        records = read_design(small_run, name, manifest).trials
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(bc, "DENSE_MAX", 0)
+            patch.setattr(sp, "DENSE_MAX", 0)
+            large = fresh_state(name, records, 100)
+        assert all("jacobian" not in rec.trial.__dict__ for rec in records)
+        assert large.same == small.same and large.plant == small.plant
+        for a, b in zip(large.rows, small.rows):
+            for column in bc.TRIAL_COLUMNS:
+                tol = sp.SYMMETRIC_RTOL if column == "contraction_model_rho" else 1e-10
+                assert (a[column] is None) == (b[column] is None), (name, column)
+                if a[column] is not None:
+                    assert a[column] == pytest.approx(b[column], rel=tol), (name, column)
+        for key in small.spans:
+            np.testing.assert_allclose(large.spans[key].worst, small.spans[key].worst, rtol=1e-10)
+
+
+def test_restoring_a_digest_only_gain_takes_the_logged_residual_and_checks_the_digests(tmp_path, monkeypatch):
+    """The analysis restores a digest-only POILC gain without computing its Riccati residual (taken
+    from the log); its ``P`` and ``L`` are still checked against the digests, and ``replay``, which runs
+    the design stage in full, still compares the residual."""
+    import dataclasses
+
+    from pipeline.cli import main
+    from pipeline.execution.trials import run
+    from pipeline.store.log import LogWriter, TOPICS, read_log
+    from pipeline.store.manifest import read_manifest
+    from pipeline.store.rundir import read_design, restore_gains
+    from tests.conftest import small_config
+
+    out = tmp_path / "compact"
+    config, source = small_config(out, "designs=[poilc]", "poilc.gain_storage=digest")
+    run(config, source, show_progress=False)
+    calls = []
+    residual = riccati.residual
+    monkeypatch.setattr(riccati, "residual", lambda *a: calls.append(1) or residual(*a))
+    manifest = read_manifest(out)
+    log = read_design(out, "poilc", manifest, restore=False)
+    restore_gains(manifest, {"poilc": log})
+    assert not calls and all(rec.gain.P.size and rec.gain.L.size for rec in log.trials)
+    monkeypatch.undo()
+    # a residual forged in the log: restoring takes it, replay finds it
+    log = read_log(out / "poilc.mcap")
+    meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}
+    with LogWriter(out / "poilc.mcap", "poilc", meta) as writer:
+        for rec in log.trials:
+            gain = dataclasses.replace(rec.gain, residual=0.5) if rec.trial.trial == 1 else rec.gain
+            for topic, attr in TOPICS.items():
+                writer.write(topic, gain if attr == "gain" else getattr(rec, attr))
+            writer.end_trial()
+    assert main(["replay", str(out)]) != 0
+
+
+def test_a_diagonal_weight_has_its_diagonal_as_eigenvalues():
+    """``poilc.Q``/``R`` given as a number or a diagonal: its smallest eigenvalue is the smallest
+    entry (no eigenvalue decomposition of an N*m x N*m matrix), and a non-positive one is refused
+    naming the key, as for a full matrix."""
+    from stages.errors import ParameterError
+    from stages.laws.poilc import weight_matrix
+
+    assert np.array_equal(weight_matrix(2.0, 4, "poilc.Q"), 2.0 * np.eye(4))
+    assert np.array_equal(weight_matrix([1.0, 3.0], 2, "poilc.R"), np.diag([1.0, 3.0]))
+    for bad in ([1.0, -2.0, 3.0], [0.0, 1.0, 1.0], -1.0):
+        with pytest.raises(ParameterError, match="poilc.Q.*smallest eigenvalue"):
+            weight_matrix(bad, 3, "poilc.Q")
+    with pytest.raises(ParameterError, match="poilc.R.*smallest eigenvalue"):
+        weight_matrix([[1.0, 2.0], [2.0, 1.0]], 2, "poilc.R")  # eigenvalues 3 and -1
