@@ -2,7 +2,8 @@
 
 :func:`span_norms` gives, for a sequence of square matrices ``M_0 .. M_{K-1}``, the
 norm of every product ``M_{j+h} ... M_j`` from ``j = 0`` and the worst over ``j``
-for each span ``h``, exactly (every value is a singular value decomposition's),
+for each span ``h``, exactly (every value is a singular value decomposition's; above
+:data:`DENSE_MAX`, a Gram matrix's largest eigenvalue, see :func:`spectral_norm`),
 while decomposing only the products a Cholesky certificate cannot prove smaller
 than the worst found.  Nothing here knows about ILC: :mod:`pipeline.analysis.bounds`
 applies it to ``I - L_k J_k`` and ``I - J_k L_k``.
@@ -20,7 +21,8 @@ import numpy as np
 #: (memory ``O(n^2)`` instead of ``O(K n^2)``), norms are the square root of the largest
 #: eigenvalue of the Gram matrix (:func:`spectral_norm`), and the spectral radius is found by
 #: Arnoldi iteration (ARPACK), capped at ``ARPACK_MAXITER`` restarts (NaN if it does
-#: not converge).  (Lanczos iteration converges too slowly on the clustered spectra here.)
+#: not converge), unless the matrix is symmetric up to rounding (:func:`norm_and_radius`).
+#: (Lanczos iteration converges too slowly on the clustered spectra here.)
 DENSE_MAX = 400
 
 
