@@ -19,7 +19,7 @@ from pipeline.store.log import read_log
 from pipeline.execution.trials import run
 from stages.design import rollout
 from stages.simulate.plants import LinearPlant
-from tests.conftest import small_config
+from tests.conftest import rewrite_gain, small_config
 
 
 def test_analysis_figures_and_view_need_no_simulator(tmp_path, monkeypatch):
@@ -215,21 +215,10 @@ def test_compact_gain_storage_gives_the_same_tables_and_replays(tmp_path):
 
 
 def test_a_compact_gain_whose_digest_does_not_match_is_refused(tmp_path, capsys):
-    import dataclasses
-
-    from pipeline.store.log import LogWriter, TOPICS
-
     out = tmp_path / "compact"
     config, source = small_config(out, "designs=[poilc]", "poilc.gain_storage=digest")
     run(config, source, show_progress=False)
-    log = read_log(out / "poilc.mcap")
-    meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}
-    with LogWriter(out / "poilc.mcap", "poilc", meta) as writer:
-        for rec in log.trials:
-            gain = dataclasses.replace(rec.gain, L_sha256="0" * 64) if rec.trial.trial == 1 else rec.gain
-            for topic, attr in TOPICS.items():
-                writer.write(topic, gain if attr == "gain" else getattr(rec, attr))
-            writer.end_trial()
+    rewrite_gain(out / "poilc.mcap", "poilc", 1, L_sha256="0" * 64)
     assert main(["analyse", str(out)]) == 2
     err = capsys.readouterr().err
     assert "trial 1" in err and "digests differ" in err

@@ -8,7 +8,6 @@ the report's rows."""
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 
 import numpy as np
@@ -25,9 +24,9 @@ from pipeline.cli import main
 from pipeline.config import load_config
 from pipeline.errors import ConfigError
 from pipeline.execution.trials import run
-from pipeline.store.log import NOT_DECODED, TOPICS, LogWriter, read_log
+from pipeline.store.log import NOT_DECODED, read_log
 from pipeline.store.rundir import cache_path
-from tests.conftest import small_config
+from tests.conftest import rewrite_gain, small_config
 
 DESIGNS = "designs=[poilc, ptype, ddoilc, ddpilc]"
 
@@ -105,14 +104,7 @@ def test_the_cache_is_never_read_for_a_changed_log(small_run, tmp_path, counting
     out = tmp_path / "run"
     shutil.copytree(small_run, out)
     before = analyse(out, workers=1)
-    log = read_log(out / "poilc.mcap")
-    meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}
-    with LogWriter(out / "poilc.mcap", "poilc", meta) as writer:
-        for rec in log.trials:
-            gain = dataclasses.replace(rec.gain, residual=123.0) if rec.trial.trial == 1 else rec.gain
-            for topic, attr in TOPICS.items():
-                writer.write(topic, gain if attr == "gain" else getattr(rec, attr))
-            writer.end_trial()
+    rewrite_gain(out / "poilc.mcap", "poilc", 1, residual=123.0)
     counting["fresh"] = 0
     after = analyse(out, workers=1)
     assert counting["fresh"] == 1  # poilc only; the other designs from their caches

@@ -272,14 +272,11 @@ def test_restoring_a_digest_only_gain_takes_the_logged_residual_and_checks_the_d
     """The analysis restores a digest-only POILC gain without computing its Riccati residual (taken
     from the log); its ``P`` and ``L`` are still checked against the digests, and ``replay``, which runs
     the design stage in full, still compares the residual."""
-    import dataclasses
-
     from pipeline.cli import main
     from pipeline.execution.trials import run
-    from pipeline.store.log import LogWriter, TOPICS, read_log
     from pipeline.store.manifest import read_manifest
     from pipeline.store.rundir import read_design, restore_gains
-    from tests.conftest import small_config
+    from tests.conftest import rewrite_gain, small_config
 
     out = tmp_path / "compact"
     config, source = small_config(out, "designs=[poilc]", "poilc.gain_storage=digest")
@@ -292,15 +289,7 @@ def test_restoring_a_digest_only_gain_takes_the_logged_residual_and_checks_the_d
     restore_gains(manifest, {"poilc": log})
     assert not calls and all(rec.gain.P.size and rec.gain.L.size for rec in log.trials)
     monkeypatch.undo()
-    # a residual forged in the log: restoring takes it, replay finds it
-    log = read_log(out / "poilc.mcap")
-    meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}
-    with LogWriter(out / "poilc.mcap", "poilc", meta) as writer:
-        for rec in log.trials:
-            gain = dataclasses.replace(rec.gain, residual=0.5) if rec.trial.trial == 1 else rec.gain
-            for topic, attr in TOPICS.items():
-                writer.write(topic, gain if attr == "gain" else getattr(rec, attr))
-            writer.end_trial()
+    rewrite_gain(out / "poilc.mcap", "poilc", 1, residual=0.5)  # forged: restoring takes it, replay finds it
     assert main(["replay", str(out)]) != 0
 
 
