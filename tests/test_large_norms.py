@@ -307,3 +307,19 @@ def test_a_diagonal_weight_has_its_diagonal_as_eigenvalues():
             weight_matrix(bad, 3, "poilc.Q")
     with pytest.raises(ParameterError, match="poilc.R.*smallest eigenvalue"):
         weight_matrix([[1.0, 2.0], [2.0, 1.0]], 2, "poilc.R")  # eigenvalues 3 and -1
+
+
+def test_a_large_analysis_is_not_extended_but_made_afresh(small_run, monkeypatch):
+    """Large matrices keep no running product: the analysis of a grown log is made afresh (before
+    any of the new trials' matrices are formed), not extended."""
+    from pipeline.analysis.tables import extended_state, fresh_state
+    from pipeline.store.manifest import read_manifest
+    from pipeline.store.rundir import read_design
+
+    records = read_design(small_run, "poilc", read_manifest(small_run)).trials
+    monkeypatch.setattr(bc, "DENSE_MAX", 0)
+    monkeypatch.setattr(sp, "DENSE_MAX", 0)
+    state = fresh_state("poilc", records[:3], 100)
+    assert state.spans["42"].running is None
+    monkeypatch.setattr(bc, "per_trial", lambda *a, **k: pytest.fail("no new trial's columns computed"))
+    assert extended_state(state, "poilc", records, [""] * len(records)) is None

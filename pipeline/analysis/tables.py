@@ -251,6 +251,8 @@ def extended_state(state, name: str, records: list, digests: list[str], rule: Up
     start = max(0, min(K - 1, K - H + 1))  # the earliest trial needed: spans, and the one before a new trial
     if K == 0 or K2 <= K or any(rec is None for rec in records[start:]):
         return None
+    if state.spans and any(s.running is None for s in state.spans.values()):
+        return None  # large matrices keep no running product (their chains formed one at a time): afresh
     rows = _rows(name, records, K)
     lifted = lifted_trials(name, records[start:], rule)
     spans = state.spans
