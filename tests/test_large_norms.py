@@ -323,3 +323,38 @@ def test_a_large_analysis_is_not_extended_but_made_afresh(small_run, monkeypatch
     assert state.spans["42"].running is None
     monkeypatch.setattr(bc, "per_trial", lambda *a, **k: pytest.fail("no new trial's columns computed"))
     assert extended_state(state, "poilc", records, [""] * len(records)) is None
+
+
+def test_a_gram_matrix_equal_to_the_identity_up_to_rounding_falls_back_to_the_decomposition():
+    """LAPACK's syevr fails ("Internal Error") on a Gram matrix that is ``I`` up to rounding, such as
+    P-type's ``I - alpha J`` with a tiny ``alpha``: the norm is then the decomposition's."""
+    rng = np.random.default_rng(0)
+    n = 450
+    J = np.tril(rng.standard_normal((n, n)))
+    M = bc.identity_minus(1e-18 * np.eye(n), J)
+    assert n > sp.DENSE_MAX
+    assert sp.spectral_norm(M) == _svd_norm(M)
+    Q = np.linalg.qr(rng.standard_normal((n, n)))[0]  # orthogonal: its Gram matrix is I up to rounding
+    assert sp.spectral_norm(Q) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_a_tiny_matrix_that_is_not_symmetric_is_not_taken_as_symmetric(monkeypatch):
+    """The asymmetry of entries whose squares underflow is measured scaled: a nilpotent matrix of
+    entries near 1e-200 is not symmetric, and its norm is its largest singular value."""
+    rng = np.random.default_rng(1)
+    M = np.triu(rng.standard_normal((20, 20)), 1) * 1e-200
+    monkeypatch.setattr(sp, "DENSE_MAX", 4)
+    norm, radius = sp.norm_and_radius(M)
+    assert norm == pytest.approx(_svd_norm(M), rel=sp.GRAM_NORM_RTOL)
+    assert radius < 0.5 * norm  # (nilpotent: 0; the Arnoldi iteration of so ill-conditioned eigenvalues gives 1e-2)
+
+
+@pytest.mark.parametrize("batched", [True, False])
+def test_a_certificate_of_a_non_finite_gram_or_an_overflowing_bound_is_refused(batched, monkeypatch):
+    """NaN or inf in a Gram matrix certifies nothing (LAPACK's dpotrf succeeds on NaN), and neither does
+    a bound whose square overflows (it raised OverflowError)."""
+    if not batched:
+        monkeypatch.setattr(sp, "_batched_cholesky", lambda: None)
+    grams = np.array([[[np.nan, 0.0], [0.0, 0.1]], [[np.inf, 0.0], [0.0, 0.1]], [[0.1, 0.0], [0.0, 0.1]]])
+    assert sp.certified_below(grams, 1.0).tolist() == [False, False, True]
+    assert not sp.certified_below(grams[2:], 1e200).any()

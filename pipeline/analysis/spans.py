@@ -63,7 +63,10 @@ def spectral_norm(M: np.ndarray) -> float:
         return scale * spectral_norm(M / scale)
     G = M.T @ M if M.shape[1] <= M.shape[0] else M @ M.T
     n = G.shape[0]
-    top = eigh(G, eigvals_only=True, subset_by_index=[n - 1, n - 1], overwrite_a=True, check_finite=False)[0]
+    try:
+        top = eigh(G, eigvals_only=True, subset_by_index=[n - 1, n - 1], overwrite_a=True, check_finite=False)[0]
+    except np.linalg.LinAlgError:  # syevr fails ("Internal Error") on a Gram matrix equal to I up to rounding
+        return float(np.linalg.svd(M, compute_uv=False)[0])
     return float(np.sqrt(max(top, 0.0)))
 
 
@@ -105,13 +108,16 @@ def norm_and_radius(M: np.ndarray) -> tuple[float, float]:
     n = M.shape[0]
     if n <= DENSE_MAX or M.shape[1] != n or not np.all(np.isfinite(M)):
         return spectral_norm(M), spectral_radius(M)
-    E = M - M.T
-    E *= 0.5
-    asymmetry = float(np.linalg.norm(E))
+    E = 0.5 * M
+    E -= 0.5 * M.T
+    asymmetry = float(frobenius(E[None])[0])  # (scaled where its squares would underflow or overflow)
     del E
-    S = M + M.T
-    S *= 0.5
-    lam = np.linalg.eigvalsh(S)
+    S = 0.5 * M
+    S += 0.5 * M.T
+    try:
+        lam = np.linalg.eigvalsh(S)
+    except np.linalg.LinAlgError:
+        return spectral_norm(M), spectral_radius(M)
     norm = float(max(abs(lam[0]), abs(lam[-1])))
     if 2 * n * asymmetry <= SYMMETRIC_RTOL * norm:
         return norm, norm
@@ -199,7 +205,8 @@ def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> n
         return out
     A = -np.asarray(grams, dtype=float)
     n = A.shape[-1]
-    t = (bound * (1.0 - skip_margin(n))) ** 2
+    with np.errstate(over="ignore"):  # a bound whose square overflows certifies nothing
+        t = float(np.square(np.float64(bound) * (1.0 - skip_margin(n))))
     if not (np.isfinite(t) and t > np.finfo(float).tiny / np.finfo(float).eps):  # t far from subnormal
         return out
     diagonal = np.arange(n)
@@ -212,7 +219,8 @@ def certified_below(grams: np.ndarray | Sequence[np.ndarray], bound: float) -> n
     from scipy.linalg import lapack
 
     potrf = lapack.dpotrf
-    for i in range(len(A)):  # one LAPACK call each
+    finite = np.all(np.isfinite(A), axis=(-2, -1))  # (LAPACK's dpotrf "succeeds" on NaN)
+    for i in np.flatnonzero(finite):  # one LAPACK call each
         # A[i].T is A[i]'s Fortran-ordered view (no copy); its upper triangle is A[i]'s lower one
         out[i] = potrf(A[i].T, lower=0, clean=0, overwrite_a=1)[1] == 0
     return out
