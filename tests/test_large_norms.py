@@ -358,3 +358,72 @@ def test_a_certificate_of_a_non_finite_gram_or_an_overflowing_bound_is_refused(b
     grams = np.array([[[np.nan, 0.0], [0.0, 0.1]], [[np.inf, 0.0], [0.0, 0.1]], [[0.1, 0.0], [0.0, 0.1]]])
     assert sp.certified_below(grams, 1.0).tolist() == [False, False, True]
     assert not sp.certified_below(grams[2:], 1e200).any()
+
+
+@pytest.mark.parametrize("rule", [[], ["update.learning_rate=0.5"]])
+def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices(rule, tmp_path, monkeypatch):
+    """Restoring a digest-only POILC gain (the exact solver's SVD of ``H = Q^{1/2} G R^{-1/2}``) gives
+    ``||G_k||``, ``||L_k||``, ``||I - G_k L_k||`` and its spectral radius from the singular values:
+    above DENSE_MAX these are taken (no norm of those matrices computed) and equal, to 1e-12, what the
+    same run logged in full gives from the matrices; at the case study's size they are not taken.
+    Under an update rule the learning matrix is the rule's, ``a_k L_k``: only ``||G_k||`` is taken."""
+    from pipeline.analysis.tables import fresh_state
+    from pipeline.execution.trials import run
+    from pipeline.store.manifest import read_manifest
+    from pipeline.store.rundir import read_design
+    from stages.update import update_rule
+    from tests.conftest import small_config
+
+    states = {}
+    for storage in ("full", "digest"):
+        out = tmp_path / storage
+        config, source = small_config(out, "designs=[poilc]", f"poilc.gain_storage={storage}", *rule)
+        run(config, source, show_progress=False)
+        records = read_design(out, "poilc", read_manifest(out), restore=True).trials
+        assert set().union(*(rec.known for rec in records)) == (set(bc.KNOWN_COLUMNS) if storage == "digest" else set())
+        update = update_rule(config.update, config.N)
+        assert (update is None) == (not rule)
+        states[storage, "small"] = fresh_state("poilc", records, 100, rule=update)
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(bc, "DENSE_MAX", 0)
+            patch.setattr(sp, "DENSE_MAX", 0)
+            if storage == "digest" and not rule:
+                patch.setattr(bc, "norm_and_radius", lambda M: pytest.fail("a known contraction computed again"))
+            states[storage, "large"] = fresh_state("poilc", records, 100, rule=update)
+    for column in bc.KNOWN_COLUMNS:
+        full = [row[column] for row in states["full", "large"].rows]
+        known = [row[column] for row in states["digest", "large"].rows]
+        np.testing.assert_allclose(known, full, rtol=1e-12, err_msg=column)
+        assert [r[column] for r in states["digest", "small"].rows] == [r[column] for r in states["full", "small"].rows]
+
+
+@pytest.mark.parametrize("Q", ["scalar", "diagonal"])
+def test_the_spectral_norms_of_the_exact_solution(Q):
+    """``spectral_norms`` against the matrices themselves: the radius for any weights, the norms of
+    ``I - G L``, ``G`` and ``L`` only for scalar weights; nothing from the value iteration."""
+    from stages.laws.poilc import spectral_norms
+
+    rng = np.random.default_rng(9)
+    n = 14
+    G = np.tril(rng.standard_normal((n, n))) / np.sqrt(n) + 0.3 * np.eye(n)
+    Qm = 2.0 * np.eye(n) if Q == "scalar" else np.diag(np.linspace(0.5, 4.0, n))
+    R = 5.0 * np.eye(n)
+    sol = riccati.solve_exact(G, Qm, R, 0.99)
+    known = spectral_norms(sol, Qm, R)
+    M = bc.identity_minus(G, sol.L)
+    assert known["contraction_model_rho"] == pytest.approx(_radius(M), rel=1e-12)
+    if Q == "scalar":
+        assert known["contraction_model"] == pytest.approx(_svd_norm(M), rel=1e-12)
+        assert known["norm_G"] == pytest.approx(_svd_norm(G), rel=1e-12)
+        assert known["norm_L"] == pytest.approx(_svd_norm(sol.L), rel=1e-12)
+    else:
+        assert set(known) == {"contraction_model_rho"}
+    assert spectral_norms(riccati.solve_iteration(G, Qm, R, 0.99), Qm, R) == {}
+    wide = np.hstack([G, G])  # N*m < N*l: no complement; tall: the complement's eigenvalue 1
+    for H in (wide, wide.T):
+        Rh, Qh = 5.0 * np.eye(H.shape[1]), 2.0 * np.eye(H.shape[0])
+        s = riccati.solve_exact(H, Qh, Rh, 0.99)
+        got = spectral_norms(s, Qh, Rh)
+        M = bc.identity_minus(H, s.L)
+        assert got["contraction_model_rho"] == pytest.approx(_radius(M), rel=1e-12)
+        assert got["contraction_model"] == pytest.approx(_svd_norm(M), rel=1e-12)

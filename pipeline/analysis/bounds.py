@@ -42,7 +42,7 @@ envelope of every logged product.  The condition is reported to hold when
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -68,7 +68,10 @@ def identity_minus(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class TrialMatrices:
-    """The lifted quantities of one trial: ``G_k`` (None without a model), ``L_k``, ``J_k``, ``d_k``."""
+    """The lifted quantities of one trial: ``G_k`` (None without a model), ``L_k``, ``J_k``, ``d_k``;
+    ``known``: per-trial columns already computed from a decomposition of the design's
+    (:data:`KNOWN_COLUMNS`; taken for matrices above ``DENSE_MAX`` only, so that the case study's
+    values never depend on how its gains were logged)."""
 
     G: np.ndarray | None
     L: np.ndarray
@@ -77,6 +80,27 @@ class TrialMatrices:
     u: np.ndarray
     y: np.ndarray
     e: np.ndarray
+    known: dict = field(default_factory=dict)
+
+
+#: the per-trial columns a design may give from its own decomposition (:attr:`TrialMatrices.known`)
+KNOWN_COLUMNS = ("contraction_model", "contraction_model_rho", "norm_G", "norm_L")
+
+
+def _take_known(out: dict[str, np.ndarray], trials: Sequence["TrialMatrices"], ks: list[int],
+                column: str) -> list[int]:
+    """Fill ``out[column]`` of the trials ``ks`` whose value is known (large matrices only); the
+    others, still to compute."""
+    first = trials[ks[0]] if ks else None
+    if first is None or max(first.L.shape) <= DENSE_MAX:
+        return ks
+    todo = []
+    for k in ks:
+        if column in trials[k].known:
+            out[column][k] = trials[k].known[column]
+        else:
+            todo.append(k)
+    return todo
 
 
 def _finite_only(fn):
@@ -118,13 +142,15 @@ def per_trial(trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None 
     if with_model:
         _model_contraction(out, trials, with_model)
         out["model_error_jacobian"][with_model] = _norms([trials[k].J - trials[k].G for k in with_model])
-        out["norm_G"][with_model] = _norms([trials[k].G for k in with_model])
+        _norm_G(out, trials, with_model)
     for k, t in enumerate(trials):
         if t.d is not None:
             out["norm_d"][k] = float(np.linalg.norm(t.d))
     out["contraction_plant_input"][:] = _norms(M42)
     out["contraction_plant"][:] = out["contraction_plant_input"] if M50 is M42 else _norms(M50)
-    out["norm_L"][:] = _norms([t.L for t in trials])
+    todo = _take_known(out, trials, list(range(K)), "norm_L")
+    if todo:
+        out["norm_L"][todo] = _norms([trials[k].L for k in todo])
     out["norm_J"][:] = _norms([t.J for t in trials])
     with np.errstate(all="ignore"):  # NaN for a non-finite J_k
         out["norm_d_tilde"][:] = [float(np.linalg.norm(t.y - t.J @ t.u)) for t in trials]
@@ -134,9 +160,16 @@ def per_trial(trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None 
     return out
 
 
+def _norm_G(out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], with_model: list[int]) -> None:
+    todo = _take_known(out, trials, with_model, "norm_G")
+    if todo:
+        out["norm_G"][todo] = _norms([trials[k].G for k in todo])
+
+
 def _model_contraction(out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], with_model: list[int]) -> None:
     """``contraction_model`` and ``contraction_model_rho``, ``||I - G_k L_k||`` and its spectral radius:
-    batched for small matrices, one matrix at a time (:func:`norm_and_radius`) for large ones."""
+    batched for small matrices, one matrix at a time (:func:`norm_and_radius`) for large ones, both
+    taken from :attr:`TrialMatrices.known` where the design gave them."""
     first = trials[with_model[0]]
     if first.G.shape[0] <= DENSE_MAX:
         M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
@@ -144,8 +177,14 @@ def _model_contraction(out: dict[str, np.ndarray], trials: Sequence[TrialMatrice
         out["contraction_model_rho"][with_model] = _radii(M)
         return
     for k in with_model:
+        known = trials[k].known
+        if "contraction_model" in known and "contraction_model_rho" in known:
+            out["contraction_model"][k], out["contraction_model_rho"][k] = known["contraction_model"], known["contraction_model_rho"]
+            continue
         M = identity_minus(trials[k].G, trials[k].L)
-        out["contraction_model"][k], out["contraction_model_rho"][k] = norm_and_radius(M) if np.all(np.isfinite(M)) else (np.nan, np.nan)
+        norm, radius = norm_and_radius(M) if np.all(np.isfinite(M)) else (np.nan, np.nan)
+        out["contraction_model"][k] = known.get("contraction_model", norm)
+        out["contraction_model_rho"][k] = known.get("contraction_model_rho", radius)
 
 
 #: the per-trial columns that need the plant's Jacobian ``J_k`` (null for measured trials)
@@ -163,11 +202,13 @@ def per_trial_without_plant(trials: Sequence[TrialMatrices]) -> dict[str, np.nda
     with_model = [k for k, t in enumerate(trials) if t.G is not None]
     if with_model:
         _model_contraction(out, trials, with_model)
-        out["norm_G"][with_model] = _norms([trials[k].G for k in with_model])
+        _norm_G(out, trials, with_model)
     for k, t in enumerate(trials):
         if t.d is not None:
             out["norm_d"][k] = float(np.linalg.norm(t.d))
-    out["norm_L"][:] = _norms([t.L for t in trials])
+    todo = _take_known(out, trials, list(range(K)), "norm_L")
+    if todo:
+        out["norm_L"][todo] = _norms([trials[k].L for k in todo])
     out["norm_u"][:] = [float(np.linalg.norm(t.u)) for t in trials]
     out["norm_y"][:] = [float(np.linalg.norm(t.y)) for t in trials]
     out["norm_e"][:] = [float(np.linalg.norm(t.e)) for t in trials]

@@ -96,12 +96,14 @@ def lifted_trials(name: str, records: list[TrialRecord], rule: UpdateRule | None
 def _trial_matrices(spec, rec: TrialRecord, rule: UpdateRule | None) -> bc.TrialMatrices:
     G, L = spec.lifted(rec.trial, rec.model, rec.gain)
     t = rec.trial
+    known = dict(rec.known)
     if rule is not None:
         L = rule.effective_gain(L, t.trial, t.u.shape[1])
+        known = {k: v for k, v in known.items() if k == "norm_G"}  # the others are of the design's own L_k
     d = getattr(rec.gain, "d", None)
     J = None if is_measured(t) else t.jacobian  # a measured plant's Jacobian is not known
     y, e = true_output(rec)
-    return bc.TrialMatrices(G=G, L=L, J=J, d=d, u=t.u.reshape(-1), y=y.reshape(-1), e=e.reshape(-1))
+    return bc.TrialMatrices(G=G, L=L, J=J, d=d, u=t.u.reshape(-1), y=y.reshape(-1), e=e.reshape(-1), known=known)
 
 
 def _large_trial_columns(name: str, records: list[TrialRecord], rule: UpdateRule | None):

@@ -210,6 +210,9 @@ class TrialRecord:
     measurement: Artifact | None = None
     #: a simulated trial's uncertainty as drawn (:class:`stages.simulate.Realisation`); None when noise-free
     uncertainty: Artifact | None = None
+    #: not logged: per-trial analysis columns the restoration of a digest-only gain computed on the
+    #: way (:meth:`stages.laws.base.Design.restore`; POILC: norms from its decomposition)
+    known: dict = field(default_factory=dict, compare=False)
 
 
 @dataclass

@@ -513,15 +513,21 @@ def restored_gain(design: Design, rec, log: DesignLog) -> Artifact:
     """The gain of ``rec`` with every matrix: a digest-only logged gain (``P``, ``L`` as SHA-256
     digests) is recomputed by the design stage from the logged model (:meth:`Design.restore`) and
     must match its digests."""
+    return _restored(design, rec, log)[0]
+
+
+def _restored(design: Design, rec, log: DesignLog) -> tuple[Artifact, dict[str, float]]:
+    """:func:`restored_gain` and the per-trial columns its restoration computed (``{}`` for a gain
+    logged in full)."""
     gain = rec.gain
     if not gain.digest_only:
-        return gain
-    new = design.restore(rec.model, gain)
+        return gain, {}
+    new, known = design.restore(rec.model, gain)
     if new.for_log() != gain:
         raise LogError(f"{log.path}: design {log.design!r}: trial {rec.trial.trial}: the design stage does not give "
                        "back the logged P and L bit for bit (their digests differ); the environment differs from the "
                        "run's, or the log was altered")
-    return new
+    return new, known
 
 
 def restore_gains(manifest: Manifest, logs: dict[str, DesignLog]) -> None:
@@ -534,4 +540,4 @@ def restore_gains(manifest: Manifest, logs: dict[str, DesignLog]) -> None:
         first = decoded[0].trial
         with blas_limits(lifted_size(*first.u.shape, first.y.shape[1])):
             for rec in decoded:
-                rec.gain = restored_gain(built, rec, log)
+                rec.gain, rec.known = _restored(built, rec, log)

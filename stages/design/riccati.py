@@ -51,13 +51,17 @@ SOLVERS = ("exact", "iteration")
 
 @dataclass(frozen=True)
 class RiccatiSolution:
-    """``P``: ``(N*m, N*m)``, ``L``: ``(N*l, N*m)``, the relative residual, iterations (0 for exact)."""
+    """``P``: ``(N*m, N*m)``, ``L``: ``(N*l, N*m)``, the relative residual, iterations (0 for exact);
+    for ``exact``, ``s`` and ``p``: the singular values of ``H = Q^{1/2} G R^{-1/2}`` (descending)
+    and the roots ``p`` of the scalar Riccati equations (None for ``iteration``)."""
 
     P: np.ndarray
     L: np.ndarray
     residual: float
     iterations: int
     converged: bool = True
+    s: np.ndarray | None = None
+    p: np.ndarray | None = None
 
 
 def _is_diagonal(M: np.ndarray) -> bool:
@@ -206,7 +210,7 @@ def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float, with_
         L = (Rih @ (Vt.T * (s * p / (1.0 + s**2 * p)))) @ (U.T @ Qh)
     P = 0.5 * (P + P.T)
     res = residual(P, G, Q, R, gamma) if with_residual else float("nan")
-    return RiccatiSolution(P=P, L=L, residual=res, iterations=0)
+    return RiccatiSolution(P=P, L=L, residual=res, iterations=0, s=s, p=p)
 
 
 def solve_iteration(

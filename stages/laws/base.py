@@ -77,11 +77,13 @@ class Design(ABC):
     def update(self, trial: Trial, gain: Artifact) -> NextInput:
         """The next input from the trial's input and error and the gain."""
 
-    def restore(self, model: Artifact, logged: Artifact) -> Artifact:
+    def restore(self, model: Artifact, logged: Artifact) -> tuple[Artifact, dict[str, float]]:
         """The full gain of a trial whose ``logged`` gain is digest-only (:meth:`Artifact.digest_only`):
         the design stage on ``model`` again, by default; a design may take from ``logged`` what
-        needs no recomputing to check the digests (POILC: its Riccati residual)."""
-        return self.design(model)
+        needs no recomputing to check the digests (POILC: its Riccati residual).  With it, the
+        per-trial analysis columns (``metrics.parquet`` names) the design computed on the way
+        (POILC: norms from its decomposition), ``{}`` by default."""
+        return self.design(model), {}
 
 
 #: ``lifted(trial, model, gain) -> (G, L)``: the design's lifted model ``G_k``

@@ -263,16 +263,18 @@ class Poilc(Design):
         return ""
 
     def design(self, model: KoopmanModel) -> PoilcGain:
-        return self._design(model)
+        return self._design(model)[0]
 
-    def restore(self, model: KoopmanModel, logged: PoilcGain) -> PoilcGain:
+    def restore(self, model: KoopmanModel, logged: PoilcGain) -> tuple[PoilcGain, dict[str, float]]:
         """The design stage on ``model`` with the Riccati residual taken from the ``logged`` gain
         instead of computed (a third of the time at ``N*m = 2000``): ``P`` and ``L`` are still
         computed and checked against the logged digests (:func:`pipeline.store.rundir.restored_gain`),
-        and ``replay`` recomputes the residual."""
-        return self._design(model, residual=logged.residual)
+        and ``replay`` recomputes the residual.  With the ``exact`` solver, the norms its singular
+        value decomposition gives (:func:`spectral_norms`)."""
+        gain, sol = self._design(model, residual=logged.residual)
+        return gain, spectral_norms(sol, self.Q, self.R)
 
-    def _design(self, model: KoopmanModel, residual: float | None = None) -> PoilcGain:
+    def _design(self, model: KoopmanModel, residual: float | None = None):
         p = self.params
         markov = markov_blocks(model.A, model.B, model.C, self.N)
         d = free_response(model.A, model.C, model.z0, self.N)
@@ -288,14 +290,46 @@ class Poilc(Design):
         if not (np.all(np.isfinite(sol.L)) and np.all(np.isfinite(sol.P))):
             raise RiccatiError(model.trial, f"{p.solver} solver returned non-finite P or L")
         compact = p.gain_storage == "digest" or (p.gain_storage == "auto" and sol.P.shape[0] > GAIN_STORAGE_AUTO_MAX)
-        return PoilcGain(
+        gain = PoilcGain(
             trial=model.trial, markov=markov, d=d, P=sol.P, L=sol.L, solver=p.solver,
             residual=sol.residual if residual is None else residual, iterations=sol.iterations, gamma=p.gamma,
             P_sha256=array_digest(sol.P), L_sha256=array_digest(sol.L), compact=compact,
         )
+        return gain, sol
 
     def update(self, trial: Trial, gain: PoilcGain) -> NextInput:
         return NextInput(trial=trial.trial, u=lifted_update(trial.u, trial.e, gain.L))
+
+
+def _scalar(W: np.ndarray) -> float | None:
+    """``w`` when the weight is ``w I``, else None."""
+    d = np.diag(W)
+    return float(d[0]) if d.size and not np.any(W - d[0] * np.eye(len(d))) else None
+
+
+def spectral_norms(sol, Q: np.ndarray, R: np.ndarray) -> dict[str, float]:
+    """The per-trial columns the ``exact`` solver's decomposition gives (``{}`` for ``iteration``, or
+    where they do not follow from it): with ``H = Q^{1/2} G R^{-1/2} = U diag(s) V^T`` and
+    ``L = R^{-1/2} V diag(s p / (1 + s^2 p)) U^T Q^{1/2}``,
+    ``I - G L = Q^{-1/2} (I - U diag(s^2 p / (1 + s^2 p)) U^T) Q^{1/2}``, whose eigenvalues are
+    ``1 / (1 + s^2 p)`` (and 1 on the complement of ``range(U)``): its spectral radius for any
+    weights, and its norm when ``Q = q I``; with ``R = r I`` too, ``||G|| = sqrt(r/q) s_max`` and
+    ``||L|| = sqrt(q/r) max(s p / (1 + s^2 p))``.  Equal to the norms of the computed matrices up to
+    their rounding (``tests/test_large_norms.py``: within ``1e-12``)."""
+    if sol.s is None or sol.p is None:
+        return {}
+    s, p = np.asarray(sol.s, dtype=float), np.asarray(sol.p, dtype=float)
+    contraction = 1.0 / (1.0 + s**2 * p)
+    complement = Q.shape[0] > len(s)  # directions outside range(U): eigenvalue 1
+    radius = float(max(np.max(contraction, initial=0.0), 1.0 if complement else 0.0))
+    out = {"contraction_model_rho": radius}
+    q, r = _scalar(Q), _scalar(R)
+    if q is not None:
+        out["contraction_model"] = radius
+        if r is not None:
+            out["norm_G"] = float(np.sqrt(r / q) * np.max(s, initial=0.0))
+            out["norm_L"] = float(np.sqrt(q / r) * np.max(s * p / (1.0 + s**2 * p), initial=0.0))
+    return out
 
 
 def lifted_dimension(lp: LiftingParams, n: int, l: int, m: int) -> int:  # noqa: E741
