@@ -360,13 +360,15 @@ def test_a_certificate_of_a_non_finite_gram_or_an_overflowing_bound_is_refused(b
     assert not sp.certified_below(grams[2:], 1e200).any()
 
 
-@pytest.mark.parametrize("rule", [[], ["update.learning_rate=0.5"]])
-def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices(rule, tmp_path, monkeypatch):
+@pytest.mark.parametrize("sets", [[], ["update.learning_rate=0.5"], ["poilc.R=1e-10"], ["poilc.Q=1e-160", "poilc.R=1e150"]])
+def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices(sets, tmp_path):
     """Restoring a digest-only POILC gain (the exact solver's SVD of ``H = Q^{1/2} G R^{-1/2}``) gives
-    ``||G_k||``, ``||L_k||``, ``||I - G_k L_k||`` and its spectral radius from the singular values:
-    above DENSE_MAX these are taken (no norm of those matrices computed) and equal, to 1e-12, what the
-    same run logged in full gives from the matrices; at the case study's size they are not taken.
-    Under an update rule the learning matrix is the rule's, ``a_k L_k``: only ``||G_k||`` is taken."""
+    ``||G_k||`` and ``||L_k||`` from the singular values: above DENSE_MAX these are taken (no norm of
+    those matrices computed) and every per-trial column equals, to 1e-12, what the same run logged
+    in full gives from the matrices, also for an ill-conditioned ``G`` (``poilc.R = 1e-10``: the
+    contraction ``||I - G_k L_k||`` is always the matrices', as its verdict must be) and weights
+    whose ratio overflows; at the case study's size nothing is taken. Under an update rule the
+    learning matrix is the rule's, ``a_k L_k``: only ``||G_k||`` is taken."""
     from pipeline.analysis.tables import fresh_state
     from pipeline.execution.trials import run
     from pipeline.store.manifest import read_manifest
@@ -377,30 +379,34 @@ def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices
     states = {}
     for storage in ("full", "digest"):
         out = tmp_path / storage
-        config, source = small_config(out, "designs=[poilc]", f"poilc.gain_storage={storage}", *rule)
+        config, source = small_config(out, "designs=[poilc]", f"poilc.gain_storage={storage}", *sets)
         run(config, source, show_progress=False)
         records = read_design(out, "poilc", read_manifest(out), restore=True).trials
         assert set().union(*(rec.known for rec in records)) == (set(bc.KNOWN_COLUMNS) if storage == "digest" else set())
         update = update_rule(config.update, config.N)
-        assert (update is None) == (not rule)
         states[storage, "small"] = fresh_state("poilc", records, 100, rule=update)
         with pytest.MonkeyPatch.context() as patch:
             patch.setattr(bc, "DENSE_MAX", 0)
             patch.setattr(sp, "DENSE_MAX", 0)
-            if storage == "digest" and not rule:
-                patch.setattr(bc, "norm_and_radius", lambda M: pytest.fail("a known contraction computed again"))
+            if storage == "digest":
+                computed = []
+                norms = bc._norms
+                patch.setattr(bc, "_norms", lambda stack: computed.append(len(stack)) or norms(stack))
             states[storage, "large"] = fresh_state("poilc", records, 100, rule=update)
-    for column in bc.KNOWN_COLUMNS:
-        full = [row[column] for row in states["full", "large"].rows]
-        known = [row[column] for row in states["digest", "large"].rows]
+    # the digest log's analysis computed no norm of G_k (and of L_k unless a rule changes it)
+    assert sum(computed) == (5 if update is not None else 4) * len(records)
+    for column in bc.TRIAL_COLUMNS:
+        full = np.array([np.nan if row[column] is None else row[column] for row in states["full", "large"].rows])
+        known = np.array([np.nan if row[column] is None else row[column] for row in states["digest", "large"].rows])
         np.testing.assert_allclose(known, full, rtol=1e-12, err_msg=column)
+        assert np.isfinite(known).tolist() == np.isfinite(full).tolist(), column
         assert [r[column] for r in states["digest", "small"].rows] == [r[column] for r in states["full", "small"].rows]
 
 
 @pytest.mark.parametrize("Q", ["scalar", "diagonal"])
 def test_the_spectral_norms_of_the_exact_solution(Q):
-    """``spectral_norms`` against the matrices themselves: the radius for any weights, the norms of
-    ``I - G L``, ``G`` and ``L`` only for scalar weights; nothing from the value iteration."""
+    """``spectral_norms`` against the matrices themselves, for scalar weights only; tall and wide
+    ``G``; nothing from the value iteration."""
     from stages.laws.poilc import spectral_norms
 
     rng = np.random.default_rng(9)
@@ -410,20 +416,23 @@ def test_the_spectral_norms_of_the_exact_solution(Q):
     R = 5.0 * np.eye(n)
     sol = riccati.solve_exact(G, Qm, R, 0.99)
     known = spectral_norms(sol, Qm, R)
-    M = bc.identity_minus(G, sol.L)
-    assert known["contraction_model_rho"] == pytest.approx(_radius(M), rel=1e-12)
     if Q == "scalar":
-        assert known["contraction_model"] == pytest.approx(_svd_norm(M), rel=1e-12)
         assert known["norm_G"] == pytest.approx(_svd_norm(G), rel=1e-12)
         assert known["norm_L"] == pytest.approx(_svd_norm(sol.L), rel=1e-12)
     else:
-        assert set(known) == {"contraction_model_rho"}
+        assert known == {}
     assert spectral_norms(riccati.solve_iteration(G, Qm, R, 0.99), Qm, R) == {}
-    wide = np.hstack([G, G])  # N*m < N*l: no complement; tall: the complement's eigenvalue 1
+    wide = np.hstack([G, G])
     for H in (wide, wide.T):
         Rh, Qh = 5.0 * np.eye(H.shape[1]), 2.0 * np.eye(H.shape[0])
         s = riccati.solve_exact(H, Qh, Rh, 0.99)
         got = spectral_norms(s, Qh, Rh)
-        M = bc.identity_minus(H, s.L)
-        assert got["contraction_model_rho"] == pytest.approx(_radius(M), rel=1e-12)
-        assert got["contraction_model"] == pytest.approx(_svd_norm(M), rel=1e-12)
+        assert got["norm_G"] == pytest.approx(_svd_norm(H), rel=1e-12)
+        assert got["norm_L"] == pytest.approx(_svd_norm(s.L), rel=1e-12)
+    # an ill-conditioned G (an identified model of spectral radius 1.8 over 50 samples): still exact
+    a = 0.1 * 1.8 ** np.arange(50)
+    G = np.array([[a[i - j] if i >= j else 0.0 for j in range(50)] for i in range(50)])
+    s = riccati.solve_exact(G, np.eye(50), 5.0 * np.eye(50), 0.99)
+    got = spectral_norms(s, np.eye(50), 5.0 * np.eye(50))
+    assert got["norm_G"] == pytest.approx(_svd_norm(G), rel=1e-12)
+    assert got["norm_L"] == pytest.approx(_svd_norm(s.L), rel=1e-12)

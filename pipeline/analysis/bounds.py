@@ -84,7 +84,7 @@ class TrialMatrices:
 
 
 #: the per-trial columns a design may give from its own decomposition (:attr:`TrialMatrices.known`)
-KNOWN_COLUMNS = ("contraction_model", "contraction_model_rho", "norm_G", "norm_L")
+KNOWN_COLUMNS = ("norm_G", "norm_L")
 
 
 def _take_known(out: dict[str, np.ndarray], trials: Sequence["TrialMatrices"], ks: list[int],
@@ -168,8 +168,7 @@ def _norm_G(out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], with_mo
 
 def _model_contraction(out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], with_model: list[int]) -> None:
     """``contraction_model`` and ``contraction_model_rho``, ``||I - G_k L_k||`` and its spectral radius:
-    batched for small matrices, one matrix at a time (:func:`norm_and_radius`) for large ones, both
-    taken from :attr:`TrialMatrices.known` where the design gave them."""
+    batched for small matrices, one matrix at a time (:func:`norm_and_radius`) for large ones."""
     first = trials[with_model[0]]
     if first.G.shape[0] <= DENSE_MAX:
         M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
@@ -177,14 +176,8 @@ def _model_contraction(out: dict[str, np.ndarray], trials: Sequence[TrialMatrice
         out["contraction_model_rho"][with_model] = _radii(M)
         return
     for k in with_model:
-        known = trials[k].known
-        if "contraction_model" in known and "contraction_model_rho" in known:
-            out["contraction_model"][k], out["contraction_model_rho"][k] = known["contraction_model"], known["contraction_model_rho"]
-            continue
         M = identity_minus(trials[k].G, trials[k].L)
-        norm, radius = norm_and_radius(M) if np.all(np.isfinite(M)) else (np.nan, np.nan)
-        out["contraction_model"][k] = known.get("contraction_model", norm)
-        out["contraction_model_rho"][k] = known.get("contraction_model_rho", radius)
+        out["contraction_model"][k], out["contraction_model_rho"][k] = norm_and_radius(M) if np.all(np.isfinite(M)) else (np.nan, np.nan)
 
 
 #: the per-trial columns that need the plant's Jacobian ``J_k`` (null for measured trials)

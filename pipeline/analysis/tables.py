@@ -99,7 +99,7 @@ def _trial_matrices(spec, rec: TrialRecord, rule: UpdateRule | None) -> bc.Trial
     known = dict(rec.known)
     if rule is not None:
         L = rule.effective_gain(L, t.trial, t.u.shape[1])
-        known = {k: v for k, v in known.items() if k == "norm_G"}  # the others are of the design's own L_k
+        known = {k: v for k, v in known.items() if k == "norm_G"}  # norm_L is of the design's own L_k
     d = getattr(rec.gain, "d", None)
     J = None if is_measured(t) else t.jacobian  # a measured plant's Jacobian is not known
     y, e = true_output(rec)

@@ -309,27 +309,26 @@ def _scalar(W: np.ndarray) -> float | None:
 
 def spectral_norms(sol, Q: np.ndarray, R: np.ndarray) -> dict[str, float]:
     """The per-trial columns the ``exact`` solver's decomposition gives (``{}`` for ``iteration``, or
-    where they do not follow from it): with ``H = Q^{1/2} G R^{-1/2} = U diag(s) V^T`` and
-    ``L = R^{-1/2} V diag(s p / (1 + s^2 p)) U^T Q^{1/2}``,
-    ``I - G L = Q^{-1/2} (I - U diag(s^2 p / (1 + s^2 p)) U^T) Q^{1/2}``, whose eigenvalues are
-    ``1 / (1 + s^2 p)`` (and 1 on the complement of ``range(U)``): its spectral radius for any
-    weights, and its norm when ``Q = q I``; with ``R = r I`` too, ``||G|| = sqrt(r/q) s_max`` and
-    ``||L|| = sqrt(q/r) max(s p / (1 + s^2 p))``.  Equal to the norms of the computed matrices up to
-    their rounding (``tests/test_large_norms.py``: within ``1e-12``)."""
+    where the weights are not multiples of the identity): with ``H = Q^{1/2} G R^{-1/2} =
+    U diag(s) V^T``, ``Q = q I`` and ``R = r I``, ``||G|| = sqrt(r/q) s_max`` and, ``L`` being
+    built from the same ``U``, ``s``, ``V`` as ``R^{-1/2} V diag(s p / (1 + s^2 p)) U^T Q^{1/2}``,
+    ``||L|| = sqrt(q/r) max(s p / (1 + s^2 p))``: both the norms of the computed matrices to
+    rounding (``tests/test_large_norms.py``: within ``1e-12``), whatever the conditioning of ``G``.
+
+    ``I - G L`` is not among them: its eigenvalues ``1 / (1 + s^2 p)`` are those of the
+    decomposed ``H``, whose small singular values carry an absolute error of ``eps ||H||``, while
+    the logged product is of the logged ``G``; for an ill-conditioned ``G`` the two differ by far
+    more than rounding (and a verdict of ``||I - G_k L_k|| < 1`` could change)."""
     if sol.s is None or sol.p is None:
         return {}
-    s, p = np.asarray(sol.s, dtype=float), np.asarray(sol.p, dtype=float)
-    contraction = 1.0 / (1.0 + s**2 * p)
-    complement = Q.shape[0] > len(s)  # directions outside range(U): eigenvalue 1
-    radius = float(max(np.max(contraction, initial=0.0), 1.0 if complement else 0.0))
-    out = {"contraction_model_rho": radius}
     q, r = _scalar(Q), _scalar(R)
-    if q is not None:
-        out["contraction_model"] = radius
-        if r is not None:
-            out["norm_G"] = float(np.sqrt(r / q) * np.max(s, initial=0.0))
-            out["norm_L"] = float(np.sqrt(q / r) * np.max(s * p / (1.0 + s**2 * p), initial=0.0))
-    return out
+    if q is None or r is None:
+        return {}
+    s, p = np.asarray(sol.s, dtype=float), np.asarray(sol.p, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        d = s * p / (1.0 + s**2 * p)
+    return {"norm_G": float(np.sqrt(r) / np.sqrt(q) * np.max(s, initial=0.0)),  # (sqrt(r / q) may overflow)
+            "norm_L": float(np.sqrt(q) / np.sqrt(r) * np.max(d, initial=0.0))}
 
 
 def lifted_dimension(lp: LiftingParams, n: int, l: int, m: int) -> int:  # noqa: E741
