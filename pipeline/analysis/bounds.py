@@ -87,20 +87,18 @@ class TrialMatrices:
 KNOWN_COLUMNS = ("norm_G", "norm_L")
 
 
-def _take_known(out: dict[str, np.ndarray], trials: Sequence["TrialMatrices"], ks: list[int],
-                column: str) -> list[int]:
-    """Fill ``out[column]`` of the trials ``ks`` whose value is known (large matrices only); the
-    others, still to compute."""
-    first = trials[ks[0]] if ks else None
-    if first is None or max(first.L.shape) <= DENSE_MAX:
-        return ks
-    todo = []
-    for k in ks:
-        if column in trials[k].known:
+def _norms_into(out: dict[str, np.ndarray], trials: Sequence["TrialMatrices"], ks: list[int], column: str,
+                matrix) -> None:
+    """``out[column][k] = ||matrix(trials[k])||`` for the trials ``ks``: the value a decomposition of
+    the design's already gave (:attr:`TrialMatrices.known`, large matrices only), else computed."""
+    todo = list(ks)
+    if todo and max(trials[todo[0]].L.shape) > DENSE_MAX:
+        known = [k for k in todo if column in trials[k].known]
+        for k in known:
             out[column][k] = trials[k].known[column]
-        else:
-            todo.append(k)
-    return todo
+        todo = [k for k in todo if column not in trials[k].known]
+    if todo:
+        out[column][todo] = _norms([matrix(trials[k]) for k in todo])
 
 
 def _finite_only(fn):
@@ -131,39 +129,22 @@ def per_trial(trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None 
               M50: Sequence[np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """The per-trial columns (:data:`TRIAL_COLUMNS`) but the products, one float per trial (NaN where
     undefined); ``M42``, ``M50``: the matrices ``I - L_k J_k``, ``I - J_k L_k`` when already formed.
-    Each quantity of every trial in one batched call for small matrices."""
-    K = len(trials)
-    out = {name: np.full(K, np.nan) for name in TRIAL_COLUMNS}
-    if not K:
+    Each quantity of every trial in one batched call for small matrices: those of
+    :func:`per_trial_without_plant`, and :data:`PLANT_COLUMNS` but the products."""
+    out = per_trial_without_plant(trials)
+    if not trials:
         return out
     if M42 is None or M50 is None:
         M42, M50 = contraction_matrices(trials)
     with_model = [k for k, t in enumerate(trials) if t.G is not None]
     if with_model:
-        _model_contraction(out, trials, with_model)
         out["model_error_jacobian"][with_model] = _norms([trials[k].J - trials[k].G for k in with_model])
-        _norm_G(out, trials, with_model)
-    for k, t in enumerate(trials):
-        if t.d is not None:
-            out["norm_d"][k] = float(np.linalg.norm(t.d))
     out["contraction_plant_input"][:] = _norms(M42)
     out["contraction_plant"][:] = out["contraction_plant_input"] if M50 is M42 else _norms(M50)
-    todo = _take_known(out, trials, list(range(K)), "norm_L")
-    if todo:
-        out["norm_L"][todo] = _norms([trials[k].L for k in todo])
     out["norm_J"][:] = _norms([t.J for t in trials])
     with np.errstate(all="ignore"):  # NaN for a non-finite J_k
         out["norm_d_tilde"][:] = [float(np.linalg.norm(t.y - t.J @ t.u)) for t in trials]
-    out["norm_u"][:] = [float(np.linalg.norm(t.u)) for t in trials]
-    out["norm_y"][:] = [float(np.linalg.norm(t.y)) for t in trials]
-    out["norm_e"][:] = [float(np.linalg.norm(t.e)) for t in trials]
     return out
-
-
-def _norm_G(out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], with_model: list[int]) -> None:
-    todo = _take_known(out, trials, with_model, "norm_G")
-    if todo:
-        out["norm_G"][todo] = _norms([trials[k].G for k in todo])
 
 
 def _model_contraction(out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], with_model: list[int]) -> None:
@@ -195,13 +176,11 @@ def per_trial_without_plant(trials: Sequence[TrialMatrices]) -> dict[str, np.nda
     with_model = [k for k, t in enumerate(trials) if t.G is not None]
     if with_model:
         _model_contraction(out, trials, with_model)
-        _norm_G(out, trials, with_model)
+        _norms_into(out, trials, with_model, "norm_G", lambda t: t.G)
     for k, t in enumerate(trials):
         if t.d is not None:
             out["norm_d"][k] = float(np.linalg.norm(t.d))
-    todo = _take_known(out, trials, list(range(K)), "norm_L")
-    if todo:
-        out["norm_L"][todo] = _norms([trials[k].L for k in todo])
+    _norms_into(out, trials, range(K), "norm_L", lambda t: t.L)
     out["norm_u"][:] = [float(np.linalg.norm(t.u)) for t in trials]
     out["norm_y"][:] = [float(np.linalg.norm(t.y)) for t in trials]
     out["norm_e"][:] = [float(np.linalg.norm(t.e)) for t in trials]

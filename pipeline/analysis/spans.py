@@ -285,13 +285,13 @@ def span_norms(M: Sequence[np.ndarray], horizon: int | None = None, single: np.n
     """
     K = len(M)
     H = _horizon(K, horizon)
+    S = max(K if horizon is None else int(horizon), 1)  # groups of start trials: a horizon's each (one when all exact)
     if K and not all(np.all(np.isfinite(m)) for m in M):
         return _nan_spans(K, horizon)
     if K and M[0].shape[0] > DENSE_MAX:
-        return _span_norms_by_chain(M, H, max(K if horizon is None else int(horizon), 1), single)
+        return _span_norms_by_chain(M, H, S, single)
     M = np.asarray(M, dtype=float)
     first, worst, argmax = np.empty(K), np.empty(K), np.full(K, -1, dtype=int)
-    S = max(K if horizon is None else int(horizon), 1)  # groups of start trials: a horizon's each (one when all exact)
     groups = np.full(((K + S - 1) // S, H), -np.inf)
     P = M.copy()  # P[j] = M_{j+h} ... M_j
     keep = 1.0 - skip_margin(M.shape[-1]) if K else 1.0

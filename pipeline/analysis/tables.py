@@ -208,7 +208,7 @@ def fresh_state(name: str, records: list[TrialRecord], horizon: int | None, dige
     if lifted_trials(name, [], rule) is None:  # no lifted hook, or an update not of the form u + L e
         _no_bound_columns(name, rows)
     elif records:
-        if _size_of(records) > spans_module.DENSE_MAX:
+        if _size(records) > spans_module.DENSE_MAX:
             cols, M42, M50, plant = _large_trial_columns(name, records, rule)
         else:
             lifted = lifted_trials(name, records, rule)
@@ -421,29 +421,22 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
         if len(log.digests) == K:
             return state, False
         restore_gains(manifest, {name: log})
-        with blas_limits(_size(log)):
+        with blas_limits(_size(log.trials)):
             result = extended_state(state, name, log.trials, log.digests, rule)
     if result is None:
         if log.decoded_from:
             log = read_design(run_dir, name, manifest, restore=False)
         restore_gains(manifest, {name: log})
-        with blas_limits(_size(log)):
+        with blas_limits(_size(log.trials)):
             result = fresh_state(name, log.trials, horizon, log.digests, rule, context)
     return result, True
 
 
-def _size_of(records: list[TrialRecord]) -> int:
-    """The lifted size ``N * max(l, m)`` of the trials."""
+def _size(records: list[TrialRecord | None]) -> int:
+    """The lifted size ``N * max(l, m)`` of the trials (0 with none decoded)."""
     from pipeline.cores import lifted_size
 
-    first = records[0].trial
-    return lifted_size(*first.u.shape, first.y.shape[1])
-
-
-def _size(log: DesignLog) -> int:
-    from pipeline.cores import lifted_size
-
-    first = next((rec.trial for rec in log.trials if rec is not None), None)
+    first = next((rec.trial for rec in records if rec is not None), None)
     return 0 if first is None else lifted_size(*first.u.shape, first.y.shape[1])
 
 

@@ -5,12 +5,13 @@ the discounted Riccati equation (39) for ``P_k`` and ``L_k`` by either solver.
 """
 
 from stages.design.lifted import free_response, markov_blocks, rollout, toeplitz
-from stages.design.riccati import SOLVERS, RiccatiSolution, residual, solve, solve_exact, solve_iteration
+from stages.design.riccati import SOLVERS, RiccatiSolution, is_diagonal, residual, solve, solve_exact, solve_iteration
 
 __all__ = [
     "SOLVERS",
     "RiccatiSolution",
     "free_response",
+    "is_diagonal",
     "markov_blocks",
     "residual",
     "rollout",

@@ -64,13 +64,14 @@ class RiccatiSolution:
     p: np.ndarray | None = None
 
 
-def _is_diagonal(M: np.ndarray) -> bool:
+def is_diagonal(M: np.ndarray) -> bool:
+    """Whether every entry off the diagonal of ``M`` is zero."""
     return not np.any(M - np.diag(np.diag(M)))
 
 
 def sqrt_and_inv_sqrt(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Symmetric ``M^{1/2}`` and ``M^{-1/2}`` of a symmetric positive definite matrix."""
-    if _is_diagonal(M):
+    if is_diagonal(M):
         d = np.sqrt(np.diag(M))
         return np.diag(d), np.diag(1.0 / d)
     w, V = np.linalg.eigh(M)
@@ -190,7 +191,7 @@ def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float, with_
     _check_problem(G, Q, R, gamma)
     Qh, _ = sqrt_and_inv_sqrt(Q)
     _, Rih = sqrt_and_inv_sqrt(R)
-    diagonal = _is_diagonal(Qh) and _is_diagonal(Rih)  # the usual case: scale rows and columns, no products
+    diagonal = is_diagonal(Qh) and is_diagonal(Rih)  # the usual case: scale rows and columns, no products
     if diagonal:
         qh, rih = np.diag(Qh), np.diag(Rih)
         H = (qh[:, None] * G) * rih[None, :]

@@ -26,7 +26,7 @@ import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, array_digest, artifact
-from stages.design import markov_blocks, free_response, solve, toeplitz
+from stages.design import is_diagonal, markov_blocks, free_response, solve, toeplitz
 from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, check_range
 from stages.errors import BadModelError, ParameterError, RiccatiError
 from stages.identify import Lifting, edmd
@@ -192,7 +192,7 @@ def weight_matrix(value, size: int, key: str) -> np.ndarray:
     if np.any(M != M.T):  # (an exactly symmetric M is kept as it is: M + M.T may overflow)
         M = 0.5 * (M + M.T)
     try:  # (a diagonal weight, the usual case, has its diagonal as its eigenvalues)
-        smallest = float(np.min(np.diag(M))) if not np.any(M - np.diag(np.diag(M))) else float(np.linalg.eigvalsh(M)[0])
+        smallest = float(np.min(np.diag(M))) if is_diagonal(M) else float(np.linalg.eigvalsh(M)[0])
     except np.linalg.LinAlgError:
         raise ParameterError(key, f"a weight whose eigenvalues cannot be computed (max |entry| {np.max(np.abs(M)):.3g})",
                              "a symmetric positive definite weight with finite eigenvalues") from None
@@ -304,7 +304,7 @@ class Poilc(Design):
 def _scalar(W: np.ndarray) -> float | None:
     """``w`` when the weight is ``w I``, else None."""
     d = np.diag(W)
-    return float(d[0]) if d.size and not np.any(W - d[0] * np.eye(len(d))) else None
+    return float(d[0]) if d.size and is_diagonal(W) and np.all(d == d[0]) else None
 
 
 def spectral_norms(sol, Q: np.ndarray, R: np.ndarray) -> dict[str, float]:

@@ -38,7 +38,6 @@ def _short(exc: Exception, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-
 class Plant:
     """Base class (and protocol) of a plant.  Subclasses set ``n``, ``l``, ``m``."""
 
