@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pipeline.analysis import bounds as bc, spans as sp
@@ -26,12 +26,14 @@ def _radius(M: np.ndarray) -> float:
 
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 12), cols=st.integers(1, 12),
-       log_scale=st.sampled_from([0.0, -200.0, -150.0, -100.0, 100.0, 150.0, 200.0]),
+       log_scale=st.sampled_from([0.0, -200.0, -160.0, -150.0, -100.0, 100.0, 150.0, 200.0]),
        rank=st.sampled_from(["full", "one", "zero"]))
+@example(seed=0, rows=5, cols=4, log_scale=-160.0, rank="full")  # subnormal squares, every run
+@example(seed=0, rows=5, cols=4, log_scale=-170.0, rank="full")  # squares that underflow to 0
 def test_the_gram_norm_of_a_large_matrix_is_its_largest_singular_value(seed, rows, cols, log_scale, rank):
     """Above DENSE_MAX, ``spectral_norm`` is ``sqrt(lambda_max)`` of the smaller Gram matrix: within
     GRAM_NORM_RTOL of the decomposition's, tall or wide, of any rank, at scales whose squares
-    underflow or overflow."""
+    underflow or overflow, or are subnormal (1e-160: a Gram matrix LAPACK takes, inexact)."""
     rng = np.random.default_rng(seed)
     M = rng.standard_normal((rows, cols))
     if rank == "one":
@@ -100,13 +102,15 @@ def test_a_contraction_that_is_not_symmetric_gets_its_own_norm_and_radius(monkey
 
 def test_large_model_contraction_columns_agree_with_the_small_path(monkeypatch):
     """The per-trial columns ``contraction_model`` and ``contraction_model_rho`` above DENSE_MAX (the
-    symmetric path for POILC's scalar ``Q``) against the batched small path."""
+    symmetric path for POILC's scalar ``Q``, the norm and the Arnoldi radius for a diagonal one)
+    against the batched small path."""
     rng = np.random.default_rng(13)
     trials = []
-    for _ in range(3):
+    for k in range(3):
         n = 24
         G = np.tril(rng.standard_normal((n, n))) / np.sqrt(n) + 0.5 * np.eye(n)
-        L = riccati.solve_exact(G, np.eye(n), 5.0 * np.eye(n), 0.99).L
+        Q = np.eye(n) if k < 2 else np.diag(np.linspace(0.1, 10.0, n))  # the last: not symmetric, norm != radius
+        L = riccati.solve_exact(G, Q, 5.0 * np.eye(n), 0.99).L
         J = G + 0.01 * rng.standard_normal((n, n))
         u, y = rng.standard_normal(n), rng.standard_normal(n)
         trials.append(bc.TrialMatrices(G=G, L=L, J=J, d=np.zeros(n), u=u, y=y, e=-y))
