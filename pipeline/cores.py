@@ -53,6 +53,13 @@ def blas_limits(size: int):
     n = blas_threads(size)
     if n is None:
         return contextlib.nullcontext()
+    if n > 1:
+        # scipy brings its own OpenBLAS, loaded by its first import; a library loaded inside the
+        # limits keeps the single thread of the environment, and where scipy was first imported
+        # (inside a run's trial loop, or before a replay's) would decide how the Riccati residual
+        # and the large norms are computed, and so their last bits: load it first, so that every
+        # BLAS of the process runs on the same cores
+        import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=n, user_api="blas")

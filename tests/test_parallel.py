@@ -257,3 +257,56 @@ def test_a_run_whose_helper_died_is_finished_here_with_a_warning(small_run, tmp_
     for name in ("metrics", "samples", "bounds"):
         assert getattr(tables, name).equals(getattr(reference, name)), name
     assert len(list((run_dir / "figures").glob("*.png"))) == 6 and (run_dir / "run.rrd").is_file()
+
+
+# ----------------------------------------------------------------------------- BLAS threads of large lifted matrices
+
+
+needs_two_cores = pytest.mark.skipif(cores.cores() < 2, reason="one core: every BLAS runs on one thread anyway")
+
+
+@needs_two_cores
+def test_scipy_first_imported_inside_the_limits_runs_on_every_core_too():
+    """scipy's own OpenBLAS, loaded by its first import, gets the large matrices' thread count too:
+    loaded inside the limits it kept the environment's single thread (a run imports scipy first in
+    its trial loop), and the Riccati residual's last bits then depended on where scipy was first
+    imported (a replay of a large run differed)."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json\n"
+        "import numpy\n"
+        "from pipeline import cores\n"
+        "from threadpoolctl import threadpool_info\n"
+        "with cores.blas_limits(cores.BLAS_THREADS_FROM):\n"
+        "    import scipy.linalg\n"
+        "    print(json.dumps({i['filepath']: i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'}))\n"
+    )
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", cores.BLAS_AUTO_ENV: "1", "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    threads = json.loads(done.stdout)
+    assert any("scipy" in path for path in threads), threads  # scipy's own BLAS is among them
+    assert set(threads.values()) == {cores.cores()}, threads
+
+
+@needs_two_cores
+def test_a_large_run_replays_bit_for_bit(tmp_path):
+    """A run whose lifted matrices use every core (N = 600 > BLAS_THREADS_FROM), then its replay, each
+    a command in its own process, as a user runs them."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "large"
+    env = {k: v for k, v in os.environ.items() if k not in cores.BLAS_THREAD_VARIABLES}
+    env["PYTHONPATH"] = str(ROOT)
+    command = [sys.executable, "-m", "pipeline"]
+    done = subprocess.run([*command, "run", "--params", str(ROOT / "benchmarks" / "long_trial.yaml"), "--set", "N=600",
+                           "--set", "trials=3", "--out", str(out), "--no-progress", "--log-only"],
+                          env=env, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    done = subprocess.run([*command, "replay", str(out)], env=env, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "all 9 stage outputs identical bit for bit" in done.stdout
