@@ -1,7 +1,7 @@
 """Issue 17's targets, side by side in one run: re-analysis against re-simulation, growth with the
 trials, incremental re-analysis through the analysis cache, long trials.
 
-    python benchmarks/reanalysis.py [--repeat 3] [--only 1,2,3,4] [--out DIR]
+    python benchmarks/reanalysis.py [--repeat 3] [--only 1,2,3,4] [--out DIR] [--storage auto,full]
 
 Every time is the wall time of a command as a user runs it (``python -m pipeline ...`` in a fresh
 process), the median over ``--repeat`` runs where it says so; the targets are ratios, each measured
@@ -16,7 +16,8 @@ first: everything computed from the logs) unless the row says warm or incrementa
    ``analyse`` through the cache of the 400-trial analysis against ``analyse`` with no cache, and
    whether their tables are the same, cell by cell;
 4. the long-trial case (``benchmarks/long_trial.yaml``): ``analyse`` against ``run --log-only``,
-   with the peak resident memory of each (``/usr/bin/time``).
+   with the peak resident memory of each (``/usr/bin/time``); ``--storage auto,full`` measures it
+   with the gains logged in full too (``poilc.gain_storage: full``: 530 MB of log, nothing restored).
 
 Prints one Markdown table per target.
 """
@@ -151,18 +152,22 @@ def target_3(tmp: Path, repeat: int) -> None:
           if all(same) else f"\n**Tables differ** in {same.count(False)} of {repeat} runs", flush=True)
 
 
-def target_4(tmp: Path) -> None:
-    out = tmp / "long"
-    seconds, peak = pipeline("run", "--params", ROOT / "benchmarks/long_trial.yaml", "--out", out, "--force",
-                             "--no-progress", "--log-only", memory=True)
-    drop_caches(out)
-    a_seconds, a_peak = pipeline("analyse", out, memory=True)
+def target_4(tmp: Path, storages: list[str]) -> None:
+    """The long-trial case, once per ``poilc.gain_storage`` of ``storages`` (``auto`` is the default:
+    digest-only gains at this size; ``full`` logs ``P`` and ``L``, so that nothing is restored)."""
     print("\n### 4. Long trials (N = 2000, 10 POILC trials)\n")
-    print("| command | seconds | peak memory (MB) |")
-    print("|---|---|---|")
-    print(f"| `run --params benchmarks/long_trial.yaml --log-only` | {seconds:.1f} | {peak or float('nan'):.0f} |")
-    print(f"| `analyse` (cold) | {a_seconds:.1f} ({a_seconds / seconds:.2f} x the run) | {a_peak or float('nan'):.0f} |",
-          flush=True)
+    print("| `poilc.gain_storage` | command | seconds | peak memory (MB) |")
+    print("|---|---|---|---|")
+    for storage in storages:
+        out = tmp / f"long-{storage}"
+        seconds, peak = pipeline("run", "--params", ROOT / "benchmarks/long_trial.yaml", "--out", out, "--force",
+                                 "--no-progress", "--log-only", "--set", f"poilc.gain_storage={storage}", memory=True)
+        drop_caches(out)
+        a_seconds, a_peak = pipeline("analyse", out, memory=True)
+        print(f"| {storage} | `run --params benchmarks/long_trial.yaml --log-only` | {seconds:.1f} | {peak or float('nan'):.0f} |")
+        print(f"| {storage} | `analyse` (cold) | {a_seconds:.1f} ({a_seconds / seconds:.2f} x the run) | "
+              f"{a_peak or float('nan'):.0f} |", flush=True)
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def main() -> None:
@@ -170,6 +175,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--only", default="1,2,3,4", help="targets to measure, comma-separated")
     ap.add_argument("--out", type=Path, default=None, help="where the runs go (default: a temporary directory)")
+    ap.add_argument("--storage", default="auto", help="target 4: poilc.gain_storage values, comma-separated "
+                    "(auto: digest-only gains at N = 2000; full: P and L logged, about 55 MB a trial)")
     args = ap.parse_args()
     targets = {int(t) for t in args.only.split(",")}
     with tempfile.TemporaryDirectory(dir=args.out) as tmp:
@@ -181,7 +188,7 @@ def main() -> None:
         if 2 in targets:
             target_2(tmp, args.repeat)
         if 4 in targets:
-            target_4(tmp)
+            target_4(tmp, args.storage.split(","))
 
 
 if __name__ == "__main__":
