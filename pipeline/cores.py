@@ -37,6 +37,11 @@ def lifted_size(N: int, l: int, m: int) -> int:  # noqa: E741
     return N * max(l, m)
 
 
+def trial_lifted_size(trial) -> int:
+    """:func:`lifted_size` of a logged trial (``u``: ``(N, l)``, ``y``: ``(N, m)``)."""
+    return lifted_size(*trial.u.shape, trial.y.shape[1])
+
+
 def blas_threads(size: int) -> int | None:
     """The BLAS thread count for lifted matrices of ``size``: every core for large ones, when the
     command line chose the default (one thread: small matrices lose to thread wake-ups); None:
@@ -59,7 +64,9 @@ def blas_limits(size: int):
         # (inside a run's trial loop, or before a replay's) would decide how the Riccati residual
         # and the large norms are computed, and so their last bits: load it first, so that every
         # BLAS of the process runs on the same cores
-        import scipy.linalg  # noqa: F401
+        import importlib
+
+        importlib.import_module("scipy.linalg")
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=n, user_api="blas")

@@ -434,10 +434,10 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
 
 def _size(records: list[TrialRecord | None]) -> int:
     """The lifted size ``N * max(l, m)`` of the trials (0 with none decoded)."""
-    from pipeline.cores import lifted_size
+    from pipeline.cores import trial_lifted_size
 
     first = next((rec.trial for rec in records if rec is not None), None)
-    return 0 if first is None else lifted_size(*first.u.shape, first.y.shape[1])
+    return 0 if first is None else trial_lifted_size(first)
 
 
 def assemble(results) -> Tables:

@@ -24,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.cores import blas_limits, lifted_size
+from pipeline.cores import blas_limits, trial_lifted_size
 from pipeline.errors import ReplayError
 from pipeline.store.log import DesignLog
 from pipeline.store.manifest import MANIFEST, read_manifest
@@ -120,7 +120,7 @@ def replay_stage(design: Design, log: DesignLog, k: int, stage: str) -> tuple[Ar
 
 def run_stage(design: Design, log: DesignLog, name: str, k: int, stage: str) -> StageResult:
     first = log.trials[0].trial
-    with blas_limits(lifted_size(*first.u.shape, first.y.shape[1])):  # as the run had it
+    with blas_limits(trial_lifted_size(first)):  # as the run had it
         new, logged, error = replay_stage(design, log, k, stage)
     if error is not None:
         return StageResult(name, k, stage, False, (), error)

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 from pipeline.config import config_from_params, load_array
-from pipeline.cores import blas_limits, check_memory, lifted_size
+from pipeline.cores import blas_limits, check_memory, trial_lifted_size
 from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
 from pipeline.seeds import Streams
 from pipeline.store.inputs import INPUTS_DIR, check_inputs, is_input_file
@@ -538,6 +538,6 @@ def restore_gains(manifest: Manifest, logs: dict[str, DesignLog]) -> None:
             continue
         built = rebuild_design(manifest, name, DesignLog(path=log.path, metadata=log.metadata, trials=decoded))
         first = decoded[0].trial
-        with blas_limits(lifted_size(*first.u.shape, first.y.shape[1])):
+        with blas_limits(trial_lifted_size(first)):
             for rec in decoded:
                 rec.gain, rec.known = _restored(built, rec, log)
