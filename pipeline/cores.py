@@ -42,11 +42,19 @@ def trial_lifted_size(trial) -> int:
     return lifted_size(*trial.u.shape, trial.y.shape[1])
 
 
+def blas_policy_applies() -> bool:
+    """Whether this process computes with the BLAS thread policy: the command line chose it
+    (:func:`single_threaded_blas_by_default`), or, in a program of the user's (the Python API), no
+    BLAS thread variable is set, so that the API computes what the commands compute, bit for bit;
+    with a variable of the user's, their setting is left alone."""
+    return os.environ.get(BLAS_AUTO_ENV) == "1" or not any(v in os.environ for v in BLAS_THREAD_VARIABLES)
+
+
 def blas_threads(size: int) -> int | None:
-    """The BLAS thread count for lifted matrices of ``size``: every core for large ones, when the
-    command line chose the default (one thread: small matrices lose to thread wake-ups); None:
-    leave the user's setting alone."""
-    if os.environ.get(BLAS_AUTO_ENV) != "1":
+    """The BLAS thread count for lifted matrices of ``size``: every core for large ones (one thread
+    for small ones: they lose to thread wake-ups), where :func:`blas_policy_applies`; None: leave the
+    user's setting alone."""
+    if not blas_policy_applies():
         return None
     return cores() if size >= BLAS_THREADS_FROM else 1
 
@@ -58,12 +66,14 @@ def blas_limits(size: int):
     n = blas_threads(size)
     if n is None:
         return contextlib.nullcontext()
-    if n > 1:
+    if os.environ.get("OPENBLAS_NUM_THREADS") != str(n):
         # scipy brings its own OpenBLAS, loaded by its first import; a library loaded inside the
-        # limits keeps the single thread of the environment, and where scipy was first imported
-        # (inside a run's trial loop, or before a replay's) would decide how the Riccati residual
-        # and the large norms are computed, and so their last bits: load it first, so that every
-        # BLAS of the process runs on the same cores
+        # limits keeps the thread count of the environment (the command line's single thread, or
+        # all cores in a program that set nothing), and where scipy was first imported (inside a
+        # run's trial loop, or before a replay's) would decide how the Riccati residual and the
+        # large norms are computed, and so their last bits: load it first, so that every BLAS of
+        # the process runs on the same cores (not needed where the environment gives a library
+        # loaded later this very count: a small analysis of the command line imports no scipy)
         import importlib
 
         importlib.import_module("scipy.linalg")

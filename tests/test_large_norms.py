@@ -230,7 +230,9 @@ def test_the_fallback_certificate_decides_as_numpys_batched_one(monkeypatch):
 
 def test_an_analysis_imports_no_scipy(small_run, tmp_path):
     """Reading the logs and analysing the case study import no scipy (a third of a warm ``analyse``):
-    every certificate and norm of the case study is numpy's."""
+    every certificate and norm of the case study is numpy's.  As the command line does it (its BLAS
+    policy set before numpy is imported); a program of the user's that set no BLAS variable loads
+    scipy to give its BLAS the policy's thread count too (``pipeline.cores.blas_limits``)."""
     import shutil
     import subprocess
     import sys
@@ -239,7 +241,8 @@ def test_an_analysis_imports_no_scipy(small_run, tmp_path):
     shutil.copytree(small_run, run_dir)
     for cache in run_dir.glob("*.cache.npz"):
         cache.unlink()
-    code = ("import sys; from pipeline.analysis.tables import analyse; analyse(sys.argv[1], workers=1); "
+    code = ("import sys; from pipeline.cores import single_threaded_blas_by_default; single_threaded_blas_by_default(); "
+            "from pipeline.analysis.tables import analyse; analyse(sys.argv[1], workers=1); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))")
     done = subprocess.run([sys.executable, "-c", code, str(run_dir)], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"

@@ -48,9 +48,18 @@ def test_errors_in_a_worker_reach_the_caller(monkeypatch):
 
 def test_blas_threads_policy(monkeypatch):
     monkeypatch.delenv(cores.BLAS_AUTO_ENV, raising=False)
+    for variable in cores.BLAS_THREAD_VARIABLES:
+        monkeypatch.delenv(variable, raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
     assert cores.blas_threads(5000) is None  # the user's (or the environment's) setting is kept
-    monkeypatch.setenv(cores.BLAS_AUTO_ENV, "1")
+    assert cores.blas_threads(50) is None
+    monkeypatch.setenv(cores.BLAS_AUTO_ENV, "1")  # the command line chose (and set a variable itself)
     assert cores.blas_threads(50) == 1
+    assert cores.blas_threads(cores.BLAS_THREADS_FROM) == cores.cores()
+    monkeypatch.delenv(cores.BLAS_AUTO_ENV)
+    monkeypatch.delenv("OMP_NUM_THREADS")  # the Python API in a program that set nothing: the commands' policy
+    assert cores.blas_threads(50) == 1
+    assert cores.blas_threads(cores.BLAS_THREADS_FROM - 1) == 1
     assert cores.blas_threads(cores.BLAS_THREADS_FROM) == cores.cores()
 
 
@@ -310,3 +319,47 @@ def test_a_large_run_replays_bit_for_bit(tmp_path):
     done = subprocess.run([*command, "replay", str(out)], env=env, capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "all 9 stage outputs identical bit for bit" in done.stdout
+
+
+@needs_two_cores
+def test_a_large_campaign_records_on_the_cores_a_run_would_use(tmp_path):
+    """``record`` computes the stages of a large campaign with the policy's thread count (every core),
+    as ``run``, ``analyse`` and ``replay`` do: recorded with one thread, its digest-only gains were not
+    given back bit for bit by the analysis, and ``record`` itself failed writing the tables."""
+    import subprocess
+    import sys
+
+    out, measured = tmp_path / "rig", tmp_path / "measured"
+    env = {k: v for k, v in os.environ.items() if k not in cores.BLAS_THREAD_VARIABLES}
+    env["PYTHONPATH"] = str(ROOT)
+    command = [sys.executable, "-m", "pipeline"]
+
+    def call(*args):
+        done = subprocess.run([*map(str, args)], env=env, capture_output=True, text=True, cwd=ROOT, timeout=600)
+        assert done.returncode == 0, f"{args}: {done.stdout}{done.stderr}"
+        return done.stdout
+
+    call(*command, "run", "--params", ROOT / "benchmarks" / "long_trial.yaml", "--set", "N=600", "--set", "trials=2",
+         "--set", "plant.name=external", "--set", "plant.n=2", "--set", "plant.l=1", "--set", "plant.m=1", "--out", out)
+    for k in range(2):
+        call(sys.executable, ROOT / "examples" / "rig_emulator.py", out, "--format", "csv", "--out-dir", measured)
+        call(*command, "record", out, measured / f"poilc-trial{k:04d}.csv", "--no-figures", "--no-view")
+    assert "all 6 stage outputs identical bit for bit" in call(*command, "replay", out)
+
+
+def test_a_digest_mismatch_names_the_blas_threads_when_they_differ_from_the_run(small_run, monkeypatch):
+    """Restoring digest-only gains depends on the BLAS threads: when the run's (its manifest) differ
+    from this process's, the error says so and what to set."""
+    from pipeline.store.manifest import blas_fingerprint, blas_threads_difference, read_manifest
+
+    for variable in (*cores.BLAS_THREAD_VARIABLES, cores.BLAS_AUTO_ENV):
+        monkeypatch.delenv(variable, raising=False)
+    manifest = read_manifest(small_run)
+    manifest.blas["threads"] = blas_fingerprint()["threads"]
+    assert blas_threads_difference(manifest) == ""
+    manifest.blas["threads"], manifest.blas["env"] = "as the environment sets", {"OPENBLAS_NUM_THREADS": "3"}
+    note = blas_threads_difference(manifest)
+    assert "'as the environment sets'" in note and "set OPENBLAS_NUM_THREADS=3" in note, note
+    manifest.blas["threads"] = "1, or 64 for lifted sizes from 500"
+    manifest.blas["env"] = {"OPENBLAS_NUM_THREADS": "1", cores.BLAS_AUTO_ENV: "1"}
+    assert "set no BLAS thread variable" in blas_threads_difference(manifest)

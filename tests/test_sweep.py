@@ -276,3 +276,60 @@ def test_statistics_treat_nan_as_missing_as_numpy_nanfunctions_do():
     assert row["rmse_q25"] == pytest.approx(np.nanquantile(v, 0.25)) and row["rmse_q75"] == pytest.approx(np.nanquantile(v, 0.75))
     assert (row["rmse_min"], row["rmse_max"]) == (np.nanmin(v), np.nanmax(v))
     assert row["modelling_error_median"] is None and row["modelling_error_ahead_n"] == 0
+
+
+@pytest.mark.skipif(__import__("pipeline.cores").cores.cores() < 2, reason="one core: every BLAS runs on one thread anyway")
+def test_a_large_sweep_on_a_cluster_computes_as_run_and_replays(tmp_path):
+    """A cluster's worker has its own environment (a Dask nanny sets ``OPENBLAS_NUM_THREADS=1``, and no
+    variable of the submitting command reaches a remote worker): the sweep hands each run the
+    command's BLAS policy, so a large run (every core from ``N * max(l, m) = 500``) computes as
+    ``run`` and ``replay`` do; before, its digest-only gains could not be restored bit for bit.  The
+    cluster is started here, its worker in a process of its own as a remote one; the sweep and the
+    replay are commands, as a user runs them."""
+    import os
+    import subprocess
+    import sys
+
+    from dask.distributed import LocalCluster
+
+    from pipeline.cores import BLAS_THREAD_VARIABLES
+
+    root = Path(__file__).resolve().parent.parent
+    env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
+    env["PYTHONPATH"] = str(root)
+    command = [sys.executable, "-m", "pipeline"]
+    out = tmp_path / "large"
+    saved = {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES}
+    try:
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+            done = subprocess.run([*command, "sweep", "--out", str(out), "--seeds", "1", "--scheduler",
+                                   cluster.scheduler_address, "--no-figures", "--params",
+                                   str(root / "benchmarks" / "long_trial.yaml"), "--set", "N=600", "--set", "trials=2",
+                                   "--no-progress"], env=env, capture_output=True, text=True, cwd=root, timeout=600)
+            assert done.returncode == 0, done.stdout + done.stderr
+    finally:  # the nanny set them in this process, for good
+        for variable, value in saved.items():
+            if value is None:
+                os.environ.pop(variable, None)
+            else:
+                os.environ[variable] = value
+    done = subprocess.run([*command, "replay", str(out / "seed-0000")], env=env, capture_output=True, text=True, cwd=root,
+                          timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "all 6 stage outputs identical bit for bit" in done.stdout
+
+
+def test_a_local_sweep_leaves_the_environment_as_it_was(tmp_path, monkeypatch):
+    """Dask's nannies set ``OPENBLAS_NUM_THREADS=1`` (and ``OMP_``, ``MKL_``) in the process that starts a
+    local cluster, for good; the sweep puts them back, so that a program of the user's that called it
+    still computes with the BLAS policy afterwards (:func:`pipeline.cores.blas_policy_applies`)."""
+    import os
+
+    from pipeline.cores import BLAS_AUTO_ENV, BLAS_THREAD_VARIABLES, blas_policy_applies
+
+    for variable in (*BLAS_THREAD_VARIABLES, BLAS_AUTO_ENV):
+        monkeypatch.delenv(variable, raising=False)
+    assert blas_policy_applies()
+    assert main(["sweep", "--out", str(tmp_path / "s"), "--seeds", "1", "--workers", "1", "--no-figures", *SMALL]) == 0
+    assert not any(v in os.environ for v in BLAS_THREAD_VARIABLES), {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES}
+    assert blas_policy_applies()

@@ -35,6 +35,7 @@ from typing import Callable
 import numpy as np
 
 from pipeline.config import EXTERNAL
+from pipeline.cores import blas_limits, trial_lifted_size
 from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError, UserError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
@@ -345,7 +346,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     previous = records[-1].model if records else None
     stage = "identify"
     try:
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"), blas_limits(trial_lifted_size(trial)):  # on the cores a run would use
             model = design.identify(history, previous)
             stage = "design"
             gain = design.design(model)

@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.config import EXTERNAL
+from pipeline.cores import blas_policy_applies
 from pipeline.errors import ConfigError, PipelineError, RunDirError, UserError
 from pipeline.store.sweeps import (SWEEP_FILE, SWEEP_FORMAT, clear_sweep_dir, foreign_keys, is_sweep, owned_sweep_dir,
                                    read_sweep, refuse_sweep_links, run_state)
@@ -176,14 +177,20 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
 # --- the state of one run directory -----------------------------------------------------------
 
 
-def run_one(params: dict[str, Any], source: str) -> dict[str, Any]:
+def run_one(params: dict[str, Any], source: str, blas_policy: bool = False) -> dict[str, Any]:
     """One run of the sweep (a Dask task): run it (resume it when interrupted) and write its tables.
+    ``blas_policy``: the command that submitted it computes with the BLAS thread policy
+    (:func:`pipeline.cores.blas_policy_applies`), so this run does too, whatever its worker's
+    environment (a remote worker's nanny sets ``OPENBLAS_NUM_THREADS=1``, and no variable of the
+    command's reaches it).
 
     Never raises: the outcome is ``{"status": "complete" | "failed", "error", "seconds", ...}``.
     """
-    from pipeline.cores import WORKERS_ENV
+    from pipeline.cores import BLAS_AUTO_ENV, WORKERS_ENV
 
     os.environ[WORKERS_ENV] = "1"  # a Dask worker is a daemon process: no process pools inside it
+    if blas_policy:
+        os.environ[BLAS_AUTO_ENV] = "1"
     t0 = time.perf_counter()
     outcome: dict[str, Any] = {"status": "failed", "error": None, "host": os.uname().nodename, "pid": os.getpid()}
     try:
@@ -350,8 +357,14 @@ class _Connection:
     """The Dask client, made on first use (:func:`_client`), and its local cluster if it made one."""
 
     def __init__(self, scheduler: str | None, workers: int | None):
+        from pipeline.cores import BLAS_THREAD_VARIABLES
+
         self.scheduler, self.workers = scheduler, workers
         self._client = self._cluster = None
+        # decided before a local cluster exists: Dask's nannies set OPENBLAS_NUM_THREADS=1 (and
+        # OMP_, MKL_) in this process, for good, which would read as a setting of the user's
+        self.blas_policy = blas_policy_applies()
+        self._environ = {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES}
 
     def client(self):
         if self._client is None:
@@ -364,6 +377,11 @@ class _Connection:
         if self._cluster is not None:
             self._cluster.close()
             shutil.rmtree(getattr(self._cluster, "poilc_scratch", ""), ignore_errors=True)
+            for variable, value in self._environ.items():  # this process's environment as it was
+                if value is None:
+                    os.environ.pop(variable, None)
+                else:
+                    os.environ[variable] = value
 
 
 def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress: bool) -> SweepResult:
@@ -397,7 +415,7 @@ def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress
         client = connection.client()
         n_workers = len(client.scheduler_info().get("workers", {}))
         record["workers"] = n_workers
-        _dispatch(client, plan, record, todo, done, failed, show_progress)
+        _dispatch(client, plan, record, todo, done, failed, show_progress, connection.blas_policy)
     record["updated"] = utc_now()
     write_record(plan.out, record)
     return SweepResult(out=plan.out, total=len(plan.runs), skipped=skipped, complete=done, failed=failed,
@@ -405,12 +423,12 @@ def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress
 
 
 def _dispatch(client, plan: Plan, record: dict, todo: list[PlannedRun], done: list[str], failed: dict[str, str],
-              show_progress: bool) -> None:
+              show_progress: bool, policy: bool) -> None:
     from dask.distributed import wait
     from tqdm import tqdm
 
     tag = uuid.uuid4().hex[:8]  # task keys unique on a shared cluster
-    futures = {client.submit(run_one, r.params, r.source, key=f"poilc-run-{tag}-{i}", pure=False): r
+    futures = {client.submit(run_one, r.params, r.source, policy, key=f"poilc-run-{tag}-{i}", pure=False): r
                for i, r in enumerate(todo)}
     keys = {f.key for f in futures}
     pending = set(futures)

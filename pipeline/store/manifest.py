@@ -58,11 +58,26 @@ def blas_fingerprint() -> dict[str, Any]:
         info["error"] = repr(exc)
     info["env"] = {k: os.environ[k] for k in BLAS_ENV if k in os.environ}
     info["cpu_count"] = os.cpu_count()
-    from pipeline.cores import BLAS_THREADS_FROM, cores
+    from pipeline.cores import BLAS_THREADS_FROM, blas_policy_applies, cores
 
     info["threads"] = (f"1, or {cores()} for lifted sizes from {BLAS_THREADS_FROM}"
-                       if os.environ.get("POILC_BLAS_AUTO") == "1" else "as the environment sets")
+                       if blas_policy_applies() else "as the environment sets")
     return info
+
+
+def blas_threads_difference(manifest: "Manifest") -> str:
+    """``""``, or a sentence saying how the BLAS threads the run computed with differ from this
+    process's (what changes the last bits of a large problem's results)."""
+    recorded, current = manifest.blas.get("threads"), blas_fingerprint()["threads"]
+    if recorded is None or recorded == current:
+        return ""
+    env = manifest.blas.get("env") or {}
+    if env.get("POILC_BLAS_AUTO") == "1":
+        advice = "set no BLAS thread variable, and give the command as many cores as the run had"
+    else:
+        chosen = {k: v for k, v in env.items() if k.endswith("_NUM_THREADS")}
+        advice = "set " + (", ".join(f"{k}={v}" for k, v in chosen.items()) or "what the run's environment set")
+    return f"; the run computed with BLAS threads '{recorded}', this process with '{current}' ({advice})"
 
 
 def git_commit() -> str | None:

@@ -29,7 +29,8 @@ from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
 from pipeline.seeds import Streams
 from pipeline.store.inputs import INPUTS_DIR, check_inputs, is_input_file
 from pipeline.store.log import DesignLog, read_log
-from pipeline.store.manifest import MANIFEST, PARAMS_DIGEST, Manifest, Status, params_digest, read_manifest
+from pipeline.store.manifest import (MANIFEST, PARAMS_DIGEST, Manifest, Status, blas_threads_difference, params_digest,
+                                     read_manifest)
 from stages.artifacts import Artifact
 from stages.errors import ParameterError
 from stages.laws import DESIGNS, Design, Setup
@@ -540,4 +541,7 @@ def restore_gains(manifest: Manifest, logs: dict[str, DesignLog]) -> None:
         first = decoded[0].trial
         with blas_limits(trial_lifted_size(first)):
             for rec in decoded:
-                rec.gain, rec.known = _restored(built, rec, log)
+                try:
+                    rec.gain, rec.known = _restored(built, rec, log)
+                except LogError as exc:
+                    raise LogError(f"{exc}{blas_threads_difference(manifest)}") from None
