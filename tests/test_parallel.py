@@ -339,12 +339,44 @@ def test_a_large_campaign_records_on_the_cores_a_run_would_use(tmp_path):
         assert done.returncode == 0, f"{args}: {done.stdout}{done.stderr}"
         return done.stdout
 
-    call(*command, "run", "--params", ROOT / "benchmarks" / "long_trial.yaml", "--set", "N=600", "--set", "trials=2",
+    call(*command, "run", "--params", ROOT / "benchmarks" / "long_trial.yaml", "--set", "N=600", "--set", "trials=3",
          "--set", "plant.name=external", "--set", "plant.n=2", "--set", "plant.l=1", "--set", "plant.m=1", "--out", out)
-    for k in range(2):
+    for k in range(3):
         call(sys.executable, ROOT / "examples" / "rig_emulator.py", out, "--format", "csv", "--out-dir", measured)
-        call(*command, "record", out, measured / f"poilc-trial{k:04d}.csv", "--no-figures", "--no-view")
+        if k < 2:
+            call(*command, "record", out, measured / f"poilc-trial{k:04d}.csv", "--no-figures", "--no-view")
     assert "all 6 stage outputs identical bit for bit" in call(*command, "replay", out)
+    # the third trial recorded with other BLAS threads would make gains no single environment restores
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    done = subprocess.run([*command, "record", str(out), str(measured / "poilc-trial0002.csv"), "--no-figures", "--no-view"],
+                          env={**env, "OPENBLAS_NUM_THREADS": "1"}, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "bit for bit only with the run's BLAS threads" in done.stderr and "set no BLAS thread variable" in done.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
+@needs_two_cores
+def test_a_large_run_is_not_resumed_with_other_blas_threads(tmp_path):
+    """Resuming (here: extending) a large run whose gains are digests, with other BLAS threads, is refused
+    before anything is written: its log would hold trials no single environment restores."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "large"
+    env = {k: v for k, v in os.environ.items() if k not in cores.BLAS_THREAD_VARIABLES}
+    env["PYTHONPATH"] = str(ROOT)
+    args = [sys.executable, "-m", "pipeline", "run", "--params", str(ROOT / "benchmarks" / "long_trial.yaml"), "--set",
+            "N=600", "--out", str(out), "--no-progress", "--log-only"]
+    done = subprocess.run([*args, "--set", "trials=2"], env=env, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    done = subprocess.run([*args, "--set", "trials=3", "--resume"], env={**env, "OPENBLAS_NUM_THREADS": "1"},
+                          capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "the logged gains of poilc are digests" in done.stderr and "Traceback" not in done.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    done = subprocess.run([*args, "--set", "trials=3", "--resume"], env=env, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr  # with the run's threads it is extended
 
 
 def test_a_digest_mismatch_names_the_blas_threads_when_they_differ_from_the_run(small_run, monkeypatch):

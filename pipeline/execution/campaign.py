@@ -38,6 +38,7 @@ from pipeline.config import EXTERNAL
 from pipeline.cores import blas_limits, trial_lifted_size
 from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError, UserError
 from pipeline.execution.case import Case, prepare
+from pipeline.execution.resume import refuse_other_blas_threads
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
 from pipeline.store.inputs import (campaign_input, campaign_input_digests, input_digests, input_files,
                                    write_campaign_input)
@@ -335,6 +336,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     if k >= config.trials:
         raise CampaignComplete(f"{run_dir}: the campaign of design {name!r} is complete ({k} of {config.trials} "
                                f"trials); nothing recorded (--set trials=... starts a longer campaign)")
+    refuse_other_blas_threads(run_dir, manifest, {name: records})
     u = records[-1].input.u if records else case.u0
     _check_applied_input(file, measurement, u, k, records, case, config.measurement.u_tolerance)
     design = case.designs[name]

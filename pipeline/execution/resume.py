@@ -10,7 +10,7 @@ from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
 from pipeline.errors import ConfigError, LogError, RunDirError
 from pipeline.store.inputs import check_inputs, input_files
 from pipeline.store.log import TrialRecord, log_path, read_log
-from pipeline.store.manifest import MANIFEST, Manifest, Status, read_manifest
+from pipeline.store.manifest import MANIFEST, Manifest, Status, blas_threads_difference, read_manifest
 from pipeline.store.rundir import belongs
 
 
@@ -72,9 +72,24 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
             done[name] = log.trials
         else:
             done[name] = []
+    refuse_other_blas_threads(out, manifest, done)
     if extend:  # the manifest and the logs' metadata are the extended run's from here on
         manifest.params = params
     return manifest, done, repair
+
+
+def refuse_other_blas_threads(out: Path, manifest: Manifest, done: dict[str, list[TrialRecord]]) -> None:
+    """A run whose digest-only gains are restored by computing them again (bit for bit only with the
+    BLAS threads they were made with) is not resumed with other threads: its log would hold trials
+    of both, and no single environment could restore them all (nor analyse or replay the run).  The
+    same for a campaign's ``record``."""
+    difference = blas_threads_difference(manifest)
+    if not difference:
+        return
+    compact = sorted(name for name, records in done.items() if any(rec.gain.digest_only for rec in records))
+    if compact:
+        raise RunDirError(f"{out}: nothing done: the logged gains of {', '.join(compact)} are digests, restored by "
+                          f"computing them again, bit for bit only with the run's BLAS threads{difference}")
 
 
 def _lookup(data: Any, key: str) -> Any:
