@@ -34,9 +34,23 @@ class DuplicateKeyError(yaml.constructor.ConstructorError):
     """A mapping in YAML text has the same key twice (YAML forbids it; PyYAML would keep the last)."""
 
 
+class AliasError(yaml.composer.ComposerError):
+    """YAML text uses an alias (``*name``), which parameters do not read (see :class:`_Loader`)."""
+
+
 class _Loader(yaml.SafeLoader):
-    """PyYAML's safe loader, reading ``1e-6`` as a float as YAML 1.2 does (1.1 reads a string), and
-    refusing a key given twice in one mapping (:class:`DuplicateKeyError`, naming the key and both lines)."""
+    """PyYAML's safe loader, reading ``1e-6`` as a float as YAML 1.2 does (1.1 reads a string),
+    refusing a key given twice in one mapping (:class:`DuplicateKeyError`, naming the key and both
+    lines), and refusing aliases (``*name``): an alias of its own anchor is a structure without end,
+    and nested aliases grow exponentially ("billion laughs") in everything that reads the values."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.events.AliasEvent):
+            event = self.peek_event()
+            raise AliasError(
+                None, None, f"an alias (*{event.anchor}): anchors and aliases are not read in parameters; write the "
+                "value out", event.start_mark)
+        return super().compose_node(parent, index)
 
     def construct_document(self, node):
         _refuse_duplicate_keys(node, ())
@@ -362,10 +376,29 @@ Config = create_model(
 )
 
 
+#: the largest parameter file read (``params.yaml`` is about 10 kB; matrices go in files of their own)
+PARAMS_MAX_BYTES = 64 << 20
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
-    """The mapping in a YAML parameter file; errors name the file (and the line)."""
+    """The mapping in a YAML parameter file; errors name the file (and the line).  Only a regular
+    file of at most :data:`PARAMS_MAX_BYTES` is read (a FIFO would wait for a writer for ever,
+    ``/dev/zero`` fill the memory)."""
+    import os
+    import stat
+
     try:
-        text = path.read_text()
+        mode = os.stat(path).st_mode
+        if not stat.S_ISREG(mode):
+            what = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "a socket"
+                    if stat.S_ISSOCK(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a file")
+            raise ConfigError(f"{path}: the parameter file is {what}, not a regular file")
+        with open(path, "rb") as f:  # (a regular file: opening it does not block)
+            data = f.read(PARAMS_MAX_BYTES + 1)
+        if len(data) > PARAMS_MAX_BYTES:
+            raise ConfigError(f"{path}: the parameter file is larger than {PARAMS_MAX_BYTES >> 20} MiB; give large "
+                              "matrices as files of their own")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{path}: parameter file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -394,7 +427,7 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
         raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE with a dotted KEY such as poilc.gamma=0.9")
     try:
         value = parse_yaml(raw) if raw.strip() else None
-    except DuplicateKeyError as exc:
+    except (DuplicateKeyError, AliasError) as exc:
         raise ConfigError(f"--set {assignment!r}: {exc.problem}") from None
     except yaml.YAMLError:
         value = raw  # not YAML: take the text as a string, the schema decides

@@ -60,3 +60,42 @@ def test_spawn_key_makes_child_streams_of_the_root():
     # a sweep's run i is below child i of the root: SeedSequence(7).spawn gives the same child
     assert np.random.SeedSequence(7).spawn(4)[3].spawn_key == (3,)
     assert child.used["initial_input"][0] == 3
+
+
+def test_a_parameter_file_that_is_not_a_regular_file_or_too_large_is_refused(tmp_path, monkeypatch):
+    """A FIFO would block for ever and ``/dev/zero`` fill the memory: refused, naming the file and what it is."""
+    import os
+
+    from tests.test_bad_derived_files import no_hang
+
+    fifo = tmp_path / "params.yaml"
+    os.mkfifo(fifo)
+    with no_hang(), pytest.raises(ConfigError, match="params.yaml: the parameter file is a FIFO, not a regular file"):
+        read_yaml(fifo)
+    with no_hang(), pytest.raises(ConfigError, match="/dev/zero: the parameter file is a device, not a regular file"):
+        read_yaml(Path("/dev/zero"))
+    with pytest.raises(ConfigError, match="the parameter file is a directory, not a regular file"):
+        read_yaml(tmp_path)
+    big = tmp_path / "big.yaml"
+    big.write_text("trials: 3\n" + "# padding\n" * 20)
+    monkeypatch.setattr("pipeline.config.PARAMS_MAX_BYTES", 100)
+    with pytest.raises(ConfigError, match="big.yaml: the parameter file is larger than"):
+        read_yaml(big)
+    monkeypatch.setattr("pipeline.config.PARAMS_MAX_BYTES", 1000)
+    assert read_yaml(big) == {"trials": 3}
+
+
+@pytest.mark.parametrize("text", ["a: &a [*a]\n", "a1: &a1 [1, 2]\na2: [*a1, *a1]\n", "base: &b {trials: 3}\n<<: *b\n"])
+def test_yaml_aliases_are_refused_with_the_line(tmp_path, text):
+    """An alias of its own anchor is a structure without end (a RecursionError before) and nested aliases
+    grow exponentially (a "billion laughs" file never finished): no alias is read, in a file or a --set."""
+    from pipeline.config import apply_override
+
+    path = tmp_path / "p.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"p.yaml: not valid YAML at line \d+, column \d+: an alias \(\*\w+\)"):
+        read_yaml(path)
+    with pytest.raises(ConfigError, match=r"--set 'poilc.Q=&a \[\*a\]': an alias \(\*a\)"):
+        apply_override({}, "poilc.Q=&a [*a]")
+    path.write_text("trials: &t 3\n")  # an anchor alone is harmless
+    assert read_yaml(path) == {"trials": 3}
