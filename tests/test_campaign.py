@@ -210,6 +210,12 @@ def _bad(kind: str, good: Path, tmp: Path) -> tuple[Path, str]:
     if kind == "inf":
         rows[3][2] = "-inf"
         return _write(tmp / "inf.csv", rows), "'-inf' is not finite"
+    if kind == "y beyond plant.bound":  # (a glitch: it ended the design, or taught the next input from it)
+        rows[7][1] = "2e6"
+        return _write(tmp / "big.csv", rows), "y at sample 6 is 2000000.0, beyond plant.bound = 1e+06"
+    if kind == "a finite x near overflow":
+        rows[3][2] = "1e308"
+        return _write(tmp / "huge.csv", rows), "x1 at sample 2 is 1e+308, beyond plant.bound = 1e+06"
     if kind == "text":
         rows[3][2] = "oops"
         return _write(tmp / "text.csv", rows), "'oops' is not a number"
@@ -235,7 +241,8 @@ def _bad(kind: str, good: Path, tmp: Path) -> tuple[Path, str]:
     raise AssertionError(kind)
 
 
-BAD = ["too few samples", "a column missing", "an unknown column", "NaN", "inf", "text", "t out of order",
+BAD = ["too few samples", "a column missing", "an unknown column", "NaN", "inf", "y beyond plant.bound",
+       "a finite x near overflow", "text", "t out of order",
        "another applied input", "a trial out of order", "binary named .csv", "CSV named .mcap", "another extension",
        "missing"]
 

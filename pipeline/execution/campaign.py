@@ -326,6 +326,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     if entry.status == Status.FAILED:
         raise UserError(f"{run_dir}: design {name!r} failed at trial {k} ({entry.error}); nothing more can be recorded")
     measurement = read_measurement(file, dims_of(config), config.measurement)
+    _refuse_beyond_the_bound(file, measurement, config.plant.bound)
     for rec in records:
         if rec.measurement is not None and rec.measurement.sha256 == measurement.sha256:
             j = rec.trial.trial
@@ -374,6 +375,19 @@ def _record(state: _State, file: Path) -> RecordResult:
     manifest.status = _campaign_status(manifest)
     write_manifest(run_dir, manifest)
     return _result(state, records)
+
+
+def _refuse_beyond_the_bound(file: Path, measurement: Measurement, bound: float) -> None:
+    """A measured ``y`` or ``x`` above ``plant.bound`` is refused as a value that is not finite is (a
+    simulated trial that far out ends its design as diverged): a glitch of the machine's, taken in,
+    would end the design or hand the machine an input learnt from it."""
+    for signal, values in (("y", measurement.y), ("x", measurement.x)):
+        if values.size and np.max(np.abs(values)) > bound:
+            k, i = np.unravel_index(int(np.argmax(np.abs(values))), values.shape)
+            raise MeasurementError(
+                f"{file}: {signal}{i + 1 if values.shape[1] > 1 else ''} at sample {k} is {float(values[k, i])!r}, beyond "
+                f"plant.bound = {bound:g}: a glitch, or a machine that diverged (measure the trial again; a campaign "
+                "with a larger bound starts with --set plant.bound=...)")
 
 
 def _check_applied_input(file: Path, measurement: Measurement, u: np.ndarray, k: int, records: list[TrialRecord],
