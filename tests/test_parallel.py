@@ -395,3 +395,32 @@ def test_a_digest_mismatch_names_the_blas_threads_when_they_differ_from_the_run(
     manifest.blas["threads"] = "1, or 64 for lifted sizes from 500"
     manifest.blas["env"] = {"OPENBLAS_NUM_THREADS": "1", cores.BLAS_AUTO_ENV: "1"}
     assert "set no BLAS thread variable" in blas_threads_difference(manifest)
+
+
+def test_ctrl_c_reaches_the_command_not_its_background_process(tmp_path):
+    """Ctrl-C (SIGINT to the whole process group) while a ``background`` job runs: the job finishes its
+    file, prints nothing, and the command sees a KeyboardInterrupt (``record`` printed the job's own
+    traceback and then a BrokenProcessPool, exit 1, instead of "interrupted")."""
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "written"
+    code = (
+        "import os, signal, sys, time\n"
+        "from pipeline.execution.helpers import background\n"
+        "from tests.slow_job import write_later\n"
+        f"wait = background(write_later, {str(out)!r}, 1.5)\n"
+        "time.sleep(0.8)\n"
+        "try:\n"
+        "    os.killpg(0, signal.SIGINT)\n"
+        "    time.sleep(5)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted here')\n"
+        "    print(wait())\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(ROOT), cores.WORKERS_ENV: "2"}, start_new_session=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "Traceback" not in done.stderr and "KeyboardInterrupt" not in done.stderr, done.stderr
+    assert done.stdout.split() == ["interrupted", "here", str(out)] and out.read_text() == "done"

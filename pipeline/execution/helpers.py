@@ -33,7 +33,7 @@ def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
     if workers(2) < 2 or spawn_runs_main():
         return lambda: fn(*args)
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=exit_with_parent, initargs=(os.getpid(),))
+                               initializer=_background_start, initargs=(os.getpid(),))
     future = pool.submit(fn, *args)
 
     def wait() -> Any:
@@ -43,6 +43,17 @@ def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
             pool.shutdown()
 
     return wait
+
+
+def _background_start(parent: int) -> None:
+    """A :func:`background` process's initializer: Ctrl-C (SIGINT, sent to the whole process group)
+    is for the command, which then waits for this job to finish its file (it printed a traceback of
+    its own, and the command a ``BrokenProcessPool`` instead of "interrupted", before); it still ends
+    as soon as the command is gone (:func:`pipeline.cores.exit_with_parent`)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent(parent)
 
 
 def spawn_runs_main() -> bool:

@@ -101,8 +101,14 @@ def _derive_here(run_dir: Path, tables, figures: bool, view: bool) -> tuple[list
     wait_view = background(write_view_of, run_dir) if view else None
     try:
         paths = draw_figures_of(run_dir, tables) if figures else None
-    finally:
-        path = wait_view() if wait_view is not None else None  # never leave the timeline's process behind
+    except BaseException:  # (Ctrl-C among them) never leave the timeline's process behind, nor hide what ended this
+        if wait_view is not None:
+            try:
+                wait_view()
+            except Exception:
+                pass
+        raise
+    path = wait_view() if wait_view is not None else None
     return paths, path
 
 
