@@ -439,3 +439,25 @@ def test_a_users_file_in_inputs_is_foreign_but_blocks_nothing(one_trial):
     r = pipeline("run", "--out", out, "--force", "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
     assert r.returncode == 2 and "inputs/notes.txt" in r.stderr
     assert (out / "inputs" / "notes.txt").read_text() == "rig log book\n"
+
+
+BAG = ["measurement.y={topic: /plant/y, field: data}", "measurement.x={topic: /plant/x, field: data}",
+       "measurement.u={topic: /plant/u, field: data}"]
+
+
+@pytest.mark.parametrize("settings,message", [
+    (BAG[:2], "measurement.start: input starts the trial at the first applied input message"),
+    ([BAG[0], BAG[2]], "set measurement.x.topic and measurement.x.field"),
+    ([*BAG, "plant.dt=1e-12"], "plant.dt = 1e-12 s is less than a nanosecond"),
+    ([BAG[1], BAG[2]], "started without measurement.y"),
+])
+def test_bag_settings_no_bag_could_meet_are_refused_when_the_campaign_starts(tmp_path, settings, message):
+    """The bag settings are fixed for a campaign's life: settings under which every bag would be refused
+    are refused by ``run`` (exit 2, the key named, nothing written), not by each ``record`` after."""
+    out = tmp_path / "rig"
+    r = pipeline("run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *settings] for a in ("--set", kv)])
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "the campaign's bag settings" in r.stderr and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not out.exists()
+    r = pipeline("run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *BAG] for a in ("--set", kv)])
+    assert r.returncode == 0, r.stderr  # all three given: a campaign that reads bags

@@ -401,7 +401,6 @@ def test_ctrl_c_reaches_the_command_not_its_background_process(tmp_path):
     """Ctrl-C (SIGINT to the whole process group) while a ``background`` job runs: the job finishes its
     file, prints nothing, and the command sees a KeyboardInterrupt (``record`` printed the job's own
     traceback and then a BrokenProcessPool, exit 1, instead of "interrupted")."""
-    import signal
     import subprocess
     import sys
 

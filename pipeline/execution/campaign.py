@@ -74,6 +74,13 @@ def start(config, source: str, force: bool = False) -> Manifest:
     if config.plant.name != EXTERNAL:
         raise ConfigError(f"plant.name = {config.plant.name!r}: a campaign is of plant.name: external")
     case = prepare(config)
+    if any(getattr(config.measurement, signal, None) is not None for signal in ("y", "x", "u")):
+        from pipeline.store.bags import check_bag_settings
+
+        try:  # fixed for the campaign's life: settings no bag could meet would refuse every bag later
+            check_bag_settings(dims_of(config), config.measurement)
+        except MeasurementError as exc:
+            raise ConfigError(f"the campaign's bag settings: {exc}") from None
     out = Path(config.out)
     prepare_run_dir(out, force)
     with RunLock(out):

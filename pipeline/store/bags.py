@@ -36,7 +36,7 @@ import numpy as np
 from pipeline.errors import MeasurementError
 from pipeline.store.measurements import Dims, Measurement
 from pipeline.store.regular import kind
-from stages.measure.align import INT64_MAX, AlignmentError, Signal, align, seconds
+from stages.measure.align import INT64_MAX, AlignmentError, Signal, align, seconds, seconds_to_ns
 
 FORMAT = "ros2-mcap"
 NS = 1_000_000_000
@@ -231,6 +231,15 @@ def bag_file(path: Path) -> Path:
         listed = f" (it holds {', '.join(others[:8])}{', ..' if len(others) > 8 else ''})" if others else ""
         raise MeasurementError(f"{path}: no .mcap file in the bag directory{listed}: {hint}")
     return mcaps[0]
+
+
+def check_bag_settings(dims: Dims, spec) -> None:
+    """Refuse (:class:`MeasurementError`, naming the key) bag settings (``measurement.*``, with at least
+    one signal set) under which no bag of a campaign of ``dims`` could be read: checked when the
+    campaign starts, since they are fixed for its life."""
+    _sources("measurement", dims, spec)
+    if seconds_to_ns(dims.dt, "plant.dt") < 1:
+        raise MeasurementError(f"plant.dt = {dims.dt!r} s is less than a nanosecond, the resolution of a bag's stamps")
 
 
 def _sources(where: str, dims: Dims, spec) -> list[_Source]:
