@@ -400,8 +400,9 @@ def _analyse_sweep(args) -> int:
 def cmd_figures(args) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.outputs.figures import draw_figures
-    from pipeline.store.rundir import FIGURES_DIR, refuse_output_inside_a_run, sources_digest, writing_to
-    from pipeline.store.sweeps import is_sweep
+    from pipeline.store.rundir import (FIGURE_FILES, FIGURES_DIR, PNG_MAGIC, refuse_output_inside_a_run,
+                                       refuse_replacing_other_files, sources_digest, writing_to)
+    from pipeline.store.sweeps import SWEEP_FIGURES, is_sweep
 
     if is_sweep(args.run_dir):
         from pipeline.analysis.sweep_stats import load_sweep_tables
@@ -411,6 +412,7 @@ def cmd_figures(args) -> int:
 
         if args.out is not None:
             refuse_output_inside_a_run(args.out, Path(args.run_dir) / FIGURES_DIR)
+            refuse_replacing_other_files([Path(args.out) / name for name in SWEEP_FIGURES], PNG_MAGIC, "a PNG image")
         with writing_to_sweep(args.run_dir):
             paths = draw_sweep_figures(load_sweep_tables(args.run_dir).metrics, args.out or Path(args.run_dir) / "figures",
                                        _sweep_grid(args.run_dir))
@@ -419,6 +421,7 @@ def cmd_figures(args) -> int:
         return 0
     if args.out is not None:
         refuse_output_inside_a_run(args.out, Path(args.run_dir) / FIGURES_DIR)
+        refuse_replacing_other_files([Path(args.out) / name for name in FIGURE_FILES], PNG_MAGIC, "a PNG image")
     with writing_to(args.run_dir):
         tables = load_tables(args.run_dir)
         out = args.out or Path(args.run_dir) / FIGURES_DIR
@@ -432,7 +435,7 @@ def cmd_view(args) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.execution.postrun import write_view
     from pipeline.outputs.viewer import spawn_viewer
-    from pipeline.store.rundir import RRD_FILE, refuse_output_inside_a_run, writing_to
+    from pipeline.store.rundir import RRD_FILE, RRD_MAGIC, refuse_output_inside_a_run, refuse_replacing_other_files, writing_to
 
     _not_for_sweeps(args.run_dir, "view")
     if args.connect:
@@ -445,6 +448,7 @@ def cmd_view(args) -> int:
         return 0
     if args.out is not None:
         refuse_output_inside_a_run(args.out, Path(args.run_dir) / RRD_FILE)
+        refuse_replacing_other_files([args.out], RRD_MAGIC, "a rerun recording")
     with writing_to(args.run_dir):
         path = write_view(args.run_dir, load_tables(args.run_dir).metrics, args.out)
     print(f"wrote {path}")

@@ -465,3 +465,30 @@ def test_check_reports_a_derived_file_of_the_wrong_kind_once(small, capsys):
     problems = [line for line in capsys.readouterr().out.splitlines()
                 if line.startswith("problem:") and "metrics.parquet" in line]
     assert len(problems) == 1 and "a FIFO" in problems[0], problems
+
+
+def test_an_output_path_of_the_users_is_not_replaced_unless_it_is_our_kind_of_file(small_run, tmp_path, capsys):
+    """``view --out FILE`` and ``figures --out DIR`` outside the run: a file already there that is not a rerun
+    recording (a PNG) is refused, exit 2, left as it was, and nothing else written; our own kind is replaced."""
+    thesis = tmp_path / "thesis.tex"
+    thesis.write_text("my thesis")
+    assert main(["view", str(small_run), "--out", str(thesis)]) == 2
+    assert "thesis.tex: exists and is not a rerun recording, so it is not replaced" in capsys.readouterr().err
+    assert thesis.read_text() == "my thesis"
+    recording = tmp_path / "timeline.rrd"
+    assert main(["view", str(small_run), "--out", str(recording)]) == 0
+    assert main(["view", str(small_run), "--out", str(recording)]) == 0  # a recording: written again
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    (photos / "fig6_rmse.png").write_text("not a picture of mine, but mine")
+    assert main(["figures", str(small_run), "--out", str(photos)]) == 2
+    assert "fig6_rmse.png: exists and is not a PNG image" in capsys.readouterr().err
+    assert sorted(p.name for p in photos.iterdir()) == ["fig6_rmse.png"]  # nothing else written either
+    assert (photos / "fig6_rmse.png").read_text() == "not a picture of mine, but mine"
+    (photos / "fig6_rmse.png").unlink()
+    (photos / "fig2_output.png").mkdir()
+    assert main(["figures", str(small_run), "--out", str(photos)]) == 2
+    assert "fig2_output.png: a directory is there, not a PNG image" in capsys.readouterr().err
+    (photos / "fig2_output.png").rmdir()
+    assert main(["figures", str(small_run), "--out", str(photos)]) == 0
+    assert main(["figures", str(small_run), "--out", str(photos)]) == 0  # our PNGs: drawn again

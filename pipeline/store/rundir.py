@@ -146,6 +146,33 @@ def refuse_output_inside_a_run(path: Path, default: Path) -> None:
                               f"write there only to {default}, or choose a path outside it")
 
 
+#: how the files a command writes to a path of the user's (``--out``) begin: a file there that does not
+#: is not replaced
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+RRD_MAGIC = b"RRF2"
+
+
+def refuse_replacing_other_files(paths, magic: bytes, what: str) -> None:
+    """Before a command writes ``paths`` (outside a run directory, at ``--out``): each that exists must be
+    a regular file beginning as the command's own (``magic``: a PNG, a rerun recording), so that a
+    user's file that merely has the name (``thesis.tex`` given as ``view --out``, a
+    ``fig2_output.png`` of one's own that is no PNG) is never replaced.  Nothing is written on refusal."""
+    for path in map(Path, paths):
+        kind = entry_kind(path)
+        if kind == "missing":
+            continue
+        if kind != "file":
+            raise RunDirError(f"{path}: a {kind} is there, not {what}; nothing written (choose another --out)")
+        try:
+            with open(path, "rb") as f:
+                head = f.read(len(magic))
+        except OSError as exc:
+            raise RunDirError(f"{path}: cannot read what is there ({_why(path, exc)}); nothing written") from None
+        if head != magic:
+            raise RunDirError(f"{path}: exists and is not {what}, so it is not replaced; nothing written (remove it, "
+                              "or choose another --out)")
+
+
 def _why(path: Path, exc: OSError) -> str:
     if exc.errno == errno.ELOOP:
         return "it is a symbolic link"
