@@ -9,6 +9,27 @@ from pipeline.config import load_config
 from pipeline.execution.trials import run
 
 
+@pytest.fixture(autouse=True)
+def _blas_variables_as_they_were():
+    """Put back the BLAS thread variables after each test: a Dask ``LocalCluster`` started in this
+    process (the sweep tests) sets ``OPENBLAS_NUM_THREADS=1`` here for good, which would read as a
+    setting of the user's and turn the BLAS policy off for every later test
+    (:func:`pipeline.cores.blas_policy_applies`), whose in-process results would then differ from the
+    commands' in their last bits."""
+    import os
+
+    from pipeline.cores import BLAS_AUTO_ENV, BLAS_THREAD_VARIABLES
+
+    names = (*BLAS_THREAD_VARIABLES, BLAS_AUTO_ENV)
+    saved = {name: os.environ.get(name) for name in names}
+    yield
+    for name, value in saved.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+
+
 def rewrite_gain(path, design: str, trial: int, **changes) -> None:
     """Rewrite the log at ``path`` with the gain of ``trial`` changed (``dataclasses.replace``), as a
     forged or damaged log would have it; every other message as it was."""

@@ -82,20 +82,51 @@ def test_every_model_at_zero_logs_what_the_defaults_log_and_what_the_code_before
     default = run_dir(tmp_path, "default")
     zeros = run_dir(tmp_path, "zeros", *ZEROS)
     fixture = json.loads((ROOT / "tests" / "data" / "noise_free_digests.json").read_text())
-    same_environment = fixture["environment"] == environment()
+    recorded = next((r["designs"] for r in fixture["recorded"] if same_environment(r["environment"], environment())), None)
     for d in DESIGNS:
         got = message_digest(default / f"{d}.mcap")
         assert got == message_digest(zeros / f"{d}.mcap"), d
         assert got[0] == 30  # 6 trials x (trial, model, gain, input, end): no /uncertainty topic
-        if same_environment:  # the log the code before uncertainty.* wrote, recorded then
-            assert list(got) == [fixture["designs"][d]["messages"], fixture["designs"][d]["sha256"]], d
+        if recorded is not None:  # the log the code before uncertainty.* wrote, recorded in this environment
+            assert list(got) == [recorded[d]["messages"], recorded[d]["sha256"]], d
     assert "uncertainty" not in json.dumps(read_manifest(default).seeds.streams)
 
 
 def environment() -> dict:
-    """What the fixture's digests depend on: numpy, scipy, the BLAS build, the machine."""
+    """What the fixture's digests depend on: numpy, scipy, the BLAS build, the machine, and the CPU
+    (its vendor and the kernels OpenBLAS chose for it: the same build gives other last bits on an
+    AMD EPYC than on an Intel Xeon)."""
     v = versions()
-    return {"numpy": v["numpy"], "scipy": v["scipy"], "blas": blas_fingerprint()["blas"], "machine": __import__("platform").machine()}
+    return {"numpy": v["numpy"], "scipy": v["scipy"], "blas": blas_fingerprint()["blas"],
+            "machine": __import__("platform").machine(), "cpu": {"vendor": cpu_vendor(), "openblas_kernel": openblas_kernel()}}
+
+
+def same_environment(recorded: dict, now: dict) -> bool:
+    """Whether ``now`` is the environment of a recorded entry (its ``cpu`` may name fewer properties:
+    the first entry was recorded before the kernel was)."""
+    rest = {k: v for k, v in recorded.items() if k != "cpu"}
+    return (rest == {k: v for k, v in now.items() if k != "cpu"}
+            and all(now["cpu"].get(k) == v for k, v in recorded.get("cpu", {}).items()))
+
+
+def cpu_vendor() -> str | None:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("vendor_id"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
+def openblas_kernel() -> str | None:
+    import importlib
+
+    from threadpoolctl import threadpool_info
+
+    importlib.import_module("numpy")  # its OpenBLAS loaded
+
+    return next((i.get("architecture") for i in threadpool_info() if i.get("internal_api") == "openblas"), None)
 
 
 # --- noise from the seed ------------------------------------------------------------------------
