@@ -488,7 +488,7 @@ def test_an_output_path_of_the_users_is_not_replaced_unless_it_is_our_kind_of_fi
     (photos / "fig6_rmse.png").unlink()
     (photos / "fig2_output.png").mkdir()
     assert main(["figures", str(small_run), "--out", str(photos)]) == 2
-    assert "fig2_output.png: a directory is there, not a PNG image" in capsys.readouterr().err
+    assert "fig2_output.png: a directory, not a file; refusing to replace it" in capsys.readouterr().err
     (photos / "fig2_output.png").rmdir()
     assert main(["figures", str(small_run), "--out", str(photos)]) == 0
     assert main(["figures", str(small_run), "--out", str(photos)]) == 0  # our PNGs: drawn again

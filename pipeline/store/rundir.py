@@ -157,12 +157,12 @@ def refuse_replacing_other_files(paths, magic: bytes, what: str) -> None:
     a regular file beginning as the command's own (``magic``: a PNG, a rerun recording), so that a
     user's file that merely has the name (``thesis.tex`` given as ``view --out``, a
     ``fig2_output.png`` of one's own that is no PNG) is never replaced.  Nothing is written on refusal."""
+    from pipeline.store.atomic import replaceable
+
     for path in map(Path, paths):
-        kind = entry_kind(path)
-        if kind == "missing":
+        replaceable(path)  # a device, FIFO, socket or directory is never replaced
+        if entry_kind(path) != "file":  # missing, or a symbolic link: a rename replaces the link, not what it names
             continue
-        if kind != "file":
-            raise RunDirError(f"{path}: a {kind} is there, not {what}; nothing written (choose another --out)")
         try:
             with open(path, "rb") as f:
                 head = f.read(len(magic))
