@@ -284,8 +284,9 @@ def test_a_large_sweep_on_a_cluster_computes_as_run_and_replays(tmp_path):
     variable of the submitting command reaches a remote worker): the sweep hands each run the
     command's BLAS policy, so a large run (every core from ``N * max(l, m) = 500``) computes as
     ``run`` and ``replay`` do; before, its digest-only gains could not be restored bit for bit.  The
-    cluster is started here, its worker in a process of its own as a remote one; the sweep and the
-    replay are commands, as a user runs them."""
+    cluster is started here, its worker in a process of its own as a remote one (the variables its
+    nanny sets here are put back by ``tests/conftest.py``); the sweep and the replay are commands, as
+    a user runs them."""
     import os
     import subprocess
     import sys
@@ -299,20 +300,12 @@ def test_a_large_sweep_on_a_cluster_computes_as_run_and_replays(tmp_path):
     env["PYTHONPATH"] = str(root)
     command = [sys.executable, "-m", "pipeline"]
     out = tmp_path / "large"
-    saved = {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES}
-    try:
-        with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-            done = subprocess.run([*command, "sweep", "--out", str(out), "--seeds", "1", "--scheduler",
-                                   cluster.scheduler_address, "--no-figures", "--params",
-                                   str(root / "benchmarks" / "long_trial.yaml"), "--set", "N=600", "--set", "trials=2",
-                                   "--no-progress"], env=env, capture_output=True, text=True, cwd=root, timeout=600)
-            assert done.returncode == 0, done.stdout + done.stderr
-    finally:  # the nanny set them in this process, for good
-        for variable, value in saved.items():
-            if value is None:
-                os.environ.pop(variable, None)
-            else:
-                os.environ[variable] = value
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        done = subprocess.run([*command, "sweep", "--out", str(out), "--seeds", "1", "--scheduler", cluster.scheduler_address,
+                               "--no-figures", "--params", str(root / "benchmarks" / "long_trial.yaml"), "--set", "N=600",
+                               "--set", "trials=2", "--no-progress"], env=env, capture_output=True, text=True, cwd=root,
+                              timeout=600)
+        assert done.returncode == 0, done.stdout + done.stderr
     done = subprocess.run([*command, "replay", str(out / "seed-0000")], env=env, capture_output=True, text=True, cwd=root,
                           timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr

@@ -40,6 +40,7 @@ from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import refuse_other_blas_threads
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
+from pipeline.store.bags import check_bag_settings
 from pipeline.store.inputs import (campaign_input, campaign_input_digests, input_digests, input_files,
                                    write_campaign_input)
 from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
@@ -74,13 +75,10 @@ def start(config, source: str, force: bool = False) -> Manifest:
     if config.plant.name != EXTERNAL:
         raise ConfigError(f"plant.name = {config.plant.name!r}: a campaign is of plant.name: external")
     case = prepare(config)
-    if any(getattr(config.measurement, signal, None) is not None for signal in ("y", "x", "u")):
-        from pipeline.store.bags import check_bag_settings
-
-        try:  # fixed for the campaign's life: settings no bag could meet would refuse every bag later
-            check_bag_settings(dims_of(config), config.measurement)
-        except MeasurementError as exc:
-            raise ConfigError(f"the campaign's bag settings: {exc}") from None
+    try:  # fixed for the campaign's life: settings no bag could meet would refuse every bag later
+        check_bag_settings(dims_of(config), config.measurement)
+    except MeasurementError as exc:
+        raise ConfigError(f"the campaign's bag settings: {exc}") from None
     out = Path(config.out)
     prepare_run_dir(out, force)
     with RunLock(out):

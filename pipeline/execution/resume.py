@@ -83,11 +83,9 @@ def refuse_other_blas_threads(out: Path, manifest: Manifest, done: dict[str, lis
     BLAS threads they were made with) is not resumed with other threads: its log would hold trials
     of both, and no single environment could restore them all (nor analyse or replay the run).  The
     same for a campaign's ``record``."""
-    difference = blas_threads_difference(manifest)
-    if not difference:
-        return
     compact = sorted(name for name, records in done.items() if any(rec.gain.digest_only for rec in records))
-    if compact:
+    difference = blas_threads_difference(manifest) if compact else ""
+    if difference:
         raise RunDirError(f"{out}: nothing done: the logged gains of {', '.join(compact)} are digests, restored by "
                           f"computing them again, bit for bit only with the run's BLAS threads{difference}")
 

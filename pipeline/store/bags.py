@@ -234,9 +234,11 @@ def bag_file(path: Path) -> Path:
 
 
 def check_bag_settings(dims: Dims, spec) -> None:
-    """Refuse (:class:`MeasurementError`, naming the key) bag settings (``measurement.*``, with at least
-    one signal set) under which no bag of a campaign of ``dims`` could be read: checked when the
-    campaign starts, since they are fixed for its life."""
+    """Refuse (:class:`MeasurementError`, naming the key) bag settings (``measurement.*``) under which no
+    bag of a campaign of ``dims`` could be read: checked when the campaign starts, since they are
+    fixed for its life.  With no signal set the campaign reads CSV only: nothing to check."""
+    if all(getattr(spec, signal, None) is None for signal in ("y", "x", "u")):
+        return
     _sources("measurement", dims, spec)
     if seconds_to_ns(dims.dt, "plant.dt") < 1:
         raise MeasurementError(f"plant.dt = {dims.dt!r} s is less than a nanosecond, the resolution of a bag's stamps")
