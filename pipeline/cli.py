@@ -149,7 +149,9 @@ def _parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     fg.add_argument("run_dir", metavar="RUN_DIR", type=_path, help="a run directory, or a sweep directory")
-    fg.add_argument("--out", metavar="DIR", type=_path, help="directory for the PNG files (default RUN_DIR/figures)")
+    fg.add_argument("--out", metavar="DIR", type=_path,
+                    help="directory for the PNG files (default RUN_DIR/figures); a file there by a figure's name "
+                    "is replaced only when it is a PNG")
 
     vw = sub.add_parser(
         "view", help="write the rerun timeline RUN_DIR/run.rrd (and open it with --spawn)",
@@ -158,7 +160,9 @@ def _parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     vw.add_argument("run_dir", metavar="RUN_DIR", type=_path)
-    vw.add_argument("--out", metavar="FILE", type=_path, help="the .rrd file to write (default RUN_DIR/run.rrd)")
+    vw.add_argument("--out", metavar="FILE", type=_path,
+                    help="the .rrd file to write (default RUN_DIR/run.rrd); a file already there is replaced only "
+                    "when it is a rerun recording")
     vw.add_argument("--spawn", action="store_true", help="open the viewer on the file when a display exists")
     vw.add_argument("--connect", metavar="URL", nargs="?", const="rerun+http://127.0.0.1:9876/proxy",
                     help="instead of writing the file, stream the timeline to the rerun viewer at URL (default "
