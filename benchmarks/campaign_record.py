@@ -58,8 +58,9 @@ def main() -> int:
     logmod.LogWriter.rewrite = classmethod(timed)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "rig"
-        campaign = Campaign.start(out, overrides=["plant.n=2", "plant.l=1", "plant.m=1", f"designs=[{args.design}]",
-                                                  f"trials={args.trials}"])
+        campaign = Campaign.start(
+            out, overrides=["plant.n=2", "plant.l=1", "plant.m=1", f"designs=[{args.design}]", f"trials={args.trials}"]
+        )
         times, rewrites = [], []
         for k in range(args.trials):
             nxt = campaign.next_input()

@@ -61,7 +61,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    }
     env["PYTHONPATH"] = str(ROOT)
     py = sys.executable
     rows: dict[str, list[float]] = {}
@@ -69,11 +71,15 @@ def main() -> None:
         out = Path(tmp) / "paper"
         for _ in range(args.repeat):
             rows.setdefault("`python -m pipeline run` (wall)", []).append(
-                wall([py, "-m", "pipeline", "run", "--out", str(out), "--force", "--no-progress"], env))
+                wall([py, "-m", "pipeline", "run", "--out", str(out), "--force", "--no-progress"], env)
+            )
             rows.setdefault("`python -m pipeline analyse RUN_DIR` (wall)", []).append(
-                wall([py, "-m", "pipeline", "analyse", str(out)], env))
+                wall([py, "-m", "pipeline", "analyse", str(out)], env)
+            )
             rows.setdefault("import of the command line", []).append(wall([py, "-c", "import pipeline.cli"], env))
-            done = subprocess.run([py, "-c", PHASES, str(out / "phases")], cwd=ROOT, env=env, capture_output=True, text=True)
+            done = subprocess.run(
+                [py, "-c", PHASES, str(out / "phases")], cwd=ROOT, env=env, capture_output=True, text=True
+            )
             if done.returncode != 0:
                 raise SystemExit(done.stderr)
             phases = json.loads(done.stdout.strip().splitlines()[-1])

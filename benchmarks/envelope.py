@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.analysis import bounds, spans, tables as analysis
+from pipeline.analysis import bounds, spans
+from pipeline.analysis import tables as analysis
 
 
 def all_norms(M: np.ndarray) -> np.ndarray:
@@ -56,8 +57,11 @@ def main() -> None:
     args = ap.parse_args()
     windows = [int(w) for w in args.windows.split(",")]
     manifest, logs = analysis.read_run(args.run_dir)
-    print("| design | condition | exact: lambda | C | seconds (pruned exact) | "
-          + " | ".join(f"W = {w}: lambda, C" for w in windows) + " |")
+    print(
+        "| design | condition | exact: lambda | C | seconds (pruned exact) | "
+        + " | ".join(f"W = {w}: lambda, C" for w in windows)
+        + " |"
+    )
     print("|---|---|---|---|---|" + "---|" * len(windows))
     for name, log in logs.items():
         lifted = analysis.lifted_trials(name, log.trials)
@@ -76,7 +80,9 @@ def main() -> None:
                 env = bounds.fit_envelope(certificate(N, w))
                 flag = " (**fails**)" if env.lam >= 1 > exact.lam else ""
                 cells.append(f"{env.lam:.4f}, {env.C:.3g}{flag}")
-            print(f"| {name} | ({label}) | {exact.lam:.4f} | {exact.C:.3g} | {seconds:.2f} | " + " | ".join(cells) + " |")
+            print(
+                f"| {name} | ({label}) | {exact.lam:.4f} | {exact.C:.3g} | {seconds:.2f} | " + " | ".join(cells) + " |"
+            )
 
 
 if __name__ == "__main__":

@@ -65,7 +65,9 @@ def iterate(G, Q, R, gamma, tol, budget):
         P_next = Q + gamma * (L.T @ R @ L) + gamma * (M.T @ P @ M)
         P_next = 0.5 * (P_next + P_next.T)
         L_next = gain_from_P(P_next, G, R)
-        done = np.linalg.norm(L_next - L) <= tol * np.linalg.norm(L_next) and np.linalg.norm(P_next - P) <= tol * np.linalg.norm(P_next)
+        done = np.linalg.norm(L_next - L) <= tol * np.linalg.norm(L_next) and np.linalg.norm(
+            P_next - P
+        ) <= tol * np.linalg.norm(P_next)
         P, L = P_next, L_next
         if done:
             return P, j, time.perf_counter() - start, True
@@ -103,7 +105,10 @@ def main() -> None:
                 its_s = str(its) if solver == "iteration" else "-"
                 if solver == "iteration" and not ok:
                     its_s = f"> {its} (stopped)"
-                print(f"| {name} | {N} | {cond:.2e} | {solver} | {mark}{secs:.3g} | {res:.2e} | {its_s} | {speed} |", flush=True)
+                print(
+                    f"| {name} | {N} | {cond:.2e} | {solver} | {mark}{secs:.3g} | {res:.2e} | {its_s} | {speed} |",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

@@ -21,8 +21,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-
-from pipeline.analysis import bounds as bc, spans as sp, tables as analysis
+from pipeline.analysis import bounds as bc
+from pipeline.analysis import spans as sp
+from pipeline.analysis import tables as analysis
 from pipeline.store.rundir import read_run
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,8 +41,25 @@ def main() -> None:
         run_dir = args.run_dir
         if run_dir is None:
             run_dir = Path(tmp) / "run"
-            subprocess.run([sys.executable, "-m", "pipeline", "run", "--out", str(run_dir), "--no-progress", "--log-only",
-                            "--set", f"trials={args.trials}", "--set", f"designs=[{args.designs}]"], check=True, cwd=ROOT, capture_output=True)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "pipeline",
+                    "run",
+                    "--out",
+                    str(run_dir),
+                    "--no-progress",
+                    "--log-only",
+                    "--set",
+                    f"trials={args.trials}",
+                    "--set",
+                    f"designs=[{args.designs}]",
+                ],
+                check=True,
+                cwd=ROOT,
+                capture_output=True,
+            )
         report(run_dir, horizons)
 
 
@@ -83,10 +101,14 @@ def report(run_dir: Path, horizons: list[int]) -> None:
             got = verdicts(at[H])
             if got != reference:
                 changed.setdefault(name, []).append(
-                    f"H = {H}: " + ", ".join(f"{c} {'holds' if a else 'fails' if a is False else 'n/a'} -> "
-                                             f"{'holds' if b else 'fails' if b is False else 'absent'}"
-                                             for (c, a), (_, b) in zip(reference, got + [(None, None)] * len(reference))
-                                             if a != b))
+                    f"H = {H}: "
+                    + ", ".join(
+                        f"{c} {'holds' if a else 'fails' if a is False else 'n/a'} -> "
+                        f"{'holds' if b else 'fails' if b is False else 'absent'}"
+                        for (c, a), (_, b) in zip(reference, got + [(None, None)] * len(reference))
+                        if a != b
+                    )
+                )
     print(f"\n{len(next(iter(logs.values())).trials)} trials. Verdicts that differ from the exact all-pairs fit's:")
     for name in logs:
         print(f"- {name}: " + ("; ".join(changed[name]) if name in changed else "none, at every horizon"))

@@ -83,8 +83,10 @@ def shown(values: list[float]) -> str:
 def same_tables(a: Path, b: Path) -> bool:
     import polars as pl
 
-    return all(pl.read_parquet(a / f"{n}.parquet").equals(pl.read_parquet(b / f"{n}.parquet"), null_equal=True)
-               for n in ("metrics", "samples", "bounds"))
+    return all(
+        pl.read_parquet(a / f"{n}.parquet").equals(pl.read_parquet(b / f"{n}.parquet"), null_equal=True)
+        for n in ("metrics", "samples", "bounds")
+    )
 
 
 def target_1(tmp: Path, repeat: int) -> None:
@@ -113,16 +115,20 @@ def target_2(tmp: Path, repeat: int) -> None:
     a100 = [analyse(small) for _ in range(repeat)]
     a1600 = [analyse(large) for _ in range(repeat)]
     print(f"| DDOILC, 100 trials | `analyse` | {shown(a100)} | |")
-    print(f"| DDOILC, 1600 trials | `analyse` | {shown(a1600)} | {median(a1600) / median(a100):.1f} x the 100 trials' |",
-          flush=True)
+    print(
+        f"| DDOILC, 1600 trials | `analyse` | {shown(a1600)} | {median(a1600) / median(a100):.1f} x the 100 trials' |",
+        flush=True,
+    )
     big = tmp / "two-3000"
     sets = ("designs=[poilc, ddoilc]", "trials=3000")
     n = max(1, repeat // 2)
     log_only = [run(big, *sets) for _ in range(n)]
     full = [run(big, *sets, log_only=False) for _ in range(n)]
     print(f"| POILC + DDOILC, 3000 trials | `run --log-only` | {shown(log_only)} | |")
-    print(f"| POILC + DDOILC, 3000 trials | `run` | {shown(full)} | {median(full) / median(log_only):.2f} x `--log-only` |",
-          flush=True)
+    print(
+        f"| POILC + DDOILC, 3000 trials | `run` | {shown(full)} | {median(full) / median(log_only):.2f} x `--log-only` |",
+        flush=True,
+    )
 
 
 def target_3(tmp: Path, repeat: int) -> None:
@@ -145,11 +151,17 @@ def target_3(tmp: Path, repeat: int) -> None:
     print("\n### 3. Incremental: a 400-trial run of POILC and DDOILC extended to 401 trials\n")
     print("| command | seconds, median (runs) | ratio |")
     print("|---|---|---|")
-    print(f"| `analyse` with the 400 trials' cache (incremental) | {shown(incremental)} | "
-          f"{median(incremental) / median(fresh):.2f} x fresh |")
+    print(
+        f"| `analyse` with the 400 trials' cache (incremental) | {shown(incremental)} | "
+        f"{median(incremental) / median(fresh):.2f} x fresh |"
+    )
     print(f"| `analyse` without a cache (fresh) | {shown(fresh)} | |")
-    print(f"\nTables of the incremental and the fresh analysis identical, cell by cell: {all(same)} ({repeat} of {repeat})"
-          if all(same) else f"\n**Tables differ** in {same.count(False)} of {repeat} runs", flush=True)
+    print(
+        f"\nTables of the incremental and the fresh analysis identical, cell by cell: {all(same)} ({repeat} of {repeat})"
+        if all(same)
+        else f"\n**Tables differ** in {same.count(False)} of {repeat} runs",
+        flush=True,
+    )
 
 
 def target_4(tmp: Path, storages: list[str]) -> None:
@@ -160,13 +172,29 @@ def target_4(tmp: Path, storages: list[str]) -> None:
     print("|---|---|---|---|")
     for storage in storages:
         out = tmp / f"long-{storage}"
-        seconds, peak = pipeline("run", "--params", ROOT / "benchmarks/long_trial.yaml", "--out", out, "--force",
-                                 "--no-progress", "--log-only", "--set", f"poilc.gain_storage={storage}", memory=True)
+        seconds, peak = pipeline(
+            "run",
+            "--params",
+            ROOT / "benchmarks/long_trial.yaml",
+            "--out",
+            out,
+            "--force",
+            "--no-progress",
+            "--log-only",
+            "--set",
+            f"poilc.gain_storage={storage}",
+            memory=True,
+        )
         drop_caches(out)
         a_seconds, a_peak = pipeline("analyse", out, memory=True)
-        print(f"| {storage} | `run --params benchmarks/long_trial.yaml --log-only` | {seconds:.1f} | {peak or float('nan'):.0f} |")
-        print(f"| {storage} | `analyse` (cold) | {a_seconds:.1f} ({a_seconds / seconds:.2f} x the run) | "
-              f"{a_peak or float('nan'):.0f} |", flush=True)
+        print(
+            f"| {storage} | `run --params benchmarks/long_trial.yaml --log-only` | {seconds:.1f} | {peak or float('nan'):.0f} |"
+        )
+        print(
+            f"| {storage} | `analyse` (cold) | {a_seconds:.1f} ({a_seconds / seconds:.2f} x the run) | "
+            f"{a_peak or float('nan'):.0f} |",
+            flush=True,
+        )
         shutil.rmtree(out, ignore_errors=True)
 
 
@@ -175,8 +203,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--only", default="1,2,3,4", help="targets to measure, comma-separated")
     ap.add_argument("--out", type=Path, default=None, help="where the runs go (default: a temporary directory)")
-    ap.add_argument("--storage", default="auto", help="target 4: poilc.gain_storage values, comma-separated "
-                    "(auto: digest-only gains at N = 2000; full: P and L logged, about 55 MB a trial)")
+    ap.add_argument(
+        "--storage",
+        default="auto",
+        help="target 4: poilc.gain_storage values, comma-separated "
+        "(auto: digest-only gains at N = 2000; full: P and L logged, about 55 MB a trial)",
+    )
     args = ap.parse_args()
     targets = {int(t) for t in args.only.split(",")}
     with tempfile.TemporaryDirectory(dir=args.out) as tmp:

@@ -26,9 +26,26 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def measure(design: str, N: int, trials: int, out: Path) -> dict:
-    cmd = [sys.executable, "-m", "pipeline", "run", "--out", str(out), "--force", "--no-progress", "--log-only",
-           "--set", f"designs=[{design}]", "--set", f"N={N}", "--set", f"trials={trials}"]
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    cmd = [
+        sys.executable,
+        "-m",
+        "pipeline",
+        "run",
+        "--out",
+        str(out),
+        "--force",
+        "--no-progress",
+        "--log-only",
+        "--set",
+        f"designs=[{design}]",
+        "--set",
+        f"N={N}",
+        "--set",
+        f"trials={trials}",
+    ]
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    }
     env["PYTHONPATH"] = str(ROOT)
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     if done.returncode != 0:
@@ -66,8 +83,10 @@ def main() -> None:
                     grow_b = f"{math.log(r['bytes'] / pr['bytes']) / math.log(N / pN):.2f}"
                 size = r["bytes"] / 1e3
                 size_s = f"{size:.0f} kB" if size < 1e4 else f"{size / 1e3:.1f} MB"
-                print(f"| {design} | {N} | {r['seconds']:.3g} | {r['stage']} ({r['share']:.0%}) | {size_s} | {grow_t} | {grow_b} |",
-                      flush=True)
+                print(
+                    f"| {design} | {N} | {r['seconds']:.3g} | {r['stage']} ({r['share']:.0%}) | {size_s} | {grow_t} | {grow_b} |",
+                    flush=True,
+                )
                 previous = (N, r)
 
 

@@ -34,14 +34,33 @@ def main() -> None:
     for w in (int(x) for x in args.workers.split(",")):
         with tempfile.TemporaryDirectory() as tmp:
             t = time.perf_counter()
-            done = subprocess.run([sys.executable, "-m", "pipeline", "sweep", "--seeds", str(args.seeds), "--workers", str(w),
-                                   "--out", str(Path(tmp) / "s"), "--no-figures", "--no-progress"],
-                                  cwd=ROOT, env=env, capture_output=True, text=True)
+            done = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "pipeline",
+                    "sweep",
+                    "--seeds",
+                    str(args.seeds),
+                    "--workers",
+                    str(w),
+                    "--out",
+                    str(Path(tmp) / "s"),
+                    "--no-figures",
+                    "--no-progress",
+                ],
+                cwd=ROOT,
+                env=env,
+                capture_output=True,
+                text=True,
+            )
             wall = time.perf_counter() - t
             if done.returncode != 0:
                 raise SystemExit(done.stderr)
             own = float(re.search(r"in ([0-9.]+) s\)", done.stdout).group(1))
-            print(f"| {w} | {args.seeds} | {wall:.1f} | {60 * args.seeds / wall:.1f} | {own:.1f} | {60 * args.seeds / own:.1f} |")
+            print(
+                f"| {w} | {args.seeds} | {wall:.1f} | {60 * args.seeds / wall:.1f} | {own:.1f} | {60 * args.seeds / own:.1f} |"
+            )
 
 
 if __name__ == "__main__":

@@ -86,19 +86,23 @@ def seconds_to_ns(value) -> int:
 
 # --- the campaign -----------------------------------------------------------------------------
 
+
 def read_manifest(campaign: Path) -> dict:
     path = campaign / "manifest.json"
     try:
         manifest = json.loads(path.read_text())
     except FileNotFoundError:
-        raise RigError(f"{path}: not found; CAMPAIGN_DIR is the directory `python -m pipeline run --set "
-                       f"plant.name=external ...` made") from None
+        raise RigError(
+            f"{path}: not found; CAMPAIGN_DIR is the directory `python -m pipeline run --set "
+            f"plant.name=external ...` made"
+        ) from None
     except (OSError, ValueError) as exc:
         raise RigError(f"{path}: cannot read it ({exc})") from None
     params = manifest.get("params") or {}
     if (params.get("plant") or {}).get("name") != "external":
-        raise RigError(f"{campaign}: not a campaign (plant.name is {(params.get('plant') or {}).get('name')!r}, "
-                       f"not external)")
+        raise RigError(
+            f"{campaign}: not a campaign (plant.name is {(params.get('plant') or {}).get('name')!r}, not external)"
+        )
     return manifest
 
 
@@ -127,11 +131,15 @@ def next_trial(campaign: Path, manifest: dict, design: str) -> tuple[int, int | 
         raise Complete(f"all {requested} trials of {design!r} are recorded")
     path = folder / f"u_{k:04d}.csv"
     if not path.is_file():
-        raise RigError(f"{path}: not found; {design!r} has {k} trials recorded, so its next input is u_{k:04d}.csv"
-                       + (f" (the highest input file is u_{highest:04d}.csv)" if highest is not None else ""))
+        raise RigError(
+            f"{path}: not found; {design!r} has {k} trials recorded, so its next input is u_{k:04d}.csv"
+            + (f" (the highest input file is u_{highest:04d}.csv)" if highest is not None else "")
+        )
     if highest is not None and highest != k:
-        print(f"note: {design!r} has {k} trials recorded; playing u_{k:04d}.csv, not the highest u_{highest:04d}.csv",
-              file=sys.stderr)
+        print(
+            f"note: {design!r} has {k} trials recorded; playing u_{k:04d}.csv, not the highest u_{highest:04d}.csv",
+            file=sys.stderr,
+        )
     return k, requested, path
 
 
@@ -155,6 +163,7 @@ def read_input(path: Path, N: int, l: int) -> np.ndarray:  # noqa: E741
 
 # --- the machine ------------------------------------------------------------------------------
 
+
 def run_plant(plant_name: str, params: dict, u: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """``(x(0..N), y(0..N))`` of the plant driven by ``u``, as :func:`stages.simulate.simulate`."""
     try:
@@ -164,11 +173,15 @@ def run_plant(plant_name: str, params: dict, u: np.ndarray, k: int) -> tuple[np.
     declared = params["plant"]
     for key in ("l", "m"):
         if getattr(plant, key) != declared.get(key):
-            raise RigError(f"--plant {plant_name}: {key} = {getattr(plant, key)}, the campaign declares "
-                           f"plant.{key} = {declared.get(key)}")
+            raise RigError(
+                f"--plant {plant_name}: {key} = {getattr(plant, key)}, the campaign declares "
+                f"plant.{key} = {declared.get(key)}"
+            )
     if declared.get("n") not in (0, plant.n):
-        raise RigError(f"--plant {plant_name}: n = {plant.n} states, the campaign measures plant.n = {declared.get('n')} "
-                       f"(0 or {plant.n})")
+        raise RigError(
+            f"--plant {plant_name}: n = {plant.n} states, the campaign measures plant.n = {declared.get('n')} "
+            f"(0 or {plant.n})"
+        )
     x0 = np.zeros(plant.n) if declared.get("x0") is None else np.asarray(declared["x0"], dtype=float)
     if x0.shape != (plant.n,):
         raise RigError(f"plant.x0 has {x0.size} values; --plant {plant_name} has n = {plant.n} states")
@@ -181,6 +194,7 @@ def run_plant(plant_name: str, params: dict, u: np.ndarray, k: int) -> tuple[np.
 
 # --- writing ------------------------------------------------------------------------------------
 
+
 def _names(prefix: str, count: int) -> list[str]:
     return [prefix] if count == 1 else [f"{prefix}{i}" for i in range(1, count + 1)]
 
@@ -188,8 +202,12 @@ def _names(prefix: str, count: int) -> list[str]:
 def csv_text(y: np.ndarray, x: np.ndarray | None, u: np.ndarray) -> str:
     """The measured trial as CSV: ``t, y.., x1..xn, u..``, shortest round-trip decimals."""
     N = u.shape[0]
-    header = ["t", *_names("y", y.shape[1]), *([f"x{i}" for i in range(1, x.shape[1] + 1)] if x is not None else []),
-              *_names("u", u.shape[1])]
+    header = [
+        "t",
+        *_names("y", y.shape[1]),
+        *([f"x{i}" for i in range(1, x.shape[1] + 1)] if x is not None else []),
+        *_names("u", u.shape[1]),
+    ]
     lines = [",".join(header)]
     for t in range(N + 1):
         cells = [str(t), *(repr(float(v)) for v in y[t])]
@@ -211,8 +229,10 @@ def _placement(name: str, field: str, count: int, message: str) -> tuple[str, in
     allowed = ("data",) if message == "multiarray" else JOINT_FIELDS
     kind = MULTIARRAY if message == "multiarray" else JOINT_STATE
     if len(steps) != 1 or steps[0].name not in allowed:
-        raise RigError(f"measurement.{name}.field {field!r}: the emulator writes {kind} (--message {message}), whose "
-                       f"numbers are {', '.join(allowed)}, optionally indexed; choose another --message or field")
+        raise RigError(
+            f"measurement.{name}.field {field!r}: the emulator writes {kind} (--message {message}), whose "
+            f"numbers are {', '.join(allowed)}, optionally indexed; choose another --message or field"
+        )
     step = steps[0]
     if step.index is not None:
         if count != 1:
@@ -222,20 +242,32 @@ def _placement(name: str, field: str, count: int, message: str) -> tuple[str, in
         lo, hi = step.slice
         lo = lo or 0
         if hi is not None and hi - lo != count:
-            raise RigError(f"measurement.{name}.field {field!r} selects {hi - lo} numbers; the campaign declares {count}")
+            raise RigError(
+                f"measurement.{name}.field {field!r} selects {hi - lo} numbers; the campaign declares {count}"
+            )
         return step.name, lo
     return step.name, 0
 
 
-def bag_messages(params: dict, k: int, y: np.ndarray, x: np.ndarray | None, u: np.ndarray, message: str,
-                 jitter: float, rng: np.random.Generator) -> list[tuple[int, str, dict]]:
+def bag_messages(
+    params: dict,
+    k: int,
+    y: np.ndarray,
+    x: np.ndarray | None,
+    u: np.ndarray,
+    message: str,
+    jitter: float,
+    rng: np.random.Generator,
+) -> list[tuple[int, str, dict]]:
     """``(stamp ns, topic, {array field: values})`` of every message of the trial, in time order."""
     meas = params.get("measurement") or {}
     N, dt_ns = u.shape[0], seconds_to_ns(params["plant"]["dt"])
     if meas.get("y") is None:
-        raise RigError("the campaign has no measurement.y: a bag needs it (start the campaign with --set "
-                       "measurement.y.topic=/rig/y --set measurement.y.field=data, and likewise measurement.x and "
-                       "measurement.u), or write --format csv")
+        raise RigError(
+            "the campaign has no measurement.y: a bag needs it (start the campaign with --set "
+            "measurement.y.topic=/rig/y --set measurement.y.field=data, and likewise measurement.x and "
+            "measurement.u), or write --format csv"
+        )
     if x is not None and meas.get("x") is None:
         raise RigError("the campaign measures states (plant.n > 0) but has no measurement.x (topic and field)")
     if meas.get("start") == "input" and meas.get("u") is None:
@@ -255,8 +287,10 @@ def bag_messages(params: dict, k: int, y: np.ndarray, x: np.ndarray | None, u: n
         sampled.setdefault(source["topic"], {})[(field, first)] = values
     if meas.get("u") is not None:
         if meas["u"]["topic"] in sampled:
-            raise RigError(f"measurement.u.topic {meas['u']['topic']!r} is also the topic of y or x; the emulator "
-                           f"publishes the applied input on a topic of its own")
+            raise RigError(
+                f"measurement.u.topic {meas['u']['topic']!r} is also the topic of y or x; the emulator "
+                f"publishes the applied input on a topic of its own"
+            )
     out = []
     steps = np.arange(-BEFORE, N + 1 + AFTER)
     for topic, parts in sampled.items():
@@ -287,7 +321,7 @@ def write_bag(directory: Path, messages: list[tuple[int, str, dict]], message: s
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
-        raise RigError("writing a ROS 2 bag needs rosbags: pip install -e \".[rig]\" (or use --format csv)") from None
+        raise RigError('writing a ROS 2 bag needs rosbags: pip install -e ".[rig]" (or use --format csv)') from None
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     types = store.types
@@ -304,7 +338,8 @@ def write_bag(directory: Path, messages: list[tuple[int, str, dict]], message: s
                 width = max(len(v) for v in fields.values())
                 arrays = {f: np.array(fields.get(f, []), dtype=np.float64) for f in JOINT_FIELDS}
                 header = types["std_msgs/msg/Header"](
-                    stamp=types["builtin_interfaces/msg/Time"](sec=stamp // NS, nanosec=stamp % NS), frame_id="rig")
+                    stamp=types["builtin_interfaces/msg/Time"](sec=stamp // NS, nanosec=stamp % NS), frame_id="rig"
+                )
                 msg = types[JOINT_STATE](header=header, name=[f"joint{i}" for i in range(width)], **arrays)
             writer.write(connections[topic], stamp, store.serialize_cdr(msg, msgtype))
 
@@ -321,8 +356,9 @@ def place(tmp: Path, target: Path) -> None:
     os.replace(tmp, target)
 
 
-def write_trial(out_dir: Path, design: str, k: int, fmt: str, message: str, params: dict, y, x, u,
-                jitter: float, rng) -> Path:
+def write_trial(
+    out_dir: Path, design: str, k: int, fmt: str, message: str, params: dict, y, x, u, jitter: float, rng
+) -> Path:
     """Write the measured trial ``k`` in format ``fmt``; its path."""
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = f"{design}-trial{k:04d}"
@@ -343,6 +379,7 @@ def write_trial(out_dir: Path, design: str, k: int, fmt: str, message: str, para
 
 
 # --- the loop -----------------------------------------------------------------------------------
+
 
 def default_out_dir(campaign: Path) -> Path:
     campaign = campaign.resolve()
@@ -370,23 +407,47 @@ def parse_args(argv):
     parser = argparse.ArgumentParser(prog="rig_emulator.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("campaign", metavar="CAMPAIGN_DIR", type=Path)
     parser.add_argument("--design", metavar="D", help="the design to play (needed when the campaign has several)")
-    parser.add_argument("--format", choices=("bag", "bag-dir", "csv"), default="bag",
-                        help="a .mcap file (default), a rosbag2 directory, or a CSV")
-    parser.add_argument("--message", choices=("multiarray", "joint_state"), default="multiarray",
-                        help="std_msgs/msg/Float64MultiArray (log times, default) or sensor_msgs/msg/JointState (header stamps)")
+    parser.add_argument(
+        "--format",
+        choices=("bag", "bag-dir", "csv"),
+        default="bag",
+        help="a .mcap file (default), a rosbag2 directory, or a CSV",
+    )
+    parser.add_argument(
+        "--message",
+        choices=("multiarray", "joint_state"),
+        default="multiarray",
+        help="std_msgs/msg/Float64MultiArray (log times, default) or sensor_msgs/msg/JointState (header stamps)",
+    )
     parser.add_argument("--noise", metavar="SIGMA", type=float, default=0.0, help="output noise standard deviation")
-    parser.add_argument("--jitter", metavar="FRACTION", type=float, default=0.0,
-                        help="output and state stamps moved uniformly within +-FRACTION of a period (< 0.5)")
+    parser.add_argument(
+        "--jitter",
+        metavar="FRACTION",
+        type=float,
+        default=0.0,
+        help="output and state stamps moved uniformly within +-FRACTION of a period (< 0.5)",
+    )
     parser.add_argument("--seed", metavar="S", type=int, default=0, help="seed of the noise and the jitter")
     parser.add_argument("--plant", default="case_study", help="the machine: a plant registry key or module:attribute")
-    parser.add_argument("--out-dir", metavar="DIR", type=Path,
-                        help="where the measured files go (default: CAMPAIGN_DIR/../<campaign>-measured)")
+    parser.add_argument(
+        "--out-dir",
+        metavar="DIR",
+        type=Path,
+        help="where the measured files go (default: CAMPAIGN_DIR/../<campaign>-measured)",
+    )
     parser.add_argument("--trials", metavar="K", type=int, default=1, help="trials to play (and record) in a row")
-    parser.add_argument("--record", action="store_true",
-                        help="record each trial: python -m pipeline record CAMPAIGN_DIR FILE --design D")
-    parser.add_argument("--record-args", metavar="ARGS", default="",
-                        help="more options for each record, e.g. --record-args='--log-only' (faster: no tables, "
-                        "figures or timeline after each trial)")
+    parser.add_argument(
+        "--record",
+        action="store_true",
+        help="record each trial: python -m pipeline record CAMPAIGN_DIR FILE --design D",
+    )
+    parser.add_argument(
+        "--record-args",
+        metavar="ARGS",
+        default="",
+        help="more options for each record, e.g. --record-args='--log-only' (faster: no tables, "
+        "figures or timeline after each trial)",
+    )
     args = parser.parse_args(argv)
     if not (args.noise >= 0 and np.isfinite(args.noise)):
         parser.error("--noise: expected a finite SIGMA >= 0")
@@ -405,8 +466,11 @@ def main(argv=None) -> int:
     out_dir = (args.out_dir or default_out_dir(campaign)).resolve()
     root = campaign.resolve()
     if out_dir == root or root in out_dir.parents:
-        print(f"rig_emulator: --out-dir {out_dir} is inside the campaign directory {root}, which holds only its "
-              f"own files; choose another", file=sys.stderr)
+        print(
+            f"rig_emulator: --out-dir {out_dir} is inside the campaign directory {root}, which holds only its "
+            f"own files; choose another",
+            file=sys.stderr,
+        )
         return 2
     for i in range(args.trials):
         try:
@@ -417,13 +481,28 @@ def main(argv=None) -> int:
         except RigError as exc:
             print(f"rig_emulator: {exc}", file=sys.stderr)
             return 2
-        line = (f"trial {k}{f' of {requested}' if requested else ''} of {design!r}: played "
-                f"inputs/{design}/u_{k:04d}.csv, wrote {path}")
+        line = (
+            f"trial {k}{f' of {requested}' if requested else ''} of {design!r}: played "
+            f"inputs/{design}/u_{k:04d}.csv, wrote {path}"
+        )
         if not args.record:
             print(line, flush=True)
             continue
-        done = subprocess.run([sys.executable, "-m", "pipeline", "record", str(campaign), str(path), "--design", design,
-                               *shlex.split(args.record_args)], capture_output=True, text=True)
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pipeline",
+                "record",
+                str(campaign),
+                str(path),
+                "--design",
+                design,
+                *shlex.split(args.record_args),
+            ],
+            capture_output=True,
+            text=True,
+        )
         if done.returncode != 0:
             said = (done.stderr.strip() or done.stdout.strip() or "(no message)").splitlines()[-1]
             print(f"{line}; record exited {done.returncode}: {said}", flush=True)

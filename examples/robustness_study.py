@@ -28,12 +28,23 @@ STUDIES = {
     "x0_std": ("uncertainty.x0_std", "0,0.03,0.1,0.3", []),
     "drift": ("uncertainty.drift", "0,0.001,0.003,0.01", []),
     "decay": ("update.decay_after", "null,10,20,40", ["uncertainty.output_noise=0.01"]),
-    "q_input": ("update.q_filter.cutoff", "null,0.6,0.8,0.9", ["uncertainty.output_noise=0.01", "update.q_filter.target=input"]),
+    "q_input": (
+        "update.q_filter.cutoff",
+        "null,0.6,0.8,0.9",
+        ["uncertainty.output_noise=0.01", "update.q_filter.target=input"],
+    ),
     "q_update": ("update.q_filter.cutoff", "null,0.5,0.8", ["uncertainty.output_noise=0.01"]),
     "alpha": ("poilc.alpha", "0,1e-6,1e-4,1e-2", ["uncertainty.output_noise=0.01", "designs=[poilc]"]),
-    "van_der_pol": ("uncertainty.output_noise", "0,0.01,0.03", ["plant.name=van_der_pol", "reference.name=van_der_pol"]),
-    "two_link_arm": ("uncertainty.output_noise", "0,0.003,0.01", ["plant.name=two_link_arm", "reference.name=two_link_arm",
-                                                               "designs=[poilc,ptype]"]),
+    "van_der_pol": (
+        "uncertainty.output_noise",
+        "0,0.01,0.03",
+        ["plant.name=van_der_pol", "reference.name=van_der_pol"],
+    ),
+    "two_link_arm": (
+        "uncertainty.output_noise",
+        "0,0.003,0.01",
+        ["plant.name=two_link_arm", "reference.name=two_link_arm", "designs=[poilc,ptype]"],
+    ),
 }
 #: the metrics tables show, besides the true-output RMSE (the modelling error for the ``alpha`` study)
 EXTRA_METRICS = {"alpha": "modelling_error"}
@@ -42,8 +53,19 @@ TRIALS = (20, 99)
 
 def sweep_command(name: str, seeds: int, out: Path) -> list[str]:
     key, values, sets = STUDIES[name]
-    cmd = ["python", "-m", "pipeline", "sweep", "--grid", f"{key}={values}", "--seeds", str(seeds),
-           "--out", str(out / name), "--no-progress"]
+    cmd = [
+        "python",
+        "-m",
+        "pipeline",
+        "sweep",
+        "--grid",
+        f"{key}={values}",
+        "--seeds",
+        str(seeds),
+        "--out",
+        str(out / name),
+        "--no-progress",
+    ]
     for s in sets:
         cmd += ["--set", s]
     return cmd
@@ -65,7 +87,9 @@ def table(name: str, out: Path, metric: str = "rmse", trials=TRIALS) -> str:
                 if not r.height or r[f"{metric}_median"][0] is None:
                     cells.append("-")
                 else:
-                    cells.append(f"{r[f'{metric}_median'][0]:.3g} [{r[f'{metric}_q25'][0]:.2g}, {r[f'{metric}_q75'][0]:.2g}]")
+                    cells.append(
+                        f"{r[f'{metric}_median'][0]:.3g} [{r[f'{metric}_q25'][0]:.2g}, {r[f'{metric}_q75'][0]:.2g}]"
+                    )
         lines.append(f"| {p.partition('=')[2]} | " + " | ".join(cells) + " |")
     runs = sorted(set(stats["runs"].to_list()))
     count = f"{runs[0]}" if len(runs) == 1 else f"{runs[0]} to {runs[-1]}"
@@ -79,8 +103,12 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", choices=sorted(STUDIES), default=None)
     ap.add_argument("--tables-only", action="store_true")
     ap.add_argument("--copy-figures", type=Path, default=None)
-    ap.add_argument("--trials", type=lambda text: tuple(int(k) for k in text.split(",")), default=TRIALS,
-                    help="trials of the tables, comma-separated (default 20,99)")
+    ap.add_argument(
+        "--trials",
+        type=lambda text: tuple(int(k) for k in text.split(",")),
+        default=TRIALS,
+        help="trials of the tables, comma-separated (default 20,99)",
+    )
     args = ap.parse_args(argv)
     names = args.only or list(STUDIES)
     for name in names:

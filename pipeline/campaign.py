@@ -24,9 +24,9 @@ Every method does what the command line does (``python -m pipeline run --set pla
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -57,8 +57,9 @@ class Campaign:
         campaign_config(self.path, manifest)  # refuses a run that is not a campaign
 
     @classmethod
-    def start(cls, out: str | Path, *, params: str | Path | None = None, overrides: Sequence[str] = (),
-              force: bool = False) -> "Campaign":
+    def start(
+        cls, out: str | Path, *, params: str | Path | None = None, overrides: Sequence[str] = (), force: bool = False
+    ) -> Campaign:
         """Start a campaign in ``out`` from a parameter file (default ``./params.yaml`` when it exists,
         else the built-in defaults) and ``--set``-style ``overrides``; ``plant.name=external`` is implied."""
         from pipeline.config import load_config
@@ -69,7 +70,7 @@ class Campaign:
         return cls(out)
 
     @classmethod
-    def open(cls, path: str | Path) -> "Campaign":
+    def open(cls, path: str | Path) -> Campaign:
         """The existing campaign at ``path`` (to go on recording where it stopped, in any process),
         first brought in line with its logs under its lock, as a record does: after a record killed
         once its trial was in, ``complete`` and ``trials_completed`` are then those of the log."""
@@ -113,15 +114,26 @@ class Campaign:
         csv = campaign_input(self.path, name, k)
         return NextInput(design=name, trial=k, csv=csv, npy=csv.with_suffix(".npy"), u=u)
 
-    def record(self, file: str | Path, design: str | None = None, *, derive: bool = False, figures: bool = True,
-               view: bool = True, connect: str | None = None) -> RecordResult:
+    def record(
+        self,
+        file: str | Path,
+        design: str | None = None,
+        *,
+        derive: bool = False,
+        figures: bool = True,
+        view: bool = True,
+        connect: str | None = None,
+    ) -> RecordResult:
         """Record the measured trial in ``file`` (``.csv``, ``.mcap`` or a ROS 2 bag directory) as
         design ``design``'s next trial; with ``derive``, then write the tables (and the figures and
         ``run.rrd`` as asked); with ``connect``, stream the timeline to that rerun viewer."""
-        return record_and_derive(self.path, Path(file), design, derive=derive, figures=figures, view=view,
-                                 connect=connect)
+        return record_and_derive(
+            self.path, Path(file), design, derive=derive, figures=figures, view=view, connect=connect
+        )
 
     def __repr__(self) -> str:
         manifest = self.manifest
-        done = ", ".join(f"{d} {e.trials_completed}/{e.trials_requested} {e.status.value}" for d, e in manifest.designs.items())
+        done = ", ".join(
+            f"{d} {e.trials_completed}/{e.trials_requested} {e.status.value}" for d, e in manifest.designs.items()
+        )
         return f"Campaign({str(self.path)!r}: {done})"

@@ -48,8 +48,11 @@ class _Loader(yaml.SafeLoader):
         if self.check_event(yaml.events.AliasEvent):
             event = self.peek_event()
             raise AliasError(
-                None, None, f"an alias (*{event.anchor}): anchors and aliases are not read in parameters; write the "
-                "value out", event.start_mark)
+                None,
+                None,
+                f"an alias (*{event.anchor}): anchors and aliases are not read in parameters; write the value out",
+                event.start_mark,
+            )
         return super().compose_node(parent, index)
 
     def construct_document(self, node):
@@ -61,7 +64,8 @@ class _Loader(yaml.SafeLoader):
             return super().construct_yaml_int(node)
         except ValueError:  # Python refuses to read an integer of more than 4300 digits
             raise yaml.constructor.ConstructorError(
-                None, None, f"an integer of {len(node.value)} characters is too long to read", node.start_mark) from None
+                None, None, f"an integer of {len(node.value)} characters is too long to read", node.start_mark
+            ) from None
 
 
 _Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
@@ -78,10 +82,12 @@ def _refuse_duplicate_keys(node, path: tuple) -> None:
                     dotted = ".".join((*path, str(name)))
                     first = seen[name]
                     raise DuplicateKeyError(
-                        None, None,
+                        None,
+                        None,
                         f"key {dotted!r} given twice (line {first.line + 1}, column {first.column + 1} and line "
                         f"{key.start_mark.line + 1}, column {key.start_mark.column + 1})",
-                        key.start_mark)
+                        key.start_mark,
+                    )
                 seen[name] = key.start_mark
             _refuse_duplicate_keys(value, (*path, str(name)))
     elif isinstance(node, yaml.SequenceNode):
@@ -139,16 +145,20 @@ class PlantParams(Section):
     dt: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
 
     @model_validator(mode="after")
-    def _dimensions_of_external_only(self) -> "PlantParams":
+    def _dimensions_of_external_only(self) -> PlantParams:
         given = [key for key in ("n", "l", "m") if getattr(self, key) is not None]
         if self.name == EXTERNAL:
             missing = [key for key in ("n", "l", "m") if getattr(self, key) is None]
             if missing:
-                raise ValueError(f"plant.name: external needs the declared channel counts; set "
-                                 f"{', '.join('plant.' + k for k in missing)} (n may be 0: no measured state)")
+                raise ValueError(
+                    f"plant.name: external needs the declared channel counts; set "
+                    f"{', '.join('plant.' + k for k in missing)} (n may be 0: no measured state)"
+                )
         elif given:
-            raise ValueError(f"{', '.join('plant.' + k for k in given)}: declared only for plant.name: external "
-                             f"(plant {self.name!r} declares its own dimensions); remove them")
+            raise ValueError(
+                f"{', '.join('plant.' + k for k in given)}: declared only for plant.name: external "
+                f"(plant {self.name!r} declares its own dimensions); remove them"
+            )
         return self
 
 
@@ -164,8 +174,10 @@ class SignalSource(Section):
     @classmethod
     def _field_path(cls, value: str) -> str:
         if not FIELD_PATH.fullmatch(value):
-            raise ValueError(f"{value!r} is not a field path: attribute names separated by dots, each optionally "
-                             "indexed [i] or sliced [i:j], e.g. data, position[1], position[0:2]")
+            raise ValueError(
+                f"{value!r} is not a field path: attribute names separated by dots, each optionally "
+                "indexed [i] or sliced [i:j], e.g. data, position[1], position[0:2]"
+            )
         return value
 
 
@@ -195,7 +207,7 @@ class MeasurementParams(Section):
     u_tolerance: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1e-6
 
     @model_validator(mode="after")
-    def _start_time_with_time(self) -> "MeasurementParams":
+    def _start_time_with_time(self) -> MeasurementParams:
         if self.start == "time" and self.start_time is None:
             raise ValueError("measurement.start: time needs measurement.start_time (seconds on the bag's clock)")
         return self
@@ -263,10 +275,17 @@ class UncertaintyParams(Section):
     @property
     def active(self) -> bool:
         """Whether any model is on (a trial then logs its realisation on ``/uncertainty``)."""
+
         def on(spread) -> bool:
             return any(v > 0 for v in spread) if isinstance(spread, list) else spread > 0
-        return (on(self.output_noise) or self.repeating_disturbance.size > 0 or on(self.process_noise)
-                or on(self.x0_std) or self.drift != 0)
+
+        return (
+            on(self.output_noise)
+            or self.repeating_disturbance.size > 0
+            or on(self.process_noise)
+            or on(self.x0_std)
+            or self.drift != 0
+        )
 
 
 class QFilterParams(Section):
@@ -327,8 +346,10 @@ class CommonParams(Section):
         if self.measurement.x is not None and self.plant.name == EXTERNAL and self.plant.n == 0:
             raise ValueError("measurement.x: set, but plant.n = 0 declares no measured state; remove it or set plant.n")
         if self.plant.name == EXTERNAL and self.uncertainty.active:
-            raise ValueError("uncertainty.*: simulated uncertainty is for simulated plants; a campaign's trials are "
-                             "measured on the machine, with its own noise (set every uncertainty key to 0)")
+            raise ValueError(
+                "uncertainty.*: simulated uncertainty is for simulated plants; a campaign's trials are "
+                "measured on the machine, with its own noise (set every uncertainty key to 0)"
+            )
         return self
 
     @field_validator("designs")
@@ -390,14 +411,25 @@ def read_yaml(path: Path) -> dict[str, Any]:
     try:
         mode = os.stat(path).st_mode
         if not stat.S_ISREG(mode):
-            what = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "a socket"
-                    if stat.S_ISSOCK(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a file")
+            what = (
+                "a directory"
+                if stat.S_ISDIR(mode)
+                else "a FIFO"
+                if stat.S_ISFIFO(mode)
+                else "a socket"
+                if stat.S_ISSOCK(mode)
+                else "a device"
+                if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "not a file"
+            )
             raise ConfigError(f"{path}: the parameter file is {what}, not a regular file")
         with open(path, "rb") as f:  # (a regular file: opening it does not block)
             data = f.read(PARAMS_MAX_BYTES + 1)
         if len(data) > PARAMS_MAX_BYTES:
-            raise ConfigError(f"{path}: the parameter file is larger than {PARAMS_MAX_BYTES >> 20} MiB; give large "
-                              "matrices as files of their own")
+            raise ConfigError(
+                f"{path}: the parameter file is larger than {PARAMS_MAX_BYTES >> 20} MiB; give large "
+                "matrices as files of their own"
+            )
         text = data.decode("utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{path}: parameter file not found") from None
@@ -484,7 +516,9 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
         return f"{source}: unknown parameter {key!r} (value {found!r}); check the spelling against params.yaml"
     expected = "; or ".join(dict.fromkeys(e["msg"].removeprefix("Value error, ") for e in errs))
     more = f" (and {len(grouped) - 1} more invalid parameter(s))" if len(grouped) > 1 else ""
-    if errs[0]["type"] == "value_error" and isinstance(found, dict):  # a check across a section: its message names the keys
+    if errs[0]["type"] == "value_error" and isinstance(
+        found, dict
+    ):  # a check across a section: its message names the keys
         return f"{source}: {expected}{more}"
     return f"{source}: {key or 'parameters'} = {found!r}: {expected}{more}"
 
@@ -533,7 +567,9 @@ def load_sweep_params(params: str | Path | None = None) -> SweepParams:
     except ValidationError as exc:
         err = exc.errors()[0]
         key = ".".join(str(part) for part in ("sweep", *err["loc"]))
-        raise ConfigError(f"{source}: {key} = {err.get('input')!r}: {err['msg'].removeprefix('Value error, ')}") from None
+        raise ConfigError(
+            f"{source}: {key} = {err.get('input')!r}: {err['msg'].removeprefix('Value error, ')}"
+        ) from None
 
 
 def config_from_params(params: dict[str, Any], source: str, overrides: list[str] = ()) -> Any:
@@ -571,8 +607,10 @@ def load_array(key: str, path: str | Path) -> np.ndarray:
     if not isinstance(array, np.ndarray):  # an .npz archive
         raise ConfigError(f"{key}: {str(path)!r} is not a single array")
     if array.dtype.kind not in "iuf":  # never drop an imaginary part or read booleans, text or records as numbers
-        raise ConfigError(f"{key}: {str(path)!r} holds values of type {array.dtype} ({_KINDS.get(array.dtype.kind, 'not numbers')}); "
-                          "expected real numbers (float or integer)")
+        raise ConfigError(
+            f"{key}: {str(path)!r} holds values of type {array.dtype} ({_KINDS.get(array.dtype.kind, 'not numbers')}); "
+            "expected real numbers (float or integer)"
+        )
     if array.size == 0:
         raise ConfigError(f"{key}: {str(path)!r} holds no values")
     with np.errstate(all="ignore"):  # a float128 beyond float64's range becomes inf, refused below
@@ -582,8 +620,16 @@ def load_array(key: str, path: str | Path) -> np.ndarray:
     return array
 
 
-_KINDS = {"c": "complex numbers", "b": "booleans", "U": "text", "S": "bytes", "V": "records", "O": "objects", "M": "dates",
-          "m": "time spans"}
+_KINDS = {
+    "c": "complex numbers",
+    "b": "booleans",
+    "U": "text",
+    "S": "bytes",
+    "V": "records",
+    "O": "objects",
+    "M": "dates",
+    "m": "time spans",
+}
 
 
 def with_defaults(params: Any) -> Any:

@@ -20,8 +20,9 @@ from __future__ import annotations
 import multiprocessing
 import os
 import sys
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 #: environment variable capping the number of worker processes
 WORKERS_ENV = "POILC_WORKERS"
@@ -114,7 +115,10 @@ def footprint(config, n: int, l: int, m: int) -> list[tuple[str, str, int]]:  # 
     out = []
     for name in config.designs:
         hook = DESIGNS[name].footprint
-        parts = [("N", "one trial and its Jacobians", trial), ("N", "the bound checks of one trial: J_k, L_k, I - L_k J_k", analysis)]
+        parts = [
+            ("N", "one trial and its Jacobians", trial),
+            ("N", "the bound checks of one trial: J_k, L_k, I - L_k J_k", analysis),
+        ]
         parts += hook(getattr(config, name), dims) if hook is not None else []
         keys, what, _ = max(parts, key=lambda part: part[2])
         out.append((keys, f"{name}: {what}", 8 * sum(part[2] for part in parts)))
@@ -133,8 +137,10 @@ def check_memory(config, n: int, l: int, m: int) -> None:  # noqa: E741
     keys, what, need = footprint(config, n, l, m)[0]
     if need > limit:
         values = ", ".join(f"{key} = {_show(_value(config, key))}" for key in keys.split(", "))
-        raise ConfigError(f"{values}: the run would need at least {_bytes(need)} of memory ({what}), more than this "
-                          f"machine's {_bytes(limit)} of physical memory")
+        raise ConfigError(
+            f"{values}: the run would need at least {_bytes(need)} of memory ({what}), more than this "
+            f"machine's {_bytes(limit)} of physical memory"
+        )
 
 
 def _value(config, key: str):
@@ -171,8 +177,12 @@ def workers(jobs: int) -> int:
     return max(1, min(n, cap) if cap > 0 else n)
 
 
-def imap(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = None,
-         meanwhile: Callable[[], Any] | None = None) -> Iterator[tuple[int, Any]]:
+def imap(
+    fn: Callable[..., Any],
+    args: Iterable[tuple],
+    n_workers: int | None = None,
+    meanwhile: Callable[[], Any] | None = None,
+) -> Iterator[tuple[int, Any]]:
     """``(index, fn(*args[index]))`` for each job, in completion order; exceptions propagate.
     ``meanwhile()`` is called here once every job is handed to the workers (forked by then: it
     may start threads); not at all when the jobs run in this process."""
@@ -182,8 +192,12 @@ def imap(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = 
         for i, a in enumerate(jobs):
             yield i, fn(*a)
         return
-    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork"),
-                             initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
+    with ProcessPoolExecutor(
+        max_workers=n,
+        mp_context=multiprocessing.get_context("fork"),
+        initializer=exit_with_parent,
+        initargs=(os.getpid(),),
+    ) as pool:
         futures: dict[Future, int] = {pool.submit(fn, *a): i for i, a in enumerate(jobs)}
         from concurrent.futures import as_completed
 
@@ -213,8 +227,12 @@ def exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="parent watch", daemon=True).start()
 
 
-def map_ordered(fn: Callable[..., Any], args: Iterable[tuple], n_workers: int | None = None,
-                meanwhile: Callable[[], Any] | None = None) -> list[Any]:
+def map_ordered(
+    fn: Callable[..., Any],
+    args: Iterable[tuple],
+    n_workers: int | None = None,
+    meanwhile: Callable[[], Any] | None = None,
+) -> list[Any]:
     """``[fn(*a) for a in args]``, computed in parallel when :func:`workers` allows (``meanwhile``:
     see :func:`imap`)."""
     jobs = list(args)

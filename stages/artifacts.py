@@ -71,7 +71,7 @@ class Artifact:
 
     __hash__ = None  # type: ignore[assignment]
 
-    def for_log(self) -> "Artifact":
+    def for_log(self) -> Artifact:
         """The artifact as it is logged: itself, unless a subclass leaves out what can be recomputed."""
         return self
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import importlib
-from typing import Iterable
+from collections.abc import Iterable
 
 from stages.errors import ParameterError
 
@@ -21,8 +21,9 @@ def import_attribute(spec: str, key: str, known: Iterable[str]):
     except ImportError as exc:
         raise ParameterError(key, repr(spec), f"an importable module ({exc})") from None
     except Exception as exc:  # the module itself fails (SyntaxError, ZeroDivisionError, ...): the user's to fix
-        raise ParameterError(key, repr(spec), f"a module that imports; importing {module_name!r} raised "
-                             f"{type(exc).__name__}: {exc}") from None
+        raise ParameterError(
+            key, repr(spec), f"a module that imports; importing {module_name!r} raised {type(exc).__name__}: {exc}"
+        ) from None
     try:
         return getattr(module, attribute)
     except AttributeError:

@@ -35,7 +35,7 @@ def rewrite_gain(path, design: str, trial: int, **changes) -> None:
     forged or damaged log would have it; every other message as it was."""
     import dataclasses
 
-    from pipeline.store.log import LogWriter, TOPICS, read_log
+    from pipeline.store.log import TOPICS, LogWriter, read_log
 
     log = read_log(path)
     meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}

@@ -27,7 +27,6 @@ import pipeline.analysis.tables as tables  # noqa: E402
 import pipeline.execution.campaign as campaign  # noqa: E402
 import pipeline.store.log as log  # noqa: E402
 
-
 #: the pid of this process and the analysis job, for :func:`analysis_in_a_worker`
 _analysis: list = []
 
@@ -52,6 +51,7 @@ def main() -> int:
             if calls[0] == count and after:
                 os.kill(os.getpid(), signal.SIGKILL)
             return result
+
         return wrapper
 
     if point == "rewrite":

@@ -11,12 +11,13 @@ from hypothesis import strategies as st
 
 import pipeline.execution.trials
 import stages.simulate
-from pipeline.analysis import bounds as bc, spans as sp
+from pipeline.analysis import bounds as bc
+from pipeline.analysis import spans as sp
 from pipeline.analysis.tables import analyse, load_tables, write_tables
-from pipeline.store.rundir import table_path
 from pipeline.cli import main
-from pipeline.store.log import read_log
 from pipeline.execution.trials import run
+from pipeline.store.log import read_log
+from pipeline.store.rundir import table_path
 from stages.design import rollout
 from stages.simulate.plants import LinearPlant
 from tests.conftest import rewrite_gain, small_config
@@ -69,12 +70,16 @@ def test_modelling_error_and_J_from_raw_artifacts(small_run):
         y, u, e = rec.trial.y, rec.trial.u, rec.trial.e.reshape(-1)
         m = rec.model  # in-sample: the model after trial k, rolled out step by step
         ym = rollout(m.A, m.B, m.C, m.z0, u)
-        assert column("poilc", "modelling_error")[k] == pytest.approx(np.linalg.norm(y - ym) / np.linalg.norm(y), rel=1e-9)
+        assert column("poilc", "modelling_error")[k] == pytest.approx(
+            np.linalg.norm(y - ym) / np.linalg.norm(y), rel=1e-9
+        )
         assert column("poilc", "J")[k] == pytest.approx(float(e @ rec.gain.P @ e), rel=1e-12)
         if k:
             p = poilc[k - 1].model  # one trial ahead: the model the gain of u_k came from
             ym = rollout(p.A, p.B, p.C, p.z0, u)
-            assert column("poilc", "modelling_error_ahead")[k] == pytest.approx(np.linalg.norm(y - ym) / np.linalg.norm(y), rel=1e-9)
+            assert column("poilc", "modelling_error_ahead")[k] == pytest.approx(
+                np.linalg.norm(y - ym) / np.linalg.norm(y), rel=1e-9
+            )
         else:
             assert column("poilc", "modelling_error_ahead")[k] is None
 
@@ -90,7 +95,9 @@ def test_modelling_error_and_J_from_raw_artifacts(small_run):
     for k in range(1, len(oilc)):
         prev, cur = oilc[k - 1].trial, oilc[k].trial
         ym = prev.y[:, 0] + oilc[k].model.Phi @ (cur.u[:, 0] - prev.u[:, 0])
-        assert column("ddoilc", "modelling_error")[k] == pytest.approx(np.linalg.norm(cur.y[:, 0] - ym) / np.linalg.norm(cur.y[:, 0]), rel=1e-12)
+        assert column("ddoilc", "modelling_error")[k] == pytest.approx(
+            np.linalg.norm(cur.y[:, 0] - ym) / np.linalg.norm(cur.y[:, 0]), rel=1e-12
+        )
     assert set(column("ptype", "modelling_error")) == {None} and set(column("ptype", "J")) == {None}
 
 
@@ -110,9 +117,19 @@ def first_order() -> LinearPlant:
 
 def linear_poilc_run(tmp_path, *extra):
     out = tmp_path / "linear"
-    config, source = small_config(out, "designs=[poilc, ptype]", "plant.name=tests.test_analysis:first_order", "N=10", "trials=5",
-                                  "poilc.lifting.basis=state", "poilc.Q=1.0", "poilc.R=0.5", "poilc.gamma=0.9",
-                                  "ptype.alpha=0.3", *extra)
+    config, source = small_config(
+        out,
+        "designs=[poilc, ptype]",
+        "plant.name=tests.test_analysis:first_order",
+        "N=10",
+        "trials=5",
+        "poilc.lifting.basis=state",
+        "poilc.Q=1.0",
+        "poilc.R=0.5",
+        "poilc.gamma=0.9",
+        "ptype.alpha=0.3",
+        *extra,
+    )
     run(config, source, show_progress=False)
     return out
 
@@ -127,7 +144,9 @@ def test_bound_checks_on_a_linear_plant_give_the_known_contraction_factor(tmp_pa
     q, r, gamma = 1.0, 0.5, 0.9
     factors = []
     for s in np.linalg.svd(J, compute_uv=False):
-        p = scipy.linalg.solve_discrete_are(np.array([[np.sqrt(gamma)]]), np.array([[s]]), np.array([[q]]), np.array([[r]]))[0, 0]
+        p = scipy.linalg.solve_discrete_are(
+            np.array([[np.sqrt(gamma)]]), np.array([[s]]), np.array([[q]]), np.array([[r]])
+        )[0, 0]
         factors.append(r / (r + s * s * p))
     known = max(factors)
     np.testing.assert_allclose(poilc["contraction_model"].to_numpy(), known, rtol=1e-8)
@@ -150,12 +169,16 @@ def test_ptype_contraction_on_a_linear_plant(tmp_path):
     ptype = analyse(out).metrics.filter(pl.col("design") == "ptype").sort("trial")
     rec = read_log(out / "ptype.mcap").trials[0]
     J = rec.trial.jacobian
-    np.testing.assert_allclose(ptype["contraction_plant"].to_numpy(), np.linalg.norm(np.eye(J.shape[0]) - 0.3 * J, 2), rtol=1e-12)
+    np.testing.assert_allclose(
+        ptype["contraction_plant"].to_numpy(), np.linalg.norm(np.eye(J.shape[0]) - 0.3 * J, 2), rtol=1e-12
+    )
     assert ptype["contraction_model"].is_null().all() and ptype["model_error_jacobian"].is_null().all()
     assert J[0, 0] == 1.0  # C B
     M = np.eye(J.shape[0]) - 0.3 * J
     assert np.max(np.abs(np.linalg.eigvals(M))) == pytest.approx(0.7, rel=1e-10)
-    checks = {row["check"].split(":")[0]: row for row in analyse(out).bounds.filter(pl.col("design") == "ptype").to_dicts()}
+    checks = {
+        row["check"].split(":")[0]: row for row in analyse(out).bounds.filter(pl.col("design") == "ptype").to_dicts()
+    }
     assert checks["Remark 2"]["observed"] == pytest.approx(np.linalg.norm(M, 2), rel=1e-12)
 
 
@@ -295,14 +318,29 @@ def _matrices(kind: str, rng, K: int, n: int) -> list[np.ndarray]:
         u, v = rng.standard_normal(n), rng.standard_normal(n)
         return [np.outer(u, v) * (1 + 1e-9 * rng.standard_normal()) for _ in range(K)]
     if kind == "misleading":  # scaled identities (large Frobenius) beside rank-one matrices (large spectral norm)
-        return [np.eye(n) * rng.uniform(0.9, 1.1) if rng.random() < 0.5 else
-                np.outer(rng.standard_normal(n), rng.standard_normal(n)) * rng.uniform(0.1, 0.5) for _ in range(K)]
+        return [
+            np.eye(n) * rng.uniform(0.9, 1.1)
+            if rng.random() < 0.5
+            else np.outer(rng.standard_normal(n), rng.standard_normal(n)) * rng.uniform(0.1, 0.5)
+            for _ in range(K)
+        ]
     scale = {"tiny": 1e-158, "small": 1e-25, "huge": 1e25}[kind]  # products reach 1e-300 .. 1e300
     return [scale * (base + 0.3 * rng.standard_normal((n, n))) for _ in range(K)]
 
 
-KINDS = ["spread 0", "spread 1e-12", "spread 1e-6", "spread 1e-3", "spread 0.3", "rank one", "rank one, near ties",
-         "misleading", "tiny", "small", "huge"]
+KINDS = [
+    "spread 0",
+    "spread 1e-12",
+    "spread 1e-6",
+    "spread 1e-3",
+    "spread 0.3",
+    "rank one",
+    "rank one, near ties",
+    "misleading",
+    "tiny",
+    "small",
+    "huge",
+]
 
 
 @pytest.mark.parametrize("path", ["dense", "chain"])
@@ -330,8 +368,11 @@ def test_span_norms_regressions(path, monkeypatch):
         B = np.outer(u, v)
     A = np.zeros((4, 4))
     A[0, 0] = np.linalg.norm(B)
-    cases = [[A, B, A], [np.array([[1e-200]]), np.array([[2e-200]]), np.array([[3e-200]])],
-             [np.diag([0.5, 0.5]), np.diag([1.0, 0.5]), np.diag([1.0, 0.9])]]
+    cases = [
+        [A, B, A],
+        [np.array([[1e-200]]), np.array([[2e-200]]), np.array([[3e-200]])],
+        [np.diag([0.5, 0.5]), np.diag([1.0, 0.5]), np.diag([1.0, 0.9])],
+    ]
     # B ties the worst, found first (its Frobenius norm is one ulp below it): only the margin of the
     # Frobenius skip keeps B, the smallest j attaining the worst, from being skipped
     sigma = np.linalg.norm(B, 2)
@@ -355,8 +396,12 @@ def test_span_norms_regressions(path, monkeypatch):
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), exponent=st.floats(-150, 150),
-       ratio=st.sampled_from([0.5, 1 - 1e-6, 1 - 1e-9, 1 - 2e-10, 1 - 1e-11, 1.0, 1 + 1e-13, 1 + 1e-8, 2.0]))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 40),
+    exponent=st.floats(-150, 150),
+    ratio=st.sampled_from([0.5, 1 - 1e-6, 1 - 1e-9, 1 - 2e-10, 1 - 1e-11, 1.0, 1 + 1e-13, 1 + 1e-8, 2.0]),
+)
 def test_the_certificate_never_clears_a_product_that_is_not_smaller(seed, n, exponent, ratio):
     rng = np.random.default_rng(seed)
     P = rng.standard_normal((n, n)) * 10.0**exponent
@@ -383,7 +428,7 @@ def test_the_envelope_of_a_long_campaign_is_computed_without_overflow():
     from pipeline.analysis.bounds import TINY, _sup_e, _sup_u, fit_envelope
 
     h = np.arange(1600)
-    for worst in (np.maximum(0.5 ** h, 0.0), np.r_[np.ones(800), np.zeros(800)], 0.99 ** h):
+    for worst in (np.maximum(0.5**h, 0.0), np.r_[np.ones(800), np.zeros(800)], 0.99**h):
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             env = fit_envelope(worst)

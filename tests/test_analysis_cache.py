@@ -60,11 +60,18 @@ def counting(monkeypatch):
     return calls
 
 
-@pytest.mark.parametrize("horizon, extra", [(3, ()), (100, ()),
-                                            (3, ("uncertainty.output_noise=0.01", "update.decay_after=2")),
-                                            (3, ("update.q_filter.cutoff=0.5", "update.q_filter.target=input"))])
-def test_an_extended_log_is_analysed_incrementally_with_the_tables_of_a_fresh_analysis(tmp_path, horizon, extra,
-                                                                                       counting):
+@pytest.mark.parametrize(
+    "horizon, extra",
+    [
+        (3, ()),
+        (100, ()),
+        (3, ("uncertainty.output_noise=0.01", "update.decay_after=2")),
+        (3, ("update.q_filter.cutoff=0.5", "update.q_filter.target=input")),
+    ],
+)
+def test_an_extended_log_is_analysed_incrementally_with_the_tables_of_a_fresh_analysis(
+    tmp_path, horizon, extra, counting
+):
     """4 trials analysed (the cache written), the run extended to 6 and then 7 trials: each analysis
     extends the cache by the new trials only, and gives the tables of a fresh analysis of the same
     logs bit for bit, which are also those of a run of 7 trials from the start; with horizon 3 the
@@ -179,8 +186,9 @@ def best_chain(block, L: int, H: int, start: int = 0) -> float:
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 13), H=st.integers(1, 15),
-       decay=st.sampled_from([1.0, 0.7, 1.4]))
+@given(
+    seed=st.integers(0, 2**32 - 1), K=st.integers(1, 13), H=st.integers(1, 15), decay=st.sampled_from([1.0, 0.7, 1.4])
+)
 def test_the_bound_beyond_the_horizon_bounds_every_product(seed, K, H, decay):
     """Every product of a span longer than the horizon is at most the bound, which lies between the
     best chain of each product's own blocks (exact norms where they start: the tightest such bound)
@@ -202,7 +210,7 @@ def test_the_bound_beyond_the_horizon_bounds_every_product(seed, K, H, decay):
             P = M[j + h] @ P
             fro[j, h] = np.linalg.norm(P)
     for g in range(spans.groups.shape[0]):  # each group's largest Frobenius norm per span
-        np.testing.assert_allclose(spans.groups[g], fro[g * H:(g + 1) * H, :h_exact].max(axis=0), rtol=1e-12)
+        np.testing.assert_allclose(spans.groups[g], fro[g * H : (g + 1) * H, :h_exact].max(axis=0), rtol=1e-12)
     for h in range(h_exact, K):
         assert np.all(norms[: K - h, h] <= spans.worst[h])  # an upper bound of every product of the span
         own = max(best_chain(lambda j, a: norms[j, a - 1], h + 1, H, j) for j in range(K - h))
@@ -230,8 +238,13 @@ def test_groups_of_start_trials_keep_a_late_decay_that_the_campaigns_worst_block
 
 
 @settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 12), extra=st.integers(1, 5), H=st.integers(1, 14),
-       kind=st.sampled_from(["random", "ties", "rank one"]))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    K=st.integers(1, 12),
+    extra=st.integers(1, 5),
+    H=st.integers(1, 14),
+    kind=st.sampled_from(["random", "ties", "rank one"]),
+)
 def test_extending_the_spans_equals_the_search_over_all_matrices_bit_for_bit(seed, K, extra, H, kind):
     rng = np.random.default_rng(seed)
     n = 6
@@ -260,9 +273,11 @@ def test_the_report_row_says_which_spans_were_computed_and_which_bounded(tmp_pat
     rows = bounds.filter(pl.col("check").str.starts_with("(42) fitted"))
     assert rows.height == 2
     for note in rows["note"]:
-        assert ("spans of 1 to 4 trials computed exactly (18 products), spans of 5 to 6 trials (3 products) bounded "
-                "above by a sub-multiplicative chain of the exact worst blocks (analysis.horizon = 4; an upper bound"
-                in note), note
+        assert (
+            "spans of 1 to 4 trials computed exactly (18 products), spans of 5 to 6 trials (3 products) bounded "
+            "above by a sub-multiplicative chain of the exact worst blocks (analysis.horizon = 4; an upper bound"
+            in note
+        ), note
     config, source = small_config(out, "designs=[poilc, ddoilc]", "trials=6")
     run(config, source, show_progress=False, force=True)
     notes = analyse(out, workers=1).bounds.filter(pl.col("check").str.starts_with("(50) fitted"))["note"]

@@ -20,8 +20,8 @@ import pytest
 
 from pipeline.analysis.tables import load_tables, read_table, table_problem
 from pipeline.cli import main
-from pipeline.outputs.figures import FILES as FIGURE_FILES
 from pipeline.errors import LogError, RunDirError
+from pipeline.outputs.figures import FILES as FIGURE_FILES
 from pipeline.store.manifest import MANIFEST, read_manifest
 from pipeline.store.sweeps import SWEEP_FILE, read_sweep
 
@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 @contextmanager
 def no_hang(seconds: int = 20):
     """Fail instead of hanging (a FIFO opened for reading blocks until a writer comes)."""
+
     def alarm(signum, frame):
         raise TimeoutError(f"still blocked after {seconds} s")
 
@@ -67,8 +68,14 @@ def one_line(err: str) -> str:
 
 def cli(*args: str, env: dict | None = None, timeout: int = 120) -> subprocess.CompletedProcess:
     """``python -m pipeline ARGS`` in a fresh process (with a time limit: a hang fails the test)."""
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=ROOT,
-                          env={**os.environ, **(env or {})}, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, **(env or {})},
+        timeout=timeout,
+    )
 
 
 # --- tables of the wrong schema ---------------------------------------------------------------
@@ -105,7 +112,9 @@ WRONG_TABLES = {
 
 
 @pytest.mark.parametrize("case", list(WRONG_TABLES))
-def test_a_table_of_the_wrong_schema_is_rebuilt_with_a_warning_and_check_reports_it(derived_run, tmp_path, capsys, case):
+def test_a_table_of_the_wrong_schema_is_rebuilt_with_a_warning_and_check_reports_it(
+    derived_run, tmp_path, capsys, case
+):
     name, damage, message = WRONG_TABLES[case]
     run_dir = copy_run(derived_run, tmp_path)
     path = run_dir / f"{name}.parquet"
@@ -118,7 +127,10 @@ def test_a_table_of_the_wrong_schema_is_rebuilt_with_a_warning_and_check_reports
 
     assert main(["figures", str(run_dir)]) == 0
     captured = capsys.readouterr()
-    assert f"warning: {path}: {message}" in one_line(captured.err) and "rebuilding the tables from the logs" in captured.err
+    assert (
+        f"warning: {path}: {message}" in one_line(captured.err)
+        and "rebuilding the tables from the logs" in captured.err
+    )
     assert sorted(p.name for p in (run_dir / "figures").glob("*.png")) == sorted(FIGURE_FILES)  # all six, not two
     assert table_problem(name, pl.read_parquet(path), read_manifest(run_dir)) is None  # rebuilt from the logs
     assert pl.read_parquet(path).equals(pl.read_parquet(derived_run / f"{name}.parquet"))
@@ -221,12 +233,22 @@ def test_an_unknown_mplbackend_is_ignored_by_figures(derived_run, tmp_path):
     done = cli("figures", str(run_dir), env={"MPLBACKEND": "garbage"})  # before: ValueError traceback
     assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
     assert sorted(p.name for p in (run_dir / "figures").glob("*.png")) == sorted(FIGURE_FILES)
-    code = ("import os, sys; from pipeline.analysis.tables import load_tables; from pipeline.outputs.figures import draw_figures;"
-            f"t = load_tables({str(run_dir)!r}); print(len(draw_figures(t.metrics, t.samples, t.bounds, sys.argv[1])));"
-            "print(os.environ['MPLBACKEND'])")
-    done = subprocess.run([sys.executable, "-c", code, str(tmp_path / "lib")], capture_output=True, text=True, cwd=ROOT,
-                          env={**os.environ, "MPLBACKEND": "garbage"}, timeout=120)
-    assert done.returncode == 0 and done.stdout.split() == ["6", "garbage"], done.stderr  # the environment left as it was
+    code = (
+        "import os, sys; from pipeline.analysis.tables import load_tables; from pipeline.outputs.figures import draw_figures;"
+        f"t = load_tables({str(run_dir)!r}); print(len(draw_figures(t.metrics, t.samples, t.bounds, sys.argv[1])));"
+        "print(os.environ['MPLBACKEND'])"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "lib")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "MPLBACKEND": "garbage"},
+        timeout=120,
+    )
+    assert done.returncode == 0 and done.stdout.split() == ["6", "garbage"], (
+        done.stderr
+    )  # the environment left as it was
 
 
 # --- sweep records -----------------------------------------------------------------------------
@@ -239,11 +261,22 @@ def make_sweep(small_run: Path, tmp_path: Path, grid: bool = False) -> Path:
     (out / name).parent.mkdir(parents=True, exist_ok=True)
     shutil.copytree(small_run, out / name, symlinks=True)
     designs = json.loads((small_run / MANIFEST).read_text())["params"]["designs"]
-    entry = {"point": "ptype.alpha=0.02" if grid else "", "grid": {"ptype.alpha": 0.02} if grid else {},
-             "seed_index": 0, "spawn_key": [0], "status": "complete", "error": None, "designs_complete": designs,
-             "seconds": 1.0}
-    record = {"format": 1, "spec": {"params": {}, "grid": {"ptype.alpha": [0.02]} if grid else {}},
-              "runs": {name: entry}, "outside_plan": {}}
+    entry = {
+        "point": "ptype.alpha=0.02" if grid else "",
+        "grid": {"ptype.alpha": 0.02} if grid else {},
+        "seed_index": 0,
+        "spawn_key": [0],
+        "status": "complete",
+        "error": None,
+        "designs_complete": designs,
+        "seconds": 1.0,
+    }
+    record = {
+        "format": 1,
+        "spec": {"params": {}, "grid": {"ptype.alpha": [0.02]} if grid else {}},
+        "runs": {name: entry},
+        "outside_plan": {},
+    }
     (out / SWEEP_FILE).write_text(json.dumps(record))
     return out
 
@@ -257,18 +290,23 @@ def _edit_record(out: Path, edit) -> None:
 def _rename(new: str):
     def edit(record):
         record["runs"][new] = record["runs"].pop("seed-0000")
+
     return edit
 
 
 def _set(key, value):
     def edit(record):
         record["runs"]["seed-0000"][key] = value
+
     return edit
 
 
 BAD_RECORDS = {
     "a run entry that is a list": (lambda r: r["runs"].__setitem__("seed-0000", [1]), "run 'seed-0000': a JSON array"),
-    "a run entry that is a string": (lambda r: r["runs"].__setitem__("seed-0000", "done"), "run 'seed-0000': a JSON string"),
+    "a run entry that is a string": (
+        lambda r: r["runs"].__setitem__("seed-0000", "done"),
+        "run 'seed-0000': a JSON string",
+    ),
     "a run named ../c0": (_rename("../c0"), "run '../c0': not a run name"),
     "a run named by an absolute path": (_rename("/tmp/c0"), "run '/tmp/c0': not a run name"),
     "a run named .": (_rename("."), "run '.': not a run name"),
@@ -343,7 +381,10 @@ def test_sweep_tables_of_the_wrong_schema_are_rebuilt_and_reported(derived_run, 
     assert f"problem: {path}: no column 'point'" in capsys.readouterr().out
     assert main(["figures", str(out), "--out", str(tmp_path / "f")]) == 0
     assert "sweep_metrics.parquet: no column 'point'" in one_line(capsys.readouterr().err)
-    assert sorted(p.name for p in (tmp_path / "f").iterdir()) == ["fig5_modelling_error_sweep.png", "fig6_rmse_sweep.png"]
+    assert sorted(p.name for p in (tmp_path / "f").iterdir()) == [
+        "fig5_modelling_error_sweep.png",
+        "fig6_rmse_sweep.png",
+    ]
     (out / "figures").mkdir(exist_ok=True)
     _fifo(out / "figures" / "fig6_rmse_sweep.png")
     _dev_zero(out / "figures" / "fig5_modelling_error_sweep.png")

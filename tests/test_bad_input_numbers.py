@@ -37,8 +37,9 @@ def run_cli(*args, cwd=ROOT, extra_path=None):
     """The command in a fresh process: what a user sees on stderr, warnings included."""
     path = os.pathsep.join(str(p) for p in (ROOT, extra_path) if p is not None)
     env = {**os.environ, "PYTHONPATH": path}
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=cwd, env=env,
-                          timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600
+    )
 
 
 def refused(argv, out, capsys) -> str:
@@ -83,8 +84,21 @@ def test_a_plant_that_misbehaves_mid_run_ends_only_its_design(plant, words, tmp_
     out = tmp_path / "run"
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        code = main(["run", "--out", str(out), "--log-only", "--no-progress", "--set", "trials=5",
-                     "--set", f"plant.name=tests.bad_plants:{plant}", "--set", "designs=[ptype, ddpilc]"])
+        code = main(
+            [
+                "run",
+                "--out",
+                str(out),
+                "--log-only",
+                "--no-progress",
+                "--set",
+                "trials=5",
+                "--set",
+                f"plant.name=tests.bad_plants:{plant}",
+                "--set",
+                "designs=[ptype, ddpilc]",
+            ]
+        )
     captured = capsys.readouterr()
     assert code == 1
     assert not caught, [str(w.message) for w in caught]
@@ -93,22 +107,53 @@ def test_a_plant_that_misbehaves_mid_run_ends_only_its_design(plant, words, tmp_
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "failed"
     ptype, ddpilc = manifest["designs"]["ptype"], manifest["designs"]["ddpilc"]
-    assert ptype["status"] == "failed" and ptype["trials_completed"] == 3 and ptype["error"] == line.removeprefix("error: ")
+    assert (
+        ptype["status"] == "failed"
+        and ptype["trials_completed"] == 3
+        and ptype["error"] == line.removeprefix("error: ")
+    )
     assert ddpilc["status"] == "complete" and ddpilc["trials_completed"] == 5  # the next design still ran
     if plant not in ("NaNOnce", "WrongShapeOnce", "ScalarOnce", "ComplexOnce", "TextOnce", "BadJacobianOnce"):
         assert "bad_plants.py" in ptype["traceback"]  # the user's own traceback
     else:
         assert "traceback" not in ptype
     # the run is whole: --resume has nothing to do, check finds no damage
-    assert main(["run", "--out", str(out), "--resume", "--log-only", "--no-progress", "--set", "trials=5",
-                 "--set", f"plant.name=tests.bad_plants:{plant}", "--set", "designs=[ptype, ddpilc]"]) == 1
+    assert (
+        main(
+            [
+                "run",
+                "--out",
+                str(out),
+                "--resume",
+                "--log-only",
+                "--no-progress",
+                "--set",
+                "trials=5",
+                "--set",
+                f"plant.name=tests.bad_plants:{plant}",
+                "--set",
+                "designs=[ptype, ddpilc]",
+            ]
+        )
+        == 1
+    )
     assert "Traceback" not in capsys.readouterr().err
     assert main(["check", str(out), "-q"]) == 0
 
 
 def test_a_plant_failure_is_one_line_in_a_fresh_process(tmp_path):
-    done = run_cli("run", "--out", str(tmp_path / "run"), "--no-progress", "--set", "trials=5",
-                   "--set", "plant.name=tests.bad_plants:RecursesOnce", "--set", "designs=[ptype, ddpilc]")
+    done = run_cli(
+        "run",
+        "--out",
+        str(tmp_path / "run"),
+        "--no-progress",
+        "--set",
+        "trials=5",
+        "--set",
+        "plant.name=tests.bad_plants:RecursesOnce",
+        "--set",
+        "designs=[ptype, ddpilc]",
+    )
     assert done.returncode == 1, done.stderr
     (line,) = one_line_per_failed_design(done.stderr)
     assert "design 'ptype': trial 3" in line and "RecursionError" in line
@@ -121,15 +166,18 @@ STARTUP = {
 }
 
 
-@pytest.mark.parametrize("spec, words", [
-    ("syntax:Plant", ["SyntaxError", "syntax"]),
-    ("zero:Plant", ["ZeroDivisionError"]),
-    ("raises:Plant", ["RuntimeError", "module fails"]),
-    ("os:system", ["built-in"]),
-    ("os:abort", ["built-in"]),
-    ("tests.bad_plants:factory_that_raises", ["the factory failed"]),
-    ("tests.bad_plants:ComplexAtOnce", ["complex128"]),
-])
+@pytest.mark.parametrize(
+    "spec, words",
+    [
+        ("syntax:Plant", ["SyntaxError", "syntax"]),
+        ("zero:Plant", ["ZeroDivisionError"]),
+        ("raises:Plant", ["RuntimeError", "module fails"]),
+        ("os:system", ["built-in"]),
+        ("os:abort", ["built-in"]),
+        ("tests.bad_plants:factory_that_raises", ["the factory failed"]),
+        ("tests.bad_plants:ComplexAtOnce", ["complex128"]),
+    ],
+)
 def test_a_plant_that_fails_at_start_up_is_bad_input(spec, words, tmp_path, capsys, monkeypatch):
     for name, text in STARTUP.items():
         (tmp_path / name).write_text(text)
@@ -141,19 +189,39 @@ def test_a_plant_that_fails_at_start_up_is_bad_input(spec, words, tmp_path, caps
 
 def test_a_reference_of_complex_values_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
-    line = refused(["run", "--out", str(out), *QUICK, "--set", "reference.name=tests.bad_plants:complex_reference"], out, capsys)
+    line = refused(
+        ["run", "--out", str(out), *QUICK, "--set", "reference.name=tests.bad_plants:complex_reference"], out, capsys
+    )
     assert "reference.name" in line and "complex128" in line
 
 
 # --- 8. numerical failures ------------------------------------------------------------------------
 
+
 def test_a_stage_that_fails_numerically_ends_its_design_naming_the_trial(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["run", "--out", str(out), "--log-only", "--no-progress", "--set", "trials=3", "--set", "designs=[poilc, ptype]",
-                 "--set", "poilc.lifting.centers_low=-1e200", "--set", "poilc.lifting.centers_high=1e200"])
+    code = main(
+        [
+            "run",
+            "--out",
+            str(out),
+            "--log-only",
+            "--no-progress",
+            "--set",
+            "trials=3",
+            "--set",
+            "designs=[poilc, ptype]",
+            "--set",
+            "poilc.lifting.centers_low=-1e200",
+            "--set",
+            "poilc.lifting.centers_high=1e200",
+        ]
+    )
     assert code == 1
     (line,) = one_line_per_failed_design(capsys.readouterr().err)
-    assert line == "error: design 'poilc': trial 0: identify stage: numerical failure (LinAlgError: SVD did not converge)"
+    assert (
+        line == "error: design 'poilc': trial 0: identify stage: numerical failure (LinAlgError: SVD did not converge)"
+    )
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["designs"]["poilc"]["status"] == "failed" and "svd" in manifest["designs"]["poilc"]["traceback"]
     assert manifest["designs"]["ptype"]["status"] == "complete"
@@ -161,8 +229,23 @@ def test_a_stage_that_fails_numerically_ends_its_design_naming_the_trial(tmp_pat
 
 def test_an_overflow_in_a_stage_ends_its_design(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["run", "--out", str(out), "--log-only", "--no-progress", "--set", "trials=2", "--set", "designs=[poilc]",
-                 "--set", "poilc.lifting.basis=gaussian", "--set", "poilc.lifting.sigma=1e300"])
+    code = main(
+        [
+            "run",
+            "--out",
+            str(out),
+            "--log-only",
+            "--no-progress",
+            "--set",
+            "trials=2",
+            "--set",
+            "designs=[poilc]",
+            "--set",
+            "poilc.lifting.basis=gaussian",
+            "--set",
+            "poilc.lifting.sigma=1e300",
+        ]
+    )
     assert code == 1
     (line,) = one_line_per_failed_design(capsys.readouterr().err)
     assert "design 'poilc': trial 0: identify stage: numerical failure (OverflowError" in line
@@ -170,8 +253,20 @@ def test_an_overflow_in_a_stage_ends_its_design(tmp_path, capsys):
 
 def test_a_nan_plant_jacobian_leaves_the_bound_checks_undetermined(tmp_path):
     out = tmp_path / "run"
-    done = run_cli("run", "--out", str(out), "--no-progress", "--no-figures", "--no-view", "--set", "trials=3",
-                   "--set", "designs=[poilc, ptype]", "--set", "plant.name=tests.bad_plants:NaNJacobian")
+    done = run_cli(
+        "run",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-figures",
+        "--no-view",
+        "--set",
+        "trials=3",
+        "--set",
+        "designs=[poilc, ptype]",
+        "--set",
+        "plant.name=tests.bad_plants:NaNJacobian",
+    )
     assert done.returncode == 0 and done.stderr == "", done.stderr
     import polars as pl
 
@@ -201,23 +296,49 @@ def test_norms_of_non_finite_matrices_are_nan():
 
 # --- 9. start-up: ranges, memory, weights, long integers -------------------------------------------
 
-@pytest.mark.parametrize("args, key", [
-    (["--set", "initial_input.low=-1e308", "--set", "initial_input.high=1e308"], "initial_input.high"),
-    (["--set", "designs=[poilc]", "--set", "poilc.lifting.centers_low=-1e308", "--set", "poilc.lifting.centers_high=1e308"],
-     "poilc.lifting.centers_high"),
-    (["--set", "designs=[poilc, ptype]", "--set", "N=10000000"], "N = 10000000"),
-    (["--set", "designs=[ptype]", "--set", "N=10000000"], "N = 10000000"),  # its analysis: J_k, L_k of (N, N)
-    (["--set", "designs=[ddoilc]", "--set", "N=10000000"], "N = 10000000"),
-    (["--set", "designs=[ddpilc]", "--set", "ddpilc.n_p=100000000000"], "ddpilc.n_p = 100000000000"),
-    (["--set", "designs=[ddpilc]", "--set", "ddpilc.m=100000000000"], "ddpilc.m = 100000000000"),
-    (["--set", "designs=[poilc]", "--set", "poilc.lifting.n_centers=10000000000"], "poilc.lifting.n_centers = "),
-    (["--set", "designs=[poilc]", "--set", "poilc.lifting.basis=polynomial", "--set", "poilc.lifting.degree=1000000"],
-     "poilc.lifting.degree = "),
-    (["--set", "designs=[poilc]", "--set", "poilc.window=all", "--set", "trials=1000000000"], "poilc.window = all, trials"),
-    (["--set", "N=1" + "0" * 5000], "N"),
-    (["--set", "designs=[poilc]", "--set", "poilc.Q=1e308"], "poilc.Q"),
-    (["--set", "designs=[poilc]", "--set", "poilc.R=[1e200, 1, 1]", "--set", "N=3"], "poilc.R"),
-], ids=lambda v: " ".join(v)[:60] if isinstance(v, list) else None)
+
+@pytest.mark.parametrize(
+    "args, key",
+    [
+        (["--set", "initial_input.low=-1e308", "--set", "initial_input.high=1e308"], "initial_input.high"),
+        (
+            [
+                "--set",
+                "designs=[poilc]",
+                "--set",
+                "poilc.lifting.centers_low=-1e308",
+                "--set",
+                "poilc.lifting.centers_high=1e308",
+            ],
+            "poilc.lifting.centers_high",
+        ),
+        (["--set", "designs=[poilc, ptype]", "--set", "N=10000000"], "N = 10000000"),
+        (["--set", "designs=[ptype]", "--set", "N=10000000"], "N = 10000000"),  # its analysis: J_k, L_k of (N, N)
+        (["--set", "designs=[ddoilc]", "--set", "N=10000000"], "N = 10000000"),
+        (["--set", "designs=[ddpilc]", "--set", "ddpilc.n_p=100000000000"], "ddpilc.n_p = 100000000000"),
+        (["--set", "designs=[ddpilc]", "--set", "ddpilc.m=100000000000"], "ddpilc.m = 100000000000"),
+        (["--set", "designs=[poilc]", "--set", "poilc.lifting.n_centers=10000000000"], "poilc.lifting.n_centers = "),
+        (
+            [
+                "--set",
+                "designs=[poilc]",
+                "--set",
+                "poilc.lifting.basis=polynomial",
+                "--set",
+                "poilc.lifting.degree=1000000",
+            ],
+            "poilc.lifting.degree = ",
+        ),
+        (
+            ["--set", "designs=[poilc]", "--set", "poilc.window=all", "--set", "trials=1000000000"],
+            "poilc.window = all, trials",
+        ),
+        (["--set", "N=1" + "0" * 5000], "N"),
+        (["--set", "designs=[poilc]", "--set", "poilc.Q=1e308"], "poilc.Q"),
+        (["--set", "designs=[poilc]", "--set", "poilc.R=[1e200, 1, 1]", "--set", "N=3"], "poilc.R"),
+    ],
+    ids=lambda v: " ".join(v)[:60] if isinstance(v, list) else None,
+)
 def test_start_up_extremes_are_refused_in_one_line(args, key, tmp_path, capsys):
     out = tmp_path / "run"
     line = refused(["run", "--out", str(out), "--log-only", "--no-progress", "--set", "trials=2", *args], out, capsys)
@@ -242,11 +363,44 @@ def test_the_memory_limit_is_the_machines_physical_memory(monkeypatch):
 
 def test_a_large_predictor_order_needs_no_square_matrix(tmp_path):
     out = tmp_path / "run"
-    assert main(["run", "--out", str(out), "--log-only", "--no-progress", "--set", "trials=3", "--set", "designs=[ddpilc]",
-                 "--set", "ddpilc.n_p=100000"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--out",
+                str(out),
+                "--log-only",
+                "--no-progress",
+                "--set",
+                "trials=3",
+                "--set",
+                "designs=[ddpilc]",
+                "--set",
+                "ddpilc.n_p=100000",
+            ]
+        )
+        == 0
+    )
     small = tmp_path / "small"
-    assert main(["run", "--out", str(small), "--log-only", "--no-progress", "--set", "trials=3", "--set", "designs=[ddpilc]"]) == 0
-    assert main(["stage", "identify", str(small), "--design", "ddpilc", "--trial", "0", "--set", "ddpilc.n_p=100000"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--out",
+                str(small),
+                "--log-only",
+                "--no-progress",
+                "--set",
+                "trials=3",
+                "--set",
+                "designs=[ddpilc]",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(["stage", "identify", str(small), "--design", "ddpilc", "--trial", "0", "--set", "ddpilc.n_p=100000"]) == 0
+    )
 
 
 def test_an_integer_too_long_to_read_in_a_parameter_file(tmp_path, capsys):
@@ -258,6 +412,7 @@ def test_an_integer_too_long_to_read_in_a_parameter_file(tmp_path, capsys):
 
 
 # --- 14. input files and warnings --------------------------------------------------------------
+
 
 @pytest.fixture
 def arrays(tmp_path):
@@ -275,15 +430,18 @@ def arrays(tmp_path):
     return d
 
 
-@pytest.mark.parametrize("name, words", [
-    ("complex.npy", ["complex128", "real numbers"]),
-    ("bool.npy", ["bool"]),
-    ("text.npy", ["<U3"]),
-    ("records.npy", ["records"]),
-    ("empty.npy", ["no values"]),
-    ("archive.npy", ["not a single array"]),
-    ("empty.csv", ["no values"]),
-])
+@pytest.mark.parametrize(
+    "name, words",
+    [
+        ("complex.npy", ["complex128", "real numbers"]),
+        ("bool.npy", ["bool"]),
+        ("text.npy", ["<U3"]),
+        ("records.npy", ["records"]),
+        ("empty.npy", ["no values"]),
+        ("archive.npy", ["not a single array"]),
+        ("empty.csv", ["no values"]),
+    ],
+)
 def test_input_arrays_that_are_not_real_numbers_are_refused(name, words, arrays, tmp_path, capsys):
     out = tmp_path / "run"
     line = refused(["run", "--out", str(out), *QUICK, "--set", f"initial_input.file={arrays / name}"], out, capsys)
@@ -291,7 +449,9 @@ def test_input_arrays_that_are_not_real_numbers_are_refused(name, words, arrays,
 
 
 def test_integer_input_arrays_are_read_as_numbers(arrays, tmp_path):
-    assert main(["run", "--out", str(tmp_path / "run"), *QUICK, "--set", f"initial_input.file={arrays / 'ints.npy'}"]) == 0
+    assert (
+        main(["run", "--out", str(tmp_path / "run"), *QUICK, "--set", f"initial_input.file={arrays / 'ints.npy'}"]) == 0
+    )
 
 
 def test_an_empty_csv_prints_no_numpy_warning(arrays, tmp_path):
@@ -309,11 +469,18 @@ def test_a_diverging_gain_prints_no_runtime_warning(tmp_path):
 
 # --- 13. duplicate keys ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("text, words", [
-    ("poilc:\n  gamma: 0.9\ntrials: 3\npoilc:\n  tol: 1.0e-9\n", ["'poilc' given twice", "line 1", "line 4"]),
-    ("poilc:\n  lifting:\n    sigma: 2.0\n    sigma: 3.0\n", ["'poilc.lifting.sigma' given twice", "line 3", "line 4"]),
-    ("designs: [poilc]\ndesigns: [ptype]\n", ["'designs' given twice", "line 1", "line 2"]),
-])
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("poilc:\n  gamma: 0.9\ntrials: 3\npoilc:\n  tol: 1.0e-9\n", ["'poilc' given twice", "line 1", "line 4"]),
+        (
+            "poilc:\n  lifting:\n    sigma: 2.0\n    sigma: 3.0\n",
+            ["'poilc.lifting.sigma' given twice", "line 3", "line 4"],
+        ),
+        ("designs: [poilc]\ndesigns: [ptype]\n", ["'designs' given twice", "line 1", "line 2"]),
+    ],
+)
 def test_duplicate_keys_in_a_parameter_file_are_refused(text, words, tmp_path, capsys):
     params = tmp_path / "dup.yaml"
     params.write_text(text)
@@ -336,6 +503,7 @@ def test_yaml_merge_keys_and_equal_keys_in_different_mappings_are_fine(tmp_path)
 
 # --- 3. inf and NaN ------------------------------------------------------------------------------
 
+
 def _float_keys(model, prefix=""):
     from pydantic import BaseModel
 
@@ -352,8 +520,16 @@ FLOAT_KEYS = sorted(_float_keys(Config))
 
 
 def test_every_float_parameter_is_found():
-    assert {"poilc.max_condition", "poilc.max_spectral_radius", "poilc.rcond", "ddoilc.eps_reset", "plant.bound",
-            "ddpilc.eps_reset", "initial_input.low", "poilc.lifting.sigma"} <= set(FLOAT_KEYS)
+    assert {
+        "poilc.max_condition",
+        "poilc.max_spectral_radius",
+        "poilc.rcond",
+        "ddoilc.eps_reset",
+        "plant.bound",
+        "ddpilc.eps_reset",
+        "initial_input.low",
+        "poilc.lifting.sigma",
+    } <= set(FLOAT_KEYS)
 
 
 @pytest.mark.parametrize("key", FLOAT_KEYS)
@@ -371,12 +547,25 @@ def test_an_infinite_limit_is_refused_before_anything_is_written(tmp_path, capsy
     assert line == "error: parameters: poilc.max_condition = inf: Input should be a finite number"
 
 
-@pytest.mark.parametrize("low, high, key", [
-    ("initial_input.low=1", "initial_input.high=0", "initial_input.high: expected a value above initial_input.low=1.0"),
-    ("poilc.lifting.centers_low=2", "poilc.lifting.centers_high=2",
-     "poilc.lifting.centers_high: expected a value above poilc.lifting.centers_low=2.0"),
-])
+@pytest.mark.parametrize(
+    "low, high, key",
+    [
+        (
+            "initial_input.low=1",
+            "initial_input.high=0",
+            "initial_input.high: expected a value above initial_input.low=1.0",
+        ),
+        (
+            "poilc.lifting.centers_low=2",
+            "poilc.lifting.centers_high=2",
+            "poilc.lifting.centers_high: expected a value above poilc.lifting.centers_low=2.0",
+        ),
+    ],
+)
 def test_an_empty_range_to_draw_from_is_refused(low, high, key, tmp_path, capsys):
-    err = refused(["run", "--out", str(tmp_path / "r"), *QUICK, "--set", "designs=[poilc]", "--set", low, "--set", high],
-                  tmp_path / "r", capsys)
+    err = refused(
+        ["run", "--out", str(tmp_path / "r"), *QUICK, "--set", "designs=[poilc]", "--set", low, "--set", high],
+        tmp_path / "r",
+        capsys,
+    )
     assert key in err, err

@@ -52,8 +52,9 @@ def multiarray(values):
 
 
 def joint_state(stamp: int, position, names=None):
-    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=stamp // NS, nanosec=stamp % NS),
-                                      frame_id="rig")
+    header = T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=stamp // NS, nanosec=stamp % NS), frame_id="rig"
+    )
     position = np.asarray(position, dtype=np.float64)
     names = names if names is not None else [f"j{i}" for i in range(position.size)]
     empty = np.zeros(0, dtype=np.float64)
@@ -89,8 +90,11 @@ def lone_mcap(directory: Path, messages) -> Path:
 
 
 def spec(**kw) -> MeasurementParams:
-    base = {"y": SignalSource(topic="/rig/y", field="data"), "x": SignalSource(topic="/rig/x", field="data"),
-            "u": SignalSource(topic="/rig/u", field="data")}
+    base = {
+        "y": SignalSource(topic="/rig/y", field="data"),
+        "x": SignalSource(topic="/rig/x", field="data"),
+        "u": SignalSource(topic="/rig/u", field="data"),
+    }
     base.update(kw)
     return MeasurementParams(**base)
 
@@ -145,6 +149,7 @@ def exact_bag(tmp_path_factory, trial):
 
 # --- the exact oracles --------------------------------------------------------------------------
 
+
 def test_exact_bag_gives_the_numbers_bit_for_bit(exact_bag, trial):
     y, x, u = trial
     got = read_measurement(exact_bag, DIMS, spec())
@@ -177,19 +182,23 @@ def test_joint_state_header_stamps_and_fields_of_one_topic(tmp_path, trial):
     for s in range(-EXTRA, N + 1 + EXTRA):
         k = min(max(s, 0), N)
         stamp = T0 + s * DT_NS
-        msgs.append(("/joint_states", stamp + int(rng.integers(1, 4_000_000)),
-                     joint_state(stamp, [y[k, 0], *x[k]])))
+        msgs.append(("/joint_states", stamp + int(rng.integers(1, 4_000_000)), joint_state(stamp, [y[k, 0], *x[k]])))
     msgs += [("/rig/u", T0 + s * DT_NS, multiarray(u[s])) for s in range(N)]
     bag = write_bag(tmp_path / "js", sorted(msgs, key=lambda i: i[1]))
-    measurement = spec(y=SignalSource(topic="/joint_states", field="position[0]"),
-                       x=SignalSource(topic="/joint_states", field="position[1:3]"))
+    measurement = spec(
+        y=SignalSource(topic="/joint_states", field="position[0]"),
+        x=SignalSource(topic="/joint_states", field="position[1:3]"),
+    )
     got = read_measurement(bag, DIMS, measurement)
     assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
     assert got.messages == (N + 1 + 2 * EXTRA) + N  # one topic's messages are counted once
     assert any("header stamps for /joint_states" in note for note in got.notes)
     # the same with clock: header fails on the input's Float64MultiArray, which has no header
-    refused(bag, r"'/rig/u' \(std_msgs/msg/Float64MultiArray\) has no header.*clock: log or auto",
-            measurement=measurement.model_copy(update={"clock": "header"}))
+    refused(
+        bag,
+        r"'/rig/u' \(std_msgs/msg/Float64MultiArray\) has no header.*clock: log or auto",
+        measurement=measurement.model_copy(update={"clock": "header"}),
+    )
     # clock: log uses the lagging log times: no longer on the grid, interpolated (not exact)
     logged = read_measurement(bag, DIMS, measurement.model_copy(update={"clock": "log"}))
     assert not np.array_equal(logged.y, y) and logged.max_gap > 0
@@ -201,7 +210,7 @@ def test_start_time_and_no_measured_input(tmp_path, trial):
     bag = lone_mcap(tmp_path / "b", grid_messages(trial, t0=t0 - 2 * DT_NS, u_topic=None))
     got = read_measurement(bag, Dims(N - 2, n, l, m, DT), spec(u=None, start="time", start_time=1700000123.45))
     assert got.u is None
-    assert np.array_equal(got.y, y[2:N + 1]) and np.array_equal(got.x, x[2:N + 1])
+    assert np.array_equal(got.y, y[2 : N + 1]) and np.array_equal(got.x, x[2 : N + 1])
     assert got.t_start == 1700000123.45 and got.topics == "y=/rig/y:data;x=/rig/x:data"
 
 
@@ -228,8 +237,13 @@ def test_zstd_message_compression_and_chunk_compression(tmp_path, trial):
         writer = Ros2Writer(f, compression=CompressionType.ZSTD)
         schema = writer.register_msgdef(MULTIARRAY, definition)
         for topic, stamp, msg in grid_messages(trial):
-            writer.write_message(topic, schema, {"layout": {"dim": [], "data_offset": 0}, "data": msg.data.tolist()},
-                                 log_time=stamp, publish_time=stamp)
+            writer.write_message(
+                topic,
+                schema,
+                {"layout": {"dim": [], "data_offset": 0}, "data": msg.data.tolist()},
+                log_time=stamp,
+                publish_time=stamp,
+            )
         writer.finish()
     got = read_measurement(path, DIMS, spec())
     assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
@@ -246,8 +260,15 @@ def test_an_mcap_without_summary_or_index(tmp_path, trial):
     encode = serialize_dynamic(MULTIARRAY, definition)[MULTIARRAY]
     path = tmp_path / "plain.mcap"
     with open(path, "wb") as f:
-        writer = McapWriter(f, index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False,
-                            use_statistics=False, use_summary_offsets=False, use_chunking=False)
+        writer = McapWriter(
+            f,
+            index_types=IndexType.NONE,
+            repeat_channels=False,
+            repeat_schemas=False,
+            use_statistics=False,
+            use_summary_offsets=False,
+            use_chunking=False,
+        )
         writer.start("ros2", "test")
         schema = writer.register_schema(MULTIARRAY, "ros2msg", definition.encode())
         ids = {}
@@ -264,6 +285,7 @@ def test_an_mcap_without_summary_or_index(tmp_path, trial):
 
 # --- resampling ------------------------------------------------------------------------------
 
+
 def test_one_dropped_message_is_bridged(tmp_path, trial):
     y, x, u = trial
     bag = write_bag(tmp_path / "drop", grid_messages(trial, drop=(7,)))
@@ -276,8 +298,11 @@ def test_one_dropped_message_is_bridged(tmp_path, trial):
 
 def test_a_gap_longer_than_max_gap_is_refused(tmp_path, trial):
     bag = write_bag(tmp_path / "gap", grid_messages(trial, drop=(7, 8, 9)))
-    refused(bag, r"y \(topic /rig/y\): a gap of 4 periods \(0\.04 s\) between the messages at 1700000000\.060000000 s "
-                 r"and 1700000000\.100000000 s, across sample 7 .*max_gap = 2\.5")
+    refused(
+        bag,
+        r"y \(topic /rig/y\): a gap of 4 periods \(0\.04 s\) between the messages at 1700000000\.060000000 s "
+        r"and 1700000000\.100000000 s, across sample 7 .*max_gap = 2\.5",
+    )
     got = read_measurement(bag, DIMS, spec(max_gap=4))
     assert got.max_gap == 4.0
 
@@ -301,9 +326,14 @@ def test_smooth_signal_under_jitter_within_the_interpolation_bound(tmp_path):
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), jitter=st.floats(0.0, 0.45),
-       whole=st.integers(1, 4_000_000_000), ms=st.integers(0, 999),
-       a=st.floats(-100, 100), b=st.floats(-50, 50))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    jitter=st.floats(0.0, 0.45),
+    whole=st.integers(1, 4_000_000_000),
+    ms=st.integers(0, 999),
+    a=st.floats(-100, 100),
+    b=st.floats(-50, 50),
+)
 def test_a_line_is_recovered_under_jitter_and_any_start(tmp_path_factory, seed, jitter, whole, ms, a, b):
     """Linear interpolation is exact on a line: y = a + b t (t seconds from sample 0), stamps moved by
     up to 0.45 periods (also the input's: the nearest message is still its own), any start time."""
@@ -338,10 +368,10 @@ def test_align_sorts_stably_and_drops_equal_duplicates(seed, size, dup):
     extra = rng.integers(0, stamps.size, dup)
     s2, v2 = np.r_[stamps, stamps[extra]], np.r_[values, values[extra]]
     order = rng.permutation(s2.size)
-    u = Signal("u", "/u", stamps[1:size + 1], values[1:size + 1, :1])
+    u = Signal("u", "/u", stamps[1 : size + 1], values[1 : size + 1, :1])
     ref = align(Signal("y", "/y", stamps, values), None, u, N=size - 1, dt=DT)
     got = align(Signal("y", "/y", s2[order], v2[order]), None, u, N=size - 1, dt=DT)
-    assert np.array_equal(ref.y, got.y) and np.array_equal(ref.y, values[1:size + 1])
+    assert np.array_equal(ref.y, got.y) and np.array_equal(ref.y, values[1 : size + 1])
 
 
 def test_align_nearest_input_ties_take_the_earlier():
@@ -352,8 +382,15 @@ def test_align_nearest_input_ties_take_the_earlier():
     # sample 1 (10 ms) is 5 ms from both 5 ms and 15 ms: the earlier; sample 2 likewise
     assert got.u[:, 0].tolist() == [0.0, 1.0, 2.0]
     with pytest.raises(AlignmentError, match=r"u \(topic /u\): no message within half a period of sample 2"):
-        align(y, None, Signal("u", "/u", np.array([0, 10_000_000]), np.zeros((2, 1))), N=3, dt=DT,
-              start="time", start_time=0.0)
+        align(
+            y,
+            None,
+            Signal("u", "/u", np.array([0, 10_000_000]), np.zeros((2, 1))),
+            N=3,
+            dt=DT,
+            start="time",
+            start_time=0.0,
+        )
 
 
 def test_ends_hold_half_a_period_and_no_more():
@@ -374,11 +411,14 @@ def test_backwards_and_duplicate_stamps_in_a_bag(tmp_path, trial):
     got = read_measurement(write_bag(tmp_path / "back", shuffled), DIMS, spec())
     assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
     conflict = msgs + [("/rig/y", T0 + 4 * DT_NS, multiarray([123.0]))]
-    refused(write_bag(tmp_path / "conflict", conflict),
-            r"y \(topic /rig/y\): two messages at 1700000000\.040000000 s with different values")
+    refused(
+        write_bag(tmp_path / "conflict", conflict),
+        r"y \(topic /rig/y\): two messages at 1700000000\.040000000 s with different values",
+    )
 
 
 # --- bad inputs -------------------------------------------------------------------------------
+
 
 def test_files_that_are_not_bags(tmp_path):
     random = tmp_path / "random.mcap"
@@ -403,11 +443,11 @@ def test_damaged_bags(tmp_path, exact_bag):
     refused(half, r"half\.mcap: an incomplete MCAP file .*truncated, or still being recorded")
     scrambled = tmp_path / "scrambled.mcap"
     mid = len(data) // 2
-    scrambled.write_bytes(data[:mid] + bytes(b ^ 0xFF for b in data[mid:mid + 64]) + data[mid + 64:])
+    scrambled.write_bytes(data[:mid] + bytes(b ^ 0xFF for b in data[mid : mid + 64]) + data[mid + 64 :])
     refused(scrambled, r"scrambled\.mcap: ")
     # the footer intact but the summary cut: damaged
     chopped = tmp_path / "chopped.mcap"
-    chopped.write_bytes(data[:200] + data[-(8 + 8 + 8 + 4 + 1 + 8):])
+    chopped.write_bytes(data[:200] + data[-(8 + 8 + 8 + 4 + 1 + 8) :])
     refused(chopped, r"chopped\.mcap: a damaged MCAP file")
 
 
@@ -424,8 +464,11 @@ def protobuf_log(tmp_path_factory):
 
 
 def test_an_mcap_that_is_not_ros2(protobuf_log):
-    refused(protobuf_log, r"ptype\.mcap: not a ROS 2 bag: its messages are protobuf, not CDR .*/trial "
-                          r"\(poilc\.v1\.Trial\).*a log written by this package's run")
+    refused(
+        protobuf_log,
+        r"ptype\.mcap: not a ROS 2 bag: its messages are protobuf, not CDR .*/trial "
+        r"\(poilc\.v1\.Trial\).*a log written by this package's run",
+    )
 
 
 def test_bag_directories(tmp_path, exact_bag):
@@ -446,21 +489,41 @@ def test_bag_directories(tmp_path, exact_bag):
 
 
 def test_topics_and_fields(exact_bag, tmp_path, trial):
-    refused(exact_bag, r"no topic '/rig/yy' \(measurement\.y\.topic\); the bag has /rig/u "
-                       r"\(std_msgs/msg/Float64MultiArray\), /rig/x .*, /rig/y ",
-            measurement=spec(y=SignalSource(topic="/rig/yy", field="data")))
-    refused(exact_bag, r"measurement\.y\.field 'position' on '/rig/y': no field 'position' in the message of type "
-                       r"std_msgs/msg/Float64MultiArray \(its fields: layout, data\)",
-            measurement=spec(y=SignalSource(topic="/rig/y", field="position")))
-    refused(exact_bag, r"'layout\.dims' on '/rig/y': no field 'dims' in layout of type std_msgs/msg/MultiArrayLayout \(its fields: "
-                       r"dim, data_offset\)", measurement=spec(y=SignalSource(topic="/rig/y", field="layout.dims")))
-    refused(exact_bag, r"'layout\.dim' on '/rig/y' gives 0 numbers per message; the campaign declares plant\.m = 1 "
-                       r"output$",
-            measurement=spec(y=SignalSource(topic="/rig/y", field="layout.dim")))
-    refused(exact_bag, r"measurement\.x\.field 'data' on '/rig/x' gives 2 numbers per message; the campaign declares "
-                       r"plant\.n = 3 states", dims=Dims(N, 3, l, m, DT))
-    refused(exact_bag, r"measurement\.y\.field 'data\[1\]' on '/rig/y': data\[1\] is out of range: data has 1 element",
-            measurement=spec(y=SignalSource(topic="/rig/y", field="data[1]")))
+    refused(
+        exact_bag,
+        r"no topic '/rig/yy' \(measurement\.y\.topic\); the bag has /rig/u "
+        r"\(std_msgs/msg/Float64MultiArray\), /rig/x .*, /rig/y ",
+        measurement=spec(y=SignalSource(topic="/rig/yy", field="data")),
+    )
+    refused(
+        exact_bag,
+        r"measurement\.y\.field 'position' on '/rig/y': no field 'position' in the message of type "
+        r"std_msgs/msg/Float64MultiArray \(its fields: layout, data\)",
+        measurement=spec(y=SignalSource(topic="/rig/y", field="position")),
+    )
+    refused(
+        exact_bag,
+        r"'layout\.dims' on '/rig/y': no field 'dims' in layout of type std_msgs/msg/MultiArrayLayout \(its fields: "
+        r"dim, data_offset\)",
+        measurement=spec(y=SignalSource(topic="/rig/y", field="layout.dims")),
+    )
+    refused(
+        exact_bag,
+        r"'layout\.dim' on '/rig/y' gives 0 numbers per message; the campaign declares plant\.m = 1 "
+        r"output$",
+        measurement=spec(y=SignalSource(topic="/rig/y", field="layout.dim")),
+    )
+    refused(
+        exact_bag,
+        r"measurement\.x\.field 'data' on '/rig/x' gives 2 numbers per message; the campaign declares "
+        r"plant\.n = 3 states",
+        dims=Dims(N, 3, l, m, DT),
+    )
+    refused(
+        exact_bag,
+        r"measurement\.y\.field 'data\[1\]' on '/rig/y': data\[1\] is out of range: data has 1 element",
+        measurement=spec(y=SignalSource(topic="/rig/y", field="data[1]")),
+    )
     # a path that is not one is refused when the parameters are read, naming the key
     from pipeline.config import load_config
     from pipeline.errors import ConfigError
@@ -474,18 +537,29 @@ def test_topics_and_fields(exact_bag, tmp_path, trial):
     msgs = [("/js", T0 + s * DT_NS, joint_state(T0 + s * DT_NS, [1.0])) for s in range(N + 1)]
     msgs += [("/rig/u", T0 + s * DT_NS, multiarray([0.0])) for s in range(N)]
     js = write_bag(tmp_path / "js", msgs)
-    refused(js, r"measurement\.y\.field 'name' on '/js': name is a list holding text \('j0'\), not a number",
-            measurement=spec(y=SignalSource(topic="/js", field="name"), x=None), dims=Dims(N, 0, l, m, DT))
-    refused(js, r"'header\.frame_id' on '/js': header\.frame_id is text \('rig'\), not a number",
-            measurement=spec(y=SignalSource(topic="/js", field="header.frame_id"), x=None), dims=Dims(N, 0, l, m, DT))
+    refused(
+        js,
+        r"measurement\.y\.field 'name' on '/js': name is a list holding text \('j0'\), not a number",
+        measurement=spec(y=SignalSource(topic="/js", field="name"), x=None),
+        dims=Dims(N, 0, l, m, DT),
+    )
+    refused(
+        js,
+        r"'header\.frame_id' on '/js': header\.frame_id is text \('rig'\), not a number",
+        measurement=spec(y=SignalSource(topic="/js", field="header.frame_id"), x=None),
+        dims=Dims(N, 0, l, m, DT),
+    )
 
 
 def test_a_message_of_another_channel_count(tmp_path, trial):
     msgs = grid_messages(trial)
     i = next(j for j, item in enumerate(msgs) if item[0] == "/rig/x" and item[1] == T0 + 5 * DT_NS)
     msgs[i] = ("/rig/x", msgs[i][1], multiarray([1.0, 2.0, 3.0]))
-    refused(write_bag(tmp_path / "b", msgs), r"measurement\.x\.field 'data': message 9 on '/rig/x' \(log time "
-                                             r"1700000000\.050000000 s\) gives 3 numbers, the earlier messages 2")
+    refused(
+        write_bag(tmp_path / "b", msgs),
+        r"measurement\.x\.field 'data': message 9 on '/rig/x' \(log time "
+        r"1700000000\.050000000 s\) gives 3 numbers, the earlier messages 2",
+    )
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
@@ -493,16 +567,26 @@ def test_values_that_are_not_finite(tmp_path, trial, bad):
     msgs = grid_messages(trial)
     i = next(j for j, item in enumerate(msgs) if item[0] == "/rig/y" and item[1] == T0 + 4 * DT_NS)
     msgs[i] = ("/rig/y", msgs[i][1], multiarray([bad]))
-    refused(write_bag(tmp_path / "b", msgs), r"y \(topic /rig/y\): the message at 1700000000\.040000000 s has a value "
-                                             r"that is not finite")
+    refused(
+        write_bag(tmp_path / "b", msgs),
+        r"y \(topic /rig/y\): the message at 1700000000\.040000000 s has a value "
+        r"that is not finite",
+    )
 
 
 def test_missing_measurement_settings(exact_bag):
-    refused(exact_bag, r"started without measurement\.y: record its trials as CSV, or start the campaign with "
-                       r"--set 'measurement\.y=", measurement=spec(y=None))
+    refused(
+        exact_bag,
+        r"started without measurement\.y: record its trials as CSV, or start the campaign with "
+        r"--set 'measurement\.y=",
+        measurement=spec(y=None),
+    )
     refused(exact_bag, r"plant\.n = 2\): set measurement\.x\.topic and measurement\.x\.field", measurement=spec(x=None))
-    refused(exact_bag, r"measurement\.start: input .*set measurement\.u\.topic and measurement\.u\.field",
-            measurement=spec(u=None))
+    refused(
+        exact_bag,
+        r"measurement\.start: input .*set measurement\.u\.topic and measurement\.u\.field",
+        measurement=spec(u=None),
+    )
     with pytest.raises(MeasurementError, match=r"started without measurement\.y"):
         read_bag(exact_bag, DIMS, None)
     # a file that is no MCAP is said so first, whatever the campaign's settings
@@ -538,8 +622,14 @@ def test_a_large_bag_is_read_whole(tmp_path):
     msgs = [("/joint_states", T0 + k * DT_NS, joint_state(T0 + k * DT_NS, [k * 0.1, 1.0, 2.0])) for k in range(big + 1)]
     msgs += [("/rig/u", T0 + k * DT_NS, multiarray([float(k)])) for k in range(big)]
     bag = write_bag(tmp_path / "big", sorted(msgs, key=lambda i: i[1]))
-    got = read_measurement(bag, Dims(big, 2, 1, 1, DT), spec(y=SignalSource(topic="/joint_states", field="position[0]"),
-                                                              x=SignalSource(topic="/joint_states", field="position[1:3]")))
+    got = read_measurement(
+        bag,
+        Dims(big, 2, 1, 1, DT),
+        spec(
+            y=SignalSource(topic="/joint_states", field="position[0]"),
+            x=SignalSource(topic="/joint_states", field="position[1:3]"),
+        ),
+    )
     assert got.messages == 2 * big + 1 and np.array_equal(got.y[:, 0], np.arange(big + 1) * 0.1)
     assert np.array_equal(got.x, np.tile([1.0, 2.0], (big + 1, 1)))
 
@@ -565,10 +655,22 @@ def fake_campaign(root: Path, measurement: dict, n_declared: int = 2) -> Path:
 
     campaign = root / "camp"
     campaign.mkdir(parents=True)
-    params = {"N": N, "designs": ["ptype"], "plant": {"name": "external", "x0": None, "bound": 1e6, "n": n_declared,
-                                                      "l": 1, "m": 1, "dt": DT},
-              "measurement": {"y": None, "x": None, "u": None, "start": "input", "start_time": None, "clock": "auto",
-                              "max_gap": 2.5, "u_tolerance": 1e-6, **measurement}}
+    params = {
+        "N": N,
+        "designs": ["ptype"],
+        "plant": {"name": "external", "x0": None, "bound": 1e6, "n": n_declared, "l": 1, "m": 1, "dt": DT},
+        "measurement": {
+            "y": None,
+            "x": None,
+            "u": None,
+            "start": "input",
+            "start_time": None,
+            "clock": "auto",
+            "max_gap": 2.5,
+            "u_tolerance": 1e-6,
+            **measurement,
+        },
+    }
     manifest = {"params": params, "designs": {"ptype": {"trials_completed": 0, "trials_requested": 3}}}
     (campaign / "manifest.json").write_text(json.dumps(manifest))
     write_campaign_input(campaign, "ptype", 0, np.random.default_rng(5).uniform(-0.5, 0.5, (N, 1)))
@@ -580,8 +682,11 @@ def test_emulator_writes_exactly_the_simulated_trial(tmp_path, emulator, fmt, me
     from stages.simulate import resolve_plant, simulate
 
     field = "data" if message == "multiarray" else "position"
-    measurement = {"y": {"topic": "/rig/y", "field": field}, "x": {"topic": "/rig/x", "field": field},
-                   "u": {"topic": "/rig/u", "field": field}}
+    measurement = {
+        "y": {"topic": "/rig/y", "field": field},
+        "x": {"topic": "/rig/x", "field": field},
+        "u": {"topic": "/rig/u", "field": field},
+    }
     campaign = fake_campaign(tmp_path, measurement)
     before = digest(campaign)
     assert emulator.main([str(campaign), "--format", fmt, "--message", message]) == 0

@@ -10,9 +10,9 @@ from pipeline.errors import ConfigError
 from pipeline.execution.case import prepare
 from stages.artifacts import Trial
 from stages.design import markov_blocks, toeplitz
+from stages.identify.estimators import reset_mask
 from stages.laws.ddoilc import Ddoilc, DdoilcParams
 from stages.laws.ddpilc import Ddpilc, DdpilcParams
-from stages.identify.estimators import reset_mask
 from stages.simulate import LinearPlant, simulate
 
 
@@ -93,8 +93,19 @@ def test_each_reset_condition_fires_when_it_should_and_only_then(lead, lead0, da
 def _trial(k, u, y):
     N = len(u)
     z = np.zeros((N, 1))
-    return Trial(trial=k, u=np.asarray(u, float)[:, None], x=np.zeros((N + 1, 1)), y0=np.zeros(1),
-                 y=np.asarray(y, float)[:, None], r=z, e=z, fx=np.zeros((N, 1, 1)), fu=np.zeros((N, 1, 1)), hx=np.zeros((N, 1, 1)), jacobian_method="analytic")
+    return Trial(
+        trial=k,
+        u=np.asarray(u, float)[:, None],
+        x=np.zeros((N + 1, 1)),
+        y0=np.zeros(1),
+        y=np.asarray(y, float)[:, None],
+        r=z,
+        e=z,
+        fx=np.zeros((N, 1, 1)),
+        fu=np.zeros((N, 1, 1)),
+        hx=np.zeros((N, 1, 1)),
+        jacobian_method="analytic",
+    )
 
 
 def test_ddoilc_resets_exactly_the_rows_that_meet_a_condition():

@@ -32,12 +32,19 @@ CASE = ["plant.n=2", "plant.l=1", "plant.m=1", "designs=[poilc]", "trials=4"]
 
 
 def pipeline(*args, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd or ROOT, env=ENV, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd or ROOT,
+        env=ENV,
+        timeout=300,
+    )
 
 
-def measure(u: np.ndarray, path: Path, plant: str = "case_study", states: bool = True, applied: bool = True,
-            x0=None) -> Path:
+def measure(
+    u: np.ndarray, path: Path, plant: str = "case_study", states: bool = True, applied: bool = True, x0=None
+) -> Path:
     """Play ``u`` on the plant as the machine would and write the measured trial as CSV."""
     p = PLANTS[plant]()
     N = len(u)
@@ -63,8 +70,11 @@ def measure(u: np.ndarray, path: Path, plant: str = "case_study", states: bool =
 
 
 def digests(directory: Path) -> dict[str, str]:
-    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(directory.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(directory.rglob("*"))
+        if p.is_file()
+    }
 
 
 def run_campaign(out: Path, measured: Path, trials: int, overrides=CASE, **measure_kw) -> Campaign:
@@ -100,8 +110,11 @@ def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
     assert manifest["designs"]["poilc"]["status"] == "waiting" and manifest["designs"]["poilc"]["trials_completed"] == 0
     assert read_log(out / "poilc.mcap").trials == []
     handed = manifest["designs"]["poilc"]["next_input"]  # the input handed to the machine, recorded
-    assert handed == {"trial": 0, "csv_sha256": hashlib.sha256((out / "inputs/poilc/u_0000.csv").read_bytes()).hexdigest(),
-                      "npy_sha256": hashlib.sha256((out / "inputs/poilc/u_0000.npy").read_bytes()).hexdigest()}
+    assert handed == {
+        "trial": 0,
+        "csv_sha256": hashlib.sha256((out / "inputs/poilc/u_0000.csv").read_bytes()).hexdigest(),
+        "npy_sha256": hashlib.sha256((out / "inputs/poilc/u_0000.npy").read_bytes()).hexdigest(),
+    }
     # a campaign directory is a run directory of ours: check passes, analyse gives empty tables
     assert pipeline("check", out).returncode == 0
     assert pipeline("analyse", out).returncode == 0
@@ -121,7 +134,10 @@ def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simul
         for field in ("u", "x", "y0", "y", "r", "e"):
             assert np.array_equal(getattr(a.trial, field), getattr(b.trial, field)), field
         assert b.trial.jacobian_method == "unavailable" and b.measurement.file == f"trial_{b.trial.trial:04d}.csv"
-        assert b.measurement.sha256 == hashlib.sha256((tmp_path / "measured" / b.measurement.file).read_bytes()).hexdigest()
+        assert (
+            b.measurement.sha256
+            == hashlib.sha256((tmp_path / "measured" / b.measurement.file).read_bytes()).hexdigest()
+        )
     assert pipeline("replay", tmp_path / "rig").returncode == 0
 
 
@@ -164,8 +180,15 @@ def test_a_mimo_campaign_without_the_applied_input(tmp_path):
     over = ["plant.n=4", "plant.l=2", "plant.m=2", "designs=[poilc]", "trials=3", "poilc.lifting.basis=state"]
     campaign = run_campaign(tmp_path / "rig", tmp_path / "m", 3, overrides=over, plant="mimo_linear", applied=False)
     sim = tmp_path / "sim"
-    r = pipeline("run", "--out", sim, "--set", "plant.name=mimo_linear",
-                 *[a for kv in over[3:] for a in ("--set", kv)], "--log-only")
+    r = pipeline(
+        "run",
+        "--out",
+        sim,
+        "--set",
+        "plant.name=mimo_linear",
+        *[a for kv in over[3:] for a in ("--set", kv)],
+        "--log-only",
+    )
     assert r.returncode == 0, r.stderr
     for a, b in zip(read_log(sim / "poilc.mcap").trials, read_log(campaign.path / "poilc.mcap").trials):
         assert a.model == b.model and a.input == b.input
@@ -203,7 +226,9 @@ def _bad(kind: str, good: Path, tmp: Path) -> tuple[Path, str]:
     if kind == "a column missing":
         return _write(tmp / "nox.csv", [r[:3] + r[4:] for r in rows]), "no column 'x2'"
     if kind == "an unknown column":
-        return _write(tmp / "extra.csv", [r + (["w"] if i == 0 else ["1"]) for i, r in enumerate(rows)]), "unknown column 'w'"
+        return _write(
+            tmp / "extra.csv", [r + (["w"] if i == 0 else ["1"]) for i, r in enumerate(rows)]
+        ), "unknown column 'w'"
     if kind == "NaN":
         rows[7][1] = "nan"
         return _write(tmp / "nan.csv", rows), "row 8, column 'y': 'nan' is not finite"
@@ -241,10 +266,23 @@ def _bad(kind: str, good: Path, tmp: Path) -> tuple[Path, str]:
     raise AssertionError(kind)
 
 
-BAD = ["too few samples", "a column missing", "an unknown column", "NaN", "inf", "y beyond plant.bound",
-       "a finite x near overflow", "text", "t out of order",
-       "another applied input", "a trial out of order", "binary named .csv", "CSV named .mcap", "another extension",
-       "missing"]
+BAD = [
+    "too few samples",
+    "a column missing",
+    "an unknown column",
+    "NaN",
+    "inf",
+    "y beyond plant.bound",
+    "a finite x near overflow",
+    "text",
+    "t out of order",
+    "another applied input",
+    "a trial out of order",
+    "binary named .csv",
+    "CSV named .mcap",
+    "another extension",
+    "missing",
+]
 
 
 @pytest.mark.parametrize("kind", BAD)
@@ -299,7 +337,9 @@ def test_design_choice_and_the_other_commands_refusals(tmp_path):
     r = pipeline("record", out, good, "--design", "ptype", "--log-only")
     assert r.returncode == 0, r.stderr
     assert campaign.trials_completed("ptype") == 1 and campaign.trials_completed("poilc") == 0
-    r = pipeline("run", "--out", out, "--resume", "--set", "plant.name=external", *[a for kv in CASE[:3] for a in ("--set", kv)])
+    r = pipeline(
+        "run", "--out", out, "--resume", "--set", "plant.name=external", *[a for kv in CASE[:3] for a in ("--set", kv)]
+    )
     assert r.returncode == 2 and "continues with python -m pipeline record" in r.stderr
     with pytest.raises(UserError):
         from pipeline.config import load_config
@@ -334,9 +374,24 @@ def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=3"])
     campaign.record(measured / "trial_0000.csv")
-    killed = subprocess.run([sys.executable, str(ROOT / "tests/kill_at.py"), point, str(count), "record", str(out),
-                             str(measured / "trial_0001.csv"), "--no-figures", "--no-view"],
-                            capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
+    killed = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tests/kill_at.py"),
+            point,
+            str(count),
+            "record",
+            str(out),
+            str(measured / "trial_0001.csv"),
+            "--no-figures",
+            "--no-view",
+        ],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        timeout=300,
+    )
     assert killed.returncode == -9, (killed.stdout, killed.stderr)
     log = read_log(out / "poilc.mcap")
     assert len(log.trials) in (1, 2) and log.incomplete is None  # the trial is in, or it is not
@@ -368,8 +423,17 @@ def test_record_with_no_viewer_at_the_address_records_nothing(one_trial):
 
 
 def test_a_sweep_of_a_campaign_is_refused_before_anything_is_written(tmp_path):
-    r = pipeline("sweep", "--seeds", 2, "--out", tmp_path / "sweep", "--no-progress", "--set", "plant.name=external",
-                 *[a for kv in CASE[:3] for a in ("--set", kv)])
+    r = pipeline(
+        "sweep",
+        "--seeds",
+        2,
+        "--out",
+        tmp_path / "sweep",
+        "--no-progress",
+        "--set",
+        "plant.name=external",
+        *[a for kv in CASE[:3] for a in ("--set", kv)],
+    )
     assert r.returncode == 2 and "a sweep cannot run it" in r.stderr, r.stderr
     assert not (tmp_path / "sweep").exists()
 
@@ -395,9 +459,23 @@ def test_check_and_analyse_on_a_campaign_left_by_an_interrupted_record(tmp_path,
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=3"])
     campaign.record(measured / "trial_0000.csv", derive=True, figures=False)  # tables and run.rrd of 1 trial
-    killed = subprocess.run([sys.executable, str(ROOT / "tests/kill_at.py"), "input", "1", "record", str(out),
-                             str(measured / "trial_0001.csv"), "--log-only"], capture_output=True, text=True,
-                            env=ENV, cwd=ROOT, timeout=300)
+    killed = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tests/kill_at.py"),
+            "input",
+            "1",
+            "record",
+            str(out),
+            str(measured / "trial_0001.csv"),
+            "--log-only",
+        ],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        timeout=300,
+    )
     assert killed.returncode == -9
     r = pipeline("check", out)
     assert r.returncode == 1 and "record the same file again to complete it" in r.stdout, r.stdout
@@ -436,28 +514,40 @@ def test_a_users_file_in_inputs_is_foreign_but_blocks_nothing(one_trial):
     assert r.returncode == 0, r.stderr
     r = pipeline("check", out)
     assert r.returncode == 0 and "holds what a run does not write (inputs/notes.txt)" in r.stdout
-    r = pipeline("run", "--out", out, "--force", "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
+    r = pipeline(
+        "run", "--out", out, "--force", "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)]
+    )
     assert r.returncode == 2 and "inputs/notes.txt" in r.stderr
     assert (out / "inputs" / "notes.txt").read_text() == "rig log book\n"
 
 
-BAG = ["measurement.y={topic: /plant/y, field: data}", "measurement.x={topic: /plant/x, field: data}",
-       "measurement.u={topic: /plant/u, field: data}"]
+BAG = [
+    "measurement.y={topic: /plant/y, field: data}",
+    "measurement.x={topic: /plant/x, field: data}",
+    "measurement.u={topic: /plant/u, field: data}",
+]
 
 
-@pytest.mark.parametrize("settings,message", [
-    (BAG[:2], "measurement.start: input starts the trial at the first applied input message"),
-    ([BAG[0], BAG[2]], "set measurement.x.topic and measurement.x.field"),
-    ([*BAG, "plant.dt=1e-12"], "plant.dt = 1e-12 s is less than a nanosecond"),
-    ([BAG[1], BAG[2]], "started without measurement.y"),
-])
+@pytest.mark.parametrize(
+    "settings,message",
+    [
+        (BAG[:2], "measurement.start: input starts the trial at the first applied input message"),
+        ([BAG[0], BAG[2]], "set measurement.x.topic and measurement.x.field"),
+        ([*BAG, "plant.dt=1e-12"], "plant.dt = 1e-12 s is less than a nanosecond"),
+        ([BAG[1], BAG[2]], "started without measurement.y"),
+    ],
+)
 def test_bag_settings_no_bag_could_meet_are_refused_when_the_campaign_starts(tmp_path, settings, message):
     """The bag settings are fixed for a campaign's life: settings under which every bag would be refused
     are refused by ``run`` (exit 2, the key named, nothing written), not by each ``record`` after."""
     out = tmp_path / "rig"
-    r = pipeline("run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *settings] for a in ("--set", kv)])
+    r = pipeline(
+        "run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *settings] for a in ("--set", kv)]
+    )
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert "the campaign's bag settings" in r.stderr and message in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not out.exists()
-    r = pipeline("run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *BAG] for a in ("--set", kv)])
+    r = pipeline(
+        "run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *BAG] for a in ("--set", kv)]
+    )
     assert r.returncode == 0, r.stderr  # all three given: a campaign that reads bags

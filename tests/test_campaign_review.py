@@ -23,8 +23,14 @@ TWO = [*CASE[:3], "designs=[poilc, ptype]", "trials=3"]
 
 
 def kill_at(point: str, count: int, *args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(ROOT / "tests/kill_at.py"), point, str(count), *map(str, args)],
-                          capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
+    return subprocess.run(
+        [sys.executable, str(ROOT / "tests/kill_at.py"), point, str(count), *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        timeout=300,
+    )
 
 
 def test_a_record_of_one_design_repairs_what_an_interrupted_record_of_another_left(tmp_path):
@@ -62,8 +68,9 @@ def test_a_record_of_one_design_repairs_what_an_interrupted_record_of_another_le
 
 def test_a_start_killed_before_every_log_was_written_is_completed_by_a_record_of_any_design(tmp_path):
     out = tmp_path / "rig"
-    killed = kill_at("rewrite", 2, "run", "--out", out, "--set", "plant.name=external",
-                     *[a for kv in TWO for a in ("--set", kv)])
+    killed = kill_at(
+        "rewrite", 2, "run", "--out", out, "--set", "plant.name=external", *[a for kv in TWO for a in ("--set", kv)]
+    )
     assert killed.returncode == -9, (killed.stdout, killed.stderr)
     assert (out / "poilc.mcap").is_file() and not (out / "ptype.mcap").exists()
     u = Campaign.open(out).next_input("poilc").u
@@ -218,7 +225,9 @@ nxt = campaign.next_input()
 result = campaign.record(measure(nxt.u, here / "a.csv"), derive=True, figures=False)
 print("recorded", result.trial)
 """)
-    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=ENV, cwd=tmp_path, timeout=300)
+    r = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, env=ENV, cwd=tmp_path, timeout=300
+    )
     assert r.returncode == 0 and "recorded 0" in r.stdout, (r.stdout, r.stderr)
     assert (tmp_path / "runs.txt").read_text() == "ran\n"
     assert (tmp_path / "rig/run.rrd").is_file()

@@ -18,7 +18,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def run_cli(*args, cwd=ROOT):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600
+    )
 
 
 def test_run_then_analyse_end_to_end(tmp_path):
@@ -28,12 +30,28 @@ def test_run_then_analyse_end_to_end(tmp_path):
     assert "RMSE" in done.stdout and all(d in done.stdout for d in ("poilc", "ptype", "ddoilc", "ddpilc"))
     assert "Traceback" not in done.stderr
     assert sorted(p.name for p in out.iterdir()) == [
-        "bounds.parquet", "ddoilc.cache.npz", "ddoilc.mcap", "ddpilc.cache.npz", "ddpilc.mcap", "figures",
-        "manifest.json", "metrics.parquet", "poilc.cache.npz", "poilc.mcap", "ptype.cache.npz", "ptype.mcap", "run.rrd",
+        "bounds.parquet",
+        "ddoilc.cache.npz",
+        "ddoilc.mcap",
+        "ddpilc.cache.npz",
+        "ddpilc.mcap",
+        "figures",
+        "manifest.json",
+        "metrics.parquet",
+        "poilc.cache.npz",
+        "poilc.mcap",
+        "ptype.cache.npz",
+        "ptype.mcap",
+        "run.rrd",
         "samples.parquet",
     ]  # the analysis caches (<design>.cache.npz) too
     assert sorted(p.name for p in (out / "figures").iterdir()) == [
-        "fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png", "fig7_bounds.png",
+        "fig2_output.png",
+        "fig3_error.png",
+        "fig4_cost.png",
+        "fig5_modelling_error.png",
+        "fig6_rmse.png",
+        "fig7_bounds.png",
     ]
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "complete" and manifest["designs"]["poilc"]["trials_completed"] == 6
@@ -148,7 +166,20 @@ def test_analyse_of_a_missing_run_dir(tmp_path, capsys):
 def test_a_diverging_design_fails_alone(tmp_path, capsys):
     """P-type with a huge gain diverges: exit 1, its trials so far logged, POILC still complete."""
     out = tmp_path / "div"
-    code = main(["run", "--out", str(out), "--set", "trials=6", "--set", "ptype.alpha=-40", "--set", "plant.bound=50", "--no-progress"])
+    code = main(
+        [
+            "run",
+            "--out",
+            str(out),
+            "--set",
+            "trials=6",
+            "--set",
+            "ptype.alpha=-40",
+            "--set",
+            "plant.bound=50",
+            "--no-progress",
+        ]
+    )
     assert code == 1
     err = capsys.readouterr().err
     assert "design 'ptype'" in err and "trial" in err and "t=" in err
@@ -187,8 +218,23 @@ def test_the_data_window_reaches_identify_through_the_runner(window, starts, tmp
     from pipeline.store.log import read_log
 
     out = tmp_path / window
-    assert main(["run", "--out", str(out), "--set", "trials=4", "--set", "designs=[poilc]",
-                 "--set", f"poilc.window={window}", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--out",
+                str(out),
+                "--set",
+                "trials=4",
+                "--set",
+                "designs=[poilc]",
+                "--set",
+                f"poilc.window={window}",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert [r.model.window_start for r in read_log(out / "poilc.mcap").trials] == starts
 
 
@@ -226,8 +272,14 @@ def test_run_with_helper_processes_writes_what_a_run_without_them_writes(tmp_pat
         env.pop("POILC_WORKERS", None)
         if workers:
             env["POILC_WORKERS"] = workers
-        done = subprocess.run([sys.executable, "-m", "pipeline", "run", "--set", "trials=5", "--out", str(out)],
-                              capture_output=True, text=True, cwd=ROOT, env=env, timeout=600)
+        done = subprocess.run(
+            [sys.executable, "-m", "pipeline", "run", "--set", "trials=5", "--out", str(out)],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            env=env,
+            timeout=600,
+        )
         assert done.returncode == 0, done.stderr
         assert "figures: 6 PNG files" in done.stdout and "timeline:" in done.stdout
         assert (out / "run.rrd").stat().st_size > 0
@@ -237,4 +289,6 @@ def test_run_with_helper_processes_writes_what_a_run_without_them_writes(tmp_pat
     figures = sorted(p.name for p in (outs["helpers"] / "figures").iterdir())
     assert figures == sorted(p.name for p in (outs["alone"] / "figures").iterdir()) and len(figures) == 6
     for name in figures:
-        assert (outs["helpers"] / "figures" / name).read_bytes() == (outs["alone"] / "figures" / name).read_bytes(), name
+        assert (outs["helpers"] / "figures" / name).read_bytes() == (outs["alone"] / "figures" / name).read_bytes(), (
+            name
+        )

@@ -56,14 +56,15 @@ def run_poilc(design, plant, u, x0, r, trials, hide_state=False):
 
 # --- the delay vector ----------------------------------------------------------------------------
 
+
 def test_delay_vector_entry_by_entry_with_the_at_rest_history():
     trial = small_trial(N=4, l=2, m=1)  # y(t) = 10 t, u(t) = (100 + 10 t, 101 + 10 t)
     Z = delay_vectors(trial, 3)
     assert Z.shape == (5, delay_size(3, 2, 1)) == (5, 3 * 1 + 2 * 2)
     # [y(t), y(t-1), y(t-2), u(t-1) (2 channels), u(t-2) (2 channels)]; y(-j) = y(0) = 0, u(-j) = 0
     expected = [
-        [0, 0, 0, 0, 0, 0, 0],            # t = 0: all history at rest
-        [10, 0, 0, 100, 101, 0, 0],       # t = 1 < d - 1: y(-1) = y(0), u(-1) = 0
+        [0, 0, 0, 0, 0, 0, 0],  # t = 0: all history at rest
+        [10, 0, 0, 100, 101, 0, 0],  # t = 1 < d - 1: y(-1) = y(0), u(-1) = 0
         [20, 10, 0, 110, 111, 100, 101],  # t = 2 = d - 1: the first full window
         [30, 20, 10, 120, 121, 110, 111],
         [40, 30, 20, 130, 131, 120, 121],  # t = N: needs u up to u(N-1) only
@@ -97,6 +98,7 @@ def test_delays_must_be_a_positive_integer_or_null(bad):
 
 # --- delays: null is the state lifting of before, bit for bit ------------------------------------
 
+
 @pytest.mark.parametrize("basis", ["tps", "gaussian", "polynomial", "state"])
 def test_null_delays_is_the_state_lifting_bit_for_bit(tmp_path, basis):
     text = (ROOT / "params.yaml").read_text()
@@ -113,8 +115,11 @@ def test_null_delays_is_the_state_lifting_bit_for_bit(tmp_path, basis):
     # ... and the same as EDMD on the state x with the centres drawn as before the key existed
     lp = config.poilc.lifting
     radial = basis in ("tps", "gaussian")
-    centers = Streams(config.seed)("poilc.centers").uniform(lp.centers_low, lp.centers_high, (lp.n_centers, 2)) if radial \
+    centers = (
+        Streams(config.seed)("poilc.centers").uniform(lp.centers_low, lp.centers_high, (lp.n_centers, 2))
+        if radial
         else np.zeros((0, 2))
+    )
     lifting = Lifting(basis, 2, centers, sigma=lp.sigma, degree=lp.degree)
     trials = [t for t, _, _ in runs[0]]
     for k, ((_, m0, g0), (_, m1, g1)) in enumerate(zip(*runs)):
@@ -127,6 +132,7 @@ def test_null_delays_is_the_state_lifting_bit_for_bit(tmp_path, basis):
 
 
 # --- the exact linear oracle ---------------------------------------------------------------------
+
 
 def second_order_plant() -> LinearPlant:
     return LinearPlant([[1.2, -0.5], [1.0, 0.0]], [[1.0], [0.0]], [[0.4, 0.3]])  # poles 0.6 +- 0.37i
@@ -171,6 +177,7 @@ def test_one_delay_is_not_enough_for_a_second_order_plant(rng):
 
 
 # --- plants without a measured state -------------------------------------------------------------
+
 
 def test_no_measured_state_works_with_delays_and_never_reads_x():
     """POILC with delays on measured trials with no state (n = 0) equals it on the simulated trials."""
@@ -223,18 +230,35 @@ def test_a_huge_delay_count_is_refused_by_the_memory_check_before_anything_is_al
 
 # --- end to end ----------------------------------------------------------------------------------
 
+
 def test_run_with_delays_then_replay_is_bit_identical(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "pipeline", "run", "--set", "designs=[poilc]", "--set", "trials=20",
-           "--set", "poilc.lifting.delays=2", "--out", str(out), "--no-figures", "--no-view"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pipeline",
+        "run",
+        "--set",
+        "designs=[poilc]",
+        "--set",
+        "trials=20",
+        "--set",
+        "poilc.lifting.delays=2",
+        "--out",
+        str(out),
+        "--no-figures",
+        "--no-view",
+    ]
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    replay = subprocess.run([sys.executable, "-m", "pipeline", "replay", str(out)], cwd=ROOT,
-                            capture_output=True, text=True, timeout=600)
+    replay = subprocess.run(
+        [sys.executable, "-m", "pipeline", "replay", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
     assert replay.returncode == 0, replay.stdout + replay.stderr
     assert "all 60 stage outputs identical bit for bit" in replay.stdout
-    analyse = subprocess.run([sys.executable, "-m", "pipeline", "analyse", str(out)], cwd=ROOT,
-                             capture_output=True, text=True, timeout=600)
+    analyse = subprocess.run(
+        [sys.executable, "-m", "pipeline", "analyse", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
     assert analyse.returncode == 0, analyse.stdout + analyse.stderr
 
 

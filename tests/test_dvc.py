@@ -38,8 +38,9 @@ def dvc():
 
 
 def _copy_repository(dest: Path) -> None:
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True,
-                           check=True).stdout.split()
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
     for name in files:
         if name.startswith("data/") or not (ROOT / name).is_file():
             continue
@@ -60,8 +61,11 @@ def test_dvc_repro_from_scratch_then_nothing_then_only_what_changed(dvc, tmp_pat
     params = repo / "params.yaml"
     _set(params, r"^trials: \d+", "trials: 3")
     _set(params, r"^  seeds: \d+", "  seeds: 2")
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
-           "DVC_NO_ANALYTICS": "1"}
+    env = {
+        **os.environ,
+        "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+        "DVC_NO_ANALYTICS": "1",
+    }
     env.pop("PYTHONDONTWRITEBYTECODE", None)  # as on a user's machine: the stages write __pycache__ into deps
     git = ["git", "-c", "user.name=test", "-c", "user.email=test@example.invalid"]
     for cmd in (["init", "-q"], ["add", "-A"], ["commit", "-qm", "copy"]):
@@ -75,7 +79,14 @@ def test_dvc_repro_from_scratch_then_nothing_then_only_what_changed(dvc, tmp_pat
     ran, _ = repro()
     assert ran == set(STAGES)
     out = repo / "data" / "runs" / "paper"
-    for name in ("manifest.json", "poilc.mcap", "metrics.parquet", "bounds.parquet", "run.rrd", "figures/fig6_rmse.png"):
+    for name in (
+        "manifest.json",
+        "poilc.mcap",
+        "metrics.parquet",
+        "bounds.parquet",
+        "run.rrd",
+        "figures/fig6_rmse.png",
+    ):
         assert (out / name).is_file(), name
     assert (repo / "data" / "sweeps" / "seeds" / "seed-0001" / "metrics.parquet").is_file()
     assert (repo / "data" / "sweeps" / "seeds" / "figures" / "fig6_rmse_sweep.png").is_file()

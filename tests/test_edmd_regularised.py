@@ -19,9 +19,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.config import load_config
+from pipeline.errors import ConfigError
 from pipeline.execution.case import prepare
 from stages.artifacts import Trial
-from pipeline.errors import ConfigError
 from stages.errors import BadModelError
 from stages.identify import Lifting, edmd, pinv_svd
 from stages.identify.edmd import EdmdFit, filtered_pinv, stabilise
@@ -34,9 +34,19 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def random_trial(rng, N, n, l, m, k=0):  # noqa: E741
     z = np.zeros((N, m))
-    return Trial(trial=k, u=rng.normal(size=(N, l)), x=rng.normal(size=(N + 1, n)), y0=rng.normal(size=m),
-                 y=rng.normal(size=(N, m)), r=z, e=z, fx=np.zeros((N, n, n)), fu=np.zeros((N, n, l)),
-                 hx=np.zeros((N, m, n)), jacobian_method="analytic")
+    return Trial(
+        trial=k,
+        u=rng.normal(size=(N, l)),
+        x=rng.normal(size=(N + 1, n)),
+        y0=rng.normal(size=m),
+        y=rng.normal(size=(N, m)),
+        r=z,
+        e=z,
+        fx=np.zeros((N, n, n)),
+        fu=np.zeros((N, n, l)),
+        hx=np.zeros((N, m, n)),
+        jacobian_method="analytic",
+    )
 
 
 def data_matrices(trials, lifting):
@@ -54,7 +64,7 @@ def today(trials, lifting, rcond=None):
         inv, cond = pinv_svd(np.vstack([X1, U]), rcond)
         AB = X2 @ inv
         C = Y @ pinv_svd(X1, rcond)[0]
-    return AB[:, : X1.shape[0]], AB[:, X1.shape[0]:], C, cond
+    return AB[:, : X1.shape[0]], AB[:, X1.shape[0] :], C, cond
 
 
 def state_lifting(n):
@@ -166,7 +176,9 @@ def test_exact_linear_plant_is_recovered_with_alpha_zero_and_full_rank(rng):
 
 def test_rank_above_the_regressor_rows_is_refused_at_build_naming_the_key():
     config, _ = load_config(None, ["designs=[poilc]", "poilc.rank=14"])  # case study: N_psi + l = 12 + 1
-    with pytest.raises(ConfigError, match=r"^poilc.rank: expected null or an integer from 1 to N_psi \+ l = 12 \+ 1 = 13 .*found 14$"):
+    with pytest.raises(
+        ConfigError, match=r"^poilc.rank: expected null or an integer from 1 to N_psi \+ l = 12 \+ 1 = 13 .*found 14$"
+    ):
         prepare(config)
     prepare(load_config(None, ["designs=[poilc]", "poilc.rank=13"])[0])
 
@@ -213,7 +225,7 @@ def with_eigenvalues(rng, lam_blocks):
     D = np.zeros((size, size))
     i = 0
     for b in blocks:
-        D[i:i + len(b), i:i + len(b)] = b
+        D[i : i + len(b), i : i + len(b)] = b
         i += len(b)
     V = np.eye(size) + 0.3 * rng.normal(size=(size, size))
     return V @ D @ np.linalg.inv(V)
@@ -271,7 +283,9 @@ def test_bad_model_stabilise_marks_the_model_and_keeps_previous_false(monkeypatc
     assert fit.spectral_radius > 0.5  # the case study's fits have radius ~1
     model = design.identify([trial], None)
     assert not model.kept_previous and model.spectral_radius == fit.spectral_radius
-    assert model.rejection.startswith(f"stabilised: spectral radius {fit.spectral_radius:.4g} > poilc.max_spectral_radius=0.5")
+    assert model.rejection.startswith(
+        f"stabilised: spectral radius {fit.spectral_radius:.4g} > poilc.max_spectral_radius=0.5"
+    )
     assert max(abs(np.linalg.eigvals(model.A))) == pytest.approx(0.5, rel=1e-10)
     assert model.B.tobytes() == fit.B.tobytes() and model.C.tobytes() == fit.C.tobytes()
     assert model.A.tobytes() == stabilise(fit.A, 0.5)[0].tobytes()
@@ -280,7 +294,10 @@ def test_bad_model_stabilise_marks_the_model_and_keeps_previous_false(monkeypatc
     # a badly conditioned or non-finite fit still fails, naming the reason
     strict = design.params.model_copy(update={"max_condition": 2.0})
     design.params = strict
-    with pytest.raises(BadModelError, match=r"trial 0: .*condition number of \[X1; U\] .* \(poilc.bad_model=stabilise acts on the spectral radius only\)"):
+    with pytest.raises(
+        BadModelError,
+        match=r"trial 0: .*condition number of \[X1; U\] .* \(poilc.bad_model=stabilise acts on the spectral radius only\)",
+    ):
         design.identify([trial], None)
     bad = EdmdFit(A=np.full((12, 12), np.nan), B=fit.B, C=fit.C, spectral_radius=float("inf"), condition_number=1.0)
     monkeypatch.setattr("stages.laws.poilc.edmd", lambda *a, **k: bad)
@@ -295,13 +312,21 @@ def test_stabilise_within_the_bound_is_the_fail_policy_bit_for_bit():
 # replay
 
 
-@pytest.mark.parametrize("settings_", [["poilc.alpha=1e-3"], ["poilc.rank=8"],
-                                       ["poilc.bad_model=stabilise", "poilc.max_spectral_radius=0.999"]])
+@pytest.mark.parametrize(
+    "settings_",
+    [["poilc.alpha=1e-3"], ["poilc.rank=8"], ["poilc.bad_model=stabilise", "poilc.max_spectral_radius=0.999"]],
+)
 def test_a_run_with_the_new_keys_replays_bit_for_bit(tmp_path, settings_):
     out = tmp_path / "run"
     sets = [a for s in ["designs=[poilc]", "trials=5", *settings_] for a in ("--set", s)]
-    done = subprocess.run([sys.executable, "-m", "pipeline", "run", *sets, "--out", str(out), "--log-only"],
-                          cwd=ROOT, capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "pipeline", "run", *sets, "--out", str(out), "--log-only"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 0, done.stderr
-    replay = subprocess.run([sys.executable, "-m", "pipeline", "replay", str(out)], cwd=ROOT, capture_output=True, text=True)
+    replay = subprocess.run(
+        [sys.executable, "-m", "pipeline", "replay", str(out)], cwd=ROOT, capture_output=True, text=True
+    )
     assert replay.returncode == 0, replay.stdout + replay.stderr

@@ -16,13 +16,26 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
 def pipeline(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], capture_output=True, text=True,
-                          cwd=ROOT, env=ENV, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=ENV,
+        timeout=300,
+    )
 
 
 def run(out: Path, *sets: str, resume: bool = False) -> subprocess.CompletedProcess:
-    return pipeline("run", "--out", out, *(["--resume"] if resume else []), *[a for kv in sets for a in ("--set", kv)],
-                    "--log-only", "--no-progress")
+    return pipeline(
+        "run",
+        "--out",
+        out,
+        *(["--resume"] if resume else []),
+        *[a for kv in sets for a in ("--set", kv)],
+        "--log-only",
+        "--no-progress",
+    )
 
 
 def digests(directory: Path) -> dict[str, str]:
@@ -45,8 +58,9 @@ def test_an_extended_run_equals_a_run_of_that_many_trials(tmp_path):
     # extending again with the same trials runs nothing
     before = digests(tmp_path / "short")
     assert run(tmp_path / "short", designs, "trials=7", resume=True).returncode == 0
-    assert {k: v for k, v in digests(tmp_path / "short").items() if k != "manifest.json"} == \
-           {k: v for k, v in before.items() if k != "manifest.json"}
+    assert {k: v for k, v in digests(tmp_path / "short").items() if k != "manifest.json"} == {
+        k: v for k, v in before.items() if k != "manifest.json"
+    }
 
 
 def test_fewer_trials_or_another_parameter_is_refused_and_changes_nothing(tmp_path):
@@ -68,7 +82,9 @@ def test_a_failed_design_stays_as_it_ended_when_the_run_is_extended(tmp_path):
     assert r.returncode == 1, r.stderr
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["designs"]["poilc"]["status"] == "failed" and manifest["designs"]["poilc"]["trials_completed"] == 0
-    assert manifest["designs"]["ptype"]["status"] == "complete" and manifest["designs"]["ptype"]["trials_completed"] == 5
+    assert (
+        manifest["designs"]["ptype"]["status"] == "complete" and manifest["designs"]["ptype"]["trials_completed"] == 5
+    )
     r = pipeline("check", out)
     assert r.returncode == 0, r.stdout  # both logs carry the extended run's metadata
 
@@ -79,9 +95,29 @@ def test_an_extension_killed_midway_is_finished_by_the_next_resume(tmp_path):
     designs = "designs=[poilc, ptype, ddoilc]"
     out = tmp_path / "run"
     assert run(out, designs, "trials=4").returncode == 0
-    killed = subprocess.run([sys.executable, str(ROOT / "tests/kill_at.py"), "end_trial", "6", "run", "--out", str(out),
-                             "--resume", "--set", designs, "--set", "trials=7", "--log-only", "--no-progress"],
-                            capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
+    killed = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tests/kill_at.py"),
+            "end_trial",
+            "6",
+            "run",
+            "--out",
+            str(out),
+            "--resume",
+            "--set",
+            designs,
+            "--set",
+            "trials=7",
+            "--log-only",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        timeout=300,
+    )
     assert killed.returncode == -9, killed.stderr
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["params"]["trials"] == 7 and manifest["designs"]["ptype"]["trials_completed"] == 4

@@ -8,8 +8,8 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline.outputs import figures
 from pipeline.analysis.report import DESIGN_ORDER
+from pipeline.outputs import figures
 from pipeline.outputs.figures import FILES, draw_figures, make_figures
 
 DESIGNS = DESIGN_ORDER
@@ -68,7 +68,9 @@ def make_metrics(designs=DESIGNS, trials=6, *, nan_design="ddoilc", null_bounds_
             row.update({c: (values[c] if has_bounds else None) for c in BOUND_COLUMNS})
             rows.append(row)
     schema = {"design": pl.String, "trial": pl.Int64, "spectral_radius": pl.Float64}
-    schema.update({c: pl.Float64 for c in ("rmse", "modelling_error", "modelling_error_ahead", "J", "norm_e", "norm_u")})
+    schema.update(
+        {c: pl.Float64 for c in ("rmse", "modelling_error", "modelling_error_ahead", "J", "norm_e", "norm_u")}
+    )
     schema.update({c: pl.Float64 for c in BOUND_COLUMNS})
     return pl.DataFrame(rows, schema=schema)
 
@@ -80,7 +82,7 @@ def make_samples(designs=DESIGNS, trials=6, n=10, channels=1) -> pl.DataFrame:
     for d in designs:
         for k in range(trials):
             for ch in range(channels):
-                y = r * (1 - 0.7**(k + 1)) + 0.01 * rng.standard_normal(n)
+                y = r * (1 - 0.7 ** (k + 1)) + 0.01 * rng.standard_normal(n)
                 design += [d] * n
                 trial += [k] * n
                 t += list(range(1, n + 1))
@@ -92,8 +94,14 @@ def make_samples(designs=DESIGNS, trials=6, n=10, channels=1) -> pl.DataFrame:
     return pl.DataFrame(
         {"design": design, "trial": trial, "t": t, "channel": channel, "r": rr, "y": yy, "e": ee, "u": uu},
         schema={
-            "design": pl.String, "trial": pl.Int64, "t": pl.Int64, "channel": pl.Int64,
-            "r": pl.Float64, "y": pl.Float64, "e": pl.Float64, "u": pl.Float64,
+            "design": pl.String,
+            "trial": pl.Int64,
+            "t": pl.Int64,
+            "channel": pl.Int64,
+            "r": pl.Float64,
+            "y": pl.Float64,
+            "e": pl.Float64,
+            "u": pl.Float64,
         },
     )
 
@@ -102,17 +110,50 @@ def make_bounds(designs=("poilc", "ddpilc")) -> pl.DataFrame:
     rows = []
     for d in designs:
         rows += [
-            {"design": d, "check": "Remark 1: ||I - L_k J_k|| < 1", "observed": 0.9, "limit": 1.0,
-             "holds": True, "margin": 0.1, "C": None, "note": ""},
-            {"design": d, "check": "(42) fitted", "observed": 0.9, "limit": 1.0,
-             "holds": True, "margin": 0.1, "C": 0.95, "note": "least squares"},
-            {"design": d, "check": "(50) fitted", "observed": 0.85, "limit": 1.0,
-             "holds": True, "margin": 0.15, "C": 0.9, "note": "least squares"},
+            {
+                "design": d,
+                "check": "Remark 1: ||I - L_k J_k|| < 1",
+                "observed": 0.9,
+                "limit": 1.0,
+                "holds": True,
+                "margin": 0.1,
+                "C": None,
+                "note": "",
+            },
+            {
+                "design": d,
+                "check": "(42) fitted",
+                "observed": 0.9,
+                "limit": 1.0,
+                "holds": True,
+                "margin": 0.1,
+                "C": 0.95,
+                "note": "least squares",
+            },
+            {
+                "design": d,
+                "check": "(50) fitted",
+                "observed": 0.85,
+                "limit": 1.0,
+                "holds": True,
+                "margin": 0.15,
+                "C": 0.9,
+                "note": "least squares",
+            },
         ]
-    return pl.DataFrame(rows, schema={
-        "design": pl.String, "check": pl.String, "observed": pl.Float64, "limit": pl.Float64,
-        "holds": pl.Boolean, "margin": pl.Float64, "C": pl.Float64, "note": pl.String,
-    })
+    return pl.DataFrame(
+        rows,
+        schema={
+            "design": pl.String,
+            "check": pl.String,
+            "observed": pl.Float64,
+            "limit": pl.Float64,
+            "holds": pl.Boolean,
+            "margin": pl.Float64,
+            "C": pl.Float64,
+            "note": pl.String,
+        },
+    )
 
 
 @pytest.fixture
@@ -167,7 +208,8 @@ def test_missing_columns_and_empty_tables_skip(tmp_path):
 
 def test_all_null_columns_skip():
     metrics = make_metrics().with_columns(
-        pl.lit(None, dtype=pl.Float64).alias(c) for c in ("J", "modelling_error", "modelling_error_ahead", *BOUND_COLUMNS)
+        pl.lit(None, dtype=pl.Float64).alias(c)
+        for c in ("J", "modelling_error", "modelling_error_ahead", *BOUND_COLUMNS)
     )
     samples = make_samples().with_columns(pl.lit(None, dtype=pl.Float64).alias("e"))
     assert list(make_figures(metrics, samples, make_bounds())) == ["fig2_output.png", "fig6_rmse.png"]
@@ -231,9 +273,7 @@ def test_fig6_content(tables):
     # fixed colours in the paper's order
     from matplotlib.colors import to_hex
 
-    assert [to_hex(l.get_color()) for l in lines] == [
-        to_hex(figures.DESIGN_COLOURS[d]) for d in DESIGNS
-    ]
+    assert [to_hex(l.get_color()) for l in lines] == [to_hex(figures.DESIGN_COLOURS[d]) for d in DESIGNS]
 
 
 def test_fig6_design_order_and_extra_colours():
@@ -353,15 +393,18 @@ def test_a_subset_of_the_figures_is_drawn_alone(tmp_path, tables):
         make_figures(*tables, ["fig9.png"])
 
 
-@pytest.mark.parametrize("label, text", [
-    ("$\\mathdefault{10^{-3}}$", "10⁻³"),
-    ("$\\mathdefault{10^{12}}$", "10¹²"),
-    ("$\\mathdefault{2\\times10^{-1}}$", "2×10⁻¹"),
-    ("$\\mathdefault{10^{0}}$", "10⁰"),
-    ("$\\mathdefault{0.5}$", "0.5"),
-    ("", ""),
-    ("plain", "plain"),
-])
+@pytest.mark.parametrize(
+    "label, text",
+    [
+        ("$\\mathdefault{10^{-3}}$", "10⁻³"),
+        ("$\\mathdefault{10^{12}}$", "10¹²"),
+        ("$\\mathdefault{2\\times10^{-1}}$", "2×10⁻¹"),
+        ("$\\mathdefault{10^{0}}$", "10⁰"),
+        ("$\\mathdefault{0.5}$", "0.5"),
+        ("", ""),
+        ("plain", "plain"),
+    ],
+)
 def test_log_tick_labels_become_plain_text(label, text):
     assert figures.mathtext_to_unicode(label) == text
 
@@ -389,8 +432,11 @@ def test_log_axes_keep_matplotlibs_ticks_and_numbers_without_mathtext():
                     ax.yaxis.set_minor_locator(NullLocator())
                 assert isinstance(ax.yaxis.get_major_formatter(), LogFormatterSciNotation)
             fig.canvas.draw()
-            labels[own] = [(t.get_position()[1], t.get_text()) for t in
-                           ax.yaxis.get_ticklabels() + ax.yaxis.get_ticklabels(minor=True) if t.get_text()]
+            labels[own] = [
+                (t.get_position()[1], t.get_text())
+                for t in ax.yaxis.get_ticklabels() + ax.yaxis.get_ticklabels(minor=True)
+                if t.get_text()
+            ]
         assert labels[False], (lo, hi)
         assert [(y, figures.mathtext_to_unicode(s)) for y, s in labels[False]] == labels[True]
         assert not any("$" in s for _, s in labels[True])

@@ -40,6 +40,7 @@ def small(tmp_path):
 
 # --- 1, 2: only our own files are ever deleted --------------------------------------------------
 
+
 def test_force_refuses_a_directory_that_only_names_its_file_manifest_json(tmp_path, capsys):
     d = tmp_path / "d"
     (d / "src").mkdir(parents=True)
@@ -60,13 +61,31 @@ def test_force_refuses_a_run_directory_holding_a_file_of_the_user(small, capsys)
     before = snapshot(small)
     assert main(["run", "--out", str(small), *SMALL, "--log-only", "--force"]) == 2
     err = capsys.readouterr().err
-    assert "figures/my_plot.png" in err and "notes" in err and "thesis.tex" in err and "refusing to delete anything" in err
+    assert (
+        "figures/my_plot.png" in err and "notes" in err and "thesis.tex" in err and "refusing to delete anything" in err
+    )
     assert snapshot(small) == before
 
 
 def test_force_replaces_a_run_directory_of_ours(small):
-    assert main(["run", "--out", str(small), "--set", "trials=3", "--set", "designs=[ptype]", "--set", "N=5",
-                 "--force", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--out",
+                str(small),
+                "--set",
+                "trials=3",
+                "--set",
+                "designs=[ptype]",
+                "--set",
+                "N=5",
+                "--force",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert json.loads((small / "manifest.json").read_text())["params"]["trials"] == 3
 
 
@@ -94,8 +113,10 @@ def test_temporaries_that_are_not_ours_are_kept(tmp_path, capsys):
 
 # --- 3: everything that can fail fails before anything is deleted --------------------------------
 
-@pytest.mark.parametrize("setting", ["poilc.max_condition=.inf", "initial_input.file=/nonexistent/u0.npy",
-                                     "plant.name=no_such_module:Plant"])
+
+@pytest.mark.parametrize(
+    "setting", ["poilc.max_condition=.inf", "initial_input.file=/nonexistent/u0.npy", "plant.name=no_such_module:Plant"]
+)
 def test_a_failing_configuration_deletes_nothing(small, setting, capsys):
     before = snapshot(small)
     assert main(["run", "--out", str(small), "--set", "trials=3", "--set", setting, "--force"]) == 2
@@ -122,6 +143,7 @@ def test_a_manifest_that_cannot_be_written_is_refused_before_clearing(small, mon
 
 # --- 4: the lock covers the derived files, and check compares them with the logs -----------------
 
+
 def test_the_lock_is_held_until_the_last_derived_file(tmp_path):
     from pipeline.config import load_config
     from pipeline.errors import RunDirError
@@ -146,8 +168,23 @@ def test_the_lock_is_held_until_the_last_derived_file(tmp_path):
 
 def test_check_finds_derived_files_made_from_other_logs(small, tmp_path, capsys):
     other = tmp_path / "other"
-    assert main(["run", "--out", str(other), "--set", "trials=3", "--set", "designs=[ptype]", "--set", "N=5",
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--out",
+                str(other),
+                "--set",
+                "trials=3",
+                "--set",
+                "designs=[ptype]",
+                "--set",
+                "N=5",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert main(["check", str(small)]) == 0
     for name in ("metrics.parquet", "figures/fig6_rmse.png", "run.rrd"):
         shutil.copy2(other / name, small / name)
@@ -160,6 +197,7 @@ def test_check_finds_derived_files_made_from_other_logs(small, tmp_path, capsys)
 
 
 # --- 5: never through a symbolic link ----------------------------------------------------------
+
 
 def test_a_symlinked_lock_is_not_followed(tmp_path, capsys):
     lk = tmp_path / "lk"
@@ -192,8 +230,9 @@ def test_a_symlinked_log_is_not_followed_on_resume(small, tmp_path, capsys):
     assert outside.read_bytes() == b"precious"
 
 
-@pytest.mark.parametrize("command, target", [("figures", "figures"), ("analyse", "metrics.parquet"),
-                                             ("view", "run.rrd")])
+@pytest.mark.parametrize(
+    "command, target", [("figures", "figures"), ("analyse", "metrics.parquet"), ("view", "run.rrd")]
+)
 def test_derived_files_are_not_written_through_a_symlink(small, tmp_path, command, target, capsys):
     outside = tmp_path / "outside"
     if target == "figures":
@@ -221,6 +260,7 @@ def test_force_refuses_a_run_directory_with_a_symlink_where_a_file_of_ours_belon
 
 # --- 12: a log carries the identity of its parameters ---------------------------------------------
 
+
 def test_a_log_of_other_parameters_is_refused_by_every_reader(small, tmp_path, capsys):
     other = tmp_path / "other"
     assert main(["run", "--out", str(other), *SMALL, "--set", "ptype.alpha=0.5", "--log-only"]) == 0
@@ -246,8 +286,18 @@ def test_the_parameters_digest_ignores_where_the_run_is(small, tmp_path):
 
 # --- 15, 16: empty paths, unbounded sweeps, nothing left outside ----------------------------------
 
-@pytest.mark.parametrize("argv", [["run", "--out", ""], ["run", "--set", "out=''"], ["sweep", "--out", ""],
-                                  ["figures", "x", "--out", ""], ["view", "x", "--out", " "], ["analyse", ""]])
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--out", ""],
+        ["run", "--set", "out=''"],
+        ["sweep", "--out", ""],
+        ["figures", "x", "--out", ""],
+        ["view", "x", "--out", " "],
+        ["analyse", ""],
+    ],
+)
 def test_an_empty_path_is_refused(argv, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as exc:
@@ -270,8 +320,9 @@ def cli(*args: str) -> subprocess.CompletedProcess:
     """The command line in a process of its own (a sweep imports Dask, which should not load into the
     test process: it changes how exceptions pickle for the forked helpers of later tests)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=ROOT,
-                          env=env, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=ROOT, env=env, timeout=600
+    )
 
 
 def test_a_sweep_leaves_nothing_in_the_temporary_directory_and_force_keeps_foreign_files(tmp_path):
@@ -319,16 +370,33 @@ def test_check_reports_links_and_foreign_files(small, tmp_path, capsys):
 
 def test_stage_with_overrides_is_refused_when_it_needs_more_memory_than_the_machine(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["run", "--out", str(out), "--set", "trials=2", "--set", "designs=[poilc]", "--set", "N=5",
-                 "--log-only"]) == 0
+    assert (
+        main(["run", "--out", str(out), "--set", "trials=2", "--set", "designs=[poilc]", "--set", "N=5", "--log-only"])
+        == 0
+    )
     capsys.readouterr()
-    assert main(["stage", "identify", str(out), "--design", "poilc", "--trial", "1",
-                 "--set", "poilc.lifting.n_centers=10000000000"]) == 2
+    assert (
+        main(
+            [
+                "stage",
+                "identify",
+                str(out),
+                "--design",
+                "poilc",
+                "--trial",
+                "1",
+                "--set",
+                "poilc.lifting.n_centers=10000000000",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "poilc.lifting.n_centers" in err and "physical memory" in err and len(err.splitlines()) == 1
 
 
 # --- found by a further probe: user-named outputs, hard links, the lock, sweeps -------------------
+
 
 def test_view_out_never_replaces_a_device_or_fifo(small, tmp_path, capsys):
     fifo = tmp_path / "fifo"
@@ -345,10 +413,15 @@ def test_view_out_never_replaces_a_device_or_fifo(small, tmp_path, capsys):
     assert Path("/dev/null").is_char_device()
 
 
-@pytest.mark.parametrize("argv", [["view", "{run}", "--out", "{run}/manifest.json"],
-                                  ["view", "{run}", "--out", "{run}/ptype.mcap"],
-                                  ["figures", "{run}", "--out", "{run}"],
-                                  ["figures", "{run}", "--out", "{run}/plots"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["view", "{run}", "--out", "{run}/manifest.json"],
+        ["view", "{run}", "--out", "{run}/ptype.mcap"],
+        ["figures", "{run}", "--out", "{run}"],
+        ["figures", "{run}", "--out", "{run}/plots"],
+    ],
+)
 def test_outputs_named_inside_a_run_directory_are_refused(small, argv, capsys):
     before = snapshot(small)
     assert main([a.format(run=small) for a in argv]) == 2
@@ -389,10 +462,13 @@ def test_one_lock_holder_at_a_time_even_while_holders_remove_the_lock_file(tmp_p
         "        overlap += 1\n"
         "    except RunDirError:\n"
         "        pass\n"
-        "print(held, overlap)\n")
+        "print(held, overlap)\n"
+    )
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    procs = [subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True, env=env)
-             for _ in range(4)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True, env=env)
+        for _ in range(4)
+    ]
     results = [tuple(map(int, p.communicate(timeout=60)[0].split())) for p in procs]
     assert sum(h for h, _ in results) > 0 and all(o == 0 for _, o in results), results
 
@@ -462,8 +538,11 @@ def test_check_reports_a_derived_file_of_the_wrong_kind_once(small, capsys):
     (small / "metrics.parquet").unlink()
     os.mkfifo(small / "metrics.parquet")
     assert main(["check", str(small)]) == 1
-    problems = [line for line in capsys.readouterr().out.splitlines()
-                if line.startswith("problem:") and "metrics.parquet" in line]
+    problems = [
+        line
+        for line in capsys.readouterr().out.splitlines()
+        if line.startswith("problem:") and "metrics.parquet" in line
+    ]
     assert len(problems) == 1 and "a FIFO" in problems[0], problems
 
 

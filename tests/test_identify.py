@@ -93,8 +93,19 @@ def hand_trial(x, u, y=None, y0=None, k=0):
     y0 = x[0] if y0 is None else np.asarray(y0, float)
     N = len(u)
     z = np.zeros((N, 1))
-    return Trial(trial=k, u=u, x=x, y0=y0, y=y, r=z, e=z, fx=np.zeros((N, 1, 1)), fu=np.zeros((N, 1, 1)),
-                 hx=np.zeros((N, 1, 1)), jacobian_method="analytic")
+    return Trial(
+        trial=k,
+        u=u,
+        x=x,
+        y0=y0,
+        y=y,
+        r=z,
+        e=z,
+        fx=np.zeros((N, 1, 1)),
+        fu=np.zeros((N, 1, 1)),
+        hx=np.zeros((N, 1, 1)),
+        jacobian_method="analytic",
+    )
 
 
 def rotated(rng, singular_values, shape):
@@ -180,6 +191,7 @@ def test_edmd_of_overflowing_data_is_silent_and_has_infinite_radius():
 
 # shape checks: each wrong shape raises ShapeError (a ValueError) naming the argument
 
+
 def _message(name, expected, found):
     return "^" + re.escape(f"{name}: expected shape {expected}, found {found}") + "$"
 
@@ -193,8 +205,10 @@ def test_pinv_raises_on_a_non_matrix(M):
 
 def _good_trials():
     # n = 2 states, l = 1 input, m = 1 output; N = 3 and N = 4 samples
-    return [hand_trial(np.ones((4, 2)), np.ones((3, 1)), y=np.ones((3, 1)), y0=np.ones(1)),
-            hand_trial(np.ones((5, 2)), np.ones((4, 1)), y=np.ones((4, 1)), y0=np.ones(1), k=1)]
+    return [
+        hand_trial(np.ones((4, 2)), np.ones((3, 1)), y=np.ones((3, 1)), y0=np.ones(1)),
+        hand_trial(np.ones((5, 2)), np.ones((4, 1)), y=np.ones((4, 1)), y0=np.ones(1), k=1),
+    ]
 
 
 @pytest.mark.parametrize(

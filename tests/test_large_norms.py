@@ -12,7 +12,8 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from pipeline.analysis import bounds as bc, spans as sp
+from pipeline.analysis import bounds as bc
+from pipeline.analysis import spans as sp
 from stages.design import riccati
 
 
@@ -25,9 +26,13 @@ def _radius(M: np.ndarray) -> float:
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 12), cols=st.integers(1, 12),
-       log_scale=st.sampled_from([0.0, -200.0, -160.0, -150.0, -100.0, 100.0, 150.0, 200.0]),
-       rank=st.sampled_from(["full", "one", "zero"]))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    rows=st.integers(1, 12),
+    cols=st.integers(1, 12),
+    log_scale=st.sampled_from([0.0, -200.0, -160.0, -150.0, -100.0, 100.0, 150.0, 200.0]),
+    rank=st.sampled_from(["full", "one", "zero"]),
+)
 @example(seed=0, rows=5, cols=4, log_scale=-160.0, rank="full")  # subnormal squares, every run
 @example(seed=0, rows=5, cols=4, log_scale=-170.0, rank="full")  # squares that underflow to 0
 def test_the_gram_norm_of_a_large_matrix_is_its_largest_singular_value(seed, rows, cols, log_scale, rank):
@@ -165,8 +170,11 @@ def test_the_per_trial_columns_are_the_spans_of_one_trial():
     n, trials = 9, []
     for _ in range(5):
         L, J = 0.3 * rng.standard_normal((n, n)), np.tril(rng.standard_normal((n, n)))
-        trials.append(bc.TrialMatrices(G=None, L=L, J=J, d=None, u=rng.standard_normal(n),
-                                       y=rng.standard_normal(n), e=rng.standard_normal(n)))
+        trials.append(
+            bc.TrialMatrices(
+                G=None, L=L, J=J, d=None, u=rng.standard_normal(n), y=rng.standard_normal(n), e=rng.standard_normal(n)
+            )
+        )
     cols, _ = bc.design_bounds("x", trials, np.zeros(n), np.zeros(1))
     M42, M50 = bc.contraction_matrices(trials)
     direct42 = np.linalg.svd(np.asarray(M42), compute_uv=False)[:, 0]
@@ -241,9 +249,11 @@ def test_an_analysis_imports_no_scipy(small_run, tmp_path):
     shutil.copytree(small_run, run_dir)
     for cache in run_dir.glob("*.cache.npz"):
         cache.unlink()
-    code = ("import sys; from pipeline.cores import single_threaded_blas_by_default; single_threaded_blas_by_default(); "
-            "from pipeline.analysis.tables import analyse; analyse(sys.argv[1], workers=1); "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))")
+    code = (
+        "import sys; from pipeline.cores import single_threaded_blas_by_default; single_threaded_blas_by_default(); "
+        "from pipeline.analysis.tables import analyse; analyse(sys.argv[1], workers=1); "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))"
+    )
     done = subprocess.run([sys.executable, "-c", code, str(run_dir)], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"
 
@@ -367,7 +377,9 @@ def test_a_certificate_of_a_non_finite_gram_or_an_overflowing_bound_is_refused(b
     assert not sp.certified_below(grams[2:], 1e200).any()
 
 
-@pytest.mark.parametrize("sets", [[], ["update.learning_rate=0.5"], ["poilc.R=1e-10"], ["poilc.Q=1e-160", "poilc.R=1e150"]])
+@pytest.mark.parametrize(
+    "sets", [[], ["update.learning_rate=0.5"], ["poilc.R=1e-10"], ["poilc.Q=1e-160", "poilc.R=1e150"]]
+)
 def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices(sets, tmp_path):
     """Restoring a digest-only POILC gain (the exact solver's SVD of ``H = Q^{1/2} G R^{-1/2}``) gives
     ``||G_k||`` and ``||L_k||`` from the singular values: above DENSE_MAX these are taken (no norm of

@@ -142,12 +142,27 @@ def test_the_module_graph_has_no_circle():
     assert circles(graph()) == []
 
 
-@pytest.mark.parametrize("edge, message", [
-    (("pipeline.store.log", "pipeline.analysis.tables"), "pipeline.store.log (store) imports pipeline.analysis.tables (analysis)"),
-    (("pipeline.outputs.figures", "pipeline.audit.check"), "pipeline.outputs.figures (outputs) imports pipeline.audit.check (audit)"),
-    (("pipeline.analysis.tables", "pipeline.execution.trials"), "pipeline.analysis.tables (analysis) imports pipeline.execution.trials (execution)"),
-    (("stages.laws.poilc", "pipeline.config"), "stages.laws.poilc imports pipeline.config: the stages never import the pipeline"),
-])
+@pytest.mark.parametrize(
+    "edge, message",
+    [
+        (
+            ("pipeline.store.log", "pipeline.analysis.tables"),
+            "pipeline.store.log (store) imports pipeline.analysis.tables (analysis)",
+        ),
+        (
+            ("pipeline.outputs.figures", "pipeline.audit.check"),
+            "pipeline.outputs.figures (outputs) imports pipeline.audit.check (audit)",
+        ),
+        (
+            ("pipeline.analysis.tables", "pipeline.execution.trials"),
+            "pipeline.analysis.tables (analysis) imports pipeline.execution.trials (execution)",
+        ),
+        (
+            ("stages.laws.poilc", "pipeline.config"),
+            "stages.laws.poilc imports pipeline.config: the stages never import the pipeline",
+        ),
+    ],
+)
 def test_the_checks_catch_an_upward_import(edge, message):
     g = graph()
     g[edge[0]] = g[edge[0]] | {edge[1]}
@@ -163,4 +178,8 @@ def test_the_checks_catch_a_circle():
 def test_imports_inside_functions_count(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f():\n    from pipeline.analysis import bounds as bc\n    import pipeline.store.log\n")
-    assert imports(f, set(modules("pipeline"))) == {"pipeline.analysis", "pipeline.analysis.bounds", "pipeline.store.log"}
+    assert imports(f, set(modules("pipeline"))) == {
+        "pipeline.analysis",
+        "pipeline.analysis.bounds",
+        "pipeline.store.log",
+    }

@@ -65,6 +65,7 @@ def test_integer_models_are_computed_in_floating_point():
 
 # shape checks: each wrong shape raises ShapeError (a ValueError) naming the argument
 
+
 def _model():
     # n = 3 states, l = 2 inputs, m = 1 output, N = 4 samples
     return {"A": np.eye(3), "B": np.ones((3, 2)), "C": np.ones((1, 3)), "z0": np.ones(3), "u": np.ones((4, 2))}

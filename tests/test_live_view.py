@@ -55,9 +55,12 @@ class Server:
             self.url = f"rerun+http://127.0.0.1:{self.port}/proxy"
             self.saved = directory / f"received_{self.port}.rrd"
             self.log = open(directory / f"server_{self.port}.log", "wb")
-            self.proc = subprocess.Popen([str(exe), "--serve-grpc", "--port", str(self.port), "--bind", "127.0.0.1",
-                                          "--save", str(self.saved)],
-                                         stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT)
+            self.proc = subprocess.Popen(
+                [str(exe), "--serve-grpc", "--port", str(self.port), "--bind", "127.0.0.1", "--save", str(self.saved)],
+                stdin=subprocess.DEVNULL,
+                stdout=self.log,
+                stderr=subprocess.STDOUT,
+            )
             deadline = time.monotonic() + 30
             while time.monotonic() < deadline and self.proc.poll() is None:
                 try:
@@ -118,8 +121,9 @@ def chunk_count(reader: RrdReader) -> int:
 
 
 def rrd(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([str(viewer.rerun_executable()), "rrd", *map(str, args)], capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run(
+        [str(viewer.rerun_executable()), "rrd", *map(str, args)], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_the_stream_is_the_file_with_the_blueprint_first(run, server, tmp_path):
@@ -161,8 +165,9 @@ def test_updates_go_to_one_recording_that_grows(run, server, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for chunk in reader.stream(store=entry).to_chunks():
-            chunks.setdefault(chunk.entity_path.lstrip("/"), []).append((chunk.to_record_batch(),
-                                                                         set(chunk.timeline_names)))
+            chunks.setdefault(chunk.entity_path.lstrip("/"), []).append(
+                (chunk.to_record_batch(), set(chunk.timeline_names))
+            )
     rmse = scalar_rows(chunks, "poilc/metrics/rmse")
     assert sorted(k for k, _ in rmse) == [0, 1, 2, 3]
     expected = frame.filter(pl.col("design") == "poilc")
@@ -222,7 +227,7 @@ class Listener:
         while not self.stop:
             try:
                 conn, _ = self.sock.accept()
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             if self.mode == "http":
                 conn.recv(1024)
@@ -261,8 +266,15 @@ def test_grpc_url():
     assert view.grpc_url("rerun+http://viewer.lan/proxy")[1:] == ("viewer.lan", 9876, False)
     assert view.grpc_url("rerun+https://example.org:443/proxy")[1:] == ("example.org", 443, True)
     assert view.grpc_url("rerun://example.org/proxy")[3] is True
-    for bad in ("http://127.0.0.1:9876/proxy", "rerun+http://127.0.0.1:9876", "rerun+http://127.0.0.1:9876/",
-                "rerun+http://127.0.0.1:99999/proxy", "rerun+http://:9876/proxy", "localhost", ""):
+    for bad in (
+        "http://127.0.0.1:9876/proxy",
+        "rerun+http://127.0.0.1:9876",
+        "rerun+http://127.0.0.1:9876/",
+        "rerun+http://127.0.0.1:99999/proxy",
+        "rerun+http://:9876/proxy",
+        "localhost",
+        "",
+    ):
         with pytest.raises(view.ViewError, match="rerun"):
             view.grpc_url(bad)
 
@@ -278,8 +290,14 @@ def test_rerun_disabled(run, server, monkeypatch):
 
 
 def _pipeline(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], capture_output=True, text=True,
-                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        timeout=300,
+    )
 
 
 def _measure(u_csv: Path, out: Path, seed: int) -> Path:
@@ -290,8 +308,10 @@ def _measure(u_csv: Path, out: Path, seed: int) -> Path:
     for t in range(N):
         x[t + 1] = [0.8 * x[t, 0] + 0.3 * x[t, 1], -0.2 * x[t, 0] + 0.5 * x[t, 1] + u[t]]
     y = x[:, 0] + 0.01 * rng.normal(size=N + 1)
-    rows = [",".join([str(t), *(repr(float(v)) for v in (y[t], x[t, 0], x[t, 1])), repr(float(u[t])) if t < N else ""])
-            for t in range(N + 1)]
+    rows = [
+        ",".join([str(t), *(repr(float(v)) for v in (y[t], x[t, 0], x[t, 1])), repr(float(u[t])) if t < N else ""])
+        for t in range(N + 1)
+    ]
     out.write_text("t,y,x1,x2,u\n" + "\n".join(rows) + "\n")
     return out
 
@@ -302,8 +322,25 @@ def test_record_connect_streams_each_trial_of_a_campaign(server, tmp_path):
     if "--connect" not in _pipeline("record", "--help").stdout:
         pytest.skip("record has no --connect")
     camp = tmp_path / "camp"
-    started = _pipeline("run", "--out", camp, "--set", "plant.name=external", "--set", "plant.n=2", "--set",
-                        "plant.l=1", "--set", "plant.m=1", "--set", "designs=[poilc]", "--set", "trials=3", "--set", "N=20")
+    started = _pipeline(
+        "run",
+        "--out",
+        camp,
+        "--set",
+        "plant.name=external",
+        "--set",
+        "plant.n=2",
+        "--set",
+        "plant.l=1",
+        "--set",
+        "plant.m=1",
+        "--set",
+        "designs=[poilc]",
+        "--set",
+        "trials=3",
+        "--set",
+        "N=20",
+    )
     assert started.returncode == 0, started.stderr
     expected = 0
     for k in range(2):
@@ -323,11 +360,15 @@ def test_record_connect_streams_each_trial_of_a_campaign(server, tmp_path):
         warnings.simplefilter("ignore")
         (entry,) = reader.recordings()  # one recording for the two updates
         for chunk in reader.stream(store=entry).to_chunks():
-            chunks.setdefault(chunk.entity_path.lstrip("/"), []).append((chunk.to_record_batch(),
-                                                                         set(chunk.timeline_names)))
+            chunks.setdefault(chunk.entity_path.lstrip("/"), []).append(
+                (chunk.to_record_batch(), set(chunk.timeline_names))
+            )
     assert entry.recording_id == rid
     assert {k for k, _ in scalar_rows(chunks, "poilc/metrics/rmse")} == {0, 1}
     assert "poilc/signals/y" in chunks and "poilc/model/A" in chunks
     assert not [e for e in chunks if "/plant/" in e]
-    assert not [e for e in chunks if e.startswith("poilc/metrics/") and e.rsplit("/", 1)[1] in
-                ("contraction_plant", "norm_J", "product_42")]
+    assert not [
+        e
+        for e in chunks
+        if e.startswith("poilc/metrics/") and e.rsplit("/", 1)[1] in ("contraction_plant", "norm_J", "product_42")
+    ]

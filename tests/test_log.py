@@ -10,8 +10,8 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from pipeline import LOG_FORMAT_VERSION
-from pipeline.store.rundir import read_run
 from pipeline.store.log import END_TOPIC, TOPICS, LogWriter, read_log
+from pipeline.store.rundir import read_run
 from pipeline.store.schema import artifact_classes, decode, encode, from_message, schema_name
 from stages.artifacts import field_kinds
 
@@ -19,8 +19,11 @@ FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
 def arrays(dtype=np.float64):
-    return hnp.arrays(dtype, hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=4),
-                      elements=FLOATS if dtype == np.float64 else None)
+    return hnp.arrays(
+        dtype,
+        hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=4),
+        elements=FLOATS if dtype == np.float64 else None,
+    )
 
 
 def artifact_strategy(cls):
@@ -126,8 +129,13 @@ def test_an_unfinished_trial_is_never_returned(tmp_path, small_run):
     for i, (topic, attr) in enumerate(list(TOPICS.items())[:2]):
         # the writer never writes half a trial itself: put one in the file as a foreign writer could
         obj = getattr(src.trials[2], attr)
-        writer._writer.add_message(channel_id=writer._channel(topic, type(obj)), log_time=2 * 10**9 + i,
-                                   publish_time=2 * 10**9 + i, data=encode(obj), sequence=i)
+        writer._writer.add_message(
+            channel_id=writer._channel(topic, type(obj)),
+            log_time=2 * 10**9 + i,
+            publish_time=2 * 10**9 + i,
+            data=encode(obj),
+            sequence=i,
+        )
     writer._writer.flush()
     writer._file.flush()
     log = read_log(path)

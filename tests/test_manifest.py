@@ -49,23 +49,26 @@ def _edit(data: dict, path: str, value) -> dict:
     return data
 
 
-@pytest.mark.parametrize("path, value, named", [
-    ("designs.poilc.status", 12, "designs.poilc.status = 12"),
-    ("designs.poilc.status", "done", "designs.poilc.status = 'done'"),
-    ("designs.poilc.trials_completed", -1, "designs.poilc.trials_completed = -1"),
-    ("designs.poilc.log", "../poilc.mcap", "designs.poilc.log = '../poilc.mcap'"),
-    ("designs.poilc.log", "thesis.tex", "designs.poilc.log = 'thesis.tex': expected 'poilc.mcap'"),
-    ("params.designs", ["ptype"], "designs.poilc: not one of the run's designs"),
-    ("designs.poilc.seconds", float("inf"), "designs.poilc.seconds = inf"),
-    ("status", None, "status = None"),
-    ("designs", KeyError, "no 'designs' entry"),
-    ("seeds.root", "zero", "seeds.root = 'zero'"),
-    ("surprise", 1, "unknown entry 'surprise'"),
-    ("params.N", "abc", "params: N = 'abc'"),
-    ("params.N", None, "params: N = None"),
-    ("params.N", float("inf"), "params: N = inf"),
-    ("params.poilc.gamma", 2.0, "params: poilc.gamma = 2.0"),
-])
+@pytest.mark.parametrize(
+    "path, value, named",
+    [
+        ("designs.poilc.status", 12, "designs.poilc.status = 12"),
+        ("designs.poilc.status", "done", "designs.poilc.status = 'done'"),
+        ("designs.poilc.trials_completed", -1, "designs.poilc.trials_completed = -1"),
+        ("designs.poilc.log", "../poilc.mcap", "designs.poilc.log = '../poilc.mcap'"),
+        ("designs.poilc.log", "thesis.tex", "designs.poilc.log = 'thesis.tex': expected 'poilc.mcap'"),
+        ("params.designs", ["ptype"], "designs.poilc: not one of the run's designs"),
+        ("designs.poilc.seconds", float("inf"), "designs.poilc.seconds = inf"),
+        ("status", None, "status = None"),
+        ("designs", KeyError, "no 'designs' entry"),
+        ("seeds.root", "zero", "seeds.root = 'zero'"),
+        ("surprise", 1, "unknown entry 'surprise'"),
+        ("params.N", "abc", "params: N = 'abc'"),
+        ("params.N", None, "params: N = None"),
+        ("params.N", float("inf"), "params: N = inf"),
+        ("params.poilc.gamma", 2.0, "params: poilc.gamma = 2.0"),
+    ],
+)
 def test_an_invalid_field_is_named(small_run, path, value, named):
     data = _edit(json.loads((small_run / MANIFEST).read_text()), path, value)
     with pytest.raises(ManifestError) as info:

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from pipeline import cores
-from pipeline.execution import helpers as hp
 from pipeline.analysis.tables import analyse
+from pipeline.execution import helpers as hp
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -216,12 +216,19 @@ def test_fork_is_safe_only_before_polars_or_threads():
     import subprocess
     import sys
 
-    code = ("import threading\nfrom pipeline.execution.helpers import fork_is_safe\nprint(fork_is_safe())\n"
-            "e = threading.Event(); t = threading.Thread(target=e.wait); t.start()\n"
-            "print(fork_is_safe()); e.set(); t.join()\n"
-            "print(fork_is_safe())\nimport polars\nprint(fork_is_safe())\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    code = (
+        "import threading\nfrom pipeline.execution.helpers import fork_is_safe\nprint(fork_is_safe())\n"
+        "e = threading.Event(); t = threading.Thread(target=e.wait); t.start()\n"
+        "print(fork_is_safe()); e.set(); t.join()\n"
+        "print(fork_is_safe())\nimport polars\nprint(fork_is_safe())\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert done.stdout.split() == ["True", "False", "True", "False"], done.stderr
 
 
@@ -312,9 +319,26 @@ def test_a_large_run_replays_bit_for_bit(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in cores.BLAS_THREAD_VARIABLES}
     env["PYTHONPATH"] = str(ROOT)
     command = [sys.executable, "-m", "pipeline"]
-    done = subprocess.run([*command, "run", "--params", str(ROOT / "benchmarks" / "long_trial.yaml"), "--set", "N=600",
-                           "--set", "trials=3", "--out", str(out), "--no-progress", "--log-only"],
-                          env=env, capture_output=True, text=True, cwd=ROOT)
+    done = subprocess.run(
+        [
+            *command,
+            "run",
+            "--params",
+            str(ROOT / "benchmarks" / "long_trial.yaml"),
+            "--set",
+            "N=600",
+            "--set",
+            "trials=3",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--log-only",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert done.returncode == 0, done.stderr
     done = subprocess.run([*command, "replay", str(out)], env=env, capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -339,8 +363,26 @@ def test_a_large_campaign_records_on_the_cores_a_run_would_use(tmp_path):
         assert done.returncode == 0, f"{args}: {done.stdout}{done.stderr}"
         return done.stdout
 
-    call(*command, "run", "--params", ROOT / "benchmarks" / "long_trial.yaml", "--set", "N=600", "--set", "trials=3",
-         "--set", "plant.name=external", "--set", "plant.n=2", "--set", "plant.l=1", "--set", "plant.m=1", "--out", out)
+    call(
+        *command,
+        "run",
+        "--params",
+        ROOT / "benchmarks" / "long_trial.yaml",
+        "--set",
+        "N=600",
+        "--set",
+        "trials=3",
+        "--set",
+        "plant.name=external",
+        "--set",
+        "plant.n=2",
+        "--set",
+        "plant.l=1",
+        "--set",
+        "plant.m=1",
+        "--out",
+        out,
+    )
     for k in range(3):
         call(sys.executable, ROOT / "examples" / "rig_emulator.py", out, "--format", "csv", "--out-dir", measured)
         if k < 2:
@@ -348,10 +390,18 @@ def test_a_large_campaign_records_on_the_cores_a_run_would_use(tmp_path):
     assert "all 6 stage outputs identical bit for bit" in call(*command, "replay", out)
     # the third trial recorded with other BLAS threads would make gains no single environment restores
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
-    done = subprocess.run([*command, "record", str(out), str(measured / "poilc-trial0002.csv"), "--no-figures", "--no-view"],
-                          env={**env, "OPENBLAS_NUM_THREADS": "1"}, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    done = subprocess.run(
+        [*command, "record", str(out), str(measured / "poilc-trial0002.csv"), "--no-figures", "--no-view"],
+        env={**env, "OPENBLAS_NUM_THREADS": "1"},
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert done.returncode == 2, done.stdout + done.stderr
-    assert "bit for bit only with the run's BLAS threads" in done.stderr and "set no BLAS thread variable" in done.stderr
+    assert (
+        "bit for bit only with the run's BLAS threads" in done.stderr and "set no BLAS thread variable" in done.stderr
+    )
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 
@@ -365,13 +415,30 @@ def test_a_large_run_is_not_resumed_with_other_blas_threads(tmp_path):
     out = tmp_path / "large"
     env = {k: v for k, v in os.environ.items() if k not in cores.BLAS_THREAD_VARIABLES}
     env["PYTHONPATH"] = str(ROOT)
-    args = [sys.executable, "-m", "pipeline", "run", "--params", str(ROOT / "benchmarks" / "long_trial.yaml"), "--set",
-            "N=600", "--out", str(out), "--no-progress", "--log-only"]
+    args = [
+        sys.executable,
+        "-m",
+        "pipeline",
+        "run",
+        "--params",
+        str(ROOT / "benchmarks" / "long_trial.yaml"),
+        "--set",
+        "N=600",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--log-only",
+    ]
     done = subprocess.run([*args, "--set", "trials=2"], env=env, capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
-    done = subprocess.run([*args, "--set", "trials=3", "--resume"], env={**env, "OPENBLAS_NUM_THREADS": "1"},
-                          capture_output=True, text=True, cwd=ROOT)
+    done = subprocess.run(
+        [*args, "--set", "trials=3", "--resume"],
+        env={**env, "OPENBLAS_NUM_THREADS": "1"},
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert done.returncode == 2, done.stdout + done.stderr
     assert "the logged gains of poilc are digests" in done.stderr and "Traceback" not in done.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
@@ -418,8 +485,15 @@ def test_ctrl_c_reaches_the_command_not_its_background_process(tmp_path):
         "    print('interrupted here')\n"
         "    print(wait())\n"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
-                          env={**os.environ, "PYTHONPATH": str(ROOT), cores.WORKERS_ENV: "2"}, start_new_session=True)
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT), cores.WORKERS_ENV: "2"},
+        start_new_session=True,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "Traceback" not in done.stderr and "KeyboardInterrupt" not in done.stderr, done.stderr
     assert done.stdout.split() == ["interrupted", "here", str(out)] and out.read_text() == "done"

@@ -35,7 +35,9 @@ PLANT_CASES = {
     "vdp": lambda: VanDerPolPlant(),
     "vdp-mu3-substeps4": lambda: VanDerPolPlant(mu=3.0, dt=0.2, substeps=4),
     "arm": lambda: TwoLinkArmPlant(),
-    "arm-gravity-substeps2": lambda: TwoLinkArmPlant(m1=2.0, m2=0.7, l1=0.8, l2=0.5, damping=0.3, gravity=9.81, substeps=2),
+    "arm-gravity-substeps2": lambda: TwoLinkArmPlant(
+        m1=2.0, m2=0.7, l1=0.8, l2=0.5, damping=0.3, gravity=9.81, substeps=2
+    ),
 }
 
 
@@ -68,7 +70,10 @@ def test_the_lifted_jacobian_of_a_trial_is_analytic_and_right(rng):
             for j in range(plant.l):
                 du = np.zeros_like(u)
                 du[s, j] = h
-                dy = simulate(plant, u + du, np.zeros(plant.n), r, 0).y - simulate(plant, u - du, np.zeros(plant.n), r, 0).y
+                dy = (
+                    simulate(plant, u + du, np.zeros(plant.n), r, 0).y
+                    - simulate(plant, u - du, np.zeros(plant.n), r, 0).y
+                )
                 numeric[:, s * plant.l + j] = dy.reshape(-1) / (2 * h)
         np.testing.assert_allclose(tr.jacobian, numeric, atol=1e-8)
 
@@ -86,8 +91,12 @@ def arm_mass_matrix(q, m1, m2, l1, l2):
     lc1, lc2 = l1 / 2, l2 / 2
     I1, I2 = m1 * l1**2 / 12, m2 * l2**2 / 12
     Jv1 = np.array([[-lc1 * np.sin(q1), 0 * q2], [lc1 * np.cos(q1), 0 * q2]])
-    Jv2 = np.array([[-l1 * np.sin(q1) - lc2 * np.sin(q1 + q2), -lc2 * np.sin(q1 + q2)],
-                    [l1 * np.cos(q1) + lc2 * np.cos(q1 + q2), lc2 * np.cos(q1 + q2)]])
+    Jv2 = np.array(
+        [
+            [-l1 * np.sin(q1) - lc2 * np.sin(q1 + q2), -lc2 * np.sin(q1 + q2)],
+            [l1 * np.cos(q1) + lc2 * np.cos(q1 + q2), lc2 * np.cos(q1 + q2)],
+        ]
+    )
     Jw1, Jw2 = np.array([[1.0, 0.0]]), np.array([[1.0, 1.0]])
     return m1 * Jv1.T @ Jv1 + m2 * Jv2.T @ Jv2 + I1 * Jw1.T @ Jw1 + I2 * Jw2.T @ Jw2
 
@@ -100,8 +109,9 @@ def arm_field(x, tau, m1, m2, l1, l2, damping, gravity):
     Mdot_w = dM2 @ w * w[1]
     dT_dq = np.array([0.0, 0.5 * w @ dM2 @ w])
     lc1, lc2 = l1 / 2, l2 / 2
-    dV = gravity * np.array([(m1 * lc1 + m2 * l1) * np.cos(q[0]) + m2 * lc2 * np.cos(q[0] + q[1]),
-                             m2 * lc2 * np.cos(q[0] + q[1])])
+    dV = gravity * np.array(
+        [(m1 * lc1 + m2 * l1) * np.cos(q[0]) + m2 * lc2 * np.cos(q[0] + q[1]), m2 * lc2 * np.cos(q[0] + q[1])]
+    )
     qdd = np.linalg.solve(M, tau - damping * w - Mdot_w + dT_dq - dV)
     return np.concatenate([w, qdd])
 
@@ -141,7 +151,9 @@ def test_rk4_local_error_is_fifth_order_against_a_tight_ode_solve(make, rng):
         errors = []
         for dt in (make().dt, make().dt / 2):
             plant = make(dt=dt)
-            exact = solve_ivp(lambda t, s: plant.dynamics(s, u), (0, dt), x, method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+            exact = solve_ivp(lambda t, s: plant.dynamics(s, u), (0, dt), x, method="DOP853", rtol=1e-13, atol=1e-13).y[
+                :, -1
+            ]
             errors.append(np.abs(plant.step(x, u) - exact).max())
         assert errors[0] < 1e-4  # the default sample time is well resolved
         assert 16 < errors[0] / errors[1] < 64, errors
@@ -226,15 +238,29 @@ def test_registered_with_a_reference_that_starts_at_rest(name, dims):
 
 
 def pipeline(*args):
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
 
 
 @pytest.mark.parametrize("name, designs", [("van_der_pol", None), ("two_link_arm", "[poilc,ptype]")])
 def test_each_plant_runs_end_to_end_and_is_analysed_with_bounds(name, designs, tmp_path):
     out = tmp_path / name
     extra = ["--set", f"designs={designs}"] if designs else []
-    run = pipeline("run", "--set", f"plant.name={name}", "--set", f"reference.name={name}", "--set", "trials=5",
-                   *extra, "--out", str(out), "--no-figures", "--no-view")
+    run = pipeline(
+        "run",
+        "--set",
+        f"plant.name={name}",
+        "--set",
+        f"reference.name={name}",
+        "--set",
+        "trials=5",
+        *extra,
+        "--out",
+        str(out),
+        "--no-figures",
+        "--no-view",
+    )
     assert run.returncode == 0, run.stdout + run.stderr  # no design fails in 5 trials on these plants
     assert "poilc" in run.stdout and "ptype" in run.stdout
     analysed = pipeline("analyse", str(out), "--bounds")
@@ -243,8 +269,19 @@ def test_each_plant_runs_end_to_end_and_is_analysed_with_bounds(name, designs, t
 
 
 def test_the_siso_designs_refuse_the_arm_cleanly(tmp_path):
-    run = pipeline("run", "--set", "plant.name=two_link_arm", "--set", "reference.name=two_link_arm", "--set", "trials=5",
-                   "--out", str(tmp_path / "arm"), "--no-figures", "--no-view")
+    run = pipeline(
+        "run",
+        "--set",
+        "plant.name=two_link_arm",
+        "--set",
+        "reference.name=two_link_arm",
+        "--set",
+        "trials=5",
+        "--out",
+        str(tmp_path / "arm"),
+        "--no-figures",
+        "--no-view",
+    )
     assert run.returncode == 2
     assert "Traceback" not in run.stderr
     lines = [line for line in run.stderr.splitlines() if line.strip()]

@@ -80,7 +80,9 @@ def test_fitted_decay_of_the_readme(default_run, condition):
     import polars as pl
 
     lam, C = readme_fit("lambda_1" if condition == "42" else "lambda_2")
-    row = default_run.bounds.filter((pl.col("design") == "poilc") & pl.col("check").str.starts_with(f"({condition}) fitted"))
+    row = default_run.bounds.filter(
+        (pl.col("design") == "poilc") & pl.col("check").str.starts_with(f"({condition}) fitted")
+    )
     assert row.height == 1
     assert row["observed"][0] == pytest.approx(lam, rel=5e-3) and row["C"][0] == pytest.approx(C, rel=5e-3)
     assert row["holds"][0] is True

@@ -27,14 +27,24 @@ from pipeline.store.log import MAGIC, read_log
 from tests.conftest import small_config
 
 ROOT = Path(__file__).resolve().parent.parent
-CRASH = ["--set", "plant.name=tests.killing_plant:KillingPlant", "--set", "trials=4", "--set", "N=10",
-         "--no-progress", "--log-only"]
+CRASH = [
+    "--set",
+    "plant.name=tests.killing_plant:KillingPlant",
+    "--set",
+    "trials=4",
+    "--set",
+    "N=10",
+    "--no-progress",
+    "--log-only",
+]
 
 
 def pipeline_cli(*args, cwd=ROOT, env=None, **extra_env):
     env = dict(os.environ if env is None else env)
     env.update(PYTHONPATH=str(ROOT), **extra_env)
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600
+    )
 
 
 def snapshot(directory: Path) -> dict[str, bytes]:
@@ -137,8 +147,18 @@ def test_truncation_at_every_record_boundary_and_random_offsets(small_log, tmp_p
     records = record_ends(data)
     chunk_ends = [end for opcode, end in records if opcode == 0x06]  # one chunk per trial
     assert len(chunk_ends) == len(original) == 3
-    cuts = sorted({0, 1, 7, 8, *(e for _, e in records), *(e - 1 for _, e in records), *(e + 1 for _, e in records),
-                   *random.Random(0).sample(range(len(data)), 200)})
+    cuts = sorted(
+        {
+            0,
+            1,
+            7,
+            8,
+            *(e for _, e in records),
+            *(e - 1 for _, e in records),
+            *(e + 1 for _, e in records),
+            *random.Random(0).sample(range(len(data)), 200),
+        }
+    )
     path = tmp_path / "ptype.mcap"
     for cut in cuts:
         if cut >= len(data):
@@ -170,7 +190,9 @@ def test_single_byte_flips_are_reported_never_misread(small_log, tmp_path):
             continue
         # not an error: only the closing bytes, read as a file that was not finished; every trial intact
         assert log.incomplete and i >= len(data) - 40, i
-        assert [(r.trial, r.model, r.gain, r.input) for r in log.trials] == [(r.trial, r.model, r.gain, r.input) for r in original]
+        assert [(r.trial, r.model, r.gain, r.input) for r in log.trials] == [
+            (r.trial, r.model, r.gain, r.input) for r in original
+        ]
     assert errors > 0.95 * len(offsets)
 
 
@@ -198,11 +220,35 @@ def test_arbitrary_parameter_files_give_only_config_errors(tmp_path, text):
         pass
 
 
-KEYS = ["seed", "trials", "N", "designs", "out", "plant", "plant.name", "plant.x0", "plant.bound", "reference.name",
-        "initial_input.low", "poilc.gamma", "poilc.Q", "poilc.lifting.n_centers", "poilc.window", "ptype.alpha",
-        "ddoilc.lambda", "ddpilc.Gamma0", "ddpilc.m", "nonsense", "poilc.nonsense"]
+KEYS = [
+    "seed",
+    "trials",
+    "N",
+    "designs",
+    "out",
+    "plant",
+    "plant.name",
+    "plant.x0",
+    "plant.bound",
+    "reference.name",
+    "initial_input.low",
+    "poilc.gamma",
+    "poilc.Q",
+    "poilc.lifting.n_centers",
+    "poilc.window",
+    "ptype.alpha",
+    "ddoilc.lambda",
+    "ddpilc.Gamma0",
+    "ddpilc.m",
+    "nonsense",
+    "poilc.nonsense",
+]
 VALUES = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=8),
     lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
     max_leaves=6,
 )
@@ -245,14 +291,22 @@ def damaged_copy(run: Path, tmp_path: Path, how: str) -> Path:
 def test_every_command_reports_a_damaged_log_and_changes_nothing(small_run, tmp_path, capsys, how, last):
     run = damaged_copy(small_run, tmp_path, how)
     before = snapshot(run)
-    commands = [["analyse", str(run)], ["figures", str(run)], ["view", str(run)], ["replay", str(run)],
-                ["stage", "design", str(run), "--design", "poilc", "--trial", "0"]]
+    commands = [
+        ["analyse", str(run)],
+        ["figures", str(run)],
+        ["view", str(run)],
+        ["replay", str(run)],
+        ["stage", "design", str(run), "--design", "poilc", "--trial", "0"],
+    ]
     if how == "corrupted":  # a cut file is what --resume is for; a corrupted one it refuses
         commands.append(["run", "--out", str(run), "--resume", "--set", "trials=4"])
     for argv in commands:
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and str(run / "poilc.mcap") in err[0] and "design 'poilc'" in err[0] and last in err[0], (argv, err)
+        assert len(err) == 1 and str(run / "poilc.mcap") in err[0] and "design 'poilc'" in err[0] and last in err[0], (
+            argv,
+            err,
+        )
     assert snapshot(run) == before
     assert main(["check", str(run)]) == 1
     out = capsys.readouterr().out
@@ -279,7 +333,12 @@ def test_an_incompatible_format_version_is_refused_and_nothing_changes(small_run
     manifest["format_version"] = 1
     (old / "manifest.json").write_text(json.dumps(manifest))
     before = snapshot(old)
-    for argv in (["analyse", str(old)], ["figures", str(old)], ["replay", str(old)], ["run", "--out", str(old), "--resume", "--set", "trials=4"]):
+    for argv in (
+        ["analyse", str(old)],
+        ["figures", str(old)],
+        ["replay", str(old)],
+        ["run", "--out", str(old), "--resume", "--set", "trials=4"],
+    ):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert "format version 1" in err and f"reads version {LOG_FORMAT_VERSION}" in err, err
@@ -321,11 +380,15 @@ class NanPlant:
         return np.array([[1.0]])
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (["plant.name=tests.test_reliability:NanPlant", "designs=[ptype]"], "design 'ptype': trial 2: "),
-    (["poilc.max_spectral_radius=0.5"], "design 'poilc': trial 0: "),
-    (["poilc.solver=iteration", "poilc.max_iterations=2"], "design 'poilc': trial 0: "),
-], ids=["non-finite state", "bad model", "riccati fails"])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["plant.name=tests.test_reliability:NanPlant", "designs=[ptype]"], "design 'ptype': trial 2: "),
+        (["poilc.max_spectral_radius=0.5"], "design 'poilc': trial 0: "),
+        (["poilc.solver=iteration", "poilc.max_iterations=2"], "design 'poilc': trial 0: "),
+    ],
+    ids=["non-finite state", "bad model", "riccati fails"],
+)
 def test_a_failing_design_is_named_and_the_others_complete(tmp_path, capsys, overrides, message):
     out = tmp_path / "fail"
     argv = ["run", "--out", str(out), "--no-progress", "--log-only", "--set", "trials=4", "--set", "N=10"]
@@ -337,7 +400,7 @@ def test_a_failing_design_is_named_and_the_others_complete(tmp_path, capsys, ove
     manifest = json.loads((out / "manifest.json").read_text())
     failed = {d: v for d, v in manifest["designs"].items() if v["status"] == "failed"}
     assert len(failed) == 1 and manifest["status"] == "failed"
-    (name, entry), = failed.items()
+    ((name, entry),) = failed.items()
     assert message.split(": ", 1)[1] in entry["error"]
     assert len(read_log(out / f"{name}.mcap").trials) == entry["trials_completed"]
     assert all(v["status"] == "complete" for d, v in manifest["designs"].items() if d != name)
@@ -347,8 +410,25 @@ def test_a_failing_design_is_named_and_the_others_complete(tmp_path, capsys, ove
 
 def test_non_finite_sample_is_named(tmp_path, capsys):
     out = tmp_path / "nan"
-    assert main(["run", "--out", str(out), "--log-only", "--set", "plant.name=tests.test_reliability:NanPlant",
-                 "--set", "designs=[ptype]", "--set", "trials=4", "--set", "N=10"]) == 1
+    assert (
+        main(
+            [
+                "run",
+                "--out",
+                str(out),
+                "--log-only",
+                "--set",
+                "plant.name=tests.test_reliability:NanPlant",
+                "--set",
+                "designs=[ptype]",
+                "--set",
+                "trials=4",
+                "--set",
+                "N=10",
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err
     assert "design 'ptype': trial 2: " in err and "not finite" in err and "t=3" in err, err
 
@@ -362,7 +442,9 @@ def test_fresh_processes_give_identical_logs(tmp_path):
     env_b = dict(sorted(os.environ.items(), reverse=True))
     a = pipeline_cli("run", "--out", str(tmp_path / "a"), *args, env=env_a, PYTHONHASHSEED="1")
     (tmp_path / "elsewhere").mkdir()
-    b = pipeline_cli("run", "--out", str(tmp_path / "b"), *args, cwd=tmp_path / "elsewhere", env=env_b, PYTHONHASHSEED="12345")
+    b = pipeline_cli(
+        "run", "--out", str(tmp_path / "b"), *args, cwd=tmp_path / "elsewhere", env=env_b, PYTHONHASHSEED="12345"
+    )
     assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
     findings = compare_runs(tmp_path / "a", tmp_path / "b")
     assert [f.level for f in findings] == ["ok"] * 4, findings
@@ -396,8 +478,19 @@ def test_input_files_are_fingerprinted_for_resume_and_replay(tmp_path, capsys):
     centers = tmp_path / "centers.npy"
     np.save(centers, np.random.default_rng(3).uniform(-1, 1, (10, 2)))
     out = tmp_path / "run"
-    args = ["--out", str(out), "--set", "designs=[poilc]", "--set", "trials=3", "--set", "N=10", "--log-only",
-            "--set", f"poilc.lifting.centers_file={centers}"]
+    args = [
+        "--out",
+        str(out),
+        "--set",
+        "designs=[poilc]",
+        "--set",
+        "trials=3",
+        "--set",
+        "N=10",
+        "--log-only",
+        "--set",
+        f"poilc.lifting.centers_file={centers}",
+    ]
     assert main(["run", *args]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["inputs"]["poilc.lifting.centers_file"]["path"] == str(centers.resolve())
@@ -429,7 +522,10 @@ def test_a_directory_left_by_a_run_killed_before_its_manifest_is_reused(tmp_path
     tmp = out / ".manifest.json.4242.0123abcd.tmp"  # as pipeline.store.atomic.temporary_name names it
     tmp.write_text("{")
     (out / ".lock").write_text("4242")
-    assert main(["run", "--out", str(out), "--set", "designs=[ptype]", "--set", "trials=2", "--set", "N=5", "--log-only"]) == 0
+    assert (
+        main(["run", "--out", str(out), "--set", "designs=[ptype]", "--set", "trials=2", "--set", "N=5", "--log-only"])
+        == 0
+    )
     assert not tmp.exists()
 
 
@@ -451,7 +547,24 @@ def test_a_run_directory_in_use_is_refused(reference, tmp_path, capsys):
 
 def test_one_trial_leaves_the_decay_rate_undetermined(tmp_path, capsys):
     out = tmp_path / "one"
-    assert main(["run", "--out", str(out), "--set", "designs=[ptype]", "--set", "N=4", "--set", "trials=1", "--no-figures", "--no-view"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--out",
+                str(out),
+                "--set",
+                "designs=[ptype]",
+                "--set",
+                "N=4",
+                "--set",
+                "trials=1",
+                "--no-figures",
+                "--no-view",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["analyse", str(out), "--bounds"]) == 0
     report = capsys.readouterr().out
@@ -459,8 +572,14 @@ def test_one_trial_leaves_the_decay_rate_undetermined(tmp_path, capsys):
 
 
 def test_a_closed_pipe_is_not_an_error(small_run):
-    done = subprocess.run(f"{sys.executable} -m pipeline analyse {small_run} --format json | head -c 10", shell=True,
-                          capture_output=True, text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    done = subprocess.run(
+        f"{sys.executable} -m pipeline analyse {small_run} --format json | head -c 10",
+        shell=True,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert done.stdout.startswith("[{") and "error" not in done.stderr
 
 
@@ -521,10 +640,14 @@ def _gone(out: Path, within: float) -> bool:
     return not _processes_of(out)
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
-                    reason="the run's helper processes are forked on Linux with two cores")
-@pytest.mark.parametrize("sig, phase", [(signal.SIGINT, "trials"), (signal.SIGINT, "analysis"),
-                                        (signal.SIGINT, "figures"), (signal.SIGKILL, "analysis")])
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
+    reason="the run's helper processes are forked on Linux with two cores",
+)
+@pytest.mark.parametrize(
+    "sig, phase",
+    [(signal.SIGINT, "trials"), (signal.SIGINT, "analysis"), (signal.SIGINT, "figures"), (signal.SIGKILL, "analysis")],
+)
 def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, phase, tmp_path):
     """Ctrl-C (SIGINT to the run) during the trials, the analysis or the figures: exit 130, the
     helpers are closed and no temporary file is left; SIGKILL: the helpers notice their parent is
@@ -532,13 +655,21 @@ def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, phase
     log started; every design ended; the tables written), and the run must not have finished."""
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "--out", str(out), "--no-progress"],
-                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipeline", "run", "--out", str(out), "--no-progress"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     # "trials": once the third design has started, when the run's lazy imports are done (a SIGINT inside
     # an import can be swallowed by importlib's own clean-up: a limit in docs/reliability.md)
-    reached = {"trials": lambda: (out / "ddoilc.mcap").is_file(),
-               "analysis": lambda: '"status": "complete"' in _text(out / "manifest.json"),
-               "figures": lambda: (out / "metrics.parquet").is_file()}[phase]
+    reached = {
+        "trials": lambda: (out / "ddoilc.mcap").is_file(),
+        "analysis": lambda: '"status": "complete"' in _text(out / "manifest.json"),
+        "figures": lambda: (out / "metrics.parquet").is_file(),
+    }[phase]
     deadline = time.monotonic() + 120
     while not reached() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.005)

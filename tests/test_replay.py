@@ -8,16 +8,18 @@ import shutil
 import numpy as np
 import pytest
 
+from pipeline.audit.replay import compare, replay, stage
 from pipeline.cli import main
 from pipeline.store.log import LogWriter, read_log
-from pipeline.audit.replay import compare, replay, stage
 
 
 def test_replay_of_a_fresh_run_is_identical(small_run, capsys):
     assert main(["replay", str(small_run)]) == 0
     out = capsys.readouterr().out
     assert "replay: all 48 stage outputs identical bit for bit" in out  # 4 designs x 4 trials x 3 stages
-    assert all(f"{d}: 4 trials x 3 stages: identical bit for bit" in out for d in ("poilc", "ptype", "ddoilc", "ddpilc"))
+    assert all(
+        f"{d}: 4 trials x 3 stages: identical bit for bit" in out for d in ("poilc", "ptype", "ddoilc", "ddpilc")
+    )
 
 
 @pytest.mark.parametrize("name", ["identify", "design", "update"])
@@ -28,7 +30,12 @@ def test_each_stage_replays_bit_for_bit(small_run, name, design):
 
 
 def test_stage_with_another_solver_reports_the_distance(small_run, capsys):
-    assert main(["stage", "design", str(small_run), "--design", "poilc", "--trial", "1", "--set", "poilc.solver=iteration"]) == 0
+    assert (
+        main(
+            ["stage", "design", str(small_run), "--design", "poilc", "--trial", "1", "--set", "poilc.solver=iteration"]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "poilc trial 1 design: differs in" in out and "solver ('iteration' vs logged 'exact')" in out
     result = stage(small_run, "design", "poilc", 1, ["poilc.solver=iteration"])
@@ -74,7 +81,10 @@ def test_replay_bad_requests_exit_2(small_run, capsys):
     assert "has trials 0..3, not trial 9" in capsys.readouterr().err
     assert main(["stage", "design", str(small_run), "--design", "nope", "--trial", "0"]) == 2
     assert "no design 'nope' in this run" in capsys.readouterr().err
-    assert main(["stage", "design", str(small_run), "--design", "poilc", "--trial", "0", "--set", "poilc.solvr=exact"]) == 2
+    assert (
+        main(["stage", "design", str(small_run), "--design", "poilc", "--trial", "0", "--set", "poilc.solvr=exact"])
+        == 2
+    )
     assert "unknown parameter 'poilc.solvr'" in capsys.readouterr().err
     assert main(["replay", str(small_run / "missing")]) == 2
 

@@ -55,7 +55,11 @@ def make_case(kind, rng, weights="full"):
     else:  # tall: more outputs than inputs, so U of the SVD does not span the output space
         G = rng.normal(size=(n + 5, n))
     Q = diagonal_spd(rng, G.shape[0]) if weights in ("diagonal", "diagonal Q, full R") else spd(rng, G.shape[0])
-    R = diagonal_spd(rng, G.shape[1], 5.0) if weights in ("diagonal", "full Q, diagonal R") else spd(rng, G.shape[1], cond=5.0)
+    R = (
+        diagonal_spd(rng, G.shape[1], 5.0)
+        if weights in ("diagonal", "full Q, diagonal R")
+        else spd(rng, G.shape[1], cond=5.0)
+    )
     return G, Q, R
 
 
@@ -209,8 +213,9 @@ def test_iteration_stops_at_the_first_iterate_that_meets_the_documented_test():
     np.testing.assert_array_equal(sol.L, solve_iteration(G, Q, R, 0.9, tol=tol, max_iterations=j).L)
 
     def meets(new, old):
-        return (np.linalg.norm(new.L - old.L) <= tol * np.linalg.norm(new.L)
-                and np.linalg.norm(new.P - old.P) <= tol * np.linalg.norm(new.P))
+        return np.linalg.norm(new.L - old.L) <= tol * np.linalg.norm(new.L) and np.linalg.norm(
+            new.P - old.P
+        ) <= tol * np.linalg.norm(new.P)
 
     assert meets(sol, its[j - 1]) and not meets(its[j - 1], its[j - 2])
 
@@ -259,6 +264,7 @@ def test_solve_dispatches_with_every_argument():
 
 
 # shape checks: each wrong shape raises ShapeError (a ValueError) naming the argument
+
 
 def shape_case():
     rng = np.random.default_rng(4)

@@ -25,8 +25,11 @@ ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 EMULATOR = ROOT / "examples" / "rig_emulator.py"
 TRIALS = 30
-TOPICS = ["measurement.y={topic: /plant/y, field: data}", "measurement.x={topic: /plant/x, field: data}",
-          "measurement.u={topic: /plant/u, field: data}"]
+TOPICS = [
+    "measurement.y={topic: /plant/y, field: data}",
+    "measurement.x={topic: /plant/x, field: data}",
+    "measurement.u={topic: /plant/u, field: data}",
+]
 CASE = ["designs=[poilc]", f"trials={TRIALS}"]
 
 
@@ -35,13 +38,20 @@ def sets(values) -> list[str]:
 
 
 def pipeline(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], capture_output=True, text=True,
-                          cwd=ROOT, env=ENV, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=ENV,
+        timeout=600,
+    )
 
 
 def emulator(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(EMULATOR), *map(str, args)], capture_output=True, text=True,
-                          cwd=ROOT, env=ENV, timeout=900)
+    return subprocess.run(
+        [sys.executable, str(EMULATOR), *map(str, args)], capture_output=True, text=True, cwd=ROOT, env=ENV, timeout=900
+    )
 
 
 def start(out: Path, *overrides: str, dims=("plant.n=2", "plant.l=1", "plant.m=1")) -> None:
@@ -50,7 +60,7 @@ def start(out: Path, *overrides: str, dims=("plant.n=2", "plant.l=1", "plant.m=1
 
 
 def rmse(run_dir: Path) -> np.ndarray:
-    return np.array([np.sqrt(np.mean(rec.trial.e ** 2)) for rec in read_log(run_dir / "poilc.mcap").trials])
+    return np.array([np.sqrt(np.mean(rec.trial.e**2)) for rec in read_log(run_dir / "poilc.mcap").trials])
 
 
 @pytest.fixture(scope="module")
@@ -86,15 +96,30 @@ def test_with_timing_jitter_the_campaign_still_converges(tmp_path, simulated):
 
     out = tmp_path / "rig"
     start(out, *TOPICS)
-    r = emulator(out, "--format", "bag-dir", "--message", "multiarray", "--jitter", "0.05", "--seed", "3",
-                 "--record", "--trials", TRIALS, "--record-args=--log-only")
+    r = emulator(
+        out,
+        "--format",
+        "bag-dir",
+        "--message",
+        "multiarray",
+        "--jitter",
+        "0.05",
+        "--seed",
+        "3",
+        "--record",
+        "--trials",
+        TRIALS,
+        "--record-args=--log-only",
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     records = read_log(out / "poilc.mcap").trials
     plant, ref = resolve_plant("case_study"), resolve_reference("case_study", 50, 1)
     true = np.array([np.sqrt(np.mean(simulate(plant, rec.trial.u, np.zeros(2), ref, 0).e ** 2)) for rec in records])
     got, sim = rmse(out), rmse(simulated)
-    print(f"jitter 0.05 periods: RMSE measured {got[[0, 10, 20, 29]]}, true {true[[0, 10, 20, 29]]} "
-          f"(no jitter: {sim[[0, 10, 20, 29]]})")
+    print(
+        f"jitter 0.05 periods: RMSE measured {got[[0, 10, 20, 29]]}, true {true[[0, 10, 20, 29]]} "
+        f"(no jitter: {sim[[0, 10, 20, 29]]})"
+    )
     assert got[0] == pytest.approx(sim[0], rel=0.01) and true[0] == sim[0]  # the same u_0
     assert true[10] < 0.1 * true[0] and true[29] < 0.02 * true[0]  # it converges ...
     assert true[29] > sim[29]  # ... to a floor the jitter sets
@@ -128,11 +153,20 @@ def test_a_campaign_through_the_python_api(tmp_path, simulated):
 def test_outputs_only_with_delay_coordinates(tmp_path):
     """No state measured (plant.n = 0): POILC lifts the delay vector [y(t), y(t-1), u(t-1)] (d = 2).
     The campaign carries the numbers of the simulated run that hides the state the same way."""
-    delays = ["poilc.lifting.delays=2", "poilc.lifting.centers_low=-3.0", "poilc.lifting.centers_high=3.0",
-              "designs=[poilc]", "trials=21"]
+    delays = [
+        "poilc.lifting.delays=2",
+        "poilc.lifting.centers_low=-3.0",
+        "poilc.lifting.centers_high=3.0",
+        "designs=[poilc]",
+        "trials=21",
+    ]
     out = tmp_path / "rig"
-    r = pipeline("run", "--out", out, *sets(["plant.name=external", "plant.n=0", "plant.l=1", "plant.m=1", *delays,
-                                              TOPICS[0], TOPICS[2]]))
+    r = pipeline(
+        "run",
+        "--out",
+        out,
+        *sets(["plant.name=external", "plant.n=0", "plant.l=1", "plant.m=1", *delays, TOPICS[0], TOPICS[2]]),
+    )
     assert r.returncode == 0, r.stderr
     r = emulator(out, "--format", "bag", "--record", "--trials", 21, "--record-args=--log-only")
     assert r.returncode == 0, r.stdout + r.stderr

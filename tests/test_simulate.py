@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from stages.errors import DivergenceError, ParameterError
-from stages.simulate import CaseStudyPlant, LinearPlant, Plant, lifted_jacobian, resolve_plant, resolve_reference, simulate
+from stages.simulate import (
+    CaseStudyPlant,
+    LinearPlant,
+    Plant,
+    lifted_jacobian,
+    resolve_plant,
+    resolve_reference,
+    simulate,
+)
 from stages.simulate.plants import mimo_linear
 
 
@@ -45,7 +53,9 @@ def test_lifted_jacobian_matches_finite_differences_of_the_whole_trial(rng):
     for s in range(N):
         du = np.zeros((N, 1))
         du[s] = h
-        numeric[:, s] = (simulate(plant, u + du, np.zeros(2), r, 0).y - simulate(plant, u - du, np.zeros(2), r, 0).y)[:, 0] / (2 * h)
+        numeric[:, s] = (simulate(plant, u + du, np.zeros(2), r, 0).y - simulate(plant, u - du, np.zeros(2), r, 0).y)[
+            :, 0
+        ] / (2 * h)
     np.testing.assert_allclose(tr.jacobian, numeric, atol=1e-7)
     assert not np.any(np.triu(tr.jacobian, 1))  # causal: y(t) depends on u(0..t-1)
 
@@ -113,6 +123,8 @@ class NotAPlant:
 def test_reference_of_the_paper_and_its_long_version():
     r = resolve_reference("case_study", 50, 1)[:, 0]
     t = np.arange(1, 51)
-    np.testing.assert_allclose(r, 0.8 * np.sin(2 * np.pi * t / 50) + 2 * np.sin(2 * np.pi * t / 25) + np.sin(2 * np.pi * t / 10))
+    np.testing.assert_allclose(
+        r, 0.8 * np.sin(2 * np.pi * t / 50) + 2 * np.sin(2 * np.pi * t / 25) + np.sin(2 * np.pi * t / 10)
+    )
     long = resolve_reference("case_study", 2000, 1)[:, 0]
     np.testing.assert_allclose(long[39::40], r, atol=1e-12)  # same curve, 40 times denser

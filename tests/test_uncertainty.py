@@ -42,12 +42,19 @@ from stages.update import UpdateRule, q_filter_matrix, q_response
 
 ROOT = Path(__file__).resolve().parent.parent
 DESIGNS = ("poilc", "ptype", "ddoilc", "ddpilc")
-NOISY = ["uncertainty.output_noise=0.01", "uncertainty.process_noise=0.002", "uncertainty.x0_std=0.05",
-         "uncertainty.drift=0.002", "uncertainty.repeating_disturbance.size=0.1"]
+NOISY = [
+    "uncertainty.output_noise=0.01",
+    "uncertainty.process_noise=0.002",
+    "uncertainty.x0_std=0.05",
+    "uncertainty.drift=0.002",
+    "uncertainty.repeating_disturbance.size=0.1",
+]
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
 
 
 def run_dir(tmp_path: Path, name: str, *sets: str, trials: int = 6) -> Path:
@@ -73,16 +80,25 @@ def message_digest(path: Path) -> tuple[int, str]:
 
 # --- noise-free: today's run, bit for bit ---------------------------------------------------------
 
-ZEROS = ["uncertainty.output_noise=0.0", "uncertainty.process_noise=[0.0, 0.0]", "uncertainty.x0_std=0",
-         "uncertainty.drift=0.0", "uncertainty.repeating_disturbance.size=0", "update.learning_rate=1.0",
-         "update.decay_after=null", "update.q_filter.cutoff=null"]
+ZEROS = [
+    "uncertainty.output_noise=0.0",
+    "uncertainty.process_noise=[0.0, 0.0]",
+    "uncertainty.x0_std=0",
+    "uncertainty.drift=0.0",
+    "uncertainty.repeating_disturbance.size=0",
+    "update.learning_rate=1.0",
+    "update.decay_after=null",
+    "update.q_filter.cutoff=null",
+]
 
 
 def test_every_model_at_zero_logs_what_the_defaults_log_and_what_the_code_before_them_logged(tmp_path):
     default = run_dir(tmp_path, "default")
     zeros = run_dir(tmp_path, "zeros", *ZEROS)
     fixture = json.loads((ROOT / "tests" / "data" / "noise_free_digests.json").read_text())
-    recorded = next((r["designs"] for r in fixture["recorded"] if same_environment(r["environment"], environment())), None)
+    recorded = next(
+        (r["designs"] for r in fixture["recorded"] if same_environment(r["environment"], environment())), None
+    )
     for d in DESIGNS:
         got = message_digest(default / f"{d}.mcap")
         assert got == message_digest(zeros / f"{d}.mcap"), d
@@ -97,16 +113,22 @@ def environment() -> dict:
     (its vendor and the kernels OpenBLAS chose for it: the same build gives other last bits on an
     AMD EPYC than on an Intel Xeon)."""
     v = versions()
-    return {"numpy": v["numpy"], "scipy": v["scipy"], "blas": blas_fingerprint()["blas"],
-            "machine": __import__("platform").machine(), "cpu": {"vendor": cpu_vendor(), "openblas_kernel": openblas_kernel()}}
+    return {
+        "numpy": v["numpy"],
+        "scipy": v["scipy"],
+        "blas": blas_fingerprint()["blas"],
+        "machine": __import__("platform").machine(),
+        "cpu": {"vendor": cpu_vendor(), "openblas_kernel": openblas_kernel()},
+    }
 
 
 def same_environment(recorded: dict, now: dict) -> bool:
     """Whether ``now`` is the environment of a recorded entry (its ``cpu`` may name fewer properties:
     the first entry was recorded before the kernel was)."""
     rest = {k: v for k, v in recorded.items() if k != "cpu"}
-    return (rest == {k: v for k, v in now.items() if k != "cpu"}
-            and all(now["cpu"].get(k) == v for k, v in recorded.get("cpu", {}).items()))
+    return rest == {k: v for k, v in now.items() if k != "cpu"} and all(
+        now["cpu"].get(k) == v for k, v in recorded.get("cpu", {}).items()
+    )
 
 
 def cpu_vendor() -> str | None:
@@ -157,16 +179,25 @@ def test_the_logged_realisation_is_drawn_again_from_the_seed_and_the_output_is_t
             np.testing.assert_array_equal(t.y0, real.y0_true + real.v[0])
             np.testing.assert_array_equal(t.e, t.r - t.y)
             # the disturbance: 0.1 sin(2 pi t / 20) at t = 1..N, on the output
-            np.testing.assert_allclose(real.d[:, 0], 0.1 * np.sin(2 * np.pi * np.arange(1, 51) / 20), rtol=0, atol=1e-15)
-            assert np.std(real.v) == pytest.approx(0.01, rel=0.2) and np.std(real.w - 0.0) == pytest.approx(0.002, rel=0.2)
+            np.testing.assert_allclose(
+                real.d[:, 0], 0.1 * np.sin(2 * np.pi * np.arange(1, 51) / 20), rtol=0, atol=1e-15
+            )
+            assert np.std(real.v) == pytest.approx(0.01, rel=0.2) and np.std(real.w - 0.0) == pytest.approx(
+                0.002, rel=0.2
+            )
         # trial k of every design meets the same draws (common random numbers)
         for rec, first in zip(log.trials, logs["poilc"].trials):
             np.testing.assert_array_equal(rec.uncertainty.v, first.uncertainty.v)
     # the trials differ: fresh noise on each
     v = [rec.uncertainty.v for rec in logs["ptype"].trials]
     assert not np.array_equal(v[0], v[1])
-    assert sorted(manifest.seeds.streams) == ["initial_input", "poilc.centers", "uncertainty.output_noise[k]",
-                                              "uncertainty.process_noise[k]", "uncertainty.x0_std[k]"]
+    assert sorted(manifest.seeds.streams) == [
+        "initial_input",
+        "poilc.centers",
+        "uncertainty.output_noise[k]",
+        "uncertainty.process_noise[k]",
+        "uncertainty.x0_std[k]",
+    ]
 
 
 def test_the_true_output_replays_from_the_realisation(noisy):
@@ -188,8 +219,10 @@ def test_the_noise_of_trial_k_is_child_k_of_its_named_stream(noisy):
 
     for rec in read_log(noisy / "ddpilc.mcap").trials:
         k = rec.trial.trial
-        for name, field, std, shape in (("uncertainty.output_noise", "v", 0.01, (51, 1)),
-                                        ("uncertainty.process_noise", "w", 0.002, (50, 2))):
+        for name, field, std, shape in (
+            ("uncertainty.output_noise", "v", 0.01, (51, 1)),
+            ("uncertainty.process_noise", "w", 0.002, (50, 2)),
+        ):
             rng = np.random.default_rng(np.random.SeedSequence(0, spawn_key=spawn_key(name) + (k,)))
             np.testing.assert_array_equal(getattr(rec.uncertainty, field), std * rng.standard_normal(shape))
         rng = np.random.default_rng(np.random.SeedSequence(0, spawn_key=spawn_key("uncertainty.x0_std") + (k,)))
@@ -229,8 +262,17 @@ def test_without_noise_rmse_measured_is_rmse(small_run):
 def test_an_extended_noisy_run_draws_what_a_longer_run_drew(tmp_path):
     long = run_dir(tmp_path, "long", *NOISY, trials=5)
     short = run_dir(tmp_path, "short", *NOISY, trials=3)
-    ext = cli("run", "--resume", "--out", str(short), "--log-only", "--no-progress", "--set", "trials=5",
-              *[a for s in NOISY for a in ("--set", s)])
+    ext = cli(
+        "run",
+        "--resume",
+        "--out",
+        str(short),
+        "--log-only",
+        "--no-progress",
+        "--set",
+        "trials=5",
+        *[a for s in NOISY for a in ("--set", s)],
+    )
     assert ext.returncode == 0, ext.stderr
     for d in DESIGNS:
         assert message_digest(short / f"{d}.mcap") == message_digest(long / f"{d}.mcap"), d
@@ -238,7 +280,9 @@ def test_an_extended_noisy_run_draws_what_a_longer_run_drew(tmp_path):
 
 def test_replay_and_check_pass_on_a_noisy_run(noisy):
     replay = cli("replay", str(noisy))
-    assert replay.returncode == 0 and "all 72 stage outputs identical bit for bit" in replay.stdout, replay.stdout + replay.stderr
+    assert replay.returncode == 0 and "all 72 stage outputs identical bit for bit" in replay.stdout, (
+        replay.stdout + replay.stderr
+    )
     check = cli("check", str(noisy))
     assert check.returncode == 0, check.stdout + check.stderr
 
@@ -257,9 +301,15 @@ def test_a_repeating_disturbance_on_an_exact_linear_plant_is_learned_with_the_ex
     L = solve_exact(G, np.eye(N * m), 1e-6 * np.eye(N * l), 0.99).L
     channels, first = (m, 1) if to == "output" else (n, 0)
     d = repeating_disturbance("random", 0.5, 20.0, N, channels, first, lambda: np.random.default_rng(7))
-    unc = Uncertainty(output_noise=np.zeros(m), process_noise=np.zeros(n), x0_std=np.zeros(n),
-                      d_state=d if to == "state" else np.zeros((N, n)), d_out=d if to == "output" else np.zeros((N, m)),
-                      drift=0.0, trial_rng=lambda name, k: np.random.default_rng(k))
+    unc = Uncertainty(
+        output_noise=np.zeros(m),
+        process_noise=np.zeros(n),
+        x0_std=np.zeros(n),
+        d_state=d if to == "state" else np.zeros((N, n)),
+        d_out=d if to == "output" else np.zeros((N, m)),
+        drift=0.0,
+        trial_rng=lambda name, k: np.random.default_rng(k),
+    )
     r = np.column_stack([np.sin(2 * np.pi * np.arange(1, N + 1) / N), np.cos(2 * np.pi * np.arange(1, N + 1) / N)])
     u = np.zeros((N, l))
     M = np.eye(N * m) - G @ L
@@ -288,8 +338,9 @@ def test_a_repeating_disturbance_on_an_exact_linear_plant_is_learned_with_the_ex
 # --- drift -------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("plant", [CaseStudyPlant(), VanDerPolPlant(), TwoLinkArmPlant(), mimo_linear()],
-                         ids=lambda p: type(p).__name__)
+@pytest.mark.parametrize(
+    "plant", [CaseStudyPlant(), VanDerPolPlant(), TwoLinkArmPlant(), mimo_linear()], ids=lambda p: type(p).__name__
+)
 def test_a_drifted_plant_scales_its_coefficient_and_keeps_its_jacobians_right(plant):
     from stages.simulate import _fd_step_jacobians
 
@@ -328,7 +379,9 @@ def test_the_q_filter_has_the_zero_phase_response_it_claims(cutoff, order):
     assert q_response(np.pi * cutoff, cutoff, order) == pytest.approx(0.5)  # -6 dB at the cut-off (|H| = 1/sqrt 2)
     np.testing.assert_allclose(Q @ np.ones(N), 1.0, atol=1e-12)  # a constant passes
     s = np.random.default_rng(0).standard_normal(60)
-    np.testing.assert_allclose(q_filter_matrix(60, cutoff, order) @ s, sosfiltfilt(butterworth(cutoff, order), s), atol=1e-12)
+    np.testing.assert_allclose(
+        q_filter_matrix(60, cutoff, order) @ s, sosfiltfilt(butterworth(cutoff, order), s), atol=1e-12
+    )
 
 
 def test_the_learning_rate_decays_harmonically_after_decay_after():
@@ -342,10 +395,15 @@ def test_the_rule_applies_what_its_effective_gain_says(rng):
     L = rng.standard_normal((N * l, N * m))
     u, e = rng.standard_normal((N, l)), rng.standard_normal((N, m))
     proposed = u + (L @ e.reshape(-1)).reshape(N, l)
-    for rule in (UpdateRule(learning_rate=0.3), UpdateRule(Q=q_filter_matrix(N, 0.4, 2)),
-                 UpdateRule(learning_rate=2.0, decay_after=3, Q=q_filter_matrix(N, 0.6, 3))):
+    for rule in (
+        UpdateRule(learning_rate=0.3),
+        UpdateRule(Q=q_filter_matrix(N, 0.4, 2)),
+        UpdateRule(learning_rate=2.0, decay_after=3, Q=q_filter_matrix(N, 0.6, 3)),
+    ):
         applied = rule.apply(u, proposed, 7)
-        np.testing.assert_allclose(applied, u + (rule.effective_gain(L, 7, l) @ e.reshape(-1)).reshape(N, l), atol=1e-12)
+        np.testing.assert_allclose(
+            applied, u + (rule.effective_gain(L, 7, l) @ e.reshape(-1)).reshape(N, l), atol=1e-12
+        )
     on_input = UpdateRule(Q=q_filter_matrix(N, 0.4, 2), target="input")
     assert on_input.effective_gain(L, 0, l) is None and not on_input.lifted_form
     np.testing.assert_allclose(on_input.apply(u, proposed, 0), q_filter_matrix(N, 0.4, 2) @ proposed, atol=1e-14)
@@ -354,8 +412,14 @@ def test_the_rule_applies_what_its_effective_gain_says(rng):
 
 @pytest.fixture(scope="module")
 def filtered(tmp_path_factory):
-    return run_dir(tmp_path_factory.mktemp("filtered"), "run", "uncertainty.output_noise=0.01",
-                   "update.learning_rate=0.8", "update.decay_after=2", "update.q_filter.cutoff=0.6")
+    return run_dir(
+        tmp_path_factory.mktemp("filtered"),
+        "run",
+        "uncertainty.output_noise=0.01",
+        "update.learning_rate=0.8",
+        "update.decay_after=2",
+        "update.q_filter.cutoff=0.6",
+    )
 
 
 def test_the_analysis_uses_the_learning_matrix_the_update_applied(filtered):
@@ -380,7 +444,9 @@ def test_a_filtered_run_replays_bit_for_bit(filtered):
 
 
 def test_a_q_filter_on_the_whole_input_leaves_the_theorem_checks_out_and_says_why(tmp_path):
-    out = run_dir(tmp_path, "input", "designs=[poilc]", "update.q_filter.cutoff=0.7", "update.q_filter.target=input", trials=3)
+    out = run_dir(
+        tmp_path, "input", "designs=[poilc]", "update.q_filter.cutoff=0.7", "update.q_filter.target=input", trials=3
+    )
     assert cli("analyse", str(out)).returncode == 0
     assert pl.read_parquet(out / "bounds.parquet").height == 0
 
@@ -388,24 +454,33 @@ def test_a_q_filter_on_the_whole_input_leaves_the_theorem_checks_out_and_says_wh
 # --- bad parameters ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("sets,named", [
-    (["uncertainty.output_noise=-0.1"], "uncertainty.output_noise"),
-    (["uncertainty.process_noise=[0.1]"], "uncertainty.process_noise"),
-    (["uncertainty.x0_std=[0.1, 0.1, 0.1]"], "uncertainty.x0_std"),
-    (["uncertainty.drift=-0.5"], "uncertainty.drift"),
-    (["uncertainty.drift=0.1", "plant.name=tests.bad_plants:NoDriftPlant"], "uncertainty.drift"),
-    (["uncertainty.repeating_disturbance.to=input"], "uncertainty.repeating_disturbance.to"),
-    (["update.q_filter.cutoff=1.0"], "update.q_filter.cutoff"),
-    (["update.learning_rate=0"], "update.learning_rate"),
-    (["plant.name=external", "plant.n=0", "plant.l=1", "plant.m=1", "uncertainty.output_noise=0.1"], "uncertainty"),
-    (["uncertainty.output_noise=[]"], "uncertainty.output_noise"),  # a wrong length is wrong with every model off too
-    (["uncertainty.output_noise=[0, 0, 0]"], "uncertainty.output_noise"),
-    (["plant.name=mimo_linear", "designs=[poilc]", "uncertainty.process_noise=[0, 0, 0, 0, 0]"], "uncertainty.process_noise"),
-    (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftRaises"], "uncertainty.drift"),
-    (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftedReturnsJunk"], "uncertainty.drift"),
-    (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftMissingAttribute"], "uncertainty.drift"),
-    (["update.q_filter.cutoff=1e-9"], "update.q_filter.cutoff"),
-])
+@pytest.mark.parametrize(
+    "sets,named",
+    [
+        (["uncertainty.output_noise=-0.1"], "uncertainty.output_noise"),
+        (["uncertainty.process_noise=[0.1]"], "uncertainty.process_noise"),
+        (["uncertainty.x0_std=[0.1, 0.1, 0.1]"], "uncertainty.x0_std"),
+        (["uncertainty.drift=-0.5"], "uncertainty.drift"),
+        (["uncertainty.drift=0.1", "plant.name=tests.bad_plants:NoDriftPlant"], "uncertainty.drift"),
+        (["uncertainty.repeating_disturbance.to=input"], "uncertainty.repeating_disturbance.to"),
+        (["update.q_filter.cutoff=1.0"], "update.q_filter.cutoff"),
+        (["update.learning_rate=0"], "update.learning_rate"),
+        (["plant.name=external", "plant.n=0", "plant.l=1", "plant.m=1", "uncertainty.output_noise=0.1"], "uncertainty"),
+        (
+            ["uncertainty.output_noise=[]"],
+            "uncertainty.output_noise",
+        ),  # a wrong length is wrong with every model off too
+        (["uncertainty.output_noise=[0, 0, 0]"], "uncertainty.output_noise"),
+        (
+            ["plant.name=mimo_linear", "designs=[poilc]", "uncertainty.process_noise=[0, 0, 0, 0, 0]"],
+            "uncertainty.process_noise",
+        ),
+        (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftRaises"], "uncertainty.drift"),
+        (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftedReturnsJunk"], "uncertainty.drift"),
+        (["uncertainty.drift=0.01", "plant.name=tests.bad_plants:DriftMissingAttribute"], "uncertainty.drift"),
+        (["update.q_filter.cutoff=1e-9"], "update.q_filter.cutoff"),
+    ],
+)
 def test_a_bad_uncertainty_or_update_parameter_is_refused_naming_the_key_and_writes_nothing(tmp_path, sets, named):
     out = tmp_path / "run"
     proc = cli("run", "--out", str(out), "--log-only", "--no-progress", *[a for s in sets for a in ("--set", s)])
@@ -434,22 +509,47 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
     def other_noise(rec):
         real = rec.uncertainty
         v = real.v * 1.5
-        trial = dataclasses.replace(rec.trial, y=real.y_true + v[1:], y0=real.y0_true + v[0], e=rec.trial.r - (real.y_true + v[1:]))
+        trial = dataclasses.replace(
+            rec.trial, y=real.y_true + v[1:], y0=real.y0_true + v[0], e=rec.trial.r - (real.y_true + v[1:])
+        )
         return dataclasses.replace(rec, trial=trial, uncertainty=dataclasses.replace(real, v=v))
 
     assert cli("check", str(noisy)).returncode == 0
     bad = cli("check", str(forged(noisy, "forged", other_noise)))
-    assert bad.returncode == 1 and "trial 2: the logged uncertainty (v) is not what the run's seed draws" in bad.stdout, bad.stdout
-    bad = cli("check", str(forged(noisy, "rescaled", lambda rec: dataclasses.replace(
-        rec, uncertainty=dataclasses.replace(rec.uncertainty, scale=1.5)))))
+    assert (
+        bad.returncode == 1 and "trial 2: the logged uncertainty (v) is not what the run's seed draws" in bad.stdout
+    ), bad.stdout
+    bad = cli(
+        "check",
+        str(
+            forged(
+                noisy,
+                "rescaled",
+                lambda rec: dataclasses.replace(rec, uncertainty=dataclasses.replace(rec.uncertainty, scale=1.5)),
+            )
+        ),
+    )
     assert bad.returncode == 1 and "trial 2: the logged uncertainty (scale) is not what" in bad.stdout, bad.stdout
-    bad = cli("check", str(forged(noisy, "y0", lambda rec: dataclasses.replace(
-        rec, trial=dataclasses.replace(rec.trial, y0=rec.uncertainty.y0_true)))))
-    assert bad.returncode == 1 and "trial 2: the trial is not its true output plus the logged noise" in bad.stdout, bad.stdout
+    bad = cli(
+        "check",
+        str(
+            forged(
+                noisy,
+                "y0",
+                lambda rec: dataclasses.replace(rec, trial=dataclasses.replace(rec.trial, y0=rec.uncertainty.y0_true)),
+            )
+        ),
+    )
+    assert bad.returncode == 1 and "trial 2: the trial is not its true output plus the logged noise" in bad.stdout, (
+        bad.stdout
+    )
     donor = read_log(noisy / "ptype.mcap").trials[2].uncertainty
     clean = run_dir(tmp_path, "clean", "designs=[ptype]", trials=4)
     bad = cli("check", str(forged(clean, "injected", lambda rec: dataclasses.replace(rec, uncertainty=donor))))
-    assert bad.returncode == 1 and "trial 2 has an uncertainty realisation, but every uncertainty.* model of the run is off" in bad.stdout
+    assert (
+        bad.returncode == 1
+        and "trial 2 has an uncertainty realisation, but every uncertainty.* model of the run is off" in bad.stdout
+    )
 
 
 def test_the_timeline_of_a_noisy_run_shows_the_true_output_beside_the_measured(noisy):
@@ -465,16 +565,30 @@ def test_the_timeline_of_a_noisy_run_shows_the_true_output_beside_the_measured(n
 
 
 def test_a_drift_that_fails_on_a_later_trial_ends_that_design_naming_the_trial(tmp_path):
-    config, source = load_config(None, [f"out={tmp_path / 'run'}", "trials=5", "designs=[ptype, poilc]",
-                                        "plant.name=tests.bad_plants:DriftFailsLate", "uncertainty.drift=0.01"])
+    config, source = load_config(
+        None,
+        [
+            f"out={tmp_path / 'run'}",
+            "trials=5",
+            "designs=[ptype, poilc]",
+            "plant.name=tests.bad_plants:DriftFailsLate",
+            "uncertainty.drift=0.01",
+        ],
+    )
     with pytest.raises(Exception) as refused:  # the last trial's plant is tried before anything is written
         run(config, source, show_progress=False)
     assert "uncertainty.drift" in str(refused.value) and not (tmp_path / "run").exists()
 
 
 def test_a_run_with_the_q_filter_on_the_whole_input_passes_check(tmp_path):
-    out = run_dir(tmp_path, "input", "designs=[ptype, poilc]", "update.q_filter.cutoff=0.7",
-                  "update.q_filter.target=input", trials=3)
+    out = run_dir(
+        tmp_path,
+        "input",
+        "designs=[ptype, poilc]",
+        "update.q_filter.cutoff=0.7",
+        "update.q_filter.target=input",
+        trials=3,
+    )
     assert cli("analyse", str(out)).returncode == 0
     metrics = pl.read_parquet(out / "metrics.parquet")
     assert metrics["contraction_model"].null_count() == metrics.height  # no theorem checks: the update is not u + L e
@@ -499,7 +613,18 @@ def test_a_run_made_before_the_new_sections_is_resumed_and_extended_with_their_d
     meta[PARAMS_DIGEST] = params_digest(manifest["params"])
     LogWriter.rewrite(out / "ptype.mcap", "ptype", meta, log.trials)
     assert cli("check", str(out)).returncode == 0
-    ext = cli("run", "--resume", "--out", str(out), "--log-only", "--no-progress", "--set", "trials=4", "--set", "designs=[ptype]")
+    ext = cli(
+        "run",
+        "--resume",
+        "--out",
+        str(out),
+        "--log-only",
+        "--no-progress",
+        "--set",
+        "trials=4",
+        "--set",
+        "designs=[ptype]",
+    )
     assert ext.returncode == 0, ext.stderr
     assert len(read_log(out / "ptype.mcap").trials) == 4
 
@@ -513,10 +638,18 @@ def test_check_against_compares_the_uncertainty_too(tmp_path, noisy):
     copy = tmp_path / "copy"
     shutil.copytree(noisy, copy)
     log = read_log(copy / "ptype.mcap")
-    records = [dataclasses.replace(r, uncertainty=dataclasses.replace(r.uncertainty, y_true=r.uncertainty.y_true + 0.5))
-               if r.trial.trial == 2 else r for r in log.trials]
-    LogWriter.rewrite(copy / "ptype.mcap", "ptype", {k: v for k, v in log.metadata.items()
-                                                      if k not in ("format_version", "design", "crc32")}, records)
+    records = [
+        dataclasses.replace(r, uncertainty=dataclasses.replace(r.uncertainty, y_true=r.uncertainty.y_true + 0.5))
+        if r.trial.trial == 2
+        else r
+        for r in log.trials
+    ]
+    LogWriter.rewrite(
+        copy / "ptype.mcap",
+        "ptype",
+        {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")},
+        records,
+    )
     found = cli("check", str(copy), "--against", str(noisy))
     assert "design 'ptype': trial 2 differs first in its uncertainty" in found.stdout, found.stdout
 
@@ -543,7 +676,9 @@ def test_a_ruled_design_copies_and_pickles():
 
     wrapped = RuledDesign(Inner(), UpdateRule(learning_rate=0.5))
     assert copy.copy(wrapped).memory == 2 and copy.deepcopy(wrapped).rule.learning_rate == 0.5
-    assert pickle.loads(pickle.dumps(RuledDesign(UpdateRule(), UpdateRule(learning_rate=0.5)))).rule.learning_rate == 0.5
+    assert (
+        pickle.loads(pickle.dumps(RuledDesign(UpdateRule(), UpdateRule(learning_rate=0.5)))).rule.learning_rate == 0.5
+    )
 
 
 # --- the grid figure ----------------------------------------------------------------------------------
@@ -566,8 +701,17 @@ def _stats(points: dict[str, list[float | None]], trials=(20, 99)):
         for trial in trials:
             for d, v in zip(("poilc", "ptype"), values):
                 if v is not None:
-                    rows.append({"point": point, "design": d, "trial": trial, "runs": 4, "rmse_median": v,
-                                 "rmse_q25": v / 2, "rmse_q75": v * 2})
+                    rows.append(
+                        {
+                            "point": point,
+                            "design": d,
+                            "trial": trial,
+                            "runs": 4,
+                            "rmse_median": v,
+                            "rmse_q25": v / 2,
+                            "rmse_q75": v * 2,
+                        }
+                    )
     return pl.DataFrame(rows)
 
 
@@ -583,5 +727,20 @@ def test_the_grid_figure_draws_medians_and_bands_per_design_and_marks_a_point_no
     assert lines["POILC (median, 4 runs)"].get_ydata().tolist() == [0.01, 0.02]
     assert [t.get_text() for t in ax.texts] == ["no run reached this trial"]
     assert ax.get_xlim()[1] >= 1
-    assert fig_grid(_stats({"s=0": [0.1, 1.0], "s=1": [0.2, 1.0]}, trials=(20,)), grid_axis({"s=0": {"s": 0}, "s=1": {"s": 1}})).axes[0].get_title() == "trial 20 (the last)"
-    assert len(fig_grid(_stats({"s=0": [0.1, 1.0], "s=1": [0.2, 1.0]}, trials=(20,)), grid_axis({"s=0": {"s": 0}, "s=1": {"s": 1}})).axes) == 1
+    assert (
+        fig_grid(
+            _stats({"s=0": [0.1, 1.0], "s=1": [0.2, 1.0]}, trials=(20,)), grid_axis({"s=0": {"s": 0}, "s=1": {"s": 1}})
+        )
+        .axes[0]
+        .get_title()
+        == "trial 20 (the last)"
+    )
+    assert (
+        len(
+            fig_grid(
+                _stats({"s=0": [0.1, 1.0], "s=1": [0.2, 1.0]}, trials=(20,)),
+                grid_axis({"s=0": {"s": 0}, "s=1": {"s": 1}}),
+            ).axes
+        )
+        == 1
+    )

@@ -15,9 +15,9 @@ pl = pytest.importorskip("polars")
 
 from rerun.chunk import RrdReader  # noqa: E402
 
+from pipeline.analysis.tables import metrics  # noqa: E402
 from pipeline.outputs import timeline as view  # noqa: E402
 from pipeline.outputs import viewer  # noqa: E402
-from pipeline.analysis.tables import metrics  # noqa: E402
 from pipeline.store.rundir import read_run  # noqa: E402
 from stages.design import toeplitz  # noqa: E402
 
@@ -69,8 +69,11 @@ def tensor_at(chunks, entity, trial, name="Tensor:data"):
     raise AssertionError(f"{entity}: no tensor at trial {trial}")
 
 
-_MESSAGE = re.compile(r"^StoreInfo \{\n\s+store_id: StoreId\(\n\s+(?P<info>\w+),"
-                      r"|^Chunk\((?P<chunk>[^)\s]+)\)|^(?P<activation>BlueprintActivationCommand\(.*\))$", re.M)
+_MESSAGE = re.compile(
+    r"^StoreInfo \{\n\s+store_id: StoreId\(\n\s+(?P<info>\w+),"
+    r"|^Chunk\((?P<chunk>[^)\s]+)\)|^(?P<activation>BlueprintActivationCommand\(.*\))$",
+    re.M,
+)
 
 
 def rrd_messages(path):
@@ -90,8 +93,13 @@ def rrd_messages(path):
         stores = {kind: set() for kind in ("recording", "blueprint")}
         for entry in reader.recordings() + reader.blueprints():
             stores[entry.kind] |= {chunk.id for chunk in reader.stream(store=entry).to_chunks()}
-    out = subprocess.run([str(viewer.rerun_executable()), "rrd", "print", str(path)],
-                         capture_output=True, text=True, timeout=120, check=True).stdout
+    out = subprocess.run(
+        [str(viewer.rerun_executable()), "rrd", "print", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
     messages = []
     for m in _MESSAGE.finditer(out):
         if m["info"]:
@@ -197,8 +205,9 @@ def test_values_round_trip(run, written):
     N = poilc.trial.y.shape[0]
     np.testing.assert_array_equal(tensor_at(chunks, "poilc/profile/y", 2, "BarChart:values"), poilc.trial.y[:, 0])
     np.testing.assert_array_equal(tensor_at(chunks, "poilc/profile/y", None, "BarChart:abscissa"), np.arange(1, N + 1))
-    np.testing.assert_array_equal(tensor_at(chunks, "ddpilc/model/G", 3, "BarChart:values"),
-                                  logs["ddpilc"].trials[3].model.G)
+    np.testing.assert_array_equal(
+        tensor_at(chunks, "ddpilc/model/G", 3, "BarChart:values"), logs["ddpilc"].trials[3].model.G
+    )
 
 
 def test_recording_and_blueprint(run, written, tmp_path):
@@ -215,8 +224,14 @@ def test_recording_and_blueprint(run, written, tmp_path):
             if name.startswith(("ViewBlueprint:", "ViewContents:", "TimePanelBlueprint:")):
                 bp.setdefault(name, []).extend(batch.column(name).to_pylist())
     names = {n for cell in bp["ViewBlueprint:display_name"] for n in cell}
-    assert {"log10 RMSE per trial", "POILC y vs r over t (current trial)",
-            "POILC A_k", "POILC G_k", "POILC L_k", "POILC plant Jacobian"} <= names
+    assert {
+        "log10 RMSE per trial",
+        "POILC y vs r over t (current trial)",
+        "POILC A_k",
+        "POILC G_k",
+        "POILC L_k",
+        "POILC plant Jacobian",
+    } <= names
     queries = {q for cell in bp["ViewContents:query"] for q in cell}
     assert "+ /ddpilc/metrics_log10/rmse" in queries and "+ /poilc/profile/y" in queries
     assert bp["TimePanelBlueprint:timeline"] == [["trial"]]
@@ -280,15 +295,21 @@ def test_metrics_are_logged_generically(run, tmp_path):
 
 
 def test_tensor_array_equals_rerun_encoding():
-    from rerun.encodings import TensorDataBatch
     import pyarrow as pa
+    from rerun.encodings import TensorDataBatch
 
     rng = np.random.default_rng(0)
-    for stack in (rng.normal(size=(3, 4, 5)), rng.normal(size=(2, 3)), rng.normal(size=(2, 3, 1, 1)),
-                  rng.normal(size=(3, 2)).astype(np.float32), rng.normal(size=(2, 5)) > 0):
+    for stack in (
+        rng.normal(size=(3, 4, 5)),
+        rng.normal(size=(2, 3)),
+        rng.normal(size=(2, 3, 1, 1)),
+        rng.normal(size=(3, 2)).astype(np.float32),
+        rng.normal(size=(2, 5)) > 0,
+    ):
         ours = view._tensor_array(stack)
-        ref = pa.concat_arrays([TensorDataBatch(m.astype(np.uint8) if m.dtype == bool else m).as_arrow_array()
-                                for m in stack])
+        ref = pa.concat_arrays(
+            [TensorDataBatch(m.astype(np.uint8) if m.dtype == bool else m).as_arrow_array() for m in stack]
+        )
         assert ours.type == ref.type and ours.equals(ref)
 
 
@@ -361,10 +382,27 @@ def test_multi_channel_signals_get_one_entity_per_channel(tmp_path):
     records = []
     for k in range(3):
         y, r = rng.normal(size=(N, m)), rng.normal(size=(N, m))
-        trial = Trial(trial=k, u=rng.normal(size=(N, l)), x=rng.normal(size=(N + 1, n)), y0=np.zeros(m), y=y, r=r,
-                      e=r - y, fx=rng.normal(size=(N, n, n)), fu=rng.normal(size=(N, n, l)), hx=rng.normal(size=(N, m, n)), jacobian_method="analytic")
-        records.append(TrialRecord(trial=trial, model=PTypeModel(trial=k), gain=PTypeGain(trial=k, alpha=0.1, shift=1),
-                                   input=NextInput(trial=k, u=np.zeros((N, l)))))
+        trial = Trial(
+            trial=k,
+            u=rng.normal(size=(N, l)),
+            x=rng.normal(size=(N + 1, n)),
+            y0=np.zeros(m),
+            y=y,
+            r=r,
+            e=r - y,
+            fx=rng.normal(size=(N, n, n)),
+            fu=rng.normal(size=(N, n, l)),
+            hx=rng.normal(size=(N, m, n)),
+            jacobian_method="analytic",
+        )
+        records.append(
+            TrialRecord(
+                trial=trial,
+                model=PTypeModel(trial=k),
+                gain=PTypeGain(trial=k, alpha=0.1, shift=1),
+                input=NextInput(trial=k, u=np.zeros((N, l))),
+            )
+        )
     log = DesignLog(path=tmp_path / "mimo.mcap", metadata={"design": "mimo"}, trials=records)
     frame = pl.DataFrame({"design": ["mimo"] * 3, "trial": [0, 1, 2], "rmse": [1.0, 0.5, 0.25]})
     chunks, _ = read_rrd(view.write_rrd(tmp_path, {"mimo": log}, frame, tmp_path / "mimo.rrd", manifest={}))
@@ -383,8 +421,9 @@ def test_the_blueprint_comes_before_the_data(written):
     messages = rrd_messages(path)
     assert_blueprint_first(messages)
     # every message of the recording is there (the same chunks the reader decodes)
-    assert sum(1 for kind, store, *_ in messages if kind == "chunk" and store == "recording") == \
-        len(reader.stream().to_chunks())
+    assert sum(1 for kind, store, *_ in messages if kind == "chunk" and store == "recording") == len(
+        reader.stream().to_chunks()
+    )
 
 
 def test_the_order_check_sees_a_blueprint_sent_last(tmp_path):
@@ -393,8 +432,11 @@ def test_the_order_check_sees_a_blueprint_sent_last(tmp_path):
 
     rec = rr.RecordingStream("order-check", recording_id="00000000-0000-4000-8000-000000000001", send_properties=False)
     rec.save(tmp_path / "late.rrd")
-    rec.send_columns("a/s", indexes=[rr.TimeColumn("trial", sequence=np.arange(3))],
-                     columns=rr.Scalars.columns(scalars=np.arange(3.0)))
+    rec.send_columns(
+        "a/s",
+        indexes=[rr.TimeColumn("trial", sequence=np.arange(3))],
+        columns=rr.Scalars.columns(scalars=np.arange(3.0)),
+    )
     rec.flush()
     rec.send_blueprint(rrb.Blueprint(rrb.TimeSeriesView(origin="a")), make_active=False, make_default=True)
     rec.flush()
@@ -404,8 +446,15 @@ def test_the_order_check_sees_a_blueprint_sent_last(tmp_path):
 
 
 #: the metrics columns of checks that need the plant's Jacobian: null for a measured trial
-BOUND_COLUMNS = ("contraction_plant", "contraction_plant_input", "model_error_jacobian", "product_42",
-                 "product_50", "norm_J", "norm_d_tilde")
+BOUND_COLUMNS = (
+    "contraction_plant",
+    "contraction_plant_input",
+    "model_error_jacobian",
+    "product_42",
+    "product_50",
+    "norm_J",
+    "norm_d_tilde",
+)
 
 
 @pytest.fixture(scope="module")
@@ -431,9 +480,11 @@ def measured(run, tmp_path_factory):
     # the campaign's metrics: the bound-check columns null (of type Null, as analyse writes them when
     # no trial has a value), and one numeric column null for some trials only
     rows = frame.filter(pl.col("design").is_in(list(decoded)))
-    rows = rows.with_columns(*(pl.lit(None, dtype=pl.Null).alias(c) for c in BOUND_COLUMNS if c in rows.columns),
-                             all_null=pl.lit(None, dtype=pl.Float64),
-                             J=pl.when(pl.col("trial") % 2 == 0).then(pl.col("J")).otherwise(None))
+    rows = rows.with_columns(
+        *(pl.lit(None, dtype=pl.Null).alias(c) for c in BOUND_COLUMNS if c in rows.columns),
+        all_null=pl.lit(None, dtype=pl.Float64),
+        J=pl.when(pl.col("trial") % 2 == 0).then(pl.col("J")).otherwise(None),
+    )
     assert rows.schema["norm_J"] == pl.Null
     path = view.write_rrd(out, decoded, rows, out / "run.rrd", manifest=manifest)
     return decoded, rows, path
@@ -468,4 +519,6 @@ def test_null_metric_columns_of_measured_trials(measured):
         if design == "poilc":  # J null for the odd trials: only the others logged
             assert expected and scalar_rows(chunks, "poilc/metrics/J") == expected
             assert {k for k, _ in scalar_rows(chunks, "poilc/metrics_log10/J")} == {k for k, _ in expected}
-        assert sorted(column(chunks, f"{design}/metrics/rmse", "trial")) == [r.trial.trial for r in decoded[design].trials]
+        assert sorted(column(chunks, f"{design}/metrics/rmse", "trial")) == [
+            r.trial.trial for r in decoded[design].trials
+        ]

@@ -42,8 +42,8 @@ envelope of every logged product.  The condition is reported to hold when
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
@@ -51,9 +51,21 @@ from pipeline.analysis.spans import DENSE_MAX, SpanNorms, norm_and_radius, span_
 
 #: per-trial columns this module adds to ``metrics.parquet``
 TRIAL_COLUMNS = (
-    "contraction_model", "contraction_model_rho", "contraction_plant", "contraction_plant_input",
-    "model_error_jacobian", "product_42", "product_50", "norm_G", "norm_d", "norm_L", "norm_J",
-    "norm_d_tilde", "norm_u", "norm_y", "norm_e",
+    "contraction_model",
+    "contraction_model_rho",
+    "contraction_plant",
+    "contraction_plant_input",
+    "model_error_jacobian",
+    "product_42",
+    "product_50",
+    "norm_G",
+    "norm_d",
+    "norm_L",
+    "norm_J",
+    "norm_d_tilde",
+    "norm_u",
+    "norm_y",
+    "norm_e",
 )
 #: the smallest norm used in a logarithm (a product that is exactly zero)
 TINY = 1e-300
@@ -87,8 +99,9 @@ class TrialMatrices:
 KNOWN_COLUMNS = ("norm_G", "norm_L")
 
 
-def _norms_into(out: dict[str, np.ndarray], trials: Sequence["TrialMatrices"], ks: list[int], column: str,
-                matrix) -> None:
+def _norms_into(
+    out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], ks: list[int], column: str, matrix
+) -> None:
     """``out[column][k] = ||matrix(trials[k])||`` for the trials ``ks``: the value a decomposition of
     the design's already gave (:attr:`TrialMatrices.known`, large matrices only), else computed."""
     todo = list(ks)
@@ -104,6 +117,7 @@ def _norms_into(out: dict[str, np.ndarray], trials: Sequence["TrialMatrices"], k
 def _finite_only(fn):
     """``fn`` on the finite matrices of ``stack`` only, NaN for the others (a plant's non-finite
     Jacobian: LAPACK would not converge on it, and its norm is undetermined)."""
+
     def wrapper(stack: list[np.ndarray]) -> np.ndarray:
         finite = [bool(np.all(np.isfinite(M))) for M in stack]
         if all(finite):
@@ -113,6 +127,7 @@ def _finite_only(fn):
         if keep:
             out[keep] = fn([stack[i] for i in keep])
         return out
+
     wrapper.__doc__ = fn.__doc__
     return wrapper
 
@@ -125,8 +140,9 @@ def _norms(stack: list[np.ndarray]) -> np.ndarray:
     return np.array([spectral_norm(M) for M in stack])
 
 
-def per_trial(trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None = None,
-              M50: Sequence[np.ndarray] | None = None) -> dict[str, np.ndarray]:
+def per_trial(
+    trials: Sequence[TrialMatrices], M42: Sequence[np.ndarray] | None = None, M50: Sequence[np.ndarray] | None = None
+) -> dict[str, np.ndarray]:
     """The per-trial columns (:data:`TRIAL_COLUMNS`) but the products, one float per trial (NaN where
     undefined); ``M42``, ``M50``: the matrices ``I - L_k J_k``, ``I - J_k L_k`` when already formed.
     Each quantity of every trial in one batched call for small matrices: those of
@@ -158,12 +174,21 @@ def _model_contraction(out: dict[str, np.ndarray], trials: Sequence[TrialMatrice
         return
     for k in with_model:
         M = identity_minus(trials[k].G, trials[k].L)
-        out["contraction_model"][k], out["contraction_model_rho"][k] = norm_and_radius(M) if np.all(np.isfinite(M)) else (np.nan, np.nan)
+        out["contraction_model"][k], out["contraction_model_rho"][k] = (
+            norm_and_radius(M) if np.all(np.isfinite(M)) else (np.nan, np.nan)
+        )
 
 
 #: the per-trial columns that need the plant's Jacobian ``J_k`` (null for measured trials)
-PLANT_COLUMNS = ("contraction_plant", "contraction_plant_input", "model_error_jacobian", "product_42", "product_50",
-                 "norm_J", "norm_d_tilde")
+PLANT_COLUMNS = (
+    "contraction_plant",
+    "contraction_plant_input",
+    "model_error_jacobian",
+    "product_42",
+    "product_50",
+    "norm_J",
+    "norm_d_tilde",
+)
 #: the note of every check that needs ``J_k`` on measured trials
 NOT_AVAILABLE = "not available: measured trials (plant.name: external) have no plant Jacobian J_k"
 
@@ -187,23 +212,43 @@ def per_trial_without_plant(trials: Sequence[TrialMatrices]) -> dict[str, np.nda
     return out
 
 
-def checks_without_plant(design: str, K: int, u0: np.ndarray, cols: dict[str, np.ndarray], r: np.ndarray,
-                         x0: np.ndarray) -> list[dict]:
+def checks_without_plant(
+    design: str, K: int, u0: np.ndarray, cols: dict[str, np.ndarray], r: np.ndarray, x0: np.ndarray
+) -> list[dict]:
     """The check rows of measured trials: Assumption 1's bounds of the design's own quantities and the
     model's contraction, as :func:`checks` gives them; every row that needs ``J_k`` (``beta_G~``,
     ``beta_d~``, Remarks 1 and 2, the fitted products (42) and (50), the bounds of Theorems 4.1 and
     4.2) present, with ``holds`` null, ``observed`` NaN and the note :data:`NOT_AVAILABLE`."""
-    rows = [row for row in checks(design, K, u0, cols, {}, r, x0)
-            if not row["check"].startswith(("Assumption 1: beta_G~", "Assumption 1: beta_d~"))]
+    rows = [
+        row
+        for row in checks(design, K, u0, cols, {}, r, x0)
+        if not row["check"].startswith(("Assumption 1: beta_G~", "Assumption 1: beta_d~"))
+    ]
     nan = float("nan")
-    for check in ("Assumption 1: beta_G~ = max ||J_k|| (G~_k)", "Assumption 1: beta_d~ = max ||y_k - J_k u_k|| (d~_k)",
-                  "Remark 1: ||I - L_k J_k|| < 1", "Remark 2: ||I - J_k L_k|| < 1",
-                  "(42) fitted: ||prod_(i=j..k) (I - L_i J_i)|| <= C lambda^(k-j)",
-                  "(50) fitted: ||prod_(i=j..k) (I - J_i L_i)|| <= C lambda^(k-j)",
-                  "Theorem 4.1: sup ||u_k|| <= beta_u", "Theorem 4.1: sup ||y_k|| <= beta_y",
-                  "Theorem 4.2: sup ||e_k|| <= beta_e", "Theorem 4.2: lim ||e_k|| <= eq. 52"):
-        rows.append({"design": design, "check": check, "observed": nan, "limit": nan, "holds": None, "margin": nan,
-                     "C": None, "note": NOT_AVAILABLE})
+    for check in (
+        "Assumption 1: beta_G~ = max ||J_k|| (G~_k)",
+        "Assumption 1: beta_d~ = max ||y_k - J_k u_k|| (d~_k)",
+        "Remark 1: ||I - L_k J_k|| < 1",
+        "Remark 2: ||I - J_k L_k|| < 1",
+        "(42) fitted: ||prod_(i=j..k) (I - L_i J_i)|| <= C lambda^(k-j)",
+        "(50) fitted: ||prod_(i=j..k) (I - J_i L_i)|| <= C lambda^(k-j)",
+        "Theorem 4.1: sup ||u_k|| <= beta_u",
+        "Theorem 4.1: sup ||y_k|| <= beta_y",
+        "Theorem 4.2: sup ||e_k|| <= beta_e",
+        "Theorem 4.2: lim ||e_k|| <= eq. 52",
+    ):
+        rows.append(
+            {
+                "design": design,
+                "check": check,
+                "observed": nan,
+                "limit": nan,
+                "holds": None,
+                "margin": nan,
+                "C": None,
+                "note": NOT_AVAILABLE,
+            }
+        )
     return rows
 
 
@@ -223,8 +268,13 @@ def contraction_matrices(trials: Sequence[TrialMatrices]) -> tuple[list[np.ndarr
     return M42, (M42 if same else [identity_minus(t.J, t.L) for t in trials])
 
 
-def products(trials: Sequence[TrialMatrices], M42=None, M50=None, horizon: int | None = None,
-             cols: dict[str, np.ndarray] | None = None) -> dict[str, "SpanNorms"]:
+def products(
+    trials: Sequence[TrialMatrices],
+    M42=None,
+    M50=None,
+    horizon: int | None = None,
+    cols: dict[str, np.ndarray] | None = None,
+) -> dict[str, SpanNorms]:
     """The span norms of conditions (42), ``I - L_i J_i``, and (50), ``I - J_i L_i``: exact up to
     ``horizon`` trials, bounded above beyond (:func:`pipeline.analysis.spans.span_norms`); ``cols``:
     the per-trial columns (:func:`per_trial`) of the same matrices, whose ``||I - L_k J_k||`` and
@@ -241,8 +291,9 @@ def _is_scaled_identity(L: np.ndarray) -> bool:
     return not np.any(L - L[0, 0] * np.eye(L.shape[0]))
 
 
-def design_bounds(design: str, trials: Sequence[TrialMatrices], r: np.ndarray, x0: np.ndarray,
-                  horizon: int | None = None) -> tuple[dict[str, np.ndarray], list[dict]]:
+def design_bounds(
+    design: str, trials: Sequence[TrialMatrices], r: np.ndarray, x0: np.ndarray, horizon: int | None = None
+) -> tuple[dict[str, np.ndarray], list[dict]]:
     """The per-trial columns (with ``product_42``/``product_50``) and the check rows of one design.
 
     Measured trials (a campaign's, ``J`` None: the plant's Jacobian is not known) give the columns
@@ -293,9 +344,11 @@ def span_note(s: SpanNorms) -> str:
     tail = f"worst single span s(0) = {s.worst[0]:.4g}"
     if H >= K:
         return f"lambda from {K} span lengths over {exact} products; {tail}"
-    return (f"lambda from {K} span lengths: spans of 1 to {H} trials computed exactly ({exact} products), spans of "
-            f"{H + 1} to {K} trials ({bounded} products) bounded above by a sub-multiplicative chain of the exact "
-            f"worst blocks (analysis.horizon = {H}; an upper bound, so C lambda^(k-j) still bounds every product); {tail}")
+    return (
+        f"lambda from {K} span lengths: spans of 1 to {H} trials computed exactly ({exact} products), spans of "
+        f"{H + 1} to {K} trials ({bounded} products) bounded above by a sub-multiplicative chain of the exact "
+        f"worst blocks (analysis.horizon = {H}; an upper bound, so C lambda^(k-j) still bounds every product); {tail}"
+    )
 
 
 def _sup_u(C1: float, lam1: float, beta_u0: float, X: float, K: int) -> float:
@@ -314,8 +367,15 @@ def _sup_e(C2: float, lam2: float, beta_e0: float, Y: float, K: int) -> float:
     return float(max(np.nanmax(values), Y * (C2 / (1 - lam2) + 1)))
 
 
-def checks(design: str, K: int, u0: np.ndarray | None, cols: dict[str, np.ndarray], spans: dict[str, SpanNorms],
-           r: np.ndarray, x0: np.ndarray) -> list[dict]:
+def checks(
+    design: str,
+    K: int,
+    u0: np.ndarray | None,
+    cols: dict[str, np.ndarray],
+    spans: dict[str, SpanNorms],
+    r: np.ndarray,
+    x0: np.ndarray,
+) -> list[dict]:
     """One row per hypothesis and bound of Theorems 4.1 and 4.2 for one design of ``K`` trials
     (``u0``: the lifted input of trial 0).
 
@@ -333,28 +393,61 @@ def checks(design: str, K: int, u0: np.ndarray | None, cols: dict[str, np.ndarra
         elif holds == "undetermined":
             holds = None
         margin = limit - observed if np.isfinite(limit) else (float("inf") if np.isfinite(observed) else float("nan"))
-        rows.append({"design": design, "check": check, "observed": observed, "limit": limit,
-                     "holds": None if holds is None else bool(holds), "margin": float(margin),
-                     "C": None if C is None else float(C), "note": note})
+        rows.append(
+            {
+                "design": design,
+                "check": check,
+                "observed": observed,
+                "limit": limit,
+                "holds": None if holds is None else bool(holds),
+                "margin": float(margin),
+                "C": None if C is None else float(C),
+                "note": note,
+            }
+        )
 
     if not K:
         return rows
     nanmax = lambda a: float(np.nanmax(a)) if np.any(np.isfinite(a)) else float("nan")  # noqa: E731
     beta = {
-        "beta_G": nanmax(cols["norm_G"]), "beta_d": nanmax(cols["norm_d"]), "beta_L": nanmax(cols["norm_L"]),
-        "beta_r": float(np.linalg.norm(r)), "beta_u0": float(np.linalg.norm(u0)), "beta_x0": float(np.linalg.norm(x0)),
-        "beta_G~": nanmax(cols["norm_J"]), "beta_d~": nanmax(cols["norm_d_tilde"]),
+        "beta_G": nanmax(cols["norm_G"]),
+        "beta_d": nanmax(cols["norm_d"]),
+        "beta_L": nanmax(cols["norm_L"]),
+        "beta_r": float(np.linalg.norm(r)),
+        "beta_u0": float(np.linalg.norm(u0)),
+        "beta_x0": float(np.linalg.norm(x0)),
+        "beta_G~": nanmax(cols["norm_J"]),
+        "beta_d~": nanmax(cols["norm_d_tilde"]),
     }
-    what = {"beta_G": "max ||G_k||", "beta_d": "max ||d_k||", "beta_L": "max ||L_k||", "beta_r": "||r||",
-            "beta_u0": "||u_0||", "beta_x0": "||x_0||", "beta_G~": "max ||J_k|| (G~_k)", "beta_d~": "max ||y_k - J_k u_k|| (d~_k)"}
+    what = {
+        "beta_G": "max ||G_k||",
+        "beta_d": "max ||d_k||",
+        "beta_L": "max ||L_k||",
+        "beta_r": "||r||",
+        "beta_u0": "||u_0||",
+        "beta_x0": "||x_0||",
+        "beta_G~": "max ||J_k|| (G~_k)",
+        "beta_d~": "max ||y_k - J_k u_k|| (d~_k)",
+    }
     for name, value in beta.items():
         if np.isnan(value) and name in ("beta_G~", "beta_d~"):  # every design has J_k: it is not finite
-            row(f"Assumption 1: {name} = {what[name]}", value, float("inf"), holds="undetermined",
-                note="undetermined: the plant's Jacobian J_k is not finite on the logged trials")
+            row(
+                f"Assumption 1: {name} = {what[name]}",
+                value,
+                float("inf"),
+                holds="undetermined",
+                note="undetermined: the plant's Jacobian J_k is not finite on the logged trials",
+            )
             continue
         if np.isnan(value):
             continue  # a design without a model has no beta_G, beta_d
-        row(f"Assumption 1: {name} = {what[name]}", value, float("inf"), holds=bool(np.isfinite(value)), note="finite over the logged trials")
+        row(
+            f"Assumption 1: {name} = {what[name]}",
+            value,
+            float("inf"),
+            holds=bool(np.isfinite(value)),
+            note="finite over the logged trials",
+        )
 
     def per_trial_row(check, column, note):
         values = cols[column]
@@ -374,11 +467,20 @@ def checks(design: str, K: int, u0: np.ndarray | None, cols: dict[str, np.ndarra
         env = fit_envelope(s.worst)
         fits[label] = env
         ok = bool(env.lam < 1) if K >= 2 and np.isfinite(env.lam) else "undetermined"
-        row(f"({label}) fitted: ||prod_(i=j..k) (I - {'L_i J_i' if label == '42' else 'J_i L_i'})|| <= C lambda^(k-j)",
-            env.lam, 1.0, holds=ok, C=env.C,
-            note=("undetermined: a decay rate needs at least 2 trials" if K < 2 else
-                  "undetermined: a product is not finite (the plant's Jacobian J_k, or L_k, is not finite)"
-                  if not np.isfinite(env.lam) else span_note(s)))
+        row(
+            f"({label}) fitted: ||prod_(i=j..k) (I - {'L_i J_i' if label == '42' else 'J_i L_i'})|| <= C lambda^(k-j)",
+            env.lam,
+            1.0,
+            holds=ok,
+            C=env.C,
+            note=(
+                "undetermined: a decay rate needs at least 2 trials"
+                if K < 2
+                else "undetermined: a product is not finite (the plant's Jacobian J_k, or L_k, is not finite)"
+                if not np.isfinite(env.lam)
+                else span_note(s)
+            ),
+        )
 
     if not spans:  # measured trials: no product of the plant's matrices (checks_without_plant)
         return rows
@@ -389,17 +491,29 @@ def checks(design: str, K: int, u0: np.ndarray | None, cols: dict[str, np.ndarra
     e42, e50 = fits["42"], fits["50"]
     if e42.lam < 1:
         beta_u = _sup_u(e42.C, e42.lam, beta["beta_u0"], X, K)
-        row("Theorem 4.1: sup ||u_k|| <= beta_u", observed_u, beta_u, note="beta_u from eq. 47 with (C1, lambda1) of (42)")
+        row(
+            "Theorem 4.1: sup ||u_k|| <= beta_u",
+            observed_u,
+            beta_u,
+            note="beta_u from eq. 47 with (C1, lambda1) of (42)",
+        )
         beta_y = beta["beta_G~"] * beta_u + beta["beta_d~"]
         row("Theorem 4.1: sup ||y_k|| <= beta_y", observed_y, beta_y, note="beta_y = beta_G~ beta_u + beta_d~ (eq. 48)")
         if e50.lam < 1:
             Y = 2 * beta["beta_G~"] * beta_u + 2 * beta["beta_d~"]
             beta_e0 = beta["beta_r"] + beta["beta_G~"] * beta_u + beta["beta_d~"]
             beta_e = _sup_e(e50.C, e50.lam, beta_e0, Y, K)
-            row("Theorem 4.2: sup ||e_k|| <= beta_e", observed_e, beta_e, note="beta_e from eq. 57 with (C2, lambda2) of (50)")
+            row(
+                "Theorem 4.2: sup ||e_k|| <= beta_e",
+                observed_e,
+                beta_e,
+                note="beta_e from eq. 57 with (C2, lambda2) of (50)",
+            )
             limit = Y * (e50.C / (1 - e50.lam) + 1)
-            row("Theorem 4.2: lim ||e_k|| <= eq. 52", float(cols["norm_e"][-1]), limit,
-                note=f"observed: ||e_k|| of the last logged trial {K - 1}")
+            row(
+                "Theorem 4.2: lim ||e_k|| <= eq. 52",
+                float(cols["norm_e"][-1]),
+                limit,
+                note=f"observed: ||e_k|| of the last logged trial {K - 1}",
+            )
     return rows
-
-

@@ -97,11 +97,20 @@ def _plain(value):
 
 def save(run_dir: Path, state: DesignState) -> None:
     """Write ``state`` as the design's cache file (atomically)."""
-    meta = {"format": CACHE_FORMAT, "version": code_version(), "design": state.design, "horizon": state.horizon,
-            "context": state.context,
-            "digests": state.digests, "rows": state.rows, "same": state.same, "plant": state.plant,
-            "spans": None if state.spans is None else
-            {label: {"exact": s.exact_spans, "running": s.running is not None} for label, s in state.spans.items()}}
+    meta = {
+        "format": CACHE_FORMAT,
+        "version": code_version(),
+        "design": state.design,
+        "horizon": state.horizon,
+        "context": state.context,
+        "digests": state.digests,
+        "rows": state.rows,
+        "same": state.same,
+        "plant": state.plant,
+        "spans": None
+        if state.spans is None
+        else {label: {"exact": s.exact_spans, "running": s.running is not None} for label, s in state.spans.items()},
+    }
     arrays = {"meta": np.frombuffer(json.dumps(meta, default=_plain).encode(), dtype=np.uint8)}
     arrays.update({f"signal_{k}": v for k, v in state.signals.items()})
     if state.x0 is not None:
@@ -137,8 +146,13 @@ def load(run_dir: Path, design: str, horizon: int, context: str = "") -> DesignS
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
         meta = json.loads(arrays.pop("meta").tobytes())
-        if (meta.get("format") != CACHE_FORMAT or meta.get("version") != code_version() or meta.get("design") != design
-                or meta.get("horizon") != horizon or meta.get("context") != context):
+        if (
+            meta.get("format") != CACHE_FORMAT
+            or meta.get("version") != code_version()
+            or meta.get("design") != design
+            or meta.get("horizon") != horizon
+            or meta.get("context") != context
+        ):
             return None
         K = len(meta["digests"])
         spans = None
@@ -148,15 +162,29 @@ def load(run_dir: Path, design: str, horizon: int, context: str = "") -> DesignS
                 first, worst, argmax = (arrays[f"{a}_{label}"] for a in ("first", "worst", "argmax"))
                 if not len(first) == len(worst) == len(argmax) == K or not 0 <= int(info["exact"]) <= K:
                     return None
-                spans[label] = SpanNorms(first=first, worst=worst, argmax=argmax, exact=int(info["exact"]),
-                                         running=arrays[f"running_{label}"] if info["running"] else None,
-                                         groups=arrays.get(f"groups_{label}"))
-        signals = {k[len("signal_"):]: v for k, v in arrays.items() if k.startswith("signal_")}
+                spans[label] = SpanNorms(
+                    first=first,
+                    worst=worst,
+                    argmax=argmax,
+                    exact=int(info["exact"]),
+                    running=arrays[f"running_{label}"] if info["running"] else None,
+                    groups=arrays.get(f"groups_{label}"),
+                )
+        signals = {k[len("signal_") :]: v for k, v in arrays.items() if k.startswith("signal_")}
         if len(meta["rows"]) != K or any(len(v) != K for v in signals.values()):
             return None
-        return DesignState(design=design, horizon=horizon, digests=list(meta["digests"]), rows=meta["rows"],
-                           signals=signals, x0=arrays.get("x0"), spans=spans, same=bool(meta["same"]),
-                           plant=bool(meta["plant"]), context=context)
+        return DesignState(
+            design=design,
+            horizon=horizon,
+            digests=list(meta["digests"]),
+            rows=meta["rows"],
+            signals=signals,
+            x0=arrays.get("x0"),
+            spans=spans,
+            same=bool(meta["same"]),
+            plant=bool(meta["plant"]),
+            context=context,
+        )
     except (ValueError, KeyError, TypeError, OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError):
         return None
     except Exception:  # zipfile's BadZipFile and the like: a damaged cache is only a cache

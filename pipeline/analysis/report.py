@@ -3,7 +3,8 @@ a sweep's summary, and the order in which designs are shown."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -62,8 +63,19 @@ def run_summary(tables) -> str:
     from pipeline.analysis.report import SUMMARY_TRIALS
 
     frame = tables.metrics
-    shown = [c for c in ("rmse", "modelling_error", "modelling_error_ahead", "J",
-                         "contraction_model", "contraction_plant", "product_42") if c in frame.columns]
+    shown = [
+        c
+        for c in (
+            "rmse",
+            "modelling_error",
+            "modelling_error_ahead",
+            "J",
+            "contraction_model",
+            "contraction_plant",
+            "product_42",
+        )
+        if c in frame.columns
+    ]
     trials = set(SUMMARY_TRIALS)
     rows = frame.filter(pl.col("trial").is_in(list(trials))).select("design", "trial", *shown).rows()
     widths = [max(len(c), 10) + 2 for c in shown]
@@ -80,10 +92,12 @@ def run_summary(tables) -> str:
         held = sub.filter(pl.col("holds") == True).height  # noqa: E712
         unavailable = sub.filter(pl.col("note").str.starts_with("not available")).height
         undetermined = sub.height - held - len(failed) - unavailable
-        lines.append(f"{design}: {held} of {sub.height} bound checks hold"
-                     + (f", {undetermined} undetermined" if undetermined else "")
-                     + (f", {unavailable} not available (measured trials: no plant Jacobian)" if unavailable else "")
-                     + (f"; fails: {'; '.join(failed)}" if failed else ""))
+        lines.append(
+            f"{design}: {held} of {sub.height} bound checks hold"
+            + (f", {undetermined} undetermined" if undetermined else "")
+            + (f", {unavailable} not available (measured trials: no plant Jacobian)" if unavailable else "")
+            + (f"; fails: {'; '.join(failed)}" if failed else "")
+        )
     return "\n".join(lines)
 
 
@@ -108,8 +122,11 @@ def sweep_summary(tables: SweepTables, trials=(0, 5, 10, 20, 50, 99)) -> str:
             for t in shown:
                 row = sub.filter(pl.col("trial") == t)
                 r = row.row(0, named=True) if row.height else None
-                cells.append("-" if r is None or r["rmse_median"] is None
-                             else f"{r['rmse_median']:.3e} [{r['rmse_q25']:.2e}, {r['rmse_q75']:.2e}]")
+                cells.append(
+                    "-"
+                    if r is None or r["rmse_median"] is None
+                    else f"{r['rmse_median']:.3e} [{r['rmse_q25']:.2e}, {r['rmse_q75']:.2e}]"
+                )
             lines.append(f"{design} ({int(sub['runs'].max())} runs)".ljust(24) + "".join(f"{c:>32}" for c in cells))
     b = tables.bounds
     if b.height:
@@ -117,8 +134,11 @@ def sweep_summary(tables: SweepTables, trials=(0, 5, 10, 20, 50, 99)) -> str:
         for (point,), frame in b.group_by("point", maintain_order=True):
             for design in ordered_designs(frame["design"].to_list()):
                 sub = frame.filter(pl.col("design") == design)
-                shown = [f"{short_check(r['check'])} {_share(r['share_held'])}" for r in sub.iter_rows(named=True)
-                         if not r["check"].startswith("Assumption 1")]
+                shown = [
+                    f"{short_check(r['check'])} {_share(r['share_held'])}"
+                    for r in sub.iter_rows(named=True)
+                    if not r["check"].startswith("Assumption 1")
+                ]
                 lines.append(f"  {(point + ' ') if point else ''}{design}: " + "; ".join(shown))
     return "\n".join(lines)
 

@@ -11,11 +11,10 @@ applies it to ``I - L_k J_k`` and ``I - J_k L_k``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
-
 
 #: above this matrix size the products of the span norms are formed one chain at a time
 #: (memory ``O(n^2)`` instead of ``O(K n^2)``), norms are the square root of the largest
@@ -82,8 +81,21 @@ def spectral_radius(M: np.ndarray) -> float:
     from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
     try:
-        return float(np.max(np.abs(eigs(M, k=1, which="LM", tol=ARPACK_TOL, maxiter=ARPACK_MAXITER,
-                                        return_eigenvectors=False, v0=np.ones(M.shape[0])))))
+        return float(
+            np.max(
+                np.abs(
+                    eigs(
+                        M,
+                        k=1,
+                        which="LM",
+                        tol=ARPACK_TOL,
+                        maxiter=ARPACK_MAXITER,
+                        return_eigenvectors=False,
+                        v0=np.ones(M.shape[0]),
+                    )
+                )
+            )
+        )
     except ArpackNoConvergence:
         return float("nan")
 
@@ -261,8 +273,9 @@ def frobenius(P: np.ndarray) -> np.ndarray:
 
 
 def _nan_spans(K: int, horizon: int | None = None) -> SpanNorms:
-    return SpanNorms(first=np.full(K, np.nan), worst=np.full(K, np.nan), argmax=np.zeros(K, dtype=int),
-                     exact=_horizon(K, horizon))
+    return SpanNorms(
+        first=np.full(K, np.nan), worst=np.full(K, np.nan), argmax=np.zeros(K, dtype=int), exact=_horizon(K, horizon)
+    )
 
 
 def span_norms(M: Sequence[np.ndarray], horizon: int | None = None, single: np.ndarray | None = None) -> SpanNorms:
@@ -377,13 +390,13 @@ def chain_bound(groups: np.ndarray, K: int, n: int) -> np.ndarray:
     W = np.maximum.accumulate(logs[::-1], axis=0)[::-1]  # from group g on
     log_b = np.empty((G, K + 1))  # log_b[g, L]: the bound of L factors starting in group g or later
     log_b[:, 0] = 0.0
-    log_b[:, 1:H + 1] = W
+    log_b[:, 1 : H + 1] = W
     steps = np.arange(1, H + 1)
     rest = np.minimum(np.arange(G)[:, None] + steps[None, :] // H, G - 1)
     for L in range(H + 1, K + 1):
         log_b[:, L] = np.min(W + log_b[rest, L - steps], axis=1)
     with np.errstate(over="ignore"):
-        return np.exp(log_b[0, H + 1:])
+        return np.exp(log_b[0, H + 1 :])
 
 
 def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon: int | None) -> SpanNorms:
@@ -404,8 +417,14 @@ def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon:
     K2 = start + len(M)
     S = K2 if horizon is None else int(horizon)  # the size of a group of start trials
     H = min(K2, S)
-    if (spans.running is None or spans.groups is None or K2 < K or start > max(0, K - H + 1)
-            or spans.exact_spans != min(K, H) or (horizon is None and spans.groups.shape[0] > 1)):
+    if (
+        spans.running is None
+        or spans.groups is None
+        or K2 < K
+        or start > max(0, K - H + 1)
+        or spans.exact_spans != min(K, H)
+        or (horizon is None and spans.groups.shape[0] > 1)
+    ):
         raise ValueError("these spans cannot be extended by these matrices")
     if K2 == K:
         return spans
@@ -423,7 +442,11 @@ def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon:
     # the products ending at trial K - 1 of spans 1 .. H - 1 trials, formed from their first factor
     chains = np.empty((0, n, n))
     for t in range(max(start, K - H + 1), K):
-        chains = np.concatenate([np.matmul(M[t - start], chains), M[t - start][None]]) if len(chains) else M[t - start][None].copy()
+        chains = (
+            np.concatenate([np.matmul(M[t - start], chains), M[t - start][None]])
+            if len(chains)
+            else M[t - start][None].copy()
+        )
     for k in range(K, K2):
         Mk = M[k - start]
         running = Mk.copy() if k == 0 else Mk @ running
@@ -447,7 +470,7 @@ def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon:
             value = float(np.linalg.svd(P[None], compute_uv=False)[0, 0])
             if value > best:
                 worst[h], argmax[h] = value, j
-        chains = new[-(H - 1):] if H > 1 else np.empty((0, n, n))
+        chains = new[-(H - 1) :] if H > 1 else np.empty((0, n, n))
     exact = np.array(worst, dtype=float)
     worst_all = np.concatenate([exact, chain_bound(np.minimum(groups, exact[None]), K2, n)])
     argmax_all = np.concatenate([np.array(argmax, dtype=int), np.full(K2 - len(worst), -1, dtype=int)])
@@ -474,7 +497,7 @@ def _span_norms_by_chain(M, H: int, S: int, single: np.ndarray | None = None) ->
     groups = np.full(((K + S - 1) // S, H), -np.inf)
     known = single is not None and len(single) == K
     for j in reversed(range(K)):  # the latest start first: where a campaign's products grow, the worst
-        P = None                   # of a span is found first and the earlier products are proved below it
+        P = None  # of a span is found first and the earlier products are proved below it
         for h in range(K - j if j == 0 else min(K - j, H)):
             P = M[j] if P is None else M[j + h] @ P
             if h >= H:  # j = 0 beyond the horizon: the first products only

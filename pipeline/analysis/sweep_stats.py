@@ -31,8 +31,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-
-
 from pipeline.errors import RunDirError, UserError
 from pipeline.store.sweeps import SWEEP_TABLES
 
@@ -70,8 +68,10 @@ def run_tables(sweep_dir: Path) -> tuple[dict, pl.DataFrame, pl.DataFrame]:
             continue  # nothing of this run counts: not run (yet), foreign, or no design completed
         run_dir = Path(sweep_dir) / name
         parts = name.split("/")  # read_sweep checked the name: a run of the sweep is a directory in it
-        link = next((p for p in (Path(sweep_dir).joinpath(*parts[:i]) for i in range(1, len(parts) + 1))
-                     if p.is_symlink()), None)
+        link = next(
+            (p for p in (Path(sweep_dir).joinpath(*parts[:i]) for i in range(1, len(parts) + 1)) if p.is_symlink()),
+            None,
+        )
         if link is not None:
             raise RunDirError(f"run {name} of the sweep: {link} is a symbolic link, not a directory of the sweep")
         if run_state(run_dir) not in ("complete", "analyse", "failed"):
@@ -81,17 +81,36 @@ def run_tables(sweep_dir: Path) -> tuple[dict, pl.DataFrame, pl.DataFrame]:
         except UserError as exc:  # a damaged log, a directory where a table belongs, ...: name the run
             raise type(exc)(f"run {name} of the sweep: {exc}") from None
         keep = pl.lit(True) if designs is None else pl.col("design").is_in(list(designs))
-        tag = [pl.lit(entry.get("point", "")).alias("point"), pl.lit(int(entry.get("seed_index", 0))).alias("seed_index"),
-               pl.lit(name).alias("run")]
+        tag = [
+            pl.lit(entry.get("point", "")).alias("point"),
+            pl.lit(int(entry.get("seed_index", 0))).alias("seed_index"),
+            pl.lit(name).alias("run"),
+        ]
         present = [c for c in METRICS if c in tables.metrics.columns]
         m = tables.metrics.filter(keep).select("design", "trial", *[pl.col(c).cast(pl.Float64) for c in present])
         m = m.with_columns([pl.lit(None, dtype=pl.Float64).alias(c) for c in METRICS if c not in present])
         metrics.append(m.select(*tag, "design", "trial", *METRICS))
         bounds.append(tables.bounds.filter(keep).select(*tag, "design", "check", pl.col("holds").cast(pl.Boolean)))
-    empty_m = pl.DataFrame(schema={"point": pl.String, "seed_index": pl.Int64, "run": pl.String, "design": pl.String,
-                                   "trial": pl.Int64, **{c: pl.Float64 for c in METRICS}})
-    empty_b = pl.DataFrame(schema={"point": pl.String, "seed_index": pl.Int64, "run": pl.String, "design": pl.String,
-                                   "check": pl.String, "holds": pl.Boolean})
+    empty_m = pl.DataFrame(
+        schema={
+            "point": pl.String,
+            "seed_index": pl.Int64,
+            "run": pl.String,
+            "design": pl.String,
+            "trial": pl.Int64,
+            **{c: pl.Float64 for c in METRICS},
+        }
+    )
+    empty_b = pl.DataFrame(
+        schema={
+            "point": pl.String,
+            "seed_index": pl.Int64,
+            "run": pl.String,
+            "design": pl.String,
+            "check": pl.String,
+            "holds": pl.Boolean,
+        }
+    )
     cast = lambda frames, empty: pl.concat([empty, *[f.cast(empty.schema) for f in frames]], how="vertical")  # noqa: E731
     return record, cast(metrics, empty_m), cast(bounds, empty_b)
 
@@ -105,11 +124,18 @@ def metric_statistics(metrics: pl.DataFrame) -> pl.DataFrame:
     stats = []
     for c in METRICS:
         col = pl.col(c)
-        stats += [col.median().alias(f"{c}_median"),
-                  *[col.quantile(q, interpolation="linear").alias(f"{c}_{name}") for name, q in QUARTILES.items()],
-                  col.min().alias(f"{c}_min"), col.max().alias(f"{c}_max"), col.count().alias(f"{c}_n")]
-    return (metrics.group_by("point", "design", "trial", maintain_order=True)
-            .agg(pl.len().alias("runs"), *stats).sort("point", "design", "trial"))
+        stats += [
+            col.median().alias(f"{c}_median"),
+            *[col.quantile(q, interpolation="linear").alias(f"{c}_{name}") for name, q in QUARTILES.items()],
+            col.min().alias(f"{c}_min"),
+            col.max().alias(f"{c}_max"),
+            col.count().alias(f"{c}_n"),
+        ]
+    return (
+        metrics.group_by("point", "design", "trial", maintain_order=True)
+        .agg(pl.len().alias("runs"), *stats)
+        .sort("point", "design", "trial")
+    )
 
 
 def bound_shares(bounds: pl.DataFrame) -> pl.DataFrame:
@@ -118,11 +144,21 @@ def bound_shares(bounds: pl.DataFrame) -> pl.DataFrame:
 
     held = (pl.col("holds") == True).sum()  # noqa: E712 - null (undetermined) is neither
     failed = (pl.col("holds") == False).sum()  # noqa: E712
-    return (bounds.group_by("point", "design", "check", maintain_order=True)
-            .agg(pl.len().alias("runs"), held.alias("held"), failed.alias("failed"),
-                 pl.col("holds").is_null().sum().alias("undetermined"))
-            .with_columns(pl.when(pl.col("held") + pl.col("failed") > 0)
-                          .then(pl.col("held") / (pl.col("held") + pl.col("failed"))).otherwise(None).alias("share_held")))
+    return (
+        bounds.group_by("point", "design", "check", maintain_order=True)
+        .agg(
+            pl.len().alias("runs"),
+            held.alias("held"),
+            failed.alias("failed"),
+            pl.col("holds").is_null().sum().alias("undetermined"),
+        )
+        .with_columns(
+            pl.when(pl.col("held") + pl.col("failed") > 0)
+            .then(pl.col("held") / (pl.col("held") + pl.col("failed")))
+            .otherwise(None)
+            .alias("share_held")
+        )
+    )
 
 
 def aggregate(sweep_dir: Path) -> SweepTables:
@@ -132,11 +168,27 @@ def aggregate(sweep_dir: Path) -> SweepTables:
     record, metrics, bounds = run_tables(sweep_dir)
     m, b = metric_statistics(metrics), bound_shares(bounds)
     runs = pl.DataFrame(
-        [{"run": name, "point": e.get("point", ""), "seed_index": int(e.get("seed_index", 0)), "status": e.get("status", "pending"),
-          "designs_complete": None if e.get("designs_complete") is None else ",".join(e["designs_complete"]),
-          "error": e.get("error"), "seconds": e.get("seconds")} for name, e in record["runs"].items()],
-        schema={"run": pl.String, "point": pl.String, "seed_index": pl.Int64, "status": pl.String,
-                "designs_complete": pl.String, "error": pl.String, "seconds": pl.Float64},
+        [
+            {
+                "run": name,
+                "point": e.get("point", ""),
+                "seed_index": int(e.get("seed_index", 0)),
+                "status": e.get("status", "pending"),
+                "designs_complete": None if e.get("designs_complete") is None else ",".join(e["designs_complete"]),
+                "error": e.get("error"),
+                "seconds": e.get("seconds"),
+            }
+            for name, e in record["runs"].items()
+        ],
+        schema={
+            "run": pl.String,
+            "point": pl.String,
+            "seed_index": pl.Int64,
+            "status": pl.String,
+            "designs_complete": pl.String,
+            "error": pl.String,
+            "seconds": pl.Float64,
+        },
     )
     return SweepTables(metrics=m, bounds=b, runs=runs)
 
@@ -163,10 +215,20 @@ def sweep_schemas() -> dict[str, dict[str, str]]:
     tag = {"point": pl.String, "seed_index": pl.Int64, "run": pl.String, "design": pl.String}
     metrics = metric_statistics(pl.DataFrame(schema={**tag, "trial": pl.Int64, **{c: pl.Float64 for c in METRICS}}))
     bounds = bound_shares(pl.DataFrame(schema={**tag, "check": pl.String, "holds": pl.Boolean}))
-    runs = {"run": "String", "point": "String", "seed_index": "Int64", "status": "String", "designs_complete": "String",
-            "error": "String", "seconds": "Float64"}
-    return {"sweep_metrics": {c: str(t) for c, t in metrics.schema.items()},
-            "sweep_bounds": {c: str(t) for c, t in bounds.schema.items()}, "sweep_runs": runs}
+    runs = {
+        "run": "String",
+        "point": "String",
+        "seed_index": "Int64",
+        "status": "String",
+        "designs_complete": "String",
+        "error": "String",
+        "seconds": "Float64",
+    }
+    return {
+        "sweep_metrics": {c: str(t) for c, t in metrics.schema.items()},
+        "sweep_bounds": {c: str(t) for c, t in bounds.schema.items()},
+        "sweep_runs": runs,
+    }
 
 
 def sweep_table_problem(name: str, frame, schemas: dict[str, dict[str, str]] | None = None) -> str | None:
@@ -212,10 +274,11 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
         if not why:
             return SweepTables(**frames)
     if why:
-        print(f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
-              "rebuilding the sweep tables from its runs", file=sys.stderr)
+        print(
+            f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
+            "rebuilding the sweep tables from its runs",
+            file=sys.stderr,
+        )
     tables = aggregate(sweep_dir)
     write_sweep_tables(sweep_dir, tables)
     return tables
-
-

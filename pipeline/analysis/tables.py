@@ -42,13 +42,21 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.analysis import bounds as bc, spans as spans_module
+from pipeline.analysis import bounds as bc
+from pipeline.analysis import spans as spans_module
 from pipeline.errors import LogError, RunDirError
 from pipeline.store.atomic import atomic_path
 from pipeline.store.log import DesignLog, TrialRecord
 from pipeline.store.manifest import Manifest, read_manifest
-from pipeline.store.rundir import (SOURCES_KEY, TABLES, finished_designs, read_design, sources_digest, table_path,
-                                    tables_current)
+from pipeline.store.rundir import (
+    SOURCES_KEY,
+    TABLES,
+    finished_designs,
+    read_design,
+    sources_digest,
+    table_path,
+    tables_current,
+)
 from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
 from stages.measure import is_measured
@@ -81,7 +89,9 @@ def true_output(rec: TrialRecord) -> tuple[np.ndarray, np.ndarray]:
     return real.y_true, t.r - real.y_true
 
 
-def lifted_trials(name: str, records: list[TrialRecord], rule: UpdateRule | None = None) -> list[bc.TrialMatrices] | None:
+def lifted_trials(
+    name: str, records: list[TrialRecord], rule: UpdateRule | None = None
+) -> list[bc.TrialMatrices] | None:
     """Each trial's lifted ``G_k``, ``L_k``, ``J_k``, ``d_k`` (None when the design has no ``lifted`` hook, or
     when ``rule``, the run's ``update.*``, filters the whole input: its update is not ``u + L e``).
     ``L_k`` is the learning matrix of the update applied (:meth:`UpdateRule.effective_gain`)."""
@@ -134,8 +144,9 @@ def _large_trial_columns(name: str, records: list[TrialRecord], rule: UpdateRule
     return cols, M42, (M42 if same else M50), plant
 
 
-def design_tables(name: str, log: DesignLog, rule: UpdateRule | None = None,
-                  horizon: int | None = None) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
+def design_tables(
+    name: str, log: DesignLog, rule: UpdateRule | None = None, horizon: int | None = None
+) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
     """The metrics rows, the samples columns and the bound-check rows of one design (``rule``: the run's
     ``update.*``, see :func:`lifted_trials`; the bound checks' spans exact up to ``horizon`` trials,
     all when None)."""
@@ -181,9 +192,13 @@ def _signals(records: list[TrialRecord]) -> dict[str, np.ndarray]:
     """``r``, ``y`` and ``e`` (of the true output), ``y_measured`` (what the design saw) and ``u`` of
     every trial, stacked."""
     true = [true_output(rec) for rec in records]
-    return {"r": np.stack([rec.trial.r for rec in records]), "y": np.stack([y for y, _ in true]),
-            "e": np.stack([e for _, e in true]), "y_measured": np.stack([rec.trial.y for rec in records]),
-            "u": np.stack([rec.trial.u for rec in records])}
+    return {
+        "r": np.stack([rec.trial.r for rec in records]),
+        "y": np.stack([y for y, _ in true]),
+        "e": np.stack([e for _, e in true]),
+        "y_measured": np.stack([rec.trial.y for rec in records]),
+        "u": np.stack([rec.trial.u for rec in records]),
+    }
 
 
 def _no_bound_columns(name: str, rows: list[dict]) -> None:
@@ -195,8 +210,14 @@ def _no_bound_columns(name: str, rows: list[dict]) -> None:
             row.update(dict.fromkeys(bc.TRIAL_COLUMNS))
 
 
-def fresh_state(name: str, records: list[TrialRecord], horizon: int | None, digests: list[str] | None = None,
-                rule: UpdateRule | None = None, context: str = ""):
+def fresh_state(
+    name: str,
+    records: list[TrialRecord],
+    horizon: int | None,
+    digests: list[str] | None = None,
+    rule: UpdateRule | None = None,
+    context: str = "",
+):
     """The analysis of design ``name`` from all its (decoded) trials (``rule``: the run's ``update.*``;
     ``context``: what else the cache is keyed by): a :class:`pipeline.analysis.cache.DesignState`."""
     from pipeline.analysis.cache import DesignState
@@ -229,10 +250,18 @@ def fresh_state(name: str, records: list[TrialRecord], horizon: int | None, dige
     else:
         spans = {}
     _model_fields(rows, records)
-    return DesignState(design=name, horizon=H, digests=list(digests) if digests is not None else [""] * K, rows=rows,
-                       signals=_signals(records) if records else {},
-                       x0=records[0].trial.x[0] if records else None, spans=spans, same=same, plant=plant,
-                       context=context)
+    return DesignState(
+        design=name,
+        horizon=H,
+        digests=list(digests) if digests is not None else [""] * K,
+        rows=rows,
+        signals=_signals(records) if records else {},
+        x0=records[0].trial.x[0] if records else None,
+        spans=spans,
+        same=same,
+        plant=plant,
+        context=context,
+    )
 
 
 def _trial_columns(rows: list[dict], cols: dict[str, np.ndarray]) -> None:
@@ -262,12 +291,12 @@ def extended_state(state, name: str, records: list, digests: list[str], rule: Up
         plant = all(t.J is not None for t in lifted)
         if plant != state.plant or state.spans is None:
             return None
-        new = lifted[K - start:]
+        new = lifted[K - start :]
         if plant:
             M42, M50 = bc.contraction_matrices(lifted)
             if (M50 is M42) != state.same:
                 return None
-            cols = bc.per_trial(new, M42[K - start:], M50[K - start:])
+            cols = bc.per_trial(new, M42[K - start :], M50[K - start :])
             try:
                 spans = {"42": extend_spans(state.spans["42"], M42, start, H)}
                 if not state.same:
@@ -288,8 +317,18 @@ def extended_state(state, name: str, records: list, digests: list[str], rule: Up
     if set(new) != set(state.signals):
         return None
     signals = {k: np.concatenate([state.signals[k], v]) for k, v in new.items()}
-    return DesignState(design=name, horizon=H, digests=list(digests), rows=state.rows + rows, signals=signals,
-                       x0=state.x0, spans=spans, same=state.same, plant=state.plant, context=state.context)
+    return DesignState(
+        design=name,
+        horizon=H,
+        digests=list(digests),
+        rows=state.rows + rows,
+        signals=signals,
+        x0=state.x0,
+        spans=spans,
+        same=state.same,
+        plant=state.plant,
+        context=state.context,
+    )
 
 
 def outputs(state) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
@@ -298,7 +337,9 @@ def outputs(state) -> tuple[list[dict], dict[str, np.ndarray], list[dict]]:
     K = len(rows)
     check_rows: list[dict] = []
     if state.spans is not None and K:
-        cols = {c: np.array([np.nan if row[c] is None else row[c] for row in rows], dtype=float) for c in bc.TRIAL_COLUMNS}
+        cols = {
+            c: np.array([np.nan if row[c] is None else row[c] for row in rows], dtype=float) for c in bc.TRIAL_COLUMNS
+        }
         r, x0, u0 = state.signals["r"][0], state.x0, state.signals["u"][0].reshape(-1)
         if state.plant:
             spans = dict(state.spans)
@@ -347,12 +388,36 @@ class Tables:
     bounds: Any
 
 
-METRICS_SCHEMA = {"design": "String", "trial": "Int64", "rmse": "Float64", "rmse_measured": "Float64", "modelling_error": "Float64",
-                  "modelling_error_ahead": "Float64", "J": "Float64"}
-BOUNDS_SCHEMA = {"design": "String", "check": "String", "observed": "Float64", "limit": "Float64",
-                 "holds": "Boolean", "margin": "Float64", "C": "Float64", "note": "String"}
-SAMPLES_SCHEMA = {"design": "String", "trial": "Int64", "t": "Int64", "channel": "Int64",
-                  "r": "Float64", "y": "Float64", "e": "Float64", "y_measured": "Float64", "u": "Float64"}
+METRICS_SCHEMA = {
+    "design": "String",
+    "trial": "Int64",
+    "rmse": "Float64",
+    "rmse_measured": "Float64",
+    "modelling_error": "Float64",
+    "modelling_error_ahead": "Float64",
+    "J": "Float64",
+}
+BOUNDS_SCHEMA = {
+    "design": "String",
+    "check": "String",
+    "observed": "Float64",
+    "limit": "Float64",
+    "holds": "Boolean",
+    "margin": "Float64",
+    "C": "Float64",
+    "note": "String",
+}
+SAMPLES_SCHEMA = {
+    "design": "String",
+    "trial": "Int64",
+    "t": "Int64",
+    "channel": "Int64",
+    "r": "Float64",
+    "y": "Float64",
+    "e": "Float64",
+    "y_measured": "Float64",
+    "u": "Float64",
+}
 
 
 def _schema(spec: dict[str, str]):
@@ -452,12 +517,19 @@ def assemble(results) -> Tables:
         if samples:
             frame = pl.DataFrame({k: v for k, v in samples.items() if not k.startswith("valid_")})
             frame = frame.with_columns(
-                [pl.when(pl.Series(samples["valid_y"])).then(pl.col(c)).otherwise(None).alias(c) for c in ("r", "y", "e", "y_measured")]
+                [
+                    pl.when(pl.Series(samples["valid_y"])).then(pl.col(c)).otherwise(None).alias(c)
+                    for c in ("r", "y", "e", "y_measured")
+                ]
                 + [pl.when(pl.Series(samples["valid_u"])).then(pl.col("u")).otherwise(None).alias("u")]
             )
             sample_frames.append(frame.cast(_schema(SAMPLES_SCHEMA)))
         check_rows += checks
-    metrics = pl.concat(metric_frames, how="diagonal_relaxed") if metric_frames else pl.DataFrame(schema=_schema(METRICS_SCHEMA))
+    metrics = (
+        pl.concat(metric_frames, how="diagonal_relaxed")
+        if metric_frames
+        else pl.DataFrame(schema=_schema(METRICS_SCHEMA))
+    )
     samples = pl.concat(sample_frames) if sample_frames else pl.DataFrame(schema=_schema(SAMPLES_SCHEMA))
     bounds = pl.DataFrame(check_rows, schema=_schema(BOUNDS_SCHEMA))
     return Tables(metrics=metrics, samples=samples, bounds=bounds)
@@ -467,12 +539,9 @@ def analyse(run_dir: Path, workers: int | None = None) -> Tables:
     """Build the tables of the run at ``run_dir`` from its logs (one worker process per design, see
     :mod:`pipeline.cores`; ``workers=1``: all in this process), through each design's analysis
     cache (written too)."""
-    from pipeline.cores import map_ordered
-
-    from pipeline.cores import BLAS_THREADS_FROM
-
     from pipeline.analysis import cache
     from pipeline.analysis.cache import code_version
+    from pipeline.cores import BLAS_THREADS_FROM, map_ordered
 
     manifest = read_manifest(run_dir)
     names = finished_designs(run_dir, manifest)
@@ -541,8 +610,10 @@ def load_tables(run_dir: Path) -> Tables:
     paths = {name: table_path(run_dir, name) for name in TABLES}
     for name, path in paths.items():
         if regular_kind(path) == "a directory":
-            raise RunDirError(f"{path}: a directory where the {name} table belongs; remove it and run "
-                              f"`python -m pipeline analyse {run_dir}`")
+            raise RunDirError(
+                f"{path}: a directory where the {name} table belongs; remove it and run "
+                f"`python -m pipeline analyse {run_dir}`"
+            )
     why = [f"{p}: {k}, not a regular file" for p in paths.values() if (k := regular_kind(p)) not in (None, "missing")]
     if not why and tables_current(run_dir):
         manifest = read_manifest(run_dir)
@@ -562,8 +633,11 @@ def load_tables(run_dir: Path) -> Tables:
         if not why:
             return Tables(**frames)
     if why:
-        print(f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
-              "rebuilding the tables from the logs", file=sys.stderr)
+        print(
+            f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
+            "rebuilding the tables from the logs",
+            file=sys.stderr,
+        )
     tables = analyse(run_dir)
     write_tables(run_dir, tables)
     return tables
@@ -618,8 +692,9 @@ def table_problem(name: str, frame, manifest: Manifest | None = None) -> str | N
     if manifest is None:
         return None
     trials = {d: e.trials_completed for d, e in manifest.designs.items()}
-    if name == "metrics" and any(n and DESIGNS.get(d) is not None and DESIGNS[d].lifted is not None
-                                 for d, n in trials.items()):
+    if name == "metrics" and any(
+        n and DESIGNS.get(d) is not None and DESIGNS[d].lifted is not None for d, n in trials.items()
+    ):
         for column in bc.TRIAL_COLUMNS:
             if column not in schema:
                 return f"no column {column!r} (a design with a lifted model has trials)"
@@ -639,5 +714,3 @@ def table_problem(name: str, frame, manifest: Manifest | None = None) -> str | N
         if name == "metrics" and frame.filter(pl.col("design") == design).height != n:
             return f"design {design!r} has {frame.filter(pl.col('design') == design).height} rows for {n} trials"
     return None
-
-

@@ -21,11 +21,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.store.rundir import (FIGURE_FILES, FIGURES_DIR, RRD_FILE, SOURCES_ENTITY, SOURCES_KEY, TABLES, belongs,
-                                    foreign_entries, sources_digest, symlinked_entries, table_path)
 from pipeline.errors import LogError, RunDirError
 from pipeline.store.log import OPTIONAL_TOPICS, TOPICS, DesignLog, read_log
 from pipeline.store.manifest import ENDED, MANIFEST, DesignEntry, Manifest, Status, read_manifest
+from pipeline.store.rundir import (
+    FIGURE_FILES,
+    FIGURES_DIR,
+    RRD_FILE,
+    SOURCES_ENTITY,
+    SOURCES_KEY,
+    TABLES,
+    belongs,
+    foreign_entries,
+    sources_digest,
+    symlinked_entries,
+    table_path,
+)
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"
@@ -70,7 +81,8 @@ def check(run_dir: Path) -> list[Finding]:
         path = run_dir / entry.log
         if not path.is_file():
             (warn if entry.status == Status.PENDING else problem)(
-                f"{path}: log of design {name!r} not found (status {entry.status.value!r})")
+                f"{path}: log of design {name!r} not found (status {entry.status.value!r})"
+            )
             continue
         logs_mtime = max(logs_mtime, path.stat().st_mtime_ns)
         try:
@@ -92,14 +104,26 @@ def _check_entries(run_dir: Path, manifest: Manifest) -> list[Finding]:
     files a run does not write are warnings (``run --force`` would refuse the directory)."""
     derived = {*(f"{t}.parquet" for t in TABLES), RRD_FILE, FIGURES_DIR}
     # a derived file of the wrong kind (not a link) is reported by _check_derived already
-    wrong = [w for w in symlinked_entries(run_dir)
-             if "(a symlink)" in w or w.split(" ")[0].split("/")[0] not in derived]
-    out = [Finding("problem", f"{run_dir / w.split(' ')[0]}: {w.partition(' ')[2].strip('()')} where this package "
-                              "writes a file of its own") for w in wrong]
+    wrong = [
+        w for w in symlinked_entries(run_dir) if "(a symlink)" in w or w.split(" ")[0].split("/")[0] not in derived
+    ]
+    out = [
+        Finding(
+            "problem",
+            f"{run_dir / w.split(' ')[0]}: {w.partition(' ')[2].strip('()')} where this package "
+            "writes a file of its own",
+        )
+        for w in wrong
+    ]
     foreign = [f for f in foreign_entries(run_dir, manifest) if "(" not in f]
     if foreign:
-        out.append(Finding("warning", f"{run_dir}: holds what a run does not write ({', '.join(foreign[:5])}"
-                                      f"{' ...' if len(foreign) > 5 else ''}): `run --force` refuses to replace it"))
+        out.append(
+            Finding(
+                "warning",
+                f"{run_dir}: holds what a run does not write ({', '.join(foreign[:5])}"
+                f"{' ...' if len(foreign) > 5 else ''}): `run --force` refuses to replace it",
+            )
+        )
     return out
 
 
@@ -120,14 +144,29 @@ def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
         except Exception:  # noqa: BLE001 - unreadable: _check_derived reports it
             continue
         if recorded is None:  # every derived file of a format-4 run records it: a stripped or foreign one
-            out.append(Finding("problem", f"{path}: does not record which logs it was made from; rebuild it with "
-                                          "`python -m pipeline analyse`, `figures` or `view`"))
+            out.append(
+                Finding(
+                    "problem",
+                    f"{path}: does not record which logs it was made from; rebuild it with "
+                    "`python -m pipeline analyse`, `figures` or `view`",
+                )
+            )
         elif recorded != current and campaign:  # a record with --log-only leaves the earlier outputs behind
-            out.append(Finding("warning", f"{path}: made from other logs than those in {run_dir} (of fewer trials "
-                                          f"of this campaign, or another run's); {_rebuild(path, run_dir)}"))
+            out.append(
+                Finding(
+                    "warning",
+                    f"{path}: made from other logs than those in {run_dir} (of fewer trials "
+                    f"of this campaign, or another run's); {_rebuild(path, run_dir)}",
+                )
+            )
         elif recorded != current:
-            out.append(Finding("problem", f"{path}: made from other logs than those in {run_dir} (recorded "
-                                          f"{recorded[:12]}..., the logs' {current[:12]}...); {_rebuild(path, run_dir)}"))
+            out.append(
+                Finding(
+                    "problem",
+                    f"{path}: made from other logs than those in {run_dir} (recorded "
+                    f"{recorded[:12]}..., the logs' {current[:12]}...); {_rebuild(path, run_dir)}",
+                )
+            )
     if paths and not any(f.level != "ok" for f in out):
         out.append(Finding("ok", f"{run_dir}: every derived file present was made from these logs"))
     return out
@@ -156,9 +195,9 @@ def _png_text(data: bytes) -> dict[str, str]:
 
     out, pos = {}, len(PNG_SIGNATURE)
     while pos + 8 <= len(data):
-        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        length, kind = struct.unpack(">I4s", data[pos : pos + 8])
         if kind == b"tEXt":
-            key, _, value = data[pos + 8:pos + 8 + length].partition(b"\0")
+            key, _, value = data[pos + 8 : pos + 8 + length].partition(b"\0")
             out[key.decode("latin-1")] = value.decode("latin-1")
         if kind == b"IEND":
             break
@@ -173,13 +212,24 @@ def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str
     where = f"{log.path}: design {name!r}"
     status = entry.status
     if log.incomplete:
-        out.append(Finding("problem", f"{where}: {log.incomplete} after {n} complete trials "
-                                      f"(last complete trial {last}); `python -m pipeline run --resume` continues it"))
+        out.append(
+            Finding(
+                "problem",
+                f"{where}: {log.incomplete} after {n} complete trials "
+                f"(last complete trial {last}); `python -m pipeline run --resume` continues it",
+            )
+        )
     if entry.ended and n != entry.trials_completed:
-        hint = ("; a record was interrupted after its trial was logged: record the same file again to complete it"
-                if entry.status == Status.WAITING and n == entry.trials_completed + 1 else "")
-        out.append(Finding("problem", f"{where}: {n} complete trials in the log, the manifest says "
-                                      f"{entry.trials_completed}{hint}"))
+        hint = (
+            "; a record was interrupted after its trial was logged: record the same file again to complete it"
+            if entry.status == Status.WAITING and n == entry.trials_completed + 1
+            else ""
+        )
+        out.append(
+            Finding(
+                "problem", f"{where}: {n} complete trials in the log, the manifest says {entry.trials_completed}{hint}"
+            )
+        )
     if status == Status.COMPLETE and n != entry.trials_requested:
         out.append(Finding("problem", f"{where}: complete with {n} of {entry.trials_requested} trials"))
     if status == Status.FAILED and not entry.error:
@@ -215,7 +265,9 @@ def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name
     for rec in log.trials:
         k = rec.trial.trial
         if campaign and (rec.measurement is None or not is_measured(rec.trial)):
-            out.append(Finding("problem", f"{where}: trial {k} of a campaign is not a measured trial with its provenance"))
+            out.append(
+                Finding("problem", f"{where}: trial {k} of a campaign is not a measured trial with its provenance")
+            )
         elif not campaign and (rec.measurement is not None or is_measured(rec.trial)):
             out.append(Finding("problem", f"{where}: trial {k} is a measured trial in a simulated run"))
     if not campaign:
@@ -225,8 +277,13 @@ def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name
         if rec.measurement is not None:
             first = seen.setdefault(rec.measurement.sha256, rec.trial.trial)
             if first != rec.trial.trial:
-                out.append(Finding("problem", f"{where}: trials {first} and {rec.trial.trial} were recorded from the "
-                                              f"same file (SHA-256 {rec.measurement.sha256[:12]}...)"))
+                out.append(
+                    Finding(
+                        "problem",
+                        f"{where}: trials {first} and {rec.trial.trial} were recorded from the "
+                        f"same file (SHA-256 {rec.measurement.sha256[:12]}...)",
+                    )
+                )
     k = len(log.trials)
     if entry.status != Status.WAITING or k >= entry.trials_requested:
         return out
@@ -234,13 +291,23 @@ def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name
     path = campaign_input(run_dir, name, k)
     handed = entry.next_input
     if handed is None or handed.trial != k:
-        out.append(Finding("warning", f"{run_dir / 'manifest.json'}: design {name!r}: the next input recorded is "
-                                      f"{'none' if handed is None else 'of trial ' + str(handed.trial)}, its log holds "
-                                      f"{k} trials (a record was interrupted); the next record repairs it"))
+        out.append(
+            Finding(
+                "warning",
+                f"{run_dir / 'manifest.json'}: design {name!r}: the next input recorded is "
+                f"{'none' if handed is None else 'of trial ' + str(handed.trial)}, its log holds "
+                f"{k} trials (a record was interrupted); the next record repairs it",
+            )
+        )
     elif campaign_input_digests(run_dir, name, k) != (handed.csv_sha256, handed.npy_sha256):
-        out.append(Finding("warning", f"{path}: the next input (or its .npy) is missing or not the file handed to "
-                                      "the machine (its SHA-256 differs from the manifest's); the next record writes "
-                                      "it again"))
+        out.append(
+            Finding(
+                "warning",
+                f"{path}: the next input (or its .npy) is missing or not the file handed to "
+                "the machine (its SHA-256 differs from the manifest's); the next record writes "
+                "it again",
+            )
+        )
     elif k and not campaign_input_matches(run_dir, name, k, log.trials[-1].input.u):
         out.append(Finding("problem", f"{path}: the manifest's next input is not the logged input of trial {k}"))
     return out
@@ -271,22 +338,45 @@ def _check_uncertainty(log: DesignLog, manifest: Manifest, name: str) -> list[Fi
         k, real, t = rec.trial.trial, rec.uncertainty, rec.trial
         if unc is None:
             if real is not None:
-                return [Finding("problem", f"{where}: trial {k} has an uncertainty realisation, but every uncertainty.* "
-                                           "model of the run is off")]
+                return [
+                    Finding(
+                        "problem",
+                        f"{where}: trial {k} has an uncertainty realisation, but every uncertainty.* "
+                        "model of the run is off",
+                    )
+                ]
             continue
         if real is None:
-            return [Finding("problem", f"{where}: trial {k} has no uncertainty realisation (/uncertainty), but the run's "
-                                       "uncertainty.* has a model on")]
+            return [
+                Finding(
+                    "problem",
+                    f"{where}: trial {k} has no uncertainty realisation (/uncertainty), but the run's "
+                    "uncertainty.* has a model on",
+                )
+            ]
         x0k, w, v = unc.draw(k, x0)
         drawn = {"x0": x0k, "w": w, "v": v, "d": unc.d_out}
-        wrong = [f for f, a in drawn.items() if getattr(real, f).shape != a.shape or getattr(real, f).tobytes() != a.tobytes()]
+        wrong = [
+            f
+            for f, a in drawn.items()
+            if getattr(real, f).shape != a.shape or getattr(real, f).tobytes() != a.tobytes()
+        ]
         if real.scale != unc.plant_scale(k):
             wrong.append("scale")
         if wrong:
-            return [Finding("problem", f"{where}: trial {k}: the logged uncertainty ({', '.join(wrong)}) is not what the "
-                                       "run's seed draws (the log was altered, or is another run's)")]
-        consistent = (np.array_equal(t.x[0], x0k) and np.array_equal(t.y, real.y_true + v[1:])
-                      and np.array_equal(t.y0, real.y0_true + v[0]) and np.array_equal(t.e, t.r - t.y))
+            return [
+                Finding(
+                    "problem",
+                    f"{where}: trial {k}: the logged uncertainty ({', '.join(wrong)}) is not what the "
+                    "run's seed draws (the log was altered, or is another run's)",
+                )
+            ]
+        consistent = (
+            np.array_equal(t.x[0], x0k)
+            and np.array_equal(t.y, real.y_true + v[1:])
+            and np.array_equal(t.y0, real.y0_true + v[0])
+            and np.array_equal(t.e, t.r - t.y)
+        )
         if not consistent:
             return [Finding("problem", f"{where}: trial {k}: the trial is not its true output plus the logged noise")]
     return [] if unc is None else [Finding("ok", f"{where}: every trial's uncertainty is what the run's seed draws")]
@@ -311,8 +401,13 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
             out.append(Finding("warning", f"{path}: missing; `python -m pipeline analyse {run_dir}` writes it"))
             continue
         if kind is not None:
-            out.append(Finding("problem", f"{path}: {kind}, not a regular file (remove it; "
-                                          f"`python -m pipeline analyse {run_dir}` writes the table)"))
+            out.append(
+                Finding(
+                    "problem",
+                    f"{path}: {kind}, not a regular file (remove it; "
+                    f"`python -m pipeline analyse {run_dir}` writes the table)",
+                )
+            )
             continue
         try:
             problem = table_problem(name, read_table(path), manifest)
@@ -322,20 +417,31 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
         stale = path.stat().st_mtime_ns < logs_mtime
         if problem and stale and manifest is not None and manifest.campaign and "trials" in problem:
             # a campaign recorded more trials since (record --log-only): the table is of fewer trials
-            out.append(Finding("warning", f"{path}: {problem}, older than the logs; `python -m pipeline analyse "
-                                          f"{run_dir}` rebuilds it"))
+            out.append(
+                Finding(
+                    "warning",
+                    f"{path}: {problem}, older than the logs; `python -m pipeline analyse {run_dir}` rebuilds it",
+                )
+            )
         elif problem:
             out.append(Finding("problem", f"{path}: {problem}; `python -m pipeline analyse {run_dir}` rebuilds it"))
         elif stale:
-            out.append(Finding("warning", f"{path}: older than the logs; `python -m pipeline analyse {run_dir}` rebuilds it"))
+            out.append(
+                Finding("warning", f"{path}: older than the logs; `python -m pipeline analyse {run_dir}` rebuilds it")
+            )
         else:
             out.append(Finding("ok", f"{path}: readable"))
     out += _check_figures(run_dir / "figures")
     rrd = run_dir / "run.rrd"
     kind = regular_kind(rrd)
     if kind not in (None, "missing"):
-        out.append(Finding("problem", f"{rrd}: {kind}, not a regular file (remove it; "
-                                      f"`python -m pipeline view {run_dir}` writes the timeline)"))
+        out.append(
+            Finding(
+                "problem",
+                f"{rrd}: {kind}, not a regular file (remove it; "
+                f"`python -m pipeline view {run_dir}` writes the timeline)",
+            )
+        )
     elif kind is None:
         try:
             from rerun.chunk import RrdReader
@@ -355,7 +461,9 @@ def _check_figures(directory: Path) -> list[Finding]:
     if kind == "missing":
         return []
     if kind != "a directory":
-        return [Finding("problem", f"{directory}: {'a regular file' if kind is None else kind}, not the figures directory")]
+        return [
+            Finding("problem", f"{directory}: {'a regular file' if kind is None else kind}, not the figures directory")
+        ]
     figures = sorted(p for p in directory.iterdir() if p.name.endswith(".png"))
     out = []
     for p in figures:
@@ -393,16 +501,28 @@ def compare_runs(a: Path, b: Path) -> list[Finding]:
     mb, lb = read_run(b)
     fa, fb = ma.fingerprint.digest, mb.fingerprint.digest
     if fa != fb:
-        found.append(Finding("warning", f"{a} and {b} were made in different environments (fingerprints "
-                                        f"{str(fa)[:12]} and {str(fb)[:12]}: package versions, BLAS or platform); "
-                                        "their results may differ in the last bits"))
+        found.append(
+            Finding(
+                "warning",
+                f"{a} and {b} were made in different environments (fingerprints "
+                f"{str(fa)[:12]} and {str(fb)[:12]}: package versions, BLAS or platform); "
+                "their results may differ in the last bits",
+            )
+        )
     for name in sorted(set(la) | set(lb)):
         if name not in la or name not in lb:
             found.append(Finding("problem", f"design {name!r} is only in {a if name in la else b}"))
             continue
         ta, tb = la[name].trials, lb[name].trials
-        diff = next(((k, attr) for k, (ra, rb) in enumerate(zip(ta, tb))
-                     for attr in (*TOPICS.values(), *OPTIONAL_TOPICS.values()) if getattr(ra, attr) != getattr(rb, attr)), None)
+        diff = next(
+            (
+                (k, attr)
+                for k, (ra, rb) in enumerate(zip(ta, tb))
+                for attr in (*TOPICS.values(), *OPTIONAL_TOPICS.values())
+                if getattr(ra, attr) != getattr(rb, attr)
+            ),
+            None,
+        )
         if diff is not None:
             k, attr = diff
             found.append(Finding("problem", f"design {name!r}: trial {k} differs first in its {attr}"))
@@ -461,8 +581,13 @@ def _check_sweep_derived(sweep_dir: Path) -> list[Finding]:
         if kind == "missing":
             continue  # written by `analyse SWEEP_DIR`
         if kind is not None:
-            out.append(Finding("problem", f"{path}: {kind}, not a regular file (remove it; "
-                                          f"`python -m pipeline analyse {sweep_dir}` writes the table)"))
+            out.append(
+                Finding(
+                    "problem",
+                    f"{path}: {kind}, not a regular file (remove it; "
+                    f"`python -m pipeline analyse {sweep_dir}` writes the table)",
+                )
+            )
             continue
         try:
             problem = sweep_table_problem(name, read_table(path), schemas)

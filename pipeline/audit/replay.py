@@ -18,9 +18,9 @@ far it is otherwise, field by field.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -32,7 +32,6 @@ from pipeline.store.rundir import finished_designs, read_design, rebuild_design,
 from stages.artifacts import Artifact, field_kinds
 from stages.errors import StageError
 from stages.laws import Design
-
 
 STAGES = ("identify", "design", "update")
 
@@ -80,14 +79,18 @@ def compare(new: Artifact, logged: Artifact) -> tuple[FieldDifference, ...]:
         a, b = getattr(new, name), getattr(logged, name)
         if kind is np.ndarray:
             if a.shape != b.shape or a.dtype != b.dtype:
-                out.append(FieldDifference(name, False, note=f"shape/dtype {a.shape} {a.dtype} vs logged {b.shape} {b.dtype}"))
+                out.append(
+                    FieldDifference(name, False, note=f"shape/dtype {a.shape} {a.dtype} vs logged {b.shape} {b.dtype}")
+                )
                 continue
             equal = a.tobytes() == b.tobytes()
             if a.dtype.kind in "fc" and a.size:
                 with np.errstate(all="ignore"):
                     diff = float(np.max(np.abs(a - b)))
                     scale = float(np.max(np.abs(b)))
-                out.append(FieldDifference(name, equal, diff, diff / scale if scale else (0.0 if diff == 0 else float("inf"))))
+                out.append(
+                    FieldDifference(name, equal, diff, diff / scale if scale else (0.0 if diff == 0 else float("inf")))
+                )
             else:
                 out.append(FieldDifference(name, equal, note="" if equal else f"{int(np.sum(a != b))} entries differ"))
         elif kind is float:

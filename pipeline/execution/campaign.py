@@ -28,9 +28,9 @@ once its trial was in completes that record instead of refusing the file as a du
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -41,11 +41,25 @@ from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import refuse_other_blas_threads
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
 from pipeline.store.bags import check_bag_settings
-from pipeline.store.inputs import (campaign_input, campaign_input_digests, input_digests, input_files,
-                                   write_campaign_input)
+from pipeline.store.inputs import (
+    campaign_input,
+    campaign_input_digests,
+    input_digests,
+    input_files,
+    write_campaign_input,
+)
 from pipeline.store.log import LogWriter, TrialRecord, log_path, read_log
-from pipeline.store.manifest import (MANIFEST, DesignEntry, HandedOut, Manifest, Status, encode_manifest,
-                                     new_manifest, read_manifest, write_manifest)
+from pipeline.store.manifest import (
+    MANIFEST,
+    DesignEntry,
+    HandedOut,
+    Manifest,
+    Status,
+    encode_manifest,
+    new_manifest,
+    read_manifest,
+    write_manifest,
+)
 from pipeline.store.measured import read_measurement
 from pipeline.store.measurements import Dims, Measurement
 from pipeline.store.rundir import RunLock, belongs, clear_run_dir, prepare_run_dir, refuse_links, run_config
@@ -88,9 +102,13 @@ def start(config, source: str, force: bool = False) -> Manifest:
         manifest.inputs = input_files(params)
         manifest.seeds.streams = case.streams.used
         for name in case.designs:
-            manifest.designs[name] = DesignEntry(log=log_path(out, name).name, trials_completed=0,
-                                                 trials_requested=config.trials, status=Status.WAITING,
-                                                 next_input=handed_out(0, case.u0))
+            manifest.designs[name] = DesignEntry(
+                log=log_path(out, name).name,
+                trials_completed=0,
+                trials_requested=config.trials,
+                status=Status.WAITING,
+                next_input=handed_out(0, case.u0),
+            )
         manifest.status = Status.WAITING
         encode_manifest(manifest)
         clear_run_dir(out)
@@ -148,8 +166,10 @@ def campaign_config(run_dir: Path, manifest: Manifest):
     """The campaign's configuration; :class:`RunDirError` when the run is not a campaign."""
     if not manifest.campaign:
         plant = manifest.params.get("plant", {}).get("name") if isinstance(manifest.params.get("plant"), dict) else None
-        raise RunDirError(f"{run_dir}: a run of plant {plant!r}, not a campaign; record takes the directory of a "
-                          "campaign started with python -m pipeline run --set plant.name=external ...")
+        raise RunDirError(
+            f"{run_dir}: a run of plant {plant!r}, not a campaign; record takes the directory of a "
+            "campaign started with python -m pipeline run --set plant.name=external ..."
+        )
     return manifest.config(str(Path(run_dir) / "manifest.json"))
 
 
@@ -160,7 +180,9 @@ def choose_design(run_dir: Path, manifest: Manifest, design: str | None) -> str:
             raise UserError(f"{run_dir}: the campaign has designs {', '.join(names)}; name one with --design")
         return names[0]
     if design not in manifest.designs:
-        raise UserError(f"--design {design}: not a design of the campaign in {run_dir} (its designs: {', '.join(names)})")
+        raise UserError(
+            f"--design {design}: not a design of the campaign in {run_dir} (its designs: {', '.join(names)})"
+        )
     return design
 
 
@@ -187,13 +209,17 @@ def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> 
         belongs(log, name, manifest.model_copy(update={"designs": {}}))  # its trials are checked below
     records = log.trials
     if len(records) < entry.trials_completed:
-        raise LogError(f"{path}: design {name!r}: {len(records)} complete trials, the manifest says "
-                       f"{entry.trials_completed}; the log was altered or replaced")
+        raise LogError(
+            f"{path}: design {name!r}: {len(records)} complete trials, the manifest says "
+            f"{entry.trials_completed}; the log was altered or replaced"
+        )
     if log.incomplete or not log.metadata:
         LogWriter.rewrite(path, name, meta, records)
         repaired.append(f"rewrote {path.name} with its {len(records)} complete trials ({log.incomplete})")
     if len(records) > entry.trials_completed:
-        repaired.append(f"the manifest counted {entry.trials_completed} trials of {name!r}, the log holds {len(records)}")
+        repaired.append(
+            f"the manifest counted {entry.trials_completed} trials of {name!r}, the log holds {len(records)}"
+        )
         entry.trials_completed = len(records)
     k = len(records)
     if entry.status != Status.FAILED:
@@ -249,9 +275,17 @@ def record(run_dir: Path, file: Path, design: str | None = None) -> RecordResult
     return record_and_derive(run_dir, file, design, derive=False)
 
 
-def record_and_derive(run_dir: Path, file: Path, design: str | None = None, *, derive: bool = True,
-                      figures: bool = True, view: bool = True, connect: str | None = None,
-                      on_recorded: Callable[[RecordResult], None] | None = None) -> RecordResult:
+def record_and_derive(
+    run_dir: Path,
+    file: Path,
+    design: str | None = None,
+    *,
+    derive: bool = True,
+    figures: bool = True,
+    view: bool = True,
+    connect: str | None = None,
+    on_recorded: Callable[[RecordResult], None] | None = None,
+) -> RecordResult:
     """:func:`record`, then (with ``derive``) the tables and, as asked, the figures and ``run.rrd``, and
     (with ``connect``) the timeline streamed to the rerun viewer at that address, all under the
     campaign's lock, as ``python -m pipeline record`` does; ``on_recorded(result)`` is called
@@ -319,7 +353,9 @@ def _derive(run_dir: Path, derive: bool, figures: bool, view: bool, connect: str
         try:
             address = stream_view(run_dir, metrics, connect)
         except ViewError as exc:  # the trial is recorded: the viewer's failure is not the record's
-            warn(f"{exc}; the trial is recorded, `python -m pipeline view {run_dir} --connect {connect}` sends it again")
+            warn(
+                f"{exc}; the trial is recorded, `python -m pipeline view {run_dir} --connect {connect}` sends it again"
+            )
         else:
             print(f"timeline: streamed to {address}")
 
@@ -337,11 +373,15 @@ def _record(state: _State, file: Path) -> RecordResult:
             j = rec.trial.trial
             if j == k - 1 and state.own_repaired:  # the same file again after a record killed once its trial was in
                 return _result(state, records, completed_interrupted=True)
-            raise MeasurementError(f"{file}: already recorded as trial {j} of design {name!r} "
-                                   f"(the same SHA-256, {measurement.sha256[:12]}..., as {rec.measurement.file!r})")
+            raise MeasurementError(
+                f"{file}: already recorded as trial {j} of design {name!r} "
+                f"(the same SHA-256, {measurement.sha256[:12]}..., as {rec.measurement.file!r})"
+            )
     if k >= config.trials:
-        raise CampaignComplete(f"{run_dir}: the campaign of design {name!r} is complete ({k} of {config.trials} "
-                               f"trials); nothing recorded (--set trials=... starts a longer campaign)")
+        raise CampaignComplete(
+            f"{run_dir}: the campaign of design {name!r} is complete ({k} of {config.trials} "
+            f"trials); nothing recorded (--set trials=... starts a longer campaign)"
+        )
     refuse_other_blas_threads(run_dir, manifest, {name: records})
     u = records[-1].input.u if records else case.u0
     _check_applied_input(file, measurement, u, k, records, case, config.measurement.u_tolerance)
@@ -349,7 +389,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     trial = measured_trial(k, u, measurement.y, measurement.x, case.r)
     history = [rec.trial for rec in records]
     if design.memory is not None:
-        history = history[-(design.memory - 1):] if design.memory > 1 else []
+        history = history[-(design.memory - 1) :] if design.memory > 1 else []
     history.append(trial)
     previous = records[-1].model if records else None
     stage = "identify"
@@ -364,10 +404,18 @@ def _record(state: _State, file: Path) -> RecordResult:
         return _failed(state, f"design {name!r}: {exc}")
     except NUMERICAL_FAILURES as exc:
         return _failed(state, numerical_failure(name, k, stage, exc))
-    provenance = Provenance(trial=k, file=file.name, sha256=measurement.sha256, format=measurement.format,
-                            topics=measurement.topics, t_start=measurement.t_start, t_end=measurement.t_end,
-                            max_gap=measurement.max_gap, messages=measurement.messages,
-                            input_measured=measurement.u is not None)
+    provenance = Provenance(
+        trial=k,
+        file=file.name,
+        sha256=measurement.sha256,
+        format=measurement.format,
+        topics=measurement.topics,
+        t_start=measurement.t_start,
+        t_end=measurement.t_end,
+        max_gap=measurement.max_gap,
+        messages=measurement.messages,
+        input_measured=measurement.u is not None,
+    )
     new = TrialRecord(trial=trial, model=model, gain=gain, input=nxt, measurement=provenance)
     records = [*records, new]
     LogWriter.rewrite(run_dir / entry.log, name, log_metadata(config, manifest), records)  # the commit point
@@ -392,11 +440,19 @@ def _refuse_beyond_the_bound(file: Path, measurement: Measurement, bound: float)
             raise MeasurementError(
                 f"{file}: {signal}{i + 1 if values.shape[1] > 1 else ''} at sample {k} is {float(values[k, i])!r}, beyond "
                 f"plant.bound = {bound:g}: a glitch, or a machine that diverged (measure the trial again; a campaign "
-                "with a larger bound starts with --set plant.bound=...)")
+                "with a larger bound starts with --set plant.bound=...)"
+            )
 
 
-def _check_applied_input(file: Path, measurement: Measurement, u: np.ndarray, k: int, records: list[TrialRecord],
-                         case: Case, tolerance: float) -> None:
+def _check_applied_input(
+    file: Path,
+    measurement: Measurement,
+    u: np.ndarray,
+    k: int,
+    records: list[TrialRecord],
+    case: Case,
+    tolerance: float,
+) -> None:
     """A measured applied input must be the logged input of trial ``k``; when it is another trial's, say which."""
     if measurement.u is None:
         return
@@ -412,11 +468,15 @@ def _check_applied_input(file: Path, measurement: Measurement, u: np.ndarray, k:
     other = [j for j, v in enumerate(inputs) if j != k and close(measurement.u, v)]
     worst = int(np.argmax(np.abs(measurement.u - u).max(axis=1)))
     if other:
-        raise MeasurementError(f"{file}: the applied input is that of trial {other[-1]} (u_{other[-1]:04d}), not of trial "
-                               f"{k}, the next to record: a trial out of order")
-    raise MeasurementError(f"{file}: the applied input differs from the logged input of trial {k} (u_{k:04d}): at "
-                           f"t = {worst}, {measurement.u[worst].tolist()} against {u[worst].tolist()} (tolerance "
-                           f"measurement.u_tolerance = {tolerance:g}, relative above 1)")
+        raise MeasurementError(
+            f"{file}: the applied input is that of trial {other[-1]} (u_{other[-1]:04d}), not of trial "
+            f"{k}, the next to record: a trial out of order"
+        )
+    raise MeasurementError(
+        f"{file}: the applied input differs from the logged input of trial {k} (u_{k:04d}): at "
+        f"t = {worst}, {measurement.u[worst].tolist()} against {u[worst].tolist()} (tolerance "
+        f"measurement.u_tolerance = {tolerance:g}, relative above 1)"
+    )
 
 
 def handed_out(trial: int, u: np.ndarray) -> HandedOut:
@@ -440,21 +500,30 @@ def _failed(state: _State, error: str) -> RecordResult:
 
 def _result(state: _State, records: list[TrialRecord], completed_interrupted: bool = False) -> RecordResult:
     with np.errstate(over="ignore"):  # a measurement near the float limit: its RMSE is inf, said as such
-        rmse = [float(np.sqrt(np.mean(rec.trial.e ** 2))) for rec in records]
+        rmse = [float(np.sqrt(np.mean(rec.trial.e**2))) for rec in records]
     k = len(records)
     trials = state.config.trials
     nxt = campaign_input(state.run_dir, state.design, k) if k < trials else None
-    return RecordResult(design=state.design, trial=k - 1, rmse=rmse, trials=trials, next_input=nxt,
-                        completed_interrupted=completed_interrupted, repaired=state.repaired)
+    return RecordResult(
+        design=state.design,
+        trial=k - 1,
+        rmse=rmse,
+        trials=trials,
+        next_input=nxt,
+        completed_interrupted=completed_interrupted,
+        repaired=state.repaired,
+    )
 
 
 def next_steps(run_dir: Path, design: str, k: int, several: bool) -> str:
     """What the user does next for design ``design`` whose next trial is ``k``."""
     option = f" --design {design}" if several else ""
     path = campaign_input(run_dir, design, k)
-    return (f"next: play {path} (or {path.with_suffix('.npy').name}) on the machine, then record what was measured:\n"
-            f"  python -m pipeline record {run_dir} MEASURED_FILE{option}\n"
-            "(MEASURED_FILE: a .csv, a ROS 2 bag's .mcap or its directory; docs/rig.md)")
+    return (
+        f"next: play {path} (or {path.with_suffix('.npy').name}) on the machine, then record what was measured:\n"
+        f"  python -m pipeline record {run_dir} MEASURED_FILE{option}\n"
+        "(MEASURED_FILE: a .csv, a ROS 2 bag's .mcap or its directory; docs/rig.md)"
+    )
 
 
 def warn(message: str) -> None:

@@ -17,8 +17,8 @@ from stages.laws import DESIGNS, Design, Setup
 from stages.laws.base import check_range
 from stages.measure import ExternalPlant
 from stages.simulate import Plant, Uncertainty, resolve_plant, resolve_reference, vector
-from stages.update import update_rule, with_update_rule
 from stages.simulate.uncertainty import drifted_plant, from_params
+from stages.update import update_rule, with_update_rule
 
 
 @dataclass
@@ -67,7 +67,9 @@ def _prepare(config) -> Case:
         if u0.ndim == 1 and l == 1:
             u0 = u0[:, None]
         if u0.shape != (N, l):
-            raise ParameterError("initial_input.file", f"{ii.file!r} of shape {u0.shape}", f"shape ({N},) or ({N}, {l}) for N={N}, l={l}")
+            raise ParameterError(
+                "initial_input.file", f"{ii.file!r} of shape {u0.shape}", f"shape ({N},) or ({N}, {l}) for N={N}, l={l}"
+            )
     else:
         check_range("initial_input.low", ii.low, "initial_input.high", ii.high)
         u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
@@ -75,10 +77,13 @@ def _prepare(config) -> Case:
         check_plant(plant, config.plant.name, x0, u0[0])
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
     rule = update_rule(config.update, N)
-    designs = {name: with_update_rule(DESIGNS[name].build(getattr(config, name), setup), rule) for name in config.designs}
+    designs = {
+        name: with_update_rule(DESIGNS[name].build(getattr(config, name), setup), rule) for name in config.designs
+    }
     uncertainty = None if external else build_uncertainty(config, plant, streams, x0)
-    return Case(config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams,
-                uncertainty=uncertainty)
+    return Case(
+        config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams, uncertainty=uncertainty
+    )
 
 
 def build_uncertainty(config, plant: Plant, streams: Streams, x0: np.ndarray | None = None) -> Uncertainty | None:
@@ -91,18 +96,30 @@ def build_uncertainty(config, plant: Plant, streams: Streams, x0: np.ndarray | N
     if built is None:
         return None
     if unc.drift != 0:
-        if getattr(plant, "drift_parameter", None) is None and getattr(type(plant), "drifted", Plant.drifted) is Plant.drifted:
-            raise ParameterError("uncertainty.drift", repr(unc.drift),
-                                 f"0 for plant {config.plant.name!r}, which declares no drift_parameter (docs/robustness.md)")
+        if (
+            getattr(plant, "drift_parameter", None) is None
+            and getattr(type(plant), "drifted", Plant.drifted) is Plant.drifted
+        ):
+            raise ParameterError(
+                "uncertainty.drift",
+                repr(unc.drift),
+                f"0 for plant {config.plant.name!r}, which declares no drift_parameter (docs/robustness.md)",
+            )
         last = 1.0 + unc.drift * (config.trials - 1)
         if not last > 0:
-            raise ParameterError("uncertainty.drift", repr(unc.drift),
-                                 f"a drift that keeps the factor 1 + drift * k positive up to trial {config.trials - 1} (it reaches {last:g})")
+            raise ParameterError(
+                "uncertainty.drift",
+                repr(unc.drift),
+                f"a drift that keeps the factor 1 + drift * k positive up to trial {config.trials - 1} (it reaches {last:g})",
+            )
         try:  # the plant of the last trial, once, before anything is written
             check_plant(drifted_plant(plant, last, config.trials - 1), config.plant.name, x0, np.zeros(plant.l))
         except (PlantError, ParameterError) as exc:
-            raise ParameterError("uncertainty.drift", repr(unc.drift),
-                                 f"a drift plant {config.plant.name!r} can do: its drifted({last:g}) fails ({exc})") from None
+            raise ParameterError(
+                "uncertainty.drift",
+                repr(unc.drift),
+                f"a drift plant {config.plant.name!r} can do: its drifted({last:g}) fails ({exc})",
+            ) from None
     for name in built.per_trial_streams():  # recorded in the manifest before any trial draws from them
         streams.child_key(name)
     return built
@@ -115,12 +132,15 @@ def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:
             with np.errstate(all="ignore"):
                 value = getattr(plant, method)(*args)
         except Exception as exc:  # a user plant failing on its first call is a parameter problem
-            raise ParameterError("plant.name", f"{name!r} whose {method}() raised {type(exc).__name__}: {exc}",
-                                 "a working plant") from None
+            raise ParameterError(
+                "plant.name", f"{name!r} whose {method}() raised {type(exc).__name__}: {exc}", "a working plant"
+            ) from None
         shape = np.shape(value) if isinstance(value, np.ndarray) else None
         if shape is not None and shape != (size,):
             raise ParameterError("plant.name", f"{name!r} whose {method}() returns shape {shape}", f"shape ({size},)")
         try:
             vector(value, (size,), 0, 0, method)
         except PlantError as exc:
-            raise ParameterError("plant.name", f"{name!r} whose {method}() {exc.what}", f"real numbers of shape ({size},)") from None
+            raise ParameterError(
+                "plant.name", f"{name!r} whose {method}() {exc.what}", f"real numbers of shape ({size},)"
+            ) from None

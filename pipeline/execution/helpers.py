@@ -14,8 +14,9 @@ import multiprocessing
 import os
 import sys
 import weakref
+from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
-from typing import Any, Callable, Iterable
+from typing import Any
 
 from pipeline.cores import exit_with_parent, workers
 from pipeline.errors import PipelineError
@@ -32,8 +33,12 @@ def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
     """
     if workers(2) < 2 or spawn_runs_main():
         return lambda: fn(*args)
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_background_start, initargs=(os.getpid(),))
+    pool = ProcessPoolExecutor(
+        max_workers=1,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_background_start,
+        initargs=(os.getpid(),),
+    )
     future = pool.submit(fn, *args)
 
     def wait() -> Any:
@@ -78,8 +83,11 @@ def fork_is_safe() -> bool:
     :data:`THREADED_MODULES` imported (a forked child could find their locks held)."""
     import threading
 
-    return (sys.platform.startswith("linux") and threading.active_count() == 1
-            and not any(name in sys.modules for name in THREADED_MODULES))
+    return (
+        sys.platform.startswith("linux")
+        and threading.active_count() == 1
+        and not any(name in sys.modules for name in THREADED_MODULES)
+    )
 
 
 class RemoteTraceback(Exception):
@@ -121,8 +129,9 @@ class Helper:
         self.name = name
         self._conn, child = ctx.Pipe()
         inherited = [self._conn] + [h._conn for h in _LIVE_HELPERS]  # ends the helper must not hold
-        self._process = ctx.Process(target=_helper_main, args=(child, inherited, os.getpid(), tuple(warm)),
-                                    name=name, daemon=True)
+        self._process = ctx.Process(
+            target=_helper_main, args=(child, inherited, os.getpid(), tuple(warm)), name=name, daemon=True
+        )
         self._process.start()
         child.close()
         _LIVE_HELPERS.add(self)
@@ -143,8 +152,9 @@ class Helper:
             try:
                 self._results.put(pickle.loads(data))
             except Exception as exc:  # noqa: BLE001 - a result that cannot be rebuilt here
-                self._results.put((False, RuntimeError(f"the {self.name} process's result: "
-                                                       f"{type(exc).__name__}: {exc}"), None))
+                self._results.put(
+                    (False, RuntimeError(f"the {self.name} process's result: {type(exc).__name__}: {exc}"), None)
+                )
 
     def submit(self, fn: Callable[..., Any], *args) -> None:
         """Queue ``fn(*args)`` (a module-level function) for the helper."""
@@ -174,8 +184,9 @@ class Helper:
 
     def _died(self) -> HelperDied:
         self._process.join(1.0)
-        return HelperDied(f"the {self.name} process ended (exit code {self._process.exitcode}) "
-                          "without finishing its work")
+        return HelperDied(
+            f"the {self.name} process ended (exit code {self._process.exitcode}) without finishing its work"
+        )
 
     def close(self) -> None:
         """Stop the helper (at once if it is still working, or was never given a job: it may still
@@ -200,7 +211,7 @@ class Helper:
 
 
 #: the helpers of this process, whose pipe ends a newly forked helper closes
-_LIVE_HELPERS: "weakref.WeakSet[Helper]" = weakref.WeakSet()
+_LIVE_HELPERS: weakref.WeakSet[Helper] = weakref.WeakSet()
 
 
 #: seconds between a waiting helper's checks that its parent is still there

@@ -16,8 +16,9 @@ alone); should a helper die, the run finishes the work itself.
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from pipeline.store.rundir import FIGURES_DIR, sources_digest
 
@@ -29,9 +30,18 @@ VIEW_MODULES = ("polars", "rerun", "pipeline.outputs.timeline")
 BESIDE_VIEW = ("fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png")
 
 
-def run_and_derive(config, source: str, *, force: bool = False, resume: bool = False, show_progress: bool = True,
-                   derive: bool = True, figures: bool = True, view: bool = True,
-                   on_run_done: Callable[[], None] | None = None):
+def run_and_derive(
+    config,
+    source: str,
+    *,
+    force: bool = False,
+    resume: bool = False,
+    show_progress: bool = True,
+    derive: bool = True,
+    figures: bool = True,
+    view: bool = True,
+    on_run_done: Callable[[], None] | None = None,
+):
     """Run the designs of ``config``, then (with ``derive``) write the tables and, as asked, the
     figures and the timeline, all under the run's lock; returns ``(manifest, tables or None)``.
     ``on_run_done()`` is called between the two."""
@@ -48,15 +58,22 @@ def run_and_derive(config, source: str, *, force: bool = False, resume: bool = F
             tables = derive_outputs(Path(config.out), figures, view, helpers)
 
     try:
-        manifest = run(config, source, force=force, show_progress=show_progress, resume=resume,
-                       on_design_done=helpers.analyse if helpers else None, after=derive_all)
+        manifest = run(
+            config,
+            source,
+            force=force,
+            show_progress=show_progress,
+            resume=resume,
+            on_design_done=helpers.analyse if helpers else None,
+            after=derive_all,
+        )
     finally:
         if helpers is not None:
             helpers.close()
     return manifest, tables
 
 
-def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpers: "_Helpers | None" = None):
+def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpers: _Helpers | None = None):
     """Write the tables, then (optionally) the figures and run.rrd; print what was written.
 
     With ``helpers``, in them; should one of them die (killed, out of memory), with a
@@ -124,7 +141,7 @@ class _Helpers:
         self.failed: Exception | None = None  # a helper died: derive_outputs does the rest itself
 
     @classmethod
-    def start(cls, config, figures: bool, view: bool) -> "_Helpers | None":
+    def start(cls, config, figures: bool, view: bool) -> _Helpers | None:
         """Fork the helpers, or None where they would not help or could not be forked safely: one
         core, ``POILC_WORKERS=1``, long trials (whose analysis uses every core for one design at a
         time), or a process that already has threads or imported polars or rerun (say, a
@@ -167,9 +184,9 @@ class _Helpers:
         import importlib
 
         from pipeline.analysis.tables import assemble
-        from pipeline.store.rundir import finished_designs
-        from pipeline.store.manifest import read_manifest
         from pipeline.execution.helpers import HelperDied
+        from pipeline.store.manifest import read_manifest
+        from pipeline.store.rundir import finished_designs
 
         names = finished_designs(run_dir, read_manifest(run_dir))
         for name in names:
@@ -218,8 +235,9 @@ def draw_figures_of(run_dir: Path, tables=None, names=None) -> list[Path]:
 
     if tables is None:
         tables = load_tables(run_dir)
-    return draw_figures(tables.metrics, tables.samples, tables.bounds, Path(run_dir) / FIGURES_DIR, names,
-                        sources_digest(run_dir))
+    return draw_figures(
+        tables.metrics, tables.samples, tables.bounds, Path(run_dir) / FIGURES_DIR, names, sources_digest(run_dir)
+    )
 
 
 def write_view_of(run_dir: Path) -> Path:
@@ -233,8 +251,8 @@ def write_view_of(run_dir: Path) -> Path:
 
 def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
     """``run.rrd`` (or ``path``) of the run at ``run_dir`` from its logs and ``metrics``."""
-    from pipeline.store.rundir import read_run
     from pipeline.outputs.timeline import write_rrd
+    from pipeline.store.rundir import read_run
 
     manifest, logs = read_run(run_dir, restore=True)
     return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest, sources=sources_digest(run_dir, manifest))

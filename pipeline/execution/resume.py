@@ -36,19 +36,26 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
     recorded = {k: v.model_dump() for k, v in manifest.inputs.items()}
     changed = check_inputs(recorded)
     now = input_files(params)  # the files this configuration reads, from here
-    changed += [f"{k} (now {v['path']}, the run read {recorded.get(k, {}).get('path')})"
-                for k, v in now.items() if v["path"] != recorded.get(k, {}).get("path")]
+    changed += [
+        f"{k} (now {v['path']}, the run read {recorded.get(k, {}).get('path')})"
+        for k, v in now.items()
+        if v["path"] != recorded.get(k, {}).get("path")
+    ]
     if changed:
         raise ConfigError(f"{out}: --resume with input files that differ from the run's: {', '.join(changed)}")
     extend = differ == ["trials"]
     if extend and params["trials"] < logged["trials"]:
-        raise ConfigError(f"{out}: --resume with trials = {params['trials']}: a run can only be extended (it has "
-                          f"trials = {logged['trials']}); start a new run for fewer trials")
+        raise ConfigError(
+            f"{out}: --resume with trials = {params['trials']}: a run can only be extended (it has "
+            f"trials = {logged['trials']}); start a new run for fewer trials"
+        )
     if differ and not extend:
         shown = ", ".join(f"{k} (run: {_lookup(logged, k)!r}, now: {_lookup(params, k)!r})" for k in differ[:5])
         more = f" and {len(differ) - 5} more" if len(differ) > 5 else ""
-        raise ConfigError(f"{out}: --resume with parameters that differ from the run's: {shown}{more}; "
-                          "resume with the run's parameters or start a new run")
+        raise ConfigError(
+            f"{out}: --resume with parameters that differ from the run's: {shown}{more}; "
+            "resume with the run's parameters or start a new run"
+        )
     done: dict[str, list[TrialRecord]] = {}
     repair: dict[str, list[TrialRecord]] = {}
     for name in config.designs:
@@ -58,10 +65,14 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
             log = read_log(path, name)
             belongs(log, name, manifest)
             if len(log.trials) != entry.trials_completed:
-                raise LogError(f"{path}: design {name!r}: the manifest says {entry.trials_completed} complete "
-                               f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else ""))
+                raise LogError(
+                    f"{path}: design {name!r}: the manifest says {entry.trials_completed} complete "
+                    f"trials, the log holds {len(log.trials)}" + (f" ({log.incomplete})" if log.incomplete else "")
+                )
             if entry.status == Status.COMPLETE and len(log.trials) < params["trials"]:
-                done[name] = log.trials  # it goes on to the new number of trials (also after an extension was cut short)
+                done[name] = (
+                    log.trials
+                )  # it goes on to the new number of trials (also after an extension was cut short)
             elif log.incomplete or extend:  # rewritten whole: only the summary lost, or the new trials in its metadata
                 repair[name] = log.trials
             continue
@@ -86,8 +97,10 @@ def refuse_other_blas_threads(out: Path, manifest: Manifest, done: dict[str, lis
     compact = sorted(name for name, records in done.items() if any(rec.gain.digest_only for rec in records))
     difference = blas_threads_difference(manifest) if compact else ""
     if difference:
-        raise RunDirError(f"{out}: nothing done: the logged gains of {', '.join(compact)} are digests, restored by "
-                          f"computing them again, bit for bit only with the run's BLAS threads{difference}")
+        raise RunDirError(
+            f"{out}: nothing done: the logged gains of {', '.join(compact)} are digests, restored by "
+            f"computing them again, bit for bit only with the run's BLAS threads{difference}"
+        )
 
 
 def _lookup(data: Any, key: str) -> Any:

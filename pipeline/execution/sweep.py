@@ -49,8 +49,17 @@ from typing import Any
 from pipeline.config import EXTERNAL
 from pipeline.cores import blas_policy_applies
 from pipeline.errors import ConfigError, PipelineError, RunDirError, UserError
-from pipeline.store.sweeps import (SWEEP_FILE, SWEEP_FORMAT, clear_sweep_dir, foreign_keys, is_sweep, owned_sweep_dir,
-                                   read_sweep, refuse_sweep_links, run_state)
+from pipeline.store.sweeps import (
+    SWEEP_FILE,
+    SWEEP_FORMAT,
+    clear_sweep_dir,
+    foreign_keys,
+    is_sweep,
+    owned_sweep_dir,
+    read_sweep,
+    refuse_sweep_links,
+    run_state,
+)
 
 #: keys of a run's configuration that the sweep sets itself
 OWN_KEYS = ("out", "spawn_key")
@@ -122,7 +131,9 @@ class Plan:
 MAX_RUNS = 10_000
 
 
-def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, list[Any]], seeds: int, out: Path) -> Plan:
+def plan_sweep(
+    params_file: str | None, overrides: list[str], grid: dict[str, list[Any]], seeds: int, out: Path
+) -> Plan:
     """Every run of the sweep with its validated configuration; a bad value names the grid point.
 
     Each run's configuration is resolved as a run resolves it (plant, reference,
@@ -138,9 +149,11 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
     for values in grid.values():
         points *= max(1, len(values))
     if seeds * points > MAX_RUNS:
-        raise ConfigError(f"--seeds {seeds} x {points} grid point(s) = {seeds * points} runs: a sweep holds at most "
-                          f"{MAX_RUNS} (each run of the case study writes about 7 MB and takes seconds; split it into "
-                          "several sweeps)")
+        raise ConfigError(
+            f"--seeds {seeds} x {points} grid point(s) = {seeds * points} runs: a sweep holds at most "
+            f"{MAX_RUNS} (each run of the case study writes about 7 MB and takes seconds; split it into "
+            "several sweeps)"
+        )
     base, source = load_config(params_file, overrides)
     base_params = {k: v for k, v in base.model_dump(mode="json", by_alias=True).items() if k not in OWN_KEYS}
     spec = {"params_source": source, "params": base_params, "grid": grid, "root_seed": base.seed}
@@ -152,7 +165,9 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
         raise ConfigError(f"grid: different grid points would share the directory {twice[0]!r}; use distinct values")
     long = [label for label in labels if len(label.encode()) > MAX_LABEL]
     if long:
-        raise ConfigError(f"grid: the directory name {long[0][:60]!r}... is longer than {MAX_LABEL} bytes; use fewer or shorter values")
+        raise ConfigError(
+            f"grid: the directory name {long[0][:60]!r}... is longer than {MAX_LABEL} bytes; use fewer or shorter values"
+        )
     for point, label in zip(points, labels):
         assignments = [_assignment(k, v) for k, v in point.items()]
         for i in range(seeds):
@@ -162,15 +177,24 @@ def plan_sweep(params_file: str | None, overrides: list[str], grid: dict[str, li
             try:
                 config, _ = load_config(params_file, [*overrides, *assignments, f"out={run_dir}", f"spawn_key=[{i}]"])
                 if config.plant.name == EXTERNAL:
-                    raise ConfigError(f"plant.name = {EXTERNAL!r}: a campaign's trials "
-                                      "are measured on the machine, not simulated; a sweep cannot run it (start a "
-                                      "campaign with python -m pipeline run, docs/rig.md)")
+                    raise ConfigError(
+                        f"plant.name = {EXTERNAL!r}: a campaign's trials "
+                        "are measured on the machine, not simulated; a sweep cannot run it (start a "
+                        "campaign with python -m pipeline run, docs/rig.md)"
+                    )
                 prepare(config)  # what a run checks at its start (its draws depend on the seed too)
             except ConfigError as exc:
                 raise ConfigError(f"{where}{exc}") from None
-            plan.runs.append(PlannedRun(name=name, point=label, grid=point, seed_index=i,
-                                        params=config.model_dump(mode="json", by_alias=True),
-                                        source=f"{source}; sweep {plan.out}, run {name}"))
+            plan.runs.append(
+                PlannedRun(
+                    name=name,
+                    point=label,
+                    grid=point,
+                    seed_index=i,
+                    params=config.model_dump(mode="json", by_alias=True),
+                    source=f"{source}; sweep {plan.out}, run {name}",
+                )
+            )
     return plan
 
 
@@ -196,8 +220,8 @@ def run_one(params: dict[str, Any], source: str, blas_policy: bool = False) -> d
     try:
         from pipeline.analysis.tables import analyse, write_tables
         from pipeline.config import config_from_params
-        from pipeline.store.manifest import Status, read_manifest
         from pipeline.execution.trials import run
+        from pipeline.store.manifest import Status, read_manifest
 
         config = config_from_params(params, source)
         out = Path(config.out)
@@ -205,8 +229,10 @@ def run_one(params: dict[str, Any], source: str, blas_policy: bool = False) -> d
         outcome["was"] = state
         if state == "foreign":
             keys = foreign_keys(read_manifest(out).params, params)
-            outcome["error"] = (f"{out}: holds a run with other parameters ({', '.join(keys[:5])}); "
-                                "delete it, or replace the whole sweep with --force")
+            outcome["error"] = (
+                f"{out}: holds a run with other parameters ({', '.join(keys[:5])}); "
+                "delete it, or replace the whole sweep with --force"
+            )
             return outcome
         manifest = None
         if state == "incomplete":
@@ -241,8 +267,8 @@ def run_one(params: dict[str, Any], source: str, blas_policy: bool = False) -> d
 def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
     """The sweep record to continue (a new one when the directory is new or ``force``); refuses a
     directory that holds something else or a sweep of other parameters.  Changes nothing but ``force``'s clearing."""
-    from pipeline.store.rundir import LOCK
     from pipeline.config import differing_keys, with_defaults
+    from pipeline.store.rundir import LOCK
 
     out = plan.out
     if out.exists() and not out.is_dir():
@@ -258,14 +284,18 @@ def prepare_sweep_dir(plan: Plan, force: bool) -> dict[str, Any]:
             return record
         old = read_sweep(out)
         old_spec = old.get("spec", {})
-        keys = (differing_keys(with_defaults(old_spec["params"]), with_defaults(plan.spec["params"]), "")
-                if isinstance(old_spec.get("params"), dict)
-                else ["the record has no parameters"])
+        keys = (
+            differing_keys(with_defaults(old_spec["params"]), with_defaults(plan.spec["params"]), "")
+            if isinstance(old_spec.get("params"), dict)
+            else ["the record has no parameters"]
+        )
         if old_spec.get("grid") != plan.spec["grid"]:
             keys.append("--grid")
         if keys:
-            raise RunDirError(f"{out}: holds a sweep with other parameters ({', '.join(keys[:5])}"
-                              f"{' ...' if len(keys) > 5 else ''}); use --force to replace it or choose another --out")
+            raise RunDirError(
+                f"{out}: holds a sweep with other parameters ({', '.join(keys[:5])}"
+                f"{' ...' if len(keys) > 5 else ''}); use --force to replace it or choose another --out"
+            )
         record["runs"] = old["runs"]
     return record
 
@@ -277,6 +307,7 @@ def write_record(out: Path, record: dict[str, Any]) -> None:
 
 
 # --- running it ------------------------------------------------------------------------------
+
 
 @dataclass
 class SweepResult:
@@ -309,14 +340,22 @@ def _client(scheduler: str | None, workers: int | None):
     # started with SIGINT ignored (Python keeps an ignored SIGINT at start-up), so that Ctrl-C
     # reaches only this process, which then closes the cluster, instead of every worker printing
     # its own KeyboardInterrupt.
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() else None
+    previous = (
+        signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() else None
+    )
     try:
         # Dask's scratch space (worker directories, their lock files) in a directory of this sweep's
         # own, removed when the cluster closes: nothing is left in the system's temporary directory
         scratch = tempfile.mkdtemp(prefix="poilc-dask-")
         with dask.config.set({"distributed.scheduler.worker-saturation": 1.0, "temporary-directory": scratch}):
-            cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.ERROR, local_directory=scratch)
+            cluster = LocalCluster(
+                n_workers=workers or cores(),
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=logging.ERROR,
+                local_directory=scratch,
+            )
         cluster.poilc_scratch = scratch
     finally:
         if previous is not None:
@@ -324,8 +363,13 @@ def _client(scheduler: str | None, workers: int | None):
     return Client(cluster), cluster
 
 
-def run_sweep(plan: Plan, scheduler: str | None = None, workers: int | None = None, force: bool = False,
-              show_progress: bool = True) -> SweepResult:
+def run_sweep(
+    plan: Plan,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    force: bool = False,
+    show_progress: bool = True,
+) -> SweepResult:
     """Run every run of ``plan`` that is not complete yet; record each outcome in ``sweep.json``.
 
     A scheduler that cannot be reached is reported before anything is written;
@@ -418,18 +462,35 @@ def _run_locked(plan: Plan, record: dict, connection: _Connection, show_progress
         _dispatch(client, plan, record, todo, done, failed, show_progress, connection.blas_policy)
     record["updated"] = utc_now()
     write_record(plan.out, record)
-    return SweepResult(out=plan.out, total=len(plan.runs), skipped=skipped, complete=done, failed=failed,
-                       seconds=time.perf_counter() - t0, workers=n_workers)
+    return SweepResult(
+        out=plan.out,
+        total=len(plan.runs),
+        skipped=skipped,
+        complete=done,
+        failed=failed,
+        seconds=time.perf_counter() - t0,
+        workers=n_workers,
+    )
 
 
-def _dispatch(client, plan: Plan, record: dict, todo: list[PlannedRun], done: list[str], failed: dict[str, str],
-              show_progress: bool, policy: bool) -> None:
+def _dispatch(
+    client,
+    plan: Plan,
+    record: dict,
+    todo: list[PlannedRun],
+    done: list[str],
+    failed: dict[str, str],
+    show_progress: bool,
+    policy: bool,
+) -> None:
     from dask.distributed import wait
     from tqdm import tqdm
 
     tag = uuid.uuid4().hex[:8]  # task keys unique on a shared cluster
-    futures = {client.submit(run_one, r.params, r.source, policy, key=f"poilc-run-{tag}-{i}", pure=False): r
-               for i, r in enumerate(todo)}
+    futures = {
+        client.submit(run_one, r.params, r.source, policy, key=f"poilc-run-{tag}-{i}", pure=False): r
+        for i, r in enumerate(todo)
+    }
     keys = {f.key for f in futures}
     pending = set(futures)
     recorded: set = set()

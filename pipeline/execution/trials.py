@@ -26,21 +26,33 @@ from __future__ import annotations
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from pipeline.cores import blas_limits, lifted_size
 from pipeline.config import EXTERNAL
+from pipeline.cores import blas_limits, lifted_size
 from pipeline.errors import ConfigError, RunDirError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import plan_resume
 from pipeline.store.inputs import input_files
 from pipeline.store.log import UNCERTAINTY_TOPIC, LogWriter, TrialRecord, log_path
-from pipeline.store.manifest import (MANIFEST, PARAMS_DIGEST, DesignEntry, Manifest, Resumed, Status, encode_manifest,
-                                     fingerprint, new_manifest, params_digest, utc_now, write_manifest)
+from pipeline.store.manifest import (
+    MANIFEST,
+    PARAMS_DIGEST,
+    DesignEntry,
+    Manifest,
+    Resumed,
+    Status,
+    encode_manifest,
+    fingerprint,
+    new_manifest,
+    params_digest,
+    utc_now,
+    write_manifest,
+)
 from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_links
 from stages.errors import StageError
 from stages.laws import Design
@@ -68,8 +80,9 @@ def numerical_failure(name: str, k: int, stage: str, exc: Exception) -> str:
     return f"design {name!r}: trial {k}: {stage} stage: numerical failure ({type(exc).__name__}: {exc})"
 
 
-def run_design(case: Case, name: str, design: Design, writer: LogWriter, progress,
-               done: list[TrialRecord] = ()) -> DesignOutcome:
+def run_design(
+    case: Case, name: str, design: Design, writer: LogWriter, progress, done: list[TrialRecord] = ()
+) -> DesignOutcome:
     """Run the trials of one design after those in ``done``, logging every artifact; stage errors end the design.
 
     So do a user plant's errors (:class:`~stages.errors.PlantError`, its traceback in the outcome) and
@@ -78,7 +91,11 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
     divergence, a rejected model or a failed design, naming the trial.
     """
     cfgc = case.config
-    outcome = DesignOutcome(design=name, trials=len(done), stage_seconds=dict.fromkeys(("simulate", "identify", "design", "update", "log"), 0.0))
+    outcome = DesignOutcome(
+        design=name,
+        trials=len(done),
+        stage_seconds=dict.fromkeys(("simulate", "identify", "design", "update", "log"), 0.0),
+    )
     clock = outcome.stage_seconds
     memory = design.memory
     history: list = [rec.trial for rec in done]
@@ -96,7 +113,9 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
                 if case.uncertainty is None:
                     trial, realisation = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound), None
                 else:
-                    trial, realisation = case.uncertainty.run(simulate, case.plant, u, case.x0, case.r, k, cfgc.plant.bound)
+                    trial, realisation = case.uncertainty.run(
+                        simulate, case.plant, u, case.x0, case.r, k, cfgc.plant.bound
+                    )
                 t1 = time.perf_counter()
                 if realisation is not None:
                     writer.write(UNCERTAINTY_TOPIC, realisation)
@@ -139,9 +158,15 @@ def run_design(case: Case, name: str, design: Design, writer: LogWriter, progres
     return outcome
 
 
-def run(config, source: str, force: bool = False, show_progress: bool = True, resume: bool = False,
-        on_design_done: Callable[[str], None] | None = None,
-        after: Callable[[Manifest], None] | None = None) -> Manifest:
+def run(
+    config,
+    source: str,
+    force: bool = False,
+    show_progress: bool = True,
+    resume: bool = False,
+    on_design_done: Callable[[str], None] | None = None,
+    after: Callable[[Manifest], None] | None = None,
+) -> Manifest:
     """Run every design of ``config``; returns the manifest (also written to the run directory).
 
     With ``resume``, continue the interrupted run in ``config.out`` instead
@@ -152,9 +177,11 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
     figures and timeline are written then, so that no second run can write between them).
     """
     if config.plant.name == EXTERNAL:
-        raise ConfigError("plant.name = 'external': a campaign's trials are measured on the machine, not simulated; "
-                          "start it with python -m pipeline run and record each trial with python -m pipeline record "
-                          "(docs/rig.md); a sweep cannot run it")
+        raise ConfigError(
+            "plant.name = 'external': a campaign's trials are measured on the machine, not simulated; "
+            "start it with python -m pipeline run and record each trial with python -m pipeline record "
+            "(docs/rig.md); a sweep cannot run it"
+        )
     case = prepare(config)
     out = Path(config.out)
     if resume and not (out / MANIFEST).is_file():
@@ -169,20 +196,36 @@ def run(config, source: str, force: bool = False, show_progress: bool = True, re
         return manifest
 
 
-def _start(case: Case, config, source: str, out: Path, resume: bool, show_progress: bool,
-           on_design_done: Callable[[str], None] | None) -> Manifest:
+def _start(
+    case: Case,
+    config,
+    source: str,
+    out: Path,
+    resume: bool,
+    show_progress: bool,
+    on_design_done: Callable[[str], None] | None,
+) -> Manifest:
     if resume:
         manifest, done, repair = plan_resume(config, out)
         now = fingerprint()
         if manifest.fingerprint.digest != now["digest"]:
-            print(f"warning: {out}: resuming in another environment than the run's (fingerprint {now['digest'][:12]}, "
-                  f"run {manifest.fingerprint.digest[:12]}): the resumed trials may differ "
-                  "in the last bits from an uninterrupted run", file=sys.stderr)
+            print(
+                f"warning: {out}: resuming in another environment than the run's (fingerprint {now['digest'][:12]}, "
+                f"run {manifest.fingerprint.digest[:12]}): the resumed trials may differ "
+                "in the last bits from an uninterrupted run",
+                file=sys.stderr,
+            )
         before = manifest.designs and next(iter(manifest.designs.values())).trials_requested
         extended = [before, config.trials] if before and before != config.trials else None
-        manifest.resumed = [*manifest.resumed, Resumed(at=utc_now(), fingerprint=now["digest"],
-                                                       from_trial={d: len(r) for d, r in done.items()},
-                                                       **({"trials": extended} if extended else {}))]
+        manifest.resumed = [
+            *manifest.resumed,
+            Resumed(
+                at=utc_now(),
+                fingerprint=now["digest"],
+                from_trial={d: len(r) for d, r in done.items()},
+                **({"trials": extended} if extended else {}),
+            ),
+        ]
         if extended:  # the parameters are the extension's now (the resumed entry keeps the earlier trials)
             manifest.params_source = source
         for entry in manifest.designs.values():
@@ -198,8 +241,13 @@ def _start(case: Case, config, source: str, out: Path, resume: bool, show_progre
         manifest.inputs = inputs
         manifest.seeds.streams = case.streams.used
         for name in case.designs:
-            manifest.designs[name] = DesignEntry(log=log_path(out, name).name, trials_completed=0,
-                                                 trials_requested=config.trials, status=Status.PENDING, error=None)
+            manifest.designs[name] = DesignEntry(
+                log=log_path(out, name).name,
+                trials_completed=0,
+                trials_requested=config.trials,
+                status=Status.PENDING,
+                error=None,
+            )
         encode_manifest(manifest)
         clear_run_dir(out)
         done, repair = {name: [] for name in case.designs}, {}
@@ -208,12 +256,24 @@ def _start(case: Case, config, source: str, out: Path, resume: bool, show_progre
 
 def log_metadata(config, manifest: Manifest) -> dict[str, str]:
     """The metadata record of every design log of the run (checked by :func:`pipeline.store.rundir.belongs`)."""
-    return {"seed": str(config.seed), "trials": str(config.trials), "N": str(config.N),
-            PARAMS_DIGEST: params_digest(manifest.params)}
+    return {
+        "seed": str(config.seed),
+        "trials": str(config.trials),
+        "N": str(config.N),
+        PARAMS_DIGEST: params_digest(manifest.params),
+    }
 
 
-def _run(case: Case, config, out: Path, manifest: Manifest, done: dict, repair: dict, show_progress: bool,
-         on_design_done: Callable[[str], None] | None) -> Manifest:
+def _run(
+    case: Case,
+    config,
+    out: Path,
+    manifest: Manifest,
+    done: dict,
+    repair: dict,
+    show_progress: bool,
+    on_design_done: Callable[[str], None] | None,
+) -> Manifest:
     meta = log_metadata(config, manifest)
     write_manifest(out, manifest)  # first: a log rewritten below for an extended run is then one of its logs
     for name, records in repair.items():

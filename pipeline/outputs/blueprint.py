@@ -6,7 +6,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 
-
 def blueprint(designs: list[str], entities: Mapping[str, str], timeline: str):
     """The default blueprint for a recording with these designs and entities (entity path ->
     kind, as the recording wrote them), its time panel on ``timeline``."""
@@ -29,7 +28,11 @@ def blueprint(designs: list[str], entities: Mapping[str, str], timeline: str):
     if focus is not None:
         label = focus.upper()
         yr = present([f"{focus}/profile/r", f"{focus}/profile/y", f"{focus}/profile/y_true"])
-        yr += [p for p in entities if p.startswith((f"{focus}/profile/r/", f"{focus}/profile/y/", f"{focus}/profile/y_true/"))]
+        yr += [
+            p
+            for p in entities
+            if p.startswith((f"{focus}/profile/r/", f"{focus}/profile/y/", f"{focus}/profile/y_true/"))
+        ]
         if yr:
             noisy = any(p.startswith(f"{focus}/profile/y_true") for p in yr)
             what = "y (measured), y_true vs r" if noisy else "y vs r"
@@ -37,8 +40,13 @@ def blueprint(designs: list[str], entities: Mapping[str, str], timeline: str):
         e = present([f"{focus}/profile/e"]) + [p for p in entities if p.startswith(f"{focus}/profile/e/")]
         if e:
             middle.append(rrb.BarChartView(name=f"{label} e over t (current trial)", contents=contents(e)))
-        wanted = [(f"{focus}/model/A", "A_k"), (f"{focus}/model/G", "G_k"), (f"{focus}/gain/L", "L_k"),
-                  (f"{focus}/model/Phi", "Phi_k"), (f"{focus}/plant/jacobian", "plant Jacobian")]
+        wanted = [
+            (f"{focus}/model/A", "A_k"),
+            (f"{focus}/model/G", "G_k"),
+            (f"{focus}/gain/L", "L_k"),
+            (f"{focus}/model/Phi", "Phi_k"),
+            (f"{focus}/plant/jacobian", "plant Jacobian"),
+        ]
         for path, name in wanted:
             if entities.get(path) == "tensor":
                 right.append(rrb.TensorView(origin=path, name=f"{label} {name}"))

@@ -28,8 +28,9 @@ of a curve, and its legend entry says how many trials were left out.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -68,8 +69,14 @@ FILES = FIGURE_FILES
 # ----------------------------------------------------------------------------- public
 
 
-def draw_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame, out_dir: Path,
-                 names: Sequence[str] | None = None, sources: str | None = None) -> list[Path]:
+def draw_figures(
+    metrics: pl.DataFrame,
+    samples: pl.DataFrame,
+    bounds: pl.DataFrame,
+    out_dir: Path,
+    names: Sequence[str] | None = None,
+    sources: str | None = None,
+) -> list[Path]:
     """Draw every figure that the tables have data for into ``out_dir`` (of ``names`` only, when
     given: file names of :data:`FILES`).
 
@@ -87,8 +94,9 @@ def draw_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFr
     return written
 
 
-def make_figures(metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame,
-                 names: Sequence[str] | None = None) -> dict[str, Figure]:
+def make_figures(
+    metrics: pl.DataFrame, samples: pl.DataFrame, bounds: pl.DataFrame, names: Sequence[str] | None = None
+) -> dict[str, Figure]:
     """The figures the tables have data for, keyed by file name (see :data:`FILES`); of ``names``
     only, when given."""
     builders = {
@@ -218,7 +226,13 @@ def fig_modelling_error(metrics: pl.DataFrame) -> Figure | None:
         name = d.upper()
         drawn |= _line(ax, frame, "modelling_error", log=True, color=colours[d], label=f"{name}, in sample")
         drawn |= _line(
-            ax, frame, "modelling_error_ahead", log=True, color=colours[d], linestyle="--", label=f"{name}, one trial ahead"
+            ax,
+            frame,
+            "modelling_error_ahead",
+            log=True,
+            color=colours[d],
+            linestyle="--",
+            label=f"{name}, one trial ahead",
         )
     if not drawn:
         return None
@@ -229,7 +243,11 @@ def fig_rmse(metrics: pl.DataFrame) -> Figure | None:
     """fig6: RMSE (eq. 70) against trial for every design, log axis."""
     if metrics is None or not {"design", "trial", "rmse"} <= set(metrics.columns):
         return None
-    designs = [d for d in ordered_designs(metrics.get_column("design").to_list()) if _has_data(_design_frame(metrics, d), "rmse")]
+    designs = [
+        d
+        for d in ordered_designs(metrics.get_column("design").to_list())
+        if _has_data(_design_frame(metrics, d), "rmse")
+    ]
     if not designs:
         return None
     fig, ((ax,),) = _figure()
@@ -321,8 +339,14 @@ def _panel_products(ax: Axes, frame, design: str, fitted: dict[str, tuple[float,
             ok = np.isfinite(env) & (env > 0)
             if ok.any():
                 eq = col.split("_")[1]
-                ax.plot(k[ok], env[ok], color=colour, linestyle="--", linewidth=1.0,
-                        label=f"({eq}) fit C λ^k, λ = {lam:.3g}, C = {c:.3g}")
+                ax.plot(
+                    k[ok],
+                    env[ok],
+                    color=colour,
+                    linestyle="--",
+                    linewidth=1.0,
+                    label=f"({eq}) fit C λ^k, λ = {lam:.3g}, C = {c:.3g}",
+                )
     _finish_panel(ax, f"{_label(design)}: (b) running products", drawn)
 
 
@@ -395,8 +419,12 @@ def _figure(
     ax_w = (width - left - right - wgap * (ncols - 1)) / ncols
     ax_h = (height - top - bottom - hgap * (nrows - 1)) / nrows
     fig.subplots_adjust(
-        left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
-        wspace=wgap / ax_w, hspace=hgap / ax_h,
+        left=left / width,
+        right=1 - right / width,
+        bottom=bottom / height,
+        top=1 - top / height,
+        wspace=wgap / ax_w,
+        hspace=hgap / ax_h,
     )
     return fig, fig.subplots(nrows, ncols, squeeze=False, **subplot_kw)
 
@@ -406,6 +434,7 @@ def _import_matplotlib() -> None:
     itself (pyplot, whose backend that variable chooses, is never used), so a value matplotlib does
     not know (``MPLBACKEND=garbage``, which makes ``import matplotlib`` raise) is ignored, and the
     environment is left as it was."""
+    import importlib
     import os
     import sys
 
@@ -413,7 +442,7 @@ def _import_matplotlib() -> None:
         return
     value = os.environ.pop("MPLBACKEND", None)
     try:
-        import matplotlib  # noqa: F401
+        importlib.import_module("matplotlib")
     finally:
         if value is not None:
             os.environ["MPLBACKEND"] = value
@@ -558,9 +587,13 @@ def draw_sweep_figures(stats: pl.DataFrame, out_dir: Path, grid: dict[str, dict]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     figures = {
-        "fig5_modelling_error_sweep.png": fig_sweep(stats, "modelling_error", MODELLING_ERROR_DESIGNS,
-                                                    "Fig. 5 over seeds: modelling error (eq. 69), in sample",
-                                                    "‖y − y_m‖ / ‖y‖ (-)"),
+        "fig5_modelling_error_sweep.png": fig_sweep(
+            stats,
+            "modelling_error",
+            MODELLING_ERROR_DESIGNS,
+            "Fig. 5 over seeds: modelling error (eq. 69), in sample",
+            "‖y − y_m‖ / ‖y‖ (-)",
+        ),
         "fig6_rmse_sweep.png": fig_sweep(stats, "rmse", None, "Fig. 6 over seeds: RMSE (eq. 70)", "RMSE (-)"),
         GRID_FIGURE: fig_grid(stats, grid_axis(grid)),
     }
@@ -582,8 +615,11 @@ def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str
     points = list(dict.fromkeys(stats.get_column("point").to_list()))
     available = ordered_designs(stats.get_column("design").to_list())
     chosen = [d for d in available if designs is None or d in designs]
-    frames = {(p, d): stats.filter((pl.col("point") == p) & (pl.col("design") == d)).sort("trial")
-              for p in points for d in chosen}
+    frames = {
+        (p, d): stats.filter((pl.col("point") == p) & (pl.col("design") == d)).sort("trial")
+        for p in points
+        for d in chosen
+    }
     frames = {k: f for k, f in frames.items() if f.height and f.get_column(f"{metric}_median").null_count() < f.height}
     if not frames:
         return None
@@ -597,8 +633,10 @@ def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str
             if f is None:
                 continue
             x = f.get_column("trial").to_numpy()
-            med, lo, hi = (f.get_column(f"{metric}_{s}").cast(pl.Float64).to_numpy().astype(float)
-                           for s in ("median", "q25", "q75"))
+            med, lo, hi = (
+                f.get_column(f"{metric}_{s}").cast(pl.Float64).to_numpy().astype(float)
+                for s in ("median", "q25", "q75")
+            )
             ok = np.isfinite(med) & (med > 0)
             band = ok & np.isfinite(lo) & np.isfinite(hi) & (lo > 0)
             if not ok.any():
@@ -673,8 +711,13 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
             for x, (point, _) in zip(xs, pairs):
                 f = stats.filter((pl.col("point") == point) & (pl.col("design") == d) & (pl.col("trial") == trial))
                 if f.height:
-                    rows.append((x, *(f.get_column(f"rmse_{s}").cast(pl.Float64).item() for s in ("median", "q25", "q75")),
-                                 int(f.get_column("runs").item())))
+                    rows.append(
+                        (
+                            x,
+                            *(f.get_column(f"rmse_{s}").cast(pl.Float64).item() for s in ("median", "q25", "q75")),
+                            int(f.get_column("runs").item()),
+                        )
+                    )
             rows = [r for r in rows if r[1] is not None and np.isfinite(r[1]) and r[1] > 0]
             if not rows:
                 continue
@@ -682,8 +725,15 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
             x, med, lo, hi, runs = (np.array(c, dtype=float) for c in zip(*rows))
             band = np.isfinite(lo) & np.isfinite(hi) & (lo > 0)
             ax.fill_between(x[band], lo[band], hi[band], color=colours[d], alpha=0.25, linewidth=0)
-            ax.plot(x, med, color=colours[d], linewidth=1.4, marker="o", markersize=3,
-                    label=f"{_label(d)} (median, {int(runs.min())} runs)")
+            ax.plot(
+                x,
+                med,
+                color=colours[d],
+                linewidth=1.4,
+                marker="o",
+                markersize=3,
+                label=f"{_label(d)} (median, {int(runs.min())} runs)",
+            )
             drawn = True
         if not drawn:
             _no_data(ax)
@@ -693,8 +743,16 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
         # a value where no run reached this trial (every run diverged or failed) is marked, not left out
         for x in (x for x in xs if x not in have):
             ax.axvline(x, color="0.5", linestyle=":", linewidth=1)
-            ax.annotate("no run reached this trial", (x, 0.5), xycoords=("data", "axes fraction"), rotation=90,
-                        fontsize="x-small", color="0.35", ha="right", va="center")
+            ax.annotate(
+                "no run reached this trial",
+                (x, 0.5),
+                xycoords=("data", "axes fraction"),
+                rotation=90,
+                fontsize="x-small",
+                color="0.35",
+                ha="right",
+                va="center",
+            )
         ax.set_xlim(min(xs) - 0.05 * (max(xs) - min(xs)), max(xs) + 0.05 * (max(xs) - min(xs)))
         if not numeric:
             ax.set_xticks(xs, [json.dumps(v) for _, v in pairs], fontsize="small")

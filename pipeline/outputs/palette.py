@@ -12,9 +12,16 @@ from pipeline.analysis.report import ordered_designs
 
 #: matplotlib's Tableau 10 colours as 8-bit RGB (``matplotlib.colors.TABLEAU_COLORS``)
 RGB = {
-    "tab:blue": (31, 119, 180), "tab:orange": (255, 127, 14), "tab:green": (44, 160, 44), "tab:red": (214, 39, 40),
-    "tab:purple": (148, 103, 189), "tab:brown": (140, 86, 75), "tab:pink": (227, 119, 194), "tab:gray": (127, 127, 127),
-    "tab:olive": (188, 189, 34), "tab:cyan": (23, 190, 207),
+    "tab:blue": (31, 119, 180),
+    "tab:orange": (255, 127, 14),
+    "tab:green": (44, 160, 44),
+    "tab:red": (214, 39, 40),
+    "tab:purple": (148, 103, 189),
+    "tab:brown": (140, 86, 75),
+    "tab:pink": (227, 119, 194),
+    "tab:gray": (127, 127, 127),
+    "tab:olive": (188, 189, 34),
+    "tab:cyan": (23, 190, 207),
 }
 #: the paper's designs
 DESIGN_COLOURS = {"poilc": "tab:blue", "ptype": "tab:orange", "ddoilc": "tab:green", "ddpilc": "tab:red"}

@@ -168,8 +168,14 @@ UNCERTAIN_SIGNALS = {"y_true": 1}
 JACOBIAN_DESIGNS = ("poilc", "ddoilc")
 #: metric columns that also get a log10 series
 LOG10_COLUMNS = ("rmse", "J")
-SIGNAL_COLORS = {"y_true": (23, 190, 207), "y": (31, 119, 180), "r": (110, 110, 110), "e": (214, 39, 40), "u": (44, 160, 44),
-                 "x": (148, 103, 189)}
+SIGNAL_COLORS = {
+    "y_true": (23, 190, 207),
+    "y": (31, 119, 180),
+    "r": (110, 110, 110),
+    "e": (214, 39, 40),
+    "u": (44, 160, 44),
+    "x": (148, 103, 189),
+}
 
 
 class ViewError(UserError):
@@ -179,7 +185,7 @@ class ViewError(UserError):
 # --------------------------------------------------------------------------- ids
 
 
-def recording_id(manifest: "Manifest | Mapping | None", run_dir: Path) -> str:
+def recording_id(manifest: Manifest | Mapping | None, run_dir: Path) -> str:
     """A UUID5 of the manifest's ``created``, ``seeds.root`` and ``params``.
 
     ``created`` has a resolution of one second, so the resolved parameters (which
@@ -193,12 +199,11 @@ def recording_id(manifest: "Manifest | Mapping | None", run_dir: Path) -> str:
     if created is None and params is None:
         key = f"path:{Path(run_dir).resolve()}"
     else:
-        key = json.dumps({"created": created, "seed": seeds.get("root"), "params": params},
-                         sort_keys=True, default=str)
+        key = json.dumps({"created": created, "seed": seeds.get("root"), "params": params}, sort_keys=True, default=str)
     return str(uuid.uuid5(RECORDING_NAMESPACE, key))
 
 
-def _as_json(manifest: "Manifest | Mapping | None") -> Mapping | None:
+def _as_json(manifest: Manifest | Mapping | None) -> Mapping | None:
     return manifest.to_json() if isinstance(manifest, Manifest) else manifest
 
 
@@ -329,8 +334,9 @@ class _Writer:
             column = _tensor_column(rr.Tensor.descriptor_data(), stack)
             self._send(path, [rr.TimeColumn(TRIAL, sequence=ks)], [column], "tensor")
 
-    def bars(self, path: str, trials, arrays: list[np.ndarray], abscissa_start: int = 0, color=None,
-             width=None) -> None:
+    def bars(
+        self, path: str, trials, arrays: list[np.ndarray], abscissa_start: int = 0, color=None, width=None
+    ) -> None:
         rr = self.rr
         lengths = set()
         for ks, stack in _same_shape_runs(trials, [np.asarray(a).reshape(-1) for a in arrays]):
@@ -344,13 +350,17 @@ class _Writer:
             # values trips a converter warning in rerun 0.41
             (n,) = lengths
             comps = rr.components
-            style = [comps.TensorDataBatch(np.arange(abscissa_start, abscissa_start + n, dtype=np.float64))
-                     .described(rr.BarChart.descriptor_abscissa())]
+            style = [
+                comps.TensorDataBatch(np.arange(abscissa_start, abscissa_start + n, dtype=np.float64)).described(
+                    rr.BarChart.descriptor_abscissa()
+                )
+            ]
             if color is not None:
                 style.append(comps.ColorBatch([color]).described(rr.BarChart.descriptor_color()))
             if width is not None:
-                style.append(comps.LengthBatch(np.full(n, width, dtype=np.float32))
-                             .described(rr.BarChart.descriptor_widths()))
+                style.append(
+                    comps.LengthBatch(np.full(n, width, dtype=np.float32)).described(rr.BarChart.descriptor_widths())
+                )
             self._static(path, style)
 
     # -- the parts of a run
@@ -360,8 +370,10 @@ class _Writer:
         uncertain = any(rec.uncertainty is not None for rec in log.trials)
         for name, first in {**SIGNALS, **(UNCERTAIN_SIGNALS if uncertain else {})}.items():
             if name in UNCERTAIN_SIGNALS:  # the true output beside the measured y, under uncertainty
-                arrays = [np.asarray(rec.uncertainty.y_true if rec.uncertainty is not None else rec.trial.y, dtype=np.float64)
-                          for rec in log.trials]
+                arrays = [
+                    np.asarray(rec.uncertainty.y_true if rec.uncertainty is not None else rec.trial.y, dtype=np.float64)
+                    for rec in log.trials
+                ]
             else:
                 arrays = [np.asarray(getattr(rec.trial, name), dtype=np.float64) for rec in log.trials]
             arrays = [a.reshape(a.shape[0], -1) for a in arrays]
@@ -376,8 +388,14 @@ class _Writer:
                 if name in PROFILES:
                     profile = (design, "profile", name) if channels == 1 else (design, "profile", name, str(j))
                     color = (*SIGNAL_COLORS[name], 110) if name == "r" else (*SIGNAL_COLORS[name], 255)
-                    self.bars(_path(*profile), trials, [a[:, j] for a in arrays], abscissa_start=first,
-                              color=color, width=1.0 if name == "r" else 0.5)
+                    self.bars(
+                        _path(*profile),
+                        trials,
+                        [a[:, j] for a in arrays],
+                        abscissa_start=first,
+                        color=color,
+                        width=1.0 if name == "r" else 0.5,
+                    )
 
     def matrices(self, design: str, log: DesignLog) -> None:
         from stages.design import toeplitz
@@ -423,8 +441,13 @@ class _Writer:
                 with np.errstate(all="ignore"):
                     keep = np.isfinite(values) & (values > 0)
                 if keep.any():
-                    self.scalars(_path(design, "metrics_log10", column), trials[keep], np.log10(values[keep]),
-                                 f"{design} log10 {column}", color)
+                    self.scalars(
+                        _path(design, "metrics_log10", column),
+                        trials[keep],
+                        np.log10(values[keep]),
+                        f"{design} log10 {column}",
+                        color,
+                    )
 
 
 # --------------------------------------------------------------------- blueprint
@@ -433,7 +456,7 @@ class _Writer:
 # ------------------------------------------------------------------------- entry
 
 
-def _manifest_of(run_dir: Path, manifest: "Manifest | Mapping | None") -> Mapping | None:
+def _manifest_of(run_dir: Path, manifest: Manifest | Mapping | None) -> Mapping | None:
     """``manifest`` as JSON, or the run directory's when None (a missing manifest is not an error)."""
     if manifest is None:
         try:
@@ -445,8 +468,14 @@ def _manifest_of(run_dir: Path, manifest: "Manifest | Mapping | None") -> Mappin
     return _as_json(manifest)
 
 
-def _record(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, manifest: Mapping | None,
-            sources: str | None, what: str):
+def _record(
+    run_dir: Path,
+    logs: dict[str, DesignLog],
+    metrics: pl.DataFrame,
+    manifest: Mapping | None,
+    sources: str | None,
+    what: str,
+):
     """A recording stream holding the whole run, not yet attached to a sink, and its blueprint.
 
     A new stream buffers what is logged until a sink is attached; the sink is then
@@ -468,12 +497,22 @@ def _record(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, ma
         if nanos is not None:
             rec.send_recording_start_time_nanos(nanos)
         if manifest is not None:
-            rec.log("run/manifest", rr.TextDocument(json.dumps(manifest, indent=2, default=str),
-                                                    media_type="text/plain"), static=True, strict=True)
+            rec.log(
+                "run/manifest",
+                rr.TextDocument(json.dumps(manifest, indent=2, default=str), media_type="text/plain"),
+                static=True,
+                strict=True,
+            )
         if sources:  # the identity of the logs it was made from (pipeline.store.rundir.sources_digest)
             rec.log(SOURCES_ENTITY, rr.TextDocument(sources, media_type="text/plain"), static=True, strict=True)
-        per_design = {key[0] if isinstance(key, tuple) else key: rows
-                      for key, rows in metrics.partition_by("design", as_dict=True).items()} if metrics.height else {}
+        per_design = (
+            {
+                key[0] if isinstance(key, tuple) else key: rows
+                for key, rows in metrics.partition_by("design", as_dict=True).items()
+            }
+            if metrics.height
+            else {}
+        )
         colours = design_rgb(list(logs))
         for name, log in logs.items():
             if not log.trials:
@@ -493,8 +532,15 @@ def _record(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, ma
     return rec, rid, blueprint(designs, writer.entities, TRIAL)
 
 
-def write_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, path: Path | None = None,
-              *, manifest: Mapping | None = None, sources: str | None = None) -> Path:
+def write_rrd(
+    run_dir: Path,
+    logs: dict[str, DesignLog],
+    metrics: pl.DataFrame,
+    path: Path | None = None,
+    *,
+    manifest: Mapping | None = None,
+    sources: str | None = None,
+) -> Path:
     """Write the rerun recording of a run to ``path`` (default ``run_dir/run.rrd``); return the path.
 
     ``logs`` and ``metrics`` are what :func:`pipeline.analysis.read_run` and
@@ -563,7 +609,7 @@ _H2_GOAWAY = b"\x00\x00\x08\x07\x00\x00\x00\x00\x00" + bytes(8)
 _H2_SETTINGS = 0x04
 
 
-def grpc_url(url: "str | int | None") -> tuple[str, str, int, bool]:
+def grpc_url(url: str | int | None) -> tuple[str, str, int, bool]:
     """``(url, host, port, tls)`` of a rerun gRPC address: a URL ``rerun+http://HOST[:PORT]/proxy``
     (or ``rerun+https://``, ``rerun://``: TLS), a port (``9876``: on this machine), or None
     (:data:`DEFAULT_URL`), as rerun's ``--connect`` takes them.  Raises :class:`ViewError`."""
@@ -580,15 +626,17 @@ def grpc_url(url: "str | int | None") -> tuple[str, str, int, bool]:
     except ValueError as exc:
         raise ViewError(f"{url}: not a rerun viewer address ({exc}); e.g. {DEFAULT_URL}") from None
     if parts.scheme not in _SCHEMES or not parts.hostname or parts.path != "/proxy" or parts.query or parts.fragment:
-        raise ViewError(f"{url}: not a rerun viewer address; expected rerun+http://HOST:PORT/proxy "
-                        f"(or rerun+https://, rerun://) or a port, e.g. {DEFAULT_URL}")
+        raise ViewError(
+            f"{url}: not a rerun viewer address; expected rerun+http://HOST:PORT/proxy "
+            f"(or rerun+https://, rerun://) or a port, e.g. {DEFAULT_URL}"
+        )
     port = DEFAULT_PORT if port is None else port
     if not 0 < port < 65536:
         raise ViewError(f"{url}: port {port} out of range")
     return text, parts.hostname, port, _SCHEMES[parts.scheme]
 
 
-def probe_viewer(url: "str | int | None", timeout: float = CONNECT_TIMEOUT) -> str:
+def probe_viewer(url: str | int | None, timeout: float = CONNECT_TIMEOUT) -> str:
     """Check that a rerun gRPC server (a viewer, or ``rerun --serve-grpc``) listens at ``url``;
     return the address (:func:`grpc_url`).  Raises :class:`ViewError` (one line) otherwise.
 
@@ -607,7 +655,7 @@ def probe_viewer(url: "str | int | None", timeout: float = CONNECT_TIMEOUT) -> s
     start = "start one with `rerun` (a viewer) or `rerun --serve-grpc`"
     try:
         sock = socket.create_connection((host, port), timeout=timeout)
-    except socket.timeout:
+    except TimeoutError:
         raise ViewError(f"{url}: no rerun viewer answered within {timeout:g} s; {start}") from None
     except OSError as exc:
         raise ViewError(f"{url}: no rerun viewer listens there ({exc.strerror or exc}); {start}") from None
@@ -626,9 +674,11 @@ def probe_viewer(url: "str | int | None", timeout: float = CONNECT_TIMEOUT) -> s
                 sock.sendall(_H2_GOAWAY)
             except OSError:
                 pass
-        except socket.timeout:
-            raise ViewError(f"{url}: something listens there but did not answer as a rerun viewer within "
-                            f"{timeout:g} s (no HTTP/2); {start}") from None
+        except TimeoutError:
+            raise ViewError(
+                f"{url}: something listens there but did not answer as a rerun viewer within "
+                f"{timeout:g} s (no HTTP/2); {start}"
+            ) from None
         except OSError as exc:
             raise ViewError(f"{url}: the connection failed ({exc.strerror or exc}); {start}") from None
     if len(head) < 9 or head[3] != _H2_SETTINGS:
@@ -636,9 +686,16 @@ def probe_viewer(url: "str | int | None", timeout: float = CONNECT_TIMEOUT) -> s
     return url
 
 
-def stream_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame, url: "str | int | None" = None,
-               *, manifest: Mapping | None = None, sources: str | None = None,
-               timeout: float = SEND_TIMEOUT) -> str:
+def stream_rrd(
+    run_dir: Path,
+    logs: dict[str, DesignLog],
+    metrics: pl.DataFrame,
+    url: str | int | None = None,
+    *,
+    manifest: Mapping | None = None,
+    sources: str | None = None,
+    timeout: float = SEND_TIMEOUT,
+) -> str:
     """Send the recording :func:`write_rrd` writes (the same recording id, blueprint first, then
     the data) to the rerun viewer or gRPC server at ``url`` (:func:`grpc_url`; default
     :data:`DEFAULT_URL`); return the address.
@@ -663,14 +720,17 @@ def stream_rrd(run_dir: Path, logs: dict[str, DesignLog], metrics: pl.DataFrame,
         rec.connect_grpc(url, default_blueprint=bp)
         rec.flush(timeout_sec=timeout)
     except RuntimeError as exc:  # rerun's "gRPC connection severed ...", "invalid endpoint ..."
-        raise ViewError(f"{url}: cannot stream the timeline ({str(exc).splitlines()[0] if str(exc) else exc})") from None
+        raise ViewError(
+            f"{url}: cannot stream the timeline ({str(exc).splitlines()[0] if str(exc) else exc})"
+        ) from None
     finally:
         rec.disconnect()  # waits for the gRPC client to hand over what is queued
     return url
 
 
-def stream_view(run_dir: Path, metrics: pl.DataFrame, url: "str | int | None" = None,
-                *, timeout: float = SEND_TIMEOUT) -> str:
+def stream_view(
+    run_dir: Path, metrics: pl.DataFrame, url: str | int | None = None, *, timeout: float = SEND_TIMEOUT
+) -> str:
     """:func:`stream_rrd` of the run at ``run_dir`` from its logs (read as
     :func:`pipeline.execution.postrun.write_view` reads them) and ``metrics``; return the address.
 
@@ -682,8 +742,9 @@ def stream_view(run_dir: Path, metrics: pl.DataFrame, url: "str | int | None" = 
     run_dir = Path(run_dir)
     url = probe_viewer(url, min(timeout, CONNECT_TIMEOUT))  # before reading the logs: fail fast
     manifest, logs = read_run(run_dir, restore=True)
-    return stream_rrd(run_dir, logs, metrics, url, manifest=manifest, sources=sources_digest(run_dir, manifest),
-                      timeout=timeout)
+    return stream_rrd(
+        run_dir, logs, metrics, url, manifest=manifest, sources=sources_digest(run_dir, manifest), timeout=timeout
+    )
 
 
 # ------------------------------------------------------------------------ viewer
@@ -699,5 +760,3 @@ def _check_rrd(tmp: Path, rid: str, path: Path) -> None:
         raise ViewError(f"{path}: rerun wrote an unreadable file ({exc})") from exc
     if rid not in found:
         raise ViewError(f"{path}: rerun wrote a file without the recording {rid}")
-
-

@@ -68,8 +68,12 @@ def spawn_viewer(path: Path, env: Mapping[str, str] | None = None) -> Launch:
     exe = rerun_executable()
     if exe is None:
         return Launch(False, f"the rerun viewer is not installed (pip install rerun-sdk); {how}")
-    kwargs: dict = {"stdin": subprocess.DEVNULL, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
-                    "close_fds": True}
+    kwargs: dict = {
+        "stdin": subprocess.DEVNULL,
+        "stdout": subprocess.DEVNULL,
+        "stderr": subprocess.DEVNULL,
+        "close_fds": True,
+    }
     if sys.platform.startswith("win"):
         kwargs["creationflags"] = subprocess.DETACHED_PROCESS | subprocess.CREATE_NEW_PROCESS_GROUP
     else:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import errno
 import os
 import stat
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 
 def temporary_name(path: Path) -> Path:
@@ -31,7 +31,11 @@ def create_new(path: Path):
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
     except OSError as exc:
-        why = "something that is not a regular file is there" if exc.errno in (errno.EEXIST, errno.ELOOP) else exc.strerror
+        why = (
+            "something that is not a regular file is there"
+            if exc.errno in (errno.EEXIST, errno.ELOOP)
+            else exc.strerror
+        )
         raise RunDirError(f"{path}: cannot create the file ({why}); refusing to write through it") from None
     return os.fdopen(fd, "wb")
 
@@ -63,6 +67,13 @@ def replaceable(path: Path) -> None:
     except FileNotFoundError:
         return
     if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
-        kind = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
-                else "a socket" if stat.S_ISSOCK(mode) else "a device")
+        kind = (
+            "a directory"
+            if stat.S_ISDIR(mode)
+            else "a FIFO"
+            if stat.S_ISFIFO(mode)
+            else "a socket"
+            if stat.S_ISSOCK(mode)
+            else "a device"
+        )
         raise RunDirError(f"{path}: {kind}, not a file; refusing to replace it")

@@ -47,8 +47,10 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 _NAME = r"[A-Za-z_][A-Za-z0-9_]*"
 _SEGMENT = re.compile(rf"({_NAME})(?:\[(\d+)\]|\[(\d*):(\d*)\])?")
-FIELD_GRAMMAR = ("attribute names separated by dots, each optionally followed by [i] or [i:j], e.g. data, "
-                 "position[1], position[0:2], layout.data_offset")
+FIELD_GRAMMAR = (
+    "attribute names separated by dots, each optionally followed by [i] or [i:j], e.g. data, "
+    "position[1], position[0:2], layout.data_offset"
+)
 
 
 @dataclass(frozen=True)
@@ -152,27 +154,35 @@ def extract(message, steps: list[_Step], path_text: str) -> list[float]:
         if not _is_message(obj) or step.name not in names:
             at = ".".join(done) or "the message"
             if _is_message(obj):
-                raise _FieldError(f"no field {step.name!r} in {at} of type {_type_name(obj)} (its fields: "
-                                  f"{', '.join(names) or 'none'})")
+                raise _FieldError(
+                    f"no field {step.name!r} in {at} of type {_type_name(obj)} (its fields: "
+                    f"{', '.join(names) or 'none'})"
+                )
             raise _FieldError(f"{at} is {_describe(obj)}, which has no field {step.name!r}")
         obj = getattr(obj, step.name)
         if isinstance(obj, (bytes, bytearray, memoryview)):  # uint8[] and byte[] arrays
             obj = list(bytes(obj))
         if step.index is not None or step.slice is not None:
             if not isinstance(obj, (list, tuple)):
-                raise _FieldError(f"{'.'.join([*done, step.name])} is {_describe(obj)}, not an array to index with "
-                                  f"{str(step)[len(step.name):]}")
+                raise _FieldError(
+                    f"{'.'.join([*done, step.name])} is {_describe(obj)}, not an array to index with "
+                    f"{str(step)[len(step.name) :]}"
+                )
             size = len(obj)
             if step.index is not None:
                 if step.index >= size:
-                    raise _FieldError(f"{step} is out of range: {'.'.join([*done, step.name])} has {size} "
-                                      f"element{'s' if size != 1 else ''}")
+                    raise _FieldError(
+                        f"{step} is out of range: {'.'.join([*done, step.name])} has {size} "
+                        f"element{'s' if size != 1 else ''}"
+                    )
                 obj = obj[step.index]
             else:
                 lo, hi = step.slice
                 if (hi if hi is not None else 0) > size or (lo if lo is not None else 0) >= size:
-                    raise _FieldError(f"{step} is out of range: {'.'.join([*done, step.name])} has {size} "
-                                      f"element{'s' if size != 1 else ''}")
+                    raise _FieldError(
+                        f"{step} is out of range: {'.'.join([*done, step.name])} has {size} "
+                        f"element{'s' if size != 1 else ''}"
+                    )
                 obj = obj[lo:hi]
         done.append(str(step))
     if _is_number(obj):
@@ -218,8 +228,10 @@ def bag_file(path: Path) -> Path:
         found = f"; it holds {', '.join(names[:8])}{', ..' if len(names) > 8 else ''}" if names else "; it is empty"
         raise MeasurementError(f"{path}: not a ROS 2 bag directory (no metadata.yaml){found}")
     if len(mcaps) > 1:
-        raise MeasurementError(f"{path}: a bag of {len(mcaps)} .mcap files ({', '.join(p.name for p in mcaps)}); "
-                               f"record reads a bag of one file: give one of them, or merge them (ros2 bag convert)")
+        raise MeasurementError(
+            f"{path}: a bag of {len(mcaps)} .mcap files ({', '.join(p.name for p in mcaps)}); "
+            f"record reads a bag of one file: give one of them, or merge them (ros2 bag convert)"
+        )
     if not mcaps:
         others = [n for n in names if n != "metadata.yaml"]
         if any(n.endswith(".db3") for n in others):
@@ -248,24 +260,34 @@ def _sources(where: str, dims: Dims, spec) -> list[_Source]:
     """The signals to read, checked against the campaign before the file is opened."""
     y, x, u = (getattr(spec, key, None) for key in ("y", "x", "u"))
     if y is None:
-        raise MeasurementError(f"{where}: a ROS 2 bag needs to know where the outputs are, and this campaign was "
-                               "started without measurement.y: record its trials as CSV, or start the campaign with "
-                               "--set 'measurement.y={topic: /joint_states, field: position[0]}' (docs/rig.md)")
+        raise MeasurementError(
+            f"{where}: a ROS 2 bag needs to know where the outputs are, and this campaign was "
+            "started without measurement.y: record its trials as CSV, or start the campaign with "
+            "--set 'measurement.y={topic: /joint_states, field: position[0]}' (docs/rig.md)"
+        )
     if dims.n > 0 and x is None:
-        raise MeasurementError(f"{where}: the campaign measures {dims.n} state{'s' if dims.n != 1 else ''} "
-                               f"(plant.n = {dims.n}): set measurement.x.topic and measurement.x.field")
+        raise MeasurementError(
+            f"{where}: the campaign measures {dims.n} state{'s' if dims.n != 1 else ''} "
+            f"(plant.n = {dims.n}): set measurement.x.topic and measurement.x.field"
+        )
     if dims.n == 0 and x is not None:
-        raise MeasurementError(f"{where}: measurement.x is set but the campaign measures no states (plant.n = 0): "
-                               f"remove measurement.x or declare plant.n")
+        raise MeasurementError(
+            f"{where}: measurement.x is set but the campaign measures no states (plant.n = 0): "
+            f"remove measurement.x or declare plant.n"
+        )
     start = getattr(spec, "start", "input")
     if start == "input" and u is None:
-        raise MeasurementError(f"{where}: measurement.start: input starts the trial at the first applied input "
-                               f"message: set measurement.u.topic and measurement.u.field, or measurement.start: time "
-                               f"with measurement.start_time")
+        raise MeasurementError(
+            f"{where}: measurement.start: input starts the trial at the first applied input "
+            f"message: set measurement.u.topic and measurement.u.field, or measurement.start: time "
+            f"with measurement.start_time"
+        )
     out = []
-    for name, source, count, what in (("y", y, dims.m, f"plant.m = {dims.m} output"),
-                                      ("x", x if dims.n else None, dims.n, f"plant.n = {dims.n} state"),
-                                      ("u", u, dims.l, f"plant.l = {dims.l} input")):
+    for name, source, count, what in (
+        ("y", y, dims.m, f"plant.m = {dims.m} output"),
+        ("x", x if dims.n else None, dims.n, f"plant.n = {dims.n} state"),
+        ("u", u, dims.l, f"plant.l = {dims.l} input"),
+    ):
         if source is None:
             continue
         try:
@@ -295,9 +317,11 @@ def _check_channels(where: str, sources: list[_Source], channels: dict, schemas:
         encodings = sorted({ch.message_encoding or "no encoding" for ch in channels.values()})
         names = sorted({s.name for s in schemas.values()})
         ours = any(n.startswith("poilc.") for n in names)
-        raise MeasurementError(f"{where}: not a ROS 2 bag: its messages are {', '.join(encodings)}, not CDR "
-                               f"({_topic_list(channels, schemas, 'its topics: ')})"
-                               + ("; this is a log written by this package's run, not a measured trial" if ours else ""))
+        raise MeasurementError(
+            f"{where}: not a ROS 2 bag: its messages are {', '.join(encodings)}, not CDR "
+            f"({_topic_list(channels, schemas, 'its topics: ')})"
+            + ("; this is a log written by this package's run, not a measured trial" if ours else "")
+        )
     for topic in dict.fromkeys(s.topic for s in sources):
         names = [s.name for s in sources if s.topic == topic]
         of = [ch for ch in channels.values() if ch.topic == topic]
@@ -306,20 +330,27 @@ def _check_channels(where: str, sources: list[_Source], channels: dict, schemas:
             raise MeasurementError(f"{where}: no topic {topic!r} ({keys}); {_topic_list(channels, schemas)}")
         types = {(schemas[ch.schema_id].name if ch.schema_id in schemas else None) for ch in of}
         if len(types) > 1:
-            raise MeasurementError(f"{where}: topic {topic!r} carries messages of several types "
-                                   f"({', '.join(sorted(str(t) for t in types))}); record one type per topic")
+            raise MeasurementError(
+                f"{where}: topic {topic!r} carries messages of several types "
+                f"({', '.join(sorted(str(t) for t in types))}); record one type per topic"
+            )
         for ch in of:
             schema = schemas.get(ch.schema_id)
             if ch.message_encoding != "cdr":
-                raise MeasurementError(f"{where}: topic {topic!r} carries {ch.message_encoding or 'unencoded'} "
-                                       f"messages, not ROS 2 (CDR) messages")
+                raise MeasurementError(
+                    f"{where}: topic {topic!r} carries {ch.message_encoding or 'unencoded'} "
+                    f"messages, not ROS 2 (CDR) messages"
+                )
             if schema is None:
-                raise MeasurementError(f"{where}: topic {topic!r} has no message definition in the bag; it cannot "
-                                       f"be decoded")
+                raise MeasurementError(
+                    f"{where}: topic {topic!r} has no message definition in the bag; it cannot be decoded"
+                )
             if schema.encoding != "ros2msg":
-                raise MeasurementError(f"{where}: topic {topic!r} ({schema.name}) has its message definition as "
-                                       f"{schema.encoding or 'unknown'!r}; this reader decodes ros2msg definitions "
-                                       f"(record with a ROS 2 distribution that stores .msg definitions)")
+                raise MeasurementError(
+                    f"{where}: topic {topic!r} ({schema.name}) has its message definition as "
+                    f"{schema.encoding or 'unknown'!r}; this reader decodes ros2msg definitions "
+                    f"(record with a ROS 2 distribution that stores .msg definitions)"
+                )
 
 
 def _damaged(where: str, exc: BaseException) -> MeasurementError:
@@ -347,8 +378,10 @@ def read_bag(path: Path, dims: Dims, spec) -> Measurement:
             raise MeasurementError(f"{where}: {what}; expected a ROS 2 bag recorded in MCAP (ros2 bag record -s mcap)")
         f.seek(max(0, before.st_size - len(MCAP_MAGIC)))
         if before.st_size < 2 * len(MCAP_MAGIC) or f.read() != MCAP_MAGIC:
-            raise MeasurementError(f"{where}: an incomplete MCAP file (it does not end with the MCAP magic bytes: "
-                                   f"truncated, or still being recorded?)")
+            raise MeasurementError(
+                f"{where}: an incomplete MCAP file (it does not end with the MCAP magic bytes: "
+                f"truncated, or still being recorded?)"
+            )
         sources = _sources(where, dims, spec)  # a file that is no MCAP at all is said so first
         f.seek(0)
         try:
@@ -376,30 +409,55 @@ def read_bag(path: Path, dims: Dims, spec) -> Measurement:
         after = os.fstat(f.fileno())
     if (before.st_size, before.st_mtime_ns) != (after.st_size, after.st_mtime_ns):
         raise MeasurementError(f"{where}: the file changed while it was read (is it still being recorded?)")
-    signals = {s.name: Signal(s.name, s.topic, np.array(s.stamps, dtype=np.int64),
-                              np.array(s.values, dtype=float).reshape(len(s.stamps), s.channels))
-               for s in sources}
+    signals = {
+        s.name: Signal(
+            s.name,
+            s.topic,
+            np.array(s.stamps, dtype=np.int64),
+            np.array(s.values, dtype=float).reshape(len(s.stamps), s.channels),
+        )
+        for s in sources
+    }
     try:
-        aligned = align(signals["y"], signals.get("x"), signals.get("u"), N=dims.N, dt=dims.dt,
-                        start=getattr(spec, "start", "input"), start_time=getattr(spec, "start_time", None),
-                        max_gap=getattr(spec, "max_gap", 2.5))
+        aligned = align(
+            signals["y"],
+            signals.get("x"),
+            signals.get("u"),
+            N=dims.N,
+            dt=dims.dt,
+            start=getattr(spec, "start", "input"),
+            start_time=getattr(spec, "start_time", None),
+            max_gap=getattr(spec, "max_gap", 2.5),
+        )
     except AlignmentError as exc:
         raise MeasurementError(f"{where}: {exc}") from None
     x = aligned.x if aligned.x is not None else np.zeros((dims.N + 1, 0))
     notes = []
     if len(set(clocks.values())) > 1:
-        notes.append("measurement.clock: auto took " + ", ".join(
-            f"{'header stamps' if c == 'header' else 'log times'} for {t}" for t, c in clocks.items())
-            + ": the two clocks differ by the recording delay")
+        notes.append(
+            "measurement.clock: auto took "
+            + ", ".join(f"{'header stamps' if c == 'header' else 'log times'} for {t}" for t, c in clocks.items())
+            + ": the two clocks differ by the recording delay"
+        )
     return Measurement(
-        y=aligned.y, x=x, u=aligned.u, path=path.resolve(), sha256=sha, format=FORMAT,
+        y=aligned.y,
+        x=x,
+        u=aligned.u,
+        path=path.resolve(),
+        sha256=sha,
+        format=FORMAT,
         topics=";".join(f"{s.name}={s.topic}:{s.field}" for s in sources),
-        t_start=aligned.t0 / NS, t_end=aligned.t_end / NS, max_gap=aligned.max_gap, messages=count,
-        notes=tuple(notes))
+        t_start=aligned.t0 / NS,
+        t_end=aligned.t_end / NS,
+        max_gap=aligned.max_gap,
+        messages=count,
+        notes=tuple(notes),
+    )
 
 
-def _read_messages(where: str, reader, by_topic: dict[str, list[_Source]], clock: str, clocks: dict[str, str],
-                   factory) -> int:
+def _read_messages(
+    where: str, reader, by_topic: dict[str, list[_Source]], clock: str, clocks: dict[str, str], factory
+) -> int:
     """Decode the messages of the topics of ``by_topic`` into its sources' stamps and values, each
     stamped by ``clock`` (``clocks`` gets the clock taken per topic: ``header`` or ``log``); the
     number of messages read."""
@@ -423,8 +481,10 @@ def _read_messages(where: str, reader, by_topic: dict[str, list[_Source]], clock
             try:
                 decoder = factory.decoder_for(channel.message_encoding, schema)
             except Exception as exc:
-                raise MeasurementError(f"{where}: the message definition of {topic!r} ({schema.name}) cannot be "
-                                       f"parsed ({' '.join(str(exc).split())[:120]})") from None
+                raise MeasurementError(
+                    f"{where}: the message definition of {topic!r} ({schema.name}) cannot be "
+                    f"parsed ({' '.join(str(exc).split())[:120]})"
+                ) from None
             if decoder is None:
                 raise MeasurementError(f"{where}: the messages of {topic!r} cannot be decoded as ROS 2 messages")
             decoders[channel.id] = decoder
@@ -436,14 +496,18 @@ def _read_messages(where: str, reader, by_topic: dict[str, list[_Source]], clock
                 data = zstandard.ZstdDecompressor().decompressobj().decompress(data)
             decoded = decoder(data)
         except Exception as exc:
-            raise MeasurementError(f"{where}: {at} cannot be decoded as {schema.name} "
-                                   f"({' '.join(str(exc).split())[:120] or type(exc).__name__})") from None
+            raise MeasurementError(
+                f"{where}: {at} cannot be decoded as {schema.name} "
+                f"({' '.join(str(exc).split())[:120] or type(exc).__name__})"
+            ) from None
         use = clocks.get(topic)
         if use is None:  # decided on the topic's first message
             has_header = "header" in _fields(decoded)
             if clock == "header" and not has_header:
-                raise MeasurementError(f"{where}: topic {topic!r} ({schema.name}) has no header to take the stamp "
-                                       f"from (measurement.clock: header); set measurement.clock: log or auto")
+                raise MeasurementError(
+                    f"{where}: topic {topic!r} ({schema.name}) has no header to take the stamp "
+                    f"from (measurement.clock: header); set measurement.clock: log or auto"
+                )
             use = clocks[topic] = "log" if clock == "log" or not has_header else "header"
         if use == "header":
             try:
@@ -459,17 +523,25 @@ def _read_messages(where: str, reader, by_topic: dict[str, list[_Source]], clock
             try:
                 values = extract(decoded, source.steps, source.field)
             except _FieldError as exc:
-                raise MeasurementError(f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r}: "
-                                       f"{exc}") from None
+                raise MeasurementError(
+                    f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r}: {exc}"
+                ) from None
             if len(values) != source.channels:
                 got = f"{len(values)} number{'s' if len(values) != 1 else ''}"
                 if source.values:
-                    raise MeasurementError(f"{where}: measurement.{source.name}.field {source.field!r}: {at} gives "
-                                           f"{got}, the earlier messages {len(source.values[0])}")
-                hint = (f" (select them with an index or a slice, e.g. {source.steps[-1].name}[0:{source.channels}])"
-                        if len(values) > source.channels and source.steps[-1].slice is None else "")
-                raise MeasurementError(f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r} gives "
-                                       f"{got} per message; the campaign declares {source.what}{hint}")
+                    raise MeasurementError(
+                        f"{where}: measurement.{source.name}.field {source.field!r}: {at} gives "
+                        f"{got}, the earlier messages {len(source.values[0])}"
+                    )
+                hint = (
+                    f" (select them with an index or a slice, e.g. {source.steps[-1].name}[0:{source.channels}])"
+                    if len(values) > source.channels and source.steps[-1].slice is None
+                    else ""
+                )
+                raise MeasurementError(
+                    f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r} gives "
+                    f"{got} per message; the campaign declares {source.what}{hint}"
+                )
             source.stamps.append(t)
             source.values.append(values)
     return count

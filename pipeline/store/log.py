@@ -31,10 +31,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
 from mcap.reader import FOOTER_SIZE
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.opcode import Opcode
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -42,7 +42,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from pipeline import LOG_FORMAT_VERSION, __version__
 from pipeline.errors import LogError
 from pipeline.store.atomic import create_new, temporary_name
-from pipeline.store.schema import artifact_classes, encode, decode, message_class, schema_name
+from pipeline.store.schema import artifact_classes, decode, encode, message_class, schema_name
 from stages.artifacts import Artifact, NextInput, Trial, TrialEnd
 
 #: topic -> attribute of :class:`TrialRecord`, in the order a trial writes them
@@ -125,12 +125,14 @@ class LogWriter:
         self.write(END_TOPIC, TrialEnd(trial=self._trial, messages=len(self._pending)))
         for i, (topic, cls, data) in enumerate(self._pending):
             time = self._trial * NS_PER_TRIAL + i
-            self._writer.add_message(channel_id=self._channel(topic, cls), log_time=time, publish_time=time, data=data, sequence=i)
+            self._writer.add_message(
+                channel_id=self._channel(topic, cls), log_time=time, publish_time=time, data=data, sequence=i
+            )
         self._writer.flush()
         os.fsync(self._file.fileno())
         self._trial, self._pending = None, []
 
-    def write_record(self, rec: "TrialRecord") -> None:
+    def write_record(self, rec: TrialRecord) -> None:
         """Write one complete trial (its provenance first when it was measured) and end it."""
         for topic, attr in OPTIONAL_TOPICS.items():
             if getattr(rec, attr) is not None:
@@ -140,7 +142,7 @@ class LogWriter:
         self.end_trial()
 
     @classmethod
-    def rewrite(cls, path: Path, design: str, metadata: dict[str, str], records: list["TrialRecord"]) -> None:
+    def rewrite(cls, path: Path, design: str, metadata: dict[str, str], records: list[TrialRecord]) -> None:
         """Write ``records`` as the finished log at ``path`` in one step: a temporary file beside it,
         synced, then renamed over it, so that ``path`` holds either its old trials or these."""
         cls._replace(path, design, metadata, records, finish=True)
@@ -150,7 +152,7 @@ class LogWriter:
         self._trial, self._pending = None, []
 
     @classmethod
-    def resume(cls, path: Path, design: str, metadata: dict[str, str], records: list["TrialRecord"]) -> "LogWriter":
+    def resume(cls, path: Path, design: str, metadata: dict[str, str], records: list[TrialRecord]) -> LogWriter:
         """A writer on ``path`` holding ``records`` (the complete trials of an interrupted log), ready for the next trial.
 
         The records are written to a temporary file next to ``path``, one
@@ -161,8 +163,9 @@ class LogWriter:
         return cls._replace(path, design, metadata, records, finish=False)
 
     @classmethod
-    def _replace(cls, path: Path, design: str, metadata: dict[str, str], records: list["TrialRecord"],
-                 finish: bool) -> "LogWriter":
+    def _replace(
+        cls, path: Path, design: str, metadata: dict[str, str], records: list[TrialRecord], finish: bool
+    ) -> LogWriter:
         """A writer holding ``records`` on a temporary file beside ``path`` (closed first when
         ``finish``), renamed over ``path``; on any failure the temporary file is removed."""
         path = Path(path)
@@ -300,8 +303,10 @@ def read_log(path: Path, design: str | None = None, decode_from: int = 0) -> Des
                     meta = dict(record.metadata)
                     version = meta.get("format_version")
                     if version != str(LOG_FORMAT_VERSION):
-                        raise fail(f"log format version {version!r}, this package reads version {LOG_FORMAT_VERSION}"
-                                   " (written by another version of poilc-pipeline)")
+                        raise fail(
+                            f"log format version {version!r}, this package reads version {LOG_FORMAT_VERSION}"
+                            " (written by another version of poilc-pipeline)"
+                        )
                     if meta.get(METADATA_CRC) != metadata_crc(meta):
                         raise fail(f"checksum mismatch in the {METADATA_NAME!r} metadata record")
                     log.metadata = meta
@@ -423,7 +428,9 @@ def _check_summary(f, footer: Footer, fail) -> None:
         raise fail(f"damaged footer (summary start {footer.summary_start})")
     f.seek(start)
     crc = zlib.crc32(f.read(end - start))
-    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, footer.summary_start, footer.summary_offset_start), crc)
+    crc = zlib.crc32(
+        struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, footer.summary_start, footer.summary_offset_start), crc
+    )
     if crc != footer.summary_crc:
         raise fail("checksum mismatch in the summary section")
 
@@ -448,6 +455,8 @@ def _counted(pending: dict, end: TrialEnd, fail, log: DesignLog):
     if missing:
         raise fail(f"trial {end.trial} ends without {', '.join(missing)}")
     if end.messages != len(pending) or end.trial != len(log.trials):
-        raise fail(f"trial {end.trial}: found where trial {len(log.trials)} was expected, or its end marker "
-                   f"counts {end.messages} messages, found {len(pending)}")
+        raise fail(
+            f"trial {end.trial}: found where trial {len(log.trials)} was expected, or its end marker "
+            f"counts {end.messages} messages, found {len(pending)}"
+        )
     return NOT_DECODED

@@ -15,11 +15,12 @@ import os
 import platform
 import subprocess
 import sys
-from datetime import datetime, timezone
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from enum import StrEnum
 from importlib import metadata
 from pathlib import Path
-from enum import StrEnum
-from typing import Annotated, Any, Sequence
+from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -29,9 +30,27 @@ from pipeline.errors import ConfigError, LogError
 from pipeline.store.atomic import atomic_path
 
 MANIFEST = "manifest.json"
-PACKAGES = ("numpy", "scipy", "mcap", "mcap-protobuf-support", "protobuf", "pydantic", "polars", "zstandard",
-            "matplotlib", "rerun-sdk", "threadpoolctl")
-BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_CORETYPE", "POILC_BLAS_AUTO", "POILC_WORKERS")
+PACKAGES = (
+    "numpy",
+    "scipy",
+    "mcap",
+    "mcap-protobuf-support",
+    "protobuf",
+    "pydantic",
+    "polars",
+    "zstandard",
+    "matplotlib",
+    "rerun-sdk",
+    "threadpoolctl",
+)
+BLAS_ENV = (
+    "OPENBLAS_NUM_THREADS",
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_CORETYPE",
+    "POILC_BLAS_AUTO",
+    "POILC_WORKERS",
+)
 
 
 def versions() -> dict[str, str | None]:
@@ -60,12 +79,15 @@ def blas_fingerprint() -> dict[str, Any]:
     info["cpu_count"] = os.cpu_count()
     from pipeline.cores import BLAS_THREADS_FROM, blas_policy_applies, cores
 
-    info["threads"] = (f"1, or {cores()} for lifted sizes from {BLAS_THREADS_FROM}"
-                       if blas_policy_applies() else "as the environment sets")
+    info["threads"] = (
+        f"1, or {cores()} for lifted sizes from {BLAS_THREADS_FROM}"
+        if blas_policy_applies()
+        else "as the environment sets"
+    )
     return info
 
 
-def blas_threads_difference(manifest: "Manifest") -> str:
+def blas_threads_difference(manifest: Manifest) -> str:
     """``""``, or a sentence saying how the BLAS threads the run computed with differ from this
     process's (what changes the last bits of a large problem's results)."""
     recorded, current = manifest.blas.get("threads"), blas_fingerprint()["threads"]
@@ -86,12 +108,18 @@ def git_commit() -> str | None:
     # GIT_OPTIONAL_LOCKS=0: `git status` then reads the checkout without refreshing (writing) its index
     env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}
     try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                              env=env)
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, env=env
+        )
         if head.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5, env=env)
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            env=env,
+        )
         return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
@@ -99,13 +127,16 @@ def git_commit() -> str | None:
 
 def platform_info() -> dict[str, str]:
     return {
-        "system": platform.system(), "release": platform.release(), "machine": platform.machine(),
-        "python_implementation": platform.python_implementation(), "executable": sys.executable,
+        "system": platform.system(),
+        "release": platform.release(),
+        "machine": platform.machine(),
+        "python_implementation": platform.python_implementation(),
+        "executable": sys.executable,
     }
 
 
 def utc_now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def fingerprint() -> dict[str, Any]:
@@ -242,7 +273,7 @@ class Manifest(_Record):
     outputs_pending: bool = False
 
     @model_validator(mode="after")
-    def _designs_of_the_params(self) -> "Manifest":
+    def _designs_of_the_params(self) -> Manifest:
         """Every design entry is one of the run's designs, logged to ``<design>.mcap`` (so the files a
         manifest names are always a run's own: ``--force`` deletes them)."""
         listed = self.params.get("designs")
@@ -355,8 +386,10 @@ def manifest_from_json(data: Any, path: Path | str = MANIFEST) -> Manifest:
         raise ManifestError(f"{path}: not a manifest (a JSON {type(data).__name__}, expected an object)")
     version = data.get("format_version")
     if version != LOG_FORMAT_VERSION:
-        raise LogError(f"{path}: run directory of format version {version!r}, this package reads version "
-                       f"{LOG_FORMAT_VERSION} (made by another version of poilc-pipeline)")
+        raise LogError(
+            f"{path}: run directory of format version {version!r}, this package reads version "
+            f"{LOG_FORMAT_VERSION} (made by another version of poilc-pipeline)"
+        )
     try:
         manifest = Manifest.model_validate(data)
     except ValidationError as exc:

@@ -23,5 +23,7 @@ def read_measurement(path: Path, dims: Dims, spec) -> Measurement:
         return read_csv(path, dims)
     if suffix == ".mcap":
         return read_bag(path, dims, spec)
-    raise MeasurementError(f"{path}: not a measured trial this package reads (a .csv file, a ROS 2 bag's .mcap "
-                           "file or a ROS 2 bag directory)")
+    raise MeasurementError(
+        f"{path}: not a measured trial this package reads (a .csv file, a ROS 2 bag's .mcap "
+        "file or a ROS 2 bag directory)"
+    )

@@ -125,16 +125,21 @@ def read_csv(path: Path, dims: Dims) -> Measurement:
             raise MeasurementError(f"{path}: column {name!r} given twice")
     unknown = [name for name in header if name not in allowed]
     if unknown:
-        raise MeasurementError(f"{path}: unknown column {unknown[0]!r}; this campaign (n={n}, l={l}, m={m}) reads "
-                               f"the columns {', '.join(allowed)} (the u columns optional)")
+        raise MeasurementError(
+            f"{path}: unknown column {unknown[0]!r}; this campaign (n={n}, l={l}, m={m}) reads "
+            f"the columns {', '.join(allowed)} (the u columns optional)"
+        )
     missing = [name for name in ("t", *y_names, *x_names) if name not in header]
     if missing:
-        raise MeasurementError(f"{path}: no column {missing[0]!r}; this campaign (n={n}, l={l}, m={m}) needs "
-                               f"{', '.join(['t', *y_names, *x_names])}")
+        raise MeasurementError(
+            f"{path}: no column {missing[0]!r}; this campaign (n={n}, l={l}, m={m}) needs "
+            f"{', '.join(['t', *y_names, *x_names])}"
+        )
     has_u = [name for name in u_names if name in header]
     if has_u and len(has_u) != l:
-        raise MeasurementError(f"{path}: the applied input has columns {', '.join(has_u)}; expected all of "
-                               f"{', '.join(u_names)} or none")
+        raise MeasurementError(
+            f"{path}: the applied input has columns {', '.join(has_u)}; expected all of {', '.join(u_names)} or none"
+        )
     body, lines = rows[1:], lines[1:]
     if len(body) != N + 1:
         count = f"more than {N + 1}" if len(body) > N + 1 else len(body)
@@ -152,21 +157,28 @@ def read_csv(path: Path, dims: Dims) -> Measurement:
                     continue
                 raise MeasurementError(f"{path}: row {line}, column {header[j]!r} is empty")
             if last_u:
-                raise MeasurementError(f"{path}: row {line} (t = {N}), column {header[j]!r}: the applied input has "
-                                       f"samples t = 0 .. {N - 1}; leave the last row's empty")
+                raise MeasurementError(
+                    f"{path}: row {line} (t = {N}), column {header[j]!r}: the applied input has "
+                    f"samples t = 0 .. {N - 1}; leave the last row's empty"
+                )
             try:
                 v = float(cell)
             except ValueError:
-                raise MeasurementError(f"{path}: row {line}, column {header[j]!r}: {cell[:40]!r} is not a number") from None
+                raise MeasurementError(
+                    f"{path}: row {line}, column {header[j]!r}: {cell[:40]!r} is not a number"
+                ) from None
             if not np.isfinite(v):
                 raise MeasurementError(f"{path}: row {line}, column {header[j]!r}: {cell!r} is not finite")
             values[i, j] = v
     t = values[:, col["t"]]
     if not np.array_equal(t, np.arange(N + 1)):
         bad = int(np.flatnonzero(t != np.arange(N + 1))[0])
-        raise MeasurementError(f"{path}: row {lines[bad]}: t = {t[bad]:g}; expected the sample indices t = 0, 1, .., {N} in order")
+        raise MeasurementError(
+            f"{path}: row {lines[bad]}: t = {t[bad]:g}; expected the sample indices t = 0, 1, .., {N} in order"
+        )
     y = values[:, [col[c] for c in y_names]]
     x = values[:, [col[c] for c in x_names]] if n else np.zeros((N + 1, 0))
     u = values[:N, [col[c] for c in u_names]] if has_u else None
-    return Measurement(y=y, x=x, u=u, path=path.resolve(), sha256=sha, format="csv", t_start=0.0,
-                       t_end=N * dims.dt, messages=N + 1)
+    return Measurement(
+        y=y, x=x, u=u, path=path.resolve(), sha256=sha, format="csv", t_start=0.0, t_end=N * dims.dt, messages=N + 1
+    )

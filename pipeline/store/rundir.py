@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import copy
 import errno
-import hashlib
 import fcntl
+import hashlib
 import os
 import re
 import stat
 import tempfile
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator, Sequence
 
 from pipeline.config import config_from_params, load_array
 from pipeline.cores import blas_limits, check_memory, trial_lifted_size
@@ -29,21 +29,33 @@ from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
 from pipeline.seeds import Streams
 from pipeline.store.inputs import INPUTS_DIR, check_inputs, is_input_file
 from pipeline.store.log import DesignLog, read_log
-from pipeline.store.manifest import (MANIFEST, PARAMS_DIGEST, Manifest, Status, blas_threads_difference, params_digest,
-                                     read_manifest)
+from pipeline.store.manifest import (
+    MANIFEST,
+    PARAMS_DIGEST,
+    Manifest,
+    Status,
+    blas_threads_difference,
+    params_digest,
+    read_manifest,
+)
 from stages.artifacts import Artifact
 from stages.errors import ParameterError
 from stages.laws import DESIGNS, Design, Setup
 from stages.update import update_rule, with_update_rule
-
 
 #: the run's lock: an exclusive ``flock`` held from the first check of the directory to the last derived file
 LOCK = ".lock"
 TABLES = ("metrics", "samples", "bounds")
 FIGURES_DIR = "figures"
 #: the figures a run draws (:mod:`pipeline.outputs.figures` draws exactly these)
-FIGURE_FILES = ("fig2_output.png", "fig3_error.png", "fig4_cost.png", "fig5_modelling_error.png", "fig6_rmse.png",
-                "fig7_bounds.png")
+FIGURE_FILES = (
+    "fig2_output.png",
+    "fig3_error.png",
+    "fig4_cost.png",
+    "fig5_modelling_error.png",
+    "fig6_rmse.png",
+    "fig7_bounds.png",
+)
 RRD_FILE = "run.rrd"
 #: the analysis cache of a design, ``<design>.cache.npz`` (:mod:`pipeline.analysis.cache`): derived from its
 #: log, deleted with the run by ``--force``, and never needed (deleting it changes no result)
@@ -79,9 +91,11 @@ class RunLock:
                 f.seek(0)
                 pid = f.read(32).strip() or "?"
                 f.close()
-                raise RunDirError(f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); wait "
-                                  "for it (it may also be a campaign's record, or a command writing the tables), or "
-                                  "choose another directory") from None
+                raise RunDirError(
+                    f"{self.path.parent}: another run or sweep is writing there now (pid {pid}); wait "
+                    "for it (it may also be a campaign's record, or a command writing the tables), or "
+                    "choose another directory"
+                ) from None
             try:
                 now = os.lstat(self.path)
             except FileNotFoundError:
@@ -142,8 +156,10 @@ def refuse_output_inside_a_run(path: Path, default: Path) -> None:
         return
     for parent in [path, *path.parents]:
         if (parent / MANIFEST).is_file() or (parent / "sweep.json").is_file():
-            raise RunDirError(f"{path}: inside the run or sweep directory {parent}, which holds only its own files; "
-                              f"write there only to {default}, or choose a path outside it")
+            raise RunDirError(
+                f"{path}: inside the run or sweep directory {parent}, which holds only its own files; "
+                f"write there only to {default}, or choose a path outside it"
+            )
 
 
 #: how the files a command writes to a path of the user's (``--out``) begin: a file there that does not
@@ -169,8 +185,10 @@ def refuse_replacing_other_files(paths, magic: bytes, what: str) -> None:
         except OSError as exc:
             raise RunDirError(f"{path}: cannot read what is there ({_why(path, exc)}); nothing written") from None
         if head != magic:
-            raise RunDirError(f"{path}: exists and is not {what}, so it is not replaced; nothing written (remove it, "
-                              "or choose another --out)")
+            raise RunDirError(
+                f"{path}: exists and is not {what}, so it is not replaced; nothing written (remove it, "
+                "or choose another --out)"
+            )
 
 
 def _why(path: Path, exc: OSError) -> str:
@@ -264,8 +282,12 @@ def symlinked_entries(out: Path) -> list[str]:
     """Our own file names in ``out`` that are symbolic links or not regular files (the figures
     directory: not a directory); a run or a command that writes there refuses them."""
     wrong = []
-    for name in sorted(own_files(None) | {LOCK} | {p.name for p in Path(out).glob("*.mcap")}
-                       | {p.name for p in Path(out).glob(f"*{CACHE_SUFFIX}")}):
+    for name in sorted(
+        own_files(None)
+        | {LOCK}
+        | {p.name for p in Path(out).glob("*.mcap")}
+        | {p.name for p in Path(out).glob(f"*{CACHE_SUFFIX}")}
+    ):
         kind = entry_kind(Path(out) / name)
         if kind not in ("missing", "file"):
             wrong.append(f"{name} (a {kind})")
@@ -274,7 +296,11 @@ def symlinked_entries(out: Path) -> list[str]:
     if kind not in ("missing", "directory"):
         wrong.append(f"{FIGURES_DIR} (a {kind})")
     elif kind == "directory":
-        wrong += [f"{FIGURES_DIR}/{n} (a {entry_kind(fig / n)})" for n in FIGURE_FILES if entry_kind(fig / n) not in ("missing", "file")]
+        wrong += [
+            f"{FIGURES_DIR}/{n} (a {entry_kind(fig / n)})"
+            for n in FIGURE_FILES
+            if entry_kind(fig / n) not in ("missing", "file")
+        ]
     inputs = Path(out) / INPUTS_DIR
     kind = entry_kind(inputs)
     if kind not in ("missing", "directory"):
@@ -287,8 +313,11 @@ def symlinked_entries(out: Path) -> list[str]:
             if kind != "directory":
                 wrong.append(f"{INPUTS_DIR}/{d.name} (a {kind})")
                 continue
-            wrong += [f"{INPUTS_DIR}/{d.name}/{q.name} (a {entry_kind(q)})" for q in sorted(d.iterdir())
-                      if is_input_file(q.name) and entry_kind(q) != "file"]
+            wrong += [
+                f"{INPUTS_DIR}/{d.name}/{q.name} (a {entry_kind(q)})"
+                for q in sorted(d.iterdir())
+                if is_input_file(q.name) and entry_kind(q) != "file"
+            ]
     return wrong
 
 
@@ -296,15 +325,19 @@ def refuse_links(out: Path) -> None:
     """Raise :class:`RunDirError` when a file of ours in ``out`` is a symbolic link or of the wrong kind."""
     wrong = symlinked_entries(out)
     if wrong:
-        raise RunDirError(f"{out}: {', '.join(wrong[:5])}{' ...' if len(wrong) > 5 else ''} where this package "
-                          "writes a file of its own; refusing to write through it (remove it)")
+        raise RunDirError(
+            f"{out}: {', '.join(wrong[:5])}{' ...' if len(wrong) > 5 else ''} where this package "
+            "writes a file of its own; refusing to write through it (remove it)"
+        )
 
 
 def _only_temporaries(out: Path) -> bool:
     """Whether ``out`` holds nothing but the lock and temporary files of ours (a run killed before its first
     manifest leaves only those)."""
     ours = own_files(None)
-    return all((p.name == LOCK or temporary_of(p.name) in ours) and entry_kind(p) == "file" for p in Path(out).iterdir())
+    return all(
+        (p.name == LOCK or temporary_of(p.name) in ours) and entry_kind(p) == "file" for p in Path(out).iterdir()
+    )
 
 
 def prepare_run_dir(out: Path, force: bool) -> None:
@@ -352,8 +385,10 @@ def owned_run_dir(out: Path) -> Manifest | None:
     foreign = foreign_entries(out, manifest)
     if foreign:
         shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
-        raise RunDirError(f"{out}: holds what a run does not write: {shown}; refusing to delete anything "
-                          "(move them away, or choose another --out)")
+        raise RunDirError(
+            f"{out}: holds what a run does not write: {shown}; refusing to delete anything "
+            "(move them away, or choose another --out)"
+        )
     return manifest
 
 
@@ -405,9 +440,11 @@ def finished_designs(run_dir: Path, manifest: Manifest) -> list[str]:
     """The designs of the manifest; raises :class:`LogError` if one has not finished (an interrupted run)."""
     for name, entry in manifest.designs.items():
         if not entry.ended:
-            raise LogError(f"{Path(run_dir) / MANIFEST}: design {name!r} did not finish (status "
-                           f"{entry.status.value!r}): the run was interrupted or is still running; "
-                           "`python -m pipeline run --resume` completes it")
+            raise LogError(
+                f"{Path(run_dir) / MANIFEST}: design {name!r} did not finish (status "
+                f"{entry.status.value!r}): the run was interrupted or is still running; "
+                "`python -m pipeline run --resume` completes it"
+            )
     return list(manifest.designs)
 
 
@@ -419,9 +456,11 @@ def read_design(run_dir: Path, name: str, manifest: Manifest, restore: bool = Fa
     belongs(log, name, manifest)
     if log.incomplete:
         last = len(log.trials) - 1 if log.trials else None
-        raise LogError(f"{log.path}: design {name!r}: {log.incomplete} "
-                       f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
-                       "the run was interrupted: `python -m pipeline run --resume` completes it")
+        raise LogError(
+            f"{log.path}: design {name!r}: {log.incomplete} "
+            f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
+            "the run was interrupted: `python -m pipeline run --resume` completes it"
+        )
     if restore:
         restore_gains(manifest, {name: log})
     return log
@@ -443,21 +482,32 @@ def belongs(log: DesignLog, name: str, manifest: Manifest) -> None:
         # a log written before the run was extended (run --resume --set trials=K2), or while it was:
         # the same run's, with the other number of trials
         params = {**params, "trials": int(logged_trials)}
-    expected = {"design": name, "seed": str(params.get("seed")), "trials": str(params.get("trials")), "N": str(params.get("N"))}
+    expected = {
+        "design": name,
+        "seed": str(params.get("seed")),
+        "trials": str(params.get("trials")),
+        "N": str(params.get("N")),
+    }
     wrong = [f"{k} {log.metadata.get(k)!r} (the run's: {v!r})" for k, v in expected.items() if log.metadata.get(k) != v]
     if not wrong and log.metadata.get(PARAMS_DIGEST) != params_digest(params):
-        wrong = [f"the digest of other parameters ({PARAMS_DIGEST} {str(log.metadata.get(PARAMS_DIGEST))[:12]}..., "
-                 f"the run's {params_digest(params)[:12]}...)"]
+        wrong = [
+            f"the digest of other parameters ({PARAMS_DIGEST} {str(log.metadata.get(PARAMS_DIGEST))[:12]}..., "
+            f"the run's {params_digest(params)[:12]}...)"
+        ]
     if wrong:
         raise LogError(f"{log.path}: not the log of design {name!r} of this run: its metadata has {', '.join(wrong)}")
     entry = manifest.designs.get(name)
     if entry is not None and entry.ended and not log.incomplete and len(log.trials) != entry.trials_completed:
         hint = ""
         if entry.status == Status.WAITING and len(log.trials) == entry.trials_completed + 1:
-            hint = ("; a record was interrupted after its trial was logged: record the same file again "
-                    "(python -m pipeline record) to complete it")
-        raise LogError(f"{log.path}: design {name!r}: {len(log.trials)} complete trials, the manifest says "
-                       f"{entry.trials_completed}{hint}")
+            hint = (
+                "; a record was interrupted after its trial was logged: record the same file again "
+                "(python -m pipeline record) to complete it"
+            )
+        raise LogError(
+            f"{log.path}: design {name!r}: {len(log.trials)} complete trials, the manifest says "
+            f"{entry.trials_completed}{hint}"
+        )
 
 
 #: key of the sources stamp in a derived file (parquet key-value metadata, a PNG text chunk, the
@@ -516,11 +566,14 @@ def run_config(manifest: Manifest, overrides: Sequence[str] = (), source: str = 
         for part in parents:
             node = node[part]
         node[last] = info["path"]
-    return config_from_params(params, source if not overrides else f"{source} with --set {' '.join(overrides)}", list(overrides))
+    return config_from_params(
+        params, source if not overrides else f"{source} with --set {' '.join(overrides)}", list(overrides)
+    )
 
 
-def rebuild_design(manifest: Manifest, name: str, log: DesignLog, overrides: Sequence[str] = (),
-                   source: str = MANIFEST) -> Design:
+def rebuild_design(
+    manifest: Manifest, name: str, log: DesignLog, overrides: Sequence[str] = (), source: str = MANIFEST
+) -> Design:
     """The design ``name`` built from the manifest's parameters (plus overrides) and the log's dimensions."""
     config = run_config(manifest, overrides, source)
     if not log.trials:
@@ -552,9 +605,11 @@ def _restored(design: Design, rec, log: DesignLog) -> tuple[Artifact, dict[str, 
         return gain, {}
     new, known = design.restore(rec.model, gain)
     if new.for_log() != gain:
-        raise LogError(f"{log.path}: design {log.design!r}: trial {rec.trial.trial}: the design stage does not give "
-                       "back the logged P and L bit for bit (their digests differ); the environment differs from the "
-                       "run's, or the log was altered")
+        raise LogError(
+            f"{log.path}: design {log.design!r}: trial {rec.trial.trial}: the design stage does not give "
+            "back the logged P and L bit for bit (their digests differ); the environment differs from the "
+            "run's, or the log was altered"
+        )
     return new, known
 
 

@@ -53,7 +53,9 @@ def message_class(cls: type[Artifact]):
     msg = fd.message_type.add(name=cls.__name__)
     for number, (name, kind) in enumerate(field_kinds(cls).items(), start=1):
         if kind is np.ndarray:
-            msg.field.add(name=name, number=number, type=_F.TYPE_MESSAGE, type_name=f".{PACKAGE}.Tensor", label=_F.LABEL_OPTIONAL)
+            msg.field.add(
+                name=name, number=number, type=_F.TYPE_MESSAGE, type_name=f".{PACKAGE}.Tensor", label=_F.LABEL_OPTIONAL
+            )
         else:
             msg.field.add(name=name, number=number, type=_SCALARS[kind], label=_F.LABEL_OPTIONAL)
     _pool.Add(fd)

@@ -4,18 +4,27 @@ of each run directory in it, as the sweep, its statistics and ``check`` read the
 from __future__ import annotations
 
 import json
-from contextlib import contextmanager
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
 from pipeline.errors import LogError, RunDirError
 from pipeline.store.inputs import check_inputs
 from pipeline.store.manifest import MANIFEST, Status, read_manifest
-from pipeline.store.rundir import (FIGURES_DIR, LOCK, RunLock, entry_kind, clear_run_dir, owned_run_dir, remove_figures,
-                                    tables_current, temporary_of)
-
+from pipeline.store.rundir import (
+    FIGURES_DIR,
+    LOCK,
+    RunLock,
+    clear_run_dir,
+    entry_kind,
+    owned_run_dir,
+    remove_figures,
+    tables_current,
+    temporary_of,
+)
 
 SWEEP_FILE = "sweep.json"
 SWEEP_FORMAT = 1
@@ -90,11 +99,19 @@ def _entry_problem(entry: Any) -> str | None:
         "point": (lambda v: isinstance(v, str), "a string"),
         "grid": (lambda v: isinstance(v, dict), "an object"),
         "seed_index": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
-        "spawn_key": (lambda v: isinstance(v, list) and all(is_int(k) and k >= 0 for k in v), "a list of integers >= 0"),
-        "designs_complete": (lambda v: v is None or (isinstance(v, list) and all(isinstance(d, str) for d in v)),
-                             "null or a list of design names"),
+        "spawn_key": (
+            lambda v: isinstance(v, list) and all(is_int(k) and k >= 0 for k in v),
+            "a list of integers >= 0",
+        ),
+        "designs_complete": (
+            lambda v: v is None or (isinstance(v, list) and all(isinstance(d, str) for d in v)),
+            "null or a list of design names",
+        ),
         "error": (lambda v: v is None or isinstance(v, str), "null or a string"),
-        "seconds": (lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)), "null or a number"),
+        "seconds": (
+            lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)),
+            "null or a number",
+        ),
     }
     for key, (valid, what) in checks.items():
         if key in entry and not valid(entry[key]):
@@ -103,8 +120,15 @@ def _entry_problem(entry: Any) -> str | None:
 
 
 def _json_type(value: Any) -> str:
-    return {dict: "object", list: "array", str: "string", bool: "boolean", int: "number", float: "number",
-            type(None): "null"}.get(type(value), type(value).__name__)
+    return {
+        dict: "object",
+        list: "array",
+        str: "string",
+        bool: "boolean",
+        int: "number",
+        float: "number",
+        type(None): "null",
+    }.get(type(value), type(value).__name__)
 
 
 def read_sweep(out: Path) -> dict[str, Any]:
@@ -133,8 +157,10 @@ def read_sweep(out: Path) -> dict[str, Any]:
         if section == "outside_plan" and runs is None:
             continue
         if not isinstance(runs, dict):
-            raise RunDirError(f"{path}: {section!r} is a JSON {_json_type(runs)}, expected an object of runs "
-                              f"(not a sweep record of format {SWEEP_FORMAT})")
+            raise RunDirError(
+                f"{path}: {section!r} is a JSON {_json_type(runs)}, expected an object of runs "
+                f"(not a sweep record of format {SWEEP_FORMAT})"
+            )
         for name, entry in runs.items():
             problem = _run_name_problem(name, grid) or _entry_problem(entry)
             if problem:
@@ -160,8 +186,11 @@ def sweep_links(out: Path, runs: list[str] = ()) -> list[str]:
     if kind not in ("missing", "directory"):
         wrong.append(f"{FIGURES_DIR} (a {kind})")
     elif kind == "directory":
-        wrong += [f"{FIGURES_DIR}/{n} (a {entry_kind(out / FIGURES_DIR / n)})" for n in SWEEP_FIGURES
-                  if entry_kind(out / FIGURES_DIR / n) not in ("missing", "file")]
+        wrong += [
+            f"{FIGURES_DIR}/{n} (a {entry_kind(out / FIGURES_DIR / n)})"
+            for n in SWEEP_FIGURES
+            if entry_kind(out / FIGURES_DIR / n) not in ("missing", "file")
+        ]
     for name in runs:
         parts = Path(name).parts
         for i in range(1, len(parts) + 1):
@@ -178,8 +207,10 @@ def refuse_sweep_links(out: Path, runs: list[str] = ()) -> None:
     (nothing of a sweep is written through a link: a run directory that is one would put a run outside)."""
     wrong = sweep_links(out, runs)
     if wrong:
-        raise RunDirError(f"{out}: {', '.join(wrong[:5])}{' ...' if len(wrong) > 5 else ''} where the sweep writes "
-                          "its own; refusing to write through it (remove it)")
+        raise RunDirError(
+            f"{out}: {', '.join(wrong[:5])}{' ...' if len(wrong) > 5 else ''} where the sweep writes "
+            "its own; refusing to write through it (remove it)"
+        )
 
 
 @contextmanager
@@ -205,8 +236,11 @@ def owned_sweep_dir(out: Path) -> dict[str, Any]:
     for p in sorted(Path(out).iterdir()):
         name, kind = p.name, entry_kind(p)
         if name == FIGURES_DIR and kind == "directory":
-            foreign += [f"{name}/{q.name}" for q in sorted(p.iterdir())
-                        if (temporary_of(q.name) or q.name) not in SWEEP_FIGURES or entry_kind(q) != "file"]
+            foreign += [
+                f"{name}/{q.name}"
+                for q in sorted(p.iterdir())
+                if (temporary_of(q.name) or q.name) not in SWEEP_FIGURES or entry_kind(q) != "file"
+            ]
         elif name in top and kind == "directory":
             continue
         elif (name in files or name == LOCK or temporary_of(name) in files) and kind == "file":
@@ -218,12 +252,17 @@ def owned_sweep_dir(out: Path) -> dict[str, Any]:
             point = Path(out) / run.parts[0]
             if entry_kind(point) == "directory":
                 own = {r.parts[1] for r in runs if r.parts[0] == run.parts[0]}
-                foreign += [f"{run.parts[0]}/{q.name}" for q in sorted(point.iterdir())
-                            if q.name not in own or entry_kind(q) != "directory"]
+                foreign += [
+                    f"{run.parts[0]}/{q.name}"
+                    for q in sorted(point.iterdir())
+                    if q.name not in own or entry_kind(q) != "directory"
+                ]
     if foreign:
         foreign = sorted(set(foreign))
-        raise RunDirError(f"{out}: holds what a sweep does not write: {', '.join(foreign[:5])}"
-                          f"{' and %d more' % (len(foreign) - 5) if len(foreign) > 5 else ''}; refusing to delete anything")
+        raise RunDirError(
+            f"{out}: holds what a sweep does not write: {', '.join(foreign[:5])}"
+            f"{' and %d more' % (len(foreign) - 5) if len(foreign) > 5 else ''}; refusing to delete anything"
+        )
     for run in runs:
         run_dir = Path(out) / run
         if entry_kind(run_dir) == "directory" and any(run_dir.iterdir()):

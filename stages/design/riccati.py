@@ -39,7 +39,6 @@ is ``(N*l, N*l)`` and ``gamma`` a scalar; a wrong shape raises
 from __future__ import annotations
 
 import warnings
-
 from dataclasses import dataclass
 
 import numpy as np
@@ -155,7 +154,9 @@ def scalar_riccati_root(s: np.ndarray, gamma: float) -> np.ndarray:
         return np.where(b >= 0, 2.0 / (b + root), (root - b) / (2.0 * s**2))
 
 
-def solve_exact(G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float, with_residual: bool = True) -> RiccatiSolution:
+def solve_exact(
+    G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float, with_residual: bool = True
+) -> RiccatiSolution:
     """Closed-form solution of eq. 39 by one SVD, and the gain of eq. 38.
 
     With ``H = Q^{1/2} G R^{-1/2} = U S V^T``, ``P = Q^{1/2} U diag(p) U^T Q^{1/2}``

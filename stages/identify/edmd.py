@@ -30,8 +30,8 @@ else, before any arithmetic; a wrong shape raises
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -93,8 +93,9 @@ def pinv_svd(M: np.ndarray, rcond: float | None = None) -> tuple[np.ndarray, flo
     return inv, cond
 
 
-def filtered_pinv(M: np.ndarray, rcond: float | None = None, alpha: float = 0.0,
-                  rank: int | None = None) -> tuple[np.ndarray, float]:
+def filtered_pinv(
+    M: np.ndarray, rcond: float | None = None, alpha: float = 0.0, rank: int | None = None
+) -> tuple[np.ndarray, float]:
     """The regularised pseudo-inverse of ``M`` by one SVD, and the condition number of ``M``.
 
     ``V F U^T`` with the filter factors ``F = 1/s`` (``alpha = 0``) or
@@ -193,8 +194,9 @@ def stabilise(A: np.ndarray, bound: float) -> tuple[np.ndarray, str]:
     return A * (bound / rho), "whole matrix"
 
 
-def edmd(trials: Sequence[Trial], lifting: Lifting, rcond: float | None = None,
-         alpha: float = 0.0, rank: int | None = None) -> EdmdFit:
+def edmd(
+    trials: Sequence[Trial], lifting: Lifting, rcond: float | None = None, alpha: float = 0.0, rank: int | None = None
+) -> EdmdFit:
     """Fit ``(A, B, C)`` on the pairs of all ``trials`` (eqs. 10-18, SPEC section 2).
 
     ``[A, B] = X2 [X1; U]^+`` (eq. 15) and ``C = Y X1^+`` (eq. 18), the columns of

@@ -12,7 +12,7 @@ from its initial value, or when the data ``||dU||`` is at most ``eps``.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -16,15 +16,15 @@ design means adding one module and one line there; nothing else changes.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Annotated, Callable, Sequence
+from typing import Annotated
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from stages.artifacts import Artifact, NextInput, Trial
 from stages.errors import ParameterError
-
 
 #: a float parameter that must be finite (no ``inf``, ``nan``): the one definition used by
 #: every design's ``Params`` and by :mod:`pipeline.config`
@@ -135,14 +135,18 @@ def check_range(low_key: str, low: float, high_key: str, high: float) -> None:
         raise ParameterError(high_key, repr(high), f"a value above {low_key}={low}")
     if not np.isfinite(high - low):
         width = f"{high_key.rpartition('.')[2]} - {low_key.rpartition('.')[2]}"
-        raise ParameterError(high_key, f"{high!r} with {low_key}={low!r}",
-                             f"a range {width} below {np.finfo(float).max:.4g}, the largest float")
+        raise ParameterError(
+            high_key,
+            f"{high!r} with {low_key}={low!r}",
+            f"a range {width} below {np.finfo(float).max:.4g}, the largest float",
+        )
 
 
 def single_input_output(name: str, setup: Setup) -> None:
     """Refuse plants with more than one input or output (data-driven SISO laws)."""
     if setup.l != 1 or setup.m != 1:
         raise ParameterError(
-            "plant.name", f"a plant with l={setup.l} inputs and m={setup.m} outputs",
+            "plant.name",
+            f"a plant with l={setup.l} inputs and m={setup.m} outputs",
             f"a single-input single-output plant for design {name!r}",
         )

@@ -17,14 +17,15 @@ Single input, single output only.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Sequence
+from collections.abc import Sequence
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
-from stages.laws.base import Dims, Design, DesignSpec, Params, Setup, single_input_output
 from stages.identify.estimators import projection_update, reset_mask, trial_differences
+from stages.laws.base import Design, DesignSpec, Dims, Params, Setup, single_input_output
 from stages.update import lifted_update
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -89,7 +90,9 @@ class Ddoilc(Design):
 
     def design(self, model: DdoilcModel) -> DdoilcGain:
         norm = np.linalg.norm(model.Phi, 2 if self.p.norm == "spectral" else "fro")
-        return DdoilcGain(trial=model.trial, L=self.p.rho * model.Phi.T / (self.p.lam + norm**2), Phi_norm=norm, norm=self.p.norm)
+        return DdoilcGain(
+            trial=model.trial, L=self.p.rho * model.Phi.T / (self.p.lam + norm**2), Phi_norm=norm, norm=self.p.norm
+        )
 
     def update(self, trial: Trial, gain: DdoilcGain) -> NextInput:
         return NextInput(trial=trial.trial, u=lifted_update(trial.u, trial.e, gain.L))
@@ -118,7 +121,13 @@ def footprint(params: DdoilcParams, dims: Dims) -> list[tuple[str, str, int]]:
 
 
 SPEC = DesignSpec(
-    name="ddoilc", params=DdoilcParams, build=build, model=DdoilcModel, gain=DdoilcGain,
+    name="ddoilc",
+    params=DdoilcParams,
+    build=build,
+    model=DdoilcModel,
+    gain=DdoilcGain,
     summary="data-driven norm-optimal ILC with a lifted lower-triangular Phi_k (eqs. 67-68)",
-    lifted=lifted, predict=predict, footprint=footprint,
+    lifted=lifted,
+    predict=predict,
+    footprint=footprint,
 )

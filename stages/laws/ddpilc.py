@@ -22,15 +22,16 @@ Single input, single output only.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Sequence
+from collections.abc import Sequence
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
-from stages.laws.base import Dims, Design, DesignSpec, FiniteFloat, Params, Setup, single_input_output
 from stages.errors import ParameterError
 from stages.identify.estimators import projection_update, reset_mask, trial_differences
+from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, single_input_output
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
@@ -111,7 +112,9 @@ class Ddpilc(Design):
             g = np.sum(xi * Gamma, axis=1)  # eq. 63, predictions fed back into Xi
             horizon.append(g)
             xi = np.column_stack([g, xi[:, :-1]])
-        return DdpilcModel(trial=k, G=G, reset=reset, Xi=Xi_next, Gamma=Gamma, Gm=np.column_stack(horizon), estimated=estimated)
+        return DdpilcModel(
+            trial=k, G=G, reset=reset, Xi=Xi_next, Gamma=Gamma, Gm=np.column_stack(horizon), estimated=estimated
+        )
 
     def design(self, model: DdpilcModel) -> DdpilcGain:
         p = self.p
@@ -132,7 +135,11 @@ def build(params: DdpilcParams, setup: Setup) -> Ddpilc:
     else:
         Gamma0 = np.asarray(params.Gamma0, dtype=float)
         if Gamma0.shape != (params.n_p,):
-            raise ParameterError("ddpilc.Gamma0", f"a list of {len(Gamma0)} values", f"'persistence', 'zero' or a list of n_p={params.n_p} values")
+            raise ParameterError(
+                "ddpilc.Gamma0",
+                f"a list of {len(Gamma0)} values",
+                f"'persistence', 'zero' or a list of n_p={params.n_p} values",
+            )
     return Ddpilc(params, setup.N, Gamma0)
 
 
@@ -150,12 +157,20 @@ def predict(model: DdpilcModel, gain: DdpilcGain, previous: Trial | None, u: np.
 
 def footprint(params: DdpilcParams, dims: Dims) -> list[tuple[str, str, int]]:
     """``Xi`` and ``Gamma`` of the previous and the new model, ``(N, n_p)`` each, and the horizon ``(N, m)``."""
-    return [("ddpilc.n_p", "Xi and Gamma of two models, (N, ddpilc.n_p) each", 4 * dims.N * params.n_p),
-            ("ddpilc.m", "the horizon G^m, (N, ddpilc.m)", dims.N * params.m)]
+    return [
+        ("ddpilc.n_p", "Xi and Gamma of two models, (N, ddpilc.n_p) each", 4 * dims.N * params.n_p),
+        ("ddpilc.m", "the horizon G^m, (N, ddpilc.m)", dims.N * params.m),
+    ]
 
 
 SPEC = DesignSpec(
-    name="ddpilc", params=DdpilcParams, build=build, model=DdpilcModel, gain=DdpilcGain,
+    name="ddpilc",
+    params=DdpilcParams,
+    build=build,
+    model=DdpilcModel,
+    gain=DdpilcGain,
     summary="data-driven predictive ILC, per time step, with a trial-direction predictor (eqs. 60-65)",
-    lifted=lifted, predict=predict, footprint=footprint,
+    lifted=lifted,
+    predict=predict,
+    footprint=footprint,
 )

@@ -20,18 +20,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Annotated, Literal, Sequence
+from collections.abc import Sequence
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, array_digest, artifact
-from stages.design import is_diagonal, markov_blocks, free_response, solve, toeplitz
-from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, check_range
+from stages.design import free_response, is_diagonal, markov_blocks, solve, toeplitz
 from stages.errors import BadModelError, ParameterError, RiccatiError
 from stages.identify import Lifting, edmd
-from stages.identify.edmd import stabilise
 from stages.identify.delays import delay_size, delay_trial
+from stages.identify.edmd import stabilise
+from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, check_range
 from stages.update import lifted_update
 
 #: ``poilc.gain_storage: auto`` logs ``P`` and ``L`` in full up to this ``N*m``
@@ -155,7 +156,7 @@ class PoilcGain(Artifact):
     L_sha256: str
     compact: bool
 
-    def for_log(self) -> "PoilcGain":
+    def for_log(self) -> PoilcGain:
         if not self.compact:
             return self
         empty = np.zeros((0, 0))
@@ -173,31 +174,47 @@ def weight_matrix(value, size: int, key: str) -> np.ndarray:
     try:
         M = np.asarray(value, dtype=float)
     except ValueError:
-        raise ParameterError(key, "a ragged nested list", f"a number, a diagonal of length {size} or a {size}x{size} matrix") from None
+        raise ParameterError(
+            key, "a ragged nested list", f"a number, a diagonal of length {size} or a {size}x{size} matrix"
+        ) from None
     if M.ndim == 0:
         M = M * np.eye(size)
     elif M.ndim == 1:
         if M.shape != (size,):
-            raise ParameterError(key, f"a diagonal of length {M.shape[0]}", f"a number, a diagonal of length {size} or a {size}x{size} matrix")
+            raise ParameterError(
+                key,
+                f"a diagonal of length {M.shape[0]}",
+                f"a number, a diagonal of length {size} or a {size}x{size} matrix",
+            )
         M = np.diag(M)
     elif M.shape != (size, size):
-        raise ParameterError(key, f"a matrix of shape {M.shape}", f"a number, a diagonal of length {size} or a {size}x{size} matrix")
+        raise ParameterError(
+            key, f"a matrix of shape {M.shape}", f"a number, a diagonal of length {size} or a {size}x{size} matrix"
+        )
     if np.max(np.abs(M - M.T)) > 1e-12 * max(1.0, np.max(np.abs(M))):
         raise ParameterError(key, "a non-symmetric matrix", "a symmetric positive definite weight")
     largest = float(np.max(np.abs(M))) if M.size else 0.0
     if largest > WEIGHT_MAX:
-        raise ParameterError(key, f"a weight with an entry of magnitude {largest:.3g}",
-                             f"entries at most {WEIGHT_MAX:.3g} in magnitude (the Riccati equation multiplies them: "
-                             "their squares must be finite)")
+        raise ParameterError(
+            key,
+            f"a weight with an entry of magnitude {largest:.3g}",
+            f"entries at most {WEIGHT_MAX:.3g} in magnitude (the Riccati equation multiplies them: "
+            "their squares must be finite)",
+        )
     if np.any(M != M.T):  # (an exactly symmetric M is kept as it is: M + M.T may overflow)
         M = 0.5 * (M + M.T)
     try:  # (a diagonal weight, the usual case, has its diagonal as its eigenvalues)
         smallest = float(np.min(np.diag(M))) if is_diagonal(M) else float(np.linalg.eigvalsh(M)[0])
     except np.linalg.LinAlgError:
-        raise ParameterError(key, f"a weight whose eigenvalues cannot be computed (max |entry| {np.max(np.abs(M)):.3g})",
-                             "a symmetric positive definite weight with finite eigenvalues") from None
+        raise ParameterError(
+            key,
+            f"a weight whose eigenvalues cannot be computed (max |entry| {np.max(np.abs(M)):.3g})",
+            "a symmetric positive definite weight with finite eigenvalues",
+        ) from None
     if not smallest > 0:
-        raise ParameterError(key, f"a weight with smallest eigenvalue {smallest:.3g}", "a symmetric positive definite weight")
+        raise ParameterError(
+            key, f"a weight with smallest eigenvalue {smallest:.3g}", "a symmetric positive definite weight"
+        )
     return M
 
 
@@ -229,9 +246,13 @@ class Poilc(Design):
         fit = edmd(data, self.lifting, p.rcond, p.alpha, p.rank)
         rejection = self.reject(fit)
         fields = dict(
-            trial=k, z0=self.lifting(data[-1].x[0])[0], basis=self.lifting.basis,
-            centers=self.lifting.centers, window_start=data[0].trial,
-            spectral_radius=fit.spectral_radius, condition_number=fit.condition_number,
+            trial=k,
+            z0=self.lifting(data[-1].x[0])[0],
+            basis=self.lifting.basis,
+            centers=self.lifting.centers,
+            window_start=data[0].trial,
+            spectral_radius=fit.spectral_radius,
+            condition_number=fit.condition_number,
         )
         if not rejection:
             return KoopmanModel(A=fit.A, B=fit.B, C=fit.C, kept_previous=False, rejection="", **fields)
@@ -240,13 +261,18 @@ class Poilc(Design):
             if not rejection:
                 bound = p.max_spectral_radius
                 A, method = stabilise(fit.A, bound)
-                how = (f"eigenvalues beyond {bound:g} scaled onto {bound:g}" if method == "eigenvalues" else
-                       f"A not diagonalisable: the whole A scaled by {bound:g}/{fit.spectral_radius:.4g}")
+                how = (
+                    f"eigenvalues beyond {bound:g} scaled onto {bound:g}"
+                    if method == "eigenvalues"
+                    else f"A not diagonalisable: the whole A scaled by {bound:g}/{fit.spectral_radius:.4g}"
+                )
                 note = f"stabilised: spectral radius {fit.spectral_radius:.4g} > poilc.max_spectral_radius={bound:g}, {how}"
                 return KoopmanModel(A=A, B=fit.B, C=fit.C, kept_previous=False, rejection=note, **fields)
             raise BadModelError(k, rejection + " (poilc.bad_model=stabilise acts on the spectral radius only)")
         if self.params.bad_model == "keep_previous" and previous is not None:
-            return KoopmanModel(A=previous.A, B=previous.B, C=previous.C, kept_previous=True, rejection=rejection, **fields)
+            return KoopmanModel(
+                A=previous.A, B=previous.B, C=previous.C, kept_previous=True, rejection=rejection, **fields
+            )
         if self.params.bad_model == "keep_previous":
             rejection += " (poilc.bad_model=keep_previous, but there is no previous model)"
         raise BadModelError(k, rejection)
@@ -281,19 +307,38 @@ class Poilc(Design):
         if not (np.all(np.isfinite(markov)) and np.all(np.isfinite(d))):
             raise RiccatiError(model.trial, "the lifted model G_k, d_k is not finite (A_k is unstable over N steps)")
         try:
-            sol = solve(toeplitz(markov), self.Q, self.R, p.gamma, p.solver, p.tol, p.max_iterations,
-                        with_residual=residual is None)
+            sol = solve(
+                toeplitz(markov),
+                self.Q,
+                self.R,
+                p.gamma,
+                p.solver,
+                p.tol,
+                p.max_iterations,
+                with_residual=residual is None,
+            )
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise RiccatiError(model.trial, f"{p.solver} solver: {exc}") from None
         if not sol.converged:
-            raise RiccatiError(model.trial, f"iteration did not reach poilc.tol={p.tol:g} in poilc.max_iterations={p.max_iterations}")
+            raise RiccatiError(
+                model.trial, f"iteration did not reach poilc.tol={p.tol:g} in poilc.max_iterations={p.max_iterations}"
+            )
         if not (np.all(np.isfinite(sol.L)) and np.all(np.isfinite(sol.P))):
             raise RiccatiError(model.trial, f"{p.solver} solver returned non-finite P or L")
         compact = p.gain_storage == "digest" or (p.gain_storage == "auto" and sol.P.shape[0] > GAIN_STORAGE_AUTO_MAX)
         gain = PoilcGain(
-            trial=model.trial, markov=markov, d=d, P=sol.P, L=sol.L, solver=p.solver,
-            residual=sol.residual if residual is None else residual, iterations=sol.iterations, gamma=p.gamma,
-            P_sha256=array_digest(sol.P), L_sha256=array_digest(sol.L), compact=compact,
+            trial=model.trial,
+            markov=markov,
+            d=d,
+            P=sol.P,
+            L=sol.L,
+            solver=p.solver,
+            residual=sol.residual if residual is None else residual,
+            iterations=sol.iterations,
+            gamma=p.gamma,
+            P_sha256=array_digest(sol.P),
+            L_sha256=array_digest(sol.L),
+            compact=compact,
         )
         return gain, sol
 
@@ -327,8 +372,10 @@ def spectral_norms(sol, Q: np.ndarray, R: np.ndarray) -> dict[str, float]:
     s, p = np.asarray(sol.s, dtype=float), np.asarray(sol.p, dtype=float)
     with np.errstate(over="ignore", invalid="ignore"):
         d = s * p / (1.0 + s**2 * p)
-    return {"norm_G": float(np.sqrt(r) / np.sqrt(q) * np.max(s, initial=0.0)),  # (sqrt(r / q) may overflow)
-            "norm_L": float(np.sqrt(q) / np.sqrt(r) * np.max(d, initial=0.0))}
+    return {
+        "norm_G": float(np.sqrt(r) / np.sqrt(q) * np.max(s, initial=0.0)),  # (sqrt(r / q) may overflow)
+        "norm_L": float(np.sqrt(q) / np.sqrt(r) * np.max(d, initial=0.0)),
+    }
 
 
 def lifted_dimension(lp: LiftingParams, n: int, l: int, m: int) -> int:  # noqa: E741
@@ -340,9 +387,12 @@ def lifted_dimension(lp: LiftingParams, n: int, l: int, m: int) -> int:  # noqa:
 def build(params: PoilcParams, setup: Setup) -> Poilc:
     lp = params.lifting
     if lp.delays is None and setup.n == 0:
-        raise ParameterError("poilc.lifting.delays", "null with a plant of no measured state (n = 0)",
-                             "an integer d >= 1: POILC lifts the state, and this plant has no measured state; "
-                             "set poilc.lifting.delays to lift the delayed outputs and inputs instead")
+        raise ParameterError(
+            "poilc.lifting.delays",
+            "null with a plant of no measured state (n = 0)",
+            "an integer d >= 1: POILC lifts the state, and this plant has no measured state; "
+            "set poilc.lifting.delays to lift the delayed outputs and inputs instead",
+        )
     n = lifted_dimension(lp, setup.n, setup.l, setup.m)
     if lp.basis in ("tps", "gaussian"):
         if lp.centers_file is not None:
@@ -350,24 +400,37 @@ def build(params: PoilcParams, setup: Setup) -> Poilc:
             if centers.ndim == 1 and n == 1:
                 centers = centers[:, None]
             if centers.ndim != 2 or centers.shape[1] != n:
-                raise ParameterError("poilc.lifting.centers_file", f"{lp.centers_file!r} of shape {centers.shape}",
-                                     f"shape (n_centers, {n})" + ("" if lp.delays is None else
-                                                                       f" ({n} = d*m + (d-1)*l, the delay vector's length)"))
+                raise ParameterError(
+                    "poilc.lifting.centers_file",
+                    f"{lp.centers_file!r} of shape {centers.shape}",
+                    f"shape (n_centers, {n})"
+                    + ("" if lp.delays is None else f" ({n} = d*m + (d-1)*l, the delay vector's length)"),
+                )
         else:
             check_range("poilc.lifting.centers_low", lp.centers_low, "poilc.lifting.centers_high", lp.centers_high)
             centers = setup.rng("poilc.centers").uniform(lp.centers_low, lp.centers_high, size=(lp.n_centers, n))
     else:
         centers = np.zeros((0, n))
     if lp.basis == "state" and not lp.include_state:
-        raise ParameterError("poilc.lifting.include_state", "false with basis 'state'", "true (the lifting would be empty)")
+        raise ParameterError(
+            "poilc.lifting.include_state", "false with basis 'state'", "true (the lifting would be empty)"
+        )
     lifting = Lifting(
-        basis=lp.basis, n=n, centers=centers, sigma=lp.sigma, degree=lp.degree,
-        include_state=lp.include_state, constant=lp.constant,
+        basis=lp.basis,
+        n=n,
+        centers=centers,
+        sigma=lp.sigma,
+        degree=lp.degree,
+        include_state=lp.include_state,
+        constant=lp.constant,
     )
     if params.rank is not None and params.rank > lifting.size + setup.l:
-        raise ParameterError("poilc.rank", f"{params.rank}",
-                             f"null or an integer from 1 to N_psi + l = {lifting.size} + {setup.l} = {lifting.size + setup.l} "
-                             "(the rows of [X1; U], the most singular values it has)")
+        raise ParameterError(
+            "poilc.rank",
+            f"{params.rank}",
+            f"null or an integer from 1 to N_psi + l = {lifting.size} + {setup.l} = {lifting.size + setup.l} "
+            "(the rows of [X1; U], the most singular values it has)",
+        )
     Q = weight_matrix(params.Q, setup.N * setup.m, "poilc.Q")
     R = weight_matrix(params.R, setup.N * setup.l, "poilc.R")
     return Poilc(params, lifting, Q, R, setup.N)
@@ -416,16 +479,33 @@ def footprint(params: PoilcParams, dims: Dims) -> list[tuple[str, str, int]]:
         (data_keys, "the lifted data X1, X2, [X1; U] of the window and A_k", 3 * size * T + size * size),
     ]
     if radial:
-        out.append(("poilc.lifting.n_centers" + delays, "the squared distances to the centres, (N+1) x n_centers x n",
-                    (N + 1) * lp.n_centers * n))
+        out.append(
+            (
+                "poilc.lifting.n_centers" + delays,
+                "the squared distances to the centres, (N+1) x n_centers x n",
+                (N + 1) * lp.n_centers * n,
+            )
+        )
     if lp.delays is not None:
-        out.append(("poilc.lifting.delays" + ("" if w == "current" else ", poilc.window" + (", trials" if w == "all" else "")),
-                    "the delay vectors of the window, (N+1) x (d*m + (d-1)*l) per trial", (N + 1) * trials * n))
+        out.append(
+            (
+                "poilc.lifting.delays"
+                + ("" if w == "current" else ", poilc.window" + (", trials" if w == "all" else "")),
+                "the delay vectors of the window, (N+1) x (d*m + (d-1)*l) per trial",
+                (N + 1) * trials * n,
+            )
+        )
     return out
 
 
 SPEC = DesignSpec(
-    name="poilc", params=PoilcParams, build=build, model=KoopmanModel, gain=PoilcGain,
-    summary="Koopman-based predictive optimal ILC (Algorithm 1)", lifted=lifted, predict=predict,
+    name="poilc",
+    params=PoilcParams,
+    build=build,
+    model=KoopmanModel,
+    gain=PoilcGain,
+    summary="Koopman-based predictive optimal ILC (Algorithm 1)",
+    lifted=lifted,
+    predict=predict,
     footprint=footprint,
 )

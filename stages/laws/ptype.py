@@ -7,14 +7,15 @@ converge).  Needs as many inputs as outputs.
 
 from __future__ import annotations
 
-from typing import Annotated, Sequence
+from collections.abc import Sequence
+from typing import Annotated
 
 import numpy as np
 from pydantic import Field
 
 from stages.artifacts import Artifact, NextInput, Trial, artifact
-from stages.laws.base import Design, DesignSpec, Params, Setup
 from stages.errors import ParameterError
+from stages.laws.base import Design, DesignSpec, Params, Setup
 from stages.update import ptype_update
 
 
@@ -59,7 +60,8 @@ class PType(Design):
 def build(params: PTypeParams, setup: Setup) -> PType:
     if setup.l != setup.m:
         raise ParameterError(
-            "plant.name", f"a plant with l={setup.l} inputs and m={setup.m} outputs",
+            "plant.name",
+            f"a plant with l={setup.l} inputs and m={setup.m} outputs",
             "as many inputs as outputs for design 'ptype'",
         )
     return PType(params)
@@ -71,6 +73,11 @@ def lifted(trial: Trial, model: PTypeModel, gain: PTypeGain) -> tuple[None, np.n
 
 
 SPEC = DesignSpec(
-    name="ptype", params=PTypeParams, build=build, model=PTypeModel, gain=PTypeGain,
-    summary="P-type ILC, u(t) += alpha e(t+1) (eq. 66)", lifted=lifted,
+    name="ptype",
+    params=PTypeParams,
+    build=build,
+    model=PTypeModel,
+    gain=PTypeGain,
+    summary="P-type ILC, u(t) += alpha e(t+1) (eq. 66)",
+    lifted=lifted,
 )

@@ -76,9 +76,19 @@ def measured_trial(trial: int, u: np.ndarray, y: np.ndarray, x: np.ndarray, r: n
     if r.shape != (N, m):
         raise ShapeError("r", (N, m), r.shape)
     n = x.shape[1]
-    return Trial(trial=trial, u=u, x=x, y0=y[0], y=y[1:], r=r, e=r - y[1:],
-                 fx=np.zeros((0, n, n)), fu=np.zeros((0, n, l)), hx=np.zeros((0, m, n)),
-                 jacobian_method=UNAVAILABLE)
+    return Trial(
+        trial=trial,
+        u=u,
+        x=x,
+        y0=y[0],
+        y=y[1:],
+        r=r,
+        e=r - y[1:],
+        fx=np.zeros((0, n, n)),
+        fu=np.zeros((0, n, l)),
+        hx=np.zeros((0, m, n)),
+        jacobian_method=UNAVAILABLE,
+    )
 
 
 def is_measured(trial: Trial) -> bool:

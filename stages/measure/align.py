@@ -111,8 +111,10 @@ def _sorted(signal: Signal) -> tuple[np.ndarray, np.ndarray]:
     values = np.asarray(signal.values, dtype=float)
     where = f"{signal.name} (topic {signal.topic})"
     if stamps.ndim != 1 or values.ndim != 2 or values.shape[0] != stamps.shape[0]:
-        raise AlignmentError(f"{where}: {stamps.shape[0] if stamps.ndim else 0} stamps and values of shape "
-                             f"{values.shape}; expected one row of values per stamp")
+        raise AlignmentError(
+            f"{where}: {stamps.shape[0] if stamps.ndim else 0} stamps and values of shape "
+            f"{values.shape}; expected one row of values per stamp"
+        )
     if stamps.dtype.kind not in "iu":
         raise AlignmentError(f"{where}: stamps of type {stamps.dtype}; expected integer nanoseconds")
     stamps = stamps.astype(np.int64)
@@ -121,8 +123,9 @@ def _sorted(signal: Signal) -> tuple[np.ndarray, np.ndarray]:
     finite = np.isfinite(values).all(axis=1)
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])
-        raise AlignmentError(f"{where}: the message at {seconds(stamps[i])} has a value that is not finite "
-                             f"({values[i].tolist()})")
+        raise AlignmentError(
+            f"{where}: the message at {seconds(stamps[i])} has a value that is not finite ({values[i].tolist()})"
+        )
     order = np.argsort(stamps, kind="stable")
     stamps, values = stamps[order], values[order]
     same = np.flatnonzero(stamps[1:] == stamps[:-1])
@@ -130,8 +133,10 @@ def _sorted(signal: Signal) -> tuple[np.ndarray, np.ndarray]:
         differ = same[np.any(values[same] != values[same + 1], axis=1)]
         if differ.size:
             i = int(differ[0])
-            raise AlignmentError(f"{where}: two messages at {seconds(stamps[i])} with different values "
-                                 f"({values[i].tolist()} and {values[i + 1].tolist()})")
+            raise AlignmentError(
+                f"{where}: two messages at {seconds(stamps[i])} with different values "
+                f"({values[i].tolist()} and {values[i + 1].tolist()})"
+            )
         keep = np.ones(stamps.size, dtype=bool)
         keep[same + 1] = False
         stamps, values = stamps[keep], values[keep]
@@ -144,16 +149,20 @@ def _ends(where: str, stamps: np.ndarray, grid: np.ndarray, dt_ns: int) -> None:
     early = np.flatnonzero(stamps[0] - grid > half)
     if early.size:
         span = "sample 0" if early.size == 1 else f"samples 0 .. {early[-1]}"
-        raise AlignmentError(f"{where}: no message for {span} (from {seconds(grid[0])}): the first message is at "
-                             f"{seconds(stamps[0])}, {_duration(int(stamps[0] - grid[0]))} after sample 0 (more than "
-                             f"half a period); the topic starts after the trial")
+        raise AlignmentError(
+            f"{where}: no message for {span} (from {seconds(grid[0])}): the first message is at "
+            f"{seconds(stamps[0])}, {_duration(int(stamps[0] - grid[0]))} after sample 0 (more than "
+            f"half a period); the topic starts after the trial"
+        )
     late = np.flatnonzero(grid - stamps[-1] > half)
     if late.size:
         last = grid.size - 1
         span = f"sample {last}" if late.size == 1 else f"samples {late[0]} .. {last}"
-        raise AlignmentError(f"{where}: no message for {span} (to {seconds(grid[-1])}): the last message is at "
-                             f"{seconds(stamps[-1])}, {_duration(int(grid[-1] - stamps[-1]))} before sample {last} "
-                             f"(more than half a period); the topic ends before the trial")
+        raise AlignmentError(
+            f"{where}: no message for {span} (to {seconds(grid[-1])}): the last message is at "
+            f"{seconds(stamps[-1])}, {_duration(int(grid[-1] - stamps[-1]))} before sample {last} "
+            f"(more than half a period); the topic ends before the trial"
+        )
 
 
 def interpolate(signal: Signal, grid: np.ndarray, dt_ns: int, max_gap: float) -> tuple[np.ndarray, float]:
@@ -181,10 +190,12 @@ def interpolate(signal: Signal, grid: np.ndarray, dt_ns: int, max_gap: float) ->
         periods = int(gap[worst]) / dt_ns
         if periods > max_gap:
             k = int(np.flatnonzero(between)[worst])
-            raise AlignmentError(f"{where}: a gap of {periods:.4g} periods ({_duration(int(gap[worst]))}) between the "
-                                 f"messages at {seconds(stamps[lo[worst]])} and {seconds(stamps[hi[worst]])}, across "
-                                 f"sample {k} ({seconds(grid[k])}); at most measurement.max_gap = {max_gap:g} periods "
-                                 f"are interpolated across")
+            raise AlignmentError(
+                f"{where}: a gap of {periods:.4g} periods ({_duration(int(gap[worst]))}) between the "
+                f"messages at {seconds(stamps[lo[worst]])} and {seconds(stamps[hi[worst]])}, across "
+                f"sample {k} ({seconds(grid[k])}); at most measurement.max_gap = {max_gap:g} periods "
+                f"are interpolated across"
+            )
         largest = periods
         w = ((grid[between] - stamps[lo]) / gap)[:, None]
         v0 = values[lo]
@@ -207,13 +218,24 @@ def nearest(signal: Signal, grid: np.ndarray, dt_ns: int) -> np.ndarray:
     far = dist > dt_ns // 2  # 2 * dist > dt_ns, without overflow
     if np.any(far):
         k = int(np.flatnonzero(far)[0])
-        raise AlignmentError(f"{where}: no message within half a period of sample {k} ({seconds(grid[k])}); the "
-                             f"nearest is at {seconds(stamps[pick[k]])}, {_duration(int(dist[k]))} away")
+        raise AlignmentError(
+            f"{where}: no message within half a period of sample {k} ({seconds(grid[k])}); the "
+            f"nearest is at {seconds(stamps[pick[k]])}, {_duration(int(dist[k]))} away"
+        )
     return values[pick]
 
 
-def align(y: Signal, x: Signal | None, u: Signal | None, *, N: int, dt: float, start: str = "input",
-          start_time: float | None = None, max_gap: float = 2.5) -> Aligned:
+def align(
+    y: Signal,
+    x: Signal | None,
+    u: Signal | None,
+    *,
+    N: int,
+    dt: float,
+    start: str = "input",
+    start_time: float | None = None,
+    max_gap: float = 2.5,
+) -> Aligned:
     """The samples of ``y``, ``x`` and ``u`` (each a :class:`Signal`, ``x`` and ``u`` optional) on
     the grid of ``N`` samples of ``dt`` seconds that starts at the first message of ``u``
     (``start="input"``) or at ``start_time`` seconds (``start="time"``), by the module's rule.
@@ -227,8 +249,10 @@ def align(y: Signal, x: Signal | None, u: Signal | None, *, N: int, dt: float, s
         raise AlignmentError(f"measurement.max_gap = {max_gap!r}: expected a positive number of periods")
     if start == "input":
         if u is None:
-            raise AlignmentError("measurement.start: input needs the applied input's topic (measurement.u); "
-                                 "or set measurement.start: time and measurement.start_time")
+            raise AlignmentError(
+                "measurement.start: input needs the applied input's topic (measurement.u); "
+                "or set measurement.start: time and measurement.start_time"
+            )
         t0 = int(_sorted(u)[0][0])
     elif start == "time":
         if start_time is None:
@@ -238,8 +262,10 @@ def align(y: Signal, x: Signal | None, u: Signal | None, *, N: int, dt: float, s
         raise AlignmentError(f"measurement.start = {start!r}: expected 'input' or 'time'")
     t_end = t0 + N * dt_ns
     if t0 < 0 or t_end > INT64_MAX:
-        raise AlignmentError(f"the trial from {seconds(t0)} to {seconds(t_end)} is outside the stamps a bag holds "
-                             f"(0 .. {seconds(INT64_MAX)})")
+        raise AlignmentError(
+            f"the trial from {seconds(t0)} to {seconds(t_end)} is outside the stamps a bag holds "
+            f"(0 .. {seconds(INT64_MAX)})"
+        )
     grid = t0 + np.arange(N + 1, dtype=np.int64) * np.int64(dt_ns)
     ys, gap_y = interpolate(y, grid, dt_ns, max_gap)
     xs, gap_x = interpolate(x, grid, dt_ns, max_gap) if x is not None else (None, 0.0)

@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stages.artifacts import Trial
-from stages.artifacts import chain_jacobians
+from stages.artifacts import Trial, chain_jacobians
 from stages.errors import DivergenceError, PlantError, ShapeError
 from stages.simulate.plants import PLANTS, CaseStudyPlant, LinearPlant, Plant, _short, plant_error, resolve_plant
 from stages.simulate.references import REFERENCES, resolve_reference
@@ -103,8 +102,17 @@ def simulate(
                         raise DivergenceError(trial, t + 1, f"{what} {bad}")
     fx, fu, hx, method = linearisation(plant, x, u, trial)
     return Trial(
-        trial=trial, u=u, x=x, y0=y0, y=y, r=np.asarray(r, dtype=float), e=r - y,
-        fx=fx, fu=fu, hx=hx, jacobian_method=method,
+        trial=trial,
+        u=u,
+        x=x,
+        y0=y0,
+        y=y,
+        r=np.asarray(r, dtype=float),
+        e=r - y,
+        fx=fx,
+        fu=fu,
+        hx=hx,
+        jacobian_method=method,
     )
 
 
@@ -114,11 +122,17 @@ def vector(value, shape: tuple[int, ...], trial: int, sample: int, call: str) ->
     try:
         array = np.asarray(value)
     except Exception as exc:  # a ragged sequence, an object whose __array__ raises
-        raise PlantError(trial, sample, call, f"returned {type(value).__name__} that is not an array ({_short(exc)})") from None
+        raise PlantError(
+            trial, sample, call, f"returned {type(value).__name__} that is not an array ({_short(exc)})"
+        ) from None
     if array.dtype.kind not in "iuf":
-        raise PlantError(trial, sample, call, f"returned values of type {array.dtype} ({_short(repr(value), 80)}), not real numbers")
+        raise PlantError(
+            trial, sample, call, f"returned values of type {array.dtype} ({_short(repr(value), 80)}), not real numbers"
+        )
     if array.shape != shape:
-        raise PlantError(trial, sample, call, f"returned shape {array.shape}, not {shape} as the plant declares (n, l, m)")
+        raise PlantError(
+            trial, sample, call, f"returned shape {array.shape}, not {shape} as the plant declares (n, l, m)"
+        )
     return array.astype(float, copy=False)
 
 
@@ -130,7 +144,9 @@ def _first_bad(v: np.ndarray, bound: float) -> str:
     return ""
 
 
-def linearisation(plant: Plant, x: np.ndarray, u: np.ndarray, trial: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+def linearisation(
+    plant: Plant, x: np.ndarray, u: np.ndarray, trial: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
     """``(fx, fu, hx, method)`` along the trajectory ``x(0..N)`` driven by ``u(0..N-1)``.
 
     ``fx[t] = df/dx``, ``fu[t] = df/du`` at ``(x(t), u(t))``, ``hx[t] = dh/dx`` at

@@ -15,7 +15,7 @@ from __future__ import annotations
 import copy
 import inspect
 import traceback
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -49,7 +49,7 @@ class Plant:
     #: the attribute holding the coefficient ``uncertainty.drift`` scales, or None: the plant does not drift
     drift_parameter: str | None = None
 
-    def drifted(self, scale: float) -> "Plant":
+    def drifted(self, scale: float) -> Plant:
         """This plant with its drifting coefficient (the attribute named by :attr:`drift_parameter`)
         multiplied by ``scale``: a shallow copy with that attribute replaced.  A plant whose
         coefficient enters constants computed once overrides this."""
@@ -266,8 +266,16 @@ class TwoLinkArmPlant(SampledPlant):
     _C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
     def drifted(self, scale):
-        return TwoLinkArmPlant(m1=self.m1, m2=self.m2 * scale, l1=self.l1, l2=self.l2, damping=self.damping,
-                               gravity=self.gravity, dt=self.dt, substeps=self.substeps)
+        return TwoLinkArmPlant(
+            m1=self.m1,
+            m2=self.m2 * scale,
+            l1=self.l1,
+            l2=self.l2,
+            damping=self.damping,
+            gravity=self.gravity,
+            dt=self.dt,
+            substeps=self.substeps,
+        )
 
     def __init__(self, m1=1.0, m2=1.0, l1=1.0, l2=1.0, damping=0.1, gravity=0.0, dt=0.05, substeps=1):
         self.m1, self.m2, self.l1, self.l2 = float(m1), float(m2), float(l1), float(l2)
@@ -309,10 +317,12 @@ class TwoLinkArmPlant(SampledPlant):
         if not jacobians:
             return F
         hp = self._b * c2  # dh/dq2
-        drhs_dq = np.array([  # d rhs / d(q1, q2)
-            [self._g1 * np.sin(q1) + self._g2 * s12, self._g2 * s12 + hp * (2 * w1 * w2 + w2 * w2)],
-            [self._g2 * s12, self._g2 * s12 - hp * w1 * w1],
-        ])
+        drhs_dq = np.array(
+            [  # d rhs / d(q1, q2)
+                [self._g1 * np.sin(q1) + self._g2 * s12, self._g2 * s12 + hp * (2 * w1 * w2 + w2 * w2)],
+                [self._g2 * s12, self._g2 * s12 - hp * w1 * w1],
+            ]
+        )
         dM_dq2 = np.array([[-2 * self._b * s2, -self._b * s2], [-self._b * s2, 0.0]])
         dqdd_dq = Minv @ drhs_dq
         dqdd_dq[:, 1] -= Minv @ (dM_dq2 @ qdd)  # d(M^-1)/dq2 rhs = -M^-1 (dM/dq2) M^-1 rhs
@@ -340,12 +350,17 @@ def resolve_plant(spec: str, key: str = "plant.name") -> Plant:
         obj = import_attribute(spec, key, PLANTS)
         if isinstance(obj, type) or (callable(obj) and not hasattr(obj, "step")):
             if inspect.isbuiltin(obj):  # os:system, os:abort: never a plant factory, and not to be called
-                raise ParameterError(key, f"{spec!r}, a built-in function", "a Plant instance, or a class or function that returns one")
+                raise ParameterError(
+                    key, f"{spec!r}, a built-in function", "a Plant instance, or a class or function that returns one"
+                )
             try:
                 plant = obj()
             except Exception as exc:  # the user's factory fails: a parameter problem, reported in one line
-                raise ParameterError(key, f"{spec!r}, whose call with no arguments raised {type(exc).__name__}: {exc}",
-                                     "a Plant instance, or a class or function that returns one") from None
+                raise ParameterError(
+                    key,
+                    f"{spec!r}, whose call with no arguments raised {type(exc).__name__}: {exc}",
+                    "a Plant instance, or a class or function that returns one",
+                ) from None
         else:
             plant = obj
     for attr in ("n", "l", "m"):
@@ -354,7 +369,9 @@ def resolve_plant(spec: str, key: str = "plant.name") -> Plant:
         except Exception:  # a property that raises
             value = None
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-            raise ParameterError(key, repr(spec), f"a plant with a positive integer attribute {attr!r}, found {value!r}")
+            raise ParameterError(
+                key, repr(spec), f"a plant with a positive integer attribute {attr!r}, found {value!r}"
+            )
     for method in ("step", "output"):
         if not callable(getattr(plant, method, None)):
             raise ParameterError(key, repr(spec), f"a plant with a method {method!r}")

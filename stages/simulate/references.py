@@ -7,7 +7,7 @@ or as ``module:attribute``.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -28,8 +28,8 @@ true output, from which analysis takes the error the design controls.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -37,7 +37,15 @@ from stages.artifacts import Artifact, Trial, artifact
 from stages.errors import ParameterError, PlantError
 from stages.simulate.plants import Plant, plant_error
 
-__all__ = ["DISTURBANCE_STREAM", "Realisation", "Uncertainty", "STREAMS", "from_params", "repeating_disturbance", "spread"]
+__all__ = [
+    "DISTURBANCE_STREAM",
+    "Realisation",
+    "Uncertainty",
+    "STREAMS",
+    "from_params",
+    "repeating_disturbance",
+    "spread",
+]
 
 #: the per-trial streams of the models drawn afresh each trial (child ``[k]`` for trial ``k``)
 STREAMS = {"x0": "uncertainty.x0_std", "w": "uncertainty.process_noise", "v": "uncertainty.output_noise"}
@@ -80,8 +88,13 @@ def drifted_plant(plant: Plant, scale: float, k: int = 0) -> Plant:
         raise plant_error(exc, k, 0, "drifted") from None
     dims = tuple(getattr(new, a, None) for a in ("n", "l", "m"))
     if dims != (plant.n, plant.l, plant.m) or not all(callable(getattr(new, f, None)) for f in ("step", "output")):
-        raise PlantError(k, 0, "drifted", f"returned {type(new).__name__}, not a plant with step(), output() and "
-                                           f"(n, l, m) = {(plant.n, plant.l, plant.m)}")
+        raise PlantError(
+            k,
+            0,
+            "drifted",
+            f"returned {type(new).__name__}, not a plant with step(), output() and "
+            f"(n, l, m) = {(plant.n, plant.l, plant.m)}",
+        )
     return new
 
 
@@ -94,8 +107,9 @@ def spread(key: str, value: float | list[float], size: int, what: str) -> np.nda
     return np.full(size, float(value))
 
 
-def repeating_disturbance(signal: str, size: float, period: float, N: int, channels: int, first: int,
-                          rng: Callable[[], np.random.Generator]) -> np.ndarray:
+def repeating_disturbance(
+    signal: str, size: float, period: float, N: int, channels: int, first: int, rng: Callable[[], np.random.Generator]
+) -> np.ndarray:
     """``d(t)`` for ``t = first .. first + N - 1`` on ``channels`` channels, ``(N, channels)``:
     ``size * sin(2 pi t / period)`` (``sine``) or ``size`` times standard normals from ``rng()`` (``random``)."""
     if signal == "sine":
@@ -153,8 +167,16 @@ class Uncertainty:
             v = self.output_noise * self.trial_rng(STREAMS["v"], k).standard_normal((N + 1, m))
         return x0k, w, v
 
-    def run(self, simulate: Callable[..., Trial], plant: Plant, u: np.ndarray, x0: np.ndarray, r: np.ndarray,
-            k: int, bound: float) -> tuple[Trial, Realisation]:
+    def run(
+        self,
+        simulate: Callable[..., Trial],
+        plant: Plant,
+        u: np.ndarray,
+        x0: np.ndarray,
+        r: np.ndarray,
+        k: int,
+        bound: float,
+    ) -> tuple[Trial, Realisation]:
         """Simulate trial ``k`` under this uncertainty: the trial as measured, and its realisation.
 
         ``simulate`` is :func:`stages.simulate.simulate` (passed in: this module sits below it).
@@ -164,13 +186,18 @@ class Uncertainty:
         true = simulate(plant_k, u, x0k, r, k, bound, w=w, d=self.d_out)
         y0, y = true.y0 + v[0], true.y + v[1:]
         measured = dataclasses.replace(true, y0=y0, y=y, e=true.r - y)
-        realisation = Realisation(trial=k, x0=x0k, w=w, d=self.d_out, v=v, scale=scale,
-                                  y0_true=true.y0, y_true=true.y)
+        realisation = Realisation(trial=k, x0=x0k, w=w, d=self.d_out, v=v, scale=scale, y0_true=true.y0, y_true=true.y)
         return measured, realisation
 
 
-def from_params(params, N: int, n: int, m: int, rng: Callable[[str], np.random.Generator],
-                child: Callable[[str, int], np.random.Generator]) -> Uncertainty | None:
+def from_params(
+    params,
+    N: int,
+    n: int,
+    m: int,
+    rng: Callable[[str], np.random.Generator],
+    child: Callable[[str, int], np.random.Generator],
+) -> Uncertainty | None:
     """The :class:`Uncertainty` of an ``uncertainty`` parameter section (``output_noise``, ``process_noise``,
     ``x0_std``: a number or one per channel; ``repeating_disturbance``: ``size``, ``to``, ``signal``,
     ``period``; ``drift``) for trials of ``N`` samples of a plant with ``n`` states and ``m`` outputs;
@@ -189,5 +216,12 @@ def from_params(params, N: int, n: int, m: int, rng: Callable[[str], np.random.G
             d_out = repeating_disturbance(rd.signal, rd.size, rd.period, N, m, 1, lambda: rng(DISTURBANCE_STREAM))
         else:
             d_state = repeating_disturbance(rd.signal, rd.size, rd.period, N, n, 0, lambda: rng(DISTURBANCE_STREAM))
-    return Uncertainty(output_noise=output_noise, process_noise=process_noise, x0_std=x0_std,
-                       d_state=d_state, d_out=d_out, drift=float(params.drift), trial_rng=child)
+    return Uncertainty(
+        output_noise=output_noise,
+        process_noise=process_noise,
+        x0_std=x0_std,
+        d_state=d_state,
+        d_out=d_out,
+        drift=float(params.drift),
+        trial_rng=child,
+    )

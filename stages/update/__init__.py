@@ -127,11 +127,15 @@ def update_rule(params: Any, N: int) -> UpdateRule | None:
                 Q = q_filter_matrix(N, q.cutoff, q.order)
                 dc = float(np.max(np.abs(Q @ np.ones(N) - 1.0)))
         except (np.linalg.LinAlgError, ValueError) as exc:  # a pole at 1 to working precision
-            raise ParameterError("update.q_filter.cutoff", f"{q.cutoff!r} with order {q.order}",
-                                 f"{what} (scipy cannot build it: {exc})") from None
+            raise ParameterError(
+                "update.q_filter.cutoff", f"{q.cutoff!r} with order {q.order}", f"{what} (scipy cannot build it: {exc})"
+            ) from None
         if not (np.all(np.isfinite(Q)) and dc <= 1e-6):
-            raise ParameterError("update.q_filter.cutoff", f"{q.cutoff!r} with order {q.order}",
-                                 f"{what} (this one is {dc:.3g} away from 1)")
+            raise ParameterError(
+                "update.q_filter.cutoff",
+                f"{q.cutoff!r} with order {q.order}",
+                f"{what} (this one is {dc:.3g} away from 1)",
+            )
     return UpdateRule(learning_rate=params.learning_rate, decay_after=params.decay_after, Q=Q, target=q.target)
 
 
