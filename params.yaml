@@ -1,7 +1,7 @@
 # The case study of the paper's section 5.  Every key is documented in README.md
 # ("Parameters").  Override one from the command line with --set KEY=VALUE, or
 # replace this file with --params FILE.  These values are also the built-in
-# defaults (tests/test_config.py checks that the two agree).
+# defaults (tests/cli/test_config.py checks that the two agree).
 
 seed: 0                  # root of every random stream (numpy SeedSequence)
 spawn_key: []            # the run's place below the root: [] alone, [i] for seed i of a sweep

@@ -5,7 +5,7 @@
 the bottom): the base (``errors``, ``seeds``, ``config``, ``cores``), ``store``
 (what a run leaves on disk), ``analysis`` (numbers from the store alone),
 ``outputs`` (figures, timeline) beside ``audit`` (replay, check), ``execution``
-(the trial loop, resume, sweeps) and ``cli``; ``tests/test_layers.py`` keeps it so.
+(the trial loop, resume, sweeps) and ``cli``; ``tests/project/test_layers.py`` keeps it so.
 """
 
 __version__ = "0.1.0"

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.config import load_config
 from pipeline.execution.trials import run
+from tests.helpers import small_config
 
 
 @pytest.fixture(autouse=True)
@@ -28,28 +28,6 @@ def _blas_variables_as_they_were():
             os.environ.pop(name, None)
         else:
             os.environ[name] = value
-
-
-def rewrite_gain(path, design: str, trial: int, **changes) -> None:
-    """Rewrite the log at ``path`` with the gain of ``trial`` changed (``dataclasses.replace``), as a
-    forged or damaged log would have it; every other message as it was."""
-    import dataclasses
-
-    from pipeline.store.log import TOPICS, LogWriter, read_log
-
-    log = read_log(path)
-    meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}
-    with LogWriter(path, design, meta) as writer:
-        for rec in log.trials:
-            gain = dataclasses.replace(rec.gain, **changes) if rec.trial.trial == trial else rec.gain
-            for topic, attr in TOPICS.items():
-                writer.write(topic, gain if attr == "gain" else getattr(rec, attr))
-            writer.end_trial()
-
-
-def small_config(tmp_path, *overrides):
-    config, source = load_config(None, [f"out={tmp_path}", "trials=4", *overrides])
-    return config, source
 
 
 @pytest.fixture(scope="session")

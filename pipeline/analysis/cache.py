@@ -19,7 +19,7 @@ the running product that the next trial extends) and, as its key:
   run's ``update.*`` (the learning matrix the bound checks use).
 
 Every value in it is what a fresh analysis computes, bit for bit, so deleting the file changes
-no result (``tests/test_analysis_cache.py``).  A file that cannot be read, or of another key, is
+no result (``tests/analysis/test_analysis_cache.py``).  A file that cannot be read, or of another key, is
 ignored and replaced.
 """
 

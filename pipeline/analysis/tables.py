@@ -273,7 +273,7 @@ def extended_state(state, name: str, records: list, digests: list[str], rule: Up
     """``state`` (the analysis of the first ``K`` trials) extended by the trials ``K ..`` of
     ``records`` (decoded from ``max(0, K - H + 1)`` on, the trials before may be
     :data:`pipeline.store.log.NOT_DECODED`): bit for bit :func:`fresh_state` of all of them
-    (``tests/test_analysis_cache.py``), or None where it cannot be extended (the new trials have
+    (``tests/analysis/test_analysis_cache.py``), or None where it cannot be extended (the new trials have
     the plant's Jacobian and the old ones not, or the other way round; no running product kept)."""
     from pipeline.analysis.cache import DesignState
     from pipeline.analysis.spans import extend_spans

@@ -237,7 +237,7 @@ def _tensor_array(stack: np.ndarray):
     refuses batches), about 0.4 ms each; this builds the same arrow layout for
     the whole stack at once.  The data type is rerun's own (taken from its
     encoder), and the result equals the concatenation of per-tensor encodings
-    (``tests/test_view.py`` checks it).
+    (``tests/outputs/test_view.py`` checks it).
     """
     import pyarrow as pa
     from rerun.encodings import TensorDataBatch

@@ -358,7 +358,7 @@ def spectral_norms(sol, Q: np.ndarray, R: np.ndarray) -> dict[str, float]:
     U diag(s) V^T``, ``Q = q I`` and ``R = r I``, ``||G|| = sqrt(r/q) s_max`` and, ``L`` being
     built from the same ``U``, ``s``, ``V`` as ``R^{-1/2} V diag(s p / (1 + s^2 p)) U^T Q^{1/2}``,
     ``||L|| = sqrt(q/r) max(s p / (1 + s^2 p))``: both the norms of the computed matrices to
-    rounding (``tests/test_large_norms.py``: within ``1e-12``), whatever the conditioning of ``G``.
+    rounding (``tests/analysis/test_large_norms.py``: within ``1e-12``), whatever the conditioning of ``G``.
 
     ``I - G L`` is not among them: its eigenvalues ``1 / (1 + s^2 p)`` are those of the
     decomposed ``H``, whose small singular values carry an absolute error of ``eps ||H||``, while

@@ -1,5 +1,0 @@
-"""Imported by a test helper process (tests/test_parallel.py): an import that takes a long time."""
-
-import time
-
-time.sleep(60)

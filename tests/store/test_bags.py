@@ -1,0 +1,717 @@
+"""Reading measured trials from real ROS 2 bags (pipeline.store.bags, stages.measure.align).
+
+The bags are written by rosbags with the ROS 2 Humble message definitions of
+``std_msgs/msg/Float64MultiArray`` (no header: log times) and ``sensor_msgs/msg/JointState`` (header
+stamps), in MCAP storage, as a real rig's ``ros2 bag record -s mcap`` would.  The oracles: a bag
+whose stamps lie on the sample grid gives back the published numbers bit for bit; linear
+interpolation is exact on a line, whatever the jitter; a smooth signal under jitter is within the
+linear-interpolation error bound; every bad input is refused with one line that names the file and
+what is wrong, and the file is unchanged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pipeline.config import MeasurementParams, SignalSource
+from pipeline.errors import MeasurementError
+from pipeline.store.bags import parse_field, read_bag
+from pipeline.store.measured import read_measurement
+from pipeline.store.measurements import Dims
+from stages.measure.align import AlignmentError, Signal, align
+from tests.helpers import EMULATOR
+
+rosbags = pytest.importorskip("rosbags")
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+
+STORE = get_typestore(Stores.ROS2_HUMBLE)
+T = STORE.types
+MULTIARRAY = "std_msgs/msg/Float64MultiArray"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+NS = 1_000_000_000
+T0 = 1_700_000_000 * NS  # the start offset: 1.7e9 s
+DT = 0.01
+DT_NS = 10_000_000
+N, n, l, m = 20, 2, 1, 1  # noqa: E741
+DIMS = Dims(N=N, n=n, l=l, m=m, dt=DT)
+EXTRA = 3  # messages before sample 0 and after sample N
+
+
+def multiarray(values):
+    layout = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+    return T[MULTIARRAY](layout=layout, data=np.asarray(values, dtype=np.float64))
+
+
+def joint_state(stamp: int, position, names=None):
+    header = T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=stamp // NS, nanosec=stamp % NS), frame_id="rig"
+    )
+    position = np.asarray(position, dtype=np.float64)
+    names = names if names is not None else [f"j{i}" for i in range(position.size)]
+    empty = np.zeros(0, dtype=np.float64)
+    return T[JOINT_STATE](header=header, name=names, position=position, velocity=empty, effort=empty)
+
+
+def write_bag(directory: Path, messages, compression: CompressionMode | None = None) -> Path:
+    """A rosbag2 directory (MCAP storage) of ``messages``: ``(topic, log time ns, message)``."""
+    writer = Writer(directory, version=9, storage_plugin=StoragePlugin.MCAP)
+    if compression is not None:
+        writer.set_compression(compression, CompressionFormat.ZSTD)
+    with writer:
+        connections = {}
+        for topic, stamp, msg in messages:
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msg.__msgtype__, typestore=STORE)
+            writer.write(connections[topic], stamp, STORE.serialize_cdr(msg, msg.__msgtype__))
+    return directory
+
+
+def the_mcap(directory: Path) -> Path:
+    (mcap,) = directory.glob("*.mcap")
+    return mcap
+
+
+def lone_mcap(directory: Path, messages) -> Path:
+    """The ``.mcap`` file alone (moved out of its bag directory)."""
+    write_bag(directory, messages)
+    target = directory.parent / f"{directory.name}.mcap"
+    the_mcap(directory).rename(target)
+    shutil.rmtree(directory)
+    return target
+
+
+def spec(**kw) -> MeasurementParams:
+    base = {
+        "y": SignalSource(topic="/rig/y", field="data"),
+        "x": SignalSource(topic="/rig/x", field="data"),
+        "u": SignalSource(topic="/rig/u", field="data"),
+    }
+    base.update(kw)
+    return MeasurementParams(**base)
+
+
+@pytest.fixture(scope="module")
+def trial():
+    """A trial's samples: ``y(0..N)``, ``x(0..N)``, ``u(0..N-1)`` (random numbers: every bit counts)."""
+    rng = np.random.default_rng(7)
+    return rng.standard_normal((N + 1, m)), rng.standard_normal((N + 1, n)), rng.standard_normal((N, l))
+
+
+def grid_messages(trial, t0=T0, drop=(), jitter=None, u_topic="/rig/u"):
+    """Multiarray messages of ``trial`` with stamps on the grid from ``t0`` (``jitter``: per-step ns
+    added to the y and x stamps), ``EXTRA`` before (at rest) and after (held); ``drop``: steps of y
+    left out."""
+    y, x, u = trial
+    out = []
+    steps = range(-EXTRA, N + 1 + EXTRA)
+    for j, s in enumerate(steps):
+        k = min(max(s, 0), N)
+        shift = 0 if jitter is None else int(jitter[j])
+        if s not in drop:
+            out.append(("/rig/y", t0 + s * DT_NS + shift, multiarray(y[k])))
+        out.append(("/rig/x", t0 + s * DT_NS + shift, multiarray(x[k])))
+    if u_topic:
+        out += [(u_topic, t0 + s * DT_NS, multiarray(u[s])) for s in range(N)]
+    return sorted(out, key=lambda item: item[1])
+
+
+def digest(path: Path) -> dict[str, str]:
+    files = sorted(path.rglob("*")) if path.is_dir() else [path]
+    return {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in files if p.is_file()}
+
+
+def refused(path: Path, match: str, dims: Dims = DIMS, measurement: MeasurementParams | None = None) -> str:
+    """Read ``path``, expecting a one-line MeasurementError that begins with the path and matches
+    ``match``; the file is unchanged.  The message."""
+    before = digest(path)
+    with pytest.raises(MeasurementError, match=match) as info:
+        read_measurement(path, dims, measurement if measurement is not None else spec())
+    message = str(info.value)
+    assert message.startswith(str(path)), message
+    assert "\n" not in message and "Traceback" not in message
+    assert digest(path) == before
+    return message
+
+
+@pytest.fixture(scope="module")
+def exact_bag(tmp_path_factory, trial):
+    return write_bag(tmp_path_factory.mktemp("exact") / "bag", grid_messages(trial))
+
+
+# --- the exact oracles --------------------------------------------------------------------------
+
+
+def test_exact_bag_gives_the_numbers_bit_for_bit(exact_bag, trial):
+    y, x, u = trial
+    got = read_measurement(exact_bag, DIMS, spec())
+    assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+    assert got.y.shape == (N + 1, m) and got.x.shape == (N + 1, n) and got.u.shape == (N, l)
+    assert got.format == "ros2-mcap"
+    assert got.topics == "y=/rig/y:data;x=/rig/x:data;u=/rig/u:data"
+    assert got.t_start == 1.7e9 and got.t_end == pytest.approx(1.7e9 + N * DT, abs=1e-6)
+    assert got.max_gap == 0.0
+    assert got.messages == 2 * (N + 1 + 2 * EXTRA) + N
+    assert got.sha256 == hashlib.sha256(the_mcap(exact_bag).read_bytes()).hexdigest()
+    assert got.path == exact_bag.resolve()
+
+
+def test_the_mcap_file_and_the_bag_directory_read_the_same(tmp_path, exact_bag):
+    alone = tmp_path / "trial.mcap"
+    shutil.copyfile(the_mcap(exact_bag), alone)
+    a, b = read_measurement(exact_bag, DIMS, spec()), read_measurement(alone, DIMS, spec())
+    assert np.array_equal(a.y, b.y) and np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    assert (a.sha256, a.topics, a.t_start, a.t_end, a.messages) == (b.sha256, b.topics, b.t_start, b.t_end, b.messages)
+    assert b.path == alone.resolve()
+
+
+def test_joint_state_header_stamps_and_fields_of_one_topic(tmp_path, trial):
+    """y = position[0] and x = position[1:3] of one JointState topic, stamped by the header while the
+    log times lag by a few ms; u a Float64MultiArray on the log clock."""
+    y, x, u = trial
+    rng = np.random.default_rng(1)
+    msgs = []
+    for s in range(-EXTRA, N + 1 + EXTRA):
+        k = min(max(s, 0), N)
+        stamp = T0 + s * DT_NS
+        msgs.append(("/joint_states", stamp + int(rng.integers(1, 4_000_000)), joint_state(stamp, [y[k, 0], *x[k]])))
+    msgs += [("/rig/u", T0 + s * DT_NS, multiarray(u[s])) for s in range(N)]
+    bag = write_bag(tmp_path / "js", sorted(msgs, key=lambda i: i[1]))
+    measurement = spec(
+        y=SignalSource(topic="/joint_states", field="position[0]"),
+        x=SignalSource(topic="/joint_states", field="position[1:3]"),
+    )
+    got = read_measurement(bag, DIMS, measurement)
+    assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+    assert got.messages == (N + 1 + 2 * EXTRA) + N  # one topic's messages are counted once
+    assert any("header stamps for /joint_states" in note for note in got.notes)
+    # the same with clock: header fails on the input's Float64MultiArray, which has no header
+    refused(
+        bag,
+        r"'/rig/u' \(std_msgs/msg/Float64MultiArray\) has no header.*clock: log or auto",
+        measurement=measurement.model_copy(update={"clock": "header"}),
+    )
+    # clock: log uses the lagging log times: no longer on the grid, interpolated (not exact)
+    logged = read_measurement(bag, DIMS, measurement.model_copy(update={"clock": "log"}))
+    assert not np.array_equal(logged.y, y) and logged.max_gap > 0
+
+
+def test_start_time_and_no_measured_input(tmp_path, trial):
+    y, x, u = trial
+    t0 = 1_700_000_123_450_000_000  # 1700000123.45 s: the decimal as written, to the ns
+    bag = lone_mcap(tmp_path / "b", grid_messages(trial, t0=t0 - 2 * DT_NS, u_topic=None))
+    got = read_measurement(bag, Dims(N - 2, n, l, m, DT), spec(u=None, start="time", start_time=1700000123.45))
+    assert got.u is None
+    assert np.array_equal(got.y, y[2 : N + 1]) and np.array_equal(got.x, x[2 : N + 1])
+    assert got.t_start == 1700000123.45 and got.topics == "y=/rig/y:data;x=/rig/x:data"
+
+
+def test_no_states_declared(exact_bag, trial):
+    got = read_measurement(exact_bag, Dims(N, 0, l, m, DT), spec(x=None))
+    assert got.x.shape == (N + 1, 0) and np.array_equal(got.y, trial[0])
+    refused(exact_bag, r"measurement.x is set but the campaign measures no states", Dims(N, 0, l, m, DT))
+
+
+def test_zstd_message_compression_and_chunk_compression(tmp_path, trial):
+    """rosbag2's per-message zstd compression, and an MCAP with zstd chunks (as rosbag2's own
+    MCAP storage writes them, here by mcap-ros2-support's writer), read the same numbers."""
+    y, x, u = trial
+    bag = write_bag(tmp_path / "message", grid_messages(trial), compression=CompressionMode.MESSAGE)
+    got = read_measurement(bag, DIMS, spec())
+    assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+
+    from mcap.writer import CompressionType
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    path = tmp_path / "chunked.mcap"
+    definition = STORE.generate_msgdef(MULTIARRAY, ros_version=2)[0]
+    with open(path, "wb") as f:
+        writer = Ros2Writer(f, compression=CompressionType.ZSTD)
+        schema = writer.register_msgdef(MULTIARRAY, definition)
+        for topic, stamp, msg in grid_messages(trial):
+            writer.write_message(
+                topic,
+                schema,
+                {"layout": {"dim": [], "data_offset": 0}, "data": msg.data.tolist()},
+                log_time=stamp,
+                publish_time=stamp,
+            )
+        writer.finish()
+    got = read_measurement(path, DIMS, spec())
+    assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+
+
+def test_an_mcap_without_summary_or_index(tmp_path, trial):
+    """An MCAP with no summary section (a writer that could not seek back): read by reading through."""
+    from mcap.writer import IndexType
+    from mcap.writer import Writer as McapWriter
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    y, x, u = trial
+    definition = STORE.generate_msgdef(MULTIARRAY, ros_version=2)[0]
+    encode = serialize_dynamic(MULTIARRAY, definition)[MULTIARRAY]
+    path = tmp_path / "plain.mcap"
+    with open(path, "wb") as f:
+        writer = McapWriter(
+            f,
+            index_types=IndexType.NONE,
+            repeat_channels=False,
+            repeat_schemas=False,
+            use_statistics=False,
+            use_summary_offsets=False,
+            use_chunking=False,
+        )
+        writer.start("ros2", "test")
+        schema = writer.register_schema(MULTIARRAY, "ros2msg", definition.encode())
+        ids = {}
+        for topic, stamp, msg in grid_messages(trial):
+            if topic not in ids:
+                ids[topic] = writer.register_channel(topic, "cdr", schema)
+            data = encode({"layout": {"dim": [], "data_offset": 0}, "data": msg.data.tolist()})
+            writer.add_message(ids[topic], stamp, data, stamp)
+        writer.finish()
+    got = read_measurement(path, DIMS, spec())
+    assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+    refused(path, r"no topic '/nope'", measurement=spec(y=SignalSource(topic="/nope", field="data")))
+
+
+# --- resampling ------------------------------------------------------------------------------
+
+
+def test_one_dropped_message_is_bridged(tmp_path, trial):
+    y, x, u = trial
+    bag = write_bag(tmp_path / "drop", grid_messages(trial, drop=(7,)))
+    got = read_measurement(bag, DIMS, spec())
+    expected = y.copy()
+    expected[7] = y[6] + 0.5 * (y[8] - y[6])
+    assert np.array_equal(got.y, expected) and np.array_equal(got.x, x)
+    assert got.max_gap == 2.0
+
+
+def test_a_gap_longer_than_max_gap_is_refused(tmp_path, trial):
+    bag = write_bag(tmp_path / "gap", grid_messages(trial, drop=(7, 8, 9)))
+    refused(
+        bag,
+        r"y \(topic /rig/y\): a gap of 4 periods \(0\.04 s\) between the messages at 1700000000\.060000000 s "
+        r"and 1700000000\.100000000 s, across sample 7 .*max_gap = 2\.5",
+    )
+    got = read_measurement(bag, DIMS, spec(max_gap=4))
+    assert got.max_gap == 4.0
+
+
+def test_smooth_signal_under_jitter_within_the_interpolation_bound(tmp_path):
+    """The rig samples sin(w t) at the (jittered) stamped times; resampled onto the grid, each sample is
+    within the linear interpolation bound h^2/8 max|f''| (h <= 1.4 periods) of sin(w t_k)."""
+    rng = np.random.default_rng(3)
+    w = 2 * np.pi * 1.0
+    steps = np.arange(-EXTRA, N + 1 + EXTRA)
+    stamps = T0 + steps * DT_NS + np.rint(rng.uniform(-0.2, 0.2, steps.size) * DT_NS).astype(np.int64)
+    msgs = [("/rig/y", int(s), multiarray([np.sin(w * (s - T0) / NS)])) for s in stamps]
+    msgs += [("/rig/u", T0 + k * DT_NS, multiarray([0.5])) for k in range(N)]
+    bag = write_bag(tmp_path / "smooth", sorted(msgs, key=lambda i: i[1]))
+    got = read_measurement(bag, Dims(N, 0, l, m, DT), spec(x=None))
+    truth = np.sin(w * np.arange(N + 1) * DT)[:, None]
+    bound = (1.4 * DT) ** 2 / 8 * w**2
+    assert np.max(np.abs(got.y - truth)) <= bound
+    assert 0.6 <= got.max_gap <= 1.4
+    assert np.array_equal(got.u, np.full((N, 1), 0.5))
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    jitter=st.floats(0.0, 0.45),
+    whole=st.integers(1, 4_000_000_000),
+    ms=st.integers(0, 999),
+    a=st.floats(-100, 100),
+    b=st.floats(-50, 50),
+)
+def test_a_line_is_recovered_under_jitter_and_any_start(tmp_path_factory, seed, jitter, whole, ms, a, b):
+    """Linear interpolation is exact on a line: y = a + b t (t seconds from sample 0), stamps moved by
+    up to 0.45 periods (also the input's: the nearest message is still its own), any start time."""
+    rng = np.random.default_rng(seed)
+    t0 = whole * NS + ms * 1_000_000
+    start_time = float(f"{whole}.{ms:03d}")
+    steps = np.arange(-EXTRA, N + 1 + EXTRA)
+    shift = np.rint(rng.uniform(-jitter, jitter, steps.size) * DT_NS).astype(np.int64)
+    stamps = t0 + steps * DT_NS + shift
+    line = lambda s: a + b * ((s - t0) / NS)  # noqa: E731
+    u = rng.standard_normal(N)
+    msgs = [("/rig/y", int(s), multiarray([line(s)])) for s in stamps]
+    msgs += [("/rig/x", int(s), multiarray([line(s), -line(s)])) for s in stamps]
+    u_shift = np.rint(rng.uniform(-jitter, jitter, N) * DT_NS).astype(np.int64)
+    msgs += [("/rig/u", int(t0 + k * DT_NS + u_shift[k]), multiarray([u[k]])) for k in range(N)]
+    bag = write_bag(tmp_path_factory.mktemp("line") / "bag", msgs)
+    got = read_measurement(bag, DIMS, spec(start="time", start_time=start_time))
+    truth = a + b * np.arange(N + 1) * DT
+    assert np.max(np.abs(got.y[:, 0] - truth)) <= 1e-12 * max(1.0, abs(a) + abs(b))
+    assert np.max(np.abs(got.x - np.c_[truth, -truth])) <= 1e-12 * max(1.0, abs(a) + abs(b))
+    assert np.array_equal(got.u[:, 0], u)
+    assert got.t_start == t0 / NS
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), size=st.integers(2, 40), dup=st.integers(0, 5))
+def test_align_sorts_stably_and_drops_equal_duplicates(seed, size, dup):
+    """Shuffled stamps with duplicates of equal value give what the sorted messages give."""
+    rng = np.random.default_rng(seed)
+    stamps = np.arange(-1, size + 2) * DT_NS
+    values = rng.standard_normal((stamps.size, 2))
+    extra = rng.integers(0, stamps.size, dup)
+    s2, v2 = np.r_[stamps, stamps[extra]], np.r_[values, values[extra]]
+    order = rng.permutation(s2.size)
+    u = Signal("u", "/u", stamps[1 : size + 1], values[1 : size + 1, :1])
+    ref = align(Signal("y", "/y", stamps, values), None, u, N=size - 1, dt=DT)
+    got = align(Signal("y", "/y", s2[order], v2[order]), None, u, N=size - 1, dt=DT)
+    assert np.array_equal(ref.y, got.y) and np.array_equal(ref.y, values[1 : size + 1])
+
+
+def test_align_nearest_input_ties_take_the_earlier():
+    stamps = np.arange(4, dtype=np.int64) * DT_NS
+    u = Signal("u", "/u", np.array([0, 5_000_000, 15_000_000, 25_000_000]), np.arange(4.0)[:, None])
+    y = Signal("y", "/y", stamps, np.zeros((4, 1)))
+    got = align(y, None, u, N=3, dt=DT, start="time", start_time=0.0)
+    # sample 1 (10 ms) is 5 ms from both 5 ms and 15 ms: the earlier; sample 2 likewise
+    assert got.u[:, 0].tolist() == [0.0, 1.0, 2.0]
+    with pytest.raises(AlignmentError, match=r"u \(topic /u\): no message within half a period of sample 2"):
+        align(
+            y,
+            None,
+            Signal("u", "/u", np.array([0, 10_000_000]), np.zeros((2, 1))),
+            N=3,
+            dt=DT,
+            start="time",
+            start_time=0.0,
+        )
+
+
+def test_ends_hold_half_a_period_and_no_more():
+    stamps = np.array([4_000_000, 10_000_000, 16_000_000], dtype=np.int64)  # 0.4 period late, 0.4 early
+    y = Signal("y", "/y", stamps, np.array([[1.0], [2.0], [3.0]]))
+    got = align(y, None, None, N=2, dt=DT, start="time", start_time=0.0)
+    assert got.y[:, 0].tolist() == [1.0, 2.0, 3.0]
+    with pytest.raises(AlignmentError, match=r"no message for sample 0 .*the topic starts after the trial"):
+        align(Signal("y", "/y", stamps + 2_000_000, y.values), None, None, N=2, dt=DT, start="time", start_time=0.0)
+    with pytest.raises(AlignmentError, match=r"no message for sample 2 .*the topic ends before the trial"):
+        align(Signal("y", "/y", stamps - 2_000_000, y.values), None, None, N=2, dt=DT, start="time", start_time=0.0)
+
+
+def test_backwards_and_duplicate_stamps_in_a_bag(tmp_path, trial):
+    y, x, u = trial
+    msgs = grid_messages(trial)
+    shuffled = msgs[::-1] + [m for m in msgs if m[0] == "/rig/y"][:5]  # backwards, and five repeated
+    got = read_measurement(write_bag(tmp_path / "back", shuffled), DIMS, spec())
+    assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+    conflict = msgs + [("/rig/y", T0 + 4 * DT_NS, multiarray([123.0]))]
+    refused(
+        write_bag(tmp_path / "conflict", conflict),
+        r"y \(topic /rig/y\): two messages at 1700000000\.040000000 s with different values",
+    )
+
+
+# --- bad inputs -------------------------------------------------------------------------------
+
+
+def test_files_that_are_not_bags(tmp_path):
+    random = tmp_path / "random.mcap"
+    random.write_bytes(np.random.default_rng(0).bytes(5000))
+    refused(random, r"random\.mcap: not an MCAP file")
+    renamed = tmp_path / "trial.mcap"
+    renamed.write_text("t,y,x1,x2,u\n0,1,2,3,4\n")
+    refused(renamed, r"trial\.mcap: not an MCAP file")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    refused(empty, r"empty\.mcap: an empty file")
+    fifo = tmp_path / "fifo.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(MeasurementError, match=r"fifo\.mcap: a FIFO, not a regular file"):
+        read_measurement(fifo, DIMS, spec())
+
+
+def test_damaged_bags(tmp_path, exact_bag):
+    data = the_mcap(exact_bag).read_bytes()
+    half = tmp_path / "half.mcap"
+    half.write_bytes(data[: len(data) // 2])
+    refused(half, r"half\.mcap: an incomplete MCAP file .*truncated, or still being recorded")
+    scrambled = tmp_path / "scrambled.mcap"
+    mid = len(data) // 2
+    scrambled.write_bytes(data[:mid] + bytes(b ^ 0xFF for b in data[mid : mid + 64]) + data[mid + 64 :])
+    refused(scrambled, r"scrambled\.mcap: ")
+    # the footer intact but the summary cut: damaged
+    chopped = tmp_path / "chopped.mcap"
+    chopped.write_bytes(data[:200] + data[-(8 + 8 + 8 + 4 + 1 + 8) :])
+    refused(chopped, r"chopped\.mcap: a damaged MCAP file")
+
+
+@pytest.fixture(scope="module")
+def protobuf_log(tmp_path_factory):
+    """One of this package's own logs (protobuf messages in MCAP)."""
+    from pipeline.config import load_config
+    from pipeline.execution.trials import run
+
+    out = tmp_path_factory.mktemp("pb") / "run"
+    config, source = load_config(None, [f"out={out}", "trials=2", "designs=[ptype]", "N=5"])
+    assert run(config, source, show_progress=False).status == "complete"
+    return out / "ptype.mcap"
+
+
+def test_an_mcap_that_is_not_ros2(protobuf_log):
+    refused(
+        protobuf_log,
+        r"ptype\.mcap: not a ROS 2 bag: its messages are protobuf, not CDR .*/trial "
+        r"\(poilc\.v1\.Trial\).*a log written by this package's run",
+    )
+
+
+def test_bag_directories(tmp_path, exact_bag):
+    two = tmp_path / "two"
+    shutil.copytree(exact_bag, two)
+    shutil.copyfile(the_mcap(exact_bag), two / "second.mcap")
+    refused(two, r"two: a bag of 2 \.mcap files \(bag\.mcap, second\.mcap\)")
+    none = tmp_path / "none"
+    none.mkdir()
+    (none / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    refused(none, r"none: no \.mcap file in the bag directory")
+    (none / "bag_0.db3").write_bytes(b"")
+    refused(none, r"none: no \.mcap file .*sqlite3 storage")
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    shutil.copyfile(the_mcap(exact_bag), bare / "bag.mcap")
+    refused(bare, r"bare: not a ROS 2 bag directory \(no metadata\.yaml\); it holds bag\.mcap")
+
+
+def test_topics_and_fields(exact_bag, tmp_path, trial):
+    refused(
+        exact_bag,
+        r"no topic '/rig/yy' \(measurement\.y\.topic\); the bag has /rig/u "
+        r"\(std_msgs/msg/Float64MultiArray\), /rig/x .*, /rig/y ",
+        measurement=spec(y=SignalSource(topic="/rig/yy", field="data")),
+    )
+    refused(
+        exact_bag,
+        r"measurement\.y\.field 'position' on '/rig/y': no field 'position' in the message of type "
+        r"std_msgs/msg/Float64MultiArray \(its fields: layout, data\)",
+        measurement=spec(y=SignalSource(topic="/rig/y", field="position")),
+    )
+    refused(
+        exact_bag,
+        r"'layout\.dims' on '/rig/y': no field 'dims' in layout of type std_msgs/msg/MultiArrayLayout \(its fields: "
+        r"dim, data_offset\)",
+        measurement=spec(y=SignalSource(topic="/rig/y", field="layout.dims")),
+    )
+    refused(
+        exact_bag,
+        r"'layout\.dim' on '/rig/y' gives 0 numbers per message; the campaign declares plant\.m = 1 "
+        r"output$",
+        measurement=spec(y=SignalSource(topic="/rig/y", field="layout.dim")),
+    )
+    refused(
+        exact_bag,
+        r"measurement\.x\.field 'data' on '/rig/x' gives 2 numbers per message; the campaign declares "
+        r"plant\.n = 3 states",
+        dims=Dims(N, 3, l, m, DT),
+    )
+    refused(
+        exact_bag,
+        r"measurement\.y\.field 'data\[1\]' on '/rig/y': data\[1\] is out of range: data has 1 element",
+        measurement=spec(y=SignalSource(topic="/rig/y", field="data[1]")),
+    )
+    # a path that is not one is refused when the parameters are read, naming the key
+    from pipeline.config import load_config
+    from pipeline.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"measurement\.y\.field = 'data\[': 'data\[' is not a field path"):
+        load_config(None, ["measurement.y={topic: /rig/y, field: 'data['}"])
+    # layout.data_offset is a number (an integer): one channel, read as it is
+    got = read_measurement(exact_bag, DIMS, spec(y=SignalSource(topic="/rig/y", field="layout.data_offset")))
+    assert np.array_equal(got.y, np.zeros((N + 1, 1)))
+    # a field of text is not numbers
+    msgs = [("/js", T0 + s * DT_NS, joint_state(T0 + s * DT_NS, [1.0])) for s in range(N + 1)]
+    msgs += [("/rig/u", T0 + s * DT_NS, multiarray([0.0])) for s in range(N)]
+    js = write_bag(tmp_path / "js", msgs)
+    refused(
+        js,
+        r"measurement\.y\.field 'name' on '/js': name is a list holding text \('j0'\), not a number",
+        measurement=spec(y=SignalSource(topic="/js", field="name"), x=None),
+        dims=Dims(N, 0, l, m, DT),
+    )
+    refused(
+        js,
+        r"'header\.frame_id' on '/js': header\.frame_id is text \('rig'\), not a number",
+        measurement=spec(y=SignalSource(topic="/js", field="header.frame_id"), x=None),
+        dims=Dims(N, 0, l, m, DT),
+    )
+
+
+def test_a_message_of_another_channel_count(tmp_path, trial):
+    msgs = grid_messages(trial)
+    i = next(j for j, item in enumerate(msgs) if item[0] == "/rig/x" and item[1] == T0 + 5 * DT_NS)
+    msgs[i] = ("/rig/x", msgs[i][1], multiarray([1.0, 2.0, 3.0]))
+    refused(
+        write_bag(tmp_path / "b", msgs),
+        r"measurement\.x\.field 'data': message 9 on '/rig/x' \(log time "
+        r"1700000000\.050000000 s\) gives 3 numbers, the earlier messages 2",
+    )
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_values_that_are_not_finite(tmp_path, trial, bad):
+    msgs = grid_messages(trial)
+    i = next(j for j, item in enumerate(msgs) if item[0] == "/rig/y" and item[1] == T0 + 4 * DT_NS)
+    msgs[i] = ("/rig/y", msgs[i][1], multiarray([bad]))
+    refused(
+        write_bag(tmp_path / "b", msgs),
+        r"y \(topic /rig/y\): the message at 1700000000\.040000000 s has a value "
+        r"that is not finite",
+    )
+
+
+def test_missing_measurement_settings(exact_bag):
+    refused(
+        exact_bag,
+        r"started without measurement\.y: record its trials as CSV, or start the campaign with "
+        r"--set 'measurement\.y=",
+        measurement=spec(y=None),
+    )
+    refused(exact_bag, r"plant\.n = 2\): set measurement\.x\.topic and measurement\.x\.field", measurement=spec(x=None))
+    refused(
+        exact_bag,
+        r"measurement\.start: input .*set measurement\.u\.topic and measurement\.u\.field",
+        measurement=spec(u=None),
+    )
+    with pytest.raises(MeasurementError, match=r"started without measurement\.y"):
+        read_bag(exact_bag, DIMS, None)
+    # a file that is no MCAP is said so first, whatever the campaign's settings
+    fake = exact_bag.parent / "fake.mcap"
+    fake.write_text("t,y\n0,1\n")
+    with pytest.raises(MeasurementError, match=r"not an MCAP file"):
+        read_bag(fake, DIMS, spec(y=None))
+
+
+def test_topics_that_miss_samples(tmp_path, trial):
+    late = [item for item in grid_messages(trial) if not (item[0] == "/rig/x" and item[1] < T0 + 2 * DT_NS)]
+    refused(write_bag(tmp_path / "late", late), r"x \(topic /rig/x\): no message for samples 0 \.\. 1 .*starts after")
+    early = [item for item in grid_messages(trial) if not (item[0] == "/rig/y" and item[1] > T0 + (N - 1) * DT_NS)]
+    refused(write_bag(tmp_path / "early", early), r"y \(topic /rig/y\): no message for sample 20 .*ends before")
+    gap_u = [item for item in grid_messages(trial) if not (item[0] == "/rig/u" and item[1] == T0 + 5 * DT_NS)]
+    refused(write_bag(tmp_path / "u", gap_u), r"u \(topic /rig/u\): no message within half a period of sample 5")
+    empty_topic = [item for item in grid_messages(trial) if item[0] != "/rig/y"]
+    refused(write_bag(tmp_path / "noy", empty_topic), r"no topic '/rig/y'")
+
+
+def test_parse_field_grammar():
+    assert [str(s) for s in parse_field("position[0:2]")] == ["position[0:2]"]
+    assert [str(s) for s in parse_field("points[3].x")] == ["points[3]", "x"]
+    for bad in ("", "a..b", "a[", "a[-1]", "a[2:1]", "a[0:2].x", "1a", "a b"):
+        with pytest.raises(ValueError):
+            parse_field(bad)
+
+
+def test_a_large_bag_is_read_whole(tmp_path):
+    """A bag of 6,000 messages (3,000 JointState, 3,000 Float64MultiArray) is read whole.  (Its time is not
+    asserted: a timed test fails on a loaded machine; it read in under a second here.)"""
+    big = 2999
+    msgs = [("/joint_states", T0 + k * DT_NS, joint_state(T0 + k * DT_NS, [k * 0.1, 1.0, 2.0])) for k in range(big + 1)]
+    msgs += [("/rig/u", T0 + k * DT_NS, multiarray([float(k)])) for k in range(big)]
+    bag = write_bag(tmp_path / "big", sorted(msgs, key=lambda i: i[1]))
+    got = read_measurement(
+        bag,
+        Dims(big, 2, 1, 1, DT),
+        spec(
+            y=SignalSource(topic="/joint_states", field="position[0]"),
+            x=SignalSource(topic="/joint_states", field="position[1:3]"),
+        ),
+    )
+    assert got.messages == 2 * big + 1 and np.array_equal(got.y[:, 0], np.arange(big + 1) * 0.1)
+    assert np.array_equal(got.x, np.tile([1.0, 2.0], (big + 1, 1)))
+
+
+# --- the rig emulator --------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def emulator():
+    spec_ = importlib.util.spec_from_file_location("rig_emulator", EMULATOR)
+    module = importlib.util.module_from_spec(spec_)
+    spec_.loader.exec_module(module)
+    return module
+
+
+def fake_campaign(root: Path, measurement: dict, n_declared: int = 2) -> Path:
+    """A campaign directory as ``run --set plant.name=external`` leaves it (only what the emulator reads)."""
+    import json
+
+    from pipeline.store.inputs import write_campaign_input
+
+    campaign = root / "camp"
+    campaign.mkdir(parents=True)
+    params = {
+        "N": N,
+        "designs": ["ptype"],
+        "plant": {"name": "external", "x0": None, "bound": 1e6, "n": n_declared, "l": 1, "m": 1, "dt": DT},
+        "measurement": {
+            "y": None,
+            "x": None,
+            "u": None,
+            "start": "input",
+            "start_time": None,
+            "clock": "auto",
+            "max_gap": 2.5,
+            "u_tolerance": 1e-6,
+            **measurement,
+        },
+    }
+    manifest = {"params": params, "designs": {"ptype": {"trials_completed": 0, "trials_requested": 3}}}
+    (campaign / "manifest.json").write_text(json.dumps(manifest))
+    write_campaign_input(campaign, "ptype", 0, np.random.default_rng(5).uniform(-0.5, 0.5, (N, 1)))
+    return campaign
+
+
+@pytest.mark.parametrize("fmt,message", [("bag", "multiarray"), ("bag-dir", "joint_state"), ("csv", "multiarray")])
+def test_emulator_writes_exactly_the_simulated_trial(tmp_path, emulator, fmt, message):
+    from stages.simulate import resolve_plant, simulate
+
+    field = "data" if message == "multiarray" else "position"
+    measurement = {
+        "y": {"topic": "/rig/y", "field": field},
+        "x": {"topic": "/rig/x", "field": field},
+        "u": {"topic": "/rig/u", "field": field},
+    }
+    campaign = fake_campaign(tmp_path, measurement)
+    before = digest(campaign)
+    assert emulator.main([str(campaign), "--format", fmt, "--message", message]) == 0
+    assert digest(campaign) == before  # the campaign directory holds only its own files
+    out = tmp_path / "camp-measured"
+    (path,) = out.iterdir()
+    assert path.name == {"bag": "ptype-trial0000.mcap", "bag-dir": "ptype-trial0000", "csv": "ptype-trial0000.csv"}[fmt]
+    u = np.loadtxt(campaign / "inputs" / "ptype" / "u_0000.csv", delimiter=",", skiprows=1)[:, 1:]
+    sim = simulate(resolve_plant("case_study"), u, np.zeros(2), np.zeros((N, 1)), 0)
+    got = read_measurement(path, DIMS, MeasurementParams(**measurement))
+    assert np.array_equal(got.y, np.vstack([sim.y0, sim.y])) and np.array_equal(got.x, sim.x)
+    assert np.array_equal(got.u, u)
+    if fmt != "csv":
+        assert got.t_start == 1.7e9 and got.max_gap == 0.0
+
+
+def test_emulator_noise_jitter_and_refusals(tmp_path, emulator, capsys):
+    measurement = {"y": {"topic": "/rig/y", "field": "data"}, "u": {"topic": "/rig/u", "field": "data"}}
+    campaign = fake_campaign(tmp_path, measurement, n_declared=0)
+    out = tmp_path / "elsewhere"
+    assert emulator.main([str(campaign), "--noise", "0.01", "--jitter", "0.3", "--out-dir", str(out)]) == 0
+    got = read_measurement(out / "ptype-trial0000.mcap", Dims(N, 0, l, m, DT), MeasurementParams(**measurement))
+    assert got.x.shape == (N + 1, 0) and 0 < got.max_gap < 1.6
+    assert "trial 0 of 3 of 'ptype'" in capsys.readouterr().out
+    assert emulator.main([str(campaign), "--out-dir", str(campaign / "inside")]) == 2
+    assert "inside the campaign directory" in capsys.readouterr().err
+    assert not (campaign / "inside").exists()
+    assert emulator.main([str(campaign), "--message", "joint_state"]) == 2
+    assert "measurement.y.field 'data'" in capsys.readouterr().err
