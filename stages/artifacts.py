@@ -18,8 +18,12 @@ import dataclasses
 import functools
 import hashlib
 import typing
+from typing import TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
+
+from stages._types import FloatArray
 
 SCALAR_TYPES = (int, float, str, bool)
 
@@ -82,7 +86,7 @@ class Artifact:
         return False
 
 
-def array_digest(a: np.ndarray) -> str:
+def array_digest(a: NDArray[np.generic]) -> str:
     """SHA-256 of an array's dtype, shape and C-order bytes: equal digests mean bitwise-equal arrays."""
     a = np.ascontiguousarray(a)
     h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
@@ -90,7 +94,11 @@ def array_digest(a: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def artifact(cls: type) -> type:
+ArtifactT = TypeVar("ArtifactT", bound=Artifact)
+
+
+@typing.dataclass_transform(frozen_default=True, eq_default=False, kw_only_default=True)
+def artifact(cls: type[ArtifactT]) -> type[ArtifactT]:
     """Class decorator: a frozen, keyword-only dataclass deriving from :class:`Artifact`."""
     cls = dataclasses.dataclass(frozen=True, eq=False, kw_only=True)(cls)
     field_kinds(cls)  # validates the annotations once, at import time
@@ -101,13 +109,18 @@ _KINDS: dict[type, dict[str, type]] = {}
 
 
 def field_kinds(cls: type) -> dict[str, type]:
-    """Map each field of an artifact class to ``np.ndarray`` or a scalar type, in order."""
+    """Map each field of an artifact class to ``np.ndarray`` or a scalar type, in order.
+
+    An array field is annotated ``np.ndarray`` or a parametrised one (``FloatArray``,
+    ``NDArray[np.bool_]``, ...): its kind is ``np.ndarray`` either way."""
     kinds = _KINDS.get(cls)
     if kinds is None:
         hints = typing.get_type_hints(cls)
         kinds = {}
         for f in dataclasses.fields(cls):
             kind = hints[f.name]
+            if typing.get_origin(kind) is np.ndarray:
+                kind = np.ndarray
             if kind is not np.ndarray and kind not in SCALAR_TYPES:
                 raise TypeError(f"{cls.__name__}.{f.name}: artifact fields are arrays or scalars, not {kind}")
             kinds[f.name] = kind
@@ -142,19 +155,19 @@ class Trial(Artifact):
     """
 
     trial: int
-    u: np.ndarray
-    x: np.ndarray
-    y0: np.ndarray
-    y: np.ndarray
-    r: np.ndarray
-    e: np.ndarray
-    fx: np.ndarray
-    fu: np.ndarray
-    hx: np.ndarray
+    u: FloatArray
+    x: FloatArray
+    y0: FloatArray
+    y: FloatArray
+    r: FloatArray
+    e: FloatArray
+    fx: FloatArray
+    fu: FloatArray
+    hx: FloatArray
     jacobian_method: str
 
     @functools.cached_property
-    def jacobian(self) -> np.ndarray:
+    def jacobian(self) -> FloatArray:
         """The plant's lifted Jacobian ``d y(1..N) / d u(0..N-1)``, ``(N*m, N*l)``, read-only
         (see :func:`chain_jacobians`)."""
         J = chain_jacobians(self.fx, self.fu, self.hx)
@@ -162,7 +175,7 @@ class Trial(Artifact):
         return J
 
 
-def chain_jacobians(fx: np.ndarray, fu: np.ndarray, hx: np.ndarray) -> np.ndarray:
+def chain_jacobians(fx: FloatArray, fu: FloatArray, hx: FloatArray) -> FloatArray:
     """``d y(1..N) / d u(0..N-1)`` from the step and output Jacobians along a trajectory.
 
     Forward sensitivities ``S(t+1) = F_x(t) S(t) + [F_u(t) at block t]`` and
@@ -186,7 +199,7 @@ class NextInput(Artifact):
     """Output of the update stage on trial ``k``: the input ``u_{k+1}``, shape ``(N, l)``."""
 
     trial: int
-    u: np.ndarray
+    u: FloatArray
 
 
 @artifact
