@@ -6,6 +6,11 @@ command line turns them into one clear line and a non-zero exit.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TypeVar
+
+StageErrorT = TypeVar("StageErrorT", bound="StageError")
+
 
 class StageError(Exception):
     """Base class of every error raised on purpose by a stage.
@@ -14,11 +19,15 @@ class StageError(Exception):
     it back to the parent as it is).
     """
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[Callable[[type[StageError], str, dict[str, object]], StageError], _Pickled]:
         return _restore, (type(self), str(self), self.__dict__)
 
 
-def _restore(cls: type, message: str, state: dict) -> StageError:
+#: what :meth:`StageError.__reduce__` gives :func:`_restore`: the class, the message and the instance's attributes
+_Pickled = tuple[type[StageError], str, dict[str, object]]
+
+
+def _restore(cls: type[StageErrorT], message: str, state: dict[str, object]) -> StageErrorT:
     error = cls.__new__(cls)
     Exception.__init__(error, message)
     error.__dict__.update(state)
@@ -40,7 +49,7 @@ class ParameterError(StageError, ValueError):
 class ShapeError(StageError, ValueError):
     """An array argument has the wrong shape."""
 
-    def __init__(self, name: str, expected: tuple | str, found: tuple):
+    def __init__(self, name: str, expected: tuple[int | str, ...] | str, found: tuple[int, ...]):
         self.name, self.expected, self.found = name, expected, found
         super().__init__(f"{name}: expected shape {expected}, found {found}")
 

@@ -8,8 +8,10 @@ from collections.abc import Iterable
 from stages.errors import ParameterError
 
 
-def import_attribute(spec: str, key: str, known: Iterable[str]):
+def import_attribute(spec: str, key: str, known: Iterable[str]) -> object:
     """Import ``spec`` written as ``module:attribute``; errors name the parameter ``key``.
+
+    The attribute is whatever the module holds: the caller checks what it is.
 
     ``known`` lists the registry names, quoted in the error when ``spec`` is neither.
     """
