@@ -9,11 +9,12 @@ the expected and the found shape.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from stages.errors import ShapeError
 
 
-def check_shape(name: str, array, *dims: int | str) -> tuple[int, ...]:
+def check_shape(name: str, array: ArrayLike, *dims: int | str) -> tuple[int, ...]:
     """Check that ``np.shape(array)`` matches ``dims`` and return it.
 
     Parameters
@@ -47,8 +48,9 @@ def check_shape(name: str, array, *dims: int | str) -> tuple[int, ...]:
 
 
 def _matches(found: tuple[int, ...], dims: tuple[int | str, ...]) -> bool:
+    """Whether the lengths ``found`` fit ``dims``, which has as many entries (:func:`check_shape` asks first)."""
     bound: dict[str, int] = {}
-    for want, length in zip(dims, found):
+    for want, length in zip(dims, found, strict=True):
         if isinstance(want, str):
             want = bound.setdefault(want, length)
         if want != length:
