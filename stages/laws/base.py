@@ -18,11 +18,12 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Generic, TypeVar, cast
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from stages._types import FloatArray
 from stages.artifacts import Artifact, NextInput, Trial
 from stages.errors import ParameterError
 
@@ -53,31 +54,42 @@ class Setup:
     n: int
     l: int  # noqa: E741
     m: int
-    x0: np.ndarray
+    x0: FloatArray
     rng: Callable[[str], np.random.Generator]
-    load_array: Callable[[str, str], np.ndarray]
+    load_array: Callable[[str, str], FloatArray]
 
 
-class Design(ABC):
-    """One ILC law: its identify, design and update stages."""
+#: a design's parameter section, model artifact and gain artifact (the type parameters of
+#: :class:`Design` and :class:`DesignSpec`)
+ParamsT = TypeVar("ParamsT", bound=Params)
+ModelT = TypeVar("ModelT", bound=Artifact)
+GainT = TypeVar("GainT", bound=Artifact)
+
+
+class Design(ABC, Generic[ModelT, GainT]):
+    """One ILC law: its identify, design and update stages, on its model type ``ModelT`` and gain type ``GainT``."""
 
     name: str
-    #: how many of the latest trials ``identify`` needs in ``history`` (None: all of them)
-    memory: int | None = 1
+
+    @property
+    def memory(self) -> int | None:
+        """How many of the latest trials ``identify`` needs in ``history`` (None: all of them); 1 unless a
+        design says otherwise (a class attribute, or a property of its parameters)."""
+        return 1
 
     @abstractmethod
-    def identify(self, history: Sequence[Trial], previous: Artifact | None) -> Artifact:
+    def identify(self, history: Sequence[Trial], previous: ModelT | None) -> ModelT:
         """The model after trial ``history[-1].trial``; ``previous`` is the last model (or None)."""
 
     @abstractmethod
-    def design(self, model: Artifact) -> Artifact:
+    def design(self, model: ModelT) -> GainT:
         """The learning gain designed from ``model``."""
 
     @abstractmethod
-    def update(self, trial: Trial, gain: Artifact) -> NextInput:
+    def update(self, trial: Trial, gain: GainT) -> NextInput:
         """The next input from the trial's input and error and the gain."""
 
-    def restore(self, model: Artifact, logged: Artifact) -> tuple[Artifact, dict[str, float]]:
+    def restore(self, model: ModelT, logged: GainT) -> tuple[GainT, dict[str, float]]:
         """The full gain of a trial whose ``logged`` gain is digest-only (:meth:`Artifact.digest_only`):
         the design stage on ``model`` again, by default; a design may take from ``logged`` what
         needs no recomputing to check the digests (POILC: its Riccati residual).  With it, the
@@ -89,17 +101,17 @@ class Design(ABC):
 #: ``lifted(trial, model, gain) -> (G, L)``: the design's lifted model ``G_k``
 #: (``(N*m, N*l)``, None when it has none) and learning matrix ``L_k``
 #: (``(N*l, N*m)``) such that its update on ``trial`` is ``u_{k+1} = u_k + L_k e_k``
-LiftedHook = Callable[[Trial, Artifact, Artifact], "tuple[np.ndarray | None, np.ndarray]"]
+LiftedHook = Callable[[Trial, ModelT, GainT], tuple[FloatArray | None, FloatArray]]
 #: ``predict(model, gain, previous, u) -> y``: the model's output ``y(1..N)``,
 #: ``(N, m)``, for the input ``u`` (``(N, l)``); ``previous`` is the trial before
 #: the predicted one (None for trial 0).  Returns None when the model cannot
 #: predict (e.g. a data model of trial differences with no previous trial).
-PredictHook = Callable[[Artifact, Artifact, "Trial | None", np.ndarray], "np.ndarray | None"]
+PredictHook = Callable[[ModelT, GainT, Trial | None, FloatArray], FloatArray | None]
 #: ``footprint(params, dims) -> [(keys, what, elements), ...]``: the float64 arrays the design
 #: certainly holds at once during a trial (a lower bound of its memory), each with the parameter
 #: keys that size it (``"N"``, ``"ddpilc.n_p"``) and what it is; pure arithmetic on Python ints,
 #: so that a configuration too large for the machine is refused before anything is allocated
-FootprintHook = Callable[[Params, "Dims"], "list[tuple[str, str, int]]"]
+FootprintHook = Callable[[ParamsT, "Dims"], list[tuple[str, str, int]]]
 
 
 @dataclass(frozen=True)
@@ -114,18 +126,36 @@ class Dims:
 
 
 @dataclass(frozen=True)
-class DesignSpec:
-    """A registered design: its name, parameter model, builder, artifact types and analysis hooks."""
+class DesignSpec(Generic[ParamsT, ModelT, GainT]):
+    """A registered design: its name, parameter model, builder, artifact types and analysis hooks.
+
+    Typed by the design's own parameter, model and gain classes; :func:`registered` is the entry of
+    :data:`stages.laws.DESIGNS` it makes."""
 
     name: str
-    params: type[Params]
-    build: Callable[[Params, Setup], Design]
-    model: type[Artifact]
-    gain: type[Artifact]
+    params: type[ParamsT]
+    build: Callable[[ParamsT, Setup], Design[ModelT, GainT]]
+    model: type[ModelT]
+    gain: type[GainT]
     summary: str
-    lifted: LiftedHook | None = None
-    predict: PredictHook | None = None
-    footprint: FootprintHook | None = None
+    lifted: LiftedHook[ModelT, GainT] | None = None
+    predict: PredictHook[ModelT, GainT] | None = None
+    footprint: FootprintHook[ParamsT] | None = None
+
+
+#: an entry of the registry :data:`stages.laws.DESIGNS`: a :class:`DesignSpec` typed by the base classes
+RegisteredSpec = DesignSpec[Params, Artifact, Artifact]
+
+
+def registered(spec: DesignSpec[ParamsT, ModelT, GainT]) -> RegisteredSpec:
+    """``spec`` itself, typed as an entry of the registry, which holds the designs side by side.
+
+    Each design pairs its own classes with functions of them (POILC's ``lifted`` takes a
+    ``KoopmanModel``), a pairing the registry's one value type cannot state: the entry is typed by
+    :class:`Params` and :class:`~stages.artifacts.Artifact`, and its callers keep the pairing, as
+    they do: they give a spec's functions only the section its ``params`` parsed and the artifacts
+    its own design made or its ``model`` and ``gain`` classes decoded."""
+    return cast(RegisteredSpec, spec)
 
 
 def check_range(low_key: str, low: float, high_key: str, high: float) -> None:

@@ -23,6 +23,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
+from stages._types import BoolArray, FloatArray
 from stages.artifacts import Artifact, NextInput, Trial, artifact
 from stages.identify.estimators import projection_update, reset_mask, trial_differences
 from stages.laws.base import Design, DesignSpec, Dims, Params, Setup, single_input_output
@@ -52,8 +53,8 @@ class DdoilcModel(Artifact):
     """
 
     trial: int
-    Phi: np.ndarray
-    reset: np.ndarray
+    Phi: FloatArray
+    reset: BoolArray
     estimated: bool
 
 
@@ -62,16 +63,16 @@ class DdoilcGain(Artifact):
     """``L = rho Phi^T / (lambda + ||Phi||^2)``, ``(N, N)``; ``Phi_norm`` and its ``norm`` kind."""
 
     trial: int
-    L: np.ndarray
+    L: FloatArray
     Phi_norm: float
     norm: str
 
 
-class Ddoilc(Design):
+class Ddoilc(Design[DdoilcModel, DdoilcGain]):
     name = "ddoilc"
     memory = 2  # identify needs the last two trials
 
-    def __init__(self, params: DdoilcParams, N: int):
+    def __init__(self, params: DdoilcParams, N: int) -> None:
         self.p = params
         self.Phi0 = params.phi0 * np.eye(N)
 
@@ -91,7 +92,10 @@ class Ddoilc(Design):
     def design(self, model: DdoilcModel) -> DdoilcGain:
         norm = np.linalg.norm(model.Phi, 2 if self.p.norm == "spectral" else "fro")
         return DdoilcGain(
-            trial=model.trial, L=self.p.rho * model.Phi.T / (self.p.lam + norm**2), Phi_norm=norm, norm=self.p.norm
+            trial=model.trial,
+            L=self.p.rho * model.Phi.T / (self.p.lam + norm**2),
+            Phi_norm=float(norm),
+            norm=self.p.norm,
         )
 
     def update(self, trial: Trial, gain: DdoilcGain) -> NextInput:
@@ -103,12 +107,12 @@ def build(params: DdoilcParams, setup: Setup) -> Ddoilc:
     return Ddoilc(params, setup.N)
 
 
-def lifted(trial: Trial, model: DdoilcModel, gain: DdoilcGain) -> tuple[np.ndarray, np.ndarray]:
+def lifted(trial: Trial, model: DdoilcModel, gain: DdoilcGain) -> tuple[FloatArray, FloatArray]:
     """The data model ``Phi`` (a lifted ``G`` of trial differences) and ``L``."""
     return model.Phi, gain.L
 
 
-def predict(model: DdoilcModel, gain: DdoilcGain, previous: Trial | None, u: np.ndarray) -> np.ndarray | None:
+def predict(model: DdoilcModel, gain: DdoilcGain, previous: Trial | None, u: FloatArray) -> FloatArray | None:
     """``y_{k-1} + Phi (u - u_{k-1})``: needs the previous trial."""
     if previous is None:
         return None
@@ -120,7 +124,7 @@ def footprint(params: DdoilcParams, dims: Dims) -> list[tuple[str, str, int]]:
     return [("N", "Phi_0, Phi_k and L_k, (N, N) each", 3 * dims.N * dims.N)]
 
 
-SPEC = DesignSpec(
+SPEC: DesignSpec[DdoilcParams, DdoilcModel, DdoilcGain] = DesignSpec(
     name="ddoilc",
     params=DdoilcParams,
     build=build,

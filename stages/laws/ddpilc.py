@@ -28,6 +28,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
+from stages._types import BoolArray, FloatArray
 from stages.artifacts import Artifact, NextInput, Trial, artifact
 from stages.errors import ParameterError
 from stages.identify.estimators import projection_update, reset_mask, trial_differences
@@ -66,11 +67,11 @@ class DdpilcModel(Artifact):
     """
 
     trial: int
-    G: np.ndarray
-    reset: np.ndarray
-    Xi: np.ndarray
-    Gamma: np.ndarray
-    Gm: np.ndarray
+    G: FloatArray
+    reset: BoolArray
+    Xi: FloatArray
+    Gamma: FloatArray
+    Gm: FloatArray
     estimated: bool
 
 
@@ -79,14 +80,14 @@ class DdpilcGain(Artifact):
     """``gain(t) = [gamma q G^m / (r + q ||G^m||^2)]_1`` so that ``u(t) += gain(t) e(t+1)``; ``(N,)``."""
 
     trial: int
-    gain: np.ndarray
+    gain: FloatArray
 
 
-class Ddpilc(Design):
+class Ddpilc(Design[DdpilcModel, DdpilcGain]):
     name = "ddpilc"
     memory = 2
 
-    def __init__(self, params: DdpilcParams, N: int, Gamma0: np.ndarray):
+    def __init__(self, params: DdpilcParams, N: int, Gamma0: FloatArray) -> None:
         self.p, self.N, self.Gamma0 = params, N, Gamma0
 
     def identify(self, history: Sequence[Trial], previous: DdpilcModel | None) -> DdpilcModel:
@@ -143,12 +144,12 @@ def build(params: DdpilcParams, setup: Setup) -> Ddpilc:
     return Ddpilc(params, setup.N, Gamma0)
 
 
-def lifted(trial: Trial, model: DdpilcModel, gain: DdpilcGain) -> tuple[np.ndarray, np.ndarray]:
+def lifted(trial: Trial, model: DdpilcModel, gain: DdpilcGain) -> tuple[FloatArray, FloatArray]:
     """``diag(G)`` (the per-sample data model as a lifted matrix) and ``diag(gain)``."""
     return np.diag(model.G), np.diag(gain.gain)
 
 
-def predict(model: DdpilcModel, gain: DdpilcGain, previous: Trial | None, u: np.ndarray) -> np.ndarray | None:
+def predict(model: DdpilcModel, gain: DdpilcGain, previous: Trial | None, u: FloatArray) -> FloatArray | None:
     """``y_{k-1}(t+1) + G(t) (u(t) - u_{k-1}(t))``: needs the previous trial."""
     if previous is None:
         return None
@@ -163,7 +164,7 @@ def footprint(params: DdpilcParams, dims: Dims) -> list[tuple[str, str, int]]:
     ]
 
 
-SPEC = DesignSpec(
+SPEC: DesignSpec[DdpilcParams, DdpilcModel, DdpilcGain] = DesignSpec(
     name="ddpilc",
     params=DdpilcParams,
     build=build,

@@ -26,10 +26,11 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
+from stages._types import FloatArray
 from stages.artifacts import Artifact, NextInput, Trial, array_digest, artifact
-from stages.design import free_response, is_diagonal, markov_blocks, solve, toeplitz
+from stages.design import RiccatiSolution, free_response, is_diagonal, markov_blocks, solve, toeplitz
 from stages.errors import BadModelError, ParameterError, RiccatiError
-from stages.identify import Lifting, edmd
+from stages.identify import EdmdFit, Lifting, edmd
 from stages.identify.delays import delay_size, delay_trial
 from stages.identify.edmd import stabilise
 from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, check_range
@@ -113,12 +114,12 @@ class KoopmanModel(Artifact):
     """
 
     trial: int
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    z0: np.ndarray
+    A: FloatArray
+    B: FloatArray
+    C: FloatArray
+    z0: FloatArray
     basis: str
-    centers: np.ndarray
+    centers: FloatArray
     window_start: int
     spectral_radius: float
     condition_number: float
@@ -144,10 +145,10 @@ class PoilcGain(Artifact):
     """
 
     trial: int
-    markov: np.ndarray
-    d: np.ndarray
-    P: np.ndarray
-    L: np.ndarray
+    markov: FloatArray
+    d: FloatArray
+    P: FloatArray
+    L: FloatArray
     solver: str
     residual: float
     iterations: int
@@ -169,7 +170,7 @@ class PoilcGain(Artifact):
         return self.L.size == 0
 
 
-def weight_matrix(value, size: int, key: str) -> np.ndarray:
+def weight_matrix(value: Weight, size: int, key: str) -> FloatArray:
     """A symmetric positive definite ``(size, size)`` matrix from a :data:`Weight`."""
     try:
         M = np.asarray(value, dtype=float)
@@ -218,10 +219,10 @@ def weight_matrix(value, size: int, key: str) -> np.ndarray:
     return M
 
 
-class Poilc(Design):
+class Poilc(Design[KoopmanModel, PoilcGain]):
     name = "poilc"
 
-    def __init__(self, params: PoilcParams, lifting: Lifting, Q: np.ndarray, R: np.ndarray, N: int):
+    def __init__(self, params: PoilcParams, lifting: Lifting, Q: FloatArray, R: FloatArray, N: int) -> None:
         self.params, self.lifting, self.Q, self.R, self.N = params, lifting, Q, R, N
 
     @property
@@ -277,7 +278,7 @@ class Poilc(Design):
             rejection += " (poilc.bad_model=keep_previous, but there is no previous model)"
         raise BadModelError(k, rejection)
 
-    def reject(self, fit, radius: bool = True) -> str:
+    def reject(self, fit: EdmdFit, radius: bool = True) -> str:
         """Why the bad-model policy rejects ``fit``, or ``""`` when it is acceptable (without the
         spectral-radius test when ``radius`` is false)."""
         if not all(np.all(np.isfinite(M)) for M in (fit.A, fit.B, fit.C)):
@@ -300,7 +301,7 @@ class Poilc(Design):
         gain, sol = self._design(model, residual=logged.residual)
         return gain, spectral_norms(sol, self.Q, self.R)
 
-    def _design(self, model: KoopmanModel, residual: float | None = None):
+    def _design(self, model: KoopmanModel, residual: float | None = None) -> tuple[PoilcGain, RiccatiSolution]:
         p = self.params
         markov = markov_blocks(model.A, model.B, model.C, self.N)
         d = free_response(model.A, model.C, model.z0, self.N)
@@ -346,13 +347,13 @@ class Poilc(Design):
         return NextInput(trial=trial.trial, u=lifted_update(trial.u, trial.e, gain.L))
 
 
-def _scalar(W: np.ndarray) -> float | None:
+def _scalar(W: FloatArray) -> float | None:
     """``w`` when the weight is ``w I``, else None."""
     d = np.diag(W)
     return float(d[0]) if d.size and is_diagonal(W) and np.all(d == d[0]) else None
 
 
-def spectral_norms(sol, Q: np.ndarray, R: np.ndarray) -> dict[str, float]:
+def spectral_norms(sol: RiccatiSolution, Q: FloatArray, R: FloatArray) -> dict[str, float]:
     """The per-trial columns the ``exact`` solver's decomposition gives (``{}`` for ``iteration``, or
     where the weights are not multiples of the identity): with ``H = Q^{1/2} G R^{-1/2} =
     U diag(s) V^T``, ``Q = q I`` and ``R = r I``, ``||G|| = sqrt(r/q) s_max`` and, ``L`` being
@@ -436,12 +437,12 @@ def build(params: PoilcParams, setup: Setup) -> Poilc:
     return Poilc(params, lifting, Q, R, setup.N)
 
 
-def lifted(trial: Trial, model: KoopmanModel, gain: PoilcGain) -> tuple[np.ndarray, np.ndarray]:
+def lifted(trial: Trial, model: KoopmanModel, gain: PoilcGain) -> tuple[FloatArray, FloatArray]:
     """``G_k`` from its logged Markov blocks (eq. 29) and ``L_k``."""
     return toeplitz(gain.markov), gain.L
 
 
-def predict(model: KoopmanModel, gain: PoilcGain, previous: Trial | None, u: np.ndarray) -> np.ndarray:
+def predict(model: KoopmanModel, gain: PoilcGain, previous: Trial | None, u: FloatArray) -> FloatArray:
     """The Koopman model's output ``G_k u + d_k`` (eq. 31) for the input ``u``."""
     N, m, _ = gain.markov.shape
     return (toeplitz(gain.markov) @ u.reshape(-1) + gain.d).reshape(N, m)
@@ -498,7 +499,7 @@ def footprint(params: PoilcParams, dims: Dims) -> list[tuple[str, str, int]]:
     return out
 
 
-SPEC = DesignSpec(
+SPEC: DesignSpec[PoilcParams, KoopmanModel, PoilcGain] = DesignSpec(
     name="poilc",
     params=PoilcParams,
     build=build,

@@ -13,6 +13,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import Field
 
+from stages._types import FloatArray
 from stages.artifacts import Artifact, NextInput, Trial, artifact
 from stages.errors import ParameterError
 from stages.laws.base import Design, DesignSpec, Params, Setup
@@ -41,13 +42,13 @@ class PTypeGain(Artifact):
     shift: int
 
 
-class PType(Design):
+class PType(Design[PTypeModel, PTypeGain]):
     name = "ptype"
 
-    def __init__(self, params: PTypeParams):
+    def __init__(self, params: PTypeParams) -> None:
         self.alpha = params.alpha
 
-    def identify(self, history: Sequence[Trial], previous: Artifact | None) -> PTypeModel:
+    def identify(self, history: Sequence[Trial], previous: PTypeModel | None) -> PTypeModel:
         return PTypeModel(trial=history[-1].trial)
 
     def design(self, model: PTypeModel) -> PTypeGain:
@@ -67,12 +68,12 @@ def build(params: PTypeParams, setup: Setup) -> PType:
     return PType(params)
 
 
-def lifted(trial: Trial, model: PTypeModel, gain: PTypeGain) -> tuple[None, np.ndarray]:
+def lifted(trial: Trial, model: PTypeModel, gain: PTypeGain) -> tuple[None, FloatArray]:
     """No model; ``L = alpha I`` on super-vectors (row ``t`` of ``e`` is ``e(t+1)``)."""
     return None, gain.alpha * np.eye(trial.u.size)
 
 
-SPEC = DesignSpec(
+SPEC: DesignSpec[PTypeParams, PTypeModel, PTypeGain] = DesignSpec(
     name="ptype",
     params=PTypeParams,
     build=build,

@@ -13,20 +13,30 @@ design so that every caller of its ``update`` (the trial loop, a campaign, repla
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Generic, Protocol, TypeVar, cast, overload
 
 import numpy as np
 
+from stages._types import FloatArray
+from stages.artifacts import Artifact, NextInput, Trial
 from stages.errors import ParameterError
 
+if TYPE_CHECKING:  # (not at run time: stages.laws imports this module)
+    from stages.laws.base import Design
 
-def lifted_update(u: np.ndarray, e: np.ndarray, L: np.ndarray) -> np.ndarray:
+#: the model and gain types of the design a :class:`RuledDesign` wraps
+ModelT = TypeVar("ModelT", bound=Artifact)
+GainT = TypeVar("GainT", bound=Artifact)
+
+
+def lifted_update(u: FloatArray, e: FloatArray, L: FloatArray) -> FloatArray:
     """``u + L e`` with ``u``: ``(N, l)``, ``e``: ``(N, m)``, ``L``: ``(N*l, N*m)``; returns ``(N, l)``."""
     return u + (L @ e.reshape(-1)).reshape(u.shape)
 
 
-def ptype_update(u: np.ndarray, e: np.ndarray, alpha: float) -> np.ndarray:
+def ptype_update(u: FloatArray, e: FloatArray, alpha: float) -> FloatArray:
     """``u(t) + alpha e(t+1)`` for ``t = 0..N-1``.
 
     ``e`` holds ``e(1..N)``, so row ``t`` of ``e`` is ``e(t+1)``: the error one step
@@ -36,15 +46,16 @@ def ptype_update(u: np.ndarray, e: np.ndarray, alpha: float) -> np.ndarray:
     return u + alpha * e
 
 
-def butterworth(cutoff: float, order: int) -> np.ndarray:
+def butterworth(cutoff: float, order: int) -> FloatArray:
     """The digital Butterworth low-pass of ``order`` with cut-off ``cutoff`` (a fraction of Nyquist), in
     second-order sections (``scipy.signal.butter(..., output="sos")``: well conditioned at any cut-off)."""
     from scipy.signal import butter
 
-    return butter(order, cutoff, output="sos")
+    sos: FloatArray = butter(order, cutoff, output="sos")  # (scipy has no type information)
+    return sos
 
 
-def q_filter_matrix(N: int, cutoff: float, order: int) -> np.ndarray:
+def q_filter_matrix(N: int, cutoff: float, order: int) -> FloatArray:
     """The ``(N, N)`` matrix ``Q`` of the zero-phase Q-filter on a signal of ``N`` samples: ``Q @ s`` is
     ``scipy.signal.sosfiltfilt(sos, s)`` of :func:`butterworth` (forwards, then backwards, odd extension
     at each end of scipy's default length, shortened to ``N - 1`` for short signals).
@@ -58,14 +69,21 @@ def q_filter_matrix(N: int, cutoff: float, order: int) -> np.ndarray:
 
     sos = butterworth(cutoff, order)
     padlen = 3 * (2 * len(sos) + 1 - min((sos[:, 2] == 0).sum(), (sos[:, 5] == 0).sum()))  # sosfiltfilt's default
-    return sosfiltfilt(sos, np.eye(N), axis=0, padlen=min(padlen, N - 1))
+    Q: FloatArray = sosfiltfilt(sos, np.eye(N), axis=0, padlen=min(padlen, N - 1))
+    return Q
 
 
-def q_response(omega: np.ndarray, cutoff: float, order: int) -> np.ndarray:
+@overload
+def q_response(omega: float, cutoff: float, order: int) -> float: ...
+@overload
+def q_response(omega: FloatArray, cutoff: float, order: int) -> FloatArray: ...
+def q_response(omega: float | FloatArray, cutoff: float, order: int) -> float | FloatArray:
     """The response ``|H(e^{j omega})|^2`` the Q-filter claims at ``omega`` (radians per sample, ``0..pi``):
     the squared magnitude of :func:`butterworth`, ``1 / (1 + (tan(omega/2) / tan(pi cutoff / 2))^(2 order))``."""
     omega = np.asarray(omega, dtype=float)
-    return 1.0 / (1.0 + (np.tan(omega / 2) / np.tan(np.pi * cutoff / 2)) ** (2 * order))
+    # (a float64 scalar for a number omega: numpy's ufuncs return scalars for 0-d arrays)
+    response: float | FloatArray = 1.0 / (1.0 + (np.tan(omega / 2) / np.tan(np.pi * cutoff / 2)) ** (2 * order))
+    return response
 
 
 @dataclass(frozen=True)
@@ -76,7 +94,7 @@ class UpdateRule:
 
     learning_rate: float = 1.0
     decay_after: int | None = None
-    Q: np.ndarray | None = None
+    Q: FloatArray | None = None
     target: str = "update"
 
     def rate(self, k: int) -> float:
@@ -86,7 +104,7 @@ class UpdateRule:
             return self.learning_rate
         return self.learning_rate * self.decay_after / k
 
-    def apply(self, u: np.ndarray, proposed: np.ndarray, k: int) -> np.ndarray:
+    def apply(self, u: FloatArray, proposed: FloatArray, k: int) -> FloatArray:
         """The next input from ``u_k`` and the design's ``proposed`` ``u_{k+1}`` (both ``(N, l)``)."""
         a = self.rate(k)
         if self.Q is None:
@@ -101,7 +119,7 @@ class UpdateRule:
         Q-filter on the whole input (``target: input``, ``u_{k+1} = Q u_k + ...``)."""
         return self.Q is None or self.target == "update"
 
-    def effective_gain(self, L: np.ndarray, k: int, l: int) -> np.ndarray | None:  # noqa: E741
+    def effective_gain(self, L: FloatArray, k: int, l: int) -> FloatArray | None:  # noqa: E741
         """The learning matrix of the update actually applied, ``a_k (Q kron I_l) L`` for a design whose own update
         is ``u + L e`` (``target: update``); None for ``target: input``, whose ``u_{k+1} = Q u_k + ...`` is not of that form."""
         if not self.lifted_form:
@@ -113,7 +131,29 @@ class UpdateRule:
         return a * QL
 
 
-def update_rule(params: Any, N: int) -> UpdateRule | None:
+class QFilterSection(Protocol):
+    """What :func:`update_rule` reads of the ``update.q_filter`` section (``pipeline.config.QFilterParams``)."""
+
+    @property
+    def cutoff(self) -> float | None: ...
+    @property
+    def order(self) -> int: ...
+    @property
+    def target(self) -> str: ...
+
+
+class UpdateSection(Protocol):
+    """What :func:`update_rule` reads of the ``update`` section (``pipeline.config.UpdateParams``)."""
+
+    @property
+    def learning_rate(self) -> float: ...
+    @property
+    def decay_after(self) -> int | None: ...
+    @property
+    def q_filter(self) -> QFilterSection: ...
+
+
+def update_rule(params: UpdateSection, N: int) -> UpdateRule | None:
     """The :class:`UpdateRule` of the ``update`` parameter section (``learning_rate``, ``decay_after``,
     ``q_filter.cutoff/order/target``), None when it leaves every design's update as it is."""
     q = params.q_filter
@@ -139,29 +179,35 @@ def update_rule(params: Any, N: int) -> UpdateRule | None:
     return UpdateRule(learning_rate=params.learning_rate, decay_after=params.decay_after, Q=Q, target=q.target)
 
 
-class RuledDesign:
+class RuledDesign(Generic[ModelT, GainT]):
     """A design whose next input is its own passed through an :class:`UpdateRule`; everything else is the design's."""
 
-    def __init__(self, design, rule: UpdateRule):
+    def __init__(self, design: Design[ModelT, GainT], rule: UpdateRule) -> None:
         self.inner, self.rule = design, rule
 
-    def __getattr__(self, name):  # only for what __init__ did not set (never inner itself: copy and pickle ask first)
+    def __getattr__(self, name: str) -> object:
+        # only for what __init__ did not set (never inner itself: copy and pickle ask first)
         if name in ("inner", "rule") or name.startswith("__"):
             raise AttributeError(name)
         return getattr(self.inner, name)
 
-    def identify(self, history, previous):
+    def identify(self, history: Sequence[Trial], previous: ModelT | None) -> ModelT:
         return self.inner.identify(history, previous)
 
-    def design(self, model):
+    def design(self, model: ModelT) -> GainT:
         return self.inner.design(model)
 
-    def update(self, trial, gain):
+    def update(self, trial: Trial, gain: GainT) -> NextInput:
         proposed = self.inner.update(trial, gain)
         u = self.rule.apply(trial.u, proposed.u, trial.trial)
         return type(proposed)(trial=proposed.trial, u=u)
 
 
-def with_update_rule(design, rule: UpdateRule | None):
+def with_update_rule(design: Design[ModelT, GainT], rule: UpdateRule | None) -> Design[ModelT, GainT]:
     """``design`` itself when ``rule`` is None, else the design with its update passed through ``rule``."""
-    return design if rule is None else RuledDesign(design, rule)
+    if rule is None:
+        return design
+    # a RuledDesign is a Design to its callers: identify, design and update of its own, everything else (name,
+    # memory, restore, ...) the design's (__getattr__); it does not derive from Design, whose members (memory)
+    # would hide the design's own
+    return cast("Design[ModelT, GainT]", RuledDesign(design, rule))
