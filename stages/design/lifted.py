@@ -21,9 +21,10 @@ from __future__ import annotations
 import numpy as np
 
 from stages._checks import check_shape
+from stages._types import FloatArray
 
 
-def markov_blocks(A: np.ndarray, B: np.ndarray, C: np.ndarray, N: int) -> np.ndarray:
+def markov_blocks(A: FloatArray, B: FloatArray, C: FloatArray, N: int) -> FloatArray:
     """The Markov blocks ``C A^i B`` for ``i = 0..N-1`` (the blocks of eq. 29).
 
     Parameters
@@ -57,7 +58,7 @@ def markov_blocks(A: np.ndarray, B: np.ndarray, C: np.ndarray, N: int) -> np.nda
     return out
 
 
-def toeplitz(markov: np.ndarray) -> np.ndarray:
+def toeplitz(markov: FloatArray) -> FloatArray:
     """The lifted matrix ``G`` of eq. 29 from its Markov blocks.
 
     Parameters
@@ -83,7 +84,7 @@ def toeplitz(markov: np.ndarray) -> np.ndarray:
     return G.reshape(N * m, N * l)
 
 
-def free_response(A: np.ndarray, C: np.ndarray, z0: np.ndarray, N: int) -> np.ndarray:
+def free_response(A: FloatArray, C: FloatArray, z0: FloatArray, N: int) -> FloatArray:
     """The free response ``d = [C A z0; C A^2 z0; ...; C A^N z0]`` of eq. 30.
 
     Parameters
@@ -118,7 +119,7 @@ def free_response(A: np.ndarray, C: np.ndarray, z0: np.ndarray, N: int) -> np.nd
     return out.reshape(-1)
 
 
-def rollout(A: np.ndarray, B: np.ndarray, C: np.ndarray, z0: np.ndarray, u: np.ndarray) -> np.ndarray:
+def rollout(A: FloatArray, B: FloatArray, C: FloatArray, z0: FloatArray, u: FloatArray) -> FloatArray:
     """Step-by-step simulation of the model, the oracle of eqs. 28-30.
 
     Parameters

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages._checks import check_shape
+from stages._types import FloatArray
 
 SOLVERS = ("exact", "iteration")
 
@@ -54,21 +55,21 @@ class RiccatiSolution:
     for ``exact``, ``s`` and ``p``: the singular values of ``H = Q^{1/2} G R^{-1/2}`` (descending)
     and the roots ``p`` of the scalar Riccati equations (None for ``iteration``)."""
 
-    P: np.ndarray
-    L: np.ndarray
+    P: FloatArray
+    L: FloatArray
     residual: float
     iterations: int
     converged: bool = True
-    s: np.ndarray | None = None
-    p: np.ndarray | None = None
+    s: FloatArray | None = None
+    p: FloatArray | None = None
 
 
-def is_diagonal(M: np.ndarray) -> bool:
+def is_diagonal(M: FloatArray) -> bool:
     """Whether every entry off the diagonal of ``M`` is zero."""
     return not np.any(M - np.diag(np.diag(M)))
 
 
-def sqrt_and_inv_sqrt(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def sqrt_and_inv_sqrt(M: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Symmetric ``M^{1/2}`` and ``M^{-1/2}`` of a symmetric positive definite matrix."""
     if is_diagonal(M):
         d = np.sqrt(np.diag(M))
@@ -78,7 +79,7 @@ def sqrt_and_inv_sqrt(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return (V * r) @ V.T, (V / r) @ V.T
 
 
-def _check_problem(G, Q, R, gamma) -> tuple[int, int]:
+def _check_problem(G: FloatArray, Q: FloatArray, R: FloatArray, gamma: float) -> tuple[int, int]:
     Nm, Nl = check_shape("G", G, "N*m", "N*l")
     check_shape("Q", Q, Nm, Nm)
     check_shape("R", R, Nl, Nl)
@@ -86,7 +87,7 @@ def _check_problem(G, Q, R, gamma) -> tuple[int, int]:
     return Nm, Nl
 
 
-def residual(P: np.ndarray, G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> float:
+def residual(P: FloatArray, G: FloatArray, Q: FloatArray, R: FloatArray, gamma: float) -> float:
     """Relative residual of eq. 39 at ``P``.
 
     ``||P - (Q + gamma P - gamma P G (R + G^T P G)^{-1} G^T P)||_F / ||P||_F``
@@ -132,15 +133,16 @@ def residual(P: np.ndarray, G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: 
     return float(np.linalg.norm(P - rhs) / np.linalg.norm(P))
 
 
-def gain_from_P(P: np.ndarray, G: np.ndarray, R: np.ndarray) -> np.ndarray:
+def gain_from_P(P: FloatArray, G: FloatArray, R: FloatArray) -> FloatArray:
     """Eq. 38 / 40: ``L = (R + G^T P G)^{-1} G^T P``."""
     import scipy.linalg
 
     GtP = G.T @ P
-    return scipy.linalg.solve(R + GtP @ G, GtP, assume_a="pos")
+    L: FloatArray = scipy.linalg.solve(R + GtP @ G, GtP, assume_a="pos")  # (scipy has no type information)
+    return L
 
 
-def scalar_riccati_root(s: np.ndarray, gamma: float) -> np.ndarray:
+def scalar_riccati_root(s: FloatArray, gamma: float) -> FloatArray:
     """Positive root ``p`` of ``s^2 p^2 + b p - 1 = 0``, ``b = (1 - gamma) - s^2``.
 
     ``2 / (b + sqrt(b^2 + 4 s^2))`` where ``b >= 0`` (exact as ``s -> 0``, where
@@ -155,7 +157,7 @@ def scalar_riccati_root(s: np.ndarray, gamma: float) -> np.ndarray:
 
 
 def solve_exact(
-    G: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float, with_residual: bool = True
+    G: FloatArray, Q: FloatArray, R: FloatArray, gamma: float, with_residual: bool = True
 ) -> RiccatiSolution:
     """Closed-form solution of eq. 39 by one SVD, and the gain of eq. 38.
 
@@ -216,9 +218,9 @@ def solve_exact(
 
 
 def solve_iteration(
-    G: np.ndarray,
-    Q: np.ndarray,
-    R: np.ndarray,
+    G: FloatArray,
+    Q: FloatArray,
+    R: FloatArray,
     gamma: float,
     tol: float = 1e-10,
     max_iterations: int = 100_000,
@@ -284,7 +286,16 @@ def solve_iteration(
     return RiccatiSolution(P=P, L=L, residual=res, iterations=j, converged=converged)
 
 
-def solve(G, Q, R, gamma, solver="exact", tol=1e-10, max_iterations=100_000, with_residual=True) -> RiccatiSolution:
+def solve(
+    G: FloatArray,
+    Q: FloatArray,
+    R: FloatArray,
+    gamma: float,
+    solver: str = "exact",
+    tol: float = 1e-10,
+    max_iterations: int = 100_000,
+    with_residual: bool = True,
+) -> RiccatiSolution:
     """Solve eq. 39 for ``P`` and the gain ``L`` of eq. 38 with the chosen solver.
 
     Parameters

@@ -20,6 +20,7 @@ import dataclasses
 
 import numpy as np
 
+from stages._types import FloatArray
 from stages.artifacts import Trial
 
 
@@ -28,7 +29,7 @@ def delay_size(d: int, l: int, m: int) -> int:  # noqa: E741
     return d * m + (d - 1) * l
 
 
-def delay_vectors(trial: Trial, d: int) -> np.ndarray:
+def delay_vectors(trial: Trial, d: int) -> FloatArray:
     """The delay vectors ``z(0..N)`` of ``trial``, shape ``(N+1, d*m + (d-1)*l)``, one row per sample.
 
     Row ``t`` is ``[y(t), .., y(t-d+1), u(t-1), .., u(t-d+1)]`` with the at-rest history

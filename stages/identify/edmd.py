@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages._checks import check_shape
+from stages._types import FloatArray
 from stages.artifacts import Trial
 from stages.errors import ShapeError
 from stages.identify.lifting import Lifting
@@ -45,9 +46,9 @@ from stages.identify.lifting import Lifting
 class EdmdFit:
     """``A``: ``(N_psi, N_psi)``, ``B``: ``(N_psi, l)``, ``C``: ``(m, N_psi)``, and diagnostics."""
 
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
+    A: FloatArray
+    B: FloatArray
+    C: FloatArray
     spectral_radius: float
     condition_number: float
 
@@ -57,7 +58,7 @@ class EdmdFit:
 EIGENVECTOR_CONDITION_MAX = 1e12
 
 
-def pinv_svd(M: np.ndarray, rcond: float | None = None) -> tuple[np.ndarray, float]:
+def pinv_svd(M: FloatArray, rcond: float | None = None) -> tuple[FloatArray, float]:
     """Moore-Penrose pseudo-inverse of ``M`` and the 2-norm condition number of ``M``.
 
     The pseudo-inverse of eqs. 15 and 18, by one SVD ``M = U S V^T``: ``V S^+ U^T``
@@ -94,8 +95,8 @@ def pinv_svd(M: np.ndarray, rcond: float | None = None) -> tuple[np.ndarray, flo
 
 
 def filtered_pinv(
-    M: np.ndarray, rcond: float | None = None, alpha: float = 0.0, rank: int | None = None
-) -> tuple[np.ndarray, float]:
+    M: FloatArray, rcond: float | None = None, alpha: float = 0.0, rank: int | None = None
+) -> tuple[FloatArray, float]:
     """The regularised pseudo-inverse of ``M`` by one SVD, and the condition number of ``M``.
 
     ``V F U^T`` with the filter factors ``F = 1/s`` (``alpha = 0``) or
@@ -151,7 +152,7 @@ def filtered_pinv(
     return inv, cond
 
 
-def stabilise(A: np.ndarray, bound: float) -> tuple[np.ndarray, str]:
+def stabilise(A: FloatArray, bound: float) -> tuple[FloatArray, str]:
     """``A`` with its eigenvalues outside ``|lambda| <= bound`` scaled onto the bound.
 
     By the eigendecomposition ``A = V diag(lambda) V^-1``: each ``lambda`` with

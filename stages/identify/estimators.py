@@ -16,21 +16,24 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from stages._types import BoolArray, FloatArray
 from stages.artifacts import Trial
 
 
-def projection_update(phi: np.ndarray, dU: np.ndarray, dy: np.ndarray, eta: float, mu: float) -> np.ndarray:
+def projection_update(phi: FloatArray, dU: FloatArray, dy: FloatArray, eta: float, mu: float) -> FloatArray:
     """One projection step for each row: ``phi``, ``dU``: ``(rows, p)``, ``dy``: ``(rows,)``."""
     innovation = dy - np.sum(phi * dU, axis=1)
-    return phi + (eta * innovation / (mu + np.sum(dU * dU, axis=1)))[:, None] * dU
+    updated: FloatArray = phi + (eta * innovation / (mu + np.sum(dU * dU, axis=1)))[:, None] * dU
+    return updated
 
 
-def reset_mask(lead: np.ndarray, lead0: np.ndarray, data_norm: np.ndarray, eps: float) -> np.ndarray:
+def reset_mask(lead: FloatArray, lead0: FloatArray, data_norm: FloatArray, eps: float) -> BoolArray:
     """Rows to reset: ``|lead| <= eps``, ``data_norm <= eps``, or ``sign(lead) != sign(lead0)``."""
-    return (np.abs(lead) <= eps) | (data_norm <= eps) | (np.sign(lead) != np.sign(lead0))
+    reset: BoolArray = (np.abs(lead) <= eps) | (data_norm <= eps) | (np.sign(lead) != np.sign(lead0))
+    return reset
 
 
-def trial_differences(history: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
+def trial_differences(history: Sequence[Trial]) -> tuple[FloatArray, FloatArray]:
     """``(Delta u(0..N-1), Delta y(1..N))`` between the last two trials of a SISO plant."""
     last, before = history[-1], history[-2]
     return last.u[:, 0] - before.u[:, 0], last.y[:, 0] - before.y[:, 0]

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stages._types import FloatArray
+
 BASES = ("tps", "gaussian", "polynomial", "state")
 
 
@@ -26,13 +28,13 @@ class Lifting:
 
     basis: str
     n: int
-    centers: np.ndarray
+    centers: FloatArray
     sigma: float = 1.0
     degree: int = 2
     include_state: bool = True
     constant: bool = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.basis not in BASES:
             raise ValueError(f"unknown lifting basis {self.basis!r}; expected one of {BASES}")
         if self.basis in ("tps", "gaussian") and (self.centers.ndim != 2 or self.centers.shape[1] != self.n):
@@ -41,9 +43,10 @@ class Lifting:
     @property
     def size(self) -> int:
         """``N_psi``, the dimension of the lifted state."""
-        return self(np.zeros((1, self.n))).shape[1]
+        size: int = self(np.zeros((1, self.n))).shape[1]
+        return size
 
-    def __call__(self, X: np.ndarray) -> np.ndarray:
+    def __call__(self, X: FloatArray) -> FloatArray:
         """Lift the rows of ``X`` (shape ``(T, n)``); returns ``(T, N_psi)``."""
         X = np.atleast_2d(X)
         parts = [X] if self.include_state else []

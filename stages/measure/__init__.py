@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stages._types import FloatArray
 from stages.artifacts import Artifact, Trial, artifact
 from stages.errors import ShapeError
 
@@ -62,7 +63,7 @@ class Provenance(Artifact):
     input_measured: bool
 
 
-def measured_trial(trial: int, u: np.ndarray, y: np.ndarray, x: np.ndarray, r: np.ndarray) -> Trial:
+def measured_trial(trial: int, u: FloatArray, y: FloatArray, x: FloatArray, r: FloatArray) -> Trial:
     """The trial ``trial`` from the input ``u`` (``(N, l)``) it was run with, the measured outputs
     ``y(0..N)`` (``(N+1, m)``) and states ``x(0..N)`` (``(N+1, n)``, ``n`` may be 0), and the
     reference ``r(1..N)`` (``(N, m)``)."""

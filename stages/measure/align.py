@@ -41,7 +41,9 @@ from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
 
 import numpy as np
+from numpy.typing import NDArray
 
+from stages._types import FloatArray, IntArray
 from stages.errors import StageError
 
 NS = 1_000_000_000
@@ -60,8 +62,8 @@ class Signal:
 
     name: str
     topic: str
-    stamps: np.ndarray
-    values: np.ndarray
+    stamps: NDArray[np.integer]
+    values: FloatArray
 
 
 @dataclass(frozen=True)
@@ -70,9 +72,9 @@ class Aligned:
     and ``t_end`` the stamps of samples 0 and ``N`` (integer ns); ``dt_ns`` the period;
     ``max_gap`` the longest gap interpolated across, in periods."""
 
-    y: np.ndarray
-    x: np.ndarray | None
-    u: np.ndarray | None
+    y: FloatArray
+    x: FloatArray | None
+    u: FloatArray | None
     t0: int
     t_end: int
     dt_ns: int
@@ -104,7 +106,7 @@ def _duration(ns: int) -> str:
     return f"{ns / NS:.6g} s"
 
 
-def _sorted(signal: Signal) -> tuple[np.ndarray, np.ndarray]:
+def _sorted(signal: Signal) -> tuple[IntArray, FloatArray]:
     """The stamps and values of ``signal`` sorted stably by stamp, duplicates (equal stamp and
     value) removed; refuses non-finite values and equal stamps with different values."""
     stamps = np.asarray(signal.stamps)
@@ -143,7 +145,7 @@ def _sorted(signal: Signal) -> tuple[np.ndarray, np.ndarray]:
     return stamps, values
 
 
-def _ends(where: str, stamps: np.ndarray, grid: np.ndarray, dt_ns: int) -> None:
+def _ends(where: str, stamps: IntArray, grid: IntArray, dt_ns: int) -> None:
     """Refuse a sample more than half a period before the first message or after the last."""
     half = dt_ns // 2  # for integers, d > half is 2 * d > dt_ns
     early = np.flatnonzero(stamps[0] - grid > half)
@@ -165,7 +167,7 @@ def _ends(where: str, stamps: np.ndarray, grid: np.ndarray, dt_ns: int) -> None:
         )
 
 
-def interpolate(signal: Signal, grid: np.ndarray, dt_ns: int, max_gap: float) -> tuple[np.ndarray, float]:
+def interpolate(signal: Signal, grid: IntArray, dt_ns: int, max_gap: float) -> tuple[FloatArray, float]:
     """Rule 3: ``signal`` at the times ``grid`` (integer ns, increasing) and the longest gap
     interpolated across, in periods."""
     stamps, values = _sorted(signal)
@@ -203,7 +205,7 @@ def interpolate(signal: Signal, grid: np.ndarray, dt_ns: int, max_gap: float) ->
     return out, largest
 
 
-def nearest(signal: Signal, grid: np.ndarray, dt_ns: int) -> np.ndarray:
+def nearest(signal: Signal, grid: IntArray, dt_ns: int) -> FloatArray:
     """Rule 4: ``signal`` held piecewise constant, the message nearest to each time of ``grid``
     (ties: the earlier), refused when more than half a period away."""
     stamps, values = _sorted(signal)
