@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from stages._types import FloatArray
 from stages.artifacts import Trial, chain_jacobians
 from stages.errors import DivergenceError, PlantError, ShapeError
 from stages.simulate.plants import PLANTS, CaseStudyPlant, LinearPlant, Plant, _short, plant_error, resolve_plant
@@ -38,13 +39,13 @@ DEFAULT_BOUND = 1e6
 
 def simulate(
     plant: Plant,
-    u: np.ndarray,
-    x0: np.ndarray,
-    r: np.ndarray,
+    u: FloatArray,
+    x0: FloatArray,
+    r: FloatArray,
     trial: int,
     bound: float = DEFAULT_BOUND,
-    w: np.ndarray | None = None,
-    d: np.ndarray | None = None,
+    w: FloatArray | None = None,
+    d: FloatArray | None = None,
 ) -> Trial:
     """Run one trial.  ``u``: ``(N, l)``, ``x0``: ``(n,)``, ``r``: ``(N, m)``.
 
@@ -116,7 +117,7 @@ def simulate(
     )
 
 
-def vector(value, shape: tuple[int, ...], trial: int, sample: int, call: str) -> np.ndarray:
+def vector(value: object, shape: tuple[int, ...], trial: int, sample: int, call: str) -> FloatArray:
     """``value``, returned by the plant's ``call``, as a float array of ``shape``: real numbers of
     exactly that shape (a list is fine; complex, text, objects or another shape are a :class:`PlantError`)."""
     try:
@@ -136,7 +137,7 @@ def vector(value, shape: tuple[int, ...], trial: int, sample: int, call: str) ->
     return array.astype(float, copy=False)
 
 
-def _first_bad(v: np.ndarray, bound: float) -> str:
+def _first_bad(v: FloatArray, bound: float) -> str:
     if not np.all(np.isfinite(v)):
         return f"is not finite ({v.tolist()})"
     if np.max(np.abs(v)) > bound:
@@ -145,8 +146,8 @@ def _first_bad(v: np.ndarray, bound: float) -> str:
 
 
 def linearisation(
-    plant: Plant, x: np.ndarray, u: np.ndarray, trial: int = 0
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    plant: Plant, x: FloatArray, u: FloatArray, trial: int = 0
+) -> tuple[FloatArray, FloatArray, FloatArray, str]:
     """``(fx, fu, hx, method)`` along the trajectory ``x(0..N)`` driven by ``u(0..N-1)``.
 
     ``fx[t] = df/dx``, ``fu[t] = df/du`` at ``(x(t), u(t))``, ``hx[t] = dh/dx`` at
@@ -175,7 +176,7 @@ def linearisation(
     return fx, fu, hx, "analytic" if analytic else "finite-difference"
 
 
-def _declared(value, shape: tuple[int, ...], trial: int, sample: int, call: str) -> np.ndarray:
+def _declared(value: object, shape: tuple[int, ...], trial: int, sample: int, call: str) -> FloatArray:
     """:func:`vector`, with one cheap test first for what the built-in plants return (a float array of
     the declared shape)."""
     if type(value) is np.ndarray and value.shape == shape and value.dtype.kind == "f":
@@ -183,17 +184,17 @@ def _declared(value, shape: tuple[int, ...], trial: int, sample: int, call: str)
     return vector(value, shape, trial, sample, call)
 
 
-def lifted_jacobian(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, str]:
+def lifted_jacobian(plant: Plant, x: FloatArray, u: FloatArray) -> tuple[FloatArray, str]:
     """``d y(1..N) / d u(0..N-1)`` along the trajectory ``x(0..N)``, shape ``(N*m, N*l)``, and the method."""
     fx, fu, hx, method = linearisation(plant, x, u)
     return chain_jacobians(fx, fu, hx), method
 
 
-def _fd_step(v: np.ndarray) -> np.ndarray:
+def _fd_step(v: FloatArray) -> FloatArray:
     return 1e-6 * np.maximum(1.0, np.abs(v))
 
 
-def _fd_step_jacobians(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _fd_step_jacobians(plant: Plant, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
     hx, hu = _fd_step(x), _fd_step(u)
     fx = np.empty((plant.n, plant.n))
     fu = np.empty((plant.n, plant.l))
@@ -208,7 +209,7 @@ def _fd_step_jacobians(plant: Plant, x: np.ndarray, u: np.ndarray) -> tuple[np.n
     return fx, fu
 
 
-def _fd_output_jacobian(plant: Plant, x: np.ndarray) -> np.ndarray:
+def _fd_output_jacobian(plant: Plant, x: FloatArray) -> FloatArray:
     hx = _fd_step(x)
     H = np.empty((plant.m, plant.n))
     for i in range(plant.n):

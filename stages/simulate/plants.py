@@ -16,9 +16,12 @@ import copy
 import inspect
 import traceback
 from collections.abc import Callable
+from typing import Literal, Protocol, cast, overload
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from stages._types import FloatArray
 from stages.errors import ParameterError, PlantError
 from stages.registry import import_attribute
 
@@ -33,7 +36,7 @@ def plant_error(exc: Exception, trial: int, sample: int, call: str) -> PlantErro
 PLANT_TRACEBACK_FRAMES = 20
 
 
-def _short(exc: Exception, limit: int = 200) -> str:
+def _short(exc: object, limit: int = 200) -> str:
     text = " ".join(str(exc).split()) or "(no message)"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
@@ -59,19 +62,19 @@ class Plant:
         setattr(new, self.drift_parameter, getattr(self, self.drift_parameter) * scale)
         return new
 
-    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def step(self, x: FloatArray, u: FloatArray) -> FloatArray:
         """``f(x, u)``: the next state, shape ``(n,)``."""
         raise NotImplementedError
 
-    def output(self, x: np.ndarray) -> np.ndarray:
+    def output(self, x: FloatArray) -> FloatArray:
         """``h(x)``: the output, shape ``(m,)``."""
         raise NotImplementedError
 
-    def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def jacobians(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``(df/dx, df/du)`` at ``(x, u)``, shapes ``(n, n)`` and ``(n, l)``."""
         raise NotImplementedError
 
-    def output_jacobian(self, x: np.ndarray) -> np.ndarray:
+    def output_jacobian(self, x: FloatArray) -> FloatArray:
         """``dh/dx`` at ``x``, shape ``(m, n)``."""
         raise NotImplementedError
 
@@ -87,21 +90,21 @@ class CaseStudyPlant(Plant):
     has_jacobians = True
     drift_parameter = "coupling"
     coupling = 0.3
-    _C = np.array([[0.0, 1.0]])
+    _C: FloatArray = np.array([[0.0, 1.0]])
 
-    def step(self, x, u):
+    def step(self, x: FloatArray, u: FloatArray) -> FloatArray:
         x1, x2 = x
         return np.array([np.cos(x1) + self.coupling * x1 * x2, 0.4 * np.sin(x1) + np.cos(x2) + u[0]])
 
-    def output(self, x):
+    def output(self, x: FloatArray) -> FloatArray:
         return self._C @ x
 
-    def jacobians(self, x, u):
+    def jacobians(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         x1, x2 = x
         fx = np.array([[-np.sin(x1) + self.coupling * x2, self.coupling * x1], [0.4 * np.cos(x1), -np.sin(x2)]])
         return fx, np.array([[0.0], [1.0]])
 
-    def output_jacobian(self, x):
+    def output_jacobian(self, x: FloatArray) -> FloatArray:
         return self._C
 
 
@@ -111,27 +114,32 @@ class LinearPlant(Plant):
 
     has_jacobians = True
     drift_parameter = "B"
+    A: FloatArray
+    B: FloatArray
+    C: FloatArray
 
-    def __init__(self, A, B, C):
+    def __init__(self, A: ArrayLike, B: ArrayLike, C: ArrayLike) -> None:
         self.A, self.B, self.C = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C))
         self.n, self.l, self.m = self.A.shape[0], self.B.shape[1], self.C.shape[0]
         if self.A.shape != (self.n, self.n) or self.B.shape[0] != self.n or self.C.shape[1] != self.n:
             raise ValueError(f"LinearPlant: inconsistent shapes A{self.A.shape} B{self.B.shape} C{self.C.shape}")
 
-    def step(self, x, u):
+    def step(self, x: FloatArray, u: FloatArray) -> FloatArray:
         return self.A @ x + self.B @ u
 
-    def output(self, x):
+    def output(self, x: FloatArray) -> FloatArray:
         return self.C @ x
 
-    def jacobians(self, x, u):
+    def jacobians(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         return self.A, self.B
 
-    def output_jacobian(self, x):
+    def output_jacobian(self, x: FloatArray) -> FloatArray:
         return self.C
 
 
-def mass_spring_damper(mass=1.0, stiffness=100.0, damping=0.2, dt=0.01) -> LinearPlant:
+def mass_spring_damper(
+    mass: float = 1.0, stiffness: float = 100.0, damping: float = 0.2, dt: float = 0.01
+) -> LinearPlant:
     """A mass-spring-damper, force in, position out, sampled with a zero-order hold.
 
     The defaults (natural frequency 10 rad/s, damping ratio 0.01, 100 Hz) give a
@@ -153,7 +161,29 @@ def mimo_linear() -> LinearPlant:
     return LinearPlant(A, B, C)
 
 
-def rk4_step(dynamics, x, u, dt, substeps=1, jacobians=False):
+class Dynamics(Protocol):
+    """A continuous-time vector field ``dynamics(x, u, jacobians)``: ``F(x, u)``, with ``jacobians`` also
+    ``dF/dx`` and ``dF/du`` (see :func:`rk4_step`)."""
+
+    @overload
+    def __call__(self, x: FloatArray, u: FloatArray, jacobians: Literal[False]) -> FloatArray: ...
+    @overload
+    def __call__(
+        self, x: FloatArray, u: FloatArray, jacobians: Literal[True]
+    ) -> tuple[FloatArray, FloatArray, FloatArray]: ...
+
+
+@overload
+def rk4_step(
+    dynamics: Dynamics, x: ArrayLike, u: ArrayLike, dt: float, substeps: int = 1, jacobians: Literal[False] = False
+) -> FloatArray: ...
+@overload
+def rk4_step(
+    dynamics: Dynamics, x: ArrayLike, u: ArrayLike, dt: float, substeps: int = 1, *, jacobians: Literal[True]
+) -> tuple[FloatArray, FloatArray, FloatArray]: ...
+def rk4_step(
+    dynamics: Dynamics, x: ArrayLike, u: ArrayLike, dt: float, substeps: int = 1, jacobians: bool = False
+) -> FloatArray | tuple[FloatArray, FloatArray, FloatArray]:
     """``substeps`` classical RK4 steps of ``x' = F(x, u)`` over ``dt``, ``u`` held (zero-order hold).
 
     ``dynamics(x, u, jacobians)`` returns ``F`` or, with ``jacobians``, ``(F, dF/dx, dF/du)``.
@@ -197,25 +227,33 @@ class SampledPlant(Plant):
     ``substeps`` and the output matrix ``_C``; the step's Jacobians are those of the discrete map."""
 
     has_jacobians = True
-    _C: np.ndarray
+    _C: FloatArray
     dt: float
     substeps: int
 
-    def dynamics(self, x, u, jacobians=False):
+    @overload
+    def dynamics(self, x: FloatArray, u: FloatArray, jacobians: Literal[False] = False) -> FloatArray: ...
+    @overload
+    def dynamics(
+        self, x: FloatArray, u: FloatArray, jacobians: Literal[True]
+    ) -> tuple[FloatArray, FloatArray, FloatArray]: ...
+    def dynamics(
+        self, x: FloatArray, u: FloatArray, jacobians: bool = False
+    ) -> FloatArray | tuple[FloatArray, FloatArray, FloatArray]:
         """``F(x, u)``, with ``jacobians`` also ``(F, dF/dx, dF/du)``."""
         raise NotImplementedError
 
-    def step(self, x, u):
+    def step(self, x: FloatArray, u: FloatArray) -> FloatArray:
         return rk4_step(self.dynamics, x, u, self.dt, self.substeps)
 
-    def output(self, x):
+    def output(self, x: FloatArray) -> FloatArray:
         return self._C @ x
 
-    def jacobians(self, x, u):
+    def jacobians(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         _, fx, fu = rk4_step(self.dynamics, x, u, self.dt, self.substeps, jacobians=True)
         return fx, fu
 
-    def output_jacobian(self, x):
+    def output_jacobian(self, x: FloatArray) -> FloatArray:
         return self._C
 
 
@@ -233,10 +271,18 @@ class VanDerPolPlant(SampledPlant):
     drift_parameter = "mu"
     _C = np.array([[1.0, 0.0]])
 
-    def __init__(self, mu: float = 1.0, dt: float = 0.1, substeps: int = 1):
+    def __init__(self, mu: float = 1.0, dt: float = 0.1, substeps: int = 1) -> None:
         self.mu, self.dt, self.substeps = float(mu), float(dt), int(substeps)
 
-    def dynamics(self, x, u, jacobians=False):
+    @overload
+    def dynamics(self, x: FloatArray, u: FloatArray, jacobians: Literal[False] = False) -> FloatArray: ...
+    @overload
+    def dynamics(
+        self, x: FloatArray, u: FloatArray, jacobians: Literal[True]
+    ) -> tuple[FloatArray, FloatArray, FloatArray]: ...
+    def dynamics(
+        self, x: FloatArray, u: FloatArray, jacobians: bool = False
+    ) -> FloatArray | tuple[FloatArray, FloatArray, FloatArray]:
         """The continuous-time vector field ``F(x, u)`` (and ``dF/dx``, ``dF/du``)."""
         x1, x2 = x
         F = np.array([x2, self.mu * (1.0 - x1 * x1) * x2 - x1 + u[0]])
@@ -265,7 +311,7 @@ class TwoLinkArmPlant(SampledPlant):
     drift_parameter = "m2"
     _C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
-    def drifted(self, scale):
+    def drifted(self, scale: float) -> TwoLinkArmPlant:
         return TwoLinkArmPlant(
             m1=self.m1,
             m2=self.m2 * scale,
@@ -277,7 +323,17 @@ class TwoLinkArmPlant(SampledPlant):
             substeps=self.substeps,
         )
 
-    def __init__(self, m1=1.0, m2=1.0, l1=1.0, l2=1.0, damping=0.1, gravity=0.0, dt=0.05, substeps=1):
+    def __init__(
+        self,
+        m1: float = 1.0,
+        m2: float = 1.0,
+        l1: float = 1.0,
+        l2: float = 1.0,
+        damping: float = 0.1,
+        gravity: float = 0.0,
+        dt: float = 0.05,
+        substeps: int = 1,
+    ) -> None:
         self.m1, self.m2, self.l1, self.l2 = float(m1), float(m2), float(l1), float(l2)
         self.damping, self.gravity, self.dt, self.substeps = float(damping), float(gravity), float(dt), int(substeps)
         lc1, lc2 = self.l1 / 2, self.l2 / 2
@@ -290,18 +346,27 @@ class TwoLinkArmPlant(SampledPlant):
         self._g1 = (self.m1 * lc1 + self.m2 * self.l1) * self.gravity
         self._g2 = self.m2 * lc2 * self.gravity
 
-    def mass_matrix(self, q):
+    def mass_matrix(self, q: FloatArray) -> FloatArray:
         c2 = np.cos(q[1])
         off = self._d + self._b * c2
         return np.array([[self._a + 2 * self._b * c2, off], [off, self._d]])
 
-    def energy(self, x):
+    def energy(self, x: FloatArray) -> float:
         """Kinetic plus potential energy (J), conserved without torque and damping."""
         q, w = x[:2], x[2:]
         potential = self._g1 * np.sin(q[0]) + self._g2 * np.sin(q[0] + q[1])
-        return 0.5 * w @ self.mass_matrix(q) @ w + potential
+        energy: float = 0.5 * w @ self.mass_matrix(q) @ w + potential  # (a float64)
+        return energy
 
-    def dynamics(self, x, u, jacobians=False):
+    @overload
+    def dynamics(self, x: FloatArray, u: FloatArray, jacobians: Literal[False] = False) -> FloatArray: ...
+    @overload
+    def dynamics(
+        self, x: FloatArray, u: FloatArray, jacobians: Literal[True]
+    ) -> tuple[FloatArray, FloatArray, FloatArray]: ...
+    def dynamics(
+        self, x: FloatArray, u: FloatArray, jacobians: bool = False
+    ) -> FloatArray | tuple[FloatArray, FloatArray, FloatArray]:
         """The continuous-time vector field ``F(x, u) = (q', q'')`` (and ``dF/dx``, ``dF/du``)."""
         q1, q2, w1, w2 = x
         s2, c2 = np.sin(q2), np.cos(q2)
@@ -344,6 +409,7 @@ PLANTS: dict[str, Callable[[], Plant]] = {
 
 def resolve_plant(spec: str, key: str = "plant.name") -> Plant:
     """The plant named by ``spec`` (see the module docstring), checked for the protocol."""
+    plant: object
     if spec in PLANTS:
         plant = PLANTS[spec]()
     else:
@@ -375,4 +441,5 @@ def resolve_plant(spec: str, key: str = "plant.name") -> Plant:
     for method in ("step", "output"):
         if not callable(getattr(plant, method, None)):
             raise ParameterError(key, repr(spec), f"a plant with a method {method!r}")
-    return plant
+    # the checks above are the protocol's (a user's plant need not derive from Plant)
+    return cast(Plant, plant)

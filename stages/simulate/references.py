@@ -8,14 +8,16 @@ or as ``module:attribute``.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 
+from stages._types import FloatArray
 from stages.errors import ParameterError
 from stages.registry import import_attribute
 
 
-def case_study(N: int, m: int = 1) -> np.ndarray:
+def case_study(N: int, m: int = 1) -> FloatArray:
     """The paper's reference, ``0.8 sin(2 pi t/50) + 2 sin(2 pi t/25) + sin(2 pi t/10)``.
 
     For ``N != 50`` the same shape is sampled ``N`` times over the trial (the periods
@@ -27,14 +29,14 @@ def case_study(N: int, m: int = 1) -> np.ndarray:
     return np.repeat(y[:, None], m, axis=1)
 
 
-def smooth_step(N: int, m: int = 1) -> np.ndarray:
+def smooth_step(N: int, m: int = 1) -> FloatArray:
     """A smooth rise from 0 to 1 over the first half of the trial, then held."""
     s = np.clip(np.arange(1, N + 1) / (N / 2), 0.0, 1.0)
     y = s * s * (3 - 2 * s)
     return np.repeat(y[:, None], m, axis=1)
 
 
-def van_der_pol(N: int, m: int = 1) -> np.ndarray:
+def van_der_pol(N: int, m: int = 1) -> FloatArray:
     """``0.75 (1 - cos(2 pi t / N))``: one smooth excursion from 0 (at rest) to 1.5 and back.
 
     With the ``van_der_pol`` plant's ``dt = 0.1`` s and ``N = 50`` it is a 5 s swing that
@@ -45,7 +47,7 @@ def van_der_pol(N: int, m: int = 1) -> np.ndarray:
     return np.repeat(y[:, None], m, axis=1)
 
 
-def two_link_arm(N: int, m: int = 2) -> np.ndarray:
+def two_link_arm(N: int, m: int = 2) -> FloatArray:
     """Joint angles (rad) from rest at ``q = 0``: ``q1`` a minimum-jerk move to 1 over the trial,
     ``q2`` the out-and-back ``0.4 (1 - cos(2 pi t / N))`` (to 0.8 and back).
 
@@ -57,7 +59,10 @@ def two_link_arm(N: int, m: int = 2) -> np.ndarray:
     return np.stack([curves[i % 2] for i in range(m)], axis=1)
 
 
-REFERENCES: dict[str, Callable[[], Callable]] = {
+#: a reference: ``(N, m) -> y_r(1..N)``, shape ``(N, m)``
+Reference = Callable[[int, int], FloatArray]
+
+REFERENCES: dict[str, Callable[[], Reference]] = {
     "case_study": lambda: case_study,
     "smooth_step": lambda: smooth_step,
     "van_der_pol": lambda: van_der_pol,
@@ -65,12 +70,15 @@ REFERENCES: dict[str, Callable[[], Callable]] = {
 }
 
 
-def resolve_reference(spec: str, N: int, m: int, key: str = "reference.name") -> np.ndarray:
+def resolve_reference(spec: str, N: int, m: int, key: str = "reference.name") -> FloatArray:
     """Evaluate the reference named by ``spec`` at ``t = 1..N``; shape ``(N, m)``."""
+    fn: Callable[[int, int], object]
     if spec in REFERENCES:
         fn = REFERENCES[spec]()
     else:
-        fn = import_attribute(spec, key, REFERENCES)
+        # called below as a reference: what it returns is checked there, and what the call raises (a TypeError
+        # for an attribute that is no function) is a ParameterError
+        fn = cast("Callable[[int, int], object]", import_attribute(spec, key, REFERENCES))
     try:
         with np.errstate(all="ignore"):
             r = np.asarray(fn(N, m))

@@ -30,9 +30,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
+from stages._types import FloatArray
 from stages.artifacts import Artifact, Trial, artifact
 from stages.errors import ParameterError, PlantError
 from stages.simulate.plants import Plant, plant_error
@@ -70,13 +72,13 @@ class Realisation(Artifact):
     """
 
     trial: int
-    x0: np.ndarray
-    w: np.ndarray
-    d: np.ndarray
-    v: np.ndarray
+    x0: FloatArray
+    w: FloatArray
+    d: FloatArray
+    v: FloatArray
     scale: float
-    y0_true: np.ndarray
-    y_true: np.ndarray
+    y0_true: FloatArray
+    y_true: FloatArray
 
 
 def drifted_plant(plant: Plant, scale: float, k: int = 0) -> Plant:
@@ -98,7 +100,7 @@ def drifted_plant(plant: Plant, scale: float, k: int = 0) -> Plant:
     return new
 
 
-def spread(key: str, value: float | list[float], size: int, what: str) -> np.ndarray:
+def spread(key: str, value: float | list[float], size: int, what: str) -> FloatArray:
     """A standard deviation per channel from one number or a list of ``size`` (``ParameterError`` naming ``key``)."""
     if isinstance(value, (list, tuple)):
         if len(value) != size:
@@ -109,7 +111,7 @@ def spread(key: str, value: float | list[float], size: int, what: str) -> np.nda
 
 def repeating_disturbance(
     signal: str, size: float, period: float, N: int, channels: int, first: int, rng: Callable[[], np.random.Generator]
-) -> np.ndarray:
+) -> FloatArray:
     """``d(t)`` for ``t = first .. first + N - 1`` on ``channels`` channels, ``(N, channels)``:
     ``size * sin(2 pi t / period)`` (``sine``) or ``size`` times standard normals from ``rng()`` (``random``)."""
     if signal == "sine":
@@ -127,11 +129,11 @@ class Uncertainty:
     ``drift``: per-trial fraction; ``trial_rng(name, k)``: child ``[k]`` of stream ``name``.
     """
 
-    output_noise: np.ndarray
-    process_noise: np.ndarray
-    x0_std: np.ndarray
-    d_state: np.ndarray
-    d_out: np.ndarray
+    output_noise: FloatArray
+    process_noise: FloatArray
+    x0_std: FloatArray
+    d_state: FloatArray
+    d_out: FloatArray
     drift: float
     trial_rng: Callable[[str, int], np.random.Generator]
 
@@ -152,7 +154,7 @@ class Uncertainty:
         scale = self.plant_scale(k)
         return drifted_plant(plant, scale, k), scale
 
-    def draw(self, k: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def draw(self, k: int, x0: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``(x_k(0), w, v)`` of trial ``k`` (see :class:`Realisation`)."""
         N, n = self.d_state.shape
         m = self.d_out.shape[1]
@@ -169,11 +171,11 @@ class Uncertainty:
 
     def run(
         self,
-        simulate: Callable[..., Trial],
+        simulate: Simulate,
         plant: Plant,
-        u: np.ndarray,
-        x0: np.ndarray,
-        r: np.ndarray,
+        u: FloatArray,
+        x0: FloatArray,
+        r: FloatArray,
         k: int,
         bound: float,
     ) -> tuple[Trial, Realisation]:
@@ -190,8 +192,55 @@ class Uncertainty:
         return measured, realisation
 
 
+class Simulate(Protocol):
+    """The signature of :func:`stages.simulate.simulate`, which :meth:`Uncertainty.run` is given."""
+
+    def __call__(
+        self,
+        plant: Plant,
+        u: FloatArray,
+        x0: FloatArray,
+        r: FloatArray,
+        trial: int,
+        bound: float = ...,
+        w: FloatArray | None = None,
+        d: FloatArray | None = None,
+    ) -> Trial: ...
+
+
+class DisturbanceSection(Protocol):
+    """What :func:`from_params` reads of ``uncertainty.repeating_disturbance``
+    (``pipeline.config.RepeatingDisturbanceParams``)."""
+
+    @property
+    def size(self) -> float: ...
+    @property
+    def to(self) -> str: ...
+    @property
+    def signal(self) -> str: ...
+    @property
+    def period(self) -> float: ...
+
+
+class UncertaintySection(Protocol):
+    """What :func:`from_params` reads of the ``uncertainty`` section (``pipeline.config.UncertaintyParams``)."""
+
+    @property
+    def output_noise(self) -> float | list[float]: ...
+    @property
+    def process_noise(self) -> float | list[float]: ...
+    @property
+    def x0_std(self) -> float | list[float]: ...
+    @property
+    def repeating_disturbance(self) -> DisturbanceSection: ...
+    @property
+    def drift(self) -> float: ...
+    @property
+    def active(self) -> bool: ...
+
+
 def from_params(
-    params,
+    params: UncertaintySection,
     N: int,
     n: int,
     m: int,
