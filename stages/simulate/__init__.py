@@ -57,16 +57,7 @@ def simulate(
     n, l, m = plant.n, plant.l, plant.m
     u = np.asarray(u, dtype=float)
     N = u.shape[0]
-    if u.shape != (N, l):
-        raise ShapeError("u", f"(N, {l})", u.shape)
-    if np.shape(x0) != (n,):
-        raise ShapeError("x0", (n,), np.shape(x0))
-    if np.shape(r) != (N, m):
-        raise ShapeError("r", (N, m), np.shape(r))
-    if w is not None and np.shape(w) != (N, n):
-        raise ShapeError("w", (N, n), np.shape(w))
-    if d is not None and np.shape(d) != (N, m):
-        raise ShapeError("d", (N, m), np.shape(d))
+    _check_shapes(u, x0, r, w, d, (N, n, l, m))
 
     x = np.empty((N + 1, n))
     y = np.empty((N, m))
@@ -115,6 +106,29 @@ def simulate(
         hx=hx,
         jacobian_method=method,
     )
+
+
+def _check_shapes(
+    u: FloatArray,
+    x0: FloatArray,
+    r: FloatArray,
+    w: FloatArray | None,
+    d: FloatArray | None,
+    dims: tuple[int, int, int, int],
+) -> None:
+    """:func:`simulate`'s checks of its arguments' shapes against ``dims``, ``(N, n, l, m)`` (``N``: the
+    samples of ``u``; ``n``, ``l``, ``m``: the plant's): a :class:`ShapeError` naming the first that is wrong."""
+    N, n, l, m = dims
+    if u.shape != (N, l):
+        raise ShapeError("u", f"(N, {l})", u.shape)
+    if np.shape(x0) != (n,):
+        raise ShapeError("x0", (n,), np.shape(x0))
+    if np.shape(r) != (N, m):
+        raise ShapeError("r", (N, m), np.shape(r))
+    if w is not None and np.shape(w) != (N, n):
+        raise ShapeError("w", (N, n), np.shape(w))
+    if d is not None and np.shape(d) != (N, m):
+        raise ShapeError("d", (N, m), np.shape(d))
 
 
 def vector(value: object, shape: tuple[int, ...], trial: int, sample: int, call: str) -> FloatArray:
