@@ -260,98 +260,134 @@ def read_log(path: Path, design: str | None = None, decode_from: int = 0) -> Des
     if not path.is_file():
         what = "not found" if not os.path.lexists(path) else "not a regular file"
         raise LogError(f"{path}: log of design {name!r} {what}")
-    classes = artifact_classes()
-    log = DesignLog(path=path, metadata={})
-    schemas: dict[int, type[Artifact]] = {}
-    channels: dict[int, tuple[str, type[Artifact]]] = {}
-    pending: dict[str, Artifact] = {}
-    digest = hashlib.sha256()
-    finished = False
-
-    def fail(what: str) -> LogError:
-        last = len(log.trials) - 1 if log.trials else None
-        where = f"last complete trial {last}" if last is not None else "no complete trial"
-        return LogError(f"{path}: design {name!r}: {what} ({where})")
-
-    footer: Footer | None = None
-    data_end = False
-    try:
-        with open(path, "rb") as f:
-            cut, truncated = _whole_records(f)
-            if truncated and _ends_like_a_finished_file(f):
-                raise fail("damaged MCAP file: a record's length runs past the end of the data")
-            f.seek(0)
-            stream = io.BufferedReader(_Prefix(f, cut))
-            for record in StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records:
-                if isinstance(record, Footer):
-                    footer = record
-                elif isinstance(record, DataEnd):
-                    if record.data_section_crc == 0:
-                        raise fail("the data section has no checksum (not written by this package)")
-                    data_end = True
-                if isinstance(record, Schema):
-                    if record.encoding != SchemaEncoding.Protobuf or record.name not in classes:
-                        raise fail(f"unknown schema {record.name!r} (encoding {record.encoding!r})")
-                    schemas[record.id] = classes[record.name]
-                elif isinstance(record, Channel):
-                    if record.schema_id not in schemas:
-                        raise fail(f"channel {record.topic!r} refers to an unknown schema")
-                    channels[record.id] = (record.topic, schemas[record.schema_id])
-                elif isinstance(record, Metadata) and record.name == METADATA_NAME:
-                    if log.metadata:
-                        raise fail(f"a second {METADATA_NAME!r} metadata record")
-                    meta = dict(record.metadata)
-                    version = meta.get("format_version")
-                    if version != str(LOG_FORMAT_VERSION):
-                        raise fail(
-                            f"log format version {version!r}, this package reads version {LOG_FORMAT_VERSION}"
-                            " (written by another version of poilc-pipeline)"
-                        )
-                    if meta.get(METADATA_CRC) != metadata_crc(meta):
-                        raise fail(f"checksum mismatch in the {METADATA_NAME!r} metadata record")
-                    log.metadata = meta
-                elif isinstance(record, Message):
-                    if record.channel_id not in channels:
-                        raise fail("message on an unknown channel")
-                    topic, cls = channels[record.channel_id]
-                    digest.update(b"%d\0%s\0" % (len(record.data), topic.encode()))
-                    digest.update(record.data)
-                    skip = len(log.trials) < decode_from and topic != END_TOPIC
-                    obj = None if skip else decode(cls, record.data)
-                    if topic == END_TOPIC:
-                        if len(log.trials) < decode_from:
-                            log.trials.append(_counted(pending, obj, fail, log))
-                        else:
-                            log.trials.append(_complete(pending, obj, fail, log))
-                        log.digests.append(digest.hexdigest())
-                        pending, digest = {}, hashlib.sha256()
-                    elif topic in TOPICS or topic in OPTIONAL_TOPICS:
-                        attr = TOPICS.get(topic) or OPTIONAL_TOPICS[topic]
-                        if attr in pending:
-                            raise fail(f"two messages on {topic} in trial {len(log.trials)}")
-                        pending[attr] = obj
-                    else:
-                        raise fail(f"unknown topic {topic!r}")
-            finished = True
-            if footer is not None:
-                if not data_end:  # an unknown record, skipped by the reader, where the data section ends
-                    raise fail("damaged MCAP file: no data-end record before the footer")
-                _check_summary(f, footer, fail)
-    except LogError:
-        raise
-    except FileNotFoundError:
-        raise LogError(f"{path}: log of design {name!r} not found") from None
-    except McapError as exc:
-        if not (truncated and _is_truncation(exc)):
-            raise fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
-    except Exception as exc:  # struct, zlib, zstandard, protobuf and numpy each raise their own types
-        raise fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
+    reader = _LogReader(path, name, decode_from)
+    finished, truncated = reader.read()
+    log = reader.log
     if not log.metadata and not (truncated and not log.trials):
-        raise fail(f"no {METADATA_NAME!r} metadata record: not a log written by this package")
-    if pending or not finished:
-        log.incomplete = "the file ends inside a trial" if pending else "the file ends before its footer"
+        raise reader.fail(f"no {METADATA_NAME!r} metadata record: not a log written by this package")
+    if reader.pending or not finished:
+        log.incomplete = "the file ends inside a trial" if reader.pending else "the file ends before its footer"
     log.decoded_from = min(decode_from, len(log.trials))
     return log
+
+
+class _LogReader:
+    """The state of one :func:`read_log` pass: the records read so far and the trial being gathered."""
+
+    def __init__(self, path: Path, name: str, decode_from: int):
+        self.path, self.name, self.decode_from = path, name, decode_from
+        self.classes = artifact_classes()
+        self.log = DesignLog(path=path, metadata={})
+        self.schemas: dict[int, type[Artifact]] = {}
+        self.channels: dict[int, tuple[str, type[Artifact]]] = {}
+        #: the artifacts of the trial in progress, by attribute of :class:`TrialRecord`
+        self.pending: dict[str, Artifact] = {}
+        self.digest = hashlib.sha256()
+        self.footer: Footer | None = None
+        self.data_end = False
+
+    def fail(self, what: str) -> LogError:
+        """The error for ``what``, naming the file, the design and the last complete trial."""
+        last = len(self.log.trials) - 1 if self.log.trials else None
+        where = f"last complete trial {last}" if last is not None else "no complete trial"
+        return LogError(f"{self.path}: design {self.name!r}: {what} ({where})")
+
+    def read(self) -> tuple[bool, bool]:
+        """Read the file's whole records: ``(finished, truncated)``; raises :class:`LogError` for any damage."""
+        finished = False
+        try:
+            with open(self.path, "rb") as f:
+                cut, truncated = _whole_records(f)
+                if truncated and _ends_like_a_finished_file(f):
+                    raise self.fail("damaged MCAP file: a record's length runs past the end of the data")
+                f.seek(0)
+                stream = io.BufferedReader(_Prefix(f, cut))
+                for record in StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records:
+                    self.take(record)
+                finished = True
+                self.check_footer(f)
+        except LogError:
+            raise
+        except FileNotFoundError:
+            raise LogError(f"{self.path}: log of design {self.name!r} not found") from None
+        except McapError as exc:
+            if not (truncated and _is_truncation(exc)):
+                raise self.fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
+        except Exception as exc:  # struct, zlib, zstandard, protobuf and numpy each raise their own types
+            raise self.fail(f"damaged MCAP file: {type(exc).__name__}: {exc}") from None
+        return finished, truncated
+
+    def take(self, record) -> None:
+        """Take one MCAP record into account (records of other kinds and other metadata are skipped)."""
+        if isinstance(record, Footer):
+            self.footer = record
+        elif isinstance(record, DataEnd):
+            if record.data_section_crc == 0:
+                raise self.fail("the data section has no checksum (not written by this package)")
+            self.data_end = True
+        elif isinstance(record, Schema):
+            if record.encoding != SchemaEncoding.Protobuf or record.name not in self.classes:
+                raise self.fail(f"unknown schema {record.name!r} (encoding {record.encoding!r})")
+            self.schemas[record.id] = self.classes[record.name]
+        elif isinstance(record, Channel):
+            if record.schema_id not in self.schemas:
+                raise self.fail(f"channel {record.topic!r} refers to an unknown schema")
+            self.channels[record.id] = (record.topic, self.schemas[record.schema_id])
+        elif isinstance(record, Metadata) and record.name == METADATA_NAME:
+            self.take_metadata(record)
+        elif isinstance(record, Message):
+            self.take_message(record)
+
+    def take_metadata(self, record: Metadata) -> None:
+        """Check the package's metadata record (the only one, this format version, its CRC) and keep it."""
+        if self.log.metadata:
+            raise self.fail(f"a second {METADATA_NAME!r} metadata record")
+        meta = dict(record.metadata)
+        version = meta.get("format_version")
+        if version != str(LOG_FORMAT_VERSION):
+            raise self.fail(
+                f"log format version {version!r}, this package reads version {LOG_FORMAT_VERSION}"
+                " (written by another version of poilc-pipeline)"
+            )
+        if meta.get(METADATA_CRC) != metadata_crc(meta):
+            raise self.fail(f"checksum mismatch in the {METADATA_NAME!r} metadata record")
+        self.log.metadata = meta
+
+    def take_message(self, record: Message) -> None:
+        """Add a message to the trial in progress and its digest (decoded from ``decode_from`` on)."""
+        if record.channel_id not in self.channels:
+            raise self.fail("message on an unknown channel")
+        topic, cls = self.channels[record.channel_id]
+        self.digest.update(b"%d\0%s\0" % (len(record.data), topic.encode()))
+        self.digest.update(record.data)
+        skip = len(self.log.trials) < self.decode_from and topic != END_TOPIC
+        obj = None if skip else decode(cls, record.data)
+        if topic == END_TOPIC:
+            self.end_trial(obj)
+        elif topic in TOPICS or topic in OPTIONAL_TOPICS:
+            attr = TOPICS.get(topic) or OPTIONAL_TOPICS[topic]
+            if attr in self.pending:
+                raise self.fail(f"two messages on {topic} in trial {len(self.log.trials)}")
+            self.pending[attr] = obj
+        else:
+            raise self.fail(f"unknown topic {topic!r}")
+
+    def end_trial(self, end: TrialEnd) -> None:
+        """Check the trial in progress against its end marker, append it and its digest, and start the next."""
+        log = self.log
+        if len(log.trials) < self.decode_from:
+            log.trials.append(_counted(self.pending, end, self.fail, log))
+        else:
+            log.trials.append(_complete(self.pending, end, self.fail, log))
+        log.digests.append(self.digest.hexdigest())
+        self.pending, self.digest = {}, hashlib.sha256()
+
+    def check_footer(self, f) -> None:
+        """In a finished file: a data-end record came before the footer, and the summary's CRC is right."""
+        if self.footer is not None:
+            if not self.data_end:  # an unknown record, skipped by the reader, where the data section ends
+                raise self.fail("damaged MCAP file: no data-end record before the footer")
+            _check_summary(f, self.footer, self.fail)
 
 
 def _is_truncation(exc: McapError) -> bool:
