@@ -87,20 +87,52 @@ def _names(prefix: str, count: int) -> list[str]:
 
 def read_csv(path: Path, dims: Dims) -> Measurement:
     """A measured trial in CSV (see the module docstring)."""
+    data = _read_csv_bytes(path)
+    sha = hashlib.sha256(data).hexdigest()
+    N, n = dims.N, dims.n
+    rows, lines = _csv_rows(path, data, dims)
+    header = [cell.strip() for cell in rows[0]]
+    y_names, x_names, u_names, has_u = _csv_columns(path, header, dims)
+    body, lines = rows[1:], lines[1:]
+    if len(body) != N + 1:
+        count = f"more than {N + 1}" if len(body) > N + 1 else len(body)
+        raise MeasurementError(f"{path}: {count} samples; expected {N + 1} rows (t = 0 .. {N}, N = {N})")
+    col = {name: j for j, name in enumerate(header)}
+    values = _csv_values(path, header, body, lines, N, u_names)
+    t = values[:, col["t"]]
+    if not np.array_equal(t, np.arange(N + 1)):
+        bad = int(np.flatnonzero(t != np.arange(N + 1))[0])
+        raise MeasurementError(
+            f"{path}: row {lines[bad]}: t = {t[bad]:g}; expected the sample indices t = 0, 1, .., {N} in order"
+        )
+    y = values[:, [col[c] for c in y_names]]
+    x = values[:, [col[c] for c in x_names]] if n else np.zeros((N + 1, 0))
+    u = values[:N, [col[c] for c in u_names]] if has_u else None
+    return Measurement(
+        y=y, x=x, u=u, path=path.resolve(), sha256=sha, format="csv", t_start=0.0, t_end=N * dims.dt, messages=N + 1
+    )
+
+
+def _read_csv_bytes(path: Path) -> bytes:
+    """The bytes of the file at ``path``, refused unless it is a regular file of UTF-8 text."""
     try:
         data = read_regular(path)
     except NotRegularFile as exc:
         raise MeasurementError(f"{path}: {exc.kind}, not a regular file") from None
     except OSError as exc:
         raise MeasurementError(f"{path}: cannot read it ({exc.strerror or exc})") from None
-    sha = hashlib.sha256(data).hexdigest()
     try:
         data.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise MeasurementError(f"{path}: not a CSV file (not UTF-8 text)") from None
     if b"\0" in data:
         raise MeasurementError(f"{path}: not a CSV file (binary data)")
-    N, n, l, m = dims.N, dims.n, dims.l, dims.m  # noqa: E741
+    return data
+
+
+def _csv_rows(path: Path, data: bytes, dims: Dims) -> tuple[list[list[str]], list[int]]:
+    """The non-blank rows (at least the header) of the CSV ``data`` and their line numbers, no more than ``N + 3``."""
+    N = dims.N
     # the non-blank rows with their line numbers in the file (blank lines skipped), decoded as they
     # are read and read no further than one row too many; lines end in \n, \r\n or \r
     reader = csv.reader(io.TextIOWrapper(io.BytesIO(data), encoding="utf-8-sig", newline=""))
@@ -117,7 +149,12 @@ def read_csv(path: Path, dims: Dims) -> Measurement:
         raise MeasurementError(f"{path}: not a CSV file this package reads (line {reader.line_num}: {exc})") from None
     if not rows:
         raise MeasurementError(f"{path}: empty; expected a header and {dims.N + 1} rows (t = 0 .. {dims.N})")
-    header = [cell.strip() for cell in rows[0]]
+    return rows, lines
+
+
+def _csv_columns(path: Path, header: list[str], dims: Dims) -> tuple[list[str], list[str], list[str], list[str]]:
+    """The columns of ``dims`` (outputs, states, inputs) and the input columns ``header`` has; refuses a bad header."""
+    n, l, m = dims.n, dims.l, dims.m  # noqa: E741
     y_names, x_names, u_names = _names("y", m), [f"x{i}" for i in range(1, n + 1)], _names("u", l)
     allowed = ["t", *y_names, *x_names, *u_names]
     for i, name in enumerate(header):
@@ -140,13 +177,15 @@ def read_csv(path: Path, dims: Dims) -> Measurement:
         raise MeasurementError(
             f"{path}: the applied input has columns {', '.join(has_u)}; expected all of {', '.join(u_names)} or none"
         )
-    body, lines = rows[1:], lines[1:]
-    if len(body) != N + 1:
-        count = f"more than {N + 1}" if len(body) > N + 1 else len(body)
-        raise MeasurementError(f"{path}: {count} samples; expected {N + 1} rows (t = 0 .. {N}, N = {N})")
-    col = {name: j for j, name in enumerate(header)}
+    return y_names, x_names, u_names, has_u
+
+
+def _csv_values(
+    path: Path, header: list[str], body: list[list[str]], lines: list[int], N: int, u_names: list[str]
+) -> np.ndarray:
+    """The ``N + 1`` rows of ``body`` as numbers: each cell finite, but the last row's inputs, empty (left NaN)."""
     values = np.full((N + 1, len(header)), np.nan)
-    for i, (row, line) in enumerate(zip(body, lines)):
+    for i, (row, line) in enumerate(zip(body, lines, strict=True)):
         if len(row) != len(header):
             raise MeasurementError(f"{path}: row {line} has {len(row)} fields, the header {len(header)}")
         for j, cell in enumerate(row):
@@ -161,24 +200,16 @@ def read_csv(path: Path, dims: Dims) -> Measurement:
                     f"{path}: row {line} (t = {N}), column {header[j]!r}: the applied input has "
                     f"samples t = 0 .. {N - 1}; leave the last row's empty"
                 )
-            try:
-                v = float(cell)
-            except ValueError:
-                raise MeasurementError(
-                    f"{path}: row {line}, column {header[j]!r}: {cell[:40]!r} is not a number"
-                ) from None
-            if not np.isfinite(v):
-                raise MeasurementError(f"{path}: row {line}, column {header[j]!r}: {cell!r} is not finite")
-            values[i, j] = v
-    t = values[:, col["t"]]
-    if not np.array_equal(t, np.arange(N + 1)):
-        bad = int(np.flatnonzero(t != np.arange(N + 1))[0])
-        raise MeasurementError(
-            f"{path}: row {lines[bad]}: t = {t[bad]:g}; expected the sample indices t = 0, 1, .., {N} in order"
-        )
-    y = values[:, [col[c] for c in y_names]]
-    x = values[:, [col[c] for c in x_names]] if n else np.zeros((N + 1, 0))
-    u = values[:N, [col[c] for c in u_names]] if has_u else None
-    return Measurement(
-        y=y, x=x, u=u, path=path.resolve(), sha256=sha, format="csv", t_start=0.0, t_end=N * dims.dt, messages=N + 1
-    )
+            values[i, j] = _csv_number(path, line, header[j], cell)
+    return values
+
+
+def _csv_number(path: Path, line: int, column: str, cell: str) -> float:
+    """The number in a cell (stripped), refused unless it is a finite number."""
+    try:
+        v = float(cell)
+    except ValueError:
+        raise MeasurementError(f"{path}: row {line}, column {column!r}: {cell[:40]!r} is not a number") from None
+    if not np.isfinite(v):
+        raise MeasurementError(f"{path}: row {line}, column {column!r}: {cell!r} is not finite")
+    return v
