@@ -716,3 +716,75 @@ def test_emulator_noise_jitter_and_refusals(tmp_path, emulator, capsys):
     assert not (campaign / "inside").exists()
     assert emulator.main([str(campaign), "--message", "joint_state"]) == 2
     assert "measurement.y.field 'data'" in capsys.readouterr().err
+
+
+# --- what a message the reader cannot use says (each check of the message loop) ---------------------
+
+
+def raw_bag(path: Path, definition: bytes, messages, name: str = MULTIARRAY) -> Path:
+    """An MCAP of ``messages`` (``(topic, log time ns, CDR bytes)``) with one message definition for all."""
+    from mcap.writer import Writer as McapWriter
+
+    with open(path, "wb") as f:
+        writer = McapWriter(f)
+        writer.start("ros2", "test")
+        schema = writer.register_schema(name, "ros2msg", definition)
+        ids: dict[str, int] = {}
+        for topic, stamp, data in messages:
+            if topic not in ids:
+                ids[topic] = writer.register_channel(topic, "cdr", schema)
+            writer.add_message(ids[topic], stamp, data, stamp)
+        writer.finish()
+    return path
+
+
+def cdr(definition: str, name: str, **values) -> bytes:
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    return serialize_dynamic(name, definition)[name](values)
+
+
+def test_messages_the_reader_cannot_use(tmp_path, trial, monkeypatch):
+    multiarray_definition = STORE.generate_msgdef(MULTIARRAY, ros_version=2)[0]
+    y_only = spec(x=None, u=None, start="time", start_time=T0 / NS)
+    dims = Dims(N, 0, l, m, DT)
+    ok = cdr(multiarray_definition, MULTIARRAY, layout={"dim": [], "data_offset": 0}, data=[1.0])
+    path = raw_bag(tmp_path / "definition.mcap", b"uint8[ data", [("/rig/y", T0, ok)])
+    message = refused(path, "^", dims, y_only)
+    assert message == (
+        f"{path}: the message definition of '/rig/y' ({MULTIARRAY}) cannot be parsed ('uint8[' is an invalid"
+        " message name. It should have the pattern '^[A-Z][A-Za-z0-9]*$')"
+    )
+    path = raw_bag(
+        tmp_path / "cdr.mcap", multiarray_definition.encode(), [("/rig/y", T0, ok), ("/rig/y", T0 + 1, b"\0")]
+    )
+    message = refused(path, "^", dims, y_only)
+    assert message.startswith(
+        f"{path}: message 2 on '/rig/y' (log time 1700000000.000000001 s) cannot be decoded as {MULTIARRAY} ("
+    ), message
+    path = raw_bag(tmp_path / "late.mcap", multiarray_definition.encode(), [("/rig/y", 2**63 + 5, ok)])
+    assert refused(path, "^", dims, y_only) == (
+        f"{path}: message 1 on '/rig/y' (log time 9223372036.854775813 s) has the time {2**63 + 5} ns, beyond what a "
+        "stamp holds"
+    )
+    header = "int32 header\nfloat64[] data\n"  # a field named header that is no Header
+    path = raw_bag(
+        tmp_path / "header.mcap",
+        header.encode(),
+        [("/rig/y", T0, cdr(header, "x/msg/H", header=1, data=[1.0]))],
+        "x/msg/H",
+    )
+    assert refused(path, "^", dims, y_only) == (
+        f"{path}: message 1 on '/rig/y' (log time 1700000000.000000000 s) has no header.stamp (sec, nanosec)"
+    )
+    two = cdr(multiarray_definition, MULTIARRAY, layout={"dim": [], "data_offset": 0}, data=[1.0, 2.0])
+    path = raw_bag(tmp_path / "wide.mcap", multiarray_definition.encode(), [("/rig/y", T0, two)])
+    assert refused(path, "^", dims, y_only) == (
+        f"{path}: measurement.y.field 'data' on '/rig/y' gives 2 numbers per message; the campaign declares "
+        "plant.m = 1 output (select them with an index or a slice, e.g. data[0:1])"
+    )
+    path = raw_bag(tmp_path / "none.mcap", multiarray_definition.encode(), [("/rig/y", T0, ok)])
+    from mcap_ros2.decoder import DecoderFactory
+
+    monkeypatch.setattr(DecoderFactory, "decoder_for", lambda self, encoding, schema: None)
+    assert refused(path, "^", dims, y_only) == f"{path}: the messages of '/rig/y' cannot be decoded as ROS 2 messages"
