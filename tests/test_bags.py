@@ -788,3 +788,42 @@ def test_messages_the_reader_cannot_use(tmp_path, trial, monkeypatch):
 
     monkeypatch.setattr(DecoderFactory, "decoder_for", lambda self, encoding, schema: None)
     assert refused(path, "^", dims, y_only) == f"{path}: the messages of '/rig/y' cannot be decoded as ROS 2 messages"
+
+
+def test_emulator_refuses_bag_settings_it_cannot_write(emulator):
+    y, x, u = np.zeros((N + 1, 1)), np.zeros((N + 1, 2)), np.zeros((N, 1))
+    data = {"topic": "/rig/y", "field": "data"}
+    refusals = {
+        "the campaign has no measurement.y: a bag needs it (start the campaign with --set measurement.y.topic=/rig/y "
+        "--set measurement.y.field=data, and likewise measurement.x and measurement.u), or write --format csv": (
+            {"y": None},
+            x,
+            "multiarray",
+        ),
+        "the campaign measures states (plant.n > 0) but has no measurement.x (topic and field)": (
+            {"y": data},
+            x,
+            "multiarray",
+        ),
+        "measurement.start: input needs measurement.u (the applied input's topic and field)": (
+            {"y": data, "start": "input"},
+            None,
+            "multiarray",
+        ),
+        "measurement.clock: header needs messages with a header: use --message joint_state": (
+            {"y": data, "clock": "header"},
+            None,
+            "multiarray",
+        ),
+        "measurement.u.topic '/rig/y' is also the topic of y or x; the emulator publishes the applied input on a topic "
+        "of its own": ({"y": data, "u": data}, None, "multiarray"),
+    }
+    for message, (measurement, states, kind) in refusals.items():
+        params = {"plant": {"dt": DT}, "measurement": measurement}
+        with pytest.raises(emulator.RigError) as exc:
+            emulator.bag_messages(params, 0, y, states, u, kind, 0.0, np.random.default_rng(0))
+        assert str(exc.value) == message
+    params = {"plant": {"dt": DT}, "measurement": {"y": data, "u": {"topic": "/rig/u", "field": "data"}}}
+    out = emulator.bag_messages(params, 1, y + 1, None, u + 2, "multiarray", 0.0, np.random.default_rng(0))
+    assert len(out) == (N + 1 + 2 * 3) + N and [t for t, _, _ in out] == sorted(t for t, _, _ in out)
+    assert out[0] == (1_700_003_600 * NS - 3 * DT_NS, "/rig/y", {"data": [1.0]})
