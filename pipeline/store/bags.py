@@ -478,70 +478,92 @@ def _read_messages(
         at = f"message {number} on {topic!r} (log time {seconds(message.log_time)})"
         decoder = decoders.get(channel.id)
         if decoder is None:
-            try:
-                decoder = factory.decoder_for(channel.message_encoding, schema)
-            except Exception as exc:
-                raise MeasurementError(
-                    f"{where}: the message definition of {topic!r} ({schema.name}) cannot be "
-                    f"parsed ({' '.join(str(exc).split())[:120]})"
-                ) from None
-            if decoder is None:
-                raise MeasurementError(f"{where}: the messages of {topic!r} cannot be decoded as ROS 2 messages")
-            decoders[channel.id] = decoder
-        data = message.data
-        try:
-            if data[:4] == ZSTD_MAGIC:  # rosbag2's per-message compression
-                import zstandard
-
-                data = zstandard.ZstdDecompressor().decompressobj().decompress(data)
-            decoded = decoder(data)
-        except Exception as exc:
-            raise MeasurementError(
-                f"{where}: {at} cannot be decoded as {schema.name} "
-                f"({' '.join(str(exc).split())[:120] or type(exc).__name__})"
-            ) from None
-        use = clocks.get(topic)
-        if use is None:  # decided on the topic's first message
-            has_header = "header" in _fields(decoded)
-            if clock == "header" and not has_header:
-                raise MeasurementError(
-                    f"{where}: topic {topic!r} ({schema.name}) has no header to take the stamp "
-                    f"from (measurement.clock: header); set measurement.clock: log or auto"
-                )
-            use = clocks[topic] = "log" if clock == "log" or not has_header else "header"
-        if use == "header":
-            try:
-                stamp = decoded.header.stamp
-                t = int(stamp.sec) * NS + int(stamp.nanosec)
-            except (AttributeError, TypeError, ValueError):
-                raise MeasurementError(f"{where}: {at} has no header.stamp (sec, nanosec)") from None
-        else:
-            t = int(message.log_time)
-        if not -INT64_MAX <= t <= INT64_MAX:
-            raise MeasurementError(f"{where}: {at} has the time {t} ns, beyond what a stamp holds")
+            decoder = decoders[channel.id] = _decoder(where, factory, channel, schema)
+        decoded = _decode(where, at, decoder, schema, message.data)
+        t = _stamp(where, at, decoded, message, schema, topic, clock, clocks)
         for source in by_topic[topic]:
-            try:
-                values = extract(decoded, source.steps, source.field)
-            except _FieldError as exc:
-                raise MeasurementError(
-                    f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r}: {exc}"
-                ) from None
-            if len(values) != source.channels:
-                got = f"{len(values)} number{'s' if len(values) != 1 else ''}"
-                if source.values:
-                    raise MeasurementError(
-                        f"{where}: measurement.{source.name}.field {source.field!r}: {at} gives "
-                        f"{got}, the earlier messages {len(source.values[0])}"
-                    )
-                hint = (
-                    f" (select them with an index or a slice, e.g. {source.steps[-1].name}[0:{source.channels}])"
-                    if len(values) > source.channels and source.steps[-1].slice is None
-                    else ""
-                )
-                raise MeasurementError(
-                    f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r} gives "
-                    f"{got} per message; the campaign declares {source.what}{hint}"
-                )
-            source.stamps.append(t)
-            source.values.append(values)
+            _take_values(where, at, source, decoded, t)
     return count
+
+
+def _decoder(where: str, factory, channel, schema):
+    """The ROS 2 decoder of ``channel``'s messages, made from its message definition ``schema``."""
+    topic = channel.topic
+    try:
+        decoder = factory.decoder_for(channel.message_encoding, schema)
+    except Exception as exc:
+        raise MeasurementError(
+            f"{where}: the message definition of {topic!r} ({schema.name}) cannot be "
+            f"parsed ({' '.join(str(exc).split())[:120]})"
+        ) from None
+    if decoder is None:
+        raise MeasurementError(f"{where}: the messages of {topic!r} cannot be decoded as ROS 2 messages")
+    return decoder
+
+
+def _decode(where: str, at: str, decoder, schema, data: bytes):
+    """The message ``data`` decoded (decompressed first when rosbag2 compressed it alone)."""
+    try:
+        if data[:4] == ZSTD_MAGIC:  # rosbag2's per-message compression
+            import zstandard
+
+            data = zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        return decoder(data)
+    except Exception as exc:
+        raise MeasurementError(
+            f"{where}: {at} cannot be decoded as {schema.name} "
+            f"({' '.join(str(exc).split())[:120] or type(exc).__name__})"
+        ) from None
+
+
+def _stamp(where: str, at: str, decoded, message, schema, topic: str, clock: str, clocks: dict[str, str]) -> int:
+    """The message's time in ns, by the clock ``clocks`` holds for its topic (decided on its first message)."""
+    use = clocks.get(topic)
+    if use is None:  # decided on the topic's first message
+        has_header = "header" in _fields(decoded)
+        if clock == "header" and not has_header:
+            raise MeasurementError(
+                f"{where}: topic {topic!r} ({schema.name}) has no header to take the stamp "
+                f"from (measurement.clock: header); set measurement.clock: log or auto"
+            )
+        use = clocks[topic] = "log" if clock == "log" or not has_header else "header"
+    if use == "header":
+        try:
+            stamp = decoded.header.stamp
+            t = int(stamp.sec) * NS + int(stamp.nanosec)
+        except (AttributeError, TypeError, ValueError):
+            raise MeasurementError(f"{where}: {at} has no header.stamp (sec, nanosec)") from None
+    else:
+        t = int(message.log_time)
+    if not -INT64_MAX <= t <= INT64_MAX:
+        raise MeasurementError(f"{where}: {at} has the time {t} ns, beyond what a stamp holds")
+    return t
+
+
+def _take_values(where: str, at: str, source: _Source, decoded, t: int) -> None:
+    """Append the numbers ``source`` reads from the decoded message, stamped ``t``, to its stamps and values."""
+    topic = source.topic
+    try:
+        values = extract(decoded, source.steps, source.field)
+    except _FieldError as exc:
+        raise MeasurementError(
+            f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r}: {exc}"
+        ) from None
+    if len(values) != source.channels:
+        got = f"{len(values)} number{'s' if len(values) != 1 else ''}"
+        if source.values:
+            raise MeasurementError(
+                f"{where}: measurement.{source.name}.field {source.field!r}: {at} gives "
+                f"{got}, the earlier messages {len(source.values[0])}"
+            )
+        hint = (
+            f" (select them with an index or a slice, e.g. {source.steps[-1].name}[0:{source.channels}])"
+            if len(values) > source.channels and source.steps[-1].slice is None
+            else ""
+        )
+        raise MeasurementError(
+            f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r} gives "
+            f"{got} per message; the campaign declares {source.what}{hint}"
+        )
+    source.stamps.append(t)
+    source.values.append(values)
