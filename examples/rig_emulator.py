@@ -249,19 +249,8 @@ def _placement(name: str, field: str, count: int, message: str) -> tuple[str, in
     return step.name, 0
 
 
-def bag_messages(
-    params: dict,
-    k: int,
-    y: np.ndarray,
-    x: np.ndarray | None,
-    u: np.ndarray,
-    message: str,
-    jitter: float,
-    rng: np.random.Generator,
-) -> list[tuple[int, str, dict]]:
-    """``(stamp ns, topic, {array field: values})`` of every message of the trial, in time order."""
-    meas = params.get("measurement") or {}
-    N, dt_ns = u.shape[0], seconds_to_ns(params["plant"]["dt"])
+def _check_bag_measurement(meas: dict, x: np.ndarray | None, message: str) -> None:
+    """Refuse a campaign's measurement section that a bag of ``--message`` cannot meet."""
     if meas.get("y") is None:
         raise RigError(
             "the campaign has no measurement.y: a bag needs it (start the campaign with --set "
@@ -274,10 +263,10 @@ def bag_messages(
         raise RigError("measurement.start: input needs measurement.u (the applied input's topic and field)")
     if meas.get("clock") == "header" and message != "joint_state":
         raise RigError("measurement.clock: header needs messages with a header: use --message joint_state")
-    if meas.get("start") == "time":
-        t0 = seconds_to_ns(meas["start_time"])  # sample 0 at start_time
-    else:
-        t0 = EPOCH_NS + k * TRIAL_SPACING_NS
+
+
+def _sampled_topics(meas: dict, y: np.ndarray, x: np.ndarray | None, message: str) -> dict[str, dict]:
+    """``{topic: {(array field, first index): values}}`` of the outputs and states; the input's topic must differ."""
     signals = [("y", meas["y"], y), ("x", meas.get("x"), x)]
     sampled: dict[str, dict] = {}
     for name, source, values in signals:
@@ -291,6 +280,28 @@ def bag_messages(
                 f"measurement.u.topic {meas['u']['topic']!r} is also the topic of y or x; the emulator "
                 f"publishes the applied input on a topic of its own"
             )
+    return sampled
+
+
+def bag_messages(
+    params: dict,
+    k: int,
+    y: np.ndarray,
+    x: np.ndarray | None,
+    u: np.ndarray,
+    message: str,
+    jitter: float,
+    rng: np.random.Generator,
+) -> list[tuple[int, str, dict]]:
+    """``(stamp ns, topic, {array field: values})`` of every message of the trial, in time order."""
+    meas = params.get("measurement") or {}
+    N, dt_ns = u.shape[0], seconds_to_ns(params["plant"]["dt"])
+    _check_bag_measurement(meas, x, message)
+    if meas.get("start") == "time":
+        t0 = seconds_to_ns(meas["start_time"])  # sample 0 at start_time
+    else:
+        t0 = EPOCH_NS + k * TRIAL_SPACING_NS
+    sampled = _sampled_topics(meas, y, x, message)
     out = []
     steps = np.arange(-BEFORE, N + 1 + AFTER)
     for topic, parts in sampled.items():
