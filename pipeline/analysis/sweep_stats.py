@@ -275,7 +275,7 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
             return SweepTables(**frames)
     if why:
         print(
-            f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
+            f"warning: {why[0]}{f' (and {len(why) - 1} more)' if len(why) > 1 else ''}; "
             "rebuilding the sweep tables from its runs",
             file=sys.stderr,
         )

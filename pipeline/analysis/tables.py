@@ -181,7 +181,7 @@ def _rows(name: str, records: list[TrialRecord], start: int) -> list[dict]:
 
 
 def _model_fields(rows: list[dict], records: list[TrialRecord]) -> None:
-    for row, rec in zip(rows, records):
+    for row, rec in zip(rows, records, strict=True):
         for art in (rec.model, rec.gain):
             for field, kind in field_kinds(type(art)).items():
                 if field != "trial" and kind is not np.ndarray:
@@ -634,7 +634,7 @@ def load_tables(run_dir: Path) -> Tables:
             return Tables(**frames)
     if why:
         print(
-            f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
+            f"warning: {why[0]}{f' (and {len(why) - 1} more)' if len(why) > 1 else ''}; "
             "rebuilding the tables from the logs",
             file=sys.stderr,
         )

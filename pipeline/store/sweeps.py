@@ -261,7 +261,7 @@ def owned_sweep_dir(out: Path) -> dict[str, Any]:
         foreign = sorted(set(foreign))
         raise RunDirError(
             f"{out}: holds what a sweep does not write: {', '.join(foreign[:5])}"
-            f"{' and %d more' % (len(foreign) - 5) if len(foreign) > 5 else ''}; refusing to delete anything"
+            f"{f' and {len(foreign) - 5} more' if len(foreign) > 5 else ''}; refusing to delete anything"
         )
     for run in runs:
         run_dir = Path(out) / run
