@@ -80,7 +80,7 @@ def report(run_dir: Path, horizons: list[int]) -> None:
         cols["product_42"], cols["product_50"] = exact["42"].first, exact["50"].first
         r, x0, u0 = log.trials[0].trial.r, log.trials[0].trial.x[0], lifted[0].u
 
-        def verdicts(spans):
+        def verdicts(spans, name=name, K=K, u0=u0, cols=cols, r=r, x0=x0):  # this design's, bound (B023)
             return [(row["check"].split(":")[0], row["holds"]) for row in bc.checks(name, K, u0, cols, spans, r, x0)]
 
         reference = verdicts(exact)
@@ -105,7 +105,7 @@ def report(run_dir: Path, horizons: list[int]) -> None:
                     + ", ".join(
                         f"{c} {'holds' if a else 'fails' if a is False else 'n/a'} -> "
                         f"{'holds' if b else 'fails' if b is False else 'absent'}"
-                        for (c, a), (_, b) in zip(reference, got + [(None, None)] * len(reference))
+                        for (c, a), (_, b) in zip(reference, got + [(None, None)] * len(reference), strict=False)
                         if a != b
                     )
                 )
