@@ -51,7 +51,8 @@ def rmse_summary(frame, trials=SUMMARY_TRIALS) -> str:
     header = f"{'RMSE':<8}" + "".join(f"{'k=' + str(t):>11}" for t in present)
     lines = [header]
     for d in designs:
-        sub = dict(zip(*frame.filter(frame["design"] == d).select("trial", "rmse").to_dict(as_series=False).values()))
+        trial_rmse = frame.filter(frame["design"] == d).select("trial", "rmse").to_dict(as_series=False).values()
+        sub = dict(zip(*trial_rmse, strict=True))
         lines.append(f"{d:<8}" + "".join(f"{sub[t]:>11.3e}" if t in sub else f"{'-':>11}" for t in present))
     return "\n".join(lines)
 
@@ -79,10 +80,10 @@ def run_summary(tables) -> str:
     trials = set(SUMMARY_TRIALS)
     rows = frame.filter(pl.col("trial").is_in(list(trials))).select("design", "trial", *shown).rows()
     widths = [max(len(c), 10) + 2 for c in shown]
-    header = f"{'design':<8}{'trial':>6}" + "".join(f"{c:>{w}}" for c, w in zip(shown, widths))
+    header = f"{'design':<8}{'trial':>6}" + "".join(f"{c:>{w}}" for c, w in zip(shown, widths, strict=True))
     lines = [header]
     for design, trial, *values in rows:
-        cells = "".join(f"{'-':>{w}}" if v is None else f"{v:>{w}.4e}" for v, w in zip(values, widths))
+        cells = "".join(f"{'-':>{w}}" if v is None else f"{v:>{w}.4e}" for v, w in zip(values, widths, strict=True))
         lines.append(f"{design:<8}{trial:>6}{cells}")
     bounds = tables.bounds
     lines.append("")

@@ -479,7 +479,7 @@ def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon:
 
 def _best(values: np.ndarray, js, best: float, best_j: int) -> tuple[float, int]:
     """The larger of ``best`` and ``values``; on a tie the smallest ``j`` (as ``np.argmax`` over all)."""
-    for value, j in zip(values, js):
+    for value, j in zip(values, js, strict=True):
         if value > best or (value == best and j < best_j):
             best, best_j = float(value), int(j)
     return best, best_j

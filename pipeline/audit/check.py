@@ -517,7 +517,7 @@ def compare_runs(a: Path, b: Path) -> list[Finding]:
         diff = next(
             (
                 (k, attr)
-                for k, (ra, rb) in enumerate(zip(ta, tb))
+                for k, (ra, rb) in enumerate(zip(ta, tb, strict=False))
                 for attr in (*TOPICS.values(), *OPTIONAL_TOPICS.values())
                 if getattr(ra, attr) != getattr(rb, attr)
             ),

@@ -158,7 +158,7 @@ def plan_sweep(
     base_params = {k: v for k, v in base.model_dump(mode="json", by_alias=True).items() if k not in OWN_KEYS}
     spec = {"params_source": source, "params": base_params, "grid": grid, "root_seed": base.seed}
     plan = Plan(out=Path(out), spec=spec, seeds=seeds)
-    points = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())] if grid else [{}]
+    points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] if grid else [{}]
     labels = [point_label(p) for p in points]
     twice = sorted({label for label in labels if labels.count(label) > 1})
     if twice:
@@ -168,7 +168,7 @@ def plan_sweep(
         raise ConfigError(
             f"grid: the directory name {long[0][:60]!r}... is longer than {MAX_LABEL} bytes; use fewer or shorter values"
         )
-    for point, label in zip(points, labels):
+    for point, label in zip(points, labels, strict=True):
         assignments = [_assignment(k, v) for k, v in point.items()]
         for i in range(seeds):
             name = f"{label}/seed-{i:04d}" if label else f"seed-{i:04d}"

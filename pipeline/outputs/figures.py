@@ -162,7 +162,7 @@ def fig_trials(samples: pl.DataFrame, column: str, *, reference: bool) -> Figure
     number = 2 if column == "y" else 3
     fig.suptitle(f"Fig. {number}: POILC {what} for all trials")
     lc = None
-    for ax, ch in zip(axes, channels):
+    for ax, ch in zip(axes, channels, strict=True):
         sub = data.filter(pl.col("channel") == ch)
         tri = sub.get_column("trial").to_numpy()
         t = sub.get_column("t").to_numpy().astype(float)
@@ -170,7 +170,7 @@ def fig_trials(samples: pl.DataFrame, column: str, *, reference: bool) -> Figure
         v = np.where(np.isfinite(v), v, np.nan)
         starts = np.flatnonzero(np.r_[True, tri[1:] != tri[:-1]])
         ends = np.r_[starts[1:], tri.size]
-        segments = [np.column_stack((t[a:b], v[a:b])) for a, b in zip(starts, ends)]
+        segments = [np.column_stack((t[a:b], v[a:b])) for a, b in zip(starts, ends, strict=True)]
         lc = LineCollection(segments, cmap=TRIAL_CMAP, norm=norm, linewidths=0.9, alpha=0.85)
         lc.set_array(tri[starts].astype(float))
         ax.add_collection(lc, autolim=False)
@@ -286,7 +286,7 @@ def fig_bounds(metrics: pl.DataFrame, bounds: pl.DataFrame | None) -> Figure | N
     # one trial axis for every panel, numbered on the bottom row only (fewer labels to lay out)
     fig, axes = _figure((12.0, 3.0 * len(designs) + 0.8), len(designs), 3, top=0.8, hgap=0.55, sharex=True)
     fig.suptitle("Beyond the paper: bound checks against trial (Remarks 1-2, eqs. 42 and 50)")
-    for i, (row, d) in enumerate(zip(axes, designs)):
+    for i, (row, d) in enumerate(zip(axes, designs, strict=True)):
         frame = _design_frame(metrics, d)
         _panel_contraction(row[0], frame, d)
         _panel_products(row[1], frame, d, _fitted(bounds, d))
@@ -380,7 +380,7 @@ def _fitted(bounds, design: str) -> dict[str, tuple[float, float]]:
     lams = rows.get_column("observed").cast(pl.Float64, strict=False).to_numpy()
     cs = rows.get_column("C").cast(pl.Float64, strict=False).to_numpy()
     for col, check in FITTED_CHECKS.items():
-        for name, lam, c in zip(checks, lams, cs):
+        for name, lam, c in zip(checks, lams, cs, strict=True):
             if name.startswith(check) and np.isfinite(lam) and np.isfinite(c):
                 out[col] = (float(lam), float(c))
                 break
@@ -626,7 +626,7 @@ def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str
     colours = design_colours(chosen)
     ncols = len(points)
     fig, axes = _figure((FIGSIZE[0] * min(ncols, 6) ** 0.8 if ncols > 1 else FIGSIZE[0], FIGSIZE[1]), 1, ncols)
-    for ax, p in zip(axes[0], points):
+    for ax, p in zip(axes[0], points, strict=True):
         drawn = False
         for d in chosen:
             f = frames.get((p, d))
@@ -703,12 +703,12 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
     panels = sorted({t for t in (GRID_EARLY_TRIAL, last) if t <= last})
     fig, axes = _figure((FIGSIZE[0] * 1.6, FIGSIZE[1]), 1, len(panels))
     drawn_any = False
-    for ax, trial in zip(axes[0], panels):
+    for ax, trial in zip(axes[0], panels, strict=True):
         drawn = False
         have: set[float] = set()  # the parameter values some design has a value at
         for d in designs:
             rows = []
-            for x, (point, _) in zip(xs, pairs):
+            for x, (point, _) in zip(xs, pairs, strict=True):
                 f = stats.filter((pl.col("point") == point) & (pl.col("design") == d) & (pl.col("trial") == trial))
                 if f.height:
                     rows.append(
@@ -722,7 +722,7 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
             if not rows:
                 continue
             have.update(r[0] for r in rows)
-            x, med, lo, hi, runs = (np.array(c, dtype=float) for c in zip(*rows))
+            x, med, lo, hi, runs = (np.array(c, dtype=float) for c in zip(*rows, strict=True))
             band = np.isfinite(lo) & np.isfinite(hi) & (lo > 0)
             ax.fill_between(x[band], lo[band], hi[band], color=colours[d], alpha=0.25, linewidth=0)
             ax.plot(

@@ -378,7 +378,7 @@ class _Writer:
                 arrays = [np.asarray(getattr(rec.trial, name), dtype=np.float64) for rec in log.trials]
             arrays = [a.reshape(a.shape[0], -1) for a in arrays]
             channels = max(a.shape[1] for a in arrays)
-            ks = np.concatenate([np.full(a.shape[0], k, dtype=np.int64) for k, a in zip(trials, arrays)])
+            ks = np.concatenate([np.full(a.shape[0], k, dtype=np.int64) for k, a in zip(trials, arrays, strict=True)])
             ts = np.concatenate([np.arange(first, first + a.shape[0], dtype=np.int64) for a in arrays])
             for j in range(channels):
                 parts = (design, "signals", name) if channels == 1 else (design, "signals", name, str(j))
