@@ -28,7 +28,8 @@ import hashlib
 import os
 import re
 import stat
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from pathlib import Path
 
 import numpy as np
@@ -78,8 +79,9 @@ class _Source:
     steps: list[_Step]
     channels: int
     what: str  # "plant.m = 1 output", for messages
-    stamps: list[int] = field(default_factory=list)
-    values: list[list[float]] = field(default_factory=list)
+    # dataclass_field: in the class body, mypy takes ``field`` for the field above
+    stamps: list[int] = dataclass_field(default_factory=list)
+    values: list[list[float]] = dataclass_field(default_factory=list)
 
 
 class _FieldError(Exception):
@@ -148,7 +150,8 @@ def _describe(value) -> str:
 def extract(message, steps: list[_Step], path_text: str) -> list[float]:
     """The numbers the field path ``steps`` selects in the decoded ``message``; raises
     :class:`_FieldError` saying where the path does not fit the message."""
-    obj, done = message, []
+    obj = message
+    done: list[str] = []
     for step in steps:
         names = _fields(obj)
         if not _is_message(obj) or step.name not in names:
@@ -177,6 +180,7 @@ def extract(message, steps: list[_Step], path_text: str) -> list[float]:
                     )
                 obj = obj[step.index]
             else:
+                assert step.slice is not None  # an index or a slice
                 lo, hi = step.slice
                 if (hi if hi is not None else 0) > size or (lo if lo is not None else 0) >= size:
                     raise _FieldError(
@@ -299,7 +303,7 @@ def _sources(where: str, dims: Dims, spec) -> list[_Source]:
 
 
 def _topic_list(channels: dict, schemas: dict, lead: str = "the bag has ") -> str:
-    seen = {}
+    seen: dict[str, str] = {}
     for ch in channels.values():
         schema = schemas.get(ch.schema_id)
         seen.setdefault(ch.topic, schema.name if schema is not None else "no schema")

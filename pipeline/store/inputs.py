@@ -111,7 +111,7 @@ def campaign_input_digests(run_dir: Path, design: str, trial: int) -> tuple[str 
     from pipeline.store.regular import read_regular
 
     path = campaign_input(run_dir, design, trial)
-    out = []
+    out: list[str | None] = []
     for target in (path, path.with_suffix(".npy")):
         try:
             out.append(hashlib.sha256(read_regular(target)).hexdigest())

@@ -29,6 +29,7 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
@@ -44,6 +45,10 @@ from pipeline.errors import LogError
 from pipeline.store.atomic import create_new, temporary_name
 from pipeline.store.schema import artifact_classes, decode, encode, message_class, schema_name
 from stages.artifacts import Artifact, NextInput, Trial, TrialEnd
+
+if TYPE_CHECKING:
+    from stages.measure import Provenance
+    from stages.simulate import Realisation
 
 #: topic -> attribute of :class:`TrialRecord`, in the order a trial writes them
 TOPICS = {"/trial": "trial", "/model": "model", "/gain": "gain", "/input": "input"}
@@ -122,7 +127,9 @@ class LogWriter:
         """Write the trial's messages and its end marker as one chunk, and make it durable."""
         if self._trial is None:
             raise ValueError("end_trial() with no trial in progress")
-        self.write(END_TOPIC, TrialEnd(trial=self._trial, messages=len(self._pending)))
+        # mypy sees no __init__ of an @artifact class until stages.artifacts.artifact is a dataclass_transform
+        marker = TrialEnd(trial=self._trial, messages=len(self._pending))  # type: ignore[call-arg, unused-ignore]
+        self.write(END_TOPIC, marker)
         for i, (topic, cls, data) in enumerate(self._pending):
             time = self._trial * NS_PER_TRIAL + i
             self._writer.add_message(
@@ -210,9 +217,9 @@ class TrialRecord:
     gain: Artifact
     input: NextInput
     #: a measured trial's provenance (:class:`stages.measure.Provenance`); None for a simulated trial
-    measurement: Artifact | None = None
+    measurement: Provenance | None = None
     #: a simulated trial's uncertainty as drawn (:class:`stages.simulate.Realisation`); None when noise-free
-    uncertainty: Artifact | None = None
+    uncertainty: Realisation | None = None
     #: not logged: per-trial analysis columns the restoration of a digest-only gain computed on the
     #: way (:meth:`stages.laws.base.Design.restore`; POILC: norms from its decomposition)
     known: dict = field(default_factory=dict, compare=False)
@@ -435,7 +442,15 @@ def _check_summary(f, footer: Footer, fail) -> None:
         raise fail("checksum mismatch in the summary section")
 
 
-def _complete(pending: dict[str, Artifact], end: TrialEnd, fail, log: DesignLog) -> TrialRecord:
+def _end_marker(obj: Artifact | None) -> TrialEnd:
+    """The artifact :func:`read_log` decoded on :data:`END_TOPIC` (never skipped: not None), as the
+    :class:`TrialEnd` its channel's schema is in a log of this package (the reader does not check it: in
+    another file, the marker's missing ``messages`` fails as a damaged file)."""
+    return cast(TrialEnd, obj)
+
+
+def _complete(pending: dict[str, Artifact], end: Artifact | None, fail, log: DesignLog) -> TrialRecord:
+    end = _end_marker(end)
     missing = [attr for attr in TOPICS.values() if attr not in pending]
     if missing:
         raise fail(f"trial {end.trial} ends without {', '.join(missing)}")
@@ -446,11 +461,21 @@ def _complete(pending: dict[str, Artifact], end: TrialEnd, fail, log: DesignLog)
     expected = len(log.trials)  # every trial before it was checked to be in sequence from 0
     if end.trial != expected:
         raise fail(f"trial {end.trial} found where trial {expected} was expected")
-    return TrialRecord(**pending)
+    # each topic's artifact has the class of its channel's schema, which is the one the writer gives the
+    # topic (the reader does not check it)
+    return TrialRecord(
+        trial=cast(Trial, pending["trial"]),
+        model=pending["model"],
+        gain=pending["gain"],
+        input=cast(NextInput, pending["input"]),
+        measurement=cast("Provenance | None", pending.get("measurement")),
+        uncertainty=cast("Realisation | None", pending.get("uncertainty")),
+    )
 
 
-def _counted(pending: dict, end: TrialEnd, fail, log: DesignLog):
+def _counted(pending: dict, end: Artifact | None, fail, log: DesignLog):
     """A trial read but not decoded: its topics and the end marker's count and index are checked."""
+    end = _end_marker(end)
     missing = [attr for attr in TOPICS.values() if attr not in pending]
     if missing:
         raise fail(f"trial {end.trial} ends without {', '.join(missing)}")

@@ -15,7 +15,7 @@ import os
 import platform
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
 from enum import StrEnum
 from importlib import metadata
@@ -69,7 +69,7 @@ def blas_fingerprint() -> dict[str, Any]:
 
     info: dict[str, Any] = {}
     try:
-        deps = np.show_config(mode="dicts").get("Build Dependencies", {})
+        deps: Mapping[str, Any] = np.show_config(mode="dicts").get("Build Dependencies", {})
         for lib in ("blas", "lapack"):
             d = deps.get(lib, {})
             info[lib] = {k: d.get(k) for k in ("name", "version", "openblas configuration") if d.get(k) is not None}

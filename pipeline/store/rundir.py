@@ -478,7 +478,11 @@ def belongs(log: DesignLog, name: str, manifest: Manifest) -> None:
     (and, when the manifest says the design ended, holds the trials it says)."""
     params = manifest.params
     logged_trials = log.metadata.get("trials")
-    if logged_trials != str(params.get("trials")) and _extension_of(manifest, logged_trials):
+    if (
+        logged_trials is not None
+        and logged_trials != str(params.get("trials"))
+        and _extension_of(manifest, logged_trials)
+    ):
         # a log written before the run was extended (run --resume --set trials=K2), or while it was:
         # the same run's, with the other number of trials
         params = {**params, "trials": int(logged_trials)}

@@ -16,6 +16,7 @@ MCAP reader decodes every message without this package.  Encoding is lossless:
 from __future__ import annotations
 
 from functools import cache
+from typing import cast
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -44,9 +45,14 @@ _pool.Add(_tensor_file())
 Tensor = message_factory.GetMessageClass(_pool.FindMessageTypeByName(f"{PACKAGE}.Tensor"))
 
 
-@cache
 def message_class(cls: type[Artifact]):
     """The protobuf message class of artifact class ``cls`` (built once)."""
+    # a class is hashable; mypy takes the class's hash for its instances' (Artifact.__hash__ = None)
+    return _message_class(cast(type, cls))
+
+
+@cache
+def _message_class(cls: type):
     fd = descriptor_pb2.FileDescriptorProto(
         name=f"poilc/v1/{cls.__name__}.proto", package=PACKAGE, syntax="proto3", dependency=[TENSOR_FILE]
     )

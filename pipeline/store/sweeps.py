@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -172,7 +172,7 @@ def is_sweep(path: Path) -> bool:
     return (Path(path) / SWEEP_FILE).is_file()
 
 
-def sweep_links(out: Path, runs: list[str] = ()) -> list[str]:
+def sweep_links(out: Path, runs: Sequence[str] = ()) -> list[str]:
     """Our names in the sweep directory ``out`` that are symbolic links or of the wrong kind: the record,
     the statistics tables, ``figures/`` and its figures, the lock, and each run's directory (and its
     grid point's) named in ``runs``."""
@@ -202,7 +202,7 @@ def sweep_links(out: Path, runs: list[str] = ()) -> list[str]:
     return sorted(set(wrong))
 
 
-def refuse_sweep_links(out: Path, runs: list[str] = ()) -> None:
+def refuse_sweep_links(out: Path, runs: Sequence[str] = ()) -> None:
     """Raise :class:`RunDirError` when a name of ours in the sweep directory is a link or of the wrong kind
     (nothing of a sweep is written through a link: a run directory that is one would put a run outside)."""
     wrong = sweep_links(out, runs)
