@@ -95,12 +95,24 @@ class TrialMatrices:
     known: dict = field(default_factory=dict)
 
 
+def _model(t: TrialMatrices) -> np.ndarray:
+    """``G_k`` of a trial that has a model (the callers pick those trials)."""
+    assert t.G is not None, "a trial without a model has no G_k"
+    return t.G
+
+
+def _jacobian(t: TrialMatrices) -> np.ndarray:
+    """``J_k`` of a simulated trial (the plant's columns are computed only when every trial has it)."""
+    assert t.J is not None, "a measured trial has no plant Jacobian J_k"
+    return t.J
+
+
 #: the per-trial columns a design may give from its own decomposition (:attr:`TrialMatrices.known`)
 KNOWN_COLUMNS = ("norm_G", "norm_L")
 
 
 def _norms_into(
-    out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], ks: list[int], column: str, matrix
+    out: dict[str, np.ndarray], trials: Sequence[TrialMatrices], ks: Sequence[int], column: str, matrix
 ) -> None:
     """``out[column][k] = ||matrix(trials[k])||`` for the trials ``ks``: the value a decomposition of
     the design's already gave (:attr:`TrialMatrices.known`, large matrices only), else computed."""
@@ -154,7 +166,7 @@ def per_trial(
         M42, M50 = contraction_matrices(trials)
     with_model = [k for k, t in enumerate(trials) if t.G is not None]
     if with_model:
-        out["model_error_jacobian"][with_model] = _norms([trials[k].J - trials[k].G for k in with_model])
+        out["model_error_jacobian"][with_model] = _norms([_jacobian(trials[k]) - _model(trials[k]) for k in with_model])
     out["contraction_plant_input"][:] = _norms(M42)
     out["contraction_plant"][:] = out["contraction_plant_input"] if M50 is M42 else _norms(M50)
     out["norm_J"][:] = _norms([t.J for t in trials])
@@ -167,13 +179,13 @@ def _model_contraction(out: dict[str, np.ndarray], trials: Sequence[TrialMatrice
     """``contraction_model`` and ``contraction_model_rho``, ``||I - G_k L_k||`` and its spectral radius:
     batched for small matrices, one matrix at a time (:func:`norm_and_radius`) for large ones."""
     first = trials[with_model[0]]
-    if first.G.shape[0] <= DENSE_MAX:
-        M = [identity_minus(trials[k].G, trials[k].L) for k in with_model]
-        out["contraction_model"][with_model] = _norms(M)
-        out["contraction_model_rho"][with_model] = _radii(M)
+    if _model(first).shape[0] <= DENSE_MAX:
+        stack = [identity_minus(_model(trials[k]), trials[k].L) for k in with_model]
+        out["contraction_model"][with_model] = _norms(stack)
+        out["contraction_model_rho"][with_model] = _radii(stack)
         return
     for k in with_model:
-        M = identity_minus(trials[k].G, trials[k].L)
+        M = identity_minus(_model(trials[k]), trials[k].L)
         out["contraction_model"][k], out["contraction_model_rho"][k] = (
             norm_and_radius(M) if np.all(np.isfinite(M)) else (np.nan, np.nan)
         )
@@ -263,9 +275,9 @@ def _radii(stack: list[np.ndarray]) -> np.ndarray:
 def contraction_matrices(trials: Sequence[TrialMatrices]) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """``I - L_k J_k`` (condition 42) and ``I - J_k L_k`` (condition 50) of every trial; the same
     list twice when ``L_k J_k = J_k L_k`` on every trial (P-type's ``L = alpha I``)."""
-    M42 = [identity_minus(t.L, t.J) for t in trials]
+    M42 = [identity_minus(t.L, _jacobian(t)) for t in trials]
     same = all(t.L.shape[0] == t.L.shape[1] and _is_scaled_identity(t.L) for t in trials)
-    return M42, (M42 if same else [identity_minus(t.J, t.L) for t in trials])
+    return M42, (M42 if same else [identity_minus(_jacobian(t), t.L) for t in trials])
 
 
 def products(
@@ -370,7 +382,7 @@ def _sup_e(C2: float, lam2: float, beta_e0: float, Y: float, K: int) -> float:
 def checks(
     design: str,
     K: int,
-    u0: np.ndarray | None,
+    u0: np.ndarray,
     cols: dict[str, np.ndarray],
     spans: dict[str, SpanNorms],
     r: np.ndarray,

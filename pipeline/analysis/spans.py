@@ -278,7 +278,9 @@ def _nan_spans(K: int, horizon: int | None = None) -> SpanNorms:
     )
 
 
-def span_norms(M: Sequence[np.ndarray], horizon: int | None = None, single: np.ndarray | None = None) -> SpanNorms:
+def span_norms(
+    M: Sequence[np.ndarray] | np.ndarray, horizon: int | None = None, single: np.ndarray | None = None
+) -> SpanNorms:
     """Exact spectral norms of the first products and the worst product of every span up to the horizon.
 
     The products of up to ``horizon`` trials (all ``K (K+1) / 2`` when ``horizon`` is None or at
@@ -399,7 +401,7 @@ def chain_bound(groups: np.ndarray, K: int, n: int) -> np.ndarray:
         return np.exp(log_b[0, H + 1 :])
 
 
-def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray], start: int, horizon: int | None) -> SpanNorms:
+def extend_spans(spans: SpanNorms, M: Sequence[np.ndarray] | np.ndarray, start: int, horizon: int | None) -> SpanNorms:
     """The spans of ``K2`` trials from those of the first ``K`` (``spans``, with its ``running``
     product and ``groups``) and the matrices ``M[i] = M_{start + i}`` of trials ``start .. K2 - 1``,
     where ``start <= max(0, K - H + 1)`` (the last ``H - 1`` old trials and every new one): bit for
@@ -506,6 +508,7 @@ def _span_norms_by_chain(M, H: int, S: int, single: np.ndarray | None = None) ->
             fro = float(frobenius(P))
             groups[j // S, h] = max(groups[j // S, h], fro)
             if h == 0 and known:
+                assert single is not None  # known: single holds a norm per matrix
                 value = float(single[j])
             elif j and worst[h] > 0 and (fro < worst[h] * keep or certified_below([_gram(P / worst[h])], 1.0)[0]):
                 continue
