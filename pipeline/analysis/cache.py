@@ -124,7 +124,8 @@ def save(run_dir: Path, state: DesignState) -> None:
         if s.groups is not None:
             arrays[f"groups_{label}"] = s.groups
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
+    # mypy matches **arrays against the flag allow_pickle too (no key of arrays is that name)
+    np.savez_compressed(buffer, **arrays)  # type: ignore[arg-type]
     path = cache_path(run_dir, state.design)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:

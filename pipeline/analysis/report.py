@@ -4,7 +4,7 @@ a sweep's summary, and the order in which designs are shown."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -127,7 +127,8 @@ def sweep_summary(tables: SweepTables, trials=(0, 5, 10, 20, 50, 99)) -> str:
                     if r is None or r["rmse_median"] is None
                     else f"{r['rmse_median']:.3e} [{r['rmse_q25']:.2e}, {r['rmse_q75']:.2e}]"
                 )
-            lines.append(f"{design} ({int(sub['runs'].max())} runs)".ljust(24) + "".join(f"{c:>32}" for c in cells))
+            runs = cast(int, sub["runs"].max())  # the design has rows: a number
+            lines.append(f"{design} ({int(runs)} runs)".ljust(24) + "".join(f"{c:>32}" for c in cells))
     b = tables.bounds
     if b.height:
         lines.append("\nbound checks: share of the runs where the hypothesis held")

@@ -36,6 +36,7 @@ too.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -233,6 +234,7 @@ def fresh_state(
             cols, M42, M50, plant = _large_trial_columns(name, records, rule)
         else:
             lifted = lifted_trials(name, records, rule)
+            assert lifted is not None  # the design has the hook and the update its form (checked above)
             plant = all(t.J is not None for t in lifted)
             if plant:
                 M42, M50 = bc.contraction_matrices(lifted)
@@ -313,10 +315,10 @@ def extended_state(state, name: str, records: list, digests: list[str], rule: Up
     else:
         _no_bound_columns(name, rows)
     _model_fields(rows, records[K:])
-    new = _signals(records[K:])
-    if set(new) != set(state.signals):
+    added = _signals(records[K:])
+    if set(added) != set(state.signals):
         return None
-    signals = {k: np.concatenate([state.signals[k], v]) for k, v in new.items()}
+    signals = {k: np.concatenate([state.signals[k], v]) for k, v in added.items()}
     return DesignState(
         design=name,
         horizon=H,
@@ -497,7 +499,7 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
     return result, True
 
 
-def _size(records: list[TrialRecord | None]) -> int:
+def _size(records: Sequence[TrialRecord | None]) -> int:
     """The lifted size ``N * max(l, m)`` of the trials (0 with none decoded)."""
     from pipeline.cores import trial_lifted_size
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -641,7 +641,7 @@ def fig_sweep(stats: pl.DataFrame, metric: str, designs, title: str, ylabel: str
             band = ok & np.isfinite(lo) & np.isfinite(hi) & (lo > 0)
             if not ok.any():
                 continue
-            runs = int(f.get_column("runs").max())
+            runs = int(cast(int, f.get_column("runs").max()))  # f has rows: a number
             ax.fill_between(x[band], lo[band], hi[band], color=colours[d], alpha=0.25, linewidth=0)
             ax.plot(x[ok], med[ok], color=colours[d], linewidth=1.4, label=f"{_label(d)} (median, {runs} runs)")
             drawn = True
@@ -674,7 +674,8 @@ def grid_axis(grid: dict[str, dict] | None) -> tuple[str, list[tuple[str, Any]]]
     if len(keys) != 1:
         return None
     key = keys.pop()
-    pairs = list({p: v.get(key) for p, v in grid.items()}.items())  # the grid's order (the sweep record's)
+    # the grid's order (the sweep record's)
+    pairs: list[tuple[str, Any]] = list({p: v.get(key) for p, v in grid.items()}.items())
     if len(pairs) < 2:
         return None
     if all(_is_number(v) for _, v in pairs):
@@ -699,10 +700,11 @@ def fig_grid(stats: pl.DataFrame, axis: tuple[str, list[tuple[str, Any]]] | None
     xs = [float(v) if numeric else float(i) for i, (_, v) in enumerate(pairs)]
     designs = ordered_designs(stats.get_column("design").to_list())
     colours = design_colours(designs)
-    last = int(stats.get_column("trial").max())
+    last = int(cast(int, stats.get_column("trial").max()))  # stats has rows: a number
     panels = sorted({t for t in (GRID_EARLY_TRIAL, last) if t <= last})
     fig, axes = _figure((FIGSIZE[0] * 1.6, FIGSIZE[1]), 1, len(panels))
     drawn_any = False
+    x: float | np.ndarray  # a point's parameter value, then a design's values as an array
     for ax, trial in zip(axes[0], panels):
         drawn = False
         have: set[float] = set()  # the parameter values some design has a value at
