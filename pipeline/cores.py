@@ -40,7 +40,8 @@ def lifted_size(N: int, l: int, m: int) -> int:  # noqa: E741
 
 def trial_lifted_size(trial) -> int:
     """:func:`lifted_size` of a logged trial (``u``: ``(N, l)``, ``y``: ``(N, m)``)."""
-    return lifted_size(*trial.u.shape, trial.y.shape[1])
+    N, l = trial.u.shape  # noqa: E741
+    return lifted_size(N, l, trial.y.shape[1])
 
 
 def blas_policy_applies() -> bool:

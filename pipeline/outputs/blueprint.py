@@ -51,7 +51,9 @@ def blueprint(designs: list[str], entities: Mapping[str, str], timeline: str):
             if entities.get(path) == "tensor":
                 right.append(rrb.TensorView(origin=path, name=f"{label} {name}"))
 
-    columns = [rrb.Vertical(*part) if len(part) > 1 else part[0] for part in (left, middle) if part]
+    columns: list[rrb.Container | rrb.View] = [
+        rrb.Vertical(*part) if len(part) > 1 else part[0] for part in (left, middle) if part
+    ]
     if right:
         columns.append(rrb.Tabs(*right) if len(right) > 1 else right[0])
     if not columns:

@@ -194,7 +194,9 @@ def recording_id(manifest: Manifest | Mapping | None, run_dir: Path) -> str:
     resolved run directory path is used instead.
     """
     manifest = _as_json(manifest) or {}
-    seeds = manifest.get("seeds") if isinstance(manifest.get("seeds"), Mapping) else {}
+    seeds = manifest.get("seeds")
+    if not isinstance(seeds, Mapping):
+        seeds = {}
     created, params = manifest.get("created"), manifest.get("params")
     if created is None and params is None:
         key = f"path:{Path(run_dir).resolve()}"
@@ -208,6 +210,8 @@ def _as_json(manifest: Manifest | Mapping | None) -> Mapping | None:
 
 
 def _created_nanos(manifest: Mapping | None) -> int | None:
+    if manifest is None:
+        return None
     try:
         return int(datetime.fromisoformat(str(manifest["created"])).timestamp() * 1e9)
     except (KeyError, TypeError, ValueError):
@@ -538,7 +542,7 @@ def write_rrd(
     metrics: pl.DataFrame,
     path: Path | None = None,
     *,
-    manifest: Mapping | None = None,
+    manifest: Manifest | Mapping | None = None,
     sources: str | None = None,
 ) -> Path:
     """Write the rerun recording of a run to ``path`` (default ``run_dir/run.rrd``); return the path.
@@ -692,7 +696,7 @@ def stream_rrd(
     metrics: pl.DataFrame,
     url: str | int | None = None,
     *,
-    manifest: Mapping | None = None,
+    manifest: Manifest | Mapping | None = None,
     sources: str | None = None,
     timeout: float = SEND_TIMEOUT,
 ) -> str:
