@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import re
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import yaml
@@ -26,6 +27,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 from pipeline.errors import ConfigError
 from stages.laws import DESIGNS
 from stages.laws.base import FiniteFloat
+
+if TYPE_CHECKING:
+    from pydantic_core import ErrorDetails
 
 DEFAULT_PARAMS = Path("params.yaml")
 
@@ -390,7 +394,8 @@ class SweepParams(Section):
 
 
 #: the whole configuration: the common keys and one section per registered design
-Config = create_model(
+# (mypy matches **sections against create_model's own keywords too, __config__, __doc__, ...: no design is named so)
+Config = create_model(  # type: ignore[call-overload]
     "Config",
     __base__=CommonParams,
     **{name: (spec.params, spec.params()) for name, spec in DESIGNS.items()},
@@ -506,7 +511,7 @@ def _optional_model(annotation):
 
 def format_validation_error(exc: ValidationError, source: str) -> str:
     """One line naming the dotted key, the value found and what was expected."""
-    grouped: dict[str, list[dict]] = {}
+    grouped: dict[str, list[ErrorDetails]] = {}
     for err in exc.errors():
         key, _ = _key_path(Config, tuple(err["loc"]))
         grouped.setdefault(key, []).append(err)
@@ -527,7 +532,7 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
 COMMAND_SECTIONS = ("sweep",)
 
 
-def load_config(params: str | Path | None = None, overrides: list[str] = ()) -> tuple[Any, str]:
+def load_config(params: str | Path | None = None, overrides: Sequence[str] = ()) -> tuple[Any, str]:
     """The validated :data:`Config` and a description of where it came from.
 
     ``params`` None means ``./params.yaml`` when it exists, else the built-in
@@ -572,7 +577,7 @@ def load_sweep_params(params: str | Path | None = None) -> SweepParams:
         ) from None
 
 
-def config_from_params(params: dict[str, Any], source: str, overrides: list[str] = ()) -> Any:
+def config_from_params(params: dict[str, Any], source: str, overrides: Sequence[str] = ()) -> Any:
     """The :data:`Config` of a parameter mapping recorded earlier (a run's manifest), with ``--set`` overrides."""
     import copy
 
