@@ -27,7 +27,7 @@ import numpy as np
 from pipeline.cores import blas_limits, trial_lifted_size
 from pipeline.errors import ReplayError
 from pipeline.store.log import DesignLog
-from pipeline.store.manifest import MANIFEST, read_manifest
+from pipeline.store.manifest import MANIFEST, Manifest, read_manifest
 from pipeline.store.rundir import finished_designs, read_design, rebuild_design, restore_gains, restored_gain
 from stages.artifacts import Artifact, field_kinds
 from stages.errors import StageError
@@ -127,11 +127,12 @@ def run_stage(design: Design, log: DesignLog, name: str, k: int, stage: str) -> 
         new, logged, error = replay_stage(design, log, k, stage)
     if error is not None:
         return StageResult(name, k, stage, False, (), error)
+    assert new is not None  # replay_stage gives no artifact only with an error
     fields = compare(new, logged)
     return StageResult(name, k, stage, new == logged, fields)
 
 
-def open_run(run_dir: Path, designs: Sequence[str] | None = None) -> tuple[dict, dict[str, DesignLog]]:
+def open_run(run_dir: Path, designs: Sequence[str] | None = None) -> tuple[Manifest, dict[str, DesignLog]]:
     """The manifest and the logs of ``designs`` (all by default), digest-only gains restored with the
     run's own parameters (so that ``--set`` changes only the replayed stage)."""
     manifest = read_manifest(run_dir)
