@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import EXTERNAL
+from pipeline.config import EXTERNAL, CommonParams
 from pipeline.cores import blas_limits, trial_lifted_size
 from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError, UserError
 from pipeline.execution.case import Case, prepare
@@ -53,6 +53,7 @@ from pipeline.store.manifest import (
     MANIFEST,
     DesignEntry,
     HandedOut,
+    InputFile,
     Manifest,
     Status,
     encode_manifest,
@@ -99,7 +100,7 @@ def start(config, source: str, force: bool = False) -> Manifest:
         refuse_links(out)
         params = config.model_dump(mode="json", by_alias=True)
         manifest = new_manifest(params, source, config.seed, config.spawn_key)
-        manifest.inputs = input_files(params)
+        manifest.inputs = {key: InputFile.model_validate(entry) for key, entry in input_files(params).items()}
         manifest.seeds.streams = case.streams.used
         for name in case.designs:
             manifest.designs[name] = DesignEntry(
@@ -154,7 +155,7 @@ class _State:
 
     run_dir: Path
     manifest: Manifest
-    config: object
+    config: CommonParams
     case: Case
     design: str
     records: list[TrialRecord]
@@ -404,7 +405,8 @@ def _record(state: _State, file: Path) -> RecordResult:
         return _failed(state, f"design {name!r}: {exc}")
     except NUMERICAL_FAILURES as exc:
         return _failed(state, numerical_failure(name, k, stage, exc))
-    provenance = Provenance(
+    # mypy sees no __init__ of an @artifact class until stages.artifacts.artifact is a dataclass_transform
+    provenance = Provenance(  # type: ignore[call-arg, unused-ignore]
         trial=k,
         file=file.name,
         sha256=measurement.sha256,

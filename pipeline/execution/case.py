@@ -47,10 +47,12 @@ def prepare(config) -> Case:
 
 def _prepare(config) -> Case:
     external = config.plant.name == cfg.EXTERNAL
+    plant: Plant | ExternalPlant
+    simulated: Plant | None = None  # the plant when it is simulated
     if external:  # a campaign on a machine: only the declared dimensions (pipeline.execution.campaign)
         plant = ExternalPlant(n=config.plant.n, l=config.plant.l, m=config.plant.m)
     else:
-        plant = resolve_plant(config.plant.name)
+        plant = simulated = resolve_plant(config.plant.name)
     N, n, l, m = config.N, plant.n, plant.l, plant.m
     check_memory(config, n, l, m)
     r = resolve_reference(config.reference.name, N, m)
@@ -73,14 +75,14 @@ def _prepare(config) -> Case:
     else:
         check_range("initial_input.low", ii.low, "initial_input.high", ii.high)
         u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
-    if not external:
-        check_plant(plant, config.plant.name, x0, u0[0])
+    if simulated is not None:
+        check_plant(simulated, config.plant.name, x0, u0[0])
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
     rule = update_rule(config.update, N)
     designs = {
         name: with_update_rule(DESIGNS[name].build(getattr(config, name), setup), rule) for name in config.designs
     }
-    uncertainty = None if external else build_uncertainty(config, plant, streams, x0)
+    uncertainty = None if simulated is None else build_uncertainty(config, simulated, streams, x0)
     return Case(
         config=config, plant=plant, r=r, x0=x0, u0=u0, designs=designs, streams=streams, uncertainty=uncertainty
     )

@@ -242,6 +242,7 @@ def _helper_main(conn, inherited, parent: int, warm: tuple[str, ...]) -> None:
         if job is None:
             return
         fn, args = job
+        reply: tuple[bool, object, str | None]  # (ok, result or exception, traceback)
         try:
             reply = (True, fn(*args), None)
         except SystemExit:  # SIGTERM from close()

@@ -145,12 +145,12 @@ def plan_sweep(
     for key in grid:
         if key in (*OWN_KEYS, "seed"):
             raise ConfigError(f"grid key {key}: it is set by the sweep (use --set seed=S for another root seed)")
-    points = 1
+    count = 1  # grid points
     for values in grid.values():
-        points *= max(1, len(values))
-    if seeds * points > MAX_RUNS:
+        count *= max(1, len(values))
+    if seeds * count > MAX_RUNS:
         raise ConfigError(
-            f"--seeds {seeds} x {points} grid point(s) = {seeds * points} runs: a sweep holds at most "
+            f"--seeds {seeds} x {count} grid point(s) = {seeds * count} runs: a sweep holds at most "
             f"{MAX_RUNS} (each run of the case study writes about 7 MB and takes seconds; split it into "
             "several sweeps)"
         )
@@ -356,7 +356,7 @@ def _client(scheduler: str | None, workers: int | None):
                 silence_logs=logging.ERROR,
                 local_directory=scratch,
             )
-        cluster.poilc_scratch = scratch
+        cluster.poilc_scratch = scratch  # type: ignore[attr-defined]  # ours, read back by getattr in close()
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)

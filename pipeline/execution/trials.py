@@ -26,9 +26,10 @@ from __future__ import annotations
 import sys
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -43,6 +44,7 @@ from pipeline.store.manifest import (
     MANIFEST,
     PARAMS_DIGEST,
     DesignEntry,
+    InputFile,
     Manifest,
     Resumed,
     Status,
@@ -56,7 +58,7 @@ from pipeline.store.manifest import (
 from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_links
 from stages.errors import StageError
 from stages.laws import Design
-from stages.simulate import simulate
+from stages.simulate import Plant, simulate
 
 
 @dataclass
@@ -81,7 +83,7 @@ def numerical_failure(name: str, k: int, stage: str, exc: Exception) -> str:
 
 
 def run_design(
-    case: Case, name: str, design: Design, writer: LogWriter, progress, done: list[TrialRecord] = ()
+    case: Case, name: str, design: Design, writer: LogWriter, progress, done: Sequence[TrialRecord] = ()
 ) -> DesignOutcome:
     """Run the trials of one design after those in ``done``, logging every artifact; stage errors end the design.
 
@@ -91,6 +93,7 @@ def run_design(
     divergence, a rejected model or a failed design, naming the trial.
     """
     cfgc = case.config
+    plant = cast(Plant, case.plant)  # simulated: run refuses plant.name external (a campaign's, recorded)
     outcome = DesignOutcome(
         design=name,
         trials=len(done),
@@ -111,11 +114,9 @@ def run_design(
                 stage = "simulate"
                 t0 = time.perf_counter()
                 if case.uncertainty is None:
-                    trial, realisation = simulate(case.plant, u, case.x0, case.r, k, cfgc.plant.bound), None
+                    trial, realisation = simulate(plant, u, case.x0, case.r, k, cfgc.plant.bound), None
                 else:
-                    trial, realisation = case.uncertainty.run(
-                        simulate, case.plant, u, case.x0, case.r, k, cfgc.plant.bound
-                    )
+                    trial, realisation = case.uncertainty.run(simulate, plant, u, case.x0, case.r, k, cfgc.plant.bound)
                 t1 = time.perf_counter()
                 if realisation is not None:
                     writer.write(UNCERTAINTY_TOPIC, realisation)
@@ -238,7 +239,7 @@ def _start(
         params = config.model_dump(mode="json", by_alias=True)
         inputs = input_files(params)
         manifest = new_manifest(params, source, config.seed, config.spawn_key)
-        manifest.inputs = inputs
+        manifest.inputs = {key: InputFile.model_validate(entry) for key, entry in inputs.items()}
         manifest.seeds.streams = case.streams.used
         for name in case.designs:
             manifest.designs[name] = DesignEntry(
