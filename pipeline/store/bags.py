@@ -393,10 +393,9 @@ def read_bag(path: Path, dims: Dims, spec) -> Measurement:
             summary = reader.get_summary()
         except Exception as exc:  # the library's errors on a damaged file are of many kinds
             raise _damaged(where, exc) from None
-        channels = dict(summary.channels) if summary is not None else None
-        schemas = dict(summary.schemas) if summary is not None else None
+        channels = dict(summary.channels) if summary is not None else {}
+        schemas = dict(summary.schemas) if summary is not None else {}
         if summary is None:  # no index: find the channels by reading through
-            channels, schemas = {}, {}
             try:
                 for schema, channel, _ in reader.iter_messages(log_time_order=False):
                     channels.setdefault(channel.id, channel)
