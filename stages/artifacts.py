@@ -73,6 +73,8 @@ class Artifact:
                 return False
         return True
 
+    # mutable, compared by value: unhashable, as a dataclass with eq and without frozen (typeshed types
+    # object.__hash__ as a method, so None is an assignment mypy refuses)
     __hash__ = None  # type: ignore[assignment]
 
     def for_log(self) -> Artifact:

@@ -406,7 +406,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     except NUMERICAL_FAILURES as exc:
         return _failed(state, numerical_failure(name, k, stage, exc))
     # mypy sees no __init__ of an @artifact class until stages.artifacts.artifact is a dataclass_transform
-    provenance = Provenance(  # type: ignore[call-arg, unused-ignore]
+    provenance = Provenance(
         trial=k,
         file=file.name,
         sha256=measurement.sha256,

@@ -128,7 +128,7 @@ class LogWriter:
         if self._trial is None:
             raise ValueError("end_trial() with no trial in progress")
         # mypy sees no __init__ of an @artifact class until stages.artifacts.artifact is a dataclass_transform
-        marker = TrialEnd(trial=self._trial, messages=len(self._pending))  # type: ignore[call-arg, unused-ignore]
+        marker = TrialEnd(trial=self._trial, messages=len(self._pending))
         self.write(END_TOPIC, marker)
         for i, (topic, cls, data) in enumerate(self._pending):
             time = self._trial * NS_PER_TRIAL + i
@@ -288,7 +288,7 @@ class _LogReader:
         self.schemas: dict[int, type[Artifact]] = {}
         self.channels: dict[int, tuple[str, type[Artifact]]] = {}
         #: the artifacts of the trial in progress, by attribute of :class:`TrialRecord`
-        self.pending: dict[str, Artifact] = {}
+        self.pending: dict[str, Artifact | None] = {}  # by attribute; None in a trial not decoded
         self.digest = hashlib.sha256()
         self.footer: Footer | None = None
         self.data_end = False
@@ -379,13 +379,14 @@ class _LogReader:
         else:
             raise self.fail(f"unknown topic {topic!r}")
 
-    def end_trial(self, end: TrialEnd) -> None:
+    def end_trial(self, end: Artifact | None) -> None:
         """Check the trial in progress against its end marker, append it and its digest, and start the next."""
         log = self.log
         if len(log.trials) < self.decode_from:
             log.trials.append(_counted(self.pending, end, self.fail, log))
         else:
-            log.trials.append(_complete(self.pending, end, self.fail, log))
+            # a trial from decode_from on has every message decoded: no None in pending
+            log.trials.append(_complete(cast("dict[str, Artifact]", self.pending), end, self.fail, log))
         log.digests.append(self.digest.hexdigest())
         self.pending, self.digest = {}, hashlib.sha256()
 
