@@ -187,7 +187,7 @@ def measure(
         unames = ["u"] if p.l == 1 else [f"u{i + 1}" for i in range(p.l)]
         for i, name in enumerate(unames):
             cols[name] = [repr(float(v)) for v in u[:, i]] + [""]
-    path.write_text(",".join(cols) + "\n" + "\n".join(",".join(row) for row in zip(*cols.values())) + "\n")
+    path.write_text(",".join(cols) + "\n" + "\n".join(",".join(row) for row in zip(*cols.values(), strict=True)) + "\n")
     return path
 
 
@@ -214,7 +214,7 @@ def scalar_rows(chunks, entity):
             continue
         trial = batch.column("trial").to_pylist()
         t = batch.column("t").to_pylist() if "t" in timelines else [None] * len(trial)
-        for k, s, v in zip(trial, t, batch.column("Scalars:scalars").to_pylist()):
+        for k, s, v in zip(trial, t, batch.column("Scalars:scalars").to_pylist(), strict=True):
             rows[(k, s)] = v[0]
     return rows
 

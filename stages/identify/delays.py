@@ -1,4 +1,4 @@
-"""Delay coordinates: what POILC lifts when the plant's state is not measured (issue 15).
+"""Delay coordinates: what POILC lifts when the plant's state is not measured.
 
 With ``d`` delays the "state" fed to the lifting ``psi`` at sample ``t = 0..N`` is
 

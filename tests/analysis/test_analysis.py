@@ -357,7 +357,7 @@ def test_span_norms_equal_decomposing_every_product(path, seed, kind):
 
 @pytest.mark.parametrize("path", ["dense", "chain"])
 def test_span_norms_regressions(path, monkeypatch):
-    """Cases a review found: a rank-one product whose decomposition is one ulp above its Frobenius
+    """Edge cases of the certified norms: a rank-one product whose decomposition is one ulp above its Frobenius
     norm; Frobenius norms of tiny matrices; a tie; the worst found late, after a batch that raised
     the largest norm found (the re-certification)."""
     rng = np.random.default_rng(3)
@@ -420,7 +420,7 @@ def test_non_finite_products_give_nan_spans():
 
 
 def test_the_envelope_of_a_long_campaign_is_computed_without_overflow():
-    """Issue 17: at 1600 trials a product that decays to zero made ``s / lambda^h`` overflow in
+    """At 1600 trials a product that decays to zero made ``s / lambda^h`` overflow in
     ``fit_envelope`` (a RuntimeWarning on the user's terminal) and the sums of beta_u, beta_e
     invalid.  Now C comes from logarithms: finite where it is, an upper envelope everywhere."""
     import warnings

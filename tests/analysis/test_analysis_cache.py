@@ -1,4 +1,4 @@
-"""The analysis cache and the horizon rule (issue 17).
+"""The analysis cache and the horizon rule.
 
 Oracles: a fresh analysis of the same log (the cache must give the same tables, bit for bit, and
 deleting it must change nothing), an analysis of a log that differs in one trial (a stale cache
@@ -181,7 +181,7 @@ def best_chain(block, L: int, H: int, start: int = 0) -> float:
         pieces = np.diff([0, *[i + 1 for i, c in enumerate(cut) if c], L])
         if pieces.max() <= H:
             starts = start + np.concatenate([[0], np.cumsum(pieces)[:-1]])
-            best = min(best, float(np.prod([block(j, a) for j, a in zip(starts, pieces)])))
+            best = min(best, float(np.prod([block(j, a) for j, a in zip(starts, pieces, strict=True)])))
     return best
 
 

@@ -1,5 +1,5 @@
 """The norms of the bound checks for large lifted matrices (above ``spans.DENSE_MAX``), and the norms
-taken from a decomposition already made instead of computed again (issue 17).
+taken from a decomposition already made instead of computed again.
 
 Oracles: a singular value decomposition and numpy's dense eigenvalues of the same matrix; for the
 values taken from elsewhere, the value computed directly, bit for bit.
@@ -275,7 +275,7 @@ def test_long_trials_are_analysed_one_trial_at_a_time_with_the_same_columns(smal
             large = fresh_state(name, records, 100)
         assert all("jacobian" not in rec.trial.__dict__ for rec in records)
         assert large.same == small.same and large.plant == small.plant
-        for a, b in zip(large.rows, small.rows):
+        for a, b in zip(large.rows, small.rows, strict=True):
             for column in bc.TRIAL_COLUMNS:
                 tol = sp.SYMMETRIC_RTOL if column == "contraction_model_rho" else 1e-10
                 assert (a[column] is None) == (b[column] is None), (name, column)
@@ -410,7 +410,11 @@ def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices
             if storage == "digest":
                 computed = []
                 norms = bc._norms
-                patch.setattr(bc, "_norms", lambda stack: computed.append(len(stack)) or norms(stack))
+                patch.setattr(
+                    bc,
+                    "_norms",
+                    lambda stack, computed=computed, norms=norms: computed.append(len(stack)) or norms(stack),
+                )
             states[storage, "large"] = fresh_state("poilc", records, 100, rule=update)
     # the digest log's analysis computed no norm of G_k (and of L_k unless a rule changes it)
     assert sum(computed) == (5 if update is not None else 4) * len(records)

@@ -72,7 +72,7 @@ def test_analyse_json_matches_the_logged_artifacts(small_run, capsys):
     from pipeline.store.log import read_log
 
     log = read_log(small_run / "poilc.mcap")
-    for row, rec in zip([r for r in rows if r["design"] == "poilc"], log.trials):
+    for row, rec in zip([r for r in rows if r["design"] == "poilc"], log.trials, strict=True):
         e = rec.trial.e.reshape(-1)
         assert row["rmse"] == pytest.approx(np.sqrt(np.sum(e**2) / e.size), rel=1e-14)
         assert row["J"] == pytest.approx(e @ rec.gain.P @ e, rel=1e-12)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -79,7 +80,7 @@ def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simul
     assert campaign.complete and campaign.next_input() is None
     sim, rig = read_log(simulated / "poilc.mcap"), read_log(tmp_path / "rig/poilc.mcap")
     assert len(rig.trials) == 6
-    for a, b in zip(sim.trials, rig.trials):
+    for a, b in zip(sim.trials, rig.trials, strict=True):
         assert a.model == b.model and a.gain == b.gain and a.input == b.input
         for field in ("u", "x", "y0", "y", "r", "e"):
             assert np.array_equal(getattr(a.trial, field), getattr(b.trial, field)), field
@@ -140,7 +141,7 @@ def test_a_mimo_campaign_without_the_applied_input(tmp_path):
         "--log-only",
     )
     assert r.returncode == 0, r.stderr
-    for a, b in zip(read_log(sim / "poilc.mcap").trials, read_log(campaign.path / "poilc.mcap").trials):
+    for a, b in zip(read_log(sim / "poilc.mcap").trials, read_log(campaign.path / "poilc.mcap").trials, strict=True):
         assert a.model == b.model and a.input == b.input
         assert not b.measurement.input_measured
     assert (campaign.path / "inputs/poilc/u_0001.csv").read_text().startswith("t,u1,u2\n0,")
@@ -149,15 +150,23 @@ def test_a_mimo_campaign_without_the_applied_input(tmp_path):
 # ------------------------------------------------------------------------------------ bad input
 
 
+@pytest.fixture(scope="module")
+def recorded_once(tmp_path_factory) -> Path:
+    """A directory made once and never changed: ``rig``, a campaign with one trial recorded from
+    ``done.csv``, and ``good.csv``, the next trial's correct measurement."""
+    base = tmp_path_factory.mktemp("once")
+    campaign = Campaign.start(base / "rig", overrides=CASE)
+    campaign.record(measure(campaign.next_input().u, base / "done.csv"))
+    measure(campaign.next_input().u, base / "good.csv")
+    return base
+
+
 @pytest.fixture
-def one_trial(tmp_path) -> tuple[Path, Path]:
-    """A campaign with one trial recorded (from ``done.csv``) and the next one's correct measurement."""
-    out = tmp_path / "rig"
-    campaign = Campaign.start(out, overrides=CASE)
-    done = measure(campaign.next_input().u, tmp_path / "done.csv")
-    campaign.record(done)
-    good = measure(campaign.next_input().u, tmp_path / "good.csv")
-    return out, good
+def one_trial(recorded_once, tmp_path) -> tuple[Path, Path]:
+    """A copy of :func:`recorded_once` in this test's ``tmp_path``: the campaign and the next trial's
+    correct measurement (``done.csv`` beside them)."""
+    shutil.copytree(recorded_once, tmp_path, symlinks=True, dirs_exist_ok=True)
+    return tmp_path / "rig", tmp_path / "good.csv"
 
 
 def _rows(path: Path) -> list[list[str]]:
@@ -169,37 +178,52 @@ def _write(path: Path, rows) -> Path:
     return path
 
 
+def _set(rows: list[list[str]], i: int, j: int, value: str) -> list[list[str]]:
+    rows[i][j] = value
+    return rows
+
+
+def _swap_t(rows: list[list[str]]) -> list[list[str]]:
+    rows[4][0], rows[5][0] = rows[5][0], rows[4][0]
+    return rows
+
+
+#: a bad CSV made from the good one: its file name, the edit of its rows, the refusal's words
+ROW_EDITS = {
+    "too few samples": ("short.csv", lambda rows: rows[:-1], "50 samples; expected 51 rows"),
+    "a column missing": ("nox.csv", lambda rows: [r[:3] + r[4:] for r in rows], "no column 'x2'"),
+    "an unknown column": (
+        "extra.csv",
+        lambda rows: [r + (["w"] if i == 0 else ["1"]) for i, r in enumerate(rows)],
+        "unknown column 'w'",
+    ),
+    "NaN": ("nan.csv", lambda rows: _set(rows, 7, 1, "nan"), "row 8, column 'y': 'nan' is not finite"),
+    "inf": ("inf.csv", lambda rows: _set(rows, 3, 2, "-inf"), "'-inf' is not finite"),
+    # a glitch: it ended the design, or taught the next input from it
+    "y beyond plant.bound": (
+        "big.csv",
+        lambda rows: _set(rows, 7, 1, "2e6"),
+        "y at sample 6 is 2000000.0, beyond plant.bound = 1e+06",
+    ),
+    "a finite x near overflow": (
+        "huge.csv",
+        lambda rows: _set(rows, 3, 2, "1e308"),
+        "x1 at sample 2 is 1e+308, beyond plant.bound = 1e+06",
+    ),
+    "text": ("text.csv", lambda rows: _set(rows, 3, 2, "oops"), "'oops' is not a number"),
+    "t out of order": ("t.csv", _swap_t, "expected the sample indices"),
+    "another applied input": (
+        "u.csv",
+        lambda rows: _set(rows, 10, 4, repr(float(rows[10][4]) + 0.01)),
+        "the applied input differs from the logged input of trial 1",
+    ),
+}
+
+
 def _bad(kind: str, good: Path, tmp: Path) -> tuple[Path, str]:
-    rows = _rows(good)
-    if kind == "too few samples":
-        return _write(tmp / "short.csv", rows[:-1]), "50 samples; expected 51 rows"
-    if kind == "a column missing":
-        return _write(tmp / "nox.csv", [r[:3] + r[4:] for r in rows]), "no column 'x2'"
-    if kind == "an unknown column":
-        return _write(
-            tmp / "extra.csv", [r + (["w"] if i == 0 else ["1"]) for i, r in enumerate(rows)]
-        ), "unknown column 'w'"
-    if kind == "NaN":
-        rows[7][1] = "nan"
-        return _write(tmp / "nan.csv", rows), "row 8, column 'y': 'nan' is not finite"
-    if kind == "inf":
-        rows[3][2] = "-inf"
-        return _write(tmp / "inf.csv", rows), "'-inf' is not finite"
-    if kind == "y beyond plant.bound":  # (a glitch: it ended the design, or taught the next input from it)
-        rows[7][1] = "2e6"
-        return _write(tmp / "big.csv", rows), "y at sample 6 is 2000000.0, beyond plant.bound = 1e+06"
-    if kind == "a finite x near overflow":
-        rows[3][2] = "1e308"
-        return _write(tmp / "huge.csv", rows), "x1 at sample 2 is 1e+308, beyond plant.bound = 1e+06"
-    if kind == "text":
-        rows[3][2] = "oops"
-        return _write(tmp / "text.csv", rows), "'oops' is not a number"
-    if kind == "t out of order":
-        rows[4][0], rows[5][0] = rows[5][0], rows[4][0]
-        return _write(tmp / "t.csv", rows), "expected the sample indices"
-    if kind == "another applied input":
-        rows[10][4] = repr(float(rows[10][4]) + 0.01)
-        return _write(tmp / "u.csv", rows), "the applied input differs from the logged input of trial 1"
+    if kind in ROW_EDITS:
+        name, edit, message = ROW_EDITS[kind]
+        return _write(tmp / name, edit(_rows(good))), message
     if kind == "a trial out of order":
         return tmp / "done.csv", "already recorded as trial 0"
     if kind == "binary named .csv":
@@ -470,7 +494,7 @@ def test_bag_settings_no_bag_could_meet_are_refused_when_the_campaign_starts(tmp
     assert r.returncode == 0, r.stderr  # all three given: a campaign that reads bags
 
 
-# --- what reviews found: each test failed without its fix -----------------------------------------
+# --- interrupted records: a record of any design completes what a killed start or record left ---------
 
 TWO = [*CASE[:3], "designs=[poilc, ptype]", "trials=3"]
 
@@ -579,6 +603,9 @@ def test_a_csv_of_far_too_many_rows_is_refused_without_reading_them_all(next_tri
     bad = tmp_path / "long.csv"
     bad.write_text("\n".join(lines[:1] + lines[1:] * 2000) + "\n")
     _refused(out, bad, "more than 51 samples; expected 51 rows")
+
+
+# ------------------------------------------------------------------ killed records, locks, rig scripts
 
 
 def test_campaign_open_after_the_last_record_was_killed_says_complete(tmp_path):

@@ -1,4 +1,4 @@
-"""``run --resume --set trials=K2`` extends a finished run (issue 17): ``trials`` is the one parameter
+"""``run --resume --set trials=K2`` extends a finished run: ``trials`` is the one parameter
 that may change on resume, and only upwards.  Oracle: the extended logs equal, byte for byte, those
 of a run made with ``K2`` trials from the start; the manifest records the extension."""
 

@@ -159,7 +159,7 @@ def test_truncation_at_every_record_boundary_and_random_offsets(small_log, tmp_p
         expected = sum(end <= cut for end in chunk_ends)
         assert len(log.trials) == expected, cut
         assert log.incomplete, cut
-        for got, want in zip(log.trials, original):
+        for got, want in zip(log.trials, original[: len(log.trials)], strict=True):  # the trials before the cut
             assert (got.trial, got.model, got.gain, got.input) == (want.trial, want.model, want.gain, want.input)
 
 
@@ -445,7 +445,7 @@ def test_fresh_processes_give_identical_logs(tmp_path):
     assert [f.level for f in findings] == ["ok"] * 4, findings
 
 
-# ---------------------------------------------------------------------------- found by review
+# ---------------------------------------------------- logs of other runs, damaged manifests, pipes, bounds
 
 
 def test_a_log_of_another_run_or_design_is_refused(small_run, tmp_path, capsys):

@@ -2,10 +2,12 @@
 
 ``examples/rig_emulator.py`` plays each input file on the case-study plant and writes a ROS 2 bag
 (rosbags, the real message definitions) or a CSV, then calls ``python -m pipeline record``.  The
-oracle: with the state measured, no noise and no jitter, a 30-trial campaign carries the
-per-trial RMSE of ``python -m pipeline run`` on the same plant, design and seed to 1e-12 relative
-(in fact bit for bit); with jitter it still converges; the same from CSV files and through the
-Python API; and from the outputs alone with the delay lifting.
+oracle: with the state measured, no noise and no jitter, a campaign carries the per-trial RMSE of
+``python -m pipeline run`` on the same plant, design and seed to 1e-12 relative (in fact bit for
+bit: each trial's model, gain and input); the same from CSV files and through the Python API; with
+jitter a 30-trial campaign still converges; and from the outputs alone with the delay lifting.
+The campaigns that compare numbers run SHORT trials: past the first trial each trial runs the
+same code on new numbers (POILC's data window is one trial), so more trials compare nothing new.
 """
 
 from __future__ import annotations
@@ -22,13 +24,15 @@ from pipeline.store.log import read_log
 from tests.helpers import ROOT, cli_env, run_cli, sets
 
 EMULATOR = ROOT / "examples" / "rig_emulator.py"
-TRIALS = 30
+TRIALS = 30  # a campaign that must converge
+SHORT = 6  # a campaign compared number for number with the simulated run
 TOPICS = [
     "measurement.y={topic: /plant/y, field: data}",
     "measurement.x={topic: /plant/x, field: data}",
     "measurement.u={topic: /plant/u, field: data}",
 ]
 CASE = ["designs=[poilc]", f"trials={TRIALS}"]
+CASE_SHORT = ["designs=[poilc]", f"trials={SHORT}"]
 
 
 def emulator(*args) -> subprocess.CompletedProcess:
@@ -42,8 +46,8 @@ def emulator(*args) -> subprocess.CompletedProcess:
     )
 
 
-def start(out: Path, *overrides: str, dims=("plant.n=2", "plant.l=1", "plant.m=1")) -> None:
-    r = run_cli("run", "--out", out, "--set", "plant.name=external", *sets([*dims, *CASE, *overrides]))
+def start(out: Path, *overrides: str, dims=("plant.n=2", "plant.l=1", "plant.m=1"), case=CASE_SHORT) -> None:
+    r = run_cli("run", "--out", out, "--set", "plant.name=external", *sets([*dims, *case, *overrides]))
     assert r.returncode == 0, r.stderr
 
 
@@ -62,12 +66,13 @@ def simulated(tmp_path_factory) -> Path:
 def test_a_bag_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simulated):
     out = tmp_path / "rig"
     start(out, *TOPICS)
-    r = emulator(out, "--format", "bag", "--record", "--trials", TRIALS, "--record-args=--log-only")
+    r = emulator(out, "--format", "bag", "--record", "--trials", SHORT, "--record-args=--log-only")
     assert r.returncode == 0, r.stdout + r.stderr
     lines = r.stdout.splitlines()
-    assert len(lines) == TRIALS + 1 and lines[-1].startswith(f"campaign complete: {TRIALS} of {TRIALS} trials")
-    np.testing.assert_allclose(rmse(out), rmse(simulated), rtol=1e-12, atol=0)
-    for a, b in zip(read_log(simulated / "poilc.mcap").trials, read_log(out / "poilc.mcap").trials):
+    assert len(lines) == SHORT + 1 and lines[-1].startswith(f"campaign complete: {SHORT} of {SHORT} trials")
+    np.testing.assert_allclose(rmse(out), rmse(simulated)[:SHORT], rtol=1e-12, atol=0)
+    sim = read_log(simulated / "poilc.mcap").trials[:SHORT]
+    for a, b in zip(sim, read_log(out / "poilc.mcap").trials, strict=True):
         assert a.model == b.model and a.gain == b.gain and a.input == b.input  # in fact bit for bit
         assert b.measurement.format == "ros2-mcap" and b.measurement.topics.startswith("y=/plant/y:data")
     # the campaign is a run directory like any other
@@ -83,7 +88,7 @@ def test_with_timing_jitter_the_campaign_still_converges(tmp_path, simulated):
     from stages.simulate import resolve_plant, resolve_reference, simulate
 
     out = tmp_path / "rig"
-    start(out, *TOPICS)
+    start(out, *TOPICS, case=CASE)
     r = emulator(
         out,
         "--format",
@@ -117,16 +122,16 @@ def test_with_timing_jitter_the_campaign_still_converges(tmp_path, simulated):
 def test_a_csv_campaign_by_the_command_line(tmp_path, simulated):
     out = tmp_path / "rig"
     start(out)
-    r = emulator(out, "--format", "csv", "--record", "--trials", TRIALS, "--record-args=--log-only")
+    r = emulator(out, "--format", "csv", "--record", "--trials", SHORT, "--record-args=--log-only")
     assert r.returncode == 0, r.stdout + r.stderr
-    np.testing.assert_allclose(rmse(out), rmse(simulated), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(rmse(out), rmse(simulated)[:SHORT], rtol=1e-12, atol=0)
     r = emulator(out, "--format", "csv")
     assert r.returncode == 2 and "are recorded" in r.stderr
 
 
 def test_a_campaign_through_the_python_api(tmp_path, simulated):
     out = tmp_path / "rig"
-    campaign = Campaign.start(out, overrides=["plant.n=2", "plant.l=1", "plant.m=1", *CASE, *TOPICS])
+    campaign = Campaign.start(out, overrides=["plant.n=2", "plant.l=1", "plant.m=1", *CASE_SHORT, *TOPICS])
     measured = tmp_path / "measured"
     while not campaign.complete:
         nxt = campaign.next_input()
@@ -135,7 +140,7 @@ def test_a_campaign_through_the_python_api(tmp_path, simulated):
         result = campaign.record(measured / f"poilc-trial{nxt.trial:04d}.mcap")
         assert result.trial == nxt.trial and result.error is None
     assert result.complete and result.next_input is None
-    np.testing.assert_allclose(rmse(out), rmse(simulated), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(rmse(out), rmse(simulated)[:SHORT], rtol=1e-12, atol=0)
 
 
 def test_outputs_only_with_delay_coordinates(tmp_path):

@@ -261,7 +261,7 @@ def test_fig6_content(tables):
     lines = ax.get_lines()
     assert len(lines) == len(DESIGNS)
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
-    for line, design, text in zip(lines, DESIGNS, legend):
+    for line, design, text in zip(lines, DESIGNS, legend, strict=True):
         frame = metrics.filter(pl.col("design") == design).sort("trial")
         rmse = frame["rmse"].to_numpy()
         ok = np.isfinite(rmse)

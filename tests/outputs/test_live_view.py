@@ -48,7 +48,7 @@ class Server:
         exe = viewer.rerun_executable()
         if exe is None:
             pytest.skip("the rerun binary of rerun-sdk is not installed")
-        for attempt in range(3):
+        for _attempt in range(3):
             self.port = free_port()
             self.url = f"rerun+http://127.0.0.1:{self.port}/proxy"
             self.saved = directory / f"received_{self.port}.rrd"
@@ -169,7 +169,7 @@ def test_updates_go_to_one_recording_that_grows(run, server, tmp_path):
     rmse = scalar_rows(chunks, "poilc/metrics/rmse")
     assert sorted(k for k, _ in rmse) == [0, 1, 2, 3]
     expected = frame.filter(pl.col("design") == "poilc")
-    assert rmse == {(k, None): v for k, v in zip(expected["trial"], expected["rmse"])}
+    assert rmse == {(k, None): v for k, v in zip(expected["trial"], expected["rmse"], strict=True)}
     assert scalar_rows(chunks, "poilc/signals/y")[(3, 5)] == logs["poilc"].trials[3].trial.y[4, 0]
 
 

@@ -101,7 +101,9 @@ def test_every_numeric_metric_column_is_logged(run, written):
             elif np.isfinite(values).any():
                 assert entity in chunks, entity
                 logged = scalar_rows(chunks, entity)
-                expected = {(k, None): v for k, v in zip(rows["trial"].to_list(), values) if np.isfinite(v)}
+                expected = {
+                    (k, None): v for k, v in zip(rows["trial"].to_list(), values, strict=True) if np.isfinite(v)
+                }
                 assert logged == expected
                 checked += 1
             else:
@@ -211,7 +213,9 @@ def test_metrics_are_logged_generically(run, tmp_path):
     )
     chunks, _ = read_rrd(view.write_rrd(run_dir, {"poilc": logs["poilc"]}, extra, tmp_path / "m.rrd"))
     rows = extra.filter(pl.col("design") == "poilc")
-    expected = {(k, None): v for k, v in zip(rows["trial"], rows["brand_new"]) if v is not None and np.isfinite(v)}
+    expected = {
+        (k, None): v for k, v in zip(rows["trial"], rows["brand_new"], strict=True) if v is not None and np.isfinite(v)
+    }
     assert scalar_rows(chunks, "poilc/metrics/brand_new") == expected
     assert set(scalar_rows(chunks, "poilc/metrics/flag").values()) <= {0.0, 1.0}
     assert "poilc/metrics/label" not in chunks and not any(e.startswith("ptype/") for e in chunks)
@@ -438,7 +442,7 @@ def test_null_metric_columns_of_measured_trials(measured):
         for name in (*BOUND_COLUMNS, "all_null"):
             assert f"{design}/metrics/{name}" not in chunks
         own = rows.filter(pl.col("design") == design)
-        expected = {(k, None): v for k, v in zip(own["trial"], own["J"]) if v is not None}
+        expected = {(k, None): v for k, v in zip(own["trial"], own["J"], strict=True) if v is not None}
         if design == "poilc":  # J null for the odd trials: only the others logged
             assert expected and scalar_rows(chunks, "poilc/metrics/J") == expected
             assert {k for k, _ in scalar_rows(chunks, "poilc/metrics_log10/J")} == {k for k, _ in expected}

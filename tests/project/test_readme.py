@@ -70,7 +70,7 @@ def test_rmse_table_of_the_readme(default_run):
     for design, printed in rows.items():
         got = metrics.filter(pl.col("design") == design).sort("trial")["rmse"].to_list()
         assert len(got) == 100
-        for k, value in zip(trials, printed):
+        for k, value in zip(trials, printed, strict=True):
             assert got[k] == pytest.approx(value, rel=5e-4), (design, k, got[k], value)
 
 

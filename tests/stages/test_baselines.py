@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -46,7 +48,7 @@ def test_ddoilc_estimate_approaches_the_true_lifted_matrix(rng):
     model = None
     trials = excited_trials(rng, 400, N)
     first_error = None
-    for a, b in zip(trials, trials[1:]):
+    for a, b in pairwise(trials):
         model = design.identify([a, b], model)
         first_error = first_error or np.linalg.norm(model.Phi - truth)
     assert model.estimated and not model.reset.any()
@@ -63,7 +65,7 @@ def test_ddpilc_estimate_approaches_the_true_direct_gain(rng):
     model = None
     trials = excited_trials(rng, 1500, N)
     estimates = []
-    for a, b in zip(trials, trials[1:]):
+    for a, b in pairwise(trials):
         model = design.identify([a, b], model)
         estimates.append(model.G)
     assert model.estimated and not model.reset.any()

@@ -1,4 +1,4 @@
-"""POILC on delay coordinates (``poilc.lifting.delays``, issue 15): outputs and inputs only."""
+"""POILC on delay coordinates (``poilc.lifting.delays``): outputs and inputs only."""
 
 from __future__ import annotations
 
@@ -120,7 +120,7 @@ def test_null_delays_is_the_state_lifting_bit_for_bit(tmp_path, basis):
     )
     lifting = Lifting(basis, 2, centers, sigma=lp.sigma, degree=lp.degree)
     trials = [t for t, _, _ in runs[0]]
-    for k, ((_, m0, g0), (_, m1, g1)) in enumerate(zip(*runs)):
+    for k, ((_, m0, g0), (_, m1, g1)) in enumerate(zip(*runs, strict=True)):
         assert m0 == m1 and g0 == g1
         fit = edmd(trials[: k + 1], lifting)
         for name in ("A", "B", "C"):
@@ -184,7 +184,7 @@ def test_no_measured_state_works_with_delays_and_never_reads_x():
     full = run_poilc(case.designs["poilc"], case.plant, case.u0, case.x0, case.r, trials=5)
     hidden_design = build(config.poilc, setup_for(n=0, l=1, m=1, N=config.N, seed=config.seed))
     hidden = run_poilc(hidden_design, case.plant, case.u0, case.x0, case.r, trials=5, hide_state=True)
-    for (t0, m0, g0), (t1, m1, g1) in zip(full, hidden):
+    for (_t0, m0, g0), (t1, m1, g1) in zip(full, hidden, strict=True):
         assert t1.x.shape == (config.N + 1, 0)
         assert m0 == m1 and g0 == g1
         assert m0.centers.shape == (10, delay_size(2, 1, 1))

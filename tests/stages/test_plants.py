@@ -146,9 +146,9 @@ def test_rk4_local_error_is_fifth_order_against_a_tight_ode_solve(make, rng):
         errors = []
         for dt in (make().dt, make().dt / 2):
             plant = make(dt=dt)
-            exact = solve_ivp(lambda t, s: plant.dynamics(s, u), (0, dt), x, method="DOP853", rtol=1e-13, atol=1e-13).y[
-                :, -1
-            ]
+            exact = solve_ivp(
+                lambda t, s, plant=plant, u=u: plant.dynamics(s, u), (0, dt), x, method="DOP853", rtol=1e-13, atol=1e-13
+            ).y[:, -1]
             errors.append(np.abs(plant.step(x, u) - exact).max())
         assert errors[0] < 1e-4  # the default sample time is well resolved
         assert 16 < errors[0] / errors[1] < 64, errors

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -22,12 +24,12 @@ def test_exact_lifting_gives_monotone_convergence(plant, R):
     norms = np.array([np.linalg.norm(t.e) for t, _, _ in out])
     assert np.all(np.diff(norms) <= 1e-12 * norms[0]), norms
     assert norms[-1] < 0.5 * norms[0]
-    for trial, model, gain in out:
+    for trial, _model, gain in out:
         # the identified model is the plant, so G_k is the plant's lifted Jacobian ...
         G = toeplitz(gain.markov)
         np.testing.assert_allclose(G, trial.jacobian, atol=1e-8 * np.abs(trial.jacobian).max())
         # ... and the error evolves exactly as e_{k+1} = (I - G L) e_k
-    for (t0, _, g0), (t1, _, _) in zip(out, out[1:]):
+    for (t0, _, g0), (t1, _, _) in pairwise(out):
         G = toeplitz(g0.markov)
         predicted = t0.e.reshape(-1) - G @ (g0.L @ t0.e.reshape(-1))
         np.testing.assert_allclose(t1.e.reshape(-1), predicted, atol=1e-8)

@@ -229,11 +229,12 @@ def test_non_convergence_is_reported_as_false():
 def test_default_iteration_cap_is_reached_on_a_weak_G_with_gamma_near_one():
     """Where G is weak the rate is about gamma (SPEC section 3): G = 1e-6 and gamma = 0.9999 need about
     138 000 iterations for tol = 1e-10, so the default cap of 100 000 (``poilc.max_iterations``) ends
-    both calls unconverged (the only observable of the default; 7 s)."""
+    the iteration unconverged (the only observable of the default; that ``solve`` has the same
+    default and hands it on is checked by :func:`test_solve_dispatches_with_every_argument`)."""
     G, Q, R = np.array([[1e-6]]), np.eye(1), np.eye(1)
     cap = PoilcParams().max_iterations
-    for sol in (solve_iteration(G, Q, R, 0.9999), solve(G, Q, R, 0.9999, "iteration")):
-        assert sol.converged is False and sol.iterations == cap == 100_000
+    sol = solve_iteration(G, Q, R, 0.9999)
+    assert sol.converged is False and sol.iterations == cap == 100_000
 
 
 def test_solve_dispatches_with_every_argument():

@@ -157,7 +157,7 @@ def test_the_logged_realisation_is_drawn_again_from_the_seed_and_the_output_is_t
     plant = CaseStudyPlant()
     unc = build_uncertainty(config, plant, Streams(config.seed, config.spawn_key))
     logs = {d: read_log(noisy / f"{d}.mcap") for d in DESIGNS}
-    for d, log in logs.items():
+    for _d, log in logs.items():
         assert len(log.trials) == 6
         for rec in log.trials:
             k, real, t = rec.trial.trial, rec.uncertainty, rec.trial
@@ -178,7 +178,7 @@ def test_the_logged_realisation_is_drawn_again_from_the_seed_and_the_output_is_t
                 0.002, rel=0.2
             )
         # trial k of every design meets the same draws (common random numbers)
-        for rec, first in zip(log.trials, logs["poilc"].trials):
+        for rec, first in zip(log.trials, logs["poilc"].trials, strict=True):
             np.testing.assert_array_equal(rec.uncertainty.v, first.uncertainty.v)
     # the trials differ: fresh noise on each
     v = [rec.uncertainty.v for rec in logs["ptype"].trials]
@@ -223,7 +223,7 @@ def test_the_noise_of_trial_k_is_child_k_of_its_named_stream(noisy):
 
 def test_one_model_on_never_changes_another_models_draws(tmp_path, noisy):
     alone = run_dir(tmp_path, "alone", "uncertainty.output_noise=0.01")
-    for a, b in zip(read_log(alone / "ptype.mcap").trials, read_log(noisy / "ptype.mcap").trials):
+    for a, b in zip(read_log(alone / "ptype.mcap").trials, read_log(noisy / "ptype.mcap").trials, strict=True):
         np.testing.assert_array_equal(a.uncertainty.v, b.uncertainty.v)
         assert not a.uncertainty.w.any() and a.uncertainty.scale == 1.0
 
@@ -423,7 +423,7 @@ def test_the_analysis_uses_the_learning_matrix_the_update_applied(filtered):
     rule = update_rule(config.update, config.N)
     for d in ("poilc", "ddoilc"):
         records = read_log(filtered / f"{d}.mcap").trials
-        for rec, mats in zip(records, lifted_trials(d, records, rule)):
+        for rec, mats in zip(records, lifted_trials(d, records, rule), strict=True):
             du = (rec.input.u - rec.trial.u).reshape(-1)
             np.testing.assert_allclose(du, mats.L @ rec.trial.e.reshape(-1), atol=1e-12)
             # the theorems' e_k is the true error
@@ -691,7 +691,7 @@ def _stats(points: dict[str, list[float | None]], trials=(20, 99)):
     rows = []
     for point, values in points.items():
         for trial in trials:
-            for d, v in zip(("poilc", "ptype"), values):
+            for d, v in zip(("poilc", "ptype"), values, strict=True):
                 if v is not None:
                     rows.append(
                         {

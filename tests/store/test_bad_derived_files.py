@@ -315,7 +315,7 @@ def test_run_names_of_grid_points_are_two_plain_parts(derived_run, tmp_path, cap
     assert main(["check", str(out), "-q"]) == 0
     capsys.readouterr()
     for bad in ("../seed-0000", "./seed-0000", "seed-0000", "ptype.alpha=0.02/seed-0000/x", "ptype.alpha=0.02/.."):
-        _edit_record(out, lambda r: {**r, "runs": {bad: next(iter(r["runs"].values()))}})
+        _edit_record(out, lambda r, bad=bad: {**r, "runs": {bad: next(iter(r["runs"].values()))}})
         with pytest.raises(RunDirError, match="not a"):
             read_sweep(out)
 

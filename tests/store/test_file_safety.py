@@ -29,12 +29,19 @@ def snapshot(root: Path) -> dict[str, bytes | str]:
     return out
 
 
-@pytest.fixture()
-def small(tmp_path):
-    """A finished run of ptype, 2 trials of N=5, with its tables, figures and timeline."""
-    out = tmp_path / "small"
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> Path:
+    """A finished run of ptype, 2 trials of N=5, with its tables, figures and timeline: made once,
+    never changed (each test gets a copy, :func:`small`)."""
+    out = tmp_path_factory.mktemp("finished") / "small"
     assert main(["run", "--out", str(out), *SMALL, "--no-progress"]) == 0
     return out
+
+
+@pytest.fixture()
+def small(finished, tmp_path):
+    """A copy of :func:`finished` of this test's own, every file's bytes and times as the run left them."""
+    return Path(shutil.copytree(finished, tmp_path / "small", symlinks=True))
 
 
 # --- 1, 2: only our own files are ever deleted --------------------------------------------------

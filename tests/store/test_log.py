@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import struct
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -101,7 +102,7 @@ def test_generic_decoder_reads_every_message_of_a_real_run(small_run):
         by_topic: dict[str, list] = {}
         with open(small_run / f"{design}.mcap", "rb") as f:
             reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
-            for schema, channel, message, proto in reader.iter_decoded_messages(log_time_order=False):
+            for schema, channel, _message, proto in reader.iter_decoded_messages(log_time_order=False):
                 assert schema.encoding == "protobuf" and proto.DESCRIPTOR.full_name == schema.name
                 by_topic.setdefault(channel.topic, []).append(from_message(classes[schema.name], proto))
         assert set(by_topic) == set(TOPICS) | {END_TOPIC}
@@ -120,7 +121,7 @@ def test_manifest_and_logs_of_a_run(small_run):
         assert [r.trial.trial for r in log.trials] == [0, 1, 2, 3]
         assert log.metadata["design"] == name and log.metadata["format_version"] == str(LOG_FORMAT_VERSION)
         # the input of trial k+1 is the update logged on trial k
-        for a, b in zip(log.trials, log.trials[1:]):
+        for a, b in pairwise(log.trials):
             assert np.array_equal(a.input.u, b.trial.u)
     # every design starts from the same u_0
     assert set(logs) == {"poilc", "ptype", "ddoilc", "ddpilc"}
