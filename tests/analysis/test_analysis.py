@@ -23,6 +23,7 @@ from stages.simulate.plants import LinearPlant
 from tests.helpers import rewrite_gain, small_config
 
 
+@pytest.mark.slow
 def test_analysis_figures_and_view_need_no_simulator(tmp_path, monkeypatch):
     """Metrics computed from the log equal those of the live trials, with the simulator gone."""
     live: dict[tuple[int, int], float] = {}

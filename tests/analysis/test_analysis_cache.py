@@ -60,6 +60,7 @@ def counting(monkeypatch):
     return calls
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "horizon, extra",
     [
@@ -284,6 +285,7 @@ def test_the_report_row_says_which_spans_were_computed_and_which_bounded(tmp_pat
     assert all(n.startswith("lambda from 6 span lengths over 21 products; worst single span") for n in notes)
 
 
+@pytest.mark.slow
 def test_the_horizon_is_validated_and_the_cache_is_a_file_of_the_run(tmp_path, capsys):
     with pytest.raises(ConfigError, match=r"analysis\.horizon"):
         load_config(None, ["analysis.horizon=0"])

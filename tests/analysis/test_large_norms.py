@@ -56,6 +56,7 @@ def test_the_gram_norm_of_a_large_matrix_is_its_largest_singular_value(seed, row
         assert got == pytest.approx(expected, rel=sp.GRAM_NORM_RTOL)
 
 
+@pytest.mark.slow
 def test_the_gram_norm_at_a_real_size():
     """At n = 600 (above the real DENSE_MAX) against the decomposition, and NaN for a non-finite matrix."""
     rng = np.random.default_rng(3)
@@ -236,6 +237,7 @@ def test_the_fallback_certificate_decides_as_numpys_batched_one(monkeypatch):
     assert 0 < expected.sum() < len(expected)
 
 
+@pytest.mark.slow
 def test_an_analysis_imports_no_scipy(small_run, tmp_path):
     """Reading the logs and analysing the case study import no scipy (a third of a warm ``analyse``):
     every certificate and norm of the case study is numpy's.  As the command line does it (its BLAS
@@ -342,6 +344,7 @@ def test_a_large_analysis_is_not_extended_but_made_afresh(small_run, monkeypatch
     assert extended_state(state, "poilc", records, [""] * len(records)) is None
 
 
+@pytest.mark.slow
 def test_a_gram_matrix_equal_to_the_identity_up_to_rounding_falls_back_to_the_decomposition():
     """LAPACK's syevr fails ("Internal Error") on a Gram matrix that is ``I`` up to rounding, such as
     P-type's ``I - alpha J`` with a tiny ``alpha``: the norm is then the decomposition's."""

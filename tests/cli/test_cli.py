@@ -12,6 +12,7 @@ from pipeline.cli import main
 from tests.helpers import run_cli
 
 
+@pytest.mark.slow
 def test_run_then_analyse_end_to_end(tmp_path):
     out = tmp_path / "run"
     done = run_cli("run", "--set", "trials=6", "--out", str(out))
@@ -152,6 +153,7 @@ def test_analyse_of_a_missing_run_dir(tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_diverging_design_fails_alone(tmp_path, capsys):
     """P-type with a huge gain diverges: exit 1, its trials so far logged, POILC still complete."""
     out = tmp_path / "div"
@@ -182,6 +184,7 @@ def test_a_diverging_design_fails_alone(tmp_path, capsys):
     assert len(read_log(out / "ptype.mcap").trials) == ptype["trials_completed"]
 
 
+@pytest.mark.slow
 def test_help_lists_the_commands():
     """Every command has a line of its own in ``--help`` with its description, and nothing else is listed."""
     import re
@@ -202,6 +205,7 @@ def test_help_lists_the_commands():
         assert re.search(rf"^\s+(\S+, )?{option}\b", done.stdout, re.M), option
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("window, starts", [("current", [0, 1, 2, 3]), ("all", [0, 0, 0, 0]), ("2", [0, 0, 1, 2])])
 def test_the_data_window_reaches_identify_through_the_runner(window, starts, tmp_path):
     from pipeline.store.log import read_log
@@ -247,6 +251,7 @@ def test_a_user_plant_with_wrong_shapes_is_refused_before_any_trial(tmp_path, ca
     assert not out.exists()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the run's helper processes need two cores")
 def test_run_with_helper_processes_writes_what_a_run_without_them_writes(tmp_path):
     """`run` on two cores analyses, draws and writes the timeline in two forked helpers

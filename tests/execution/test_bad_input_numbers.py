@@ -130,6 +130,7 @@ def test_a_plant_that_misbehaves_mid_run_ends_only_its_design(plant, words, tmp_
     assert main(["check", str(out), "-q"]) == 0
 
 
+@pytest.mark.slow
 def test_a_plant_failure_is_one_line_in_a_fresh_process(tmp_path):
     done = run_cli(
         "run",
@@ -242,6 +243,7 @@ def test_an_overflow_in_a_stage_ends_its_design(tmp_path, capsys):
     assert "design 'poilc': trial 0: identify stage: numerical failure (OverflowError" in line
 
 
+@pytest.mark.slow
 def test_a_nan_plant_jacobian_leaves_the_bound_checks_undetermined(tmp_path):
     out = tmp_path / "run"
     done = run_cli(
@@ -352,6 +354,7 @@ def test_the_memory_limit_is_the_machines_physical_memory(monkeypatch):
     cores.check_memory(load_config(None, ["N=2000", "trials=10"])[0], 2, 1, 1)  # README's long trials: about 0.5 GiB
 
 
+@pytest.mark.slow
 def test_a_large_predictor_order_needs_no_square_matrix(tmp_path):
     out = tmp_path / "run"
     assert (
@@ -445,12 +448,14 @@ def test_integer_input_arrays_are_read_as_numbers(arrays, tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_an_empty_csv_prints_no_numpy_warning(arrays, tmp_path):
     done = run_cli("run", "--out", str(tmp_path / "run"), *QUICK, "--set", f"initial_input.file={arrays / 'empty.csv'}")
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "Warning" not in done.stderr, done.stderr
 
 
+@pytest.mark.slow
 def test_a_diverging_gain_prints_no_runtime_warning(tmp_path):
     done = run_cli("run", "--out", str(tmp_path / "run"), *QUICK, "--set", "ptype.alpha=1e308")
     assert done.returncode == 1

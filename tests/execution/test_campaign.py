@@ -45,6 +45,7 @@ def simulated(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
     out = tmp_path / "rig"
     r = run_cli("run", "--out", out, "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
@@ -75,6 +76,7 @@ def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
     assert "not the file handed to the machine" in r.stdout, r.stdout
 
 
+@pytest.mark.slow
 def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simulated):
     campaign = run_campaign(tmp_path / "rig", tmp_path / "measured", trials=6)
     assert campaign.complete and campaign.next_input() is None
@@ -92,6 +94,7 @@ def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simul
     assert run_cli("replay", tmp_path / "rig").returncode == 0
 
 
+@pytest.mark.slow
 def test_every_command_reads_a_campaign_and_the_plant_checks_are_not_available(tmp_path):
     import polars as pl
 
@@ -110,6 +113,7 @@ def test_every_command_reads_a_campaign_and_the_plant_checks_are_not_available(t
     assert metrics["contraction_plant"].is_null().all() and metrics["contraction_model"].is_not_null().all()
 
 
+@pytest.mark.slow
 def test_record_prints_the_rmse_and_the_next_step_then_says_complete(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=2"])
@@ -127,6 +131,7 @@ def test_record_prints_the_rmse_and_the_next_step_then_says_complete(tmp_path):
     assert r.returncode == 2 and "is complete" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_mimo_campaign_without_the_applied_input(tmp_path):
     over = ["plant.n=4", "plant.l=2", "plant.m=2", "designs=[poilc]", "trials=3", "poilc.lifting.basis=state"]
     campaign = run_campaign(tmp_path / "rig", tmp_path / "m", 3, overrides=over, plant="mimo_linear", applied=False)
@@ -259,6 +264,7 @@ BAD = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", BAD)
 def test_bad_measured_files_are_refused_and_change_nothing(kind, one_trial, tmp_path):
     out, good = one_trial
@@ -287,6 +293,7 @@ def test_an_input_of_another_trial_is_named(tmp_path):
     assert digests(out) == before
 
 
+@pytest.mark.slow
 def test_record_refuses_what_is_not_a_campaign(tmp_path, simulated):
     good = measure(np.zeros((50, 1)), tmp_path / "m.csv")
     before = digests(simulated)
@@ -298,6 +305,7 @@ def test_record_refuses_what_is_not_a_campaign(tmp_path, simulated):
         Campaign.open(simulated)
 
 
+@pytest.mark.slow
 def test_design_choice_and_the_other_commands_refusals(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE[:3], "designs=[poilc, ptype]", "trials=2"])
@@ -322,6 +330,7 @@ def test_design_choice_and_the_other_commands_refusals(tmp_path):
         run(load_config(None, ["plant.name=external", *CASE, f"out={tmp_path / 'x'}"])[0], "test")
 
 
+@pytest.mark.slow
 def test_the_declared_dimensions_are_checked(tmp_path):
     r = run_cli("run", "--out", tmp_path / "a", "--set", "plant.name=external", "--set", "plant.n=2")
     assert r.returncode == 2 and "set plant.l, plant.m" in r.stderr
@@ -342,6 +351,7 @@ def uninterrupted(tmp_path_factory) -> tuple[Path, Path]:
     return campaign.path, base / "measured"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("point,count", POINTS)
 def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path, uninterrupted):
     whole, measured = uninterrupted
@@ -364,6 +374,7 @@ def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path
     assert r.returncode == 0, r.stdout
 
 
+@pytest.mark.slow
 def test_record_with_no_viewer_at_the_address_records_nothing(one_trial):
     import socket
 
@@ -379,6 +390,7 @@ def test_record_with_no_viewer_at_the_address_records_nothing(one_trial):
     assert r.returncode == 2 and "no rerun viewer listens there" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_sweep_of_a_campaign_is_refused_before_anything_is_written(tmp_path):
     r = run_cli(
         "sweep",
@@ -395,6 +407,7 @@ def test_a_sweep_of_a_campaign_is_refused_before_anything_is_written(tmp_path):
     assert not (tmp_path / "sweep").exists()
 
 
+@pytest.mark.slow
 def test_a_design_whose_stages_fail_on_a_measured_trial_ends_as_in_a_run(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE, "poilc.max_spectral_radius=0.01"])
@@ -411,6 +424,7 @@ def test_a_design_whose_stages_fail_on_a_measured_trial_ends_as_in_a_run(tmp_pat
     assert run_cli("check", out).returncode == 0
 
 
+@pytest.mark.slow
 def test_check_and_analyse_on_a_campaign_left_by_an_interrupted_record(tmp_path, uninterrupted):
     _, measured = uninterrupted
     out = tmp_path / "rig"
@@ -431,6 +445,7 @@ def test_check_and_analyse_on_a_campaign_left_by_an_interrupted_record(tmp_path,
     assert campaign.next_input().csv.is_file()  # and next_input did
 
 
+@pytest.mark.slow
 def test_column_order_does_not_matter(one_trial, tmp_path):
     out, good = one_trial
     rows = _rows(good)
@@ -448,6 +463,7 @@ def test_column_order_does_not_matter(one_trial, tmp_path):
     assert a[-1].trial == b[-1].trial and a[-1].model == b[-1].model and a[-1].input == b[-1].input
 
 
+@pytest.mark.slow
 def test_a_users_file_in_inputs_is_foreign_but_blocks_nothing(one_trial):
     out, good = one_trial
     (out / "inputs" / "notes.txt").write_text("rig log book\n")
@@ -469,6 +485,7 @@ BAG = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "settings,message",
     [
@@ -499,6 +516,7 @@ def test_bag_settings_no_bag_could_meet_are_refused_when_the_campaign_starts(tmp
 TWO = [*CASE[:3], "designs=[poilc, ptype]", "trials=3"]
 
 
+@pytest.mark.slow
 def test_a_record_of_one_design_repairs_what_an_interrupted_record_of_another_left(tmp_path):
     # a record of poilc killed after its commit leaves the manifest counting 0 poilc trials; the
     # next record is of ptype: it must bring poilc's entry in line too, or the tables it writes
@@ -532,6 +550,7 @@ def test_a_record_of_one_design_repairs_what_an_interrupted_record_of_another_le
     assert campaign.trials_completed("poilc") == 2 and campaign.trials_completed("ptype") == 1
 
 
+@pytest.mark.slow
 def test_a_start_killed_before_every_log_was_written_is_completed_by_a_record_of_any_design(tmp_path):
     out = tmp_path / "rig"
     killed = kill_at(
@@ -567,6 +586,7 @@ def _refused(out: Path, bad: Path, message: str) -> None:
     assert digests(out) == before
 
 
+@pytest.mark.slow
 def test_a_csv_the_csv_module_cannot_parse_is_one_line(next_trial, tmp_path):
     out, good = next_trial
     text = good.read_text()
@@ -575,6 +595,7 @@ def test_a_csv_the_csv_module_cannot_parse_is_one_line(next_trial, tmp_path):
     _refused(out, bad, "not a CSV file this package reads (line 7: field larger than field limit")
 
 
+@pytest.mark.slow
 def test_a_csv_with_old_mac_line_ends_is_read(next_trial, tmp_path):
     out, good = next_trial
     cr = tmp_path / "cr.csv"
@@ -586,6 +607,7 @@ def test_a_csv_with_old_mac_line_ends_is_read(next_trial, tmp_path):
     assert np.array_equal(rec.trial.y, lf.y[1:]) and np.array_equal(rec.trial.x, lf.x)
 
 
+@pytest.mark.slow
 def test_a_bad_cell_is_named_by_its_line_in_the_file(next_trial, tmp_path):
     out, good = next_trial
     lines = good.read_text().splitlines()
@@ -597,6 +619,7 @@ def test_a_bad_cell_is_named_by_its_line_in_the_file(next_trial, tmp_path):
     _refused(out, bad, "row 41, column 'y': 'oops' is not a number")
 
 
+@pytest.mark.slow
 def test_a_csv_of_far_too_many_rows_is_refused_without_reading_them_all(next_trial, tmp_path):
     out, good = next_trial
     lines = good.read_text().splitlines()
@@ -608,6 +631,7 @@ def test_a_csv_of_far_too_many_rows_is_refused_without_reading_them_all(next_tri
 # ------------------------------------------------------------------ killed records, locks, rig scripts
 
 
+@pytest.mark.slow
 def test_campaign_open_after_the_last_record_was_killed_says_complete(tmp_path):
     # the loop of docs/rig.md in a new process after the last record was killed once its trial was
     # in: Campaign.open brings the manifest in line (complete, trials_completed), so the loop ends
@@ -622,6 +646,7 @@ def test_campaign_open_after_the_last_record_was_killed_says_complete(tmp_path):
     assert run_cli("check", out).returncode == 0
 
 
+@pytest.mark.slow
 def test_records_without_outputs_clear_the_pending_outputs_of_a_killed_record(tmp_path):
     # a record killed while writing its tables leaves outputs_pending; the records after it with
     # --log-only must not carry it on, or every later one says it repaired the outputs and takes
@@ -641,6 +666,7 @@ def test_records_without_outputs_clear_the_pending_outputs_of_a_killed_record(tm
     assert "repaired" not in r.stdout and digests(out) == before
 
 
+@pytest.mark.slow
 def test_the_same_file_again_without_outputs_completes_a_record_killed_writing_them_once(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=CASE)
@@ -653,6 +679,7 @@ def test_the_same_file_again_without_outputs_completes_a_record_killed_writing_t
     assert r.returncode == 2 and "already recorded as trial 0" in r.stderr, (r.stdout, r.stderr)
 
 
+@pytest.mark.slow
 def test_a_record_killed_while_its_workers_analyse_leaves_no_process_holding_the_lock(tmp_path):
     # the tables are computed by forked worker processes (one per design); killed with their
     # parent they waited for jobs forever, with the campaign's lock they inherited: every later
@@ -674,6 +701,7 @@ def test_a_record_killed_while_its_workers_analyse_leaves_no_process_holding_the
     assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]
 
 
+@pytest.mark.slow
 def test_a_rig_script_recording_with_outputs_is_not_run_again_by_the_timeline_process(tmp_path):
     # Campaign.record(derive=True) writes run.rrd in a spawned process; spawned, it ran the user's
     # script again from its top (as __mp_main__: the loop of docs/rig.md has no __main__ guard),
@@ -703,6 +731,7 @@ print("recorded", result.trial)
     assert not json.loads((tmp_path / "rig/manifest.json").read_text())["outputs_pending"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["record", "analyse", "figures", "view"])
 def test_a_directory_that_is_not_a_run_keeps_a_lock_file_of_another_program(command, tmp_path):
     # the run's lock is RUN_DIR/.lock; taken in a directory without a manifest, a .lock of another

@@ -9,7 +9,11 @@ import json
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from tests.helpers import kill_at, run_cli
+
+pytestmark = pytest.mark.slow  # each test runs and extends whole runs through the command line
 
 
 def run(out: Path, *sets: str, resume: bool = False) -> subprocess.CompletedProcess:

@@ -247,6 +247,7 @@ def test_analyses_in_helpers_give_the_tables_of_analyse(small_run):
         assert getattr(tables, name).equals(getattr(reference, name)), name
 
 
+@pytest.mark.slow
 def test_a_run_whose_helper_died_is_finished_here_with_a_warning(small_run, tmp_path, capsys):
     """derive_outputs with a helper killed (say, out of memory): a warning, then the tables, figures
     and timeline are made in this process, the same as without helpers."""
@@ -307,6 +308,7 @@ def test_scipy_first_imported_inside_the_limits_runs_on_every_core_too():
     assert set(threads.values()) == {cores.cores()}, threads
 
 
+@pytest.mark.slow
 @needs_two_cores
 def test_a_large_run_replays_bit_for_bit(tmp_path):
     """A run whose lifted matrices use every core (N = 600 > BLAS_THREADS_FROM), then its replay, each
@@ -343,6 +345,7 @@ def test_a_large_run_replays_bit_for_bit(tmp_path):
     assert "all 9 stage outputs identical bit for bit" in done.stdout
 
 
+@pytest.mark.slow
 @needs_two_cores
 def test_a_large_campaign_records_on_the_cores_a_run_would_use(tmp_path):
     """``record`` computes the stages of a large campaign with the policy's thread count (every core),
@@ -402,6 +405,7 @@ def test_a_large_campaign_records_on_the_cores_a_run_would_use(tmp_path):
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 
+@pytest.mark.slow
 @needs_two_cores
 def test_a_large_run_is_not_resumed_with_other_blas_threads(tmp_path):
     """Resuming (here: extending) a large run whose gains are digests, with other BLAS threads, is refused
@@ -460,6 +464,7 @@ def test_a_digest_mismatch_names_the_blas_threads_when_they_differ_from_the_run(
     assert "set no BLAS thread variable" in blas_threads_difference(manifest)
 
 
+@pytest.mark.slow
 def test_ctrl_c_reaches_the_command_not_its_background_process(tmp_path):
     """Ctrl-C (SIGINT to the whole process group) while a ``background`` job runs: the job finishes its
     file, prints nothing, and the command sees a KeyboardInterrupt (``record`` printed the job's own

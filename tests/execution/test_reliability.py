@@ -61,6 +61,7 @@ KILLS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", KILLS, ids=list(KILLS))
 def test_sigkill_then_resume_equals_an_uninterrupted_run(case, reference, tmp_path):
     steps, left = KILLS[case]
@@ -427,6 +428,7 @@ def test_non_finite_sample_is_named(tmp_path, capsys):
 # ---------------------------------------------------------------------------- determinism
 
 
+@pytest.mark.slow
 def test_fresh_processes_give_identical_logs(tmp_path):
     args = ["--set", "trials=3", "--set", "N=10", "--no-progress", "--log-only"]
     env_a = dict(sorted(os.environ.items()))
@@ -566,6 +568,7 @@ def test_one_trial_leaves_the_decay_rate_undetermined(tmp_path, capsys):
     assert "n/a    (42) fitted" in report and "FAILS  (42)" not in report
 
 
+@pytest.mark.slow
 def test_a_closed_pipe_is_not_an_error(small_run):
     done = subprocess.run(
         f"{sys.executable} -m pipeline analyse {small_run} --format json | head -c 10",
@@ -635,6 +638,7 @@ def _gone(out: Path, within: float) -> bool:
     return not _processes_of(out)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(
     not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2,
     reason="the run's helper processes are forked on Linux with two cores",

@@ -63,6 +63,7 @@ def simulated(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_a_bag_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simulated):
     out = tmp_path / "rig"
     start(out, *TOPICS)
@@ -81,6 +82,7 @@ def test_a_bag_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simul
         assert r.returncode == 0, (command, r.stdout, r.stderr)
 
 
+@pytest.mark.slow
 def test_with_timing_jitter_the_campaign_still_converges(tmp_path, simulated):
     """Stamps off by up to 5 % of a period: the resampled outputs carry an interpolation error, a
     noise the law learns down to (docs/rig.md has the table for other jitters).  The true error is
@@ -119,6 +121,7 @@ def test_with_timing_jitter_the_campaign_still_converges(tmp_path, simulated):
     assert max(rec.measurement.max_gap for rec in records) > 0  # it did interpolate
 
 
+@pytest.mark.slow
 def test_a_csv_campaign_by_the_command_line(tmp_path, simulated):
     out = tmp_path / "rig"
     start(out)
@@ -129,6 +132,7 @@ def test_a_csv_campaign_by_the_command_line(tmp_path, simulated):
     assert r.returncode == 2 and "are recorded" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_campaign_through_the_python_api(tmp_path, simulated):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=["plant.n=2", "plant.l=1", "plant.m=1", *CASE_SHORT, *TOPICS])
@@ -143,6 +147,7 @@ def test_a_campaign_through_the_python_api(tmp_path, simulated):
     np.testing.assert_allclose(rmse(out), rmse(simulated)[:SHORT], rtol=1e-12, atol=0)
 
 
+@pytest.mark.slow
 def test_outputs_only_with_delay_coordinates(tmp_path):
     """No state measured (plant.n = 0): POILC lifts the delay vector [y(t), y(t-1), u(t-1)] (d = 2).
     The campaign carries the numbers of the simulated run that hides the state the same way."""
@@ -172,6 +177,7 @@ def test_outputs_only_with_delay_coordinates(tmp_path):
     assert read_log(out / "poilc.mcap").trials[0].trial.x.shape == (51, 0)
 
 
+@pytest.mark.slow
 def test_a_bag_without_the_campaigns_topic_is_refused_through_the_command(tmp_path):
     import hashlib
 

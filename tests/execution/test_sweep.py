@@ -36,6 +36,7 @@ def swept(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_a_sweep_gives_the_logs_of_its_runs_one_by_one(swept, tmp_path):
     record = read_sweep(swept)
     assert sorted(record["runs"]) == ["seed-0000", "seed-0001", "seed-0002", "seed-0003"]
@@ -59,6 +60,7 @@ def test_a_sweep_gives_the_logs_of_its_runs_one_by_one(swept, tmp_path):
     assert not np.array_equal(u0[0], u0[1]) and not np.array_equal(u0[1], u0[2])
 
 
+@pytest.mark.slow
 def test_aggregated_statistics_match_numpy_over_the_run_tables(swept):
     stats = pl.read_parquet(swept / "sweep_metrics.parquet")
     runs = [pl.read_parquet(swept / f"seed-{i:04d}" / "metrics.parquet") for i in range(4)]
@@ -93,6 +95,7 @@ def test_aggregated_statistics_match_numpy_over_the_run_tables(swept):
     assert remark1["share_held"][0] == 0.0  # it fails on the case study, whatever the seed
 
 
+@pytest.mark.slow
 def test_sweep_figures_and_commands_on_a_sweep_directory(swept, tmp_path, capsys):
     for name in ("fig6_rmse_sweep.png", "fig5_modelling_error_sweep.png"):
         assert (swept / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -109,6 +112,7 @@ def test_sweep_figures_and_commands_on_a_sweep_directory(swept, tmp_path, capsys
     assert "is a sweep directory" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_failed_run_does_not_stop_the_others_and_a_second_sweep_completes_only_it(tmp_path, capsys):
     out = tmp_path / "sweep"
     assert sweep(out, "--seeds", "1", "--no-figures") == 0
@@ -134,6 +138,7 @@ def test_a_failed_run_does_not_stop_the_others_and_a_second_sweep_completes_only
     assert pl.read_parquet(out / "sweep_metrics.parquet")["runs"].unique().to_list() == [3]
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_is_resumed_and_more_seeds_add_runs(tmp_path, capsys):
     out = tmp_path / "sweep"
     assert sweep(out, "--seeds", "1", "--no-figures") == 0
@@ -152,6 +157,7 @@ def test_an_interrupted_run_is_resumed_and_more_seeds_add_runs(tmp_path, capsys)
     assert run_state(out / "seed-0000") == "complete"
 
 
+@pytest.mark.slow
 def test_a_run_directory_with_another_run_is_not_taken_for_the_sweeps(tmp_path, capsys):
     out = tmp_path / "sweep"
     assert sweep(out, "--seeds", "1", "--no-figures") == 0
@@ -185,6 +191,7 @@ def test_a_run_directory_with_another_run_is_not_taken_for_the_sweeps(tmp_path, 
     )  # and not counted
 
 
+@pytest.mark.slow
 def test_a_grid_runs_each_point_on_the_same_seeds_and_counts_the_designs_that_completed(tmp_path, capsys):
     out = tmp_path / "grid"
     code = main(
@@ -239,6 +246,7 @@ def test_a_grid_runs_each_point_on_the_same_seeds_and_counts_the_designs_that_co
     assert sorted(runs["status"].to_list()) == ["complete", "complete", "failed", "failed"]
 
 
+@pytest.mark.slow
 def test_list_valued_grid_points_make_plain_directory_names(tmp_path):
     out = tmp_path / "designs"
     assert (
@@ -269,6 +277,7 @@ def test_list_valued_grid_points_make_plain_directory_names(tmp_path):
     assert main(["check", str(out), "-q"]) == 0
 
 
+@pytest.mark.slow
 def test_fewer_seeds_than_before_leave_the_extra_runs_out(tmp_path, capsys):
     out = tmp_path / "sweep"
     assert sweep(out, "--seeds", "3", "--no-figures") == 0
@@ -286,6 +295,7 @@ def test_fewer_seeds_than_before_leave_the_extra_runs_out(tmp_path, capsys):
     )
 
 
+@pytest.mark.slow
 def test_a_changed_input_file_makes_the_runs_that_read_it_run_again(tmp_path, capsys):
     u0 = tmp_path / "u0.npy"
     np.save(u0, np.linspace(-0.3, 0.3, 50))
@@ -326,6 +336,7 @@ def test_bad_sweeps_are_refused_before_anything_runs(tmp_path, capsys):
     assert "not a sweep directory" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_sweep_of_other_parameters_is_refused(swept, capsys):
     before = (swept / SWEEP_FILE).read_bytes()
     assert (
@@ -349,6 +360,7 @@ def test_a_sweep_of_other_parameters_is_refused(swept, capsys):
     assert (swept / SWEEP_FILE).read_bytes() == before
 
 
+@pytest.mark.slow
 def test_a_sweep_on_an_existing_cluster_and_a_scheduler_that_is_not_there(tmp_path, capsys):
     from dask.distributed import LocalCluster
 
@@ -407,6 +419,7 @@ def test_statistics_treat_nan_as_missing_as_numpy_nanfunctions_do():
     assert row["modelling_error_median"] is None and row["modelling_error_ahead_n"] == 0
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(
     __import__("pipeline.cores").cores.cores() < 2, reason="one core: every BLAS runs on one thread anyway"
 )
@@ -462,6 +475,7 @@ def test_a_large_sweep_on_a_cluster_computes_as_run_and_replays(tmp_path):
     assert "all 6 stage outputs identical bit for bit" in done.stdout
 
 
+@pytest.mark.slow
 def test_a_local_sweep_leaves_the_environment_as_it_was(tmp_path, monkeypatch):
     """Dask's nannies set ``OPENBLAS_NUM_THREADS=1`` (and ``OMP_``, ``MKL_``) in the process that starts a
     local cluster, for good; the sweep puts them back, so that a program of the user's that called it

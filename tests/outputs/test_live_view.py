@@ -124,6 +124,7 @@ def rrd(*args) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_the_stream_is_the_file_with_the_blueprint_first(run, server, tmp_path):
     run_dir, manifest, logs, frame = run
     sources = sources_digest(run_dir, manifest)
@@ -145,6 +146,7 @@ def test_the_stream_is_the_file_with_the_blueprint_first(run, server, tmp_path):
     assert rrd("compare", "--unordered", path, other).returncode != 0
 
 
+@pytest.mark.slow
 def test_updates_go_to_one_recording_that_grows(run, server, tmp_path):
     """As after each recorded trial of a campaign: two trials, then four; one recording, trials 0..3."""
     run_dir, manifest, logs, frame = run
@@ -303,6 +305,7 @@ def _measure(u_csv: Path, out: Path, seed: int) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_record_connect_streams_each_trial_of_a_campaign(server, tmp_path):
     """``run`` starts a campaign, ``record --connect`` after each trial: the viewer holds one recording
     whose trials grow, with no plant Jacobian (the trials are measured)."""

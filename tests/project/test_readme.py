@@ -62,6 +62,7 @@ def test_the_readme_parses():
     assert all(len(v) == len(trials) for v in rows.values())
 
 
+@pytest.mark.slow
 def test_rmse_table_of_the_readme(default_run):
     import polars as pl
 
@@ -74,6 +75,7 @@ def test_rmse_table_of_the_readme(default_run):
             assert got[k] == pytest.approx(value, rel=5e-4), (design, k, got[k], value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("condition", ["42", "50"])
 def test_fitted_decay_of_the_readme(default_run, condition):
     import polars as pl

@@ -165,6 +165,7 @@ def test_baselines_refuse_mimo_plants(name):
         prepare(load_config(None, [f"designs=[{name}]", "plant.name=mimo_linear"])[0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_four_way_comparison_on_the_case_study(seed):
     curves = {name: run_design(name, trials=30, seed=seed)[0] for name in ("poilc", "ptype", "ddoilc", "ddpilc")}

@@ -229,6 +229,7 @@ def test_a_huge_delay_count_is_refused_by_the_memory_check_before_anything_is_al
 # --- end to end ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_run_with_delays_then_replay_is_bit_identical(tmp_path):
     out = tmp_path / "run"
     cmd = [

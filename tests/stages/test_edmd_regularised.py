@@ -306,6 +306,7 @@ def test_stabilise_within_the_bound_is_the_fail_policy_bit_for_bit():
 # replay
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "settings_",
     [["poilc.alpha=1e-3"], ["poilc.rank=8"], ["poilc.bad_model=stabilise", "poilc.max_spectral_radius=0.999"]],

@@ -232,6 +232,7 @@ def test_registered_with_a_reference_that_starts_at_rest(name, dims):
 # --- end to end ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, designs", [("van_der_pol", None), ("two_link_arm", "[poilc,ptype]")])
 def test_each_plant_runs_end_to_end_and_is_analysed_with_bounds(name, designs, tmp_path):
     out = tmp_path / name
@@ -257,6 +258,7 @@ def test_each_plant_runs_end_to_end_and_is_analysed_with_bounds(name, designs, t
     assert "poilc" in analysed.stdout
 
 
+@pytest.mark.slow
 def test_the_siso_designs_refuse_the_arm_cleanly(tmp_path):
     run = run_cli(
         "run",

@@ -35,6 +35,7 @@ def test_exact_lifting_gives_monotone_convergence(plant, R):
         np.testing.assert_allclose(t1.e.reshape(-1), predicted, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_case_study_with_defaults_learns():
     case, out = poilc_trials("poilc.lifting.basis=tps", trials=25)
     rmse = [np.sqrt(np.mean(t.e**2)) for t, _, _ in out]

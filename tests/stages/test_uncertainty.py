@@ -228,6 +228,7 @@ def test_one_model_on_never_changes_another_models_draws(tmp_path, noisy):
         assert not a.uncertainty.w.any() and a.uncertainty.scale == 1.0
 
 
+@pytest.mark.slow
 def test_rmse_is_of_the_true_output_and_rmse_measured_of_what_the_design_saw(noisy):
     assert run_cli("analyse", str(noisy)).returncode == 0
     metrics = pl.read_parquet(noisy / "metrics.parquet")
@@ -251,6 +252,7 @@ def test_without_noise_rmse_measured_is_rmse(small_run):
     assert metrics["rmse"].to_list() == metrics["rmse_measured"].to_list()
 
 
+@pytest.mark.slow
 def test_an_extended_noisy_run_draws_what_a_longer_run_drew(tmp_path):
     long = run_dir(tmp_path, "long", *NOISY, trials=5)
     short = run_dir(tmp_path, "short", *NOISY, trials=3)
@@ -270,6 +272,7 @@ def test_an_extended_noisy_run_draws_what_a_longer_run_drew(tmp_path):
         assert message_digest(short / f"{d}.mcap") == message_digest(long / f"{d}.mcap"), d
 
 
+@pytest.mark.slow
 def test_replay_and_check_pass_on_a_noisy_run(noisy):
     replay = run_cli("replay", str(noisy))
     assert replay.returncode == 0 and "all 72 stage outputs identical bit for bit" in replay.stdout, (
@@ -430,11 +433,13 @@ def test_the_analysis_uses_the_learning_matrix_the_update_applied(filtered):
             np.testing.assert_array_equal(mats.e, (rec.trial.r - rec.uncertainty.y_true).reshape(-1))
 
 
+@pytest.mark.slow
 def test_a_filtered_run_replays_bit_for_bit(filtered):
     replay = run_cli("replay", str(filtered))
     assert replay.returncode == 0 and "identical bit for bit" in replay.stdout, replay.stdout + replay.stderr
 
 
+@pytest.mark.slow
 def test_a_q_filter_on_the_whole_input_leaves_the_theorem_checks_out_and_says_why(tmp_path):
     out = run_dir(
         tmp_path, "input", "designs=[poilc]", "update.q_filter.cutoff=0.7", "update.q_filter.target=input", trials=3
@@ -446,6 +451,7 @@ def test_a_q_filter_on_the_whole_input_leaves_the_theorem_checks_out_and_says_wh
 # --- bad parameters ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "sets,named",
     [
@@ -482,6 +488,7 @@ def test_a_bad_uncertainty_or_update_parameter_is_refused_naming_the_key_and_wri
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
     """`check` draws every trial's uncertainty again from the seed: a log whose noise was altered (the trial
     kept consistent with it, as a forger would), or a noise-free run given a realisation, is a problem."""
@@ -544,6 +551,7 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
     )
 
 
+@pytest.mark.slow
 def test_the_timeline_of_a_noisy_run_shows_the_true_output_beside_the_measured(noisy):
     from tests.helpers import read_rrd, scalar_rows
 
@@ -572,6 +580,7 @@ def test_a_drift_that_fails_on_a_later_trial_ends_that_design_naming_the_trial(t
     assert "uncertainty.drift" in str(refused.value) and not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_run_with_the_q_filter_on_the_whole_input_passes_check(tmp_path):
     out = run_dir(
         tmp_path,
@@ -588,6 +597,7 @@ def test_a_run_with_the_q_filter_on_the_whole_input_passes_check(tmp_path):
     assert check.returncode == 0, check.stdout
 
 
+@pytest.mark.slow
 def test_a_run_made_before_the_new_sections_is_resumed_and_extended_with_their_defaults(tmp_path):
     """A manifest of the code before ``uncertainty`` and ``update`` existed (the sections absent, the logs
     naming those parameters) ran with what are now their defaults: extending it is no parameter change."""
@@ -621,6 +631,7 @@ def test_a_run_made_before_the_new_sections_is_resumed_and_extended_with_their_d
     assert len(read_log(out / "ptype.mcap").trials) == 4
 
 
+@pytest.mark.slow
 def test_check_against_compares_the_uncertainty_too(tmp_path, noisy):
     import dataclasses
     import shutil

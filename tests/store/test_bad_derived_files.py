@@ -80,6 +80,7 @@ WRONG_TABLES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(WRONG_TABLES))
 def test_a_table_of_the_wrong_schema_is_rebuilt_with_a_warning_and_check_reports_it(
     derived_run, tmp_path, capsys, case
@@ -196,6 +197,7 @@ def test_a_manifest_that_is_not_a_regular_file_is_refused_unopened(derived_run, 
 # --- MPLBACKEND -------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_an_unknown_mplbackend_is_ignored_by_figures(derived_run, tmp_path):
     run_dir = copy_run(derived_run, tmp_path)
     shutil.rmtree(run_dir / "figures", ignore_errors=True)
@@ -328,6 +330,7 @@ def test_a_sweep_record_that_is_not_a_regular_file_is_refused_unopened(tmp_path)
         read_sweep(out)
 
 
+@pytest.mark.slow
 def test_a_run_of_the_sweep_behind_a_symbolic_link_is_not_read(derived_run, tmp_path, capsys):
     out = make_sweep(derived_run, tmp_path)
     elsewhere = tmp_path / "elsewhere"

@@ -60,6 +60,7 @@ def test_force_refuses_a_directory_that_only_names_its_file_manifest_json(tmp_pa
     assert snapshot(d) == before
 
 
+@pytest.mark.slow
 def test_force_refuses_a_run_directory_holding_a_file_of_the_user(small, capsys):
     (small / "thesis.tex").write_text("mine")
     (small / "figures" / "my_plot.png").write_bytes(b"mine")
@@ -73,6 +74,7 @@ def test_force_refuses_a_run_directory_holding_a_file_of_the_user(small, capsys)
     assert snapshot(small) == before
 
 
+@pytest.mark.slow
 def test_force_replaces_a_run_directory_of_ours(small):
     assert (
         main(
@@ -150,6 +152,7 @@ def test_a_manifest_that_cannot_be_written_is_refused_before_clearing(small, mon
 # --- 4: the lock covers the derived files, and check compares them with the logs -----------------
 
 
+@pytest.mark.slow
 def test_the_lock_is_held_until_the_last_derived_file(tmp_path):
     from pipeline.config import load_config
     from pipeline.errors import RunDirError
@@ -172,6 +175,7 @@ def test_the_lock_is_held_until_the_last_derived_file(tmp_path):
         pass
 
 
+@pytest.mark.slow
 def test_check_finds_derived_files_made_from_other_logs(small, tmp_path, capsys):
     other = tmp_path / "other"
     assert (
@@ -322,6 +326,7 @@ def test_sweeps_are_bounded(tmp_path, capsys):
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.slow
 def test_a_sweep_leaves_nothing_in_the_temporary_directory_and_force_keeps_foreign_files(tmp_path):
     # the sweep's own temporary directory, so that other tests running alongside cannot add to it
     scratch = tmp_path / "tmp"
@@ -343,6 +348,7 @@ def test_a_sweep_leaves_nothing_in_the_temporary_directory_and_force_keeps_forei
     assert done.returncode == 0, done.stderr
 
 
+@pytest.mark.slow
 def test_sweep_force_refuses_a_directory_that_only_names_its_file_sweep_json(tmp_path, capsys):
     d = tmp_path / "d"
     d.mkdir()
@@ -437,6 +443,7 @@ def test_a_hard_linked_lock_is_refused_and_its_other_name_kept(small, tmp_path, 
     assert victim.read_text() == "precious"
 
 
+@pytest.mark.slow
 def test_one_lock_holder_at_a_time_even_while_holders_remove_the_lock_file(tmp_path):
     """Several processes take and release the lock in a loop (each release removes the file); at no
     moment may two hold it (the holder checks that the file it locked is still the lock's)."""
@@ -471,6 +478,7 @@ def test_one_lock_holder_at_a_time_even_while_holders_remove_the_lock_file(tmp_p
     assert sum(h for h, _ in results) > 0 and all(o == 0 for _, o in results), results
 
 
+@pytest.mark.slow
 def test_figures_and_view_rebuild_tables_made_from_other_logs(small, tmp_path, capsys):
     other = tmp_path / "other"
     assert main(["run", "--out", str(other), *SMALL, "--set", "ptype.alpha=0.6", "--no-progress"]) == 0
@@ -490,6 +498,7 @@ def test_an_out_is_taken_as_the_path_given_not_as_yaml(tmp_path, monkeypatch):
     assert (tmp_path / name / "manifest.json").is_file() and not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_a_sweep_never_writes_through_a_linked_run_directory(tmp_path):
     out = tmp_path / "sweep"
     args = ["sweep", "--seeds", "2", *SMALL, "--out", str(out), "--workers", "1", "--no-progress", "--no-figures"]
@@ -502,6 +511,7 @@ def test_a_sweep_never_writes_through_a_linked_run_directory(tmp_path):
     assert list(elsewhere.iterdir()) == [] and not (out / "sweep.json").exists()
 
 
+@pytest.mark.slow
 def test_a_sweep_s_statistics_and_figures_are_not_written_through_links_nor_while_it_runs(tmp_path):
     out = tmp_path / "sweep"
     args = ["sweep", "--seeds", "1", *SMALL, "--out", str(out), "--workers", "1", "--no-progress"]
@@ -522,6 +532,7 @@ def test_a_sweep_s_statistics_and_figures_are_not_written_through_links_nor_whil
             assert done.returncode == 2 and "another run or sweep is writing there now" in done.stderr, done.stderr
 
 
+@pytest.mark.slow
 def test_sweep_force_takes_its_own_runs_outside_the_plan(tmp_path):
     out = tmp_path / "sweep"
     base = [*SMALL, "--out", str(out), "--workers", "1", "--no-progress", "--no-figures"]
@@ -544,6 +555,7 @@ def test_check_reports_a_derived_file_of_the_wrong_kind_once(small, capsys):
     assert len(problems) == 1 and "a FIFO" in problems[0], problems
 
 
+@pytest.mark.slow
 def test_an_output_path_of_the_users_is_not_replaced_unless_it_is_our_kind_of_file(small_run, tmp_path, capsys):
     """``view --out FILE`` and ``figures --out DIR`` outside the run: a file already there that is not a rerun
     recording (a PNG) is refused, exit 2, left as it was, and nothing else written; our own kind is replaced."""
