@@ -8,7 +8,9 @@ belongs here or in ``conftest.py``.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import os
 import re
 import signal
@@ -52,6 +54,24 @@ def run_cli(
     :func:`cli_env`'s (after removing those named in ``unset``); a command still running after ``timeout`` seconds fails the test (a hang is a
     failure, never a stuck suite)."""
     return run_python("-m", "pipeline", *args, cwd=cwd, env=env, extra_path=extra_path, unset=unset, timeout=timeout)
+
+
+def cli(*args: object) -> subprocess.CompletedProcess[str]:
+    """``python -m pipeline ARGS`` in this process: :func:`pipeline.cli.main` itself, its exit code
+    (an argparse error's too) and what it printed to standard output and error.  Where a fresh process
+    adds nothing a test checks, this saves the interpreter's start and the imports (about 1-2 s a
+    command); a test of what only a process shows (its exit by a signal, its environment, helper
+    processes it leaves, warnings Python prints, a closed pipe) uses :func:`run_cli`."""
+    from pipeline.cli import main
+
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse's usage errors and --help
+            code = exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 1
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
 
 
 def run_python(

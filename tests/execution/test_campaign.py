@@ -25,7 +25,7 @@ from pipeline.campaign import Campaign
 from pipeline.errors import MeasurementError, RunDirError, UserError
 from pipeline.store.log import read_log
 from pipeline.store.measurements import Dims, read_csv
-from tests.helpers import CASE, ROOT, cli_env, digests, kill_at, measure, run_cli
+from tests.helpers import CASE, ROOT, cli, cli_env, digests, kill_at, measure, run_cli
 
 
 def run_campaign(out: Path, measured: Path, trials: int, overrides=CASE, **measure_kw) -> Campaign:
@@ -40,7 +40,7 @@ def run_campaign(out: Path, measured: Path, trials: int, overrides=CASE, **measu
 @pytest.fixture(scope="module")
 def simulated(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("sim") / "run"
-    r = run_cli("run", "--out", out, "--set", "designs=[poilc]", "--set", "trials=6", "--log-only", "--no-progress")
+    r = cli("run", "--out", out, "--set", "designs=[poilc]", "--set", "trials=6", "--log-only", "--no-progress")
     assert r.returncode == 0, r.stderr
     return out
 
@@ -48,7 +48,7 @@ def simulated(tmp_path_factory) -> Path:
 @pytest.mark.slow
 def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
     out = tmp_path / "rig"
-    r = run_cli("run", "--out", out, "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
+    r = cli("run", "--out", out, "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
     assert r.returncode == 0, r.stderr
     assert f"{out}/inputs/poilc/u_0000.csv" in r.stdout and "python -m pipeline record" in r.stdout
     lines = (out / "inputs/poilc/u_0000.csv").read_text().splitlines()
@@ -68,11 +68,11 @@ def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
         "npy_sha256": hashlib.sha256((out / "inputs/poilc/u_0000.npy").read_bytes()).hexdigest(),
     }
     # a campaign directory is a run directory of ours: check passes, analyse gives empty tables
-    assert run_cli("check", out).returncode == 0
-    assert run_cli("analyse", out).returncode == 0
+    assert cli("check", out).returncode == 0
+    assert cli("analyse", out).returncode == 0
     # an input file changed after it was handed out is reported, and written again by the next record
     (out / "inputs/poilc/u_0000.csv").write_text("t,u\n")
-    r = run_cli("check", out)
+    r = cli("check", out)
     assert "not the file handed to the machine" in r.stdout, r.stdout
 
 
@@ -91,7 +91,7 @@ def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simul
             b.measurement.sha256
             == hashlib.sha256((tmp_path / "measured" / b.measurement.file).read_bytes()).hexdigest()
         )
-    assert run_cli("replay", tmp_path / "rig").returncode == 0
+    assert cli("replay", tmp_path / "rig").returncode == 0
 
 
 @pytest.mark.slow
@@ -101,7 +101,7 @@ def test_every_command_reads_a_campaign_and_the_plant_checks_are_not_available(t
     out = tmp_path / "rig"
     run_campaign(out, tmp_path / "measured", trials=3)
     for command in (("analyse", out), ("figures", out), ("view", out), ("replay", out), ("check", out)):
-        r = run_cli(*command)
+        r = cli(*command)
         assert r.returncode == 0, (command, r.stdout, r.stderr)
     bounds = pl.read_parquet(out / "bounds.parquet")
     na = bounds.filter(pl.col("note").str.starts_with("not available"))
@@ -118,16 +118,16 @@ def test_record_prints_the_rmse_and_the_next_step_then_says_complete(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=2"])
     first = measure(campaign.next_input().u, tmp_path / "a.csv")
-    r = run_cli("record", out, first, "--no-figures", "--no-view")
+    r = cli("record", out, first, "--no-figures", "--no-view")
     assert r.returncode == 0, r.stderr
     assert "recorded trial 0" in r.stdout and "RMSE by trial (1 of 2): 0: 1.95" in r.stdout
     assert f"{out}/inputs/poilc/u_0001.csv" in r.stdout
     assert (out / "metrics.parquet").is_file() and not (out / "run.rrd").exists()
     second = measure(campaign.next_input().u, tmp_path / "b.csv")
-    r = run_cli("record", out, second, "--log-only")
+    r = cli("record", out, second, "--log-only")
     assert r.returncode == 0 and "campaign complete: 2 of 2" in r.stdout
     assert not (out / "inputs/poilc/u_0002.csv").exists()
-    r = run_cli("record", out, measure(np.zeros((50, 1)), tmp_path / "c.csv"))
+    r = cli("record", out, measure(np.zeros((50, 1)), tmp_path / "c.csv"))
     assert r.returncode == 2 and "is complete" in r.stderr
 
 
@@ -136,7 +136,7 @@ def test_a_mimo_campaign_without_the_applied_input(tmp_path):
     over = ["plant.n=4", "plant.l=2", "plant.m=2", "designs=[poilc]", "trials=3", "poilc.lifting.basis=state"]
     campaign = run_campaign(tmp_path / "rig", tmp_path / "m", 3, overrides=over, plant="mimo_linear", applied=False)
     sim = tmp_path / "sim"
-    r = run_cli(
+    r = cli(
         "run",
         "--out",
         sim,
@@ -270,13 +270,13 @@ def test_bad_measured_files_are_refused_and_change_nothing(kind, one_trial, tmp_
     out, good = one_trial
     bad, message = _bad(kind, good, tmp_path)
     before = digests(out)
-    r = run_cli("record", out, bad)
+    r = cli("record", out, bad)
     assert r.returncode == 2, (r.stdout, r.stderr)
     line = r.stderr.strip()
     assert len(line.splitlines()) == 1 and "Traceback" not in r.stderr
     assert str(bad) in line and message in line, line
     assert digests(out) == before
-    assert run_cli("record", out, good, "--log-only").returncode == 0  # and the campaign goes on
+    assert cli("record", out, good, "--log-only").returncode == 0  # and the campaign goes on
 
 
 def test_an_input_of_another_trial_is_named(tmp_path):
@@ -297,9 +297,9 @@ def test_an_input_of_another_trial_is_named(tmp_path):
 def test_record_refuses_what_is_not_a_campaign(tmp_path, simulated):
     good = measure(np.zeros((50, 1)), tmp_path / "m.csv")
     before = digests(simulated)
-    r = run_cli("record", simulated, good)
+    r = cli("record", simulated, good)
     assert r.returncode == 2 and "not a campaign" in r.stderr and digests(simulated) == before
-    r = run_cli("record", tmp_path / "nowhere", good)
+    r = cli("record", tmp_path / "nowhere", good)
     assert r.returncode == 2 and "campaign directory not found" in r.stderr
     with pytest.raises(RunDirError, match="not a campaign"):
         Campaign.open(simulated)
@@ -311,15 +311,15 @@ def test_design_choice_and_the_other_commands_refusals(tmp_path):
     campaign = Campaign.start(out, overrides=[*CASE[:3], "designs=[poilc, ptype]", "trials=2"])
     good = measure(campaign.next_input("ptype").u, tmp_path / "m.csv")
     before = digests(out)
-    r = run_cli("record", out, good)
+    r = cli("record", out, good)
     assert r.returncode == 2 and "name one with --design" in r.stderr
-    r = run_cli("record", out, good, "--design", "ddoilc")
+    r = cli("record", out, good, "--design", "ddoilc")
     assert r.returncode == 2 and "not a design of the campaign" in r.stderr
     assert digests(out) == before
-    r = run_cli("record", out, good, "--design", "ptype", "--log-only")
+    r = cli("record", out, good, "--design", "ptype", "--log-only")
     assert r.returncode == 0, r.stderr
     assert campaign.trials_completed("ptype") == 1 and campaign.trials_completed("poilc") == 0
-    r = run_cli(
+    r = cli(
         "run", "--out", out, "--resume", "--set", "plant.name=external", *[a for kv in CASE[:3] for a in ("--set", kv)]
     )
     assert r.returncode == 2 and "continues with python -m pipeline record" in r.stderr
@@ -332,9 +332,9 @@ def test_design_choice_and_the_other_commands_refusals(tmp_path):
 
 @pytest.mark.slow
 def test_the_declared_dimensions_are_checked(tmp_path):
-    r = run_cli("run", "--out", tmp_path / "a", "--set", "plant.name=external", "--set", "plant.n=2")
+    r = cli("run", "--out", tmp_path / "a", "--set", "plant.name=external", "--set", "plant.n=2")
     assert r.returncode == 2 and "set plant.l, plant.m" in r.stderr
-    r = run_cli("run", "--out", tmp_path / "b", "--set", "plant.n=2")
+    r = cli("run", "--out", tmp_path / "b", "--set", "plant.n=2")
     assert r.returncode == 2 and "declared only for plant.name: external" in r.stderr
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
@@ -362,15 +362,15 @@ def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path
     assert killed.returncode == -9, (killed.stdout, killed.stderr)
     log = read_log(out / "poilc.mcap")
     assert len(log.trials) in (1, 2) and log.incomplete is None  # the trial is in, or it is not
-    again = run_cli("record", out, measured / "trial_0001.csv", "--log-only")
+    again = cli("record", out, measured / "trial_0001.csv", "--log-only")
     assert again.returncode == 0, again.stderr
     assert ("was recorded from this file by a record that was interrupted" in again.stdout) == (len(log.trials) == 2)
     assert json.loads((out / "manifest.json").read_text())["designs"]["poilc"]["trials_completed"] == 2
-    assert run_cli("check", out, "-q").returncode == 0  # the campaign is whole again after each record
-    assert run_cli("record", out, measured / "trial_0002.csv", "--log-only").returncode == 0
+    assert cli("check", out, "-q").returncode == 0  # the campaign is whole again after each record
+    assert cli("record", out, measured / "trial_0002.csv", "--log-only").returncode == 0
     assert (out / "poilc.mcap").read_bytes() == (whole / "poilc.mcap").read_bytes()
     assert json.loads((out / "manifest.json").read_text())["designs"]["poilc"]["status"] == "complete"
-    r = run_cli("check", out)
+    r = cli("check", out)
     assert r.returncode == 0, r.stdout
 
 
@@ -392,7 +392,7 @@ def test_record_with_no_viewer_at_the_address_records_nothing(one_trial):
 
 @pytest.mark.slow
 def test_a_sweep_of_a_campaign_is_refused_before_anything_is_written(tmp_path):
-    r = run_cli(
+    r = cli(
         "sweep",
         "--seeds",
         2,
@@ -412,16 +412,16 @@ def test_a_design_whose_stages_fail_on_a_measured_trial_ends_as_in_a_run(tmp_pat
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE, "poilc.max_spectral_radius=0.01"])
     first = measure(campaign.next_input().u, tmp_path / "a.csv")
-    r = run_cli("record", out, first, "--no-figures", "--no-view")
+    r = cli("record", out, first, "--no-figures", "--no-view")
     assert r.returncode == 1 and "spectral radius" in r.stderr, (r.stdout, r.stderr)
     manifest = json.loads((out / "manifest.json").read_text())
     entry = manifest["designs"]["poilc"]
     assert entry["status"] == "failed" and "trial 0" in entry["error"] and entry["trials_completed"] == 0
     assert manifest["status"] == "failed" and campaign.complete and campaign.next_input() is None
     assert read_log(out / "poilc.mcap").trials == []
-    r = run_cli("record", out, first)
+    r = cli("record", out, first)
     assert r.returncode == 2 and "failed at trial 0" in r.stderr
-    assert run_cli("check", out).returncode == 0
+    assert cli("check", out).returncode == 0
 
 
 @pytest.mark.slow
@@ -432,15 +432,15 @@ def test_check_and_analyse_on_a_campaign_left_by_an_interrupted_record(tmp_path,
     campaign.record(measured / "trial_0000.csv", derive=True, figures=False)  # tables and run.rrd of 1 trial
     killed = kill_at("input", "1", "record", out, measured / "trial_0001.csv", "--log-only", timeout=300)
     assert killed.returncode == -9
-    r = run_cli("check", out)
+    r = cli("check", out)
     assert r.returncode == 1 and "record the same file again to complete it" in r.stdout, r.stdout
-    r = run_cli("analyse", out)
+    r = cli("analyse", out)
     assert r.returncode == 2 and "record the same file again" in r.stderr
-    assert run_cli("record", out, measured / "trial_0001.csv", "--log-only").returncode == 0
-    r = run_cli("check", out)  # the tables and run.rrd of one trial are stale: warnings, not problems
+    assert cli("record", out, measured / "trial_0001.csv", "--log-only").returncode == 0
+    r = cli("check", out)  # the tables and run.rrd of one trial are stale: warnings, not problems
     assert r.returncode == 0 and "of fewer trials of this campaign" in r.stdout, r.stdout
     (out / "inputs/poilc/u_0002.csv").unlink()
-    r = run_cli("check", out)
+    r = cli("check", out)
     assert r.returncode == 0 and "the next record writes it again" in r.stdout
     assert campaign.next_input().csv.is_file()  # and next_input did
 
@@ -453,7 +453,7 @@ def test_column_order_does_not_matter(one_trial, tmp_path):
     shuffled = _write(tmp_path / "shuffled.csv", [[r[i] for i in order] for r in rows])
     assert shuffled.read_text().startswith("u,x1,t,x2,y\n")
     before = read_log(out / "poilc.mcap").trials
-    r = run_cli("record", out, shuffled, "--log-only")
+    r = cli("record", out, shuffled, "--log-only")
     assert r.returncode == 0, r.stderr
     other = tmp_path / "other"
     Campaign.start(other, overrides=CASE).record(tmp_path / "done.csv")
@@ -467,13 +467,11 @@ def test_column_order_does_not_matter(one_trial, tmp_path):
 def test_a_users_file_in_inputs_is_foreign_but_blocks_nothing(one_trial):
     out, good = one_trial
     (out / "inputs" / "notes.txt").write_text("rig log book\n")
-    r = run_cli("record", out, good, "--no-figures", "--no-view")
+    r = cli("record", out, good, "--no-figures", "--no-view")
     assert r.returncode == 0, r.stderr
-    r = run_cli("check", out)
+    r = cli("check", out)
     assert r.returncode == 0 and "holds what a run does not write (inputs/notes.txt)" in r.stdout
-    r = run_cli(
-        "run", "--out", out, "--force", "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)]
-    )
+    r = cli("run", "--out", out, "--force", "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
     assert r.returncode == 2 and "inputs/notes.txt" in r.stderr
     assert (out / "inputs" / "notes.txt").read_text() == "rig log book\n"
 
@@ -499,15 +497,13 @@ def test_bag_settings_no_bag_could_meet_are_refused_when_the_campaign_starts(tmp
     """The bag settings are fixed for a campaign's life: settings under which every bag would be refused
     are refused by ``run`` (exit 2, the key named, nothing written), not by each ``record`` after."""
     out = tmp_path / "rig"
-    r = run_cli(
+    r = cli(
         "run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *settings] for a in ("--set", kv)]
     )
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert "the campaign's bag settings" in r.stderr and message in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not out.exists()
-    r = run_cli(
-        "run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *BAG] for a in ("--set", kv)]
-    )
+    r = cli("run", "--out", out, "--set", "plant.name=external", *[a for kv in [*CASE, *BAG] for a in ("--set", kv)])
     assert r.returncode == 0, r.stderr  # all three given: a campaign that reads bags
 
 
@@ -528,24 +524,24 @@ def test_a_record_of_one_design_repairs_what_an_interrupted_record_of_another_le
     killed = kill_at("manifest", 1, "record", out, a, "--design", "poilc", "--log-only")
     assert killed.returncode == -9, (killed.stdout, killed.stderr)
     assert len(read_log(out / "poilc.mcap").trials) == 1 and campaign.trials_completed("poilc") == 0
-    r = run_cli("record", out, b, "--design", "ptype", "--no-figures", "--no-view")
+    r = cli("record", out, b, "--design", "ptype", "--no-figures", "--no-view")
     assert r.returncode == 0, (r.stdout, r.stderr)
     assert "recorded trial 0 of 'ptype'" in r.stdout and "the manifest counted 0 trials of 'poilc'" in r.stdout
     manifest = json.loads((out / "manifest.json").read_text())
     assert not manifest["outputs_pending"]
     assert {d: e["trials_completed"] for d, e in manifest["designs"].items()} == {"poilc": 1, "ptype": 1}
-    r = run_cli("check", out)
+    r = cli("check", out)
     assert r.returncode == 0, r.stdout
     # poilc's trial 0 is in and its manifest entry says so: the same file again is a duplicate
     before = digests(out)
-    r = run_cli("record", out, a, "--design", "poilc", "--log-only")
+    r = cli("record", out, a, "--design", "poilc", "--log-only")
     assert r.returncode == 2 and "already recorded as trial 0" in r.stderr, (r.stdout, r.stderr)
     assert digests(out) == before
     # poilc's trial 1 killed after its commit again: a record of ptype's last file again repairs
     # poilc, but that is no sign of an interrupted record of ptype: still a duplicate
     a1 = measure(campaign.next_input("poilc").u, tmp_path / "poilc-1.csv")
     assert kill_at("manifest", 1, "record", out, a1, "--design", "poilc", "--log-only").returncode == -9
-    r = run_cli("record", out, b, "--design", "ptype", "--log-only")
+    r = cli("record", out, b, "--design", "ptype", "--log-only")
     assert r.returncode == 2 and "already recorded as trial 0" in r.stderr, (r.stdout, r.stderr)
     assert campaign.trials_completed("poilc") == 2 and campaign.trials_completed("ptype") == 1
 
@@ -559,10 +555,10 @@ def test_a_start_killed_before_every_log_was_written_is_completed_by_a_record_of
     assert killed.returncode == -9, (killed.stdout, killed.stderr)
     assert (out / "poilc.mcap").is_file() and not (out / "ptype.mcap").exists()
     u = Campaign.open(out).next_input("poilc").u
-    r = run_cli("record", out, measure(u, tmp_path / "a.csv"), "--design", "poilc", "--no-figures", "--no-view")
+    r = cli("record", out, measure(u, tmp_path / "a.csv"), "--design", "poilc", "--no-figures", "--no-view")
     assert r.returncode == 0, (r.stdout, r.stderr)
     assert read_log(out / "ptype.mcap").trials == [] and (out / "inputs/ptype/u_0000.csv").is_file()
-    assert run_cli("check", out).returncode == 0
+    assert cli("check", out).returncode == 0
 
 
 # ------------------------------------------------------------------------------------ CSV files
@@ -579,7 +575,7 @@ def next_trial(tmp_path) -> tuple[Path, Path]:
 
 def _refused(out: Path, bad: Path, message: str) -> None:
     before = digests(out)
-    r = run_cli("record", out, bad, "--log-only")
+    r = cli("record", out, bad, "--log-only")
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
     assert str(bad) in r.stderr and message in r.stderr, r.stderr
@@ -600,7 +596,7 @@ def test_a_csv_with_old_mac_line_ends_is_read(next_trial, tmp_path):
     out, good = next_trial
     cr = tmp_path / "cr.csv"
     cr.write_bytes(good.read_bytes().replace(b"\n", b"\r"))
-    r = run_cli("record", out, cr, "--log-only")
+    r = cli("record", out, cr, "--log-only")
     assert r.returncode == 0, (r.stdout, r.stderr)
     rec = read_log(out / "poilc.mcap").trials[-1]
     lf = read_csv(good, Dims(N=50, n=2, l=1, m=1, dt=1.0))
@@ -643,7 +639,7 @@ def test_campaign_open_after_the_last_record_was_killed_says_complete(tmp_path):
     assert kill_at("manifest", 1, "record", out, last, "--log-only").returncode == -9
     again = Campaign.open(out)
     assert again.complete and again.trials_completed() == 2 and again.next_input() is None
-    assert run_cli("check", out).returncode == 0
+    assert cli("check", out).returncode == 0
 
 
 @pytest.mark.slow
@@ -657,11 +653,11 @@ def test_records_without_outputs_clear_the_pending_outputs_of_a_killed_record(tm
     assert kill_at("tables", 1, "record", out, first, "--no-figures", "--no-view").returncode == -9
     assert json.loads((out / "manifest.json").read_text())["outputs_pending"]
     second = measure(campaign.next_input().u, tmp_path / "b.csv")
-    r = run_cli("record", out, second, "--log-only")
+    r = cli("record", out, second, "--log-only")
     assert r.returncode == 0 and "recorded trial 1" in r.stdout, (r.stdout, r.stderr)
     assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]
     before = digests(out)
-    r = run_cli("record", out, second, "--log-only")
+    r = cli("record", out, second, "--log-only")
     assert r.returncode == 2 and "already recorded as trial 1" in r.stderr, (r.stdout, r.stderr)
     assert "repaired" not in r.stdout and digests(out) == before
 
@@ -672,10 +668,10 @@ def test_the_same_file_again_without_outputs_completes_a_record_killed_writing_t
     campaign = Campaign.start(out, overrides=CASE)
     first = measure(campaign.next_input().u, tmp_path / "a.csv")
     assert kill_at("tables", 1, "record", out, first, "--no-figures", "--no-view").returncode == -9
-    r = run_cli("record", out, first, "--log-only")
+    r = cli("record", out, first, "--log-only")
     assert r.returncode == 0 and "completed it" in r.stdout, (r.stdout, r.stderr)
     assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]
-    r = run_cli("record", out, first, "--log-only")
+    r = cli("record", out, first, "--log-only")
     assert r.returncode == 2 and "already recorded as trial 0" in r.stderr, (r.stdout, r.stderr)
 
 
@@ -693,7 +689,7 @@ def test_a_record_killed_while_its_workers_analyse_leaves_no_process_holding_the
     assert killed.returncode == -9, (killed.stdout, killed.stderr)
     deadline = time.monotonic() + 20
     while True:
-        r = run_cli("record", out, a, "--design", "poilc", "--no-figures", "--no-view")
+        r = cli("record", out, a, "--design", "poilc", "--no-figures", "--no-view")
         if r.returncode == 0 or "another run or sweep is writing there" not in r.stderr or time.monotonic() > deadline:
             break
         time.sleep(0.5)
@@ -742,6 +738,6 @@ def test_a_directory_that_is_not_a_run_keeps_a_lock_file_of_another_program(comm
     (other / "notes.txt").write_text("mine\n")
     before = digests(other)
     args = [command, other] + ([measure(np.zeros((50, 1)), tmp_path / "m.csv")] if command == "record" else [])
-    r = run_cli(*args)
+    r = cli(*args)
     assert r.returncode == 2 and "not a run directory" in r.stderr, (r.stdout, r.stderr)
     assert digests(other) == before and sorted(p.name for p in other.iterdir()) == [".lock", "notes.txt"]

@@ -21,7 +21,7 @@ import pytest
 
 from pipeline.campaign import Campaign
 from pipeline.store.log import read_log
-from tests.helpers import ROOT, cli_env, run_cli, sets
+from tests.helpers import ROOT, cli, cli_env, sets
 
 EMULATOR = ROOT / "examples" / "rig_emulator.py"
 TRIALS = 30  # a campaign that must converge
@@ -47,7 +47,7 @@ def emulator(*args) -> subprocess.CompletedProcess:
 
 
 def start(out: Path, *overrides: str, dims=("plant.n=2", "plant.l=1", "plant.m=1"), case=CASE_SHORT) -> None:
-    r = run_cli("run", "--out", out, "--set", "plant.name=external", *sets([*dims, *case, *overrides]))
+    r = cli("run", "--out", out, "--set", "plant.name=external", *sets([*dims, *case, *overrides]))
     assert r.returncode == 0, r.stderr
 
 
@@ -58,7 +58,7 @@ def rmse(run_dir: Path) -> np.ndarray:
 @pytest.fixture(scope="module")
 def simulated(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("sim") / "run"
-    r = run_cli("run", "--out", out, *sets(CASE), "--log-only", "--no-progress")
+    r = cli("run", "--out", out, *sets(CASE), "--log-only", "--no-progress")
     assert r.returncode == 0, r.stderr
     return out
 
@@ -78,7 +78,7 @@ def test_a_bag_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simul
         assert b.measurement.format == "ros2-mcap" and b.measurement.topics.startswith("y=/plant/y:data")
     # the campaign is a run directory like any other
     for command in ("analyse", "figures", "view", "check", "replay"):
-        r = run_cli(command, out)
+        r = cli(command, out)
         assert r.returncode == 0, (command, r.stdout, r.stderr)
 
 
@@ -159,7 +159,7 @@ def test_outputs_only_with_delay_coordinates(tmp_path):
         "trials=21",
     ]
     out = tmp_path / "rig"
-    r = run_cli(
+    r = cli(
         "run",
         "--out",
         out,
@@ -169,7 +169,7 @@ def test_outputs_only_with_delay_coordinates(tmp_path):
     r = emulator(out, "--format", "bag", "--record", "--trials", 21, "--record-args=--log-only")
     assert r.returncode == 0, r.stdout + r.stderr
     sim = tmp_path / "sim"
-    assert run_cli("run", "--out", sim, *sets(delays), "--log-only").returncode == 0
+    assert cli("run", "--out", sim, *sets(delays), "--log-only").returncode == 0
     got = rmse(out)
     np.testing.assert_allclose(got, rmse(sim), rtol=1e-12, atol=0)
     print(f"outputs only, d = 2: RMSE at trial 20: {got[20]:.4g}")
@@ -189,7 +189,7 @@ def test_a_bag_without_the_campaigns_topic_is_refused_through_the_command(tmp_pa
     other = tmp_path / "other"
     start(other, "measurement.y={topic: /arm/y, field: data}", *TOPICS[1:])
     before = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in other.rglob("*") if p.is_file()}
-    r = run_cli("record", other, bag)
+    r = cli("record", other, bag)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert str(bag) in r.stderr and "no topic '/arm/y'" in r.stderr and "/plant/y" in r.stderr
     assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in other.rglob("*") if p.is_file()} == before

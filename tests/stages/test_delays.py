@@ -22,7 +22,7 @@ from stages.laws.base import Dims
 from stages.laws.poilc import SPEC, KoopmanModel, LiftingParams, PoilcParams, build, footprint
 from stages.measure import measured_trial
 from stages.simulate import LinearPlant, simulate
-from tests.helpers import ROOT, run_cli
+from tests.helpers import ROOT, cli
 
 
 def small_trial(N=4, l=2, m=1) -> Trial:  # noqa: E741
@@ -250,10 +250,10 @@ def test_run_with_delays_then_replay_is_bit_identical(tmp_path):
     ]
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    replay = run_cli("replay", out)
+    replay = cli("replay", out)
     assert replay.returncode == 0, replay.stdout + replay.stderr
     assert "all 60 stage outputs identical bit for bit" in replay.stdout
-    analyse = run_cli("analyse", out)
+    analyse = cli("analyse", out)
     assert analyse.returncode == 0, analyse.stdout + analyse.stderr
 
 

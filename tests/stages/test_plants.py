@@ -24,7 +24,7 @@ from scipy.integrate import solve_ivp
 
 from stages.simulate import _fd_output_jacobian, _fd_step_jacobians, resolve_plant, resolve_reference, simulate
 from stages.simulate.plants import PLANTS, TwoLinkArmPlant, VanDerPolPlant
-from tests.helpers import run_cli
+from tests.helpers import cli
 
 PLANT_CASES = {
     "vdp": lambda: VanDerPolPlant(),
@@ -237,7 +237,7 @@ def test_registered_with_a_reference_that_starts_at_rest(name, dims):
 def test_each_plant_runs_end_to_end_and_is_analysed_with_bounds(name, designs, tmp_path):
     out = tmp_path / name
     extra = ["--set", f"designs={designs}"] if designs else []
-    run = run_cli(
+    run = cli(
         "run",
         "--set",
         f"plant.name={name}",
@@ -253,14 +253,14 @@ def test_each_plant_runs_end_to_end_and_is_analysed_with_bounds(name, designs, t
     )
     assert run.returncode == 0, run.stdout + run.stderr  # no design fails in 5 trials on these plants
     assert "poilc" in run.stdout and "ptype" in run.stdout
-    analysed = run_cli("analyse", str(out), "--bounds")
+    analysed = cli("analyse", str(out), "--bounds")
     assert analysed.returncode == 0, analysed.stdout + analysed.stderr
     assert "poilc" in analysed.stdout
 
 
 @pytest.mark.slow
 def test_the_siso_designs_refuse_the_arm_cleanly(tmp_path):
-    run = run_cli(
+    run = cli(
         "run",
         "--set",
         "plant.name=two_link_arm",

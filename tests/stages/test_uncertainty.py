@@ -37,7 +37,7 @@ from stages.simulate import simulate
 from stages.simulate.plants import CaseStudyPlant, TwoLinkArmPlant, VanDerPolPlant, mimo_linear
 from stages.simulate.uncertainty import Uncertainty, repeating_disturbance
 from stages.update import UpdateRule, q_filter_matrix, q_response
-from tests.helpers import ROOT, run_cli
+from tests.helpers import ROOT, cli
 
 DESIGNS = ("poilc", "ptype", "ddoilc", "ddpilc")
 NOISY = [
@@ -230,7 +230,7 @@ def test_one_model_on_never_changes_another_models_draws(tmp_path, noisy):
 
 @pytest.mark.slow
 def test_rmse_is_of_the_true_output_and_rmse_measured_of_what_the_design_saw(noisy):
-    assert run_cli("analyse", str(noisy)).returncode == 0
+    assert cli("analyse", str(noisy)).returncode == 0
     metrics = pl.read_parquet(noisy / "metrics.parquet")
     samples = pl.read_parquet(noisy / "samples.parquet")
     for rec in read_log(noisy / "poilc.mcap").trials:
@@ -247,7 +247,7 @@ def test_rmse_is_of_the_true_output_and_rmse_measured_of_what_the_design_saw(noi
 def test_without_noise_rmse_measured_is_rmse(small_run):
     metrics = pl.read_parquet(small_run / "metrics.parquet") if (small_run / "metrics.parquet").exists() else None
     if metrics is None:
-        assert run_cli("analyse", str(small_run)).returncode == 0
+        assert cli("analyse", str(small_run)).returncode == 0
         metrics = pl.read_parquet(small_run / "metrics.parquet")
     assert metrics["rmse"].to_list() == metrics["rmse_measured"].to_list()
 
@@ -256,7 +256,7 @@ def test_without_noise_rmse_measured_is_rmse(small_run):
 def test_an_extended_noisy_run_draws_what_a_longer_run_drew(tmp_path):
     long = run_dir(tmp_path, "long", *NOISY, trials=5)
     short = run_dir(tmp_path, "short", *NOISY, trials=3)
-    ext = run_cli(
+    ext = cli(
         "run",
         "--resume",
         "--out",
@@ -274,11 +274,11 @@ def test_an_extended_noisy_run_draws_what_a_longer_run_drew(tmp_path):
 
 @pytest.mark.slow
 def test_replay_and_check_pass_on_a_noisy_run(noisy):
-    replay = run_cli("replay", str(noisy))
+    replay = cli("replay", str(noisy))
     assert replay.returncode == 0 and "all 72 stage outputs identical bit for bit" in replay.stdout, (
         replay.stdout + replay.stderr
     )
-    check = run_cli("check", str(noisy))
+    check = cli("check", str(noisy))
     assert check.returncode == 0, check.stdout + check.stderr
 
 
@@ -435,7 +435,7 @@ def test_the_analysis_uses_the_learning_matrix_the_update_applied(filtered):
 
 @pytest.mark.slow
 def test_a_filtered_run_replays_bit_for_bit(filtered):
-    replay = run_cli("replay", str(filtered))
+    replay = cli("replay", str(filtered))
     assert replay.returncode == 0 and "identical bit for bit" in replay.stdout, replay.stdout + replay.stderr
 
 
@@ -444,7 +444,7 @@ def test_a_q_filter_on_the_whole_input_leaves_the_theorem_checks_out_and_says_wh
     out = run_dir(
         tmp_path, "input", "designs=[poilc]", "update.q_filter.cutoff=0.7", "update.q_filter.target=input", trials=3
     )
-    assert run_cli("analyse", str(out)).returncode == 0
+    assert cli("analyse", str(out)).returncode == 0
     assert pl.read_parquet(out / "bounds.parquet").height == 0
 
 
@@ -481,7 +481,7 @@ def test_a_q_filter_on_the_whole_input_leaves_the_theorem_checks_out_and_says_wh
 )
 def test_a_bad_uncertainty_or_update_parameter_is_refused_naming_the_key_and_writes_nothing(tmp_path, sets, named):
     out = tmp_path / "run"
-    proc = run_cli("run", "--out", str(out), "--log-only", "--no-progress", *[a for s in sets for a in ("--set", s)])
+    proc = cli("run", "--out", str(out), "--log-only", "--no-progress", *[a for s in sets for a in ("--set", s)])
     assert proc.returncode == 2, proc.stderr
     assert named in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
@@ -513,12 +513,12 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
         )
         return dataclasses.replace(rec, trial=trial, uncertainty=dataclasses.replace(real, v=v))
 
-    assert run_cli("check", str(noisy)).returncode == 0
-    bad = run_cli("check", str(forged(noisy, "forged", other_noise)))
+    assert cli("check", str(noisy)).returncode == 0
+    bad = cli("check", str(forged(noisy, "forged", other_noise)))
     assert (
         bad.returncode == 1 and "trial 2: the logged uncertainty (v) is not what the run's seed draws" in bad.stdout
     ), bad.stdout
-    bad = run_cli(
+    bad = cli(
         "check",
         str(
             forged(
@@ -529,7 +529,7 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
         ),
     )
     assert bad.returncode == 1 and "trial 2: the logged uncertainty (scale) is not what" in bad.stdout, bad.stdout
-    bad = run_cli(
+    bad = cli(
         "check",
         str(
             forged(
@@ -544,7 +544,7 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
     )
     donor = read_log(noisy / "ptype.mcap").trials[2].uncertainty
     clean = run_dir(tmp_path, "clean", "designs=[ptype]", trials=4)
-    bad = run_cli("check", str(forged(clean, "injected", lambda rec: dataclasses.replace(rec, uncertainty=donor))))
+    bad = cli("check", str(forged(clean, "injected", lambda rec: dataclasses.replace(rec, uncertainty=donor))))
     assert (
         bad.returncode == 1
         and "trial 2 has an uncertainty realisation, but every uncertainty.* model of the run is off" in bad.stdout
@@ -555,7 +555,7 @@ def test_check_finds_a_realisation_that_is_not_the_seeds_draw(tmp_path, noisy):
 def test_the_timeline_of_a_noisy_run_shows_the_true_output_beside_the_measured(noisy):
     from tests.helpers import read_rrd, scalar_rows
 
-    assert run_cli("view", str(noisy)).returncode == 0
+    assert cli("view", str(noisy)).returncode == 0
     chunks, _ = read_rrd(noisy / "run.rrd")
     rec = read_log(noisy / "poilc.mcap").trials[3]
     true, measured = scalar_rows(chunks, "poilc/signals/y_true"), scalar_rows(chunks, "poilc/signals/y")
@@ -590,10 +590,10 @@ def test_a_run_with_the_q_filter_on_the_whole_input_passes_check(tmp_path):
         "update.q_filter.target=input",
         trials=3,
     )
-    assert run_cli("analyse", str(out)).returncode == 0
+    assert cli("analyse", str(out)).returncode == 0
     metrics = pl.read_parquet(out / "metrics.parquet")
     assert metrics["contraction_model"].null_count() == metrics.height  # no theorem checks: the update is not u + L e
-    check = run_cli("check", str(out))
+    check = cli("check", str(out))
     assert check.returncode == 0, check.stdout
 
 
@@ -614,8 +614,8 @@ def test_a_run_made_before_the_new_sections_is_resumed_and_extended_with_their_d
     meta = {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")}
     meta[PARAMS_DIGEST] = params_digest(manifest["params"])
     LogWriter.rewrite(out / "ptype.mcap", "ptype", meta, log.trials)
-    assert run_cli("check", str(out)).returncode == 0
-    ext = run_cli(
+    assert cli("check", str(out)).returncode == 0
+    ext = cli(
         "run",
         "--resume",
         "--out",
@@ -653,7 +653,7 @@ def test_check_against_compares_the_uncertainty_too(tmp_path, noisy):
         {k: v for k, v in log.metadata.items() if k not in ("format_version", "design", "crc32")},
         records,
     )
-    found = run_cli("check", str(copy), "--against", str(noisy))
+    found = cli("check", str(copy), "--against", str(noisy))
     assert "design 'ptype': trial 2 differs first in its uncertainty" in found.stdout, found.stdout
 
 

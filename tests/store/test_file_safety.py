@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.cli import main
-from tests.helpers import ROOT, run_cli
+from tests.helpers import ROOT, cli, run_cli
 
 SMALL = ["--set", "trials=2", "--set", "designs=[ptype]", "--set", "N=5"]
 
@@ -338,13 +338,13 @@ def test_a_sweep_leaves_nothing_in_the_temporary_directory_and_force_keeps_forei
     assert list(scratch.iterdir()) == []
     (out / "mine.txt").write_text("mine")
     (out / "seed-0000" / "notes.md").write_text("mine")
-    done = run_cli(*args, "--force")
+    done = cli(*args, "--force")
     assert done.returncode == 2 and "mine.txt" in done.stderr and "refusing to delete anything" in done.stderr
     (out / "mine.txt").unlink()
-    done = run_cli(*args, "--force")
+    done = cli(*args, "--force")
     assert done.returncode == 2 and "notes.md" in done.stderr, done.stderr
     (out / "seed-0000" / "notes.md").unlink()
-    done = run_cli(*args, "--force")
+    done = cli(*args, "--force")
     assert done.returncode == 0, done.stderr
 
 
@@ -355,7 +355,7 @@ def test_sweep_force_refuses_a_directory_that_only_names_its_file_sweep_json(tmp
     (d / "sweep.json").write_text(json.dumps({"format": 1, "spec": {}, "runs": {}}))
     (d / "thesis.tex").write_text("x")
     before = snapshot(d)
-    done = run_cli("sweep", "--seeds", "1", *SMALL, "--out", str(d), "--force", "--no-progress")
+    done = cli("sweep", "--seeds", "1", *SMALL, "--out", str(d), "--force", "--no-progress")
     assert done.returncode == 2 and "thesis.tex" in done.stderr, done.stderr
     assert snapshot(d) == before
 
@@ -506,7 +506,7 @@ def test_a_sweep_never_writes_through_a_linked_run_directory(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     (out / "seed-0001").symlink_to(elsewhere)
-    done = run_cli(*args)
+    done = cli(*args)
     assert done.returncode == 2 and "seed-0001 (a symlink)" in done.stderr, done.stderr
     assert list(elsewhere.iterdir()) == [] and not (out / "sweep.json").exists()
 
@@ -515,12 +515,12 @@ def test_a_sweep_never_writes_through_a_linked_run_directory(tmp_path):
 def test_a_sweep_s_statistics_and_figures_are_not_written_through_links_nor_while_it_runs(tmp_path):
     out = tmp_path / "sweep"
     args = ["sweep", "--seeds", "1", *SMALL, "--out", str(out), "--workers", "1", "--no-progress"]
-    assert run_cli(*args).returncode == 0
+    assert cli(*args).returncode == 0
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     shutil.rmtree(out / "figures")
     (out / "figures").symlink_to(elsewhere)
-    done = run_cli("figures", str(out))
+    done = cli("figures", str(out))
     assert done.returncode == 2 and "figures (a symlink)" in done.stderr, done.stderr
     assert list(elsewhere.iterdir()) == []
     (out / "figures").unlink()
@@ -528,7 +528,7 @@ def test_a_sweep_s_statistics_and_figures_are_not_written_through_links_nor_whil
 
     with RunLock(out):  # as a running sweep holds it
         for command in ("analyse", "figures"):
-            done = run_cli(command, str(out))
+            done = cli(command, str(out))
             assert done.returncode == 2 and "another run or sweep is writing there now" in done.stderr, done.stderr
 
 
@@ -536,9 +536,9 @@ def test_a_sweep_s_statistics_and_figures_are_not_written_through_links_nor_whil
 def test_sweep_force_takes_its_own_runs_outside_the_plan(tmp_path):
     out = tmp_path / "sweep"
     base = [*SMALL, "--out", str(out), "--workers", "1", "--no-progress", "--no-figures"]
-    assert run_cli("sweep", "--seeds", "2", *base).returncode == 0
-    assert run_cli("sweep", "--seeds", "1", *base).returncode == 0  # seed-0001 now outside the plan
-    done = run_cli("sweep", "--seeds", "1", *base, "--force")
+    assert cli("sweep", "--seeds", "2", *base).returncode == 0
+    assert cli("sweep", "--seeds", "1", *base).returncode == 0  # seed-0001 now outside the plan
+    done = cli("sweep", "--seeds", "1", *base, "--force")
     assert done.returncode == 0, done.stderr
     assert not (out / "seed-0001").exists()
 
