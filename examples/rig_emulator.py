@@ -5,7 +5,8 @@ It stands in for a real machine when trying out a campaign (``plant.name: extern
 
     python examples/rig_emulator.py CAMPAIGN_DIR [--design D] [--format bag|bag-dir|csv]
         [--message multiarray|joint_state] [--noise SIGMA] [--jitter FRACTION_OF_PERIOD] [--seed S]
-        [--plant case_study] [--out-dir DIR] [--trials K] [--record [--record-args ARGS]]
+        [--plant case_study] [--out-dir DIR] [--trials K]
+        [--record [--record-args ARGS | --record-with python]]
 
 For the next trial ``k`` of design ``D`` (``designs.D.trials_completed`` of CAMPAIGN_DIR/manifest.json)
 it reads the input ``CAMPAIGN_DIR/inputs/D/u_KKKK.csv``, runs the plant (``--plant``: a key of the
@@ -31,7 +32,10 @@ has the columns ``t, y.., x1..xn, u..`` (``x`` only when ``plant.n > 0``), every
 decimal that reads back to the same float, ``u`` empty in the last row.
 
 With ``--record`` it then runs ``python -m pipeline record CAMPAIGN_DIR FILE --design D`` and stops
-at a non-zero exit (with its exit code); ``--trials K`` repeats play and record ``K`` times.  One
+at a non-zero exit (with its exit code); with ``--record-with python`` it records through the
+package's Python API in its own process instead (``Campaign.open(CAMPAIGN_DIR).record(FILE,
+design=D)``, the log only: what a rig script written in Python does, without a process per trial),
+and stops at the first refusal (exit 2).  ``--trials K`` repeats play and record ``K`` times.  One
 line is printed per trial.  No part of the package imports this script.
 """
 
@@ -453,6 +457,13 @@ def parse_args(argv):
         help="record each trial: python -m pipeline record CAMPAIGN_DIR FILE --design D",
     )
     parser.add_argument(
+        "--record-with",
+        choices=("command", "python"),
+        default="command",
+        help="record by the command line (python -m pipeline record, the default) or by the Python API "
+        "in this process (pipeline.campaign.Campaign: the log only, no process per trial)",
+    )
+    parser.add_argument(
         "--record-args",
         metavar="ARGS",
         default="",
@@ -468,7 +479,31 @@ def parse_args(argv):
         parser.error("--trials: expected K >= 1")
     if args.trials > 1 and not args.record:
         parser.error("--trials K > 1 needs --record (without it the next input does not change)")
+    if args.record_with == "python" and args.record_args:
+        parser.error("--record-args are options of the command; --record-with python takes none")
     return args
+
+
+def record_in_process(campaign: Path, path: Path, design: str, line: str) -> int:
+    """Record ``path`` as the next trial of ``design`` through the package's Python API; print the
+    trial's line and, after the last trial, that the campaign is complete.  A refusal is printed as
+    the command prints it (``error: ...``) and gives exit code 2; a design whose stages failed on the
+    trial gives 1, as ``record`` does."""
+    from pipeline.campaign import Campaign
+    from pipeline.errors import PipelineError
+
+    try:
+        result = Campaign.open(campaign).record(path, design=design)
+    except PipelineError as exc:
+        print(f"{line}; record refused: error: {exc}", flush=True)
+        return 2
+    if result.error is not None:  # the design's stages failed on this trial: it ended, as in a run
+        print(f"{line}; recorded, and the design failed: {result.error}", flush=True)
+        return 1
+    print(f"{line}; recorded (RMSE {result.rmse[-1]:.6g})", flush=True)
+    if result.complete:
+        print(f"campaign complete: {result.trials} of {result.trials} trials of {design!r} recorded", flush=True)
+    return 0
 
 
 def main(argv=None) -> int:
@@ -498,6 +533,11 @@ def main(argv=None) -> int:
         )
         if not args.record:
             print(line, flush=True)
+            continue
+        if args.record_with == "python":
+            code = record_in_process(campaign, path, design, line)
+            if code:
+                return code
             continue
         done = subprocess.run(
             [

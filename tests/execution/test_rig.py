@@ -6,6 +6,8 @@ oracle: with the state measured, no noise and no jitter, a campaign carries the 
 ``python -m pipeline run`` on the same plant, design and seed to 1e-12 relative (in fact bit for
 bit: each trial's model, gain and input); the same from CSV files and through the Python API; with
 jitter a 30-trial campaign still converges; and from the outputs alone with the delay lifting.
+The two long campaigns record through the Python API in the emulator's process (``--record-with
+python``), the others by ``python -m pipeline record``, a process per trial.
 The campaigns that compare numbers run SHORT trials: past the first trial each trial runs the
 same code on new numbers (POILC's data window is one trial), so more trials compare nothing new.
 """
@@ -104,9 +106,13 @@ def test_with_timing_jitter_the_campaign_still_converges(tmp_path, simulated):
         "--record",
         "--trials",
         TRIALS,
-        "--record-args=--log-only",
+        "--record-with",
+        "python",
     )
     assert r.returncode == 0, r.stdout + r.stderr
+    lines = r.stdout.splitlines()  # recorded in the emulator's process, by the Python API
+    assert len(lines) == TRIALS + 1 and all("; recorded (RMSE " in line for line in lines[:-1])
+    assert lines[-1] == f"campaign complete: {TRIALS} of {TRIALS} trials of 'poilc' recorded"
     records = read_log(out / "poilc.mcap").trials
     plant, ref = resolve_plant("case_study"), resolve_reference("case_study", 50, 1)
     true = np.array([np.sqrt(np.mean(simulate(plant, rec.trial.u, np.zeros(2), ref, 0).e ** 2)) for rec in records])
@@ -166,7 +172,7 @@ def test_outputs_only_with_delay_coordinates(tmp_path):
         *sets(["plant.name=external", "plant.n=0", "plant.l=1", "plant.m=1", *delays, TOPICS[0], TOPICS[2]]),
     )
     assert r.returncode == 0, r.stderr
-    r = emulator(out, "--format", "bag", "--record", "--trials", 21, "--record-args=--log-only")
+    r = emulator(out, "--format", "bag", "--record", "--trials", 21, "--record-with", "python")
     assert r.returncode == 0, r.stdout + r.stderr
     sim = tmp_path / "sim"
     assert cli("run", "--out", sim, *sets(delays), "--log-only").returncode == 0
@@ -193,3 +199,18 @@ def test_a_bag_without_the_campaigns_topic_is_refused_through_the_command(tmp_pa
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert str(bag) in r.stderr and "no topic '/arm/y'" in r.stderr and "/plant/y" in r.stderr
     assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in other.rglob("*") if p.is_file()} == before
+
+
+def test_the_emulators_recording_by_the_python_api_stops_at_a_refusal(tmp_path):
+    """``--record-with python`` prints a refusal as the command does and exits 2, the campaign
+    unchanged; it takes no ``--record-args`` (options of the command)."""
+    out = tmp_path / "rig"
+    start(out)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    # outputs beyond plant.bound (1e6): the record refuses them as a glitch
+    r = emulator(out, "--format", "csv", "--record", "--record-with", "python", "--trials", 2, "--noise", 1e9)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stdout.count("\n") == 1 and "; record refused: error: " in r.stdout and "beyond plant.bound" in r.stdout
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    r = emulator(out, "--record", "--record-with", "python", "--record-args=--log-only")
+    assert r.returncode == 2 and "--record-with python takes none" in r.stderr
