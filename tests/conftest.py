@@ -1,4 +1,5 @@
-"""Shared fixtures: a small real run directory, made once per test session."""
+"""Shared fixtures (a small real run directory, made once per test session) and the grouping of
+tests for pytest-xdist."""
 
 from __future__ import annotations
 
@@ -7,6 +8,19 @@ import pytest
 
 from pipeline.execution.trials import run
 from tests.helpers import small_config
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``--dist loadgroup``, pyproject.toml), the tests of a module that share a
+    module-scoped fixture run on one worker, so that the fixture (a whole run, a sweep) is made once,
+    not once per worker; the other tests go to whichever worker is free."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None:
+            continue
+        shared = [name for name, defs in info.name2fixturedefs.items() if defs and defs[-1].scope == "module"]
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture(autouse=True)
