@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 import pytest
@@ -68,6 +69,10 @@ def test_blas_threads_policy(monkeypatch):
 class Unpicklable(Exception):
     def __init__(self, a, b):  # pickling rebuilds it from one argument: fails
         super().__init__(f"{a} {b}")
+        # and a lock, which no pickler takes: tblib's (which distributed installs for every exception
+        # class when it is imported, e.g. by a sweep run earlier in this worker, and which a forked
+        # helper inherits) rebuilds an exception without calling __init__, but pickles its attributes
+        self.lock = threading.Lock()
 
 
 def raise_unpicklable():
