@@ -316,8 +316,8 @@ def test_scipy_first_imported_inside_the_limits_runs_on_every_core_too():
 @pytest.mark.slow
 @needs_two_cores
 def test_a_large_run_replays_bit_for_bit(tmp_path):
-    """A run whose lifted matrices use every core (N = 600 > BLAS_THREADS_FROM), then its replay, each
-    a command in its own process, as a user runs them."""
+    """A run whose lifted matrices use every core (N = BLAS_THREADS_FROM, the smallest that does), then
+    its replay, each a command in its own process, as a user runs them."""
     import subprocess
     import sys
 
@@ -331,7 +331,7 @@ def test_a_large_run_replays_bit_for_bit(tmp_path):
             "--params",
             str(ROOT / "benchmarks" / "long_trial.yaml"),
             "--set",
-            "N=600",
+            f"N={cores.BLAS_THREADS_FROM}",  # the smallest trial length whose lifted matrices use every core
             "--set",
             "trials=3",
             "--out",
@@ -374,7 +374,7 @@ def test_a_large_campaign_records_on_the_cores_a_run_would_use(tmp_path):
         "--params",
         ROOT / "benchmarks" / "long_trial.yaml",
         "--set",
-        "N=600",
+        "N=600",  # gains large enough to be logged as digests
         "--set",
         "trials=3",
         "--set",
@@ -428,7 +428,7 @@ def test_a_large_run_is_not_resumed_with_other_blas_threads(tmp_path):
         "--params",
         str(ROOT / "benchmarks" / "long_trial.yaml"),
         "--set",
-        "N=600",
+        "N=600",  # gains large enough to be logged as digests
         "--out",
         str(out),
         "--no-progress",
