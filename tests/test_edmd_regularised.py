@@ -9,8 +9,10 @@ same eigenvectors; a run with the new keys replays bit for bit.
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +24,7 @@ from pipeline.config import load_config
 from pipeline.errors import ConfigError
 from pipeline.execution.case import prepare
 from stages.artifacts import Trial
-from stages.errors import BadModelError
+from stages.errors import BadModelError, ShapeError
 from stages.identify import Lifting, edmd, pinv_svd
 from stages.identify.edmd import EdmdFit, filtered_pinv, stabilise
 from stages.simulate import LinearPlant, simulate
@@ -156,6 +158,73 @@ def test_alpha_and_rank_are_checked():
         filtered_pinv(np.eye(2), rank=0)
 
 
+# the cut-off, the guards and the shape check on the regularised path (alpha > 0 or a rank)
+
+REGULARISED = [(0.25, None), (0.0, 1), (0.25, 2)]  # (alpha, rank): each leaves pinv_svd's path
+
+
+def orthogonal_pair(rng, p, q):
+    U, _ = np.linalg.qr(rng.normal(size=(p, p)))
+    V, _ = np.linalg.qr(rng.normal(size=(q, q)))
+    return U, V
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e6, 1e-6])
+def test_regularised_pinv_cut_off_is_relative_to_the_largest_singular_value(scale, rng):
+    """s = scale * (1, 1e-3, 1e-5) and rcond = 1e-4: the 1e-5 direction is dropped at any scale, before the
+    ridge or the rank act; the oracles are numpy's pinv and the ridge closed form of the matrix without it."""
+    U, V = orthogonal_pair(rng, 5, 3)
+    s = scale * np.array([1.0, 1e-3, 1e-5])
+    M = (U[:, :3] * s) @ V.T
+    kept = (U[:, :2] * s[:2]) @ V[:, :2].T  # M without the direction below the cut-off
+    # alpha = 0 with a rank that truncates nothing: numpy's pinv with the same relative cut-off
+    inv, cond = filtered_pinv(M, rcond=1e-4, rank=3)
+    want = np.linalg.pinv(M, rtol=1e-4)
+    np.testing.assert_allclose(inv, want, rtol=0, atol=1e-9 * np.abs(want).max())
+    assert cond == pytest.approx(1e5, rel=1e-6)
+    # ridge: M_k^T (M_k M_k^T + alpha I)^-1 of the kept part (alpha at the scale of the weak direction)
+    alpha = (1e-3 * scale) ** 2
+    for rank in (None, 2, 3):
+        inv, cond = filtered_pinv(M, rcond=1e-4, alpha=alpha, rank=rank)
+        want = np.linalg.solve(kept @ kept.T + alpha * np.eye(5), kept).T
+        np.testing.assert_allclose(inv, want, rtol=0, atol=1e-9 * np.abs(want).max())
+        assert cond == pytest.approx(1e5, rel=1e-6)
+
+
+@pytest.mark.parametrize(("alpha", "rank"), REGULARISED)
+def test_regularised_pinv_drops_a_singular_value_equal_to_the_cut_off(alpha, rank):
+    """``s > rcond * s[0]`` is kept: s = (2, 1) with rcond = 1/2 keeps only 2, whose factor is 2 / (4 + alpha)."""
+    inv, cond = filtered_pinv(np.diag([2.0, 1.0]), rcond=0.5, alpha=alpha, rank=rank)
+    np.testing.assert_allclose(inv, np.diag([2.0 / (4.0 + alpha), 0.0]), rtol=1e-15, atol=0)
+    assert cond == 2.0
+
+
+@pytest.mark.parametrize("shape", [(3, 2), (2, 3), (1, 1), (0, 3), (3, 0)])
+@pytest.mark.parametrize(("alpha", "rank"), REGULARISED)
+def test_regularised_pinv_of_a_zero_or_empty_matrix_is_zero_with_infinite_condition(shape, alpha, rank):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        inv, cond = filtered_pinv(np.zeros(shape), alpha=alpha, rank=rank)
+    assert inv.shape == shape[::-1] and not np.any(inv)
+    assert cond == float("inf")
+
+
+@pytest.mark.parametrize("M", [np.ones(3), np.ones((2, 2, 2)), np.float64(1.0)])
+@pytest.mark.parametrize(("alpha", "rank"), [(0.0, None), *REGULARISED])
+def test_filtered_pinv_raises_on_a_non_matrix_naming_M(M, alpha, rank):
+    message = "^" + re.escape(f"M: expected shape (p, q), found {np.shape(M)}") + "$"
+    with pytest.raises(ShapeError, match=message):
+        filtered_pinv(M, alpha=alpha, rank=rank)
+
+
+def test_alpha_and_rank_messages_name_the_value():
+    with pytest.raises(ValueError, match=r"^alpha: expected a number >= 0, found -1\.0$"):
+        filtered_pinv(np.eye(2), alpha=-1.0)
+    with pytest.raises(ValueError, match=r"^rank: expected an integer >= 1 or None, found 0$"):
+        filtered_pinv(np.eye(2), rank=0)
+    filtered_pinv(np.eye(2), rank=1)  # the smallest rank allowed
+
+
 # exact recovery on a linear plant
 
 
@@ -268,6 +337,51 @@ def test_stabilise_falls_back_to_scaling_a_defective_matrix():
     assert method == "whole matrix"
     np.testing.assert_array_equal(S, A * (10.0 / 12.0))
     assert max(abs(np.linalg.eigvals(S))) == pytest.approx(10.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("A", [np.ones((2, 3)), np.ones(3), np.ones((2, 2, 2)), np.float64(1.0)])
+def test_stabilise_raises_on_a_non_square_matrix_naming_A(A):
+    message = "^" + re.escape(f"A: expected shape (p, p), found {np.shape(A)}") + "$"
+    with pytest.raises(ShapeError, match=message):
+        stabilise(A, 1.0)
+
+
+@pytest.mark.parametrize("bound", [0.5, 2.0])
+def test_stabilise_leaves_an_empty_matrix_alone(bound):
+    """No eigenvalue: spectral radius 0, within any bound > 0."""
+    A = np.zeros((0, 0))
+    S, method = stabilise(A, bound)
+    assert S is A and method == ""
+
+
+@pytest.mark.parametrize(
+    "A", [np.diag([2.0, -0.5]), np.array([[2.0, 1.0], [0.0, -0.5]]), np.array([[-0.5, 0.0], [3.0, 2.0]])]
+)
+def test_stabilise_leaves_a_spectral_radius_equal_to_the_bound_alone(A):
+    """Triangular: the eigenvalues are the diagonal, exactly; rho = 2 = bound is within the bound."""
+    assert max(abs(np.linalg.eigvals(A))) == 2.0
+    S, method = stabilise(A, 2.0)
+    assert S is A and method == ""
+    S, method = stabilise(A, np.nextafter(2.0, 0.0))  # just inside: now it acts
+    assert method == "eigenvalues"
+
+
+def test_stabilise_uses_the_eigenvectors_up_to_the_condition_limit_included(rng, monkeypatch):
+    """Only a V *worse* conditioned than EIGENVECTOR_CONDITION_MAX falls back to the whole matrix: with the
+    limit set to cond(V) itself the eigenvalues are scaled, with the limit one ulp below it the whole A."""
+    A = with_eigenvalues(rng, [12.0, -0.5, (0.2, 0.7)])
+    cond_V = np.linalg.cond(np.linalg.eig(A)[1])
+    module = sys.modules[stabilise.__module__]  # stages.identify.edmd (the package's edmd is the function)
+    monkeypatch.setattr(module, "EIGENVECTOR_CONDITION_MAX", cond_V)
+    S, method = stabilise(A, 10.0)
+    assert method == "eigenvalues"
+    mu = np.linalg.eigvals(S)
+    for want, got in match([10.0, -0.5, 0.2 + 0.7j, 0.2 - 0.7j], mu):
+        assert abs(got - want) <= 1e-12 * 10
+    monkeypatch.setattr(module, "EIGENVECTOR_CONDITION_MAX", np.nextafter(cond_V, 0.0))
+    S, method = stabilise(A, 10.0)
+    assert method == "whole matrix"
+    np.testing.assert_array_equal(S, A * (10.0 / max(abs(np.linalg.eigvals(A)))))
 
 
 def poilc_design(*overrides):
