@@ -19,7 +19,7 @@ the running product that the next trial extends) and, as its key:
   run's ``update.*`` (the learning matrix the bound checks use).
 
 Every value in it is what a fresh analysis computes, bit for bit, so deleting the file changes
-no result (``tests/test_analysis_cache.py``).  A file that cannot be read, or of another key, is
+no result (``tests/analysis/test_analysis_cache.py``).  A file that cannot be read, or of another key, is
 ignored and replaced.
 """
 
@@ -124,7 +124,8 @@ def save(run_dir: Path, state: DesignState) -> None:
         if s.groups is not None:
             arrays[f"groups_{label}"] = s.groups
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
+    # mypy matches **arrays against the flag allow_pickle too (no key of arrays is that name)
+    np.savez_compressed(buffer, **arrays)  # type: ignore[arg-type]
     path = cache_path(run_dir, state.design)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:

@@ -4,7 +4,7 @@ a sweep's summary, and the order in which designs are shown."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -51,7 +51,8 @@ def rmse_summary(frame, trials=SUMMARY_TRIALS) -> str:
     header = f"{'RMSE':<8}" + "".join(f"{'k=' + str(t):>11}" for t in present)
     lines = [header]
     for d in designs:
-        sub = dict(zip(*frame.filter(frame["design"] == d).select("trial", "rmse").to_dict(as_series=False).values()))
+        trial_rmse = frame.filter(frame["design"] == d).select("trial", "rmse").to_dict(as_series=False).values()
+        sub = dict(zip(*trial_rmse, strict=True))
         lines.append(f"{d:<8}" + "".join(f"{sub[t]:>11.3e}" if t in sub else f"{'-':>11}" for t in present))
     return "\n".join(lines)
 
@@ -79,10 +80,10 @@ def run_summary(tables) -> str:
     trials = set(SUMMARY_TRIALS)
     rows = frame.filter(pl.col("trial").is_in(list(trials))).select("design", "trial", *shown).rows()
     widths = [max(len(c), 10) + 2 for c in shown]
-    header = f"{'design':<8}{'trial':>6}" + "".join(f"{c:>{w}}" for c, w in zip(shown, widths))
+    header = f"{'design':<8}{'trial':>6}" + "".join(f"{c:>{w}}" for c, w in zip(shown, widths, strict=True))
     lines = [header]
     for design, trial, *values in rows:
-        cells = "".join(f"{'-':>{w}}" if v is None else f"{v:>{w}.4e}" for v, w in zip(values, widths))
+        cells = "".join(f"{'-':>{w}}" if v is None else f"{v:>{w}.4e}" for v, w in zip(values, widths, strict=True))
         lines.append(f"{design:<8}{trial:>6}{cells}")
     bounds = tables.bounds
     lines.append("")
@@ -127,7 +128,8 @@ def sweep_summary(tables: SweepTables, trials=(0, 5, 10, 20, 50, 99)) -> str:
                     if r is None or r["rmse_median"] is None
                     else f"{r['rmse_median']:.3e} [{r['rmse_q25']:.2e}, {r['rmse_q75']:.2e}]"
                 )
-            lines.append(f"{design} ({int(sub['runs'].max())} runs)".ljust(24) + "".join(f"{c:>32}" for c in cells))
+            runs = cast(int, sub["runs"].max())  # the design has rows: a number
+            lines.append(f"{design} ({int(runs)} runs)".ljust(24) + "".join(f"{c:>32}" for c in cells))
     b = tables.bounds
     if b.height:
         lines.append("\nbound checks: share of the runs where the hypothesis held")

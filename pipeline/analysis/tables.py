@@ -36,6 +36,7 @@ too.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -181,7 +182,7 @@ def _rows(name: str, records: list[TrialRecord], start: int) -> list[dict]:
 
 
 def _model_fields(rows: list[dict], records: list[TrialRecord]) -> None:
-    for row, rec in zip(rows, records):
+    for row, rec in zip(rows, records, strict=True):
         for art in (rec.model, rec.gain):
             for field, kind in field_kinds(type(art)).items():
                 if field != "trial" and kind is not np.ndarray:
@@ -233,6 +234,7 @@ def fresh_state(
             cols, M42, M50, plant = _large_trial_columns(name, records, rule)
         else:
             lifted = lifted_trials(name, records, rule)
+            assert lifted is not None  # the design has the hook and the update its form (checked above)
             plant = all(t.J is not None for t in lifted)
             if plant:
                 M42, M50 = bc.contraction_matrices(lifted)
@@ -273,7 +275,7 @@ def extended_state(state, name: str, records: list, digests: list[str], rule: Up
     """``state`` (the analysis of the first ``K`` trials) extended by the trials ``K ..`` of
     ``records`` (decoded from ``max(0, K - H + 1)`` on, the trials before may be
     :data:`pipeline.store.log.NOT_DECODED`): bit for bit :func:`fresh_state` of all of them
-    (``tests/test_analysis_cache.py``), or None where it cannot be extended (the new trials have
+    (``tests/analysis/test_analysis_cache.py``), or None where it cannot be extended (the new trials have
     the plant's Jacobian and the old ones not, or the other way round; no running product kept)."""
     from pipeline.analysis.cache import DesignState
     from pipeline.analysis.spans import extend_spans
@@ -313,10 +315,10 @@ def extended_state(state, name: str, records: list, digests: list[str], rule: Up
     else:
         _no_bound_columns(name, rows)
     _model_fields(rows, records[K:])
-    new = _signals(records[K:])
-    if set(new) != set(state.signals):
+    added = _signals(records[K:])
+    if set(added) != set(state.signals):
         return None
-    signals = {k: np.concatenate([state.signals[k], v]) for k, v in new.items()}
+    signals = {k: np.concatenate([state.signals[k], v]) for k, v in added.items()}
     return DesignState(
         design=name,
         horizon=H,
@@ -497,7 +499,7 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
     return result, True
 
 
-def _size(records: list[TrialRecord | None]) -> int:
+def _size(records: Sequence[TrialRecord | None]) -> int:
     """The lifted size ``N * max(l, m)`` of the trials (0 with none decoded)."""
     from pipeline.cores import trial_lifted_size
 
@@ -634,7 +636,7 @@ def load_tables(run_dir: Path) -> Tables:
             return Tables(**frames)
     if why:
         print(
-            f"warning: {why[0]}{' (and %d more)' % (len(why) - 1) if len(why) > 1 else ''}; "
+            f"warning: {why[0]}{f' (and {len(why) - 1} more)' if len(why) > 1 else ''}; "
             "rebuilding the tables from the logs",
             file=sys.stderr,
         )

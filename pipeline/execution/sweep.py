@@ -145,12 +145,12 @@ def plan_sweep(
     for key in grid:
         if key in (*OWN_KEYS, "seed"):
             raise ConfigError(f"grid key {key}: it is set by the sweep (use --set seed=S for another root seed)")
-    points = 1
+    count = 1  # grid points
     for values in grid.values():
-        points *= max(1, len(values))
-    if seeds * points > MAX_RUNS:
+        count *= max(1, len(values))
+    if seeds * count > MAX_RUNS:
         raise ConfigError(
-            f"--seeds {seeds} x {points} grid point(s) = {seeds * points} runs: a sweep holds at most "
+            f"--seeds {seeds} x {count} grid point(s) = {seeds * count} runs: a sweep holds at most "
             f"{MAX_RUNS} (each run of the case study writes about 7 MB and takes seconds; split it into "
             "several sweeps)"
         )
@@ -158,7 +158,7 @@ def plan_sweep(
     base_params = {k: v for k, v in base.model_dump(mode="json", by_alias=True).items() if k not in OWN_KEYS}
     spec = {"params_source": source, "params": base_params, "grid": grid, "root_seed": base.seed}
     plan = Plan(out=Path(out), spec=spec, seeds=seeds)
-    points = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())] if grid else [{}]
+    points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())] if grid else [{}]
     labels = [point_label(p) for p in points]
     twice = sorted({label for label in labels if labels.count(label) > 1})
     if twice:
@@ -168,7 +168,7 @@ def plan_sweep(
         raise ConfigError(
             f"grid: the directory name {long[0][:60]!r}... is longer than {MAX_LABEL} bytes; use fewer or shorter values"
         )
-    for point, label in zip(points, labels):
+    for point, label in zip(points, labels, strict=True):
         assignments = [_assignment(k, v) for k, v in point.items()]
         for i in range(seeds):
             name = f"{label}/seed-{i:04d}" if label else f"seed-{i:04d}"
@@ -356,7 +356,7 @@ def _client(scheduler: str | None, workers: int | None):
                 silence_logs=logging.ERROR,
                 local_directory=scratch,
             )
-        cluster.poilc_scratch = scratch
+        cluster.poilc_scratch = scratch  # type: ignore[attr-defined]  # ours, read back by getattr in close()
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
