@@ -1,4 +1,4 @@
-"""The analysis cache and the horizon rule (issue 17).
+"""The analysis cache and the horizon rule.
 
 Oracles: a fresh analysis of the same log (the cache must give the same tables, bit for bit, and
 deleting it must change nothing), an analysis of a log that differs in one trial (a stale cache
@@ -60,6 +60,7 @@ def counting(monkeypatch):
     return calls
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "horizon, extra",
     [
@@ -181,7 +182,7 @@ def best_chain(block, L: int, H: int, start: int = 0) -> float:
         pieces = np.diff([0, *[i + 1 for i, c in enumerate(cut) if c], L])
         if pieces.max() <= H:
             starts = start + np.concatenate([[0], np.cumsum(pieces)[:-1]])
-            best = min(best, float(np.prod([block(j, a) for j, a in zip(starts, pieces)])))
+            best = min(best, float(np.prod([block(j, a) for j, a in zip(starts, pieces, strict=True)])))
     return best
 
 
@@ -284,6 +285,7 @@ def test_the_report_row_says_which_spans_were_computed_and_which_bounded(tmp_pat
     assert all(n.startswith("lambda from 6 span lengths over 21 products; worst single span") for n in notes)
 
 
+@pytest.mark.slow
 def test_the_horizon_is_validated_and_the_cache_is_a_file_of_the_run(tmp_path, capsys):
     with pytest.raises(ConfigError, match=r"analysis\.horizon"):
         load_config(None, ["analysis.horizon=0"])

@@ -1,5 +1,5 @@
 """The norms of the bound checks for large lifted matrices (above ``spans.DENSE_MAX``), and the norms
-taken from a decomposition already made instead of computed again (issue 17).
+taken from a decomposition already made instead of computed again.
 
 Oracles: a singular value decomposition and numpy's dense eigenvalues of the same matrix; for the
 values taken from elsewhere, the value computed directly, bit for bit.
@@ -56,6 +56,7 @@ def test_the_gram_norm_of_a_large_matrix_is_its_largest_singular_value(seed, row
         assert got == pytest.approx(expected, rel=sp.GRAM_NORM_RTOL)
 
 
+@pytest.mark.slow
 def test_the_gram_norm_at_a_real_size():
     """At n = 600 (above the real DENSE_MAX) against the decomposition, and NaN for a non-finite matrix."""
     rng = np.random.default_rng(3)
@@ -236,6 +237,7 @@ def test_the_fallback_certificate_decides_as_numpys_batched_one(monkeypatch):
     assert 0 < expected.sum() < len(expected)
 
 
+@pytest.mark.slow
 def test_an_analysis_imports_no_scipy(small_run, tmp_path):
     """Reading the logs and analysing the case study import no scipy (a third of a warm ``analyse``):
     every certificate and norm of the case study is numpy's.  As the command line does it (its BLAS
@@ -275,7 +277,7 @@ def test_long_trials_are_analysed_one_trial_at_a_time_with_the_same_columns(smal
             large = fresh_state(name, records, 100)
         assert all("jacobian" not in rec.trial.__dict__ for rec in records)
         assert large.same == small.same and large.plant == small.plant
-        for a, b in zip(large.rows, small.rows):
+        for a, b in zip(large.rows, small.rows, strict=True):
             for column in bc.TRIAL_COLUMNS:
                 tol = sp.SYMMETRIC_RTOL if column == "contraction_model_rho" else 1e-10
                 assert (a[column] is None) == (b[column] is None), (name, column)
@@ -342,6 +344,7 @@ def test_a_large_analysis_is_not_extended_but_made_afresh(small_run, monkeypatch
     assert extended_state(state, "poilc", records, [""] * len(records)) is None
 
 
+@pytest.mark.slow
 def test_a_gram_matrix_equal_to_the_identity_up_to_rounding_falls_back_to_the_decomposition():
     """LAPACK's syevr fails ("Internal Error") on a Gram matrix that is ``I`` up to rounding, such as
     P-type's ``I - alpha J`` with a tiny ``alpha``: the norm is then the decomposition's."""
@@ -410,7 +413,11 @@ def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices
             if storage == "digest":
                 computed = []
                 norms = bc._norms
-                patch.setattr(bc, "_norms", lambda stack: computed.append(len(stack)) or norms(stack))
+                patch.setattr(
+                    bc,
+                    "_norms",
+                    lambda stack, computed=computed, norms=norms: computed.append(len(stack)) or norms(stack),
+                )
             states[storage, "large"] = fresh_state("poilc", records, 100, rule=update)
     # the digest log's analysis computed no norm of G_k (and of L_k unless a rule changes it)
     assert sum(computed) == (5 if update is not None else 4) * len(records)

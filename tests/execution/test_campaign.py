@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -44,6 +45,7 @@ def simulated(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
     out = tmp_path / "rig"
     r = run_cli("run", "--out", out, "--set", "plant.name=external", *[a for kv in CASE for a in ("--set", kv)])
@@ -74,12 +76,13 @@ def test_start_writes_the_first_input_and_says_what_to_do(tmp_path, simulated):
     assert "not the file handed to the machine" in r.stdout, r.stdout
 
 
+@pytest.mark.slow
 def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simulated):
     campaign = run_campaign(tmp_path / "rig", tmp_path / "measured", trials=6)
     assert campaign.complete and campaign.next_input() is None
     sim, rig = read_log(simulated / "poilc.mcap"), read_log(tmp_path / "rig/poilc.mcap")
     assert len(rig.trials) == 6
-    for a, b in zip(sim.trials, rig.trials):
+    for a, b in zip(sim.trials, rig.trials, strict=True):
         assert a.model == b.model and a.gain == b.gain and a.input == b.input
         for field in ("u", "x", "y0", "y", "r", "e"):
             assert np.array_equal(getattr(a.trial, field), getattr(b.trial, field)), field
@@ -91,6 +94,7 @@ def test_a_csv_campaign_carries_the_numbers_of_the_simulated_run(tmp_path, simul
     assert run_cli("replay", tmp_path / "rig").returncode == 0
 
 
+@pytest.mark.slow
 def test_every_command_reads_a_campaign_and_the_plant_checks_are_not_available(tmp_path):
     import polars as pl
 
@@ -109,6 +113,7 @@ def test_every_command_reads_a_campaign_and_the_plant_checks_are_not_available(t
     assert metrics["contraction_plant"].is_null().all() and metrics["contraction_model"].is_not_null().all()
 
 
+@pytest.mark.slow
 def test_record_prints_the_rmse_and_the_next_step_then_says_complete(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=2"])
@@ -126,6 +131,7 @@ def test_record_prints_the_rmse_and_the_next_step_then_says_complete(tmp_path):
     assert r.returncode == 2 and "is complete" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_mimo_campaign_without_the_applied_input(tmp_path):
     over = ["plant.n=4", "plant.l=2", "plant.m=2", "designs=[poilc]", "trials=3", "poilc.lifting.basis=state"]
     campaign = run_campaign(tmp_path / "rig", tmp_path / "m", 3, overrides=over, plant="mimo_linear", applied=False)
@@ -140,7 +146,7 @@ def test_a_mimo_campaign_without_the_applied_input(tmp_path):
         "--log-only",
     )
     assert r.returncode == 0, r.stderr
-    for a, b in zip(read_log(sim / "poilc.mcap").trials, read_log(campaign.path / "poilc.mcap").trials):
+    for a, b in zip(read_log(sim / "poilc.mcap").trials, read_log(campaign.path / "poilc.mcap").trials, strict=True):
         assert a.model == b.model and a.input == b.input
         assert not b.measurement.input_measured
     assert (campaign.path / "inputs/poilc/u_0001.csv").read_text().startswith("t,u1,u2\n0,")
@@ -149,15 +155,23 @@ def test_a_mimo_campaign_without_the_applied_input(tmp_path):
 # ------------------------------------------------------------------------------------ bad input
 
 
+@pytest.fixture(scope="module")
+def recorded_once(tmp_path_factory) -> Path:
+    """A directory made once and never changed: ``rig``, a campaign with one trial recorded from
+    ``done.csv``, and ``good.csv``, the next trial's correct measurement."""
+    base = tmp_path_factory.mktemp("once")
+    campaign = Campaign.start(base / "rig", overrides=CASE)
+    campaign.record(measure(campaign.next_input().u, base / "done.csv"))
+    measure(campaign.next_input().u, base / "good.csv")
+    return base
+
+
 @pytest.fixture
-def one_trial(tmp_path) -> tuple[Path, Path]:
-    """A campaign with one trial recorded (from ``done.csv``) and the next one's correct measurement."""
-    out = tmp_path / "rig"
-    campaign = Campaign.start(out, overrides=CASE)
-    done = measure(campaign.next_input().u, tmp_path / "done.csv")
-    campaign.record(done)
-    good = measure(campaign.next_input().u, tmp_path / "good.csv")
-    return out, good
+def one_trial(recorded_once, tmp_path) -> tuple[Path, Path]:
+    """A copy of :func:`recorded_once` in this test's ``tmp_path``: the campaign and the next trial's
+    correct measurement (``done.csv`` beside them)."""
+    shutil.copytree(recorded_once, tmp_path, symlinks=True, dirs_exist_ok=True)
+    return tmp_path / "rig", tmp_path / "good.csv"
 
 
 def _rows(path: Path) -> list[list[str]]:
@@ -169,37 +183,52 @@ def _write(path: Path, rows) -> Path:
     return path
 
 
+def _set(rows: list[list[str]], i: int, j: int, value: str) -> list[list[str]]:
+    rows[i][j] = value
+    return rows
+
+
+def _swap_t(rows: list[list[str]]) -> list[list[str]]:
+    rows[4][0], rows[5][0] = rows[5][0], rows[4][0]
+    return rows
+
+
+#: a bad CSV made from the good one: its file name, the edit of its rows, the refusal's words
+ROW_EDITS = {
+    "too few samples": ("short.csv", lambda rows: rows[:-1], "50 samples; expected 51 rows"),
+    "a column missing": ("nox.csv", lambda rows: [r[:3] + r[4:] for r in rows], "no column 'x2'"),
+    "an unknown column": (
+        "extra.csv",
+        lambda rows: [r + (["w"] if i == 0 else ["1"]) for i, r in enumerate(rows)],
+        "unknown column 'w'",
+    ),
+    "NaN": ("nan.csv", lambda rows: _set(rows, 7, 1, "nan"), "row 8, column 'y': 'nan' is not finite"),
+    "inf": ("inf.csv", lambda rows: _set(rows, 3, 2, "-inf"), "'-inf' is not finite"),
+    # a glitch: it ended the design, or taught the next input from it
+    "y beyond plant.bound": (
+        "big.csv",
+        lambda rows: _set(rows, 7, 1, "2e6"),
+        "y at sample 6 is 2000000.0, beyond plant.bound = 1e+06",
+    ),
+    "a finite x near overflow": (
+        "huge.csv",
+        lambda rows: _set(rows, 3, 2, "1e308"),
+        "x1 at sample 2 is 1e+308, beyond plant.bound = 1e+06",
+    ),
+    "text": ("text.csv", lambda rows: _set(rows, 3, 2, "oops"), "'oops' is not a number"),
+    "t out of order": ("t.csv", _swap_t, "expected the sample indices"),
+    "another applied input": (
+        "u.csv",
+        lambda rows: _set(rows, 10, 4, repr(float(rows[10][4]) + 0.01)),
+        "the applied input differs from the logged input of trial 1",
+    ),
+}
+
+
 def _bad(kind: str, good: Path, tmp: Path) -> tuple[Path, str]:
-    rows = _rows(good)
-    if kind == "too few samples":
-        return _write(tmp / "short.csv", rows[:-1]), "50 samples; expected 51 rows"
-    if kind == "a column missing":
-        return _write(tmp / "nox.csv", [r[:3] + r[4:] for r in rows]), "no column 'x2'"
-    if kind == "an unknown column":
-        return _write(
-            tmp / "extra.csv", [r + (["w"] if i == 0 else ["1"]) for i, r in enumerate(rows)]
-        ), "unknown column 'w'"
-    if kind == "NaN":
-        rows[7][1] = "nan"
-        return _write(tmp / "nan.csv", rows), "row 8, column 'y': 'nan' is not finite"
-    if kind == "inf":
-        rows[3][2] = "-inf"
-        return _write(tmp / "inf.csv", rows), "'-inf' is not finite"
-    if kind == "y beyond plant.bound":  # (a glitch: it ended the design, or taught the next input from it)
-        rows[7][1] = "2e6"
-        return _write(tmp / "big.csv", rows), "y at sample 6 is 2000000.0, beyond plant.bound = 1e+06"
-    if kind == "a finite x near overflow":
-        rows[3][2] = "1e308"
-        return _write(tmp / "huge.csv", rows), "x1 at sample 2 is 1e+308, beyond plant.bound = 1e+06"
-    if kind == "text":
-        rows[3][2] = "oops"
-        return _write(tmp / "text.csv", rows), "'oops' is not a number"
-    if kind == "t out of order":
-        rows[4][0], rows[5][0] = rows[5][0], rows[4][0]
-        return _write(tmp / "t.csv", rows), "expected the sample indices"
-    if kind == "another applied input":
-        rows[10][4] = repr(float(rows[10][4]) + 0.01)
-        return _write(tmp / "u.csv", rows), "the applied input differs from the logged input of trial 1"
+    if kind in ROW_EDITS:
+        name, edit, message = ROW_EDITS[kind]
+        return _write(tmp / name, edit(_rows(good))), message
     if kind == "a trial out of order":
         return tmp / "done.csv", "already recorded as trial 0"
     if kind == "binary named .csv":
@@ -235,6 +264,7 @@ BAD = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", BAD)
 def test_bad_measured_files_are_refused_and_change_nothing(kind, one_trial, tmp_path):
     out, good = one_trial
@@ -263,6 +293,7 @@ def test_an_input_of_another_trial_is_named(tmp_path):
     assert digests(out) == before
 
 
+@pytest.mark.slow
 def test_record_refuses_what_is_not_a_campaign(tmp_path, simulated):
     good = measure(np.zeros((50, 1)), tmp_path / "m.csv")
     before = digests(simulated)
@@ -274,6 +305,7 @@ def test_record_refuses_what_is_not_a_campaign(tmp_path, simulated):
         Campaign.open(simulated)
 
 
+@pytest.mark.slow
 def test_design_choice_and_the_other_commands_refusals(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE[:3], "designs=[poilc, ptype]", "trials=2"])
@@ -298,6 +330,7 @@ def test_design_choice_and_the_other_commands_refusals(tmp_path):
         run(load_config(None, ["plant.name=external", *CASE, f"out={tmp_path / 'x'}"])[0], "test")
 
 
+@pytest.mark.slow
 def test_the_declared_dimensions_are_checked(tmp_path):
     r = run_cli("run", "--out", tmp_path / "a", "--set", "plant.name=external", "--set", "plant.n=2")
     assert r.returncode == 2 and "set plant.l, plant.m" in r.stderr
@@ -318,6 +351,7 @@ def uninterrupted(tmp_path_factory) -> tuple[Path, Path]:
     return campaign.path, base / "measured"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("point,count", POINTS)
 def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path, uninterrupted):
     whole, measured = uninterrupted
@@ -340,6 +374,7 @@ def test_a_record_killed_at_any_point_then_recorded_again(point, count, tmp_path
     assert r.returncode == 0, r.stdout
 
 
+@pytest.mark.slow
 def test_record_with_no_viewer_at_the_address_records_nothing(one_trial):
     import socket
 
@@ -355,6 +390,7 @@ def test_record_with_no_viewer_at_the_address_records_nothing(one_trial):
     assert r.returncode == 2 and "no rerun viewer listens there" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_sweep_of_a_campaign_is_refused_before_anything_is_written(tmp_path):
     r = run_cli(
         "sweep",
@@ -371,6 +407,7 @@ def test_a_sweep_of_a_campaign_is_refused_before_anything_is_written(tmp_path):
     assert not (tmp_path / "sweep").exists()
 
 
+@pytest.mark.slow
 def test_a_design_whose_stages_fail_on_a_measured_trial_ends_as_in_a_run(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=[*CASE, "poilc.max_spectral_radius=0.01"])
@@ -387,6 +424,7 @@ def test_a_design_whose_stages_fail_on_a_measured_trial_ends_as_in_a_run(tmp_pat
     assert run_cli("check", out).returncode == 0
 
 
+@pytest.mark.slow
 def test_check_and_analyse_on_a_campaign_left_by_an_interrupted_record(tmp_path, uninterrupted):
     _, measured = uninterrupted
     out = tmp_path / "rig"
@@ -407,6 +445,7 @@ def test_check_and_analyse_on_a_campaign_left_by_an_interrupted_record(tmp_path,
     assert campaign.next_input().csv.is_file()  # and next_input did
 
 
+@pytest.mark.slow
 def test_column_order_does_not_matter(one_trial, tmp_path):
     out, good = one_trial
     rows = _rows(good)
@@ -424,6 +463,7 @@ def test_column_order_does_not_matter(one_trial, tmp_path):
     assert a[-1].trial == b[-1].trial and a[-1].model == b[-1].model and a[-1].input == b[-1].input
 
 
+@pytest.mark.slow
 def test_a_users_file_in_inputs_is_foreign_but_blocks_nothing(one_trial):
     out, good = one_trial
     (out / "inputs" / "notes.txt").write_text("rig log book\n")
@@ -445,6 +485,7 @@ BAG = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "settings,message",
     [
@@ -470,11 +511,12 @@ def test_bag_settings_no_bag_could_meet_are_refused_when_the_campaign_starts(tmp
     assert r.returncode == 0, r.stderr  # all three given: a campaign that reads bags
 
 
-# --- what reviews found: each test failed without its fix -----------------------------------------
+# --- interrupted records: a record of any design completes what a killed start or record left ---------
 
 TWO = [*CASE[:3], "designs=[poilc, ptype]", "trials=3"]
 
 
+@pytest.mark.slow
 def test_a_record_of_one_design_repairs_what_an_interrupted_record_of_another_left(tmp_path):
     # a record of poilc killed after its commit leaves the manifest counting 0 poilc trials; the
     # next record is of ptype: it must bring poilc's entry in line too, or the tables it writes
@@ -508,6 +550,7 @@ def test_a_record_of_one_design_repairs_what_an_interrupted_record_of_another_le
     assert campaign.trials_completed("poilc") == 2 and campaign.trials_completed("ptype") == 1
 
 
+@pytest.mark.slow
 def test_a_start_killed_before_every_log_was_written_is_completed_by_a_record_of_any_design(tmp_path):
     out = tmp_path / "rig"
     killed = kill_at(
@@ -543,6 +586,7 @@ def _refused(out: Path, bad: Path, message: str) -> None:
     assert digests(out) == before
 
 
+@pytest.mark.slow
 def test_a_csv_the_csv_module_cannot_parse_is_one_line(next_trial, tmp_path):
     out, good = next_trial
     text = good.read_text()
@@ -551,6 +595,7 @@ def test_a_csv_the_csv_module_cannot_parse_is_one_line(next_trial, tmp_path):
     _refused(out, bad, "not a CSV file this package reads (line 7: field larger than field limit")
 
 
+@pytest.mark.slow
 def test_a_csv_with_old_mac_line_ends_is_read(next_trial, tmp_path):
     out, good = next_trial
     cr = tmp_path / "cr.csv"
@@ -562,6 +607,7 @@ def test_a_csv_with_old_mac_line_ends_is_read(next_trial, tmp_path):
     assert np.array_equal(rec.trial.y, lf.y[1:]) and np.array_equal(rec.trial.x, lf.x)
 
 
+@pytest.mark.slow
 def test_a_bad_cell_is_named_by_its_line_in_the_file(next_trial, tmp_path):
     out, good = next_trial
     lines = good.read_text().splitlines()
@@ -573,6 +619,7 @@ def test_a_bad_cell_is_named_by_its_line_in_the_file(next_trial, tmp_path):
     _refused(out, bad, "row 41, column 'y': 'oops' is not a number")
 
 
+@pytest.mark.slow
 def test_a_csv_of_far_too_many_rows_is_refused_without_reading_them_all(next_trial, tmp_path):
     out, good = next_trial
     lines = good.read_text().splitlines()
@@ -581,6 +628,10 @@ def test_a_csv_of_far_too_many_rows_is_refused_without_reading_them_all(next_tri
     _refused(out, bad, "more than 51 samples; expected 51 rows")
 
 
+# ------------------------------------------------------------------ killed records, locks, rig scripts
+
+
+@pytest.mark.slow
 def test_campaign_open_after_the_last_record_was_killed_says_complete(tmp_path):
     # the loop of docs/rig.md in a new process after the last record was killed once its trial was
     # in: Campaign.open brings the manifest in line (complete, trials_completed), so the loop ends
@@ -595,6 +646,7 @@ def test_campaign_open_after_the_last_record_was_killed_says_complete(tmp_path):
     assert run_cli("check", out).returncode == 0
 
 
+@pytest.mark.slow
 def test_records_without_outputs_clear_the_pending_outputs_of_a_killed_record(tmp_path):
     # a record killed while writing its tables leaves outputs_pending; the records after it with
     # --log-only must not carry it on, or every later one says it repaired the outputs and takes
@@ -614,6 +666,7 @@ def test_records_without_outputs_clear_the_pending_outputs_of_a_killed_record(tm
     assert "repaired" not in r.stdout and digests(out) == before
 
 
+@pytest.mark.slow
 def test_the_same_file_again_without_outputs_completes_a_record_killed_writing_them_once(tmp_path):
     out = tmp_path / "rig"
     campaign = Campaign.start(out, overrides=CASE)
@@ -626,6 +679,7 @@ def test_the_same_file_again_without_outputs_completes_a_record_killed_writing_t
     assert r.returncode == 2 and "already recorded as trial 0" in r.stderr, (r.stdout, r.stderr)
 
 
+@pytest.mark.slow
 def test_a_record_killed_while_its_workers_analyse_leaves_no_process_holding_the_lock(tmp_path):
     # the tables are computed by forked worker processes (one per design); killed with their
     # parent they waited for jobs forever, with the campaign's lock they inherited: every later
@@ -647,6 +701,7 @@ def test_a_record_killed_while_its_workers_analyse_leaves_no_process_holding_the
     assert not json.loads((out / "manifest.json").read_text())["outputs_pending"]
 
 
+@pytest.mark.slow
 def test_a_rig_script_recording_with_outputs_is_not_run_again_by_the_timeline_process(tmp_path):
     # Campaign.record(derive=True) writes run.rrd in a spawned process; spawned, it ran the user's
     # script again from its top (as __mp_main__: the loop of docs/rig.md has no __main__ guard),
@@ -676,6 +731,7 @@ print("recorded", result.trial)
     assert not json.loads((tmp_path / "rig/manifest.json").read_text())["outputs_pending"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["record", "analyse", "figures", "view"])
 def test_a_directory_that_is_not_a_run_keeps_a_lock_file_of_another_program(command, tmp_path):
     # the run's lock is RUN_DIR/.lock; taken in a directory without a manifest, a .lock of another

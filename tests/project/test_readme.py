@@ -62,6 +62,7 @@ def test_the_readme_parses():
     assert all(len(v) == len(trials) for v in rows.values())
 
 
+@pytest.mark.slow
 def test_rmse_table_of_the_readme(default_run):
     import polars as pl
 
@@ -70,10 +71,11 @@ def test_rmse_table_of_the_readme(default_run):
     for design, printed in rows.items():
         got = metrics.filter(pl.col("design") == design).sort("trial")["rmse"].to_list()
         assert len(got) == 100
-        for k, value in zip(trials, printed):
+        for k, value in zip(trials, printed, strict=True):
             assert got[k] == pytest.approx(value, rel=5e-4), (design, k, got[k], value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("condition", ["42", "50"])
 def test_fitted_decay_of_the_readme(default_run, condition):
     import polars as pl

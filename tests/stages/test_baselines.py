@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -46,7 +48,7 @@ def test_ddoilc_estimate_approaches_the_true_lifted_matrix(rng):
     model = None
     trials = excited_trials(rng, 400, N)
     first_error = None
-    for a, b in zip(trials, trials[1:]):
+    for a, b in pairwise(trials):
         model = design.identify([a, b], model)
         first_error = first_error or np.linalg.norm(model.Phi - truth)
     assert model.estimated and not model.reset.any()
@@ -63,7 +65,7 @@ def test_ddpilc_estimate_approaches_the_true_direct_gain(rng):
     model = None
     trials = excited_trials(rng, 1500, N)
     estimates = []
-    for a, b in zip(trials, trials[1:]):
+    for a, b in pairwise(trials):
         model = design.identify([a, b], model)
         estimates.append(model.G)
     assert model.estimated and not model.reset.any()
@@ -163,6 +165,7 @@ def test_baselines_refuse_mimo_plants(name):
         prepare(load_config(None, [f"designs=[{name}]", "plant.name=mimo_linear"])[0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_four_way_comparison_on_the_case_study(seed):
     curves = {name: run_design(name, trials=30, seed=seed)[0] for name in ("poilc", "ptype", "ddoilc", "ddpilc")}
