@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from stages.design import SOLVERS, residual, solve, solve_exact, solve_iteration
+from stages.design import SOLVERS, residual, riccati, solve, solve_exact, solve_iteration
 from stages.design.riccati import gain_from_P, scalar_riccati_root
 from stages.errors import ShapeError
 from stages.laws.poilc import PoilcParams
@@ -262,6 +262,79 @@ def test_solve_dispatches_with_every_argument():
     assert inspect.signature(solve).parameters["solver"].default == params.solver == SOLVERS[0]
     with pytest.raises(ValueError, match=r"^unknown Riccati solver 'Exact'; expected one of \('exact', 'iteration'\)$"):
         solve(G, Q, R, 0.9, "Exact")
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_solve_hands_its_defaults_to_the_solver(solver, monkeypatch):
+    """What ``solve`` passes on when called with the problem alone: the default tolerance and iteration
+    cap (those of the ``poilc.*`` parameters) and ``with_residual=True``, as the call uses them (the
+    signature could read one default and the body use another; the cap of 100 000 iterations takes
+    seconds to reach)."""
+    calls = []
+    monkeypatch.setattr(riccati, f"solve_{solver}", lambda *args: calls.append(args) or "solution")
+    G, Q, R = np.zeros((2, 2)), np.eye(2), np.eye(2)
+    assert solve(G, Q, R, 0.9, solver) == "solution"
+    (args,) = calls
+    assert args[0] is G and args[1] is Q and args[2] is R and args[3] == 0.9
+    params = PoilcParams()
+    assert args[4:] == ((params.tol, params.max_iterations, True) if solver == "iteration" else (True,))
+    assert (params.tol, params.max_iterations) == (1e-10, 100_000)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_without_the_residual_the_solution_is_the_same_and_the_residual_nan(solver):
+    """``with_residual=False`` leaves out the residual (NaN) and nothing else: the same P, L and
+    iterations bit for bit; by default the residual is computed, by the solver and through ``solve``."""
+    G, Q, R = make_case("lower-triangular", np.random.default_rng(5))
+    direct = solve_exact if solver == "exact" else solve_iteration
+    full = direct(G, Q, R, 0.9)
+    assert full.residual == residual(full.P, G, Q, R, 0.9) and full.residual < 1e-10
+    for sol in (direct(G, Q, R, 0.9, with_residual=False), solve(G, Q, R, 0.9, solver, with_residual=False)):
+        assert np.isnan(sol.residual)
+        np.testing.assert_array_equal(sol.P, full.P)
+        np.testing.assert_array_equal(sol.L, full.L)
+        assert sol.iterations == full.iterations
+    assert solve(G, Q, R, 0.9, solver).residual == full.residual
+
+
+@pytest.mark.parametrize("weights", WEIGHTS)
+def test_exact_returns_the_singular_values_of_H_and_their_roots(weights):
+    """``s`` are the singular values of ``H = Q^{1/2} G R^{-1/2}`` (descending) and ``p`` the positive
+    roots of the scalar equations at them; the iteration has neither."""
+    G, Q, R = make_case("tall", np.random.default_rng(6), weights)
+    Qh = scipy.linalg.sqrtm(Q).real
+    Rih = np.linalg.inv(scipy.linalg.sqrtm(R).real)
+    s = np.linalg.svd(Qh @ G @ Rih, compute_uv=False)
+    sol = solve_exact(G, Q, R, 0.9)
+    np.testing.assert_allclose(sol.s, s, rtol=1e-10, atol=0)
+    np.testing.assert_allclose(sol.p, closed_form_root(s, 0.9), rtol=1e-10, atol=0)
+    it = solve_iteration(G, Q, R, 0.9, max_iterations=1)
+    assert it.s is None and it.p is None
+
+
+def test_residual_solves_an_ill_conditioned_positive_definite_M_exactly_and_silently():
+    """G = diag(1e9, 1): ``R + G^T P G`` is positive definite with condition ~4e17, beyond what the solve
+    can vouch for (scipy warns), yet diagonal, so its solve is exact: the residual of the closed form's
+    P is at rounding level, without a warning.  (A least-squares solve would drop the weak direction
+    and give about 0.5.)"""
+    G, Q, R, gamma = np.diag([1e9, 1.0]), np.eye(2), np.eye(2), 0.99
+    sol = solve_exact(G, Q, R, gamma, with_residual=False)
+    np.testing.assert_allclose(np.diag(sol.P), closed_form_root(np.array([1e9, 1.0]), gamma), rtol=1e-15)
+    M = R + G.T @ sol.P @ G
+    assert np.linalg.cond(M) > 1e17
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert residual(sol.P, G, Q, R, gamma) < 1e-14
+
+
+def test_gain_refuses_a_P_for_which_the_solved_matrix_is_not_positive_definite():
+    """Eq. 38's ``R + G^T P G`` is positive definite for every P >= 0 the iteration makes; it is solved by
+    Cholesky, so an indefinite one is refused (``LinAlgError``, which the design reports as a
+    ``RiccatiError``) instead of solved: here ``R + G^T P G = -I/2``."""
+    G, R = np.eye(3), 0.5 * np.eye(3)
+    with pytest.raises(np.linalg.LinAlgError):
+        gain_from_P(-np.eye(3), G, R)
+    np.testing.assert_allclose(gain_from_P(np.eye(3), G, R), np.eye(3) / 1.5, rtol=1e-15)
 
 
 # shape checks: each wrong shape raises ShapeError (a ValueError) naming the argument
