@@ -32,8 +32,7 @@ from pipeline.store.rundir import finished_designs, read_design, rebuild_design,
 from stages.artifacts import Artifact, field_kinds
 from stages.errors import StageError
 from stages.laws import Design
-
-STAGES = ("identify", "design", "update")
+from stages.laws.base import STAGES
 
 
 @dataclass(frozen=True)
@@ -108,8 +107,7 @@ def replay_stage(design: Design, log: DesignLog, k: int, stage: str) -> tuple[Ar
     rec = records[k]
     try:
         if stage == "identify":
-            start = 0 if design.memory is None else max(0, k - design.memory + 1)
-            history = [r.trial for r in records[start : k + 1]]
+            history = [r.trial for r in design.window(records[: k + 1])]
             previous = records[k - 1].model if k else None
             return design.identify(history, previous), rec.model, None
         if stage == "design":  # a digest-only logged gain is restored (open_run): compare every matrix

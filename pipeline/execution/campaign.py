@@ -12,8 +12,8 @@ records what was measured with :func:`record` (``python -m pipeline record DIR F
    nothing changed, when it is not a measured trial of this campaign, was recorded before (same
    SHA-256), or holds an applied input other than the logged one (a trial out of order);
 3. makes the measured :class:`~stages.artifacts.Trial` (:func:`stages.measure.measured_trial`) and
-   runs the identify, design and update stages on it, exactly as :func:`pipeline.execution.trials.run_design`
-   does for a simulated trial;
+   runs the identify, design and update stages on it with :func:`stages.laws.base.step`, as
+   :func:`pipeline.execution.trials.run_design` does for a simulated trial;
 4. rewrites the design's log with the new trial in one step (a temporary file renamed over it:
    :meth:`pipeline.store.log.LogWriter.rewrite`), the commit point: before it the trial is not in
    the campaign, after it it is;
@@ -65,6 +65,7 @@ from pipeline.store.measured import read_measurement
 from pipeline.store.measurements import Dims, Measurement
 from pipeline.store.rundir import RunLock, belongs, clear_run_dir, prepare_run_dir, refuse_links, run_config
 from stages.errors import StageError
+from stages.laws.base import STAGES, step
 from stages.measure import Provenance, measured_trial
 
 
@@ -388,23 +389,17 @@ def _record(state: _State, file: Path) -> RecordResult:
     _check_applied_input(file, measurement, u, k, records, case, config.measurement.u_tolerance)
     design = case.designs[name]
     trial = measured_trial(k, u, measurement.y, measurement.x, case.r)
-    history = [rec.trial for rec in records]
-    if design.memory is not None:
-        history = history[-(design.memory - 1) :] if design.memory > 1 else []
-    history.append(trial)
     previous = records[-1].model if records else None
-    stage = "identify"
+    made: list[str] = []
     try:
         with np.errstate(all="ignore"), blas_limits(trial_lifted_size(trial)):  # on the cores a run would use
-            model = design.identify(history, previous)
-            stage = "design"
-            gain = design.design(model)
-            stage = "update"
-            nxt = design.update(trial, gain)
+            model, gain, nxt = step(
+                design, [rec.trial for rec in records], previous, trial, lambda stage, _: made.append(stage)
+            )
     except StageError as exc:
         return _failed(state, f"design {name!r}: {exc}")
     except NUMERICAL_FAILURES as exc:
-        return _failed(state, numerical_failure(name, k, stage, exc))
+        return _failed(state, numerical_failure(name, k, STAGES[len(made)], exc))
     # mypy sees no __init__ of an @artifact class until stages.artifacts.artifact is a dataclass_transform
     provenance = Provenance(
         trial=k,

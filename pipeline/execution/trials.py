@@ -56,8 +56,10 @@ from pipeline.store.manifest import (
     write_manifest,
 )
 from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_links
+from stages.artifacts import Artifact, Trial
 from stages.errors import StageError
 from stages.laws import Design
+from stages.laws.base import STAGES, step
 from stages.simulate import Plant, simulate
 
 
@@ -75,6 +77,10 @@ class DesignOutcome:
 #: what a stage raises on a numerical failure of its own (an SVD that does not converge on non-finite
 #: data, Python float overflow): it ends the design, as a stage error does, never the run
 NUMERICAL_FAILURES = (np.linalg.LinAlgError, OverflowError)
+
+
+#: the log topic of each stage's artifact
+TOPICS = {"identify": "/model", "design": "/gain", "update": "/input"}
 
 
 def numerical_failure(name: str, k: int, stage: str, exc: Exception) -> str:
@@ -100,14 +106,25 @@ def run_design(
         stage_seconds=dict.fromkeys(("simulate", "identify", "design", "update", "log"), 0.0),
     )
     clock = outcome.stage_seconds
-    memory = design.memory
-    history: list = [rec.trial for rec in done]
-    if memory is not None:
-        del history[:-memory]
+    history: list[Trial] = design.window([rec.trial for rec in done])
     model = done[-1].model if done else None
     u = done[-1].input.u if done else case.u0
     start = time.perf_counter()
     k, stage = len(done), "simulate"
+    mark = start
+
+    def logged(name: str, artifact: Artifact) -> None:  # each stage's artifact, as step makes it: timed, logged
+        nonlocal stage, mark
+        t = time.perf_counter()
+        clock[name] += t - mark
+        writer.write(TOPICS[name], artifact)
+        if name == "update":
+            writer.end_trial()
+        else:
+            stage = STAGES[STAGES.index(name) + 1]
+        mark = time.perf_counter()
+        clock["log"] += mark - t
+
     try:
         with np.errstate(all="ignore"):
             for k in range(len(done), cfgc.trials):
@@ -121,31 +138,12 @@ def run_design(
                 if realisation is not None:
                     writer.write(UNCERTAINTY_TOPIC, realisation)
                 writer.write("/trial", trial)
-                t2 = time.perf_counter()
-                history.append(trial)
-                if memory is not None:
-                    del history[:-memory]
-                stage = "identify"
-                model = design.identify(history, model)
-                t3 = time.perf_counter()
-                writer.write("/model", model)
-                t4 = time.perf_counter()
-                stage = "design"
-                gain = design.design(model)
-                t5 = time.perf_counter()
-                writer.write("/gain", gain)
-                t6 = time.perf_counter()
-                stage = "update"
-                nxt = design.update(trial, gain)
-                t7 = time.perf_counter()
-                writer.write("/input", nxt)
-                writer.end_trial()
-                t8 = time.perf_counter()
+                mark = time.perf_counter()
                 clock["simulate"] += t1 - t0
-                clock["identify"] += t3 - t2
-                clock["design"] += t5 - t4
-                clock["update"] += t7 - t6
-                clock["log"] += (t2 - t1) + (t4 - t3) + (t6 - t5) + (t8 - t7)
+                clock["log"] += mark - t1
+                stage = STAGES[0]
+                model, _, nxt = step(design, history, model, trial, on_stage=logged)
+                history = design.window([*history, trial])
                 outcome.trials = k + 1
                 u = nxt.u
                 progress.update(1)

@@ -11,6 +11,10 @@ A design is one module of :mod:`stages.laws` that defines
 
 and registers a :class:`DesignSpec` in :data:`stages.laws.DESIGNS`.  Adding a
 design means adding one module and one line there; nothing else changes.
+
+:func:`step` is the one sequence of a design's stages on a trial (identify -> design ->
+update, with :meth:`Design.window` choosing the trials identify sees): the trial loop, the
+recording of a measured trial and the replay of a run all go through it or its window.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Annotated, Generic, TypeVar, cast
+from typing import Annotated, Generic, NamedTuple, TypeVar, cast
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -59,6 +63,9 @@ class Setup:
     load_array: Callable[[str, str], FloatArray]
 
 
+#: what :meth:`Design.window` chooses from: trials, or records that hold them
+ItemT = TypeVar("ItemT")
+
 #: a design's parameter section, model artifact and gain artifact (the type parameters of
 #: :class:`Design` and :class:`DesignSpec`)
 ParamsT = TypeVar("ParamsT", bound=Params)
@@ -76,6 +83,17 @@ class Design(ABC, Generic[ModelT, GainT]):
         """How many of the latest trials ``identify`` needs in ``history`` (None: all of them); 1 unless a
         design says otherwise (a class attribute, or a property of its parameters)."""
         return 1
+
+    def window(self, trials: Sequence[ItemT]) -> list[ItemT]:
+        """The last :attr:`memory` of ``trials`` (all of them when it is None): the data-window rule, the
+        one place it is written.  ``trials`` are in trial order, of any kind (trials, log records)."""
+        memory = self.memory
+        items = list(trials)
+        if memory is None:
+            return items
+        if memory < 1:
+            raise ValueError(f"design {self.name!r}: memory {memory}, not a positive number of trials")
+        return items[max(0, len(items) - memory) :]
 
     @abstractmethod
     def identify(self, history: Sequence[Trial], previous: ModelT | None) -> ModelT:
@@ -96,6 +114,48 @@ class Design(ABC, Generic[ModelT, GainT]):
         per-trial analysis columns (``metrics.parquet`` names) the design computed on the way
         (POILC: norms from its decomposition), ``{}`` by default."""
         return self.design(model), {}
+
+
+#: the stages :func:`step` runs, in order, by the names it reports them under
+STAGES = ("identify", "design", "update")
+
+
+class Step(NamedTuple, Generic[ModelT, GainT]):
+    """What one :func:`step` made: the model after the trial, the gain designed from it, the next input."""
+
+    model: ModelT
+    gain: GainT
+    input: NextInput
+
+
+#: ``on_stage(stage, artifact)``: called by :func:`step` with each stage's name and artifact as soon as it
+#: is made, before the next stage starts (the trial loop logs and times each stage there)
+OnStage = Callable[[str, Artifact], None]
+
+
+def step(
+    design: Design[ModelT, GainT],
+    history: Sequence[Trial],
+    previous: ModelT | None,
+    trial: Trial,
+    on_stage: OnStage | None = None,
+) -> Step[ModelT, GainT]:
+    """Identify, design and update on ``trial``: the one place the stages are sequenced.
+
+    ``history`` holds the trials before ``trial`` (as many as there are: :meth:`Design.window` keeps
+    those the design's ``identify`` needs), ``previous`` the model after the trial before (None for
+    the first).  Each artifact is given to ``on_stage`` when it is made.  A stage's exception
+    propagates unchanged; the stage that raised is the first of :data:`STAGES` not yet reported."""
+    model = design.identify(design.window([*history, trial]), previous)
+    if on_stage is not None:
+        on_stage("identify", model)
+    gain = design.design(model)
+    if on_stage is not None:
+        on_stage("design", gain)
+    nxt = design.update(trial, gain)
+    if on_stage is not None:
+        on_stage("update", nxt)
+    return Step(model, gain, nxt)
 
 
 #: ``lifted(trial, model, gain) -> (G, L)``: the design's lifted model ``G_k``

@@ -230,10 +230,6 @@ class Poilc(Design[KoopmanModel, PoilcGain]):
         w = self.params.window
         return 1 if w == "current" else None if w == "all" else w
 
-    def window(self, history: Sequence[Trial]) -> Sequence[Trial]:
-        """The trials EDMD fits on: the last ``memory`` of ``history`` (all when None)."""
-        return history if self.memory is None else history[-self.memory :]
-
     def lifted_view(self, trial: Trial) -> Trial:
         """``trial`` with ``x`` the vectors the lifting takes: the state itself, or the delay vectors
         (:func:`stages.identify.delays.delay_trial`) with ``poilc.lifting.delays``."""
