@@ -15,7 +15,7 @@
 
 Every method does what the command line does (``python -m pipeline run --set plant.name=external
 ...`` and ``python -m pipeline record``), with the same checks, locks and crash safety
-(:mod:`pipeline.execution.campaign`), and raises the same errors
+(:mod:`pipeline.execution.recording`), and raises the same errors
 (:class:`pipeline.errors.UserError` and its subclasses for bad input, nothing changed).
 ``record`` writes no tables, figures or timeline unless asked (``derive=True``); ``analyse``,
 ``figures``, ``view``, ``replay`` and ``check`` take the campaign directory at any time.
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.execution.campaign import RecordResult, campaign_config, choose_design, next_input, record_and_derive
+from pipeline.execution.recording import RecordResult, campaign_config, choose_design, next_input, record_and_derive
 from pipeline.store.inputs import campaign_input
 from pipeline.store.manifest import Manifest, Status, read_manifest
 
@@ -63,7 +63,7 @@ class Campaign:
         """Start a campaign in ``out`` from a parameter file (default ``./params.yaml`` when it exists,
         else the built-in defaults) and ``--set``-style ``overrides``; ``plant.name=external`` is implied."""
         from pipeline.config import load_config
-        from pipeline.execution.campaign import start
+        from pipeline.execution.recording import start
 
         config, source = load_config(params, ["plant.name=external", *overrides, f"out={json.dumps(str(out))}"])
         start(config, source, force=force)

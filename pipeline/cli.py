@@ -320,7 +320,7 @@ def cmd_run(args) -> int:
 
 def _start_campaign(args, config, source: str) -> int:
     from pipeline.errors import UserError
-    from pipeline.execution.campaign import next_steps, start
+    from pipeline.execution.recording import next_steps, start
 
     if args.resume:
         raise UserError(
@@ -340,7 +340,7 @@ def _start_campaign(args, config, source: str) -> int:
 
 
 def cmd_record(args) -> int:
-    from pipeline.execution.campaign import next_steps, record_and_derive
+    from pipeline.execution.recording import next_steps, record_and_derive
 
     def recorded(result) -> None:  # printed before the tables, figures and timeline are written
         for line in result.repaired:

@@ -129,7 +129,7 @@ class Section(BaseModel):
 
 
 #: ``plant.name`` of a plant the pipeline does not simulate: its trials are measured on a machine and
-#: recorded one at a time (``python -m pipeline record``, :mod:`pipeline.execution.campaign`)
+#: recorded one at a time (``python -m pipeline record``, :mod:`pipeline.execution.recording`)
 EXTERNAL = "external"
 
 

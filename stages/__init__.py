@@ -9,7 +9,7 @@ Each ILC law (``stages.laws``) supplies its own identify / design / update built
 from these parts, and :func:`stages.laws.base.step` is the one place that sequences
 identify, design and update (with :meth:`stages.laws.base.Design.window`, the one data-window
 rule): the trial loop (:mod:`pipeline.execution.trials`), the recording of a measured trial
-(:mod:`pipeline.execution.campaign`) and the replay (:mod:`pipeline.audit.replay`) use them.
+(:mod:`pipeline.execution.recording`) and the replay (:mod:`pipeline.audit.replay`) use them.
 Nothing in this package does file I/O, logging or printing, and nothing here holds global
 mutable state.
 """

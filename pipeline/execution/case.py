@@ -49,7 +49,7 @@ def _prepare(config) -> Case:
     external = config.plant.name == cfg.EXTERNAL
     plant: Plant | ExternalPlant
     simulated: Plant | None = None  # the plant when it is simulated
-    if external:  # a campaign on a machine: only the declared dimensions (pipeline.execution.campaign)
+    if external:  # a campaign on a machine: only the declared dimensions (pipeline.execution.recording)
         plant = ExternalPlant(n=config.plant.n, l=config.plant.l, m=config.plant.m)
     else:
         plant = simulated = resolve_plant(config.plant.name)

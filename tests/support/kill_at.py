@@ -24,7 +24,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 import pipeline.analysis.tables as tables  # noqa: E402
-import pipeline.execution.campaign as campaign  # noqa: E402
+import pipeline.execution.recording as campaign  # noqa: E402
 import pipeline.store.log as log  # noqa: E402
 
 #: the pid of this process and the analysis job, for :func:`analysis_in_a_worker`
