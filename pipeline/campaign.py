@@ -8,7 +8,7 @@
                                                           "designs=[poilc]", "trials=30"])
     # or, later, in another process: campaign = Campaign.open("data/runs/rig")
     while not campaign.complete:
-        nxt = campaign.next_input()            # NextInput(design, trial, csv, npy, u)
+        nxt = campaign.next_input()            # InputToPlay(design, trial, csv, npy, u)
         measured = run_the_machine(nxt.u)      # the rig's own code: writes a .csv or a ROS 2 bag
         result = campaign.record(measured)     # RecordResult(design, trial, rmse, next_input, ...)
         print(result.trial, result.rmse[-1])
@@ -34,11 +34,11 @@ from pipeline.execution.recording import RecordResult, campaign_config, choose_d
 from pipeline.store.inputs import campaign_input
 from pipeline.store.manifest import Manifest, Status, read_manifest
 
-__all__ = ["Campaign", "NextInput", "RecordResult"]
+__all__ = ["Campaign", "InputToPlay", "RecordResult"]
 
 
 @dataclass(frozen=True)
-class NextInput:
+class InputToPlay:
     """The input the machine plays next: trial ``trial`` of ``design``, its files and its values ``(N, l)``."""
 
     design: str
@@ -103,7 +103,7 @@ class Campaign:
         """Every design has all its trials (or has failed)."""
         return all(entry.status in (Status.COMPLETE, Status.FAILED) for entry in self.manifest.designs.values())
 
-    def next_input(self, design: str | None = None) -> NextInput | None:
+    def next_input(self, design: str | None = None) -> InputToPlay | None:
         """The input of design ``design``'s next trial (None when its campaign is complete or it failed).
 
         Should the input files be missing or not match the log (a record that was interrupted), they
@@ -112,7 +112,7 @@ class Campaign:
         if u is None:
             return None
         csv = campaign_input(self.path, name, k)
-        return NextInput(design=name, trial=k, csv=csv, npy=csv.with_suffix(".npy"), u=u)
+        return InputToPlay(design=name, trial=k, csv=csv, npy=csv.with_suffix(".npy"), u=u)
 
     def record(
         self,

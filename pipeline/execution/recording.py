@@ -62,7 +62,7 @@ from pipeline.store.manifest import (
     write_manifest,
 )
 from pipeline.store.measured import read_measurement
-from pipeline.store.measurements import Dims, Measurement
+from pipeline.store.measurements import Measurement, TrialShape
 from pipeline.store.rundir import RunLock, belongs, clear_run_dir, prepare_run_dir, refuse_links, run_config
 from stages.errors import StageError
 from stages.laws.base import STAGES, step
@@ -73,8 +73,8 @@ class CampaignComplete(UserError):
     """``record`` on a design whose campaign has all its trials (exit code 2, nothing changed)."""
 
 
-def dims_of(config) -> Dims:
-    return Dims(N=config.N, n=config.plant.n, l=config.plant.l, m=config.plant.m, dt=config.plant.dt)
+def trial_shape(config) -> TrialShape:
+    return TrialShape(N=config.N, n=config.plant.n, l=config.plant.l, m=config.plant.m, dt=config.plant.dt)
 
 
 # ----------------------------------------------------------------------------------------- start
@@ -92,7 +92,7 @@ def start(config, source: str, force: bool = False) -> Manifest:
         raise ConfigError(f"plant.name = {config.plant.name!r}: a campaign is of plant.name: external")
     case = prepare(config)
     try:  # fixed for the campaign's life: settings no bag could meet would refuse every bag later
-        check_bag_settings(dims_of(config), config.measurement)
+        check_bag_settings(trial_shape(config), config.measurement)
     except MeasurementError as exc:
         raise ConfigError(f"the campaign's bag settings: {exc}") from None
     out = Path(config.out)
@@ -368,7 +368,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     k = len(records)
     if entry.status == Status.FAILED:
         raise UserError(f"{run_dir}: design {name!r} failed at trial {k} ({entry.error}); nothing more can be recorded")
-    measurement = read_measurement(file, dims_of(config), config.measurement)
+    measurement = read_measurement(file, trial_shape(config), config.measurement)
     _refuse_beyond_the_bound(file, measurement, config.plant.bound)
     for rec in records:
         if rec.measurement is not None and rec.measurement.sha256 == measurement.sha256:

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import MeasurementError
-from pipeline.store.measurements import Dims, Measurement
+from pipeline.store.measurements import Measurement, TrialShape
 from pipeline.store.regular import kind
 from stages.measure.align import INT64_MAX, AlignmentError, Signal, align, seconds, seconds_to_ns
 
@@ -249,7 +249,7 @@ def bag_file(path: Path) -> Path:
     return mcaps[0]
 
 
-def check_bag_settings(dims: Dims, spec) -> None:
+def check_bag_settings(dims: TrialShape, spec) -> None:
     """Refuse (:class:`MeasurementError`, naming the key) bag settings (``measurement.*``) under which no
     bag of a campaign of ``dims`` could be read: checked when the campaign starts, since they are
     fixed for its life.  With no signal set the campaign reads CSV only: nothing to check."""
@@ -260,7 +260,7 @@ def check_bag_settings(dims: Dims, spec) -> None:
         raise MeasurementError(f"plant.dt = {dims.dt!r} s is less than a nanosecond, the resolution of a bag's stamps")
 
 
-def _sources(where: str, dims: Dims, spec) -> list[_Source]:
+def _sources(where: str, dims: TrialShape, spec) -> list[_Source]:
     """The signals to read, checked against the campaign before the file is opened."""
     y, x, u = (getattr(spec, key, None) for key in ("y", "x", "u"))
     if y is None:
@@ -362,7 +362,7 @@ def _damaged(where: str, exc: BaseException) -> MeasurementError:
     return MeasurementError(f"{where}: a damaged MCAP file ({text})")
 
 
-def read_bag(path: Path, dims: Dims, spec) -> Measurement:
+def read_bag(path: Path, dims: TrialShape, spec) -> Measurement:
     """The measured trial in the ROS 2 bag at ``path`` (a ``.mcap`` file or a bag directory), for a
     campaign of ``dims`` reading the signals ``spec`` (:class:`pipeline.config.MeasurementParams`)
     names.  Raises :class:`MeasurementError`; writes nothing."""

@@ -7,10 +7,10 @@ from pathlib import Path
 
 from pipeline.errors import MeasurementError
 from pipeline.store.bags import read_bag
-from pipeline.store.measurements import Dims, Measurement, read_csv
+from pipeline.store.measurements import Measurement, TrialShape, read_csv
 
 
-def read_measurement(path: Path, dims: Dims, spec) -> Measurement:
+def read_measurement(path: Path, dims: TrialShape, spec) -> Measurement:
     """The measured trial in the file at ``path`` for a campaign of ``dims``; ``spec`` is the run's
     :class:`pipeline.config.MeasurementParams` (used for bags).  Raises :class:`MeasurementError`."""
     path = Path(path)

@@ -1,6 +1,6 @@
 """Reading a measured trial: a CSV file or a ROS 2 bag in MCAP, checked and put onto the trial's samples.
 
-The data of a measured trial (:class:`Measurement`, :class:`Dims`) and the CSV reader;
+The data of a measured trial (:class:`Measurement`, :class:`TrialShape`) and the CSV reader;
 :func:`pipeline.store.measured.read_measurement` is the one entry point (it dispatches a bag to
 :mod:`pipeline.store.bags`): it reads the file a user gives to ``python -m pipeline record`` (or
 :meth:`pipeline.campaign.Campaign.record`), checks everything about it and returns a
@@ -36,7 +36,7 @@ FORMATS = ("csv", "ros2-mcap")
 
 
 @dataclass(frozen=True)
-class Dims:
+class TrialShape:
     """What the campaign declares: ``N`` samples, ``n`` measured states, ``l`` inputs, ``m`` outputs, ``dt`` seconds."""
 
     N: int
@@ -85,7 +85,7 @@ def _names(prefix: str, count: int) -> list[str]:
     return [prefix] if count == 1 else [f"{prefix}{i}" for i in range(1, count + 1)]
 
 
-def read_csv(path: Path, dims: Dims) -> Measurement:
+def read_csv(path: Path, dims: TrialShape) -> Measurement:
     """A measured trial in CSV (see the module docstring)."""
     data = _read_csv_bytes(path)
     sha = hashlib.sha256(data).hexdigest()
@@ -130,7 +130,7 @@ def _read_csv_bytes(path: Path) -> bytes:
     return data
 
 
-def _csv_rows(path: Path, data: bytes, dims: Dims) -> tuple[list[list[str]], list[int]]:
+def _csv_rows(path: Path, data: bytes, dims: TrialShape) -> tuple[list[list[str]], list[int]]:
     """The non-blank rows (at least the header) of the CSV ``data`` and their line numbers, no more than ``N + 3``."""
     N = dims.N
     # the non-blank rows with their line numbers in the file (blank lines skipped), decoded as they
@@ -152,7 +152,7 @@ def _csv_rows(path: Path, data: bytes, dims: Dims) -> tuple[list[list[str]], lis
     return rows, lines
 
 
-def _csv_columns(path: Path, header: list[str], dims: Dims) -> tuple[list[str], list[str], list[str], list[str]]:
+def _csv_columns(path: Path, header: list[str], dims: TrialShape) -> tuple[list[str], list[str], list[str], list[str]]:
     """The columns of ``dims`` (outputs, states, inputs) and the input columns ``header`` has; refuses a bad header."""
     n, l, m = dims.n, dims.l, dims.m  # noqa: E741
     y_names, x_names, u_names = _names("y", m), [f"x{i}" for i in range(1, n + 1)], _names("u", l)

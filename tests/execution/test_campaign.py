@@ -24,7 +24,7 @@ import pytest
 from pipeline.campaign import Campaign
 from pipeline.errors import MeasurementError, RunDirError, UserError
 from pipeline.store.log import read_log
-from pipeline.store.measurements import Dims, read_csv
+from pipeline.store.measurements import TrialShape, read_csv
 from tests.helpers import CASE, ROOT, cli, cli_env, digests, kill_at, measure, run_cli
 
 
@@ -599,7 +599,7 @@ def test_a_csv_with_old_mac_line_ends_is_read(next_trial, tmp_path):
     r = cli("record", out, cr, "--log-only")
     assert r.returncode == 0, (r.stdout, r.stderr)
     rec = read_log(out / "poilc.mcap").trials[-1]
-    lf = read_csv(good, Dims(N=50, n=2, l=1, m=1, dt=1.0))
+    lf = read_csv(good, TrialShape(N=50, n=2, l=1, m=1, dt=1.0))
     assert np.array_equal(rec.trial.y, lf.y[1:]) and np.array_equal(rec.trial.x, lf.x)
 
 

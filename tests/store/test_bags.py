@@ -26,7 +26,7 @@ from pipeline.config import MeasurementParams, SignalSource
 from pipeline.errors import MeasurementError
 from pipeline.store.bags import parse_field, read_bag
 from pipeline.store.measured import read_measurement
-from pipeline.store.measurements import Dims
+from pipeline.store.measurements import TrialShape
 from stages.measure.align import AlignmentError, Signal, align
 from tests.helpers import EMULATOR
 
@@ -43,7 +43,7 @@ T0 = 1_700_000_000 * NS  # the start offset: 1.7e9 s
 DT = 0.01
 DT_NS = 10_000_000
 N, n, l, m = 20, 2, 1, 1  # noqa: E741
-DIMS = Dims(N=N, n=n, l=l, m=m, dt=DT)
+DIMS = TrialShape(N=N, n=n, l=l, m=m, dt=DT)
 EXTRA = 3  # messages before sample 0 and after sample N
 
 
@@ -130,7 +130,7 @@ def digest(path: Path) -> dict[str, str]:
     return {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in files if p.is_file()}
 
 
-def refused(path: Path, match: str, dims: Dims = DIMS, measurement: MeasurementParams | None = None) -> str:
+def refused(path: Path, match: str, dims: TrialShape = DIMS, measurement: MeasurementParams | None = None) -> str:
     """Read ``path``, expecting a one-line MeasurementError that begins with the path and matches
     ``match``; the file is unchanged.  The message."""
     before = digest(path)
@@ -209,16 +209,16 @@ def test_start_time_and_no_measured_input(tmp_path, trial):
     y, x, u = trial
     t0 = 1_700_000_123_450_000_000  # 1700000123.45 s: the decimal as written, to the ns
     bag = lone_mcap(tmp_path / "b", grid_messages(trial, t0=t0 - 2 * DT_NS, u_topic=None))
-    got = read_measurement(bag, Dims(N - 2, n, l, m, DT), spec(u=None, start="time", start_time=1700000123.45))
+    got = read_measurement(bag, TrialShape(N - 2, n, l, m, DT), spec(u=None, start="time", start_time=1700000123.45))
     assert got.u is None
     assert np.array_equal(got.y, y[2 : N + 1]) and np.array_equal(got.x, x[2 : N + 1])
     assert got.t_start == 1700000123.45 and got.topics == "y=/rig/y:data;x=/rig/x:data"
 
 
 def test_no_states_declared(exact_bag, trial):
-    got = read_measurement(exact_bag, Dims(N, 0, l, m, DT), spec(x=None))
+    got = read_measurement(exact_bag, TrialShape(N, 0, l, m, DT), spec(x=None))
     assert got.x.shape == (N + 1, 0) and np.array_equal(got.y, trial[0])
-    refused(exact_bag, r"measurement.x is set but the campaign measures no states", Dims(N, 0, l, m, DT))
+    refused(exact_bag, r"measurement.x is set but the campaign measures no states", TrialShape(N, 0, l, m, DT))
 
 
 def test_zstd_message_compression_and_chunk_compression(tmp_path, trial):
@@ -318,7 +318,7 @@ def test_smooth_signal_under_jitter_within_the_interpolation_bound(tmp_path):
     msgs = [("/rig/y", int(s), multiarray([np.sin(w * (s - T0) / NS)])) for s in stamps]
     msgs += [("/rig/u", T0 + k * DT_NS, multiarray([0.5])) for k in range(N)]
     bag = write_bag(tmp_path / "smooth", sorted(msgs, key=lambda i: i[1]))
-    got = read_measurement(bag, Dims(N, 0, l, m, DT), spec(x=None))
+    got = read_measurement(bag, TrialShape(N, 0, l, m, DT), spec(x=None))
     truth = np.sin(w * np.arange(N + 1) * DT)[:, None]
     bound = (1.4 * DT) ** 2 / 8 * w**2
     assert np.max(np.abs(got.y - truth)) <= bound
@@ -518,7 +518,7 @@ def test_topics_and_fields(exact_bag, tmp_path, trial):
         exact_bag,
         r"measurement\.x\.field 'data' on '/rig/x' gives 2 numbers per message; the campaign declares "
         r"plant\.n = 3 states",
-        dims=Dims(N, 3, l, m, DT),
+        dims=TrialShape(N, 3, l, m, DT),
     )
     refused(
         exact_bag,
@@ -542,13 +542,13 @@ def test_topics_and_fields(exact_bag, tmp_path, trial):
         js,
         r"measurement\.y\.field 'name' on '/js': name is a list holding text \('j0'\), not a number",
         measurement=spec(y=SignalSource(topic="/js", field="name"), x=None),
-        dims=Dims(N, 0, l, m, DT),
+        dims=TrialShape(N, 0, l, m, DT),
     )
     refused(
         js,
         r"'header\.frame_id' on '/js': header\.frame_id is text \('rig'\), not a number",
         measurement=spec(y=SignalSource(topic="/js", field="header.frame_id"), x=None),
-        dims=Dims(N, 0, l, m, DT),
+        dims=TrialShape(N, 0, l, m, DT),
     )
 
 
@@ -625,7 +625,7 @@ def test_a_large_bag_is_read_whole(tmp_path):
     bag = write_bag(tmp_path / "big", sorted(msgs, key=lambda i: i[1]))
     got = read_measurement(
         bag,
-        Dims(big, 2, 1, 1, DT),
+        TrialShape(big, 2, 1, 1, DT),
         spec(
             y=SignalSource(topic="/joint_states", field="position[0]"),
             x=SignalSource(topic="/joint_states", field="position[1:3]"),
@@ -707,7 +707,7 @@ def test_emulator_noise_jitter_and_refusals(tmp_path, emulator, capsys):
     campaign = fake_campaign(tmp_path, measurement, n_declared=0)
     out = tmp_path / "elsewhere"
     assert emulator.main([str(campaign), "--noise", "0.01", "--jitter", "0.3", "--out-dir", str(out)]) == 0
-    got = read_measurement(out / "ptype-trial0000.mcap", Dims(N, 0, l, m, DT), MeasurementParams(**measurement))
+    got = read_measurement(out / "ptype-trial0000.mcap", TrialShape(N, 0, l, m, DT), MeasurementParams(**measurement))
     assert got.x.shape == (N + 1, 0) and 0 < got.max_gap < 1.6
     assert "trial 0 of 3 of 'ptype'" in capsys.readouterr().out
     assert emulator.main([str(campaign), "--out-dir", str(campaign / "inside")]) == 2
@@ -746,7 +746,7 @@ def cdr(definition: str, name: str, **values) -> bytes:
 def test_messages_the_reader_cannot_use(tmp_path, trial, monkeypatch):
     multiarray_definition = STORE.generate_msgdef(MULTIARRAY, ros_version=2)[0]
     y_only = spec(x=None, u=None, start="time", start_time=T0 / NS)
-    dims = Dims(N, 0, l, m, DT)
+    dims = TrialShape(N, 0, l, m, DT)
     ok = cdr(multiarray_definition, MULTIARRAY, layout={"dim": [], "data_offset": 0}, data=[1.0])
     path = raw_bag(tmp_path / "definition.mcap", b"uint8[ data", [("/rig/y", T0, ok)])
     message = refused(path, "^", dims, y_only)

@@ -9,12 +9,12 @@ import hashlib
 import pytest
 
 from pipeline.errors import MeasurementError
-from pipeline.store.measurements import Dims, read_csv
+from pipeline.store.measurements import TrialShape, read_csv
 
 # ---------------------------------------------------------------------------- read_csv, check by check
 # One small file per check (N = 2, one state, one output, one input; or two inputs), the message word for word.
 
-SMALL = Dims(N=2, n=1, l=1, m=1, dt=0.5)
+SMALL = TrialShape(N=2, n=1, l=1, m=1, dt=0.5)
 GOOD = "t,y,x1,u\n0,1,2,3\n1,4,5,6\n2,7,8,\n"
 CSV_REFUSALS = {  # case: (the file's bytes, the dimensions, the message after "{path}: ")
     "not UTF-8": (b"t,y\n\xff\xfe\n", SMALL, "not a CSV file (not UTF-8 text)"),
@@ -35,7 +35,7 @@ CSV_REFUSALS = {  # case: (the file's bytes, the dimensions, the message after "
     "no column": (b"t,y\n", SMALL, "no column 'x1'; this campaign (n=1, l=1, m=1) needs t, y, x1"),
     "some of the inputs": (
         b"t,y,x1,u2\n",
-        Dims(N=2, n=1, l=2, m=1, dt=0.5),
+        TrialShape(N=2, n=1, l=2, m=1, dt=0.5),
         "the applied input has columns u2; expected all of u1, u2 or none",
     ),
     "too few rows": (b"t,y,x1\n0,1,2\n1,4,5\n", SMALL, "2 samples; expected 3 rows (t = 0 .. 2, N = 2)"),
@@ -101,5 +101,5 @@ def test_what_the_csv_reader_reads(tmp_path):
     assert (got.path, got.format, got.t_start, got.t_end, got.messages) == (path.resolve(), "csv", 0.0, 1.0, 3)
     assert got.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
     path.write_text("t,y\n0,1\n1,4\n2,7\n")
-    got = read_csv(path, Dims(N=2, n=0, l=1, m=1, dt=0.5))
+    got = read_csv(path, TrialShape(N=2, n=0, l=1, m=1, dt=0.5))
     assert got.u is None and got.x.shape == (3, 0) and got.y.tolist() == [[1], [4], [7]]
