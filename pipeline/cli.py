@@ -15,14 +15,18 @@ during the run, a replayed stage differs from its log, check found a problem); 2
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 import os
 import sys
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 from pipeline import __version__
 from pipeline.cores import single_threaded_blas_by_default
-from pipeline.errors import PipelineError
+from pipeline.errors import PipelineError, PipelineWarning
 from stages.errors import StageError
 
 EPILOG = (
@@ -686,6 +690,40 @@ COMMANDS = {
 }
 
 
+@contextlib.contextmanager
+def reporting() -> Iterator[None]:
+    """While a command runs, the library's reports reach the terminal: each
+    :class:`~pipeline.errors.PipelineWarning` as ``warning: MESSAGE`` on standard error (every
+    time, not once per place), the ``pipeline`` loggers' INFO messages as they are on standard
+    output (the streams of the moment: a caller's redirection holds).  A program that imports
+    the package sees the warnings as Python shows them and no INFO unless it configures logging."""
+    logger = logging.getLogger("pipeline")
+    handler = logging.StreamHandler(sys.stdout)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    level, propagate = logger.level, logger.propagate
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if issubclass(category, PipelineWarning):
+            print(f"warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", PipelineWarning)
+        warnings.showwarning = show
+        try:
+            yield
+        finally:
+            handler.flush()
+            logger.removeHandler(handler)
+            logger.setLevel(level)
+            logger.propagate = propagate
+
+
 def main(argv: list[str] | None = None) -> int:
     single_threaded_blas_by_default()
     # the figures are drawn on matplotlib's Agg canvas, never through pyplot: the backend variable
@@ -694,7 +732,8 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.pop("MPLBACKEND", None)
     args = _parser().parse_args(argv)
     try:
-        return COMMANDS[args.command](args)
+        with reporting():
+            return COMMANDS[args.command](args)
     except (PipelineError, StageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", 1)

@@ -9,6 +9,12 @@ a run are recorded in the manifest and give exit code 1.
 from __future__ import annotations
 
 
+class PipelineWarning(UserWarning):
+    """What the user should know and that stops nothing (a derived file rebuilt, a helper process
+    that died, a resume in another environment).  The library warns with it; the command line
+    prints each one as ``warning: MESSAGE`` on standard error."""
+
+
 class PipelineError(Exception):
     """Base class of the pipeline's own errors."""
 

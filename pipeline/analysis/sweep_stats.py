@@ -27,11 +27,12 @@ error of an all-zero output) are treated as missing, as nulls are.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pipeline.errors import RunDirError, UserError
+from pipeline.errors import PipelineWarning, RunDirError, UserError
 from pipeline.store.sweeps import SWEEP_TABLES
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -247,7 +248,6 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
     aggregated from the runs (and written): as :func:`pipeline.analysis.tables.load_tables` does
     for a run, a table that is not a regular file, not readable as parquet or not of its schema
     (:func:`sweep_table_problem`) is rebuilt, with a warning naming the file and why."""
-    import sys
 
     from pipeline.analysis.tables import TableError, read_table
     from pipeline.store.regular import regular_kind
@@ -274,10 +274,10 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
         if not why:
             return SweepTables(**frames)
     if why:
-        print(
-            f"warning: {why[0]}{f' (and {len(why) - 1} more)' if len(why) > 1 else ''}; "
-            "rebuilding the sweep tables from its runs",
-            file=sys.stderr,
+        warnings.warn(
+            f"{why[0]}{f' (and {len(why) - 1} more)' if len(why) > 1 else ''}; rebuilding the sweep tables from its runs",
+            PipelineWarning,
+            stacklevel=2,
         )
     tables = aggregate(sweep_dir)
     write_sweep_tables(sweep_dir, tables)

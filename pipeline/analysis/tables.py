@@ -36,6 +36,7 @@ too.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,7 +46,7 @@ import numpy as np
 
 from pipeline.analysis import bounds as bc
 from pipeline.analysis import spans as spans_module
-from pipeline.errors import LogError, RunDirError
+from pipeline.errors import LogError, PipelineWarning, RunDirError
 from pipeline.store.atomic import atomic_path
 from pipeline.store.log import DesignLog, TrialRecord
 from pipeline.store.manifest import Manifest, read_manifest
@@ -605,7 +606,6 @@ def load_tables(run_dir: Path) -> Tables:
     missing or of another type, rows of other designs or trials than the logs').  Every derived
     table can be rebuilt from the logs, so a wrong one is replaced, never used.  A directory in
     a table's place is not replaced: :class:`RunDirError` names it."""
-    import sys
 
     from pipeline.store.regular import regular_kind
 
@@ -635,10 +635,10 @@ def load_tables(run_dir: Path) -> Tables:
         if not why:
             return Tables(**frames)
     if why:
-        print(
-            f"warning: {why[0]}{f' (and {len(why) - 1} more)' if len(why) > 1 else ''}; "
-            "rebuilding the tables from the logs",
-            file=sys.stderr,
+        warnings.warn(
+            f"{why[0]}{f' (and {len(why) - 1} more)' if len(why) > 1 else ''}; rebuilding the tables from the logs",
+            PipelineWarning,
+            stacklevel=2,
         )
     tables = analyse(run_dir)
     write_tables(run_dir, tables)

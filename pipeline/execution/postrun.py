@@ -15,12 +15,16 @@ alone); should a helper die, the run finishes the work itself.
 
 from __future__ import annotations
 
-import sys
+import logging
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from pipeline.errors import PipelineWarning
 from pipeline.store.rundir import FIGURES_DIR, sources_digest
+
+log = logging.getLogger(__name__)
 
 #: modules each helper imports while the trials run
 FIGURE_MODULES = ("polars", "matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.collections")
@@ -93,7 +97,7 @@ def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpe
     if tables is None:
         tables = analyse(run_dir, workers=1 if helpers is not None else None)
     write_tables(run_dir, tables)
-    print(f"tables: {run_dir}/{{metrics,samples,bounds}}.parquet")
+    log.info(f"tables: {run_dir}/{{metrics,samples,bounds}}.parquet")
     if helpers is not None and not helpers.failed:
         try:
             done = helpers.derive(run_dir, figures, view)
@@ -101,14 +105,14 @@ def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpe
             _instead(exc, "drawing and writing the timeline")
     paths, path = done if done is not None else _derive_here(run_dir, tables, figures, view)
     if paths is not None:
-        print(f"figures: {len(paths)} PNG files in {run_dir / 'figures'}")
+        log.info(f"figures: {len(paths)} PNG files in {run_dir / 'figures'}")
     if path is not None:
-        print(f"timeline: {path}  (open with: rerun {path})")
+        log.info(f"timeline: {path}  (open with: rerun {path})")
     return tables
 
 
 def _instead(exc: Exception, what: str) -> None:
-    print(f"warning: {exc}; {what} in this process instead", file=sys.stderr)
+    warnings.warn(f"{exc}; {what} in this process instead", PipelineWarning, stacklevel=3)
 
 
 def _derive_here(run_dir: Path, tables, figures: bool, view: bool) -> tuple[list[Path] | None, Path | None]:

@@ -27,7 +27,8 @@ once its trial was in completes that record instead of refusing the file as a du
 
 from __future__ import annotations
 
-import sys
+import logging
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +37,7 @@ import numpy as np
 
 from pipeline.config import EXTERNAL, CommonParams
 from pipeline.cores import blas_limits, trial_lifted_size
-from pipeline.errors import ConfigError, LogError, MeasurementError, RunDirError, UserError
+from pipeline.errors import ConfigError, LogError, MeasurementError, PipelineWarning, RunDirError, UserError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import refuse_other_blas_threads
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
@@ -67,6 +68,8 @@ from pipeline.store.rundir import RunLock, belongs, clear_run_dir, prepare_run_d
 from stages.errors import StageError
 from stages.laws.base import STAGES, step
 from stages.measure import Provenance, measured_trial
+
+log = logging.getLogger(__name__)
 
 
 class CampaignComplete(UserError):
@@ -359,7 +362,7 @@ def _derive(run_dir: Path, derive: bool, figures: bool, view: bool, connect: str
                 f"{exc}; the trial is recorded, `python -m pipeline view {run_dir} --connect {connect}` sends it again"
             )
         else:
-            print(f"timeline: streamed to {address}")
+            log.info(f"timeline: streamed to {address}")
 
 
 def _record(state: _State, file: Path) -> RecordResult:
@@ -524,4 +527,4 @@ def next_steps(run_dir: Path, design: str, k: int, several: bool) -> str:
 
 
 def warn(message: str) -> None:
-    print(f"warning: {message}", file=sys.stderr)
+    warnings.warn(message, PipelineWarning, stacklevel=3)

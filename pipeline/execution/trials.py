@@ -23,9 +23,9 @@ the logs end with the same decoded content as an uninterrupted run's.
 
 from __future__ import annotations
 
-import sys
 import time
 import traceback
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +35,7 @@ import numpy as np
 
 from pipeline.config import EXTERNAL
 from pipeline.cores import blas_limits, lifted_size
-from pipeline.errors import ConfigError, RunDirError
+from pipeline.errors import ConfigError, PipelineWarning, RunDirError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import plan_resume
 from pipeline.store.inputs import input_files
@@ -208,11 +208,12 @@ def _start(
         manifest, done, repair = plan_resume(config, out)
         now = fingerprint()
         if manifest.fingerprint.digest != now["digest"]:
-            print(
-                f"warning: {out}: resuming in another environment than the run's (fingerprint {now['digest'][:12]}, "
+            warnings.warn(
+                f"{out}: resuming in another environment than the run's (fingerprint {now['digest'][:12]}, "
                 f"run {manifest.fingerprint.digest[:12]}): the resumed trials may differ "
                 "in the last bits from an uninterrupted run",
-                file=sys.stderr,
+                PipelineWarning,
+                stacklevel=2,
             )
         before = manifest.designs and next(iter(manifest.designs.values())).trials_requested
         extended = [before, config.trials] if before and before != config.trials else None

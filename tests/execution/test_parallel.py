@@ -10,6 +10,7 @@ import pytest
 
 from pipeline import cores
 from pipeline.analysis.tables import analyse
+from pipeline.errors import PipelineWarning
 from pipeline.execution import helpers as hp
 from tests.helpers import ROOT, cli_env
 
@@ -253,7 +254,7 @@ def test_analyses_in_helpers_give_the_tables_of_analyse(small_run):
 
 
 @pytest.mark.slow
-def test_a_run_whose_helper_died_is_finished_here_with_a_warning(small_run, tmp_path, capsys):
+def test_a_run_whose_helper_died_is_finished_here_with_a_warning(small_run, tmp_path):
     """derive_outputs with a helper killed (say, out of memory): a warning, then the tables, figures
     and timeline are made in this process, the same as without helpers."""
     import shutil
@@ -269,11 +270,15 @@ def test_a_run_whose_helper_died_is_finished_here_with_a_warning(small_run, tmp_
             helpers.first.result()
         helpers.analyse("poilc")  # goes to the second, still alive
         helpers.analyse("ptype")  # to the dead one: noticed here or when its result is asked for
-        tables = derive_outputs(run_dir, helpers=helpers)
+        with pytest.warns(PipelineWarning) as warned:
+            tables = derive_outputs(run_dir, helpers=helpers)
     finally:
         helpers.close()
-    err = capsys.readouterr().err
-    assert "warning: the first helper process ended (exit code 9)" in err and "in this process instead" in err
+    messages = [str(w.message) for w in warned if w.category is PipelineWarning]
+    assert any(
+        m.startswith("the first helper process ended (exit code 9)") and "in this process instead" in m
+        for m in messages
+    ), messages
     reference = analyse(small_run)
     for name in ("metrics", "samples", "bounds"):
         assert getattr(tables, name).equals(getattr(reference, name)), name

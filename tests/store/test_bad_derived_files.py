@@ -18,7 +18,7 @@ import pytest
 
 from pipeline.analysis.tables import load_tables, read_table, table_problem
 from pipeline.cli import main
-from pipeline.errors import LogError, RunDirError
+from pipeline.errors import LogError, PipelineWarning, RunDirError
 from pipeline.outputs.figures import FILES as FIGURE_FILES
 from pipeline.store.manifest import MANIFEST, read_manifest
 from pipeline.store.sweeps import SWEEP_FILE, read_sweep
@@ -116,11 +116,12 @@ def test_view_rebuilds_a_metrics_table_of_the_wrong_schema(derived_run, tmp_path
 
 
 @pytest.mark.parametrize("content", [b"", b"PAR1 not parquet at all PAR1", b"\x00" * 100])
-def test_an_unreadable_table_is_rebuilt_like_a_stale_one(derived_run, tmp_path, capsys, content):
+def test_an_unreadable_table_is_rebuilt_like_a_stale_one(derived_run, tmp_path, content):
     run_dir = copy_run(derived_run, tmp_path)
     (run_dir / "samples.parquet").write_bytes(content)
-    tables = load_tables(run_dir)  # before: LogError "delete them to rebuild"
-    assert "samples.parquet: not a readable parquet table" in one_line(capsys.readouterr().err)
+    with pytest.warns(PipelineWarning, match="rebuilding the tables from the logs") as warned:
+        tables = load_tables(run_dir)  # before: LogError "delete them to rebuild"
+    assert "samples.parquet: not a readable parquet table" in one_line(str(warned[0].message))
     assert tables.samples.equals(pl.read_parquet(derived_run / "samples.parquet"))
 
 
