@@ -6,10 +6,11 @@ that an artifact cannot change after a stage returned it.  Each artifact class h
 exactly one schema in the log (``pipeline.store.schema`` derives a protobuf message from
 the field list), and encoding then decoding it is lossless, bit for bit.
 
-Conventions (SPEC section 1): a trial has ``N`` samples; inputs ``u(0..N-1)`` with
-``l`` channels, states ``x(0..N)`` with ``n`` channels, outputs ``y(1..N)`` with
-``m`` channels.  Lifted ("super") vectors stack time-major: ``u.ravel()`` of an
-``(N, l)`` array is ``[u(0)^T, u(1)^T, ...]^T``.
+Conventions (paper eqs. 19-23; docs/decisions.md, "Conventions and shapes"): a
+trial has ``N`` samples; inputs ``u(0..N-1)`` with ``l`` channels, states
+``x(0..N)`` with ``n`` channels, outputs ``y(1..N)`` with ``m`` channels.  Lifted
+("super") vectors stack time-major: ``u.ravel()`` of an ``(N, l)`` array is
+``[u(0)^T, u(1)^T, ...]^T``.
 """
 
 from __future__ import annotations

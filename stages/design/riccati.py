@@ -1,4 +1,4 @@
-"""The discounted Riccati equation of POILC's gain (paper eqs. 37-41, SPEC section 3).
+"""The discounted Riccati equation of POILC's gain (paper eqs. 37-41; docs/decisions.md, "POILC's gain").
 
 For the trial-domain system ``e_{i+1} = e_i - G Delta u_{i+1}`` and the cost (25),
 the optimal gain is ``L = (R + G^T P G)^{-1} G^T P`` (eq. 38) with ``P`` the
@@ -26,7 +26,7 @@ settles while ``P`` still creeps towards ``Q / (1 - gamma)`` in the directions `
 cannot reach, at rate ``gamma``, and the test on ``L`` alone would return a wrong ``P``
 (and so a wrong ``J_k``).  ``P`` is updated before the first
 comparison: computing ``L^1`` from ``P^0 = 0`` would give ``L^1 = L^0 = 0`` and a
-literal stopping test would return ``L = 0`` (SPEC section 3's trap).
+literal stopping test would return ``L = 0`` (the start-up trap of Algorithm 1's step 6).
 
 Both require ``0 < gamma < 1`` and symmetric positive definite ``Q`` and ``R``.
 The entry points (:func:`solve`, :func:`solve_exact`, :func:`solve_iteration`,
@@ -91,7 +91,7 @@ def residual(P: FloatArray, G: FloatArray, Q: FloatArray, R: FloatArray, gamma: 
     """Relative residual of eq. 39 at ``P``.
 
     ``||P - (Q + gamma P - gamma P G (R + G^T P G)^{-1} G^T P)||_F / ||P||_F``
-    (SPEC section 3); zero, up to rounding, at the solution.
+    (what both solvers report); zero, up to rounding, at the solution.
 
     Parameters
     ----------
@@ -164,7 +164,7 @@ def solve_exact(
     With ``H = Q^{1/2} G R^{-1/2} = U S V^T``, ``P = Q^{1/2} U diag(p) U^T Q^{1/2}``
     and ``L = R^{-1/2} V diag(s p / (1 + s^2 p)) U^T Q^{1/2}``, ``p`` the positive
     root of ``s^2 p^2 + ((1 - gamma) - s^2) p - 1 = 0`` per singular value ``s``
-    (see the module docstring and SPEC section 3).
+    (see the module docstring).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Extended dynamic mode decomposition with inputs (paper eqs. 10-18, SPEC section 2).
+"""Extended dynamic mode decomposition with inputs (paper eqs. 10-18; docs/decisions.md, "Identification").
 
 From trials with states ``x(0..N)``, inputs ``u(0..N-1)`` and outputs, with
 ``X1 = [psi(x(0)) .. psi(x(N-1))]``, ``X2 = [psi(x(1)) .. psi(x(N))]``,
@@ -198,7 +198,7 @@ def stabilise(A: FloatArray, bound: float) -> tuple[FloatArray, str]:
 def edmd(
     trials: Sequence[Trial], lifting: Lifting, rcond: float | None = None, alpha: float = 0.0, rank: int | None = None
 ) -> EdmdFit:
-    """Fit ``(A, B, C)`` on the pairs of all ``trials`` (eqs. 10-18, SPEC section 2).
+    """Fit ``(A, B, C)`` on the pairs of all ``trials`` (eqs. 10-18).
 
     ``[A, B] = X2 [X1; U]^+`` (eq. 15) and ``C = Y X1^+`` (eq. 18), the columns of
     the trials side by side (no pair straddles two trials).

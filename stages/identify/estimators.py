@@ -5,7 +5,7 @@ the change of input ``dU`` and of output ``dy`` between two consecutive trials:
 
     phi <- phi + eta (dy - phi . dU) dU / (mu + ||dU||^2)
 
-and reset it to its initial value (SPEC section 4, a choice) when, after the
+and reset it to its initial value (a choice: docs/decisions.md, "The reset rule") when, after the
 update, its leading coefficient is at most ``eps`` in magnitude or has changed sign
 from its initial value, or when the data ``||dU||`` is at most ``eps``.
 """

@@ -1,4 +1,4 @@
-"""DDOILC: data-driven norm-optimal ILC (paper eqs. 67-68, SPEC section 4), lifted form.
+"""DDOILC: data-driven norm-optimal ILC (paper eqs. 67-68; docs/decisions.md, "DDOILC"), lifted form.
 
 Data model ``Delta y_k = Phi_k Delta u_k`` with ``Phi_k`` lower triangular
 ``N x N``: row ``t``, ``phi_k(t)`` (length ``t+1``), maps
@@ -33,7 +33,7 @@ Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 class DdoilcParams(Params):
-    """``ddoilc.*``: the paper's ``rho, lambda, eta, mu`` and SPEC section 4's choices."""
+    """``ddoilc.*``: the paper's ``rho, lambda, eta, mu`` and our choices (docs/decisions.md, "DDOILC")."""
 
     rho: Positive = 1.5
     lam: Positive = Field(1.1, alias="lambda")

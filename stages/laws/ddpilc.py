@@ -1,4 +1,4 @@
-"""DDPILC: data-driven predictive ILC (paper eqs. 60-65, SPEC section 4), per time step.
+"""DDPILC: data-driven predictive ILC (paper eqs. 60-65; docs/decisions.md, "DDPILC"), per time step.
 
 For each ``t = 0..N-1`` a scalar data model ``Delta y_k(t+1) = G_k(t) Delta u_k(t)``.
 After trial ``k`` (differences between trials ``k`` and ``k-1``):
@@ -38,7 +38,7 @@ Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 class DdpilcParams(Params):
-    """``ddpilc.*``: the paper's parameters (eqs. 60-65) and SPEC section 4's choices."""
+    """``ddpilc.*``: the paper's parameters (eqs. 60-65) and our choices (docs/decisions.md, "DDPILC")."""
 
     q: Positive = 1.0
     r: Positive = 5.0

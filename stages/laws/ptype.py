@@ -1,4 +1,4 @@
-"""P-type ILC (paper eq. 66, SPEC section 4): ``u_{k+1}(t) = u_k(t) + alpha e_k(t+1)``.
+"""P-type ILC (paper eq. 66; docs/decisions.md, "P-type"): ``u_{k+1}(t) = u_k(t) + alpha e_k(t+1)``.
 
 The model is empty and the gain is ``alpha`` times a one-step shift of the error
 (the plant has relative degree one: read literally as ``e_k(t)`` the law does not

@@ -1,7 +1,7 @@
 """Update stage: the next input from the last input, error and gain.
 
 ``lifted_update`` is eq. 24, ``u_{k+1} = u_k + L_k e_k`` on super-vectors;
-``ptype_update`` is eq. 66 with SPEC section 4's alignment,
+``ptype_update`` is eq. 66 aligned one step ahead (docs/decisions.md, "P-type"),
 ``u_{k+1}(t) = u_k(t) + alpha e_k(t+1)``.
 
 :class:`UpdateRule` is what the update stage may do to any design's next input

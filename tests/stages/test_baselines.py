@@ -1,4 +1,5 @@
-"""DDOILC and DDPILC (SPEC section 4): estimators against true plants, resets, the trap."""
+"""DDOILC and DDPILC (paper eqs. 60-68; docs/decisions.md, "The baselines"): estimators against true plants,
+resets, the trap."""
 
 from __future__ import annotations
 

@@ -96,7 +96,7 @@ def test_iteration_on_ill_conditioned_G_is_slow_but_agrees(rng):
     Q, R = np.eye(8), 5 * np.eye(8)
     exact = solve_exact(G, Q, R, 0.99)
     it = solve_iteration(G, Q, R, 0.99, tol=1e-12)
-    assert it.converged and it.iterations > 1000  # rate near gamma where G is weak (SPEC section 3)
+    assert it.converged and it.iterations > 1000  # rate near gamma where G is weak (docs/decisions.md, "POILC's gain")
     np.testing.assert_allclose(it.L, exact.L, rtol=1e-7, atol=1e-9)
 
 
@@ -135,7 +135,7 @@ def test_scalar_root_is_accurate_for_tiny_and_huge_singular_values():
 
 
 def closed_form_root(s, gamma):
-    """Positive root of s^2 p^2 + ((1 - gamma) - s^2) p - 1 = 0 (SPEC section 3), written out."""
+    """Positive root of s^2 p^2 + ((1 - gamma) - s^2) p - 1 = 0 (eq. 39 per singular value), written out."""
     b = (1 - gamma) - s**2
     root = np.sqrt(b**2 + 4 * s**2)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -227,10 +227,11 @@ def test_non_convergence_is_reported_as_false():
 
 
 def test_default_iteration_cap_is_reached_on_a_weak_G_with_gamma_near_one():
-    """Where G is weak the rate is about gamma (SPEC section 3): G = 1e-6 and gamma = 0.9999 need about
-    138 000 iterations for tol = 1e-10, so the default cap of 100 000 (``poilc.max_iterations``) ends
-    the iteration unconverged (the only observable of the default; that ``solve`` has the same
-    default and hands it on is checked by :func:`test_solve_dispatches_with_every_argument`)."""
+    """Where G is weak the rate is about gamma (docs/decisions.md, "POILC's gain"): G = 1e-6 and
+    gamma = 0.9999 need about 138 000 iterations for tol = 1e-10, so the default cap of 100 000
+    (``poilc.max_iterations``) ends the iteration unconverged (the only observable of the default; that
+    ``solve`` has the same default and hands it on is checked by
+    :func:`test_solve_dispatches_with_every_argument`)."""
     G, Q, R = np.array([[1e-6]]), np.eye(1), np.eye(1)
     cap = PoilcParams().max_iterations
     sol = solve_iteration(G, Q, R, 0.9999)
@@ -239,7 +240,7 @@ def test_default_iteration_cap_is_reached_on_a_weak_G_with_gamma_near_one():
 
 def test_solve_dispatches_with_every_argument():
     G, Q, R = make_case("lower-triangular", np.random.default_rng(3))
-    default = solve(G, Q, R, 0.9)  # "exact" is the default solver (SPEC section 3)
+    default = solve(G, Q, R, 0.9)  # "exact" is the default solver (poilc.solver)
     exact = solve_exact(G, Q, R, 0.9)
     np.testing.assert_array_equal(default.L, exact.L)
     np.testing.assert_array_equal(default.P, exact.P)
