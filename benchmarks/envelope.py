@@ -4,8 +4,8 @@
 
 The analysis fits ``(C, lambda)`` of conditions (42) and (50) to the exact
 spectral norms of all ``K (K+1) / 2`` products ``prod_{i=j..k}`` (``pipeline/
-bounds.py``), which is most of the time of ``analyse`` on the case study
-(issue 6, target 2).  The cheaper alternative considered is a *certificate*:
+analysis/bounds.py``), which is most of the time of ``analyse`` on the case study
+(docs/performance.md, section 2).  The cheaper alternative considered is a *certificate*:
 exact norms only for spans shorter than a window ``W`` and, for longer spans,
 the best sub-multiplicative bound ``||P_(j..k)|| <= prod of ||pieces||`` over
 pieces of at most ``W`` factors (a dynamic programme over the split points).

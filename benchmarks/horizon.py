@@ -1,4 +1,4 @@
-"""At which horizon do the bound checks' verdicts stop changing?  (``analysis.horizon``, issue 17)
+"""At which horizon do the bound checks' verdicts stop changing?  (``analysis.horizon``, docs/performance.md)
 
     python benchmarks/horizon.py [RUN_DIR] [--trials 400] [--horizons 5,10,20,50,100,200] [--designs ptype,ddoilc]
 

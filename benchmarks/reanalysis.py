@@ -1,5 +1,6 @@
-"""Issue 17's targets, side by side in one run: re-analysis against re-simulation, growth with the
-trials, incremental re-analysis through the analysis cache, long trials.
+"""What re-analysis costs, as four ratios measured side by side in one run (docs/performance.md,
+section 7): re-analysis against re-simulation, growth with the trials, incremental re-analysis
+through the analysis cache, long trials.
 
     python benchmarks/reanalysis.py [--repeat 3] [--only 1,2,3,4] [--out DIR] [--storage auto,full]
 

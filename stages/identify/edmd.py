@@ -11,7 +11,7 @@ The pseudo-inverses use one SVD each, with singular values at or below
 ``rcond * s_max`` treated as zero (``rcond`` defaults to ``max(shape) * eps``, the
 LAPACK ``gelsd`` convention; numpy's ``pinv`` cuts the same way).
 
-Regularisation (issue 16, :func:`filtered_pinv`), from the same SVD ``M = U S V^T``:
+Regularisation (:func:`filtered_pinv`; ``poilc.rank``, ``poilc.alpha``), from the same SVD ``M = U S V^T``:
 
 - ``rank = r`` keeps at most the ``r`` largest singular values (truncated SVD),
   never one the ``rcond`` rule drops; a matrix with fewer singular values keeps

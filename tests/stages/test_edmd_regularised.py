@@ -1,10 +1,10 @@
-"""Regularised and stable EDMD (issue 16): ridge ``poilc.alpha``, truncated SVD ``poilc.rank``,
+"""Regularised and stable EDMD: ridge ``poilc.alpha``, truncated SVD ``poilc.rank``,
 ``poilc.bad_model: stabilise``.
 
-Oracles: the unregularised path is today's fit bit for bit (against ``pinv_svd`` and against the
-design's models on the case study); ridge and truncated fits equal their closed forms; exact
+Oracles: the unregularised path is the plain least-squares fit bit for bit (against ``pinv_svd`` and
+against the design's models on the case study); ridge and truncated fits equal their closed forms; exact
 recovery on a linear plant survives; the stabilised ``A`` has spectral radius the bound and the
-same eigenvectors; a run with the new keys replays bit for bit.
+same eigenvectors; a run with these keys set replays bit for bit.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def data_matrices(trials, lifting):
 
 
 def today(trials, lifting, rcond=None):
-    """The fit exactly as edmd computed it before issue 16 (pinv_svd on both)."""
+    """The unregularised fit written out: ``pinv_svd`` of ``[X1; U]`` and of ``X1``, nothing else."""
     X1, X2, U, Y = data_matrices(trials, lifting)
     with np.errstate(all="ignore"):
         inv, cond = pinv_svd(np.vstack([X1, U]), rcond)
@@ -69,7 +69,7 @@ def state_lifting(n):
     return Lifting("state", n, np.zeros((0, n)))
 
 
-# alpha = 0, rank = None: today's fit, bit for bit
+# alpha = 0, rank = None: the plain least-squares fit, bit for bit
 
 
 @pytest.mark.parametrize("rcond", [None, 1e-3])
@@ -100,7 +100,7 @@ def case_models(*overrides, trials=4):
 
 
 def test_the_designs_models_on_the_case_study_are_todays_bit_for_bit():
-    """The new keys at their defaults, spelled out or not, give the same KoopmanModel artifacts
+    """The regularisation keys at their defaults, spelled out or not, give the same KoopmanModel artifacts
     (Artifact __eq__ is bitwise), and those are what pinv_svd gives on the same data."""
     default = case_models()
     explicit = case_models("poilc.alpha=0.0", "poilc.rank=null", "poilc.bad_model=fail")
