@@ -10,10 +10,5 @@ the bottom): the base (``errors``, ``seeds``, ``config``, ``cores``), ``store``
 
 __version__ = "0.1.0"
 
-#: version of the log format (MCAP topics, schemas, metadata, checksums) and of
-#: the manifest; bumped on any change that an older reader could misread.
-#: 2: the metadata record carries its own CRC, the data section a CRC.
-#: 3: a trial holds the plant's per-sample Jacobians, not the lifted N x N one;
-#:    POILC's gain may hold digests of P and L instead of the matrices.
-#: 4: the metadata carries the SHA-256 of the run's parameters (``params_sha256``).
+#: version of the log format and of the manifest; what each version changed: docs/log-format.md, "Version history"
 LOG_FORMAT_VERSION = 4
