@@ -34,24 +34,24 @@ if TYPE_CHECKING:
 DEFAULT_PARAMS = Path("params.yaml")
 
 
-class DuplicateKeyError(yaml.constructor.ConstructorError):
+class _DuplicateKey(yaml.constructor.ConstructorError):
     """A mapping in YAML text has the same key twice (YAML forbids it; PyYAML would keep the last)."""
 
 
-class AliasError(yaml.composer.ComposerError):
+class _Alias(yaml.composer.ComposerError):
     """YAML text uses an alias (``*name``), which parameters do not read (see :class:`_Loader`)."""
 
 
 class _Loader(yaml.SafeLoader):
     """PyYAML's safe loader, reading ``1e-6`` as a float as YAML 1.2 does (1.1 reads a string),
-    refusing a key given twice in one mapping (:class:`DuplicateKeyError`, naming the key and both
+    refusing a key given twice in one mapping (:class:`_DuplicateKey`, naming the key and both
     lines), and refusing aliases (``*name``): an alias of its own anchor is a structure without end,
     and nested aliases grow exponentially ("billion laughs") in everything that reads the values."""
 
     def compose_node(self, parent, index):
         if self.check_event(yaml.events.AliasEvent):
             event = self.peek_event()
-            raise AliasError(
+            raise _Alias(
                 None,
                 None,
                 f"an alias (*{event.anchor}): anchors and aliases are not read in parameters; write the value out",
@@ -76,7 +76,7 @@ _Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
 
 
 def _refuse_duplicate_keys(node, path: tuple) -> None:
-    """Walk the composed YAML tree; a key twice in one mapping is a :class:`DuplicateKeyError`."""
+    """Walk the composed YAML tree; a key twice in one mapping is a :class:`_DuplicateKey`."""
     if isinstance(node, yaml.MappingNode):
         seen: dict = {}
         for key, value in node.value:
@@ -85,7 +85,7 @@ def _refuse_duplicate_keys(node, path: tuple) -> None:
                 if name in seen:
                     dotted = ".".join((*path, str(name)))
                     first = seen[name]
-                    raise DuplicateKeyError(
+                    raise _DuplicateKey(
                         None,
                         None,
                         f"key {dotted!r} given twice (line {first.line + 1}, column {first.column + 1} and line "
@@ -464,7 +464,7 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
         raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE with a dotted KEY such as poilc.gamma=0.9")
     try:
         value = parse_yaml(raw) if raw.strip() else None
-    except (DuplicateKeyError, AliasError) as exc:
+    except (_DuplicateKey, _Alias) as exc:
         raise ConfigError(f"--set {assignment!r}: {exc.problem}") from None
     except yaml.YAMLError:
         value = raw  # not YAML: take the text as a string, the schema decides

@@ -1,7 +1,19 @@
-"""Exceptions raised by the stages.
+"""The root of the package's exceptions, and those raised by the stages.
 
-Every error a stage raises on purpose derives from :class:`StageError`; the
-command line turns them into one clear line and a non-zero exit.
+:class:`PoilcError` is the one root: every error the package raises on purpose (the stages'
+and the pipeline's, :mod:`pipeline.errors`, whose docstring draws the whole tree) derives from
+it, so ``except PoilcError`` catches them all and nothing else.  Every error a stage raises on
+purpose derives from :class:`StageError`:
+
+- :class:`ParameterError` (also a ``ValueError``): a parameter invalid for this plant or design;
+- :class:`ShapeError` (also a ``ValueError``): an array argument of the wrong shape;
+- :class:`AlignmentError` (also a ``ValueError``): measured stamps that cannot be put on the grid;
+- :class:`DivergenceError`, :class:`BadModelError`, :class:`RiccatiError`, :class:`PlantError`:
+  a trial that failed (they end the design; the run goes on).
+
+A plain ``ValueError`` or ``TypeError`` from the stages is a programming error of the code that
+calls them (an artifact class declared wrong, a design whose ``memory`` is not positive), never
+a judgement of input a user gave.
 """
 
 from __future__ import annotations
@@ -9,29 +21,35 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TypeVar
 
-StageErrorT = TypeVar("StageErrorT", bound="StageError")
+ErrorT = TypeVar("ErrorT", bound="PoilcError")
 
 
-class StageError(Exception):
-    """Base class of every error raised on purpose by a stage.
+class PoilcError(Exception):
+    """The root of every error the package raises on purpose (exit code 1 unless a subclass says otherwise).
 
     Picklable whatever a subclass's constructor takes (a worker process hands
     it back to the parent as it is).
     """
 
-    def __reduce__(self) -> tuple[Callable[[type[StageError], str, dict[str, object]], StageError], _Pickled]:
+    exit_code = 1
+
+    def __reduce__(self) -> tuple[Callable[[type[PoilcError], str, dict[str, object]], PoilcError], _Pickled]:
         return _restore, (type(self), str(self), self.__dict__)
 
 
-#: what :meth:`StageError.__reduce__` gives :func:`_restore`: the class, the message and the instance's attributes
-_Pickled = tuple[type[StageError], str, dict[str, object]]
+#: what :meth:`PoilcError.__reduce__` gives :func:`_restore`: the class, the message and the instance's attributes
+_Pickled = tuple[type[PoilcError], str, dict[str, object]]
 
 
-def _restore(cls: type[StageErrorT], message: str, state: dict[str, object]) -> StageErrorT:
+def _restore(cls: type[ErrorT], message: str, state: dict[str, object]) -> ErrorT:
     error = cls.__new__(cls)
     Exception.__init__(error, message)
     error.__dict__.update(state)
     return error
+
+
+class StageError(PoilcError):
+    """Base class of every error raised on purpose by a stage."""
 
 
 class ParameterError(StageError, ValueError):
@@ -52,6 +70,11 @@ class ShapeError(StageError, ValueError):
     def __init__(self, name: str, expected: tuple[int | str, ...] | str, found: tuple[int, ...]):
         self.name, self.expected, self.found = name, expected, found
         super().__init__(f"{name}: expected shape {expected}, found {found}")
+
+
+class AlignmentError(StageError, ValueError):
+    """Measured stamps or a start time that cannot be put on the sample grid (:mod:`stages.measure.align`);
+    a one-line message, to which the reader of the file adds the file's name."""
 
 
 class DivergenceError(StageError):

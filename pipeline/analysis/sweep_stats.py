@@ -249,7 +249,8 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
     for a run, a table that is not a regular file, not readable as parquet or not of its schema
     (:func:`sweep_table_problem`) is rebuilt, with a warning naming the file and why."""
 
-    from pipeline.analysis.tables import TableError, read_table
+    from pipeline.analysis.tables import read_table
+    from pipeline.errors import TableError
     from pipeline.store.regular import regular_kind
     from pipeline.store.sweeps import SWEEP_FILE, read_sweep
 

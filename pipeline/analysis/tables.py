@@ -46,7 +46,7 @@ import numpy as np
 
 from pipeline.analysis import bounds as bc
 from pipeline.analysis import spans as spans_module
-from pipeline.errors import LogError, PipelineWarning, RunDirError
+from pipeline.errors import PipelineWarning, RunDirError, TableError
 from pipeline.store.atomic import atomic_path
 from pipeline.store.log import DesignLog, TrialRecord
 from pipeline.store.manifest import Manifest, read_manifest
@@ -643,10 +643,6 @@ def load_tables(run_dir: Path) -> Tables:
     tables = analyse(run_dir)
     write_tables(run_dir, tables)
     return tables
-
-
-class TableError(LogError):
-    """A table file that cannot be read: not a regular file, or not parquet."""
 
 
 def read_table(path: Path):

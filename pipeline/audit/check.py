@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.errors import LogError, RunDirError
+from pipeline.errors import LogError, ManifestError, RunDirError
 from pipeline.store.log import OPTIONAL_TOPICS, TOPICS, DesignLog, read_log
 from pipeline.store.manifest import ENDED, MANIFEST, DesignEntry, Manifest, Status, read_manifest
 from pipeline.store.rundir import (
@@ -62,7 +62,7 @@ def check(run_dir: Path) -> list[Finding]:
     problem = lambda m: found.append(Finding("problem", m))  # noqa: E731
     try:
         manifest = read_manifest(run_dir)
-    except LogError as exc:
+    except ManifestError as exc:
         problem(str(exc))
         return found
     ok(f"{run_dir / MANIFEST}: format version {manifest.format_version}, status {manifest.status.value!r}")
@@ -386,13 +386,14 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
     """The derived files: each table a regular file, readable parquet and of its schema (and its
     designs and trials those of the manifest), the figures directory a directory of whole PNG
     files, ``run.rrd`` a regular file rerun reads.  Nothing that is not a regular file is opened."""
-    from pipeline.analysis.tables import TableError, read_table, table_problem
+    from pipeline.analysis.tables import read_table, table_problem
+    from pipeline.errors import TableError
     from pipeline.store.regular import regular_kind
 
     out = []
     try:
         manifest = read_manifest(run_dir)
-    except LogError:
+    except ManifestError:
         manifest = None  # reported by check()
     for name in TABLES:
         path = table_path(run_dir, name)
@@ -477,7 +478,8 @@ def _check_figures(directory: Path) -> list[Finding]:
 
 def _png_problem(path: Path) -> str | None:
     """Why ``path`` is not a whole PNG file (nothing but a regular file is opened), or None."""
-    from pipeline.store.regular import NotRegularFile, read_regular_ends
+    from pipeline.errors import NotRegularFile
+    from pipeline.store.regular import read_regular_ends
 
     try:
         head, tail = read_regular_ends(path, len(PNG_SIGNATURE), len(PNG_END))
@@ -570,7 +572,8 @@ def _prefixes(name: str) -> list[str]:
 def _check_sweep_derived(sweep_dir: Path) -> list[Finding]:
     """The sweep's statistics tables (present: regular files, readable parquet of their schema) and figures."""
     from pipeline.analysis.sweep_stats import SWEEP_TABLES, sweep_schemas, sweep_table_path, sweep_table_problem
-    from pipeline.analysis.tables import TableError, read_table
+    from pipeline.analysis.tables import read_table
+    from pipeline.errors import TableError
     from pipeline.store.regular import regular_kind
 
     out = []

@@ -19,7 +19,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from pipeline.cores import exit_with_parent, workers
-from pipeline.errors import PipelineError
+from pipeline.errors import HelperDied
 
 
 def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
@@ -98,10 +98,6 @@ class RemoteTraceback(Exception):
 
     def __str__(self) -> str:
         return "\n" + self.args[0].rstrip()
-
-
-class HelperDied(PipelineError):
-    """A helper process ended without giving the result of its job (exit code 1)."""
 
 
 class Helper:

@@ -85,7 +85,7 @@ def derive_outputs(run_dir: Path, figures: bool = True, view: bool = True, helpe
     threads).
     """
     from pipeline.analysis.tables import analyse, write_tables
-    from pipeline.execution.helpers import HelperDied
+    from pipeline.errors import HelperDied
 
     run_dir = Path(run_dir)
     tables, done = None, None
@@ -170,7 +170,7 @@ class _Helpers:
     def analyse(self, name: str) -> None:
         """Start the analysis of design ``name`` (its log is complete)."""
         from pipeline.analysis.tables import design_job
-        from pipeline.execution.helpers import HelperDied
+        from pipeline.errors import HelperDied
 
         if self.failed is not None:
             return
@@ -188,7 +188,7 @@ class _Helpers:
         import importlib
 
         from pipeline.analysis.tables import assemble
-        from pipeline.execution.helpers import HelperDied
+        from pipeline.errors import HelperDied
         from pipeline.store.manifest import read_manifest
         from pipeline.store.rundir import finished_designs
 

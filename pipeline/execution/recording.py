@@ -37,7 +37,15 @@ import numpy as np
 
 from pipeline.config import EXTERNAL, CommonParams
 from pipeline.cores import blas_limits, trial_lifted_size
-from pipeline.errors import ConfigError, LogError, MeasurementError, PipelineWarning, RunDirError, UserError
+from pipeline.errors import (
+    CampaignComplete,
+    ConfigError,
+    LogError,
+    MeasurementError,
+    PipelineWarning,
+    RunDirError,
+    UserError,
+)
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import refuse_other_blas_threads
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
@@ -70,10 +78,6 @@ from stages.laws.base import STAGES, step
 from stages.measure import Provenance, measured_trial
 
 log = logging.getLogger(__name__)
-
-
-class CampaignComplete(UserError):
-    """``record`` on a design whose campaign has all its trials (exit code 2, nothing changed)."""
 
 
 def trial_shape(config) -> TrialShape:
@@ -353,7 +357,8 @@ def _derive(run_dir: Path, derive: bool, figures: bool, view: bool, connect: str
 
         metrics = analyse(run_dir, workers=1).metrics
     if connect:
-        from pipeline.outputs.timeline import ViewError, stream_view
+        from pipeline.errors import ViewError
+        from pipeline.outputs.timeline import stream_view
 
         try:
             address = stream_view(run_dir, metrics, connect)

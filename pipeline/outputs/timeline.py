@@ -137,7 +137,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pipeline.errors import PipelineError, UserError
+from pipeline.errors import PipelineError, ViewError
 from pipeline.outputs.blueprint import blueprint
 from pipeline.outputs.palette import design_rgb
 from pipeline.store.atomic import replaceable
@@ -176,10 +176,6 @@ SIGNAL_COLORS = {
     "u": (44, 160, 44),
     "x": (148, 103, 189),
 }
-
-
-class ViewError(UserError):
-    """The rerun file cannot be written (destination, ``RERUN=off``) or does not exist: exit code 2."""
 
 
 # --------------------------------------------------------------------------- ids

@@ -10,7 +10,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import NamedTuple
 
-from pipeline.outputs.timeline import ViewError
+from pipeline.errors import ViewError
 
 
 class Launch(NamedTuple):

@@ -37,7 +37,8 @@ import numpy as np
 from pipeline.errors import MeasurementError
 from pipeline.store.measurements import Measurement, TrialShape
 from pipeline.store.regular import kind
-from stages.measure.align import INT64_MAX, AlignmentError, Signal, align, seconds, seconds_to_ns
+from stages.errors import AlignmentError
+from stages.measure.align import INT64_MAX, Signal, align, seconds, seconds_to_ns
 
 FORMAT = "ros2-mcap"
 NS = 1_000_000_000

@@ -26,7 +26,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from pipeline import LOG_FORMAT_VERSION, __version__
 from pipeline.config import EXTERNAL, LOCATION_KEYS, config_from_params
-from pipeline.errors import ConfigError, LogError
+from pipeline.errors import ConfigError, ManifestError
 from pipeline.store.atomic import atomic_path
 
 MANIFEST = "manifest.json"
@@ -161,10 +161,6 @@ class Status(StrEnum):
 #: the states of a design whose log is closed and holds the trials the manifest says (complete, failed,
 #: or a campaign's design waiting for its next measured trial): it can be read, analysed and replayed
 ENDED = (Status.COMPLETE, Status.FAILED, Status.WAITING)
-
-
-class ManifestError(LogError):
-    """A ``manifest.json`` that is not a valid manifest: the message names the file and the field (exit code 2)."""
 
 
 class _Record(BaseModel):
@@ -361,22 +357,23 @@ def write_json_atomic(path: Path, data: Any) -> None:
 
 
 def read_manifest(run_dir: Path) -> Manifest:
-    """The manifest of the run at ``run_dir``, validated: :class:`ManifestError` names the file and
-    the first invalid field (``designs.poilc.status``, ``params.N``, ...); :class:`LogError` when
-    there is no run directory or no manifest, or it is of another format version."""
+    """The manifest of the run at ``run_dir``, validated: :class:`ManifestError` naming the file and
+    the first invalid field (``designs.poilc.status``, ``params.N``, ...), or saying that there is no
+    run directory or no manifest, or that it is of another format version."""
     path = Path(run_dir) / MANIFEST
-    from pipeline.store.regular import NotRegularFile, read_regular
+    from pipeline.errors import NotRegularFile
+    from pipeline.store.regular import read_regular
 
     if not Path(run_dir).is_dir():
-        raise LogError(f"{run_dir}: run directory not found")
+        raise ManifestError(f"{run_dir}: run directory not found")
     try:
         data = json.loads(read_regular(path))  # a FIFO or a device there is refused, never opened
     except FileNotFoundError:
-        raise LogError(f"{path}: manifest not found: {run_dir} is not a run directory") from None
+        raise ManifestError(f"{path}: manifest not found: {run_dir} is not a run directory") from None
     except NotRegularFile as exc:
-        raise LogError(f"{path}: the manifest is {exc.kind}, not a regular file") from None
+        raise ManifestError(f"{path}: the manifest is {exc.kind}, not a regular file") from None
     except (OSError, ValueError) as exc:
-        raise LogError(f"{path}: cannot read the manifest ({exc})") from None
+        raise ManifestError(f"{path}: cannot read the manifest ({exc})") from None
     return manifest_from_json(data, path)
 
 
@@ -386,7 +383,7 @@ def manifest_from_json(data: Any, path: Path | str = MANIFEST) -> Manifest:
         raise ManifestError(f"{path}: not a manifest (a JSON {type(data).__name__}, expected an object)")
     version = data.get("format_version")
     if version != LOG_FORMAT_VERSION:
-        raise LogError(
+        raise ManifestError(
             f"{path}: run directory of format version {version!r}, this package reads version "
             f"{LOG_FORMAT_VERSION} (made by another version of poilc-pipeline)"
         )

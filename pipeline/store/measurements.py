@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import MeasurementError
-from pipeline.store.regular import NotRegularFile, read_regular
+from pipeline.errors import MeasurementError, NotRegularFile
+from pipeline.store.regular import read_regular
 
 #: the file formats ``record`` reads
 FORMATS = ("csv", "ros2-mcap")

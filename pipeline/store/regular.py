@@ -13,18 +13,7 @@ import os
 import stat
 from pathlib import Path
 
-
-class NotRegularFile(OSError):
-    """The path is not a regular file; ``kind`` says what it is (``a directory``, ``a FIFO``, ...)."""
-
-    def __init__(self, path: Path, kind: str):
-        super().__init__(f"{path}: not a regular file ({kind})")
-        self.filename = str(path)
-        self.strerror = f"not a regular file ({kind})"  # what the command line prints after the file name
-        self.kind = kind
-
-    def __str__(self) -> str:
-        return f"{self.filename}: {self.strerror}"
+from pipeline.errors import NotRegularFile
 
 
 def kind(mode: int) -> str:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from pipeline.config import config_from_params, load_array
 from pipeline.cores import blas_limits, check_memory, trial_lifted_size
-from pipeline.errors import ConfigError, LogError, ReplayError, RunDirError
+from pipeline.errors import ConfigError, LogError, ManifestError, ReplayError, RunDirError
 from pipeline.seeds import Streams
 from pipeline.store.inputs import INPUTS_DIR, check_inputs, is_input_file
 from pipeline.store.log import DesignLog, read_log
@@ -380,7 +380,7 @@ def owned_run_dir(out: Path) -> Manifest | None:
         raise RunDirError(f"{out}: not empty and not a run directory (no {MANIFEST}); refusing to delete anything")
     try:
         manifest = read_manifest(out)
-    except LogError as exc:
+    except ManifestError as exc:
         raise RunDirError(f"{out}: not a run directory of this package ({exc}); refusing to delete anything") from None
     foreign = foreign_entries(out, manifest)
     if foreign:

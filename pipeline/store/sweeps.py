@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
-from pipeline.errors import LogError, RunDirError
+from pipeline.errors import ManifestError, RunDirError
 from pipeline.store.inputs import check_inputs
 from pipeline.store.manifest import MANIFEST, Status, read_manifest
 from pipeline.store.rundir import (
@@ -43,7 +43,7 @@ def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
         return "missing"
     try:
         manifest = read_manifest(run_dir)
-    except LogError:
+    except ManifestError:
         return "missing"
     status = manifest.status
     if params is not None and foreign_keys(manifest.params, params):
@@ -135,7 +135,8 @@ def read_sweep(out: Path) -> dict[str, Any]:
     """``SWEEP_DIR/sweep.json``, validated; :class:`RunDirError` naming the file (and the run) when it
     is missing, not a regular file, unreadable, or not a record the sweep writes: every run named
     as the sweep names them (:func:`_run_name_problem`), every entry an object of the right fields."""
-    from pipeline.store.regular import NotRegularFile, read_regular
+    from pipeline.errors import NotRegularFile
+    from pipeline.store.regular import read_regular
 
     path = Path(out) / SWEEP_FILE
     try:

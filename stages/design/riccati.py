@@ -45,6 +45,7 @@ import numpy as np
 
 from stages._checks import check_shape
 from stages._types import FloatArray
+from stages.errors import ParameterError
 
 SOLVERS = ("exact", "iteration")
 
@@ -331,4 +332,4 @@ def solve(
         return solve_exact(G, Q, R, gamma, with_residual)
     if solver == "iteration":
         return solve_iteration(G, Q, R, gamma, tol, max_iterations, with_residual)
-    raise ValueError(f"unknown Riccati solver {solver!r}; expected one of {SOLVERS}")
+    raise ParameterError("solver", repr(solver), f"one of {SOLVERS}")

@@ -22,6 +22,7 @@ import numpy as np
 
 from stages._types import FloatArray
 from stages.artifacts import Trial
+from stages.errors import ParameterError
 
 
 def delay_size(d: int, l: int, m: int) -> int:  # noqa: E741
@@ -36,7 +37,7 @@ def delay_vectors(trial: Trial, d: int) -> FloatArray:
     ``y(-j) = y(0)``, ``u(-j) = 0`` (see the module docstring).
     """
     if isinstance(d, bool) or not isinstance(d, int) or d < 1:
-        raise ValueError(f"delays: expected an integer d >= 1, found {d!r}")
+        raise ParameterError("delays", repr(d), "an integer d >= 1")
     u = trial.u
     N, l = u.shape  # noqa: E741
     y = np.vstack([trial.y0[None, :], trial.y])  # y(0..N)

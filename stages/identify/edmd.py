@@ -38,7 +38,7 @@ import numpy as np
 from stages._checks import check_shape
 from stages._types import FloatArray
 from stages.artifacts import Trial
-from stages.errors import ShapeError
+from stages.errors import ParameterError, ShapeError
 from stages.identify.lifting import Lifting
 
 
@@ -127,13 +127,13 @@ def filtered_pinv(
     ------
     ShapeError
         If ``M`` is not 2-D.
-    ValueError
-        If ``alpha < 0`` or ``rank < 1``.
+    ParameterError
+        If ``alpha < 0`` or ``rank < 1`` (a ``ValueError``).
     """
     if not alpha >= 0:
-        raise ValueError(f"alpha: expected a number >= 0, found {alpha!r}")
+        raise ParameterError("alpha", repr(alpha), "a number >= 0")
     if rank is not None and rank < 1:
-        raise ValueError(f"rank: expected an integer >= 1 or None, found {rank!r}")
+        raise ParameterError("rank", repr(rank), "an integer >= 1 or None")
     if alpha == 0 and rank is None:
         return pinv_svd(M, rcond)
     check_shape("M", M, "p", "q")

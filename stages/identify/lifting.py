@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages._types import FloatArray
+from stages.errors import ParameterError, ShapeError
 
 BASES = ("tps", "gaussian", "polynomial", "state")
 
@@ -36,9 +37,9 @@ class Lifting:
 
     def __post_init__(self) -> None:
         if self.basis not in BASES:
-            raise ValueError(f"unknown lifting basis {self.basis!r}; expected one of {BASES}")
+            raise ParameterError("basis", repr(self.basis), f"one of {BASES}")
         if self.basis in ("tps", "gaussian") and (self.centers.ndim != 2 or self.centers.shape[1] != self.n):
-            raise ValueError(f"lifting centers: expected shape (n_centers, {self.n}), found {self.centers.shape}")
+            raise ShapeError("centers", f"(n_centers, {self.n})", self.centers.shape)
 
     @property
     def size(self) -> int:
@@ -65,5 +66,5 @@ class Lifting:
         if self.constant:
             parts.append(np.ones((X.shape[0], 1)))
         if not parts:
-            raise ValueError("the lifting is empty: include the state, a basis or a constant")
+            raise ParameterError("lifting", "an empty lifting", "the state, a basis or a constant")
         return np.hstack(parts)

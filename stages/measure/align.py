@@ -44,15 +44,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages._types import FloatArray, IntArray
-from stages.errors import StageError
+from stages.errors import AlignmentError
 
 NS = 1_000_000_000
 #: the largest stamp (and grid time) an int64 holds
 INT64_MAX = np.iinfo(np.int64).max
-
-
-class AlignmentError(StageError, ValueError):
-    """The messages cannot be put onto the sample grid; the message says why and where."""
 
 
 @dataclass(frozen=True)

@@ -122,7 +122,9 @@ class LinearPlant(Plant):
         self.A, self.B, self.C = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C))
         self.n, self.l, self.m = self.A.shape[0], self.B.shape[1], self.C.shape[0]
         if self.A.shape != (self.n, self.n) or self.B.shape[0] != self.n or self.C.shape[1] != self.n:
-            raise ValueError(f"LinearPlant: inconsistent shapes A{self.A.shape} B{self.B.shape} C{self.C.shape}")
+            raise ParameterError(
+                "LinearPlant", f"A{self.A.shape} B{self.B.shape} C{self.C.shape}", "shapes A (n, n), B (n, l), C (m, n)"
+            )
 
     def step(self, x: FloatArray, u: FloatArray) -> FloatArray:
         return self.A @ x + self.B @ u

@@ -12,7 +12,7 @@ import scipy.linalg
 
 from stages.design import SOLVERS, residual, riccati, solve, solve_exact, solve_iteration
 from stages.design.riccati import gain_from_P, scalar_riccati_root
-from stages.errors import ShapeError
+from stages.errors import ParameterError, ShapeError
 from stages.laws.poilc import PoilcParams
 
 
@@ -261,7 +261,7 @@ def test_solve_dispatches_with_every_argument():
         default = inspect.signature(solve).parameters[name].default
         assert default == inspect.signature(solve_iteration).parameters[name].default == getattr(params, name)
     assert inspect.signature(solve).parameters["solver"].default == params.solver == SOLVERS[0]
-    with pytest.raises(ValueError, match=r"^unknown Riccati solver 'Exact'; expected one of \('exact', 'iteration'\)$"):
+    with pytest.raises(ParameterError, match=r"^solver: expected one of \('exact', 'iteration'\), found 'Exact'$"):
         solve(G, Q, R, 0.9, "Exact")
 
 

@@ -18,7 +18,7 @@ import pytest
 
 from pipeline.analysis.tables import load_tables, read_table, table_problem
 from pipeline.cli import main
-from pipeline.errors import LogError, PipelineWarning, RunDirError
+from pipeline.errors import ManifestError, PipelineWarning, RunDirError, TableError
 from pipeline.outputs.figures import FILES as FIGURE_FILES
 from pipeline.store.manifest import MANIFEST, read_manifest
 from pipeline.store.sweeps import SWEEP_FILE, read_sweep
@@ -178,7 +178,7 @@ def test_check_reports_a_figures_directory_that_is_a_file(derived_run, tmp_path,
 def test_a_table_that_is_not_a_regular_file_is_refused_unopened(derived_run, tmp_path, kind):
     run_dir = copy_run(derived_run, tmp_path)
     KINDS[kind](run_dir / "bounds.parquet")
-    with no_hang(), pytest.raises(LogError, match=f"bounds.parquet: {kind}, not a regular file"):
+    with no_hang(), pytest.raises(TableError, match=f"bounds.parquet: {kind}, not a regular file"):
         read_table(run_dir / "bounds.parquet")
 
 
@@ -186,7 +186,7 @@ def test_a_table_that_is_not_a_regular_file_is_refused_unopened(derived_run, tmp
 def test_a_manifest_that_is_not_a_regular_file_is_refused_unopened(derived_run, tmp_path, capsys, kind):
     run_dir = copy_run(derived_run, tmp_path)
     KINDS[kind](run_dir / MANIFEST)
-    with no_hang(), pytest.raises(LogError, match=f"manifest.json: the manifest is {kind}, not a regular file"):
+    with no_hang(), pytest.raises(ManifestError, match=f"manifest.json: the manifest is {kind}, not a regular file"):
         read_manifest(run_dir)  # before: a FIFO blocked for ever, /dev/zero was read without end
     with no_hang():
         assert main(["check", str(run_dir)]) == 1

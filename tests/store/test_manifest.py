@@ -8,7 +8,8 @@ import shutil
 import pytest
 
 from pipeline.cli import main
-from pipeline.store.manifest import MANIFEST, DesignEntry, ManifestError, Status, manifest_from_json, read_manifest
+from pipeline.errors import ManifestError
+from pipeline.store.manifest import MANIFEST, DesignEntry, Status, manifest_from_json, read_manifest
 
 
 def test_a_run_s_manifest_reads_back_to_the_same_json(small_run):
