@@ -253,7 +253,7 @@ def _placement(name: str, field: str, count: int, message: str) -> tuple[str, in
     return step.name, 0
 
 
-def _check_bag_measurement(meas: dict, x: np.ndarray | None, message: str) -> None:
+def _refuse_bag_measurement(meas: dict, x: np.ndarray | None, message: str) -> None:
     """Refuse a campaign's measurement section that a bag of ``--message`` cannot meet."""
     if meas.get("y") is None:
         raise RigError(
@@ -300,7 +300,7 @@ def bag_messages(
     """``(stamp ns, topic, {array field: values})`` of every message of the trial, in time order."""
     meas = params.get("measurement") or {}
     N, dt_ns = u.shape[0], seconds_to_ns(params["plant"]["dt"])
-    _check_bag_measurement(meas, x, message)
+    _refuse_bag_measurement(meas, x, message)
     if meas.get("start") == "time":
         t0 = seconds_to_ns(meas["start_time"])  # sample 0 at start_time
     else:

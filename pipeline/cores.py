@@ -11,7 +11,7 @@ Linux only, elsewhere the jobs run in this process); those jobs compute with
 numpy only (a forked child must not call into polars, whose thread pool the fork
 may leave locked).  With one core, one job, or ``POILC_WORKERS=1`` the jobs run
 one after the other in this process.  The run's helper processes are
-:mod:`pipeline.execution.helpers`.  :func:`check_memory` refuses a configuration whose
+:mod:`pipeline.execution.helpers`.  :func:`refuse_beyond_memory` refuses a configuration whose
 designs would need more than the machine's physical memory (:func:`footprint`).
 """
 
@@ -126,7 +126,7 @@ def footprint(config, n: int, l: int, m: int) -> list[tuple[str, str, int]]:  # 
     return sorted(out, key=lambda part: -part[2])
 
 
-def check_memory(config, n: int, l: int, m: int) -> None:  # noqa: E741
+def refuse_beyond_memory(config, n: int, l: int, m: int) -> None:  # noqa: E741
     """Refuse a configuration whose designs need more memory
     than the machine has (:func:`physical_memory`), before anything is allocated: a
     :class:`~pipeline.errors.ConfigError` naming the keys that size the largest part."""

@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike
 from stages.errors import ShapeError
 
 
-def check_shape(name: str, array: ArrayLike, *dims: int | str) -> tuple[int, ...]:
+def refuse_wrong_shape(name: str, array: ArrayLike, *dims: int | str) -> tuple[int, ...]:
     """Check that ``np.shape(array)`` matches ``dims`` and return it.
 
     Parameters
@@ -26,7 +26,7 @@ def check_shape(name: str, array: ArrayLike, *dims: int | str) -> tuple[int, ...
     *dims : int or str
         One entry per expected axis: an ``int`` is that length; a ``str`` is a
         symbol for any length, and every axis with the same symbol must have the
-        same length (``check_shape("A", A, "n", "n")`` asks for a square matrix).
+        same length (``refuse_wrong_shape("A", A, "n", "n")`` asks for a square matrix).
         No entries means a scalar (shape ``()``).
 
     Returns
@@ -48,7 +48,7 @@ def check_shape(name: str, array: ArrayLike, *dims: int | str) -> tuple[int, ...
 
 
 def _matches(found: tuple[int, ...], dims: tuple[int | str, ...]) -> bool:
-    """Whether the lengths ``found`` fit ``dims``, which has as many entries (:func:`check_shape` asks first)."""
+    """Whether the lengths ``found`` fit ``dims``, which has as many entries (:func:`refuse_wrong_shape` asks first)."""
     bound: dict[str, int] = {}
     for want, length in zip(dims, found, strict=True):
         if isinstance(want, str):

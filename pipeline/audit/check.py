@@ -31,8 +31,8 @@ from pipeline.store.rundir import (
     SOURCES_ENTITY,
     SOURCES_KEY,
     TABLES,
-    belongs,
     foreign_entries,
+    refuse_foreign_log,
     sources_digest,
     symlinked_entries,
     table_path,
@@ -90,20 +90,20 @@ def check(run_dir: Path) -> list[Finding]:
         except LogError as exc:
             problem(str(exc))
             continue
-        found.extend(_check_log(log, entry, manifest, name))
+        found.extend(_log_findings(log, entry, manifest, name))
     if statuses and all(s in ENDED for s in statuses) and manifest.status in (Status.RUNNING, Status.PENDING):
         problem(f"{run_dir / MANIFEST}: status {manifest.status.value!r} but every design has ended")
-    found.extend(_check_derived(run_dir, logs_mtime))
-    found.extend(_check_sources(run_dir, manifest))
-    found.extend(_check_entries(run_dir, manifest))
+    found.extend(_derived_findings(run_dir, logs_mtime))
+    found.extend(_sources_findings(run_dir, manifest))
+    found.extend(_entries_findings(run_dir, manifest))
     return found
 
 
-def _check_entries(run_dir: Path, manifest: Manifest) -> list[Finding]:
+def _entries_findings(run_dir: Path, manifest: Manifest) -> list[Finding]:
     """Links and wrong kinds where a file of ours belongs are problems (nothing writes through them);
     files a run does not write are warnings (``run --force`` would refuse the directory)."""
     derived = {*(f"{t}.parquet" for t in TABLES), RRD_FILE, FIGURES_DIR}
-    # a derived file of the wrong kind (not a link) is reported by _check_derived already
+    # a derived file of the wrong kind (not a link) is reported by _derived_findings already
     wrong = [
         w for w in symlinked_entries(run_dir) if "(a symlink)" in w or w.split(" ")[0].split("/")[0] not in derived
     ]
@@ -127,7 +127,7 @@ def _check_entries(run_dir: Path, manifest: Manifest) -> list[Finding]:
     return out
 
 
-def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
+def _sources_findings(run_dir: Path, manifest: Manifest) -> list[Finding]:
     """Each derived file (tables, figures, timeline) against the logs it claims to come from: its
     recorded :func:`pipeline.store.rundir.sources_digest` must be the one of the logs in the directory."""
     current = sources_digest(run_dir, manifest)
@@ -141,7 +141,7 @@ def _check_sources(run_dir: Path, manifest: Manifest) -> list[Finding]:
             continue  # missing or of the wrong kind: reported elsewhere
         try:
             recorded = _recorded_sources(path)
-        except Exception:  # noqa: BLE001 - unreadable: _check_derived reports it
+        except Exception:  # noqa: BLE001 - unreadable: _derived_findings reports it
             continue
         if recorded is None:  # every derived file of a format-4 run records it: a stripped or foreign one
             out.append(
@@ -205,7 +205,7 @@ def _png_text(data: bytes) -> dict[str, str]:
     return out
 
 
-def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str) -> list[Finding]:
+def _log_findings(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str) -> list[Finding]:
     out = []
     n = len(log.trials)
     last = log.trials[-1].trial.trial if n else None
@@ -235,11 +235,11 @@ def _check_log(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str
     if status == Status.FAILED and not entry.error:
         out.append(Finding("problem", f"{where}: failed, but the manifest records no error"))
     try:  # the log's metadata (its trial count against the manifest's is reported above)
-        belongs(log, name, manifest.model_copy(update={"designs": {}}))
+        refuse_foreign_log(log, name, manifest.model_copy(update={"designs": {}}))
     except LogError as exc:
         out.append(Finding("problem", str(exc)))
-    out += _check_campaign(log, entry, manifest, name)
-    out += _check_uncertainty(log, manifest, name)
+    out += _campaign_findings(log, entry, manifest, name)
+    out += _uncertainty_findings(log, manifest, name)
     if not any(f.level == "problem" for f in out):
         state = f", ended: {entry.error}" if status == Status.FAILED else ""
         out.append(Finding("ok", f"{where}: {n} complete trials, checksums valid, status {status.value!r}{state}"))
@@ -252,7 +252,7 @@ def _rebuild(path: Path, run_dir: Path) -> str:
     return f"`python -m pipeline {command} {run_dir}` rebuilds it"
 
 
-def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str) -> list[Finding]:
+def _campaign_findings(log: DesignLog, entry: DesignEntry, manifest: Manifest, name: str) -> list[Finding]:
     """A campaign's log (``plant.name: external``): every trial measured, with its provenance, no file
     recorded twice; and the input file of the next trial there and equal to the logged input (a
     warning otherwise: the next record writes it again).  A simulated run's log has no measured trial."""
@@ -313,7 +313,7 @@ def _check_campaign(log: DesignLog, entry: DesignEntry, manifest: Manifest, name
     return out
 
 
-def _check_uncertainty(log: DesignLog, manifest: Manifest, name: str) -> list[Finding]:
+def _uncertainty_findings(log: DesignLog, manifest: Manifest, name: str) -> list[Finding]:
     """A simulated run's uncertainty (``uncertainty.*``): with a model on, every trial has its realisation,
     drawn again from the run's seed bit for bit (initial state, state and output noise, disturbance, drift
     factor), and its measured output is the logged true output plus that noise; with every model off, no
@@ -382,7 +382,7 @@ def _check_uncertainty(log: DesignLog, manifest: Manifest, name: str) -> list[Fi
     return [] if unc is None else [Finding("ok", f"{where}: every trial's uncertainty is what the run's seed draws")]
 
 
-def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
+def _derived_findings(run_dir: Path, logs_mtime: int) -> list[Finding]:
     """The derived files: each table a regular file, readable parquet and of its schema (and its
     designs and trials those of the manifest), the figures directory a directory of whole PNG
     files, ``run.rrd`` a regular file rerun reads.  Nothing that is not a regular file is opened."""
@@ -432,7 +432,7 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
             )
         else:
             out.append(Finding("ok", f"{path}: readable"))
-    out += _check_figures(run_dir / "figures")
+    out += _figures_findings(run_dir / "figures")
     rrd = run_dir / "run.rrd"
     kind = regular_kind(rrd)
     if kind not in (None, "missing"):
@@ -454,7 +454,7 @@ def _check_derived(run_dir: Path, logs_mtime: int) -> list[Finding]:
     return out
 
 
-def _check_figures(directory: Path) -> list[Finding]:
+def _figures_findings(directory: Path) -> list[Finding]:
     """The PNG files in ``directory`` (a run's or a sweep's ``figures``): each a regular file, a whole PNG."""
     from pipeline.store.regular import regular_kind
 
@@ -559,7 +559,7 @@ def check_sweep(sweep_dir: Path) -> list[Finding]:
             continue
         found += [Finding(f.level, f"{name}: {f.message}") for f in check(run_dir)]
     found.append(Finding("ok", f"{len(record['runs'])} runs in the sweep record"))
-    found += _check_sweep_derived(Path(sweep_dir))
+    found += _sweep_derived_findings(Path(sweep_dir))
     return found
 
 
@@ -569,7 +569,7 @@ def _prefixes(name: str) -> list[str]:
     return ["/".join(parts[:i]) for i in range(1, len(parts) + 1)]
 
 
-def _check_sweep_derived(sweep_dir: Path) -> list[Finding]:
+def _sweep_derived_findings(sweep_dir: Path) -> list[Finding]:
     """The sweep's statistics tables (present: regular files, readable parquet of their schema) and figures."""
     from pipeline.analysis.sweep_stats import SWEEP_TABLES, sweep_schemas, sweep_table_path, sweep_table_problem
     from pipeline.analysis.tables import read_table
@@ -600,4 +600,4 @@ def _check_sweep_derived(sweep_dir: Path) -> list[Finding]:
             out.append(Finding("problem", f"{path}: {problem}; `python -m pipeline analyse {sweep_dir}` rebuilds it"))
         else:
             out.append(Finding("ok", f"{path}: readable"))
-    return out + _check_figures(sweep_dir / "figures")
+    return out + _figures_findings(sweep_dir / "figures")

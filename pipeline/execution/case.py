@@ -9,12 +9,12 @@ from typing import Any
 import numpy as np
 
 from pipeline import config as cfg
-from pipeline.cores import check_memory
+from pipeline.cores import refuse_beyond_memory
 from pipeline.errors import ConfigError
 from pipeline.seeds import Streams
 from stages.errors import ParameterError, PlantError
 from stages.laws import DESIGNS, Design, Setup
-from stages.laws.base import check_range
+from stages.laws.base import refuse_bad_range
 from stages.measure import ExternalPlant
 from stages.simulate import Plant, Uncertainty, resolve_plant, resolve_reference, vector
 from stages.simulate.uncertainty import drifted_plant, from_params
@@ -54,7 +54,7 @@ def _prepare(config) -> Case:
     else:
         plant = simulated = resolve_plant(config.plant.name)
     N, n, l, m = config.N, plant.n, plant.l, plant.m
-    check_memory(config, n, l, m)
+    refuse_beyond_memory(config, n, l, m)
     r = resolve_reference(config.reference.name, N, m)
     if config.plant.x0 is None:
         x0 = np.zeros(n)
@@ -73,10 +73,10 @@ def _prepare(config) -> Case:
                 "initial_input.file", f"{ii.file!r} of shape {u0.shape}", f"shape ({N},) or ({N}, {l}) for N={N}, l={l}"
             )
     else:
-        check_range("initial_input.low", ii.low, "initial_input.high", ii.high)
+        refuse_bad_range("initial_input.low", ii.low, "initial_input.high", ii.high)
         u0 = streams("initial_input").uniform(ii.low, ii.high, size=(N, l))
     if simulated is not None:
-        check_plant(simulated, config.plant.name, x0, u0[0])
+        refuse_misdeclared_plant(simulated, config.plant.name, x0, u0[0])
     setup = Setup(N=N, n=n, l=l, m=m, x0=x0, rng=streams, load_array=cfg.load_array)
     rule = update_rule(config.update, N)
     designs = {
@@ -115,7 +115,9 @@ def build_uncertainty(config, plant: Plant, streams: Streams, x0: np.ndarray | N
                 f"a drift that keeps the factor 1 + drift * k positive up to trial {config.trials - 1} (it reaches {last:g})",
             )
         try:  # the plant of the last trial, once, before anything is written
-            check_plant(drifted_plant(plant, last, config.trials - 1), config.plant.name, x0, np.zeros(plant.l))
+            refuse_misdeclared_plant(
+                drifted_plant(plant, last, config.trials - 1), config.plant.name, x0, np.zeros(plant.l)
+            )
         except (PlantError, ParameterError) as exc:
             raise ParameterError(
                 "uncertainty.drift",
@@ -127,7 +129,7 @@ def build_uncertainty(config, plant: Plant, streams: Streams, x0: np.ndarray | N
     return built
 
 
-def check_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:
+def refuse_misdeclared_plant(plant: Plant, name: str, x0: np.ndarray, u: np.ndarray) -> None:
     """Call the plant once and check the shapes it returns against its declared n, m."""
     for method, args, size in (("step", (x0, u), plant.n), ("output", (x0,), plant.m)):
         try:

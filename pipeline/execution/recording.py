@@ -49,7 +49,7 @@ from pipeline.errors import (
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import refuse_other_blas_threads
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
-from pipeline.store.bags import check_bag_settings
+from pipeline.store.bags import refuse_bad_bag_settings
 from pipeline.store.inputs import (
     campaign_input,
     campaign_input_digests,
@@ -72,7 +72,7 @@ from pipeline.store.manifest import (
 )
 from pipeline.store.measured import read_measurement
 from pipeline.store.measurements import Measurement, TrialShape
-from pipeline.store.rundir import RunLock, belongs, clear_run_dir, prepare_run_dir, refuse_links, run_config
+from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_foreign_log, refuse_links, run_config
 from stages.errors import StageError
 from stages.laws.base import STAGES, step
 from stages.measure import Provenance, measured_trial
@@ -99,7 +99,7 @@ def start(config, source: str, force: bool = False) -> Manifest:
         raise ConfigError(f"plant.name = {config.plant.name!r}: a campaign is of plant.name: external")
     case = prepare(config)
     try:  # fixed for the campaign's life: settings no bag could meet would refuse every bag later
-        check_bag_settings(trial_shape(config), config.measurement)
+        refuse_bad_bag_settings(trial_shape(config), config.measurement)
     except MeasurementError as exc:
         raise ConfigError(f"the campaign's bag settings: {exc}") from None
     out = Path(config.out)
@@ -215,7 +215,7 @@ def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> 
         repaired.append(f"created the empty log {path.name}")
     log = read_log(path, name)
     if log.metadata or log.trials:
-        belongs(log, name, manifest.model_copy(update={"designs": {}}))  # its trials are checked below
+        refuse_foreign_log(log, name, manifest.model_copy(update={"designs": {}}))  # its trials are checked below
     records = log.trials
     if len(records) < entry.trials_completed:
         raise LogError(
@@ -394,7 +394,7 @@ def _record(state: _State, file: Path) -> RecordResult:
         )
     refuse_other_blas_threads(run_dir, manifest, {name: records})
     u = records[-1].input.u if records else case.u0
-    _check_applied_input(file, measurement, u, k, records, case, config.measurement.u_tolerance)
+    _refuse_other_applied_input(file, measurement, u, k, records, case, config.measurement.u_tolerance)
     design = case.designs[name]
     trial = measured_trial(k, u, measurement.y, measurement.x, case.r)
     previous = records[-1].model if records else None
@@ -449,7 +449,7 @@ def _refuse_beyond_the_bound(file: Path, measurement: Measurement, bound: float)
             )
 
 
-def _check_applied_input(
+def _refuse_other_applied_input(
     file: Path,
     measurement: Measurement,
     u: np.ndarray,

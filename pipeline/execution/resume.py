@@ -8,10 +8,10 @@ from typing import Any
 
 from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
 from pipeline.errors import ConfigError, LogError, RunDirError
-from pipeline.store.inputs import check_inputs, input_files
+from pipeline.store.inputs import input_files, input_problems
 from pipeline.store.log import TrialRecord, log_path, read_log
 from pipeline.store.manifest import MANIFEST, Manifest, Status, blas_threads_difference, read_manifest
-from pipeline.store.rundir import belongs
+from pipeline.store.rundir import refuse_foreign_log
 
 
 def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord]], dict[str, list[TrialRecord]]]:
@@ -34,7 +34,7 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
     logged = with_defaults(manifest.params)
     differ = [k for k in differing_keys(logged, params) if k.split(".")[0] not in LOCATION_KEYS]
     recorded = {k: v.model_dump() for k, v in manifest.inputs.items()}
-    changed = check_inputs(recorded)
+    changed = input_problems(recorded)
     now = input_files(params)  # the files this configuration reads, from here
     changed += [
         f"{k} (now {v['path']}, the run read {recorded.get(k, {}).get('path')})"
@@ -63,7 +63,7 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
         path = out / (entry.log if entry is not None else log_path(out, name).name)
         if entry is not None and entry.ended:
             log = read_log(path, name)
-            belongs(log, name, manifest)
+            refuse_foreign_log(log, name, manifest)
             if len(log.trials) != entry.trials_completed:
                 raise LogError(
                     f"{path}: design {name!r}: the manifest says {entry.trials_completed} complete "
@@ -79,7 +79,7 @@ def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord
         if path.is_file():
             log = read_log(path, name)
             if log.metadata or log.trials:  # (a log cut before its metadata holds nothing: start over)
-                belongs(log, name, manifest)
+                refuse_foreign_log(log, name, manifest)
             done[name] = log.trials
         else:
             done[name] = []

@@ -255,7 +255,7 @@ def _start(
 
 
 def log_metadata(config, manifest: Manifest) -> dict[str, str]:
-    """The metadata record of every design log of the run (checked by :func:`pipeline.store.rundir.belongs`)."""
+    """The metadata record of every design log of the run (checked by :func:`pipeline.store.rundir.refuse_foreign_log`)."""
     return {
         "seed": str(config.seed),
         "trials": str(config.trials),

@@ -574,7 +574,7 @@ def write_rrd(
         rec.flush()
         rec.disconnect()  # finalizes the file sink: footer written, file closed
         rec = None
-        _check_rrd(tmp, rid, path)
+        _refuse_foreign_rrd(tmp, rid, path)
         with open(tmp, "r+b") as f:
             os.fsync(f.fileno())
         replaceable(path)
@@ -750,7 +750,7 @@ def stream_view(
 # ------------------------------------------------------------------------ viewer
 
 
-def _check_rrd(tmp: Path, rid: str, path: Path) -> None:
+def _refuse_foreign_rrd(tmp: Path, rid: str, path: Path) -> None:
     """Read back the footer of the finished temporary file: it must hold our recording."""
     from rerun.chunk import RrdReader
 

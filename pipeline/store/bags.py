@@ -250,7 +250,7 @@ def bag_file(path: Path) -> Path:
     return mcaps[0]
 
 
-def check_bag_settings(dims: TrialShape, spec) -> None:
+def refuse_bad_bag_settings(dims: TrialShape, spec) -> None:
     """Refuse (:class:`MeasurementError`, naming the key) bag settings (``measurement.*``) under which no
     bag of a campaign of ``dims`` could be read: checked when the campaign starts, since they are
     fixed for its life.  With no signal set the campaign reads CSV only: nothing to check."""
@@ -314,7 +314,7 @@ def _topic_list(channels: dict, schemas: dict, lead: str = "the bag has ") -> st
     return lead + ", ".join(items[:20]) + (f" and {len(items) - 20} more" if len(items) > 20 else "")
 
 
-def _check_channels(where: str, sources: list[_Source], channels: dict, schemas: dict) -> None:
+def _refuse_bad_channels(where: str, sources: list[_Source], channels: dict, schemas: dict) -> None:
     """Refuse a file that is not a ROS 2 bag, a topic it does not have, a topic of several types or
     one whose messages this reader cannot decode."""
     ros2 = [ch for ch in channels.values() if ch.message_encoding == "cdr"]
@@ -404,7 +404,7 @@ def read_bag(path: Path, dims: TrialShape, spec) -> Measurement:
                         schemas.setdefault(schema.id, schema)
             except Exception as exc:
                 raise _damaged(where, exc) from None
-        _check_channels(where, sources, channels, schemas)
+        _refuse_bad_channels(where, sources, channels, schemas)
         by_topic: dict[str, list[_Source]] = {}
         for source in sources:
             by_topic.setdefault(source.topic, []).append(source)

@@ -28,7 +28,7 @@ def input_files(params: dict, prefix: str = "") -> dict[str, dict[str, str]]:
     return out
 
 
-def check_inputs(recorded: dict) -> list[str]:
+def input_problems(recorded: dict) -> list[str]:
     """The input files of a run that are missing or changed since (``key: why``)."""
     changed = []
     for key, info in (recorded or {}).items():

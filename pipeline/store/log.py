@@ -312,7 +312,7 @@ class _LogReader:
                 for record in StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records:
                     self.take(record)
                 finished = True
-                self.check_footer(f)
+                self.refuse_bad_footer(f)
         except LogError:
             raise
         except FileNotFoundError:
@@ -390,12 +390,12 @@ class _LogReader:
         log.digests.append(self.digest.hexdigest())
         self.pending, self.digest = {}, hashlib.sha256()
 
-    def check_footer(self, f) -> None:
+    def refuse_bad_footer(self, f) -> None:
         """In a finished file: a data-end record came before the footer, and the summary's CRC is right."""
         if self.footer is not None:
             if not self.data_end:  # an unknown record, skipped by the reader, where the data section ends
                 raise self.fail("damaged MCAP file: no data-end record before the footer")
-            _check_summary(f, self.footer, self.fail)
+            _refuse_bad_summary(f, self.footer, self.fail)
 
 
 def _is_truncation(exc: McapError) -> bool:
@@ -461,7 +461,7 @@ class _Prefix(io.RawIOBase):
         return len(data)
 
 
-def _check_summary(f, footer: Footer, fail) -> None:
+def _refuse_bad_summary(f, footer: Footer, fail) -> None:
     """The summary section's CRC (the MCAP reader does not check it)."""
     if footer.summary_crc == 0:
         raise fail("the footer has no summary checksum (not written by this package)")

@@ -24,10 +24,10 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from pipeline.config import config_from_params, load_array
-from pipeline.cores import blas_limits, check_memory, trial_lifted_size
+from pipeline.cores import blas_limits, refuse_beyond_memory, trial_lifted_size
 from pipeline.errors import ConfigError, LogError, ManifestError, ReplayError, RunDirError
 from pipeline.seeds import Streams
-from pipeline.store.inputs import INPUTS_DIR, check_inputs, is_input_file
+from pipeline.store.inputs import INPUTS_DIR, input_problems, is_input_file
 from pipeline.store.log import DesignLog, read_log
 from pipeline.store.manifest import (
     MANIFEST,
@@ -453,7 +453,7 @@ def read_design(run_dir: Path, name: str, manifest: Manifest, restore: bool = Fa
     ``decode_from`` on decoded: :func:`pipeline.store.log.read_log`)."""
     entry = manifest.designs[name]
     log = read_log(Path(run_dir) / entry.log, name, decode_from)
-    belongs(log, name, manifest)
+    refuse_foreign_log(log, name, manifest)
     if log.incomplete:
         last = len(log.trials) - 1 if log.trials else None
         raise LogError(
@@ -473,7 +473,7 @@ def _extension_of(manifest: Manifest, trials: str | None) -> bool:
     return trials is not None and trials in numbers
 
 
-def belongs(log: DesignLog, name: str, manifest: Manifest) -> None:
+def refuse_foreign_log(log: DesignLog, name: str, manifest: Manifest) -> None:
     """Raise :class:`LogError` unless ``log`` is design ``name``'s log of the run the manifest describes
     (and, when the manifest says the design ended, holds the trials it says)."""
     params = manifest.params
@@ -560,7 +560,7 @@ def run_config(manifest: Manifest, overrides: Sequence[str] = (), source: str = 
     (``initial_input.file``, ...) at the absolute paths the manifest recorded, wherever the command runs
     from; :class:`ConfigError` when one of them is gone or changed since."""
     inputs = {key: info.model_dump() for key, info in manifest.inputs.items()}
-    changed = check_inputs(inputs)
+    changed = input_problems(inputs)
     if changed:
         raise ConfigError(f"{source}: the run's input files are not as they were: {', '.join(changed)}")
     params = copy.deepcopy(manifest.params)
@@ -586,7 +586,7 @@ def rebuild_design(
     N, l = first.u.shape  # noqa: E741
     n, m = first.x.shape[1], first.y.shape[1]
     if overrides:  # `stage --set` may ask for more than the run did (ddpilc.n_p, poilc.lifting.n_centers, ...)
-        check_memory(config, n, l, m)
+        refuse_beyond_memory(config, n, l, m)
     setup = Setup(N=N, n=n, l=l, m=m, x0=first.x[0], rng=Streams(config.seed, config.spawn_key), load_array=load_array)
     try:
         return with_update_rule(DESIGNS[name].build(getattr(config, name), setup), update_rule(config.update, N))

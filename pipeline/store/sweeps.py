@@ -12,7 +12,7 @@ from typing import Any
 
 from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
 from pipeline.errors import ManifestError, RunDirError
-from pipeline.store.inputs import check_inputs
+from pipeline.store.inputs import input_problems
 from pipeline.store.manifest import MANIFEST, Status, read_manifest
 from pipeline.store.rundir import (
     FIGURES_DIR,
@@ -49,7 +49,7 @@ def run_state(run_dir: Path, params: dict[str, Any] | None = None) -> str:
     if params is not None and foreign_keys(manifest.params, params):
         return "foreign"
     if status == Status.COMPLETE and params is not None:
-        if check_inputs({k: v.model_dump() for k, v in manifest.inputs.items()}):
+        if input_problems({k: v.model_dump() for k, v in manifest.inputs.items()}):
             return "stale"  # an input file changed since: the run is re-done
     if status == Status.COMPLETE:
         return "complete" if tables_current(run_dir) else "analyse"

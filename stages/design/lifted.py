@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stages._checks import check_shape
+from stages._checks import refuse_wrong_shape
 from stages._types import FloatArray
 
 
@@ -46,9 +46,9 @@ def markov_blocks(A: FloatArray, B: FloatArray, C: FloatArray, N: int) -> FloatA
     ShapeError
         If ``A`` is not square or ``B``, ``C`` do not fit it.
     """
-    n, _ = check_shape("A", A, "n", "n")
-    check_shape("B", B, n, "l")
-    check_shape("C", C, "m", n)
+    n, _ = refuse_wrong_shape("A", A, "n", "n")
+    refuse_wrong_shape("B", B, n, "l")
+    refuse_wrong_shape("C", C, "m", n)
     out = np.empty((N, C.shape[0], B.shape[1]))
     AiB = B
     with np.errstate(all="ignore"):
@@ -76,7 +76,7 @@ def toeplitz(markov: FloatArray) -> FloatArray:
     ShapeError
         If ``markov`` is not 3-D.
     """
-    check_shape("markov", markov, "N", "m", "l")
+    refuse_wrong_shape("markov", markov, "N", "m", "l")
     N, m, l = markov.shape
     G = np.zeros((N, m, N, l))
     t, s = np.tril_indices(N)  # every block on and below the diagonal, in one assignment
@@ -107,9 +107,9 @@ def free_response(A: FloatArray, C: FloatArray, z0: FloatArray, N: int) -> Float
     ShapeError
         If ``A`` is not square or ``C``, ``z0`` do not fit it.
     """
-    n, _ = check_shape("A", A, "n", "n")
-    check_shape("C", C, "m", n)
-    check_shape("z0", z0, n)
+    n, _ = refuse_wrong_shape("A", A, "n", "n")
+    refuse_wrong_shape("C", C, "m", n)
+    refuse_wrong_shape("z0", z0, n)
     out = np.empty((N, C.shape[0]))
     z = np.asarray(z0, dtype=float)
     with np.errstate(all="ignore"):
@@ -143,11 +143,11 @@ def rollout(A: FloatArray, B: FloatArray, C: FloatArray, z0: FloatArray, u: Floa
     ShapeError
         If ``A`` is not square or ``B``, ``C``, ``z0``, ``u`` do not fit it.
     """
-    n, _ = check_shape("A", A, "n", "n")
-    _, l = check_shape("B", B, n, "l")
-    check_shape("C", C, "m", n)
-    check_shape("z0", z0, n)
-    check_shape("u", u, "N", l)
+    n, _ = refuse_wrong_shape("A", A, "n", "n")
+    _, l = refuse_wrong_shape("B", B, n, "l")
+    refuse_wrong_shape("C", C, "m", n)
+    refuse_wrong_shape("z0", z0, n)
+    refuse_wrong_shape("u", u, "N", l)
     z = np.asarray(z0, dtype=float)
     out = np.empty((u.shape[0], C.shape[0]))
     for t in range(u.shape[0]):

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages._checks import check_shape
+from stages._checks import refuse_wrong_shape
 from stages._types import FloatArray
 from stages.errors import ParameterError
 
@@ -80,11 +80,11 @@ def sqrt_and_inv_sqrt(M: FloatArray) -> tuple[FloatArray, FloatArray]:
     return (V * r) @ V.T, (V / r) @ V.T
 
 
-def _check_problem(G: FloatArray, Q: FloatArray, R: FloatArray, gamma: float) -> tuple[int, int]:
-    Nm, Nl = check_shape("G", G, "N*m", "N*l")
-    check_shape("Q", Q, Nm, Nm)
-    check_shape("R", R, Nl, Nl)
-    check_shape("gamma", gamma)
+def _refuse_wrong_shapes(G: FloatArray, Q: FloatArray, R: FloatArray, gamma: float) -> tuple[int, int]:
+    Nm, Nl = refuse_wrong_shape("G", G, "N*m", "N*l")
+    refuse_wrong_shape("Q", Q, Nm, Nm)
+    refuse_wrong_shape("R", R, Nl, Nl)
+    refuse_wrong_shape("gamma", gamma)
     return Nm, Nl
 
 
@@ -119,8 +119,8 @@ def residual(P: FloatArray, G: FloatArray, Q: FloatArray, R: FloatArray, gamma: 
     """
     import scipy.linalg  # (here, not at the top: reading a log, which imports this module, needs no scipy)
 
-    Nm, _ = _check_problem(G, Q, R, gamma)
-    check_shape("P", P, Nm, Nm)
+    Nm, _ = _refuse_wrong_shapes(G, Q, R, gamma)
+    refuse_wrong_shape("P", P, Nm, Nm)
     PG = P @ G
     M = R + G.T @ PG
     try:
@@ -192,7 +192,7 @@ def solve_exact(
         If ``G`` is not 2-D, ``Q`` not ``(N*m, N*m)``, ``R`` not ``(N*l, N*l)`` or
         ``gamma`` not a scalar.
     """
-    _check_problem(G, Q, R, gamma)
+    _refuse_wrong_shapes(G, Q, R, gamma)
     Qh, _ = sqrt_and_inv_sqrt(Q)
     _, Rih = sqrt_and_inv_sqrt(R)
     diagonal = is_diagonal(Qh) and is_diagonal(Rih)  # the usual case: scale rows and columns, no products
@@ -265,7 +265,7 @@ def solve_iteration(
         If ``G`` is not 2-D, ``Q`` not ``(N*m, N*m)``, ``R`` not ``(N*l, N*l)`` or
         ``gamma`` not a scalar.
     """
-    Nm, Nl = _check_problem(G, Q, R, gamma)
+    Nm, Nl = _refuse_wrong_shapes(G, Q, R, gamma)
     P = np.zeros((Nm, Nm))
     L = np.zeros((Nl, Nm))
     eye = np.eye(Nm)

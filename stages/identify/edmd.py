@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages._checks import check_shape
+from stages._checks import refuse_wrong_shape
 from stages._types import FloatArray
 from stages.artifacts import Trial
 from stages.errors import ParameterError, ShapeError
@@ -84,7 +84,7 @@ def pinv_svd(M: FloatArray, rcond: float | None = None) -> tuple[FloatArray, flo
     ShapeError
         If ``M`` is not 2-D.
     """
-    check_shape("M", M, "p", "q")
+    refuse_wrong_shape("M", M, "p", "q")
     U, s, Vt = np.linalg.svd(M, full_matrices=False)
     if rcond is None:
         rcond = max(M.shape) * np.finfo(float).eps
@@ -136,7 +136,7 @@ def filtered_pinv(
         raise ParameterError("rank", repr(rank), "an integer >= 1 or None")
     if alpha == 0 and rank is None:
         return pinv_svd(M, rcond)
-    check_shape("M", M, "p", "q")
+    refuse_wrong_shape("M", M, "p", "q")
     U, s, Vt = np.linalg.svd(M, full_matrices=False)
     if rcond is None:
         rcond = max(M.shape) * np.finfo(float).eps
@@ -179,7 +179,7 @@ def stabilise(A: FloatArray, bound: float) -> tuple[FloatArray, str]:
     method : str
         ``"eigenvalues"``, ``"whole matrix"`` (the fall-back) or ``""`` (nothing to do).
     """
-    check_shape("A", A, "p", "p")
+    refuse_wrong_shape("A", A, "p", "p")
     lam, V = np.linalg.eig(A)
     modulus = np.abs(lam)
     rho = float(np.max(modulus)) if lam.size else 0.0
@@ -236,7 +236,7 @@ def edmd(
         If ``trials`` is empty or an array of a trial has the wrong shape; the
         message names it, e.g. ``trials[1].x``.
     """
-    _check_trials(trials, lifting.n)
+    _refuse_bad_trials(trials, lifting.n)
     X1 = np.hstack([lifting(t.x[:-1]).T for t in trials])
     X2 = np.hstack([lifting(t.x[1:]).T for t in trials])
     U = np.hstack([t.u.T for t in trials])
@@ -253,13 +253,13 @@ def edmd(
     return EdmdFit(A=A, B=B, C=C, spectral_radius=radius, condition_number=cond)
 
 
-def _check_trials(trials: Sequence[Trial], n: int) -> None:
+def _refuse_bad_trials(trials: Sequence[Trial], n: int) -> None:
     if not len(trials):
         raise ShapeError("trials", "(k,) with k >= 1", (0,))
-    _, l = check_shape("trials[0].u", trials[0].u, "N", "l")
-    (m,) = check_shape("trials[0].y0", trials[0].y0, "m")
+    _, l = refuse_wrong_shape("trials[0].u", trials[0].u, "N", "l")
+    (m,) = refuse_wrong_shape("trials[0].y0", trials[0].y0, "m")
     for i, t in enumerate(trials):
-        N, _ = check_shape(f"trials[{i}].u", t.u, "N", l)
-        check_shape(f"trials[{i}].x", t.x, N + 1, n)
-        check_shape(f"trials[{i}].y", t.y, N, m)
-        check_shape(f"trials[{i}].y0", t.y0, m)
+        N, _ = refuse_wrong_shape(f"trials[{i}].u", t.u, "N", l)
+        refuse_wrong_shape(f"trials[{i}].x", t.x, N + 1, n)
+        refuse_wrong_shape(f"trials[{i}].y", t.y, N, m)
+        refuse_wrong_shape(f"trials[{i}].y0", t.y0, m)

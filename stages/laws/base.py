@@ -218,7 +218,7 @@ def registered(spec: DesignSpec[ParamsT, ModelT, GainT]) -> RegisteredSpec:
     return cast(RegisteredSpec, spec)
 
 
-def check_range(low_key: str, low: float, high_key: str, high: float) -> None:
+def refuse_bad_range(low_key: str, low: float, high_key: str, high: float) -> None:
     """Refuse a range ``[low, high)`` to draw from (``initial_input``, ``poilc.lifting.centers_*``) that is
     empty or whose width ``high - low`` overflows: :class:`ParameterError` naming ``high_key``."""
     if not low < high:

@@ -33,7 +33,7 @@ from stages.errors import BadModelError, ParameterError, RiccatiError
 from stages.identify import EdmdFit, Lifting, edmd
 from stages.identify.delays import delay_size, delay_trial
 from stages.identify.edmd import stabilise
-from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, check_range
+from stages.laws.base import Design, DesignSpec, Dims, FiniteFloat, Params, Setup, refuse_bad_range
 from stages.update import lifted_update
 
 #: ``poilc.gain_storage: auto`` logs ``P`` and ``L`` in full up to this ``N*m``
@@ -404,7 +404,7 @@ def build(params: PoilcParams, setup: Setup) -> Poilc:
                     + ("" if lp.delays is None else f" ({n} = d*m + (d-1)*l, the delay vector's length)"),
                 )
         else:
-            check_range("poilc.lifting.centers_low", lp.centers_low, "poilc.lifting.centers_high", lp.centers_high)
+            refuse_bad_range("poilc.lifting.centers_low", lp.centers_low, "poilc.lifting.centers_high", lp.centers_high)
             centers = setup.rng("poilc.centers").uniform(lp.centers_low, lp.centers_high, size=(lp.n_centers, n))
     else:
         centers = np.zeros((0, n))

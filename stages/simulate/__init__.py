@@ -57,7 +57,7 @@ def simulate(
     n, l, m = plant.n, plant.l, plant.m
     u = np.asarray(u, dtype=float)
     N = u.shape[0]
-    _check_shapes(u, x0, r, w, d, (N, n, l, m))
+    _refuse_wrong_shapes(u, x0, r, w, d, (N, n, l, m))
 
     x = np.empty((N + 1, n))
     y = np.empty((N, m))
@@ -108,7 +108,7 @@ def simulate(
     )
 
 
-def _check_shapes(
+def _refuse_wrong_shapes(
     u: FloatArray,
     x0: FloatArray,
     r: FloatArray,

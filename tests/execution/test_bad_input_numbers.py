@@ -348,10 +348,12 @@ def test_the_memory_limit_is_the_machines_physical_memory(monkeypatch):
     config, _ = load_config(None, ["N=100000"])
     monkeypatch.setattr(cores, "physical_memory", lambda: 64 << 30)
     with pytest.raises(ConfigError, match=r"^N = 100000: the run would need at least 596 GiB of memory \(poilc: "):
-        cores.check_memory(config, 2, 1, 1)
-    cores.check_memory(load_config(None, [])[0], 2, 1, 1)  # the case study fits in far less
+        cores.refuse_beyond_memory(config, 2, 1, 1)
+    cores.refuse_beyond_memory(load_config(None, [])[0], 2, 1, 1)  # the case study fits in far less
     monkeypatch.setattr(cores, "physical_memory", lambda: 1 << 30)
-    cores.check_memory(load_config(None, ["N=2000", "trials=10"])[0], 2, 1, 1)  # README's long trials: about 0.5 GiB
+    cores.refuse_beyond_memory(
+        load_config(None, ["N=2000", "trials=10"])[0], 2, 1, 1
+    )  # README's long trials: about 0.5 GiB
 
 
 @pytest.mark.slow

@@ -50,7 +50,7 @@ def reference(tmp_path_factory):
     return out
 
 
-# check_plant calls step once; then N = 10 steps per trial, 4 trials per design, designs in order
+# refuse_misdeclared_plant calls step once; then N = 10 steps per trial, 4 trials per design, designs in order
 # poilc, ptype, ddoilc, ddpilc.  (kill steps, complete trials of each design left on disk)
 KILLS = {
     "mid-trial": ([1 + 2 * 10 + 5], {"poilc": 2}),
