@@ -11,7 +11,9 @@ each holds):
 - ``outputs`` (figures, timeline, viewer) and ``audit`` (replay, check), beside
   each other, neither importing the other;
 - ``execution``: the trial loop, resume, post-run work, helpers, sweeps;
-- ``cli`` (and ``__main__``, and ``campaign``, the Python API of a campaign) on top.
+- ``cli`` on top: the package ``pipeline.cli`` (one module per command, and
+  ``options``, what several share), ``__main__``, and ``campaign``, the Python
+  API of a campaign.
 
 A module may import its own layer or one below it, never one above, and the
 module graph has no circle.
@@ -64,7 +66,7 @@ def imports(path: Path, known: set[str]) -> set[str]:
 def layer(module: str) -> str:
     if module in BASE:
         return "base"
-    if module in ("pipeline.cli", "pipeline.__main__", "pipeline.campaign"):
+    if module in ("pipeline.__main__", "pipeline.campaign"):
         return "cli"
     parts = module.split(".")
     if len(parts) >= 2 and parts[1] in RANKS:
@@ -134,6 +136,12 @@ def test_every_pipeline_module_is_in_a_layer():
         layer(m)
 
 
+def test_the_command_line_package_is_the_top_layer():
+    commands = [m for m in modules("pipeline") if m == "pipeline.cli" or m.startswith("pipeline.cli.")]
+    assert {"pipeline.cli", "pipeline.cli.options", "pipeline.cli.run"} <= set(commands)
+    assert {m: layer(m) for m in commands} == dict.fromkeys(commands, "cli")
+
+
 def test_no_import_runs_up_a_layer_or_across_siblings():
     assert upward_imports(graph()) == []
 
@@ -156,6 +164,10 @@ def test_the_module_graph_has_no_circle():
         (
             ("pipeline.analysis.tables", "pipeline.execution.trials"),
             "pipeline.analysis.tables (analysis) imports pipeline.execution.trials (execution)",
+        ),
+        (
+            ("pipeline.execution.recording", "pipeline.cli.options"),
+            "pipeline.execution.recording (execution) imports pipeline.cli.options (cli)",
         ),
         (
             ("stages.laws.poilc", "pipeline.config"),
