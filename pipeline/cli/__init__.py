@@ -34,8 +34,7 @@ from pipeline import __version__
 from pipeline.cli import analyse, check, figures, record, replay, run, stage, sweep, view
 from pipeline.cli.options import EPILOG
 from pipeline.cores import single_threaded_blas_by_default
-from pipeline.errors import PipelineError, PipelineWarning
-from stages.errors import StageError
+from pipeline.errors import PipelineWarning, PoilcError
 
 #: the commands, in the order of ``--help``
 COMMAND_MODULES = (run, record, sweep, analyse, figures, view, stage, check, replay)
@@ -103,9 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with reporting():
             return COMMANDS[args.command](args)
-    except (PipelineError, StageError) as exc:
+    except PoilcError as exc:  # the package's own errors (pipeline.errors draws the tree): one line
         print(f"error: {exc}", file=sys.stderr)
-        return getattr(exc, "exit_code", 1)
+        return exc.exit_code
     except BrokenPipeError:  # the reader of our output went away (e.g. `| head`): not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

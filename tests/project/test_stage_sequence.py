@@ -60,3 +60,17 @@ def test_the_scan_sees_a_call_and_a_read(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f(design, h):\n    k = design.memory\n    return design.identify(h[-k:], None)\n")
     assert uses(f) == ([3], [2])
+
+
+def test_the_command_lines_stage_names_are_the_sequences():
+    # the stage command's choices are spelt out so that building the parser imports no stage; read
+    # stages.laws.base.STAGES from its source (importing it would put this file in the mutmut selection)
+    from pipeline.cli.options import STAGE_NAMES
+
+    tree = ast.parse((ROOT / "stages/laws/base.py").read_text())
+    (stages,) = [
+        ast.literal_eval(n.value)
+        for n in tree.body
+        if isinstance(n, ast.Assign) and [ast.unparse(t) for t in n.targets] == ["STAGES"]
+    ]
+    assert STAGE_NAMES == stages == ("identify", "design", "update")
