@@ -127,7 +127,7 @@ class NotRegularFile(UserError, OSError):
     """The path is not a regular file; ``kind`` says what it is (``a directory``, ``a FIFO``, ...).
 
     An ``OSError`` too, with ``filename`` and ``strerror`` as the command line prints them: the
-    readers of a run's files (:mod:`pipeline.store.regular`) raise it before opening a FIFO or a
+    readers of a run's files (:mod:`pipeline.store.regular_files`) raise it before opening a FIFO or a
     device, and their callers mostly turn it into the error of what they read."""
 
     def __init__(self, path: Path, kind: str):

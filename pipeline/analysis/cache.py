@@ -136,7 +136,7 @@ def load(run_dir: Path, design: str, horizon: int, context: str = "") -> DesignS
     """The design's cache, or None when there is none usable: missing, not a regular file, not
     readable as this package's cache, or of another code version, design, horizon or context (the
     run's ``update.*``)."""
-    from pipeline.store.regular import NotRegularFile, read_regular
+    from pipeline.store.regular_files import NotRegularFile, read_regular
 
     path = cache_path(run_dir, design)
     try:

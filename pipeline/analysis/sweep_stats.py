@@ -251,7 +251,7 @@ def load_sweep_tables(sweep_dir: Path) -> SweepTables:
 
     from pipeline.analysis.tables import read_table
     from pipeline.errors import TableError
-    from pipeline.store.regular import regular_kind
+    from pipeline.store.regular_files import regular_kind
     from pipeline.store.sweeps import SWEEP_FILE, read_sweep
 
     read_sweep(sweep_dir)  # the record is valid (one line naming the file and the run otherwise)

@@ -607,7 +607,7 @@ def load_tables(run_dir: Path) -> Tables:
     table can be rebuilt from the logs, so a wrong one is replaced, never used.  A directory in
     a table's place is not replaced: :class:`RunDirError` names it."""
 
-    from pipeline.store.regular import regular_kind
+    from pipeline.store.regular_files import regular_kind
 
     paths = {name: table_path(run_dir, name) for name in TABLES}
     for name, path in paths.items():
@@ -652,7 +652,7 @@ def read_table(path: Path):
 
     import polars as pl
 
-    from pipeline.store.regular import NotRegularFile, read_regular
+    from pipeline.store.regular_files import NotRegularFile, read_regular
 
     try:
         data = read_regular(path)

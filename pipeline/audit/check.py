@@ -388,7 +388,7 @@ def _derived_findings(run_dir: Path, logs_mtime: int) -> list[Finding]:
     files, ``run.rrd`` a regular file rerun reads.  Nothing that is not a regular file is opened."""
     from pipeline.analysis.tables import read_table, table_problem
     from pipeline.errors import TableError
-    from pipeline.store.regular import regular_kind
+    from pipeline.store.regular_files import regular_kind
 
     out = []
     try:
@@ -456,7 +456,7 @@ def _derived_findings(run_dir: Path, logs_mtime: int) -> list[Finding]:
 
 def _figures_findings(directory: Path) -> list[Finding]:
     """The PNG files in ``directory`` (a run's or a sweep's ``figures``): each a regular file, a whole PNG."""
-    from pipeline.store.regular import regular_kind
+    from pipeline.store.regular_files import regular_kind
 
     kind = regular_kind(directory)
     if kind == "missing":
@@ -479,7 +479,7 @@ def _figures_findings(directory: Path) -> list[Finding]:
 def _png_problem(path: Path) -> str | None:
     """Why ``path`` is not a whole PNG file (nothing but a regular file is opened), or None."""
     from pipeline.errors import NotRegularFile
-    from pipeline.store.regular import read_regular_ends
+    from pipeline.store.regular_files import read_regular_ends
 
     try:
         head, tail = read_regular_ends(path, len(PNG_SIGNATURE), len(PNG_END))
@@ -574,7 +574,7 @@ def _sweep_derived_findings(sweep_dir: Path) -> list[Finding]:
     from pipeline.analysis.sweep_stats import SWEEP_TABLES, sweep_schemas, sweep_table_path, sweep_table_problem
     from pipeline.analysis.tables import read_table
     from pipeline.errors import TableError
-    from pipeline.store.regular import regular_kind
+    from pipeline.store.regular_files import regular_kind
 
     out = []
     schemas = sweep_schemas()

@@ -36,7 +36,7 @@ import numpy as np
 
 from pipeline.errors import MeasurementError
 from pipeline.store.measurements import Measurement, TrialShape
-from pipeline.store.regular import kind
+from pipeline.store.regular_files import kind
 from stages.errors import AlignmentError
 from stages.measure.align import INT64_MAX, Signal, align, seconds, seconds_to_ns
 

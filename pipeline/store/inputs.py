@@ -108,7 +108,7 @@ def write_campaign_input(run_dir: Path, design: str, trial: int, u) -> tuple[str
 def campaign_input_digests(run_dir: Path, design: str, trial: int) -> tuple[str | None, str | None]:
     """The SHA-256 of trial ``trial``'s input files as they are on disk (None for one that is missing,
     not a regular file or unreadable)."""
-    from pipeline.store.regular import read_regular
+    from pipeline.store.regular_files import read_regular
 
     path = campaign_input(run_dir, design, trial)
     out: list[str | None] = []

@@ -362,7 +362,7 @@ def read_manifest(run_dir: Path) -> Manifest:
     run directory or no manifest, or that it is of another format version."""
     path = Path(run_dir) / MANIFEST
     from pipeline.errors import NotRegularFile
-    from pipeline.store.regular import read_regular
+    from pipeline.store.regular_files import read_regular
 
     if not Path(run_dir).is_dir():
         raise ManifestError(f"{run_dir}: run directory not found")

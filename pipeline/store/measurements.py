@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import MeasurementError, NotRegularFile
-from pipeline.store.regular import read_regular
+from pipeline.store.regular_files import read_regular
 
 #: the file formats ``record`` reads
 FORMATS = ("csv", "ros2-mcap")

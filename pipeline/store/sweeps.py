@@ -136,7 +136,7 @@ def read_sweep(out: Path) -> dict[str, Any]:
     is missing, not a regular file, unreadable, or not a record the sweep writes: every run named
     as the sweep names them (:func:`_run_name_problem`), every entry an object of the right fields."""
     from pipeline.errors import NotRegularFile
-    from pipeline.store.regular import read_regular
+    from pipeline.store.regular_files import read_regular
 
     path = Path(out) / SWEEP_FILE
     try:
