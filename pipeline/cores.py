@@ -11,7 +11,7 @@ Linux only, elsewhere the jobs run in this process); those jobs compute with
 numpy only (a forked child must not call into polars, whose thread pool the fork
 may leave locked).  With one core, one job, or ``POILC_WORKERS=1`` the jobs run
 one after the other in this process.  The run's helper processes are
-:mod:`pipeline.execution.helpers`.  :func:`refuse_beyond_memory` refuses a configuration whose
+:mod:`pipeline.execution.helper_processes`.  :func:`refuse_beyond_memory` refuses a configuration whose
 designs would need more than the machine's physical memory (:func:`footprint`).
 """
 

@@ -4,7 +4,7 @@
 writes the analysis tables (:mod:`pipeline.analysis.tables`), the figures
 (:mod:`pipeline.outputs.figures`) and ``run.rrd`` (:mod:`pipeline.outputs.timeline`), each from the
 logs as the separate commands would.  On two or more cores it forks two helper
-processes before the first trial (:class:`pipeline.execution.helpers.Helper`): while the
+processes before the first trial (:class:`pipeline.execution.helper_processes.Helper`): while the
 trials run here, one imports matplotlib and the other rerun and matplotlib, and
 each design's analysis starts in one of them as soon as its log is complete;
 then one draws fig7 while the other writes the timeline and draws the other
@@ -117,7 +117,7 @@ def _instead(exc: Exception, what: str) -> None:
 
 def _derive_here(run_dir: Path, tables, figures: bool, view: bool) -> tuple[list[Path] | None, Path | None]:
     """The figures, drawn here, and the timeline, written in a second (spawned) process meanwhile."""
-    from pipeline.execution.helpers import background
+    from pipeline.execution.helper_processes import background
 
     wait_view = background(write_view_of, run_dir) if view else None
     try:
@@ -149,9 +149,9 @@ class _Helpers:
         """Fork the helpers, or None where they would not help or could not be forked safely: one
         core, ``POILC_WORKERS=1``, long trials (whose analysis uses every core for one design at a
         time), or a process that already has threads or imported polars or rerun (say, a
-        notebook: :func:`pipeline.execution.helpers.fork_is_safe`)."""
+        notebook: :func:`pipeline.execution.helper_processes.fork_is_safe`)."""
         from pipeline.cores import BLAS_THREADS_FROM, workers
-        from pipeline.execution.helpers import Helper, fork_is_safe
+        from pipeline.execution.helper_processes import Helper, fork_is_safe
 
         if workers(2) < 2 or config.N >= BLAS_THREADS_FROM or not fork_is_safe():
             return None

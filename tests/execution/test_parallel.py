@@ -11,7 +11,7 @@ import pytest
 from pipeline import cores
 from pipeline.analysis.tables import analyse
 from pipeline.errors import PipelineWarning
-from pipeline.execution import helpers as hp
+from pipeline.execution import helper_processes as hp
 from tests.helpers import ROOT, cli_env
 
 
@@ -64,7 +64,7 @@ def test_blas_threads_policy(monkeypatch):
     assert cores.blas_threads(cores.BLAS_THREADS_FROM) == cores.cores()
 
 
-# ----------------------------------------------------------------------------- helpers (pipeline.execution.helpers, postrun)
+# ----------------------------------------------------------------------------- helpers (pipeline.execution.helper_processes, postrun)
 
 
 class Unpicklable(Exception):
@@ -222,7 +222,7 @@ def test_fork_is_safe_only_before_polars_or_threads():
     import sys
 
     code = (
-        "import threading\nfrom pipeline.execution.helpers import fork_is_safe\nprint(fork_is_safe())\n"
+        "import threading\nfrom pipeline.execution.helper_processes import fork_is_safe\nprint(fork_is_safe())\n"
         "e = threading.Event(); t = threading.Thread(target=e.wait); t.start()\n"
         "print(fork_is_safe()); e.set(); t.join()\n"
         "print(fork_is_safe())\nimport polars\nprint(fork_is_safe())\n"
@@ -485,7 +485,7 @@ def test_ctrl_c_reaches_the_command_not_its_background_process(tmp_path):
     out = tmp_path / "written"
     code = (
         "import os, signal, sys, time\n"
-        "from pipeline.execution.helpers import background\n"
+        "from pipeline.execution.helper_processes import background\n"
         "from tests.support.slow_job import write_later\n"
         f"wait = background(write_later, {str(out)!r}, 1.5)\n"
         "time.sleep(0.8)\n"

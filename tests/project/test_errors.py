@@ -31,7 +31,7 @@ def error_classes() -> dict[str, type[BaseException]]:
 
 #: ``path: Class`` -> why it is an exception class outside the two homes
 NOT_ERRORS = {
-    "pipeline/execution/helpers.py: RemoteTraceback": "never raised: the __cause__ that carries a helper's traceback",
+    "pipeline/execution/helper_processes.py: RemoteTraceback": "never raised: the __cause__ that carries a helper's traceback",
 }
 
 
