@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike
 
 from stages._types import FloatArray
 from stages.errors import ParameterError, PlantError
-from stages.registry import import_attribute
+from stages.user_code import import_attribute
 
 
 def plant_error(exc: Exception, trial: int, sample: int, call: str) -> PlantError:

@@ -14,7 +14,7 @@ import numpy as np
 
 from stages._types import FloatArray
 from stages.errors import ParameterError
-from stages.registry import import_attribute
+from stages.user_code import import_attribute
 
 
 def case_study(N: int, m: int = 1) -> FloatArray:
