@@ -27,7 +27,7 @@ PHASES = r"""
 import json, sys, time
 from pathlib import Path
 t0 = time.perf_counter()
-from pipeline.cores import single_threaded_blas_by_default
+from pipeline.resources import single_threaded_blas_by_default
 single_threaded_blas_by_default()
 from pipeline.config import load_config
 from pipeline.execution.trials import run

@@ -28,11 +28,11 @@ def _blas_variables_as_they_were():
     """Put back the BLAS thread variables after each test: a Dask ``LocalCluster`` started in this
     process (the sweep tests) sets ``OPENBLAS_NUM_THREADS=1`` here for good, which would read as a
     setting of the user's and turn the BLAS policy off for every later test
-    (:func:`pipeline.cores.blas_policy_applies`), whose in-process results would then differ from the
+    (:func:`pipeline.resources.blas_policy_applies`), whose in-process results would then differ from the
     commands' in their last bits."""
     import os
 
-    from pipeline.cores import BLAS_AUTO_ENV, BLAS_THREAD_VARIABLES
+    from pipeline.resources import BLAS_AUTO_ENV, BLAS_THREAD_VARIABLES
 
     names = (*BLAS_THREAD_VARIABLES, BLAS_AUTO_ENV)
     saved = {name: os.environ.get(name) for name in names}

@@ -473,7 +473,7 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
     has no other trial, ``changed`` false), extended by the new trials, or (no cache, or a trial
     differs) computed afresh."""
     from pipeline.analysis import cache
-    from pipeline.cores import blas_limits
+    from pipeline.resources import blas_limits
     from pipeline.store.rundir import restore_gains
 
     horizon = horizon_of(manifest)
@@ -502,7 +502,7 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
 
 def _size(records: Sequence[TrialRecord | None]) -> int:
     """The lifted size ``N * max(l, m)`` of the trials (0 with none decoded)."""
-    from pipeline.cores import trial_lifted_size
+    from pipeline.resources import trial_lifted_size
 
     first = next((rec.trial for rec in records if rec is not None), None)
     return 0 if first is None else trial_lifted_size(first)
@@ -540,11 +540,11 @@ def assemble(results) -> Tables:
 
 def analyse(run_dir: Path, workers: int | None = None) -> Tables:
     """Build the tables of the run at ``run_dir`` from its logs (one worker process per design, see
-    :mod:`pipeline.cores`; ``workers=1``: all in this process), through each design's analysis
+    :mod:`pipeline.resources`; ``workers=1``: all in this process), through each design's analysis
     cache (written too)."""
     from pipeline.analysis import cache
     from pipeline.analysis.cache import code_version
-    from pipeline.cores import BLAS_THREADS_FROM, map_ordered
+    from pipeline.resources import BLAS_THREADS_FROM, map_ordered
 
     manifest = read_manifest(run_dir)
     names = finished_designs(run_dir, manifest)

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cores import blas_limits, trial_lifted_size
 from pipeline.errors import ReplayError
+from pipeline.resources import blas_limits, trial_lifted_size
 from pipeline.store.log import DesignLog
 from pipeline.store.manifest import MANIFEST, Manifest, read_manifest
 from pipeline.store.rundir import finished_designs, read_design, rebuild_design, restore_gains, restored_gain

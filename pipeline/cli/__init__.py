@@ -33,8 +33,8 @@ from collections.abc import Callable, Iterator
 from pipeline import __version__
 from pipeline.cli import analyse, check, figures, record, replay, run, stage, sweep, view
 from pipeline.cli.options import EPILOG
-from pipeline.cores import single_threaded_blas_by_default
 from pipeline.errors import PipelineWarning, PoilcError
+from pipeline.resources import single_threaded_blas_by_default
 
 #: the commands, in the order of ``--help``
 COMMAND_MODULES = (run, record, sweep, analyse, figures, view, stage, check, replay)

@@ -72,8 +72,8 @@ def run(args: argparse.Namespace) -> int:
 
         raise ConfigError(f"--workers {workers}: at least one worker is needed")
     if workers is not None and args.scheduler is None:
-        from pipeline.cores import cores
         from pipeline.errors import ConfigError
+        from pipeline.resources import cores
 
         if workers > cores():
             raise ConfigError(

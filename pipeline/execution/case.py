@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 
 from pipeline import config as cfg
-from pipeline.cores import refuse_beyond_memory
 from pipeline.errors import ConfigError
+from pipeline.resources import refuse_beyond_memory
 from pipeline.seeds import Streams
 from stages.errors import ParameterError, PlantError
 from stages.laws import DESIGNS, Design, Setup

@@ -4,8 +4,8 @@ A :class:`Helper` is a process forked before any thread-pooled library is
 imported, which then runs the jobs sent to it one after the other (``run`` keeps
 two, :mod:`pipeline.execution.postrun`); :func:`fork_is_safe` says when forking one
 is safe.  :func:`background` runs one job in a freshly spawned process instead.
-The pools of independent jobs (:func:`pipeline.cores.map_ordered`) and the BLAS
-thread policy live in :mod:`pipeline.cores`.
+The pools of independent jobs (:func:`pipeline.resources.map_ordered`) and the BLAS
+thread policy live in :mod:`pipeline.resources`.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-from pipeline.cores import exit_with_parent, workers
 from pipeline.errors import HelperDied
+from pipeline.resources import exit_with_parent, workers
 
 
 def background(fn: Callable[..., Any], *args) -> Callable[[], Any]:
@@ -54,7 +54,7 @@ def _background_start(parent: int) -> None:
     """A :func:`background` process's initializer: Ctrl-C (SIGINT, sent to the whole process group)
     is for the command, which then waits for this job to finish its file (it printed a traceback of
     its own, and the command a ``BrokenProcessPool`` instead of "interrupted", before); it still ends
-    as soon as the command is gone (:func:`pipeline.cores.exit_with_parent`)."""
+    as soon as the command is gone (:func:`pipeline.resources.exit_with_parent`)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)

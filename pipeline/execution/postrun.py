@@ -150,8 +150,8 @@ class _Helpers:
         core, ``POILC_WORKERS=1``, long trials (whose analysis uses every core for one design at a
         time), or a process that already has threads or imported polars or rerun (say, a
         notebook: :func:`pipeline.execution.helper_processes.fork_is_safe`)."""
-        from pipeline.cores import BLAS_THREADS_FROM, workers
         from pipeline.execution.helper_processes import Helper, fork_is_safe
+        from pipeline.resources import BLAS_THREADS_FROM, workers
 
         if workers(2) < 2 or config.N >= BLAS_THREADS_FROM or not fork_is_safe():
             return None

@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import EXTERNAL, CommonParams
-from pipeline.cores import blas_limits, trial_lifted_size
 from pipeline.errors import (
     CampaignComplete,
     ConfigError,
@@ -49,6 +48,7 @@ from pipeline.errors import (
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import refuse_other_blas_threads
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
+from pipeline.resources import blas_limits, trial_lifted_size
 from pipeline.store.bags import refuse_bad_bag_settings
 from pipeline.store.inputs import (
     campaign_input,

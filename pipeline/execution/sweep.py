@@ -47,8 +47,8 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.config import EXTERNAL
-from pipeline.cores import blas_policy_applies
 from pipeline.errors import ConfigError, PipelineError, RunDirError, UserError
+from pipeline.resources import blas_policy_applies
 from pipeline.store.sweeps import (
     SWEEP_FILE,
     SWEEP_FORMAT,
@@ -204,13 +204,13 @@ def plan_sweep(
 def run_one(params: dict[str, Any], source: str, blas_policy: bool = False) -> dict[str, Any]:
     """One run of the sweep (a Dask task): run it (resume it when interrupted) and write its tables.
     ``blas_policy``: the command that submitted it computes with the BLAS thread policy
-    (:func:`pipeline.cores.blas_policy_applies`), so this run does too, whatever its worker's
+    (:func:`pipeline.resources.blas_policy_applies`), so this run does too, whatever its worker's
     environment (a remote worker's nanny sets ``OPENBLAS_NUM_THREADS=1``, and no variable of the
     command's reaches it).
 
     Never raises: the outcome is ``{"status": "complete" | "failed", "error", "seconds", ...}``.
     """
-    from pipeline.cores import BLAS_AUTO_ENV, WORKERS_ENV
+    from pipeline.resources import BLAS_AUTO_ENV, WORKERS_ENV
 
     os.environ[WORKERS_ENV] = "1"  # a Dask worker is a daemon process: no process pools inside it
     if blas_policy:
@@ -333,7 +333,7 @@ def _client(scheduler: str | None, workers: int | None):
             raise UserError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
     import dask
 
-    from pipeline.cores import cores
+    from pipeline.resources import cores
 
     # One task per worker at a time (a run is long; Dask's default queues 1.1 per thread), and the
     # dashboard on a free port, so that two sweeps side by side do not collide.  The workers are
@@ -401,7 +401,7 @@ class _Connection:
     """The Dask client, made on first use (:func:`_client`), and its local cluster if it made one."""
 
     def __init__(self, scheduler: str | None, workers: int | None):
-        from pipeline.cores import BLAS_THREAD_VARIABLES
+        from pipeline.resources import BLAS_THREAD_VARIABLES
 
         self.scheduler, self.workers = scheduler, workers
         self._client = self._cluster = None

@@ -34,10 +34,10 @@ from typing import cast
 import numpy as np
 
 from pipeline.config import EXTERNAL
-from pipeline.cores import blas_limits, lifted_size
 from pipeline.errors import ConfigError, PipelineWarning, RunDirError
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import plan_resume
+from pipeline.resources import blas_limits, lifted_size
 from pipeline.store.inputs import input_files
 from pipeline.store.log import UNCERTAINTY_TOPIC, LogWriter, TrialRecord, log_path
 from pipeline.store.manifest import (

@@ -77,7 +77,7 @@ def blas_fingerprint() -> dict[str, Any]:
         info["error"] = repr(exc)
     info["env"] = {k: os.environ[k] for k in BLAS_ENV if k in os.environ}
     info["cpu_count"] = os.cpu_count()
-    from pipeline.cores import BLAS_THREADS_FROM, blas_policy_applies, cores
+    from pipeline.resources import BLAS_THREADS_FROM, blas_policy_applies, cores
 
     info["threads"] = (
         f"1, or {cores()} for lifted sizes from {BLAS_THREADS_FROM}"

@@ -24,8 +24,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from pipeline.config import config_from_params, load_array
-from pipeline.cores import blas_limits, refuse_beyond_memory, trial_lifted_size
 from pipeline.errors import ConfigError, LogError, ManifestError, ReplayError, RunDirError
+from pipeline.resources import blas_limits, refuse_beyond_memory, trial_lifted_size
 from pipeline.seeds import Streams
 from pipeline.store.inputs import INPUTS_DIR, input_problems, is_input_file
 from pipeline.store.log import DesignLog, read_log

@@ -242,7 +242,7 @@ def test_an_analysis_imports_no_scipy(small_run, tmp_path):
     """Reading the logs and analysing the case study import no scipy (a third of a warm ``analyse``):
     every certificate and norm of the case study is numpy's.  As the command line does it (its BLAS
     policy set before numpy is imported); a program of the user's that set no BLAS variable loads
-    scipy to give its BLAS the policy's thread count too (``pipeline.cores.blas_limits``)."""
+    scipy to give its BLAS the policy's thread count too (``pipeline.resources.blas_limits``)."""
     import shutil
     import subprocess
     import sys
@@ -252,7 +252,7 @@ def test_an_analysis_imports_no_scipy(small_run, tmp_path):
     for cache in run_dir.glob("*.cache.npz"):
         cache.unlink()
     code = (
-        "import sys; from pipeline.cores import single_threaded_blas_by_default; single_threaded_blas_by_default(); "
+        "import sys; from pipeline.resources import single_threaded_blas_by_default; single_threaded_blas_by_default(); "
         "from pipeline.analysis.tables import analyse; analyse(sys.argv[1], workers=1); "
         "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))"
     )

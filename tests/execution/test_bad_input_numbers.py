@@ -341,7 +341,7 @@ def test_start_up_extremes_are_refused_in_one_line(args, key, tmp_path, capsys):
 
 
 def test_the_memory_limit_is_the_machines_physical_memory(monkeypatch):
-    from pipeline import cores
+    from pipeline import resources as cores
     from pipeline.errors import ConfigError
 
     assert cores.physical_memory() == os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import cores
+from pipeline import resources as cores
 from pipeline.analysis.tables import analyse
 from pipeline.errors import PipelineWarning
 from pipeline.execution import helper_processes as hp
@@ -304,7 +304,7 @@ def test_scipy_first_imported_inside_the_limits_runs_on_every_core_too():
     code = (
         "import json\n"
         "import numpy\n"
-        "from pipeline import cores\n"
+        "from pipeline import resources as cores\n"
         "from threadpoolctl import threadpool_info\n"
         "with cores.blas_limits(cores.BLAS_THREADS_FROM):\n"
         "    import scipy.linalg\n"

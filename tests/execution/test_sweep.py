@@ -421,7 +421,7 @@ def test_statistics_treat_nan_as_missing_as_numpy_nanfunctions_do():
 
 @pytest.mark.slow
 @pytest.mark.skipif(
-    __import__("pipeline.cores").cores.cores() < 2, reason="one core: every BLAS runs on one thread anyway"
+    __import__("pipeline.resources").resources.cores() < 2, reason="one core: every BLAS runs on one thread anyway"
 )
 def test_a_large_sweep_on_a_cluster_computes_as_run_and_replays(tmp_path):
     """A cluster's worker has its own environment (a Dask nanny sets ``OPENBLAS_NUM_THREADS=1``, and no
@@ -436,7 +436,7 @@ def test_a_large_sweep_on_a_cluster_computes_as_run_and_replays(tmp_path):
 
     from dask.distributed import LocalCluster
 
-    from pipeline.cores import BLAS_THREAD_VARIABLES
+    from pipeline.resources import BLAS_THREAD_VARIABLES
 
     env = cli_env(unset=BLAS_THREAD_VARIABLES)
     command = [sys.executable, "-m", "pipeline"]
@@ -479,10 +479,10 @@ def test_a_large_sweep_on_a_cluster_computes_as_run_and_replays(tmp_path):
 def test_a_local_sweep_leaves_the_environment_as_it_was(tmp_path, monkeypatch):
     """Dask's nannies set ``OPENBLAS_NUM_THREADS=1`` (and ``OMP_``, ``MKL_``) in the process that starts a
     local cluster, for good; the sweep puts them back, so that a program of the user's that called it
-    still computes with the BLAS policy afterwards (:func:`pipeline.cores.blas_policy_applies`)."""
+    still computes with the BLAS policy afterwards (:func:`pipeline.resources.blas_policy_applies`)."""
     import os
 
-    from pipeline.cores import BLAS_AUTO_ENV, BLAS_THREAD_VARIABLES, blas_policy_applies
+    from pipeline.resources import BLAS_AUTO_ENV, BLAS_THREAD_VARIABLES, blas_policy_applies
 
     for variable in (*BLAS_THREAD_VARIABLES, BLAS_AUTO_ENV):
         monkeypatch.delenv(variable, raising=False)

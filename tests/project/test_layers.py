@@ -30,7 +30,7 @@ from tests.helpers import ROOT
 
 #: layer -> rank; equal ranks of different layers may not import each other
 RANKS = {"base": 0, "store": 1, "analysis": 2, "outputs": 3, "audit": 3, "execution": 4, "cli": 5}
-BASE = {"pipeline", "pipeline.errors", "pipeline.seeds", "pipeline.config", "pipeline.cores"}
+BASE = {"pipeline", "pipeline.errors", "pipeline.seeds", "pipeline.config", "pipeline.resources"}
 
 
 def module_name(path: Path) -> str:
