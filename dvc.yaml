@@ -63,6 +63,7 @@ stages:
       - pipeline/outputs/figures.py
       - pipeline/outputs/palette.py
       - pipeline/store/rundir.py
+      - pipeline/store/reading.py
     outs:
       - ${out}/figures
   view:
@@ -78,6 +79,8 @@ stages:
       - pipeline/outputs/blueprint.py
       - pipeline/outputs/palette.py
       - pipeline/store/rundir.py
+      - pipeline/store/reading.py
+      - pipeline/analysis/restore.py
     outs:
       - ${out}/run.rrd
   sweep:

@@ -25,6 +25,7 @@ import numpy as np
 
 from pipeline.analysis import bounds, spans
 from pipeline.analysis import tables as analysis
+from pipeline.analysis.restore import read_restored_run
 
 
 def all_norms(M: np.ndarray) -> np.ndarray:
@@ -56,7 +57,7 @@ def main() -> None:
     ap.add_argument("--windows", default="5,10,20", help="window lengths W, comma-separated")
     args = ap.parse_args()
     windows = [int(w) for w in args.windows.split(",")]
-    manifest, logs = analysis.read_run(args.run_dir)
+    manifest, logs = read_restored_run(args.run_dir)
     print(
         "| design | condition | exact: lambda | C | seconds (pruned exact) | "
         + " | ".join(f"W = {w}: lambda, C" for w in windows)

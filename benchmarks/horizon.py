@@ -24,7 +24,7 @@ from pathlib import Path
 from pipeline.analysis import bounds as bc
 from pipeline.analysis import spans as sp
 from pipeline.analysis import tables as analysis
-from pipeline.store.rundir import read_run
+from pipeline.analysis.restore import read_restored_run
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -64,7 +64,7 @@ def main() -> None:
 
 
 def report(run_dir: Path, horizons: list[int]) -> None:
-    _, logs = read_run(run_dir, restore=True)
+    _, logs = read_restored_run(run_dir)
     print("| design | condition | exact: lambda, C | " + " | ".join(f"H = {h}: lambda, C" for h in horizons) + " |")
     print("|---|---|---|" + "---|" * len(horizons))
     changed: dict[str, list[str]] = {}

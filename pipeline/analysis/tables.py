@@ -50,15 +50,8 @@ from pipeline.errors import PipelineWarning, RunDirError, TableError
 from pipeline.store.atomic import atomic_path
 from pipeline.store.log import DesignLog, TrialRecord
 from pipeline.store.manifest import Manifest, read_manifest
-from pipeline.store.rundir import (
-    SOURCES_KEY,
-    TABLES,
-    finished_designs,
-    read_design,
-    sources_digest,
-    table_path,
-    tables_current,
-)
+from pipeline.store.reading import SOURCES_KEY, finished_designs, read_design, sources_digest, tables_current
+from pipeline.store.rundir import TABLES, table_path
 from stages.artifacts import field_kinds
 from stages.laws import DESIGNS
 from stages.measure import is_measured
@@ -473,8 +466,8 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
     has no other trial, ``changed`` false), extended by the new trials, or (no cache, or a trial
     differs) computed afresh."""
     from pipeline.analysis import cache
+    from pipeline.analysis.restore import restore_gains
     from pipeline.resources import blas_limits
-    from pipeline.store.rundir import restore_gains
 
     horizon = horizon_of(manifest)
     config = manifest.config()
@@ -483,7 +476,7 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
     state = cache.load(run_dir, name, horizon, context)
     K = state.trials if state is not None else 0
     start = max(0, min(K - 1, K - horizon + 1))  # what extending the cached analysis needs decoded
-    log = read_design(run_dir, name, manifest, restore=False, decode_from=start if state is not None else 0)
+    log = read_design(run_dir, name, manifest, decode_from=start if state is not None else 0)
     result = None
     if state is not None and len(log.digests) >= K and log.digests[:K] == state.digests:
         if len(log.digests) == K:
@@ -493,7 +486,7 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
             result = extended_state(state, name, log.trials, log.digests, rule)
     if result is None:
         if log.decoded_from:
-            log = read_design(run_dir, name, manifest, restore=False)
+            log = read_design(run_dir, name, manifest)
         restore_gains(manifest, {name: log})
         with blas_limits(_size(log.trials)):
             result = fresh_state(name, log.trials, horizon, log.digests, rule, context)
@@ -575,7 +568,7 @@ def metrics(run_dir: Path):
 
 
 def table_sources(path: Path) -> str | None:
-    """The sources stamp (:data:`pipeline.store.rundir.SOURCES_KEY`) a table file records, or None
+    """The sources stamp (:data:`pipeline.store.reading.SOURCES_KEY`) a table file records, or None
     (read from its parquet metadata: polars' errors for a file that is not parquet propagate)."""
     import polars as pl
 
@@ -584,7 +577,7 @@ def table_sources(path: Path) -> str | None:
 
 def write_tables(run_dir: Path, tables: Tables) -> list[Path]:
     """Write the tables as parquet, each through a temporary file and a rename, each stamped with the
-    identity of the logs they come from (:func:`pipeline.store.rundir.sources_digest`)."""
+    identity of the logs they come from (:func:`pipeline.store.reading.sources_digest`)."""
     paths = []
     stamp = {SOURCES_KEY: sources_digest(run_dir)}
     for name in TABLES:

@@ -24,16 +24,13 @@ from pathlib import Path
 from pipeline.errors import LogError, ManifestError, RunDirError
 from pipeline.store.log import OPTIONAL_TOPICS, TOPICS, DesignLog, read_log
 from pipeline.store.manifest import ENDED, MANIFEST, DesignEntry, Manifest, Status, read_manifest
+from pipeline.store.reading import SOURCES_ENTITY, SOURCES_KEY, refuse_foreign_log, sources_digest
 from pipeline.store.rundir import (
     FIGURE_FILES,
     FIGURES_DIR,
     RRD_FILE,
-    SOURCES_ENTITY,
-    SOURCES_KEY,
     TABLES,
     foreign_entries,
-    refuse_foreign_log,
-    sources_digest,
     symlinked_entries,
     table_path,
 )
@@ -129,7 +126,7 @@ def _entries_findings(run_dir: Path, manifest: Manifest) -> list[Finding]:
 
 def _sources_findings(run_dir: Path, manifest: Manifest) -> list[Finding]:
     """Each derived file (tables, figures, timeline) against the logs it claims to come from: its
-    recorded :func:`pipeline.store.rundir.sources_digest` must be the one of the logs in the directory."""
+    recorded :func:`pipeline.store.reading.sources_digest` must be the one of the logs in the directory."""
     current = sources_digest(run_dir, manifest)
     campaign = manifest.campaign
     out = []
@@ -496,7 +493,7 @@ def _whole_png(path: Path) -> bool:
 
 def compare_runs(a: Path, b: Path) -> list[Finding]:
     """Compare the decoded logs of two runs, design by design and artifact by artifact (bitwise)."""
-    from pipeline.store.rundir import read_run
+    from pipeline.store.reading import read_run
 
     found: list[Finding] = []
     ma, la = read_run(a)

@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.analysis.restore import rebuild_design, restore_gains, restored_gain
 from pipeline.errors import ReplayError
 from pipeline.resources import blas_limits, trial_lifted_size
 from pipeline.store.log import DesignLog
 from pipeline.store.manifest import MANIFEST, Manifest, read_manifest
-from pipeline.store.rundir import finished_designs, read_design, rebuild_design, restore_gains, restored_gain
+from pipeline.store.reading import finished_designs, read_design
 from stages.artifacts import Artifact, field_kinds
 from stages.errors import StageError
 from stages.laws import Design

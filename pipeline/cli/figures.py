@@ -34,13 +34,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pipeline.analysis.tables import load_tables
     from pipeline.outputs.figures import draw_figures
+    from pipeline.store.reading import sources_digest
     from pipeline.store.rundir import (
         FIGURE_FILES,
         FIGURES_DIR,
         PNG_MAGIC,
         refuse_output_inside_a_run,
         refuse_replacing_other_files,
-        sources_digest,
         writing_to,
     )
     from pipeline.store.sweeps import SWEEP_FIGURES, is_sweep

@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import PipelineWarning
-from pipeline.store.rundir import FIGURES_DIR, sources_digest
+from pipeline.store.reading import sources_digest
+from pipeline.store.rundir import FIGURES_DIR
 
 log = logging.getLogger(__name__)
 
@@ -190,7 +191,7 @@ class _Helpers:
         from pipeline.analysis.tables import assemble
         from pipeline.errors import HelperDied
         from pipeline.store.manifest import read_manifest
-        from pipeline.store.rundir import finished_designs
+        from pipeline.store.reading import finished_designs
 
         names = finished_designs(run_dir, read_manifest(run_dir))
         for name in names:
@@ -255,8 +256,8 @@ def write_view_of(run_dir: Path) -> Path:
 
 def write_view(run_dir: Path, metrics, path: Path | None = None) -> Path:
     """``run.rrd`` (or ``path``) of the run at ``run_dir`` from its logs and ``metrics``."""
+    from pipeline.analysis.restore import read_restored_run
     from pipeline.outputs.timeline import write_rrd
-    from pipeline.store.rundir import read_run
 
-    manifest, logs = read_run(run_dir, restore=True)
+    manifest, logs = read_restored_run(run_dir)
     return write_rrd(Path(run_dir), logs, metrics, path, manifest=manifest, sources=sources_digest(run_dir, manifest))

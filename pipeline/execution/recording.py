@@ -72,7 +72,8 @@ from pipeline.store.manifest import (
 )
 from pipeline.store.measured import read_measurement
 from pipeline.store.measurements import Measurement, TrialShape
-from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_foreign_log, refuse_links, run_config
+from pipeline.store.reading import refuse_foreign_log, run_config
+from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_links
 from stages.errors import StageError
 from stages.laws.base import STAGES, step
 from stages.measure import Provenance, measured_trial

@@ -11,7 +11,7 @@ from pipeline.errors import ConfigError, LogError, RunDirError
 from pipeline.store.inputs import input_files, input_problems
 from pipeline.store.log import TrialRecord, log_path, read_log
 from pipeline.store.manifest import MANIFEST, Manifest, Status, blas_threads_difference, read_manifest
-from pipeline.store.rundir import refuse_foreign_log
+from pipeline.store.reading import refuse_foreign_log
 
 
 def plan_resume(config, out: Path) -> tuple[Manifest, dict[str, list[TrialRecord]], dict[str, list[TrialRecord]]]:

@@ -36,7 +36,8 @@ import numpy as np
 
 from pipeline.analysis.report import DESIGN_ORDER, ordered_designs
 from pipeline.outputs.palette import DESIGN_COLOURS, design_colours
-from pipeline.store.rundir import FIGURE_FILES, SOURCES_KEY
+from pipeline.store.reading import SOURCES_KEY
+from pipeline.store.rundir import FIGURE_FILES
 from pipeline.store.sweeps import SWEEP_FIGURES
 
 if TYPE_CHECKING:  # pragma: no cover

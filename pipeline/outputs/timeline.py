@@ -53,7 +53,7 @@ Entity tree (``<d>`` is the design name, ``<f>`` a field name)
   null and, as any null, not logged.
 - ``run/manifest``: static ``TextDocument``, the manifest as JSON.
 - ``run/sources``: static ``TextDocument``, the SHA-256 of the logs it was made from
-  (:func:`pipeline.store.rundir.sources_digest`; ``check`` compares it).
+  (:func:`pipeline.store.reading.sources_digest`; ``check`` compares it).
 
 Arrays are logged as they are in the log (float64), so values round-trip exactly.
 
@@ -142,7 +142,8 @@ from pipeline.outputs.blueprint import blueprint
 from pipeline.outputs.palette import design_rgb
 from pipeline.store.atomic import replaceable
 from pipeline.store.manifest import Manifest
-from pipeline.store.rundir import RRD_FILE, SOURCES_ENTITY
+from pipeline.store.reading import SOURCES_ENTITY
+from pipeline.store.rundir import RRD_FILE
 from stages.artifacts import field_kinds
 from stages.measure import is_measured
 
@@ -503,7 +504,7 @@ def _record(
                 static=True,
                 strict=True,
             )
-        if sources:  # the identity of the logs it was made from (pipeline.store.rundir.sources_digest)
+        if sources:  # the identity of the logs it was made from (pipeline.store.reading.sources_digest)
             rec.log(SOURCES_ENTITY, rr.TextDocument(sources, media_type="text/plain"), static=True, strict=True)
         per_design = (
             {
@@ -737,11 +738,12 @@ def stream_view(
     For ``record --connect`` / ``view --connect``: call it after each recorded trial (under the
     run's lock, like ``write_view``); the viewer shows the run as one recording that grows.
     """
-    from pipeline.store.rundir import read_run, sources_digest
+    from pipeline.analysis.restore import read_restored_run
+    from pipeline.store.reading import sources_digest
 
     run_dir = Path(run_dir)
     url = probe_viewer(url, min(timeout, CONNECT_TIMEOUT))  # before reading the logs: fail fast
-    manifest, logs = read_run(run_dir, restore=True)
+    manifest, logs = read_restored_run(run_dir)
     return stream_rrd(
         run_dir, logs, metrics, url, manifest=manifest, sources=sources_digest(run_dir, manifest), timeout=timeout
     )

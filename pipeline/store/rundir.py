@@ -1,47 +1,32 @@
-"""A run directory: reading it (the manifest and the logs it lists, checked against each
-other), locking it while a run writes there, and clearing it for a new run.
+"""A run directory: its layout, locking it while a run writes there, who owns what is in it, and
+clearing it for a new run.
 
 A run directory holds ``manifest.json``, one ``<design>.mcap`` per design, the
 derived tables (:data:`TABLES`), ``figures/`` and ``run.rrd``; while a run writes
 there, its lock (:data:`LOCK`) and temporary files (``.<name>.<pid>.<random>.tmp``).
-Reading a POILC log whose gains were logged as digests only
-(``poilc.gain_storage: digest``) restores ``P`` and ``L`` by running the design
-stage on the logged model (:func:`restore_gains`), checked against the digests.
+Reading a run is :mod:`pipeline.store.reading`'s; restoring the gains a log holds as
+digests only, :mod:`pipeline.analysis.restore`'s.
 """
 
 from __future__ import annotations
 
-import copy
 import errno
 import fcntl
-import hashlib
 import os
 import re
 import stat
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from pipeline.config import config_from_params, load_array
-from pipeline.errors import ConfigError, LogError, ManifestError, ReplayError, RunDirError
-from pipeline.resources import blas_limits, refuse_beyond_memory, trial_lifted_size
-from pipeline.seeds import Streams
-from pipeline.store.inputs import INPUTS_DIR, input_problems, is_input_file
-from pipeline.store.log import DesignLog, read_log
+from pipeline.errors import ManifestError, RunDirError
+from pipeline.store.inputs import INPUTS_DIR, is_input_file
 from pipeline.store.manifest import (
     MANIFEST,
-    PARAMS_DIGEST,
     Manifest,
-    Status,
-    blas_threads_difference,
-    params_digest,
     read_manifest,
 )
-from stages.artifacts import Artifact
-from stages.errors import ParameterError
-from stages.laws import DESIGNS, Design, Setup
-from stages.update import update_rule, with_update_rule
 
 #: the run's lock: an exclusive ``flock`` held from the first check of the directory to the last derived file
 LOCK = ".lock"
@@ -425,209 +410,5 @@ def remove_inputs(inputs: Path) -> None:
     inputs.rmdir()
 
 
-def read_run(run_dir: Path, restore: bool = False) -> tuple[Manifest, dict[str, DesignLog]]:
-    """The manifest and the decoded log of every design it lists.
-
-    ``restore``: recompute the matrices a digest-only gain leaves out (POILC's ``P``,
-    ``L`` with ``poilc.gain_storage: digest``), checked against their digests.
-    """
-    manifest = read_manifest(run_dir)
-    logs = {name: read_design(run_dir, name, manifest, restore) for name in finished_designs(run_dir, manifest)}
-    return manifest, logs
-
-
-def finished_designs(run_dir: Path, manifest: Manifest) -> list[str]:
-    """The designs of the manifest; raises :class:`LogError` if one has not finished (an interrupted run)."""
-    for name, entry in manifest.designs.items():
-        if not entry.ended:
-            raise LogError(
-                f"{Path(run_dir) / MANIFEST}: design {name!r} did not finish (status "
-                f"{entry.status.value!r}): the run was interrupted or is still running; "
-                "`python -m pipeline run --resume` completes it"
-            )
-    return list(manifest.designs)
-
-
-def read_design(run_dir: Path, name: str, manifest: Manifest, restore: bool = False, decode_from: int = 0) -> DesignLog:
-    """The decoded, complete log of design ``name``, checked against the manifest (its trials from
-    ``decode_from`` on decoded: :func:`pipeline.store.log.read_log`)."""
-    entry = manifest.designs[name]
-    log = read_log(Path(run_dir) / entry.log, name, decode_from)
-    refuse_foreign_log(log, name, manifest)
-    if log.incomplete:
-        last = len(log.trials) - 1 if log.trials else None
-        raise LogError(
-            f"{log.path}: design {name!r}: {log.incomplete} "
-            f"({'last complete trial ' + str(last) if last is not None else 'no complete trial'}); "
-            "the run was interrupted: `python -m pipeline run --resume` completes it"
-        )
-    if restore:
-        restore_gains(manifest, {name: log})
-    return log
-
-
-def _extension_of(manifest: Manifest, trials: str | None) -> bool:
-    """Whether ``trials`` is a number of trials the run had before or during an extension (recorded
-    in its manifest's ``resumed`` entries)."""
-    numbers = {str(t) for r in manifest.resumed if r.trials for t in r.trials}
-    return trials is not None and trials in numbers
-
-
-def refuse_foreign_log(log: DesignLog, name: str, manifest: Manifest) -> None:
-    """Raise :class:`LogError` unless ``log`` is design ``name``'s log of the run the manifest describes
-    (and, when the manifest says the design ended, holds the trials it says)."""
-    params = manifest.params
-    logged_trials = log.metadata.get("trials")
-    if (
-        logged_trials is not None
-        and logged_trials != str(params.get("trials"))
-        and _extension_of(manifest, logged_trials)
-    ):
-        # a log written before the run was extended (run --resume --set trials=K2), or while it was:
-        # the same run's, with the other number of trials
-        params = {**params, "trials": int(logged_trials)}
-    expected = {
-        "design": name,
-        "seed": str(params.get("seed")),
-        "trials": str(params.get("trials")),
-        "N": str(params.get("N")),
-    }
-    wrong = [f"{k} {log.metadata.get(k)!r} (the run's: {v!r})" for k, v in expected.items() if log.metadata.get(k) != v]
-    if not wrong and log.metadata.get(PARAMS_DIGEST) != params_digest(params):
-        wrong = [
-            f"the digest of other parameters ({PARAMS_DIGEST} {str(log.metadata.get(PARAMS_DIGEST))[:12]}..., "
-            f"the run's {params_digest(params)[:12]}...)"
-        ]
-    if wrong:
-        raise LogError(f"{log.path}: not the log of design {name!r} of this run: its metadata has {', '.join(wrong)}")
-    entry = manifest.designs.get(name)
-    if entry is not None and entry.ended and not log.incomplete and len(log.trials) != entry.trials_completed:
-        hint = ""
-        if entry.status == Status.WAITING and len(log.trials) == entry.trials_completed + 1:
-            hint = (
-                "; a record was interrupted after its trial was logged: record the same file again "
-                "(python -m pipeline record) to complete it"
-            )
-        raise LogError(
-            f"{log.path}: design {name!r}: {len(log.trials)} complete trials, the manifest says "
-            f"{entry.trials_completed}{hint}"
-        )
-
-
-#: key of the sources stamp in a derived file (parquet key-value metadata, a PNG text chunk, the
-#: timeline's ``run/sources`` document)
-SOURCES_KEY = "poilc.sources"
-#: the timeline's static document holding the identity of the logs it was made from
-SOURCES_ENTITY = "run/sources"
-
-
-def sources_digest(run_dir: Path, manifest: Manifest | None = None) -> str:
-    """The identity of the logs a derived file is made from: SHA-256 over each design's log file (name
-    and content, in the manifest's order).  Every table, figure and timeline records it, and ``check``
-    compares it with the logs in the directory: a derived file of other logs is reported."""
-    run_dir = Path(run_dir)
-    manifest = manifest if manifest is not None else read_manifest(run_dir)
-    h = hashlib.sha256()
-    for name, entry in manifest.designs.items():
-        h.update(f"{name}\0{entry.log}\0".encode())
-        path = run_dir / entry.log
-        if entry_kind(path) != "file":  # missing, a link, a FIFO: never opened (check reports it)
-            h.update(entry_kind(path).encode())
-            continue
-        with open(path, "rb") as f:
-            h.update(hashlib.file_digest(f, "sha256").digest())
-    return h.hexdigest()
-
-
 def table_path(run_dir: Path, name: str) -> Path:
     return Path(run_dir) / f"{name}.parquet"
-
-
-def tables_current(run_dir: Path) -> bool:
-    """Whether every table of the run exists and is newer than its logs and manifest."""
-    paths = [table_path(run_dir, name) for name in TABLES]
-    return all(p.is_file() for p in paths) and not _stale(Path(run_dir), paths)
-
-
-def _stale(run_dir: Path, tables) -> bool:
-    oldest = min(p.stat().st_mtime_ns for p in tables)
-    sources = [run_dir / MANIFEST, *run_dir.glob("*.mcap")]
-    return any(p.stat().st_mtime_ns > oldest for p in sources if p.is_file())
-
-
-def run_config(manifest: Manifest, overrides: Sequence[str] = (), source: str = MANIFEST):
-    """The run's configuration (plus ``--set`` overrides) with the input files it read
-    (``initial_input.file``, ...) at the absolute paths the manifest recorded, wherever the command runs
-    from; :class:`ConfigError` when one of them is gone or changed since."""
-    inputs = {key: info.model_dump() for key, info in manifest.inputs.items()}
-    changed = input_problems(inputs)
-    if changed:
-        raise ConfigError(f"{source}: the run's input files are not as they were: {', '.join(changed)}")
-    params = copy.deepcopy(manifest.params)
-    for key, info in inputs.items():  # the files the run read, wherever replay is run from
-        *parents, last = key.split(".")
-        node = params
-        for part in parents:
-            node = node[part]
-        node[last] = info["path"]
-    return config_from_params(
-        params, source if not overrides else f"{source} with --set {' '.join(overrides)}", list(overrides)
-    )
-
-
-def rebuild_design(
-    manifest: Manifest, name: str, log: DesignLog, overrides: Sequence[str] = (), source: str = MANIFEST
-) -> Design:
-    """The design ``name`` built from the manifest's parameters (plus overrides) and the log's dimensions."""
-    config = run_config(manifest, overrides, source)
-    if not log.trials:
-        raise ReplayError(f"{log.path}: design {name!r} has no complete trial to replay")
-    first = log.trials[0].trial
-    N, l = first.u.shape  # noqa: E741
-    n, m = first.x.shape[1], first.y.shape[1]
-    if overrides:  # `stage --set` may ask for more than the run did (ddpilc.n_p, poilc.lifting.n_centers, ...)
-        refuse_beyond_memory(config, n, l, m)
-    setup = Setup(N=N, n=n, l=l, m=m, x0=first.x[0], rng=Streams(config.seed, config.spawn_key), load_array=load_array)
-    try:
-        return with_update_rule(DESIGNS[name].build(getattr(config, name), setup), update_rule(config.update, N))
-    except ParameterError as exc:
-        raise ConfigError(str(exc)) from None
-
-
-def restored_gain(design: Design, rec, log: DesignLog) -> Artifact:
-    """The gain of ``rec`` with every matrix: a digest-only logged gain (``P``, ``L`` as SHA-256
-    digests) is recomputed by the design stage from the logged model (:meth:`Design.restore`) and
-    must match its digests."""
-    return _restored(design, rec, log)[0]
-
-
-def _restored(design: Design, rec, log: DesignLog) -> tuple[Artifact, dict[str, float]]:
-    """:func:`restored_gain` and the per-trial columns its restoration computed (``{}`` for a gain
-    logged in full)."""
-    gain = rec.gain
-    if not gain.digest_only:
-        return gain, {}
-    new, known = design.restore(rec.model, gain)
-    if new.for_log() != gain:
-        raise LogError(
-            f"{log.path}: design {log.design!r}: trial {rec.trial.trial}: the design stage does not give "
-            "back the logged P and L bit for bit (their digests differ); the environment differs from the "
-            "run's, or the log was altered"
-        )
-    return new, known
-
-
-def restore_gains(manifest: Manifest, logs: dict[str, DesignLog]) -> None:
-    """Replace every digest-only logged gain by the full one (see :func:`restored_gain`), in place."""
-    for name, log in logs.items():
-        decoded = [rec for rec in log.trials if rec is not None]  # (a partial read leaves trials undecoded)
-        if not any(rec.gain.digest_only for rec in decoded):
-            continue
-        built = rebuild_design(manifest, name, DesignLog(path=log.path, metadata=log.metadata, trials=decoded))
-        first = decoded[0].trial
-        with blas_limits(trial_lifted_size(first)):
-            for rec in decoded:
-                try:
-                    rec.gain, rec.known = _restored(built, rec, log)
-                except LogError as exc:
-                    raise LogError(f"{exc}{blas_threads_difference(manifest)}") from None

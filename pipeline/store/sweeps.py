@@ -14,6 +14,7 @@ from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
 from pipeline.errors import ManifestError, RunDirError
 from pipeline.store.inputs import input_problems
 from pipeline.store.manifest import MANIFEST, Status, read_manifest
+from pipeline.store.reading import tables_current
 from pipeline.store.rundir import (
     FIGURES_DIR,
     LOCK,
@@ -22,7 +23,6 @@ from pipeline.store.rundir import (
     entry_kind,
     owned_run_dir,
     remove_figures,
-    tables_current,
     temporary_of,
 )
 

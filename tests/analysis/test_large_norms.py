@@ -265,7 +265,7 @@ def test_long_trials_are_analysed_one_trial_at_a_time_with_the_same_columns(smal
     cached ``J_k`` let go: the same columns (to the large path's tolerance) as the batched path."""
     from pipeline.analysis.tables import fresh_state
     from pipeline.store.manifest import read_manifest
-    from pipeline.store.rundir import read_design
+    from pipeline.store.reading import read_design
 
     manifest = read_manifest(small_run)
     for name in ("poilc", "ptype", "ddoilc", "ddpilc"):
@@ -291,10 +291,11 @@ def test_restoring_a_digest_only_gain_takes_the_logged_residual_and_checks_the_d
     """The analysis restores a digest-only POILC gain without computing its Riccati residual (taken
     from the log); its ``P`` and ``L`` are still checked against the digests, and ``replay``, which runs
     the design stage in full, still compares the residual."""
+    from pipeline.analysis.restore import restore_gains
     from pipeline.cli import main
     from pipeline.execution.trials import run
     from pipeline.store.manifest import read_manifest
-    from pipeline.store.rundir import read_design, restore_gains
+    from pipeline.store.reading import read_design
     from tests.helpers import rewrite_gain, small_config
 
     out = tmp_path / "compact"
@@ -304,7 +305,7 @@ def test_restoring_a_digest_only_gain_takes_the_logged_residual_and_checks_the_d
     residual = riccati.residual
     monkeypatch.setattr(riccati, "residual", lambda *a: calls.append(1) or residual(*a))
     manifest = read_manifest(out)
-    log = read_design(out, "poilc", manifest, restore=False)
+    log = read_design(out, "poilc", manifest)
     restore_gains(manifest, {"poilc": log})
     assert not calls and all(rec.gain.P.size and rec.gain.L.size for rec in log.trials)
     monkeypatch.undo()
@@ -333,7 +334,7 @@ def test_a_large_analysis_is_not_extended_but_made_afresh(small_run, monkeypatch
     any of the new trials' matrices are formed), not extended."""
     from pipeline.analysis.tables import extended_state, fresh_state
     from pipeline.store.manifest import read_manifest
-    from pipeline.store.rundir import read_design
+    from pipeline.store.reading import read_design
 
     records = read_design(small_run, "poilc", read_manifest(small_run)).trials
     monkeypatch.setattr(bc, "DENSE_MAX", 0)
@@ -391,10 +392,11 @@ def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices
     contraction ``||I - G_k L_k||`` is always the matrices', as its verdict must be) and weights
     whose ratio overflows; at the case study's size nothing is taken. Under an update rule the
     learning matrix is the rule's, ``a_k L_k``: only ``||G_k||`` is taken."""
+    from pipeline.analysis.restore import restore_gains
     from pipeline.analysis.tables import fresh_state
     from pipeline.execution.trials import run
     from pipeline.store.manifest import read_manifest
-    from pipeline.store.rundir import read_design
+    from pipeline.store.reading import read_design
     from stages.update import update_rule
     from tests.helpers import small_config
 
@@ -403,7 +405,10 @@ def test_the_norms_from_the_gain_designs_decomposition_are_those_of_the_matrices
         out = tmp_path / storage
         config, source = small_config(out, "designs=[poilc]", f"poilc.gain_storage={storage}", *sets)
         run(config, source, show_progress=False)
-        records = read_design(out, "poilc", read_manifest(out), restore=True).trials
+        manifest = read_manifest(out)
+        log = read_design(out, "poilc", manifest)
+        restore_gains(manifest, {"poilc": log})
+        records = log.trials
         assert set().union(*(rec.known for rec in records)) == (set(bc.KNOWN_COLUMNS) if storage == "digest" else set())
         update = update_rule(config.update, config.N)
         states[storage, "small"] = fresh_state("poilc", records, 100, rule=update)

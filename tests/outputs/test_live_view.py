@@ -28,10 +28,11 @@ pl = pytest.importorskip("polars")
 
 from rerun.chunk import RrdReader  # noqa: E402
 
+from pipeline.analysis.restore import read_restored_run  # noqa: E402
 from pipeline.analysis.tables import metrics  # noqa: E402
 from pipeline.outputs import timeline as view  # noqa: E402
 from pipeline.outputs import viewer  # noqa: E402
-from pipeline.store.rundir import read_run, sources_digest  # noqa: E402
+from pipeline.store.reading import sources_digest  # noqa: E402
 from tests.helpers import assert_blueprint_first, rrd_messages, scalar_rows  # noqa: E402
 
 
@@ -108,7 +109,7 @@ def server(tmp_path):
 
 @pytest.fixture(scope="module")
 def run(small_run):
-    manifest, logs = read_run(small_run, restore=True)
+    manifest, logs = read_restored_run(small_run)
     return small_run, manifest, logs, metrics(small_run)
 
 

@@ -19,7 +19,7 @@ from rerun.chunk import RrdReader  # noqa: E402
 from pipeline.analysis.tables import metrics  # noqa: E402
 from pipeline.outputs import timeline as view  # noqa: E402
 from pipeline.outputs import viewer  # noqa: E402
-from pipeline.store.rundir import read_run  # noqa: E402
+from pipeline.store.reading import read_run  # noqa: E402
 from stages.design import toeplitz  # noqa: E402
 
 SIGNALS = ("y", "r", "u", "e")

@@ -30,7 +30,7 @@ from pipeline.store.log import (
     metadata_crc,
     read_log,
 )
-from pipeline.store.rundir import read_run
+from pipeline.store.reading import read_run
 from pipeline.store.schema import artifact_classes, decode, encode, from_message, message_class, schema_name
 from stages.artifacts import NextInput, TrialEnd, field_kinds
 
