@@ -224,7 +224,7 @@ def csv_text(y: np.ndarray, x: np.ndarray | None, u: np.ndarray) -> str:
 
 def _placement(name: str, field: str, count: int, message: str) -> tuple[str, int]:
     """Where a signal of ``count`` channels goes in a message: ``(array field, first index)``."""
-    from pipeline.store.bags import parse_field
+    from pipeline.measurement.ros2 import parse_field
 
     try:
         steps = parse_field(field)

@@ -8,7 +8,7 @@ writes the manifest (each design ``waiting``), an empty finished log per design 
 records what was measured with :func:`record` (``python -m pipeline record DIR FILE``), which
 
 1. takes the run directory's lock and repairs what an interrupted record left (:func:`repair`);
-2. reads and checks the file (:func:`pipeline.store.measured.read_measurement`): refused, with
+2. reads and checks the file (:func:`pipeline.measurement.read_measurement`): refused, with
    nothing changed, when it is not a measured trial of this campaign, was recorded before (same
    SHA-256), or holds an applied input other than the logged one (a trial out of order);
 3. makes the measured :class:`~stages.artifacts.Trial` (:func:`stages.measure.measured_trial`) and
@@ -48,8 +48,10 @@ from pipeline.errors import (
 from pipeline.execution.case import Case, prepare
 from pipeline.execution.resume import refuse_other_blas_threads
 from pipeline.execution.trials import NUMERICAL_FAILURES, log_metadata, numerical_failure
+from pipeline.measurement import read_measurement
+from pipeline.measurement.data import Measurement, TrialShape
+from pipeline.measurement.ros2 import refuse_bad_bag_settings
 from pipeline.resources import blas_limits, trial_lifted_size
-from pipeline.store.bags import refuse_bad_bag_settings
 from pipeline.store.inputs import (
     campaign_input,
     campaign_input_digests,
@@ -70,8 +72,6 @@ from pipeline.store.manifest import (
     read_manifest,
     write_manifest,
 )
-from pipeline.store.measured import read_measurement
-from pipeline.store.measurements import Measurement, TrialShape
 from pipeline.store.reading import refuse_foreign_log, run_config
 from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_links
 from stages.errors import StageError

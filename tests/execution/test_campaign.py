@@ -23,8 +23,9 @@ import pytest
 
 from pipeline.campaign import Campaign
 from pipeline.errors import MeasurementError, RunDirError, UserError
+from pipeline.measurement.csv import read_csv
+from pipeline.measurement.data import TrialShape
 from pipeline.store.log import read_log
-from pipeline.store.measurements import TrialShape, read_csv
 from tests.helpers import CASE, ROOT, cli, cli_env, digests, kill_at, measure, run_cli
 
 

@@ -8,6 +8,7 @@ each holds):
 - the base: ``pipeline`` itself, ``errors``, ``seeds``, ``config``, ``cores``;
 - ``store``: the log, its schemas, the manifest, run and sweep directories;
 - ``analysis``: tables, bound checks, sweep statistics, reports, from the store;
+- ``measurement``: the readers of a machine's files (CSV, ROS 2 bags), beside ``analysis``;
 - ``outputs`` (figures, timeline, viewer) and ``audit`` (replay, check), beside
   each other, neither importing the other;
 - ``execution``: the trial loop, resume, post-run work, helpers, sweeps;
@@ -29,7 +30,7 @@ import pytest
 from tests.helpers import ROOT
 
 #: layer -> rank; equal ranks of different layers may not import each other
-RANKS = {"base": 0, "store": 1, "analysis": 2, "outputs": 3, "audit": 3, "execution": 4, "cli": 5}
+RANKS = {"base": 0, "store": 1, "analysis": 2, "measurement": 2, "outputs": 3, "audit": 3, "execution": 4, "cli": 5}
 BASE = {"pipeline", "pipeline.errors", "pipeline.seeds", "pipeline.config", "pipeline.resources"}
 
 
@@ -168,6 +169,14 @@ def test_the_module_graph_has_no_circle():
         (
             ("pipeline.execution.recording", "pipeline.cli.options"),
             "pipeline.execution.recording (execution) imports pipeline.cli.options (cli)",
+        ),
+        (
+            ("pipeline.measurement.csv", "pipeline.analysis.tables"),
+            "pipeline.measurement.csv (measurement) imports pipeline.analysis.tables (analysis)",
+        ),
+        (
+            ("pipeline.store.log", "pipeline.measurement.ros2"),
+            "pipeline.store.log (store) imports pipeline.measurement.ros2 (measurement)",
         ),
         (
             ("stages.laws.poilc", "pipeline.config"),

@@ -1,21 +1,10 @@
-"""Reading a measured trial: a CSV file or a ROS 2 bag in MCAP, checked and put onto the trial's samples.
+"""Reading a measured trial in CSV: :func:`read_csv`.
 
-The data of a measured trial (:class:`Measurement`, :class:`TrialShape`) and the CSV reader;
-:func:`pipeline.store.measured.read_measurement` is the one entry point (it dispatches a bag to
-:mod:`pipeline.store.bags`): it reads the file a user gives to ``python -m pipeline record`` (or
-:meth:`pipeline.campaign.Campaign.record`), checks everything about it and returns a
-:class:`Measurement`, or raises :class:`~pipeline.errors.MeasurementError` with one line that
-names the file and what is wrong.  Nothing here writes anything.
-
-CSV (``.csv``): a header, then one row per sample ``t = 0 .. N``.  Columns by name, in any order:
-``t`` (the sample index, exactly ``0, 1, .., N``); the outputs ``y`` (or ``y1 .. ym``); the states
-``x1 .. xn`` when ``plant.n > 0``; optionally the applied input ``u`` (or ``u1 .. ul``), empty in
-the last row.  Unknown columns are refused (a misspelt name would otherwise be ignored).
-
-ROS 2 bag (``.mcap``, or a bag directory holding ``metadata.yaml`` and one ``.mcap`` file): the
-topics and fields of ``measurement.*`` (:class:`pipeline.config.MeasurementParams`), decoded by
-``mcap-ros2-support``, and cut and resampled onto ``N + 1`` samples of ``plant.dt`` by
-:func:`stages.measure.align.align` (the rule is documented there and in ``docs/rig.md``).
+A header, then one row per sample ``t = 0 .. N``.  Columns by name, in any order: ``t`` (the
+sample index, exactly ``0, 1, .., N``); the outputs ``y`` (or ``y1 .. ym``); the states ``x1 ..
+xn`` when ``plant.n > 0``; optionally the applied input ``u`` (or ``u1 .. ul``), empty in the last
+row.  Unknown columns are refused (a misspelt name would otherwise be ignored).  Every problem is a
+:class:`~pipeline.errors.MeasurementError` of one line that names the file; the file is only read.
 """
 
 from __future__ import annotations
@@ -23,61 +12,13 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.errors import MeasurementError, NotRegularFile
+from pipeline.measurement.data import Measurement, TrialShape
 from pipeline.store.regular_files import read_regular
-
-#: the file formats ``record`` reads
-FORMATS = ("csv", "ros2-mcap")
-
-
-@dataclass(frozen=True)
-class TrialShape:
-    """What the campaign declares: ``N`` samples, ``n`` measured states, ``l`` inputs, ``m`` outputs, ``dt`` seconds."""
-
-    N: int
-    n: int
-    l: int  # noqa: E741
-    m: int
-    dt: float
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """One measured trial on the sample grid, and where it came from.
-
-    - ``y``: ``y(0..N)``, ``(N+1, m)``; ``x``: ``x(0..N)``, ``(N+1, n)`` (``n`` may be 0);
-      ``u``: the applied input ``u(0..N-1)``, ``(N, l)``, or None when it was not measured;
-    - ``path``: the file as read (resolved); ``sha256``: of its bytes (of the ``.mcap`` file for a
-      bag directory); ``format``: one of :data:`FORMATS`;
-    - ``topics``: ``signal=topic:field`` for each signal read from a bag, ``;``-separated (``""`` for CSV);
-    - ``t_start``, ``t_end``: the times of samples 0 and ``N`` on the file's clock, seconds (for CSV
-      the sample indices 0 and ``N`` times ``dt``);
-    - ``max_gap``: the longest gap between two messages a sample was interpolated across, in sample
-      periods (0 for CSV); ``messages``: messages (bag) or rows (CSV) read.
-    """
-
-    y: np.ndarray
-    x: np.ndarray
-    u: np.ndarray | None
-    path: Path
-    sha256: str
-    format: str
-    topics: str = ""
-    t_start: float = 0.0
-    t_end: float = 0.0
-    max_gap: float = 0.0
-    messages: int = 0
-    notes: tuple[str, ...] = field(default_factory=tuple)
-
-
-def file_sha256(path: Path) -> str:
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def _names(prefix: str, count: int) -> list[str]:

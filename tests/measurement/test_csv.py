@@ -1,4 +1,4 @@
-"""The CSV reader of a campaign's measured trials (:func:`pipeline.store.measurements.read_csv`):
+"""The CSV reader of a campaign's measured trials (:func:`pipeline.measurement.csv.read_csv`):
 each check it makes on one small file, its message word for word, and what it reads from a file
 written as a spreadsheet exports it."""
 
@@ -9,7 +9,8 @@ import hashlib
 import pytest
 
 from pipeline.errors import MeasurementError
-from pipeline.store.measurements import TrialShape, read_csv
+from pipeline.measurement.csv import read_csv
+from pipeline.measurement.data import TrialShape
 
 # ---------------------------------------------------------------------------- read_csv, check by check
 # One small file per check (N = 2, one state, one output, one input; or two inputs), the message word for word.
@@ -87,7 +88,7 @@ def test_what_the_csv_reader_refuses_before_reading_a_row(tmp_path, monkeypatch)
     def unreadable(path):
         raise OSError("no strerror")
 
-    monkeypatch.setattr("pipeline.store.measurements.read_regular", unreadable)
+    monkeypatch.setattr("pipeline.measurement.csv.read_regular", unreadable)
     with pytest.raises(MeasurementError) as exc:
         read_csv(tmp_path / "any.csv", SMALL)
     assert str(exc.value) == f"{tmp_path / 'any.csv'}: cannot read it (no strerror)"

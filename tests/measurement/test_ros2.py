@@ -1,4 +1,4 @@
-"""Reading measured trials from real ROS 2 bags (pipeline.store.bags, stages.measure.align).
+"""Reading measured trials from real ROS 2 bags (pipeline.measurement.ros2, stages.measure.align).
 
 The bags are written by rosbags with the ROS 2 Humble message definitions of
 ``std_msgs/msg/Float64MultiArray`` (no header: log times) and ``sensor_msgs/msg/JointState`` (header
@@ -24,9 +24,9 @@ from hypothesis import strategies as st
 
 from pipeline.config import MeasurementParams, SignalSource
 from pipeline.errors import MeasurementError
-from pipeline.store.bags import parse_field, read_bag
-from pipeline.store.measured import read_measurement
-from pipeline.store.measurements import TrialShape
+from pipeline.measurement import read_measurement
+from pipeline.measurement.data import TrialShape
+from pipeline.measurement.ros2 import parse_field, read_bag
 from stages.measure.align import AlignmentError, Signal, align
 from tests.helpers import EMULATOR
 

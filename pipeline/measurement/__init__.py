@@ -1,13 +1,24 @@
-"""Reading a measured trial file of any kind the package reads: a CSV (:func:`pipeline.store.measurements.read_csv`)
-or a ROS 2 bag, its ``.mcap`` file or its directory (:func:`pipeline.store.bags.read_bag`)."""
+"""Reading what a machine measured: the files a campaign's trials come in.
+
+:func:`read_measurement` is the one entry point: it reads the file a user gives to ``python -m
+pipeline record`` (or :meth:`pipeline.campaign.Campaign.record`), a CSV (:mod:`.csv`) or a ROS 2
+bag, its ``.mcap`` file or its directory (:mod:`.ros2`), checks everything about it and returns a
+:class:`~pipeline.measurement.data.Measurement` on the trial's samples, or raises
+:class:`~pipeline.errors.MeasurementError` with one line that names the file and what is wrong.
+Nothing here writes anything.  A reader of another format is a module here and one branch in
+:func:`read_measurement`.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from pipeline.errors import MeasurementError
-from pipeline.store.bags import read_bag
-from pipeline.store.measurements import Measurement, TrialShape, read_csv
+from pipeline.measurement.csv import read_csv
+from pipeline.measurement.data import FORMATS, Measurement, TrialShape
+from pipeline.measurement.ros2 import read_bag
+
+__all__ = ["FORMATS", "Measurement", "TrialShape", "read_measurement"]
 
 
 def read_measurement(path: Path, dims: TrialShape, spec) -> Measurement:

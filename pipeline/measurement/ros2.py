@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import MeasurementError
-from pipeline.store.measurements import Measurement, TrialShape
+from pipeline.measurement.data import Measurement, TrialShape
 from pipeline.store.regular_files import kind
 from stages.errors import AlignmentError
 from stages.measure.align import INT64_MAX, Signal, align, seconds, seconds_to_ns
