@@ -24,13 +24,19 @@ Every method does what the command line does (``python -m pipeline run --set pla
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.execution.recording import RecordResult, campaign_config, choose_design, next_input, record_and_derive
+from pipeline.execution.recording import (
+    RecordResult,
+    choose_design,
+    next_input,
+    record_and_derive,
+    refuse_other_directories,
+)
 from pipeline.store.inputs import campaign_input
 from pipeline.store.manifest import Manifest, Status, read_manifest
 
@@ -53,8 +59,7 @@ class Campaign:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        manifest = read_manifest(self.path)
-        campaign_config(self.path, manifest)  # refuses a run that is not a campaign
+        refuse_other_directories(self.path)  # a missing directory, or a run that is not a campaign
 
     @classmethod
     def start(
@@ -123,12 +128,21 @@ class Campaign:
         figures: bool = True,
         view: bool = True,
         connect: str | None = None,
+        on_recorded: Callable[[RecordResult], None] | None = None,
     ) -> RecordResult:
         """Record the measured trial in ``file`` (``.csv``, ``.mcap`` or a ROS 2 bag directory) as
         design ``design``'s next trial; with ``derive``, then write the tables (and the figures and
-        ``run.rrd`` as asked); with ``connect``, stream the timeline to that rerun viewer."""
+        ``run.rrd`` as asked); with ``connect``, stream the timeline to that rerun viewer.
+        ``on_recorded(result)`` is called once the trial is in, before anything is derived."""
         return record_and_derive(
-            self.path, Path(file), design, derive=derive, figures=figures, view=view, connect=connect
+            self.path,
+            Path(file),
+            design,
+            derive=derive,
+            figures=figures,
+            view=view,
+            connect=connect,
+            on_recorded=on_recorded,
         )
 
     def __repr__(self) -> str:

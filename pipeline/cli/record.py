@@ -1,10 +1,8 @@
 """``record``: a trial measured on the machine becomes the next trial of a campaign.
 
-It calls :func:`pipeline.execution.recording.record_and_derive`, which
-:meth:`pipeline.campaign.Campaign.record` calls too, and not the ``Campaign``: for its
-``on_recorded`` hook, so that what was recorded is printed before the tables, figures and timeline
-are written, and because opening a ``Campaign`` first would report a missing directory as a run
-directory, not a campaign directory, not found."""
+It records through the Python API a rig script uses, :meth:`pipeline.campaign.Campaign.record`,
+printing what was recorded from its ``on_recorded`` hook (before the tables, figures and timeline
+are written) and what to do next."""
 
 from __future__ import annotations
 
@@ -45,7 +43,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.execution.recording import next_steps, record_and_derive
+    from pipeline.campaign import Campaign
+    from pipeline.execution.recording import next_steps
 
     def recorded(result) -> None:  # printed before the tables, figures and timeline are written
         for line in result.repaired:
@@ -65,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
             f"RMSE by trial ({len(result.rmse)} of {result.trials}): {'..., ' if len(result.rmse) > 5 else ''}{shown}"
         )
 
-    result = record_and_derive(
-        args.run_dir,
+    campaign = Campaign(args.run_dir)
+    result = campaign.record(
         args.file,
         args.design,
         derive=not args.log_only,
@@ -86,8 +85,5 @@ def run(args: argparse.Namespace) -> int:
             f"analyse, figures, view, replay and check take {args.run_dir}"
         )
     else:
-        from pipeline.store.manifest import read_manifest
-
-        several = len(read_manifest(args.run_dir).designs) > 1
-        print(next_steps(args.run_dir, result.design, k + 1, several))
+        print(next_steps(args.run_dir, result.design, k + 1, len(campaign.designs) > 1))
     return 0

@@ -301,7 +301,7 @@ def record_and_derive(
     campaign's lock, as ``python -m pipeline record`` does; ``on_recorded(result)`` is called
     between the two."""
     run_dir, file = Path(run_dir), Path(file)
-    _refuse_other_directories(run_dir)
+    refuse_other_directories(run_dir)
     if connect:  # no viewer there: refused before anything is recorded
         from pipeline.outputs.timeline import probe_viewer
 
@@ -329,7 +329,7 @@ def next_input(run_dir: Path, design: str | None = None) -> tuple[str, int, np.n
     its campaign is complete or it failed), after :func:`repair` under the campaign's lock (so the
     input files are there and match the log)."""
     run_dir = Path(run_dir)
-    _refuse_other_directories(run_dir)
+    refuse_other_directories(run_dir)
     with RunLock(run_dir):
         refuse_links(run_dir)
         state = open_campaign(run_dir, design)
@@ -340,7 +340,7 @@ def next_input(run_dir: Path, design: str | None = None) -> tuple[str, int, np.n
     return state.design, k, state.records[-1].input.u if state.records else state.case.u0
 
 
-def _refuse_other_directories(run_dir: Path) -> None:
+def refuse_other_directories(run_dir: Path) -> None:
     """A missing directory, or one that is not a campaign's, refused before its ``.lock`` is touched."""
     if not run_dir.is_dir():
         raise RunDirError(f"{run_dir}: campaign directory not found")
