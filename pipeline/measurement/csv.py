@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -145,12 +146,24 @@ def _csv_values(
     return values
 
 
+#: a number as a CSV file writes it: ASCII digits, an optional sign, decimal point and exponent
+#: (Python's ``float`` also reads ``0_5`` as 5 and digits of other scripts: a typo is not a number)
+NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+
+
 def _csv_number(path: Path, line: int, column: str, cell: str) -> float:
-    """The number in a cell (stripped), refused unless it is a finite number."""
-    try:
-        v = float(cell)
-    except ValueError:
-        raise MeasurementError(f"{path}: row {line}, column {column!r}: {cell[:40]!r} is not a number") from None
-    if not np.isfinite(v):
-        raise MeasurementError(f"{path}: row {line}, column {column!r}: {cell!r} is not finite")
-    return v
+    """The number in a cell (stripped), refused unless it is a finite number written as
+    :data:`NUMBER` says."""
+    where = f"{path}: row {line}, column {column!r}"
+    if NUMBER.fullmatch(cell) is None:
+        try:
+            v = float(cell)
+        except ValueError:
+            raise MeasurementError(f"{where}: {cell[:40]!r} is not a number") from None
+        if not np.isfinite(v):
+            raise MeasurementError(f"{where}: {cell!r} is not finite")
+        raise MeasurementError(
+            f"{where}: {cell[:40]!r} is not a number as a CSV file writes it (ASCII digits 0-9, an "
+            "optional sign, decimal point and exponent: 0.5, -1e-3)"
+        )
+    return float(cell)

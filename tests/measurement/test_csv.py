@@ -7,6 +7,8 @@ from __future__ import annotations
 import hashlib
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from pipeline.errors import MeasurementError
 from pipeline.measurement.csv import read_csv
@@ -59,6 +61,25 @@ CSV_REFUSALS = {  # case: (the file's bytes, the dimensions, the message after "
         f"row 3, column 'x1': {'x' * 40!r} is not a number",
     ),
     "not finite": (GOOD.replace("5", " Inf ").encode(), SMALL, "row 3, column 'x1': 'Inf' is not finite"),
+    "nan": (GOOD.replace("5", "nan").encode(), SMALL, "row 3, column 'x1': 'nan' is not finite"),
+    "an underscore": (
+        GOOD.replace("5", "0_5").encode(),
+        SMALL,
+        "row 3, column 'x1': '0_5' is not a number as a CSV file writes it (ASCII digits 0-9, an optional sign, "
+        "decimal point and exponent: 0.5, -1e-3)",
+    ),
+    "Arabic-Indic digits": (
+        GOOD.replace("5", "\u0665").encode(),
+        SMALL,
+        "row 3, column 'x1': '\u0665' is not a number as a CSV file writes it (ASCII digits 0-9, an optional "
+        "sign, decimal point and exponent: 0.5, -1e-3)",
+    ),
+    "fullwidth digits": (
+        GOOD.replace("5", "\uff15.\uff10").encode(),
+        SMALL,
+        "row 3, column 'x1': '\uff15.\uff10' is not a number as a CSV file writes it (ASCII digits 0-9, an "
+        "optional sign, decimal point and exponent: 0.5, -1e-3)",
+    ),
     "t out of order": (
         b"t,y,x1\r\n0,1,2\r\n2,4,5\r\n1,7,8\r\n",
         SMALL,
@@ -104,3 +125,27 @@ def test_what_the_csv_reader_reads(tmp_path):
     path.write_text("t,y\n0,1\n1,4\n2,7\n")
     got = read_csv(path, TrialShape(N=2, n=0, l=1, m=1, dt=0.5))
     assert got.u is None and got.x.shape == (3, 0) and got.y.tolist() == [[1], [4], [7]]
+
+
+@given(st.floats(allow_nan=False, allow_infinity=False), st.sampled_from(["{!r}", "{:.17g}", "{:.18e}", "{:f}"]))
+def test_every_finite_number_as_python_and_numpy_write_it_is_read_back_exactly(v, form):
+    from pipeline.measurement.csv import NUMBER
+
+    text = form.format(v)
+    assert NUMBER.fullmatch(text), text
+    if form != "{:f}":  # the fixed form rounds small numbers away
+        assert float(text) == v
+
+
+@pytest.mark.parametrize("text", ["1.", ".5", "+1E+3", "-0", "007", "2e-308"])
+def test_the_forms_of_a_decimal_number_are_numbers(text):
+    from pipeline.measurement.csv import NUMBER
+
+    assert NUMBER.fullmatch(text)
+
+
+@pytest.mark.parametrize("text", ["0_5", "1_000.0", "\u0665", "\uff15", "1e5_0", "0x10", "1,5", ".", "e5", "1e", "--1"])
+def test_what_is_not_a_decimal_number(text):
+    from pipeline.measurement.csv import NUMBER
+
+    assert NUMBER.fullmatch(text) is None
