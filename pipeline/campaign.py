@@ -71,7 +71,12 @@ class Campaign:
         from pipeline.execution.recording import start
 
         config, source = load_config(params, ["plant.name=external", *overrides, f"out={json.dumps(str(out))}"])
-        start(config, source, force=force)
+        start(
+            config,
+            source,
+            force=force,
+            remedy="pass force=True to replace it, open it with Campaign.open to go on with it, or choose another",
+        )
         return cls(out)
 
     @classmethod

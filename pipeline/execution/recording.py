@@ -73,7 +73,7 @@ from pipeline.store.manifest import (
     write_manifest,
 )
 from pipeline.store.reading import refuse_foreign_log, run_config
-from pipeline.store.rundir import RunLock, clear_run_dir, prepare_run_dir, refuse_links
+from pipeline.store.rundir import COMMAND_LINE_REMEDY, RunLock, clear_run_dir, prepare_run_dir, refuse_links
 from stages.errors import StageError
 from stages.laws.base import STAGES, step
 from stages.measure import Provenance, measured_trial
@@ -88,7 +88,7 @@ def trial_shape(config) -> TrialShape:
 # ----------------------------------------------------------------------------------------- start
 
 
-def start(config, source: str, force: bool = False) -> Manifest:
+def start(config, source: str, force: bool = False, remedy: str = COMMAND_LINE_REMEDY) -> Manifest:
     """Start the campaign of ``config`` (``plant.name: external``) in ``config.out``: the manifest,
     an empty log per design and each design's first input file; returns the manifest.
 
@@ -104,7 +104,7 @@ def start(config, source: str, force: bool = False) -> Manifest:
     except MeasurementError as exc:
         raise ConfigError(f"the campaign's bag settings: {exc}") from None
     out = Path(config.out)
-    prepare_run_dir(out, force)
+    prepare_run_dir(out, force, remedy)
     with RunLock(out):
         refuse_links(out)
         params = config.model_dump(mode="json", by_alias=True)

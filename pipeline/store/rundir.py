@@ -325,9 +325,14 @@ def _only_temporaries(out: Path) -> bool:
     )
 
 
-def prepare_run_dir(out: Path, force: bool) -> None:
+#: what a refusal of an existing run directory tells a user of the command line to do
+COMMAND_LINE_REMEDY = "use --force to replace it or choose another with --out"
+
+
+def prepare_run_dir(out: Path, force: bool, remedy: str = COMMAND_LINE_REMEDY) -> None:
     """Check that ``out`` can take a new run, or raise :class:`RunDirError`; changes nothing
-    (:func:`clear_run_dir` empties it, under the run's lock).
+    (:func:`clear_run_dir` empties it, under the run's lock).  ``remedy`` ends the refusal of an
+    existing directory (the command line's options by default; a Python caller names its own).
 
     ``out`` is taken when it is missing, empty, or holds only the lock and temporaries
     of a run killed before its first manifest.  With ``force`` it is also taken when it
@@ -342,7 +347,7 @@ def prepare_run_dir(out: Path, force: bool) -> None:
         refuse_links(out)
     if out.is_dir() and not _only_temporaries(out):
         if not force:
-            raise RunDirError(f"{out}: run directory exists; use --force to replace it or choose another with --out")
+            raise RunDirError(f"{out}: run directory exists; {remedy}")
         owned_run_dir(out)
     probe_parent = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
     try:

@@ -26,7 +26,7 @@ from pipeline.errors import MeasurementError, RunDirError, UserError
 from pipeline.measurement.csv import read_csv
 from pipeline.measurement.data import TrialShape
 from pipeline.store.log import read_log
-from tests.helpers import CASE, ROOT, cli, cli_env, digests, kill_at, measure, run_cli
+from tests.helpers import CASE, ROOT, cli, cli_env, digests, kill_at, measure, run_cli, sets
 
 
 def run_campaign(out: Path, measured: Path, trials: int, overrides=CASE, **measure_kw) -> Campaign:
@@ -742,3 +742,22 @@ def test_a_directory_that_is_not_a_run_keeps_a_lock_file_of_another_program(comm
     r = cli(*args)
     assert r.returncode == 2 and "not a run directory" in r.stderr, (r.stdout, r.stderr)
     assert digests(other) == before and sorted(p.name for p in other.iterdir()) == [".lock", "notes.txt"]
+
+
+def test_campaign_start_on_an_existing_directory_names_the_apis_remedy_and_the_command_its_own(tmp_path):
+    out = tmp_path / "rig"
+    Campaign.start(out, overrides=[*CASE[:-1], "trials=2"])
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(RunDirError) as exc:
+        Campaign.start(out, overrides=[*CASE[:-1], "trials=2"])
+    assert str(exc.value) == (
+        f"{out}: run directory exists; pass force=True to replace it, open it with Campaign.open to go on "
+        "with it, or choose another"
+    )
+    done = cli("run", "--out", out, *sets([*CASE[:-1], "trials=2", "plant.name=external"]))
+    assert done.returncode == 2
+    assert (
+        done.stderr == f"error: {out}: run directory exists; use --force to replace it or choose another with --out\n"
+    )
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert Campaign.start(out, overrides=[*CASE[:-1], "trials=2"], force=True).trials == 2
