@@ -388,6 +388,12 @@ def _record(state: _State, file: Path) -> RecordResult:
                 f"{file}: already recorded as trial {j} of design {name!r} "
                 f"(the same SHA-256, {measurement.sha256[:12]}..., as {rec.measurement.file!r})"
             )
+    _refuse_repeated_signals(file, measurement, records, name)
+    if measurement.u is None:
+        warn(
+            f"{file} holds no applied input: the order of the trials could not be checked (it is recorded as "
+            f"trial {k} of design {name!r}; measure the input too, docs/rig.md)"
+        )
     if k >= config.trials:
         raise CampaignComplete(
             f"{run_dir}: the campaign of design {name!r} is complete ({k} of {config.trials} "
@@ -434,6 +440,28 @@ def _record(state: _State, file: Path) -> RecordResult:
     manifest.status = _campaign_status(manifest)
     write_manifest(run_dir, manifest)
     return _result(state, records)
+
+
+def _refuse_repeated_signals(file: Path, measurement: Measurement, records: list[TrialRecord], name: str) -> None:
+    """Refuse a measurement whose ``y`` and ``x`` are, sample for sample and bit for bit, those of a
+    trial already in the log: the same trial recorded again from another file (whatever its bytes:
+    another format, other stamps, a copy with a column moved).  Noise and a changed input make a
+    real trial differ from every earlier one."""
+    y0, y, x = measurement.y[0], measurement.y[1:], measurement.x
+    for rec in records:
+        t = rec.trial
+        if (
+            t.y.shape == y.shape
+            and t.x.shape == x.shape
+            and t.y.tobytes() == y.tobytes()
+            and t.y0.tobytes() == y0.tobytes()
+            and t.x.tobytes() == x.tobytes()
+        ):
+            source = f" (recorded from {rec.measurement.file!r})" if rec.measurement is not None else ""
+            raise MeasurementError(
+                f"{file}: the same measured {'y and x' if x.size else 'y'}, sample for sample, as trial "
+                f"{t.trial} of design {name!r}{source}: already recorded"
+            )
 
 
 def _refuse_beyond_the_bound(file: Path, measurement: Measurement, bound: float) -> None:

@@ -761,3 +761,36 @@ def test_campaign_start_on_an_existing_directory_names_the_apis_remedy_and_the_c
     )
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert Campaign.start(out, overrides=[*CASE[:-1], "trials=2"], force=True).trials == 2
+
+
+@pytest.mark.parametrize("applied", [False, True])
+def test_an_earlier_trial_measured_again_in_other_bytes_is_refused_as_a_duplicate(tmp_path, applied):
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=3"])
+    first = measure(campaign.next_input().u, tmp_path / "a.csv", applied=applied)
+    done = cli("record", out, first, "--log-only")
+    assert done.returncode == 0, done.stderr
+    order = "holds no applied input: the order of the trials could not be checked"
+    assert (order in done.stderr) is not applied  # said only when the input is not in the file
+    # the same trial in other bytes: the columns in another order, the numbers in another form
+    lines = first.read_text().splitlines()
+    header = lines[0].split(",")
+    rows = [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
+    moved = list(reversed(header))
+    again = tmp_path / "a-again.csv"
+    again.write_text(
+        ",".join(moved)
+        + "\n"
+        + "\n".join(",".join(f"{float(r[c]):.17e}" if r[c] and c != "t" else r[c] for c in moved) for r in rows)
+        + "\n"
+    )
+    assert again.read_bytes() != first.read_bytes()
+    before = digests(out)
+    done = cli("record", out, again, "--log-only")
+    assert done.returncode == 2
+    assert done.stderr == (
+        f"error: {again}: the same measured y and x, sample for sample, as trial 0 of design 'poilc' "
+        "(recorded from 'a.csv'): already recorded\n"
+    )
+    assert digests(out) == before
+    assert campaign.trials_completed() == 1
