@@ -113,6 +113,25 @@ _Loader.add_implicit_resolver(
 )
 
 
+#: the deepest nesting of lists and mappings read from a parameter file, a ``--set`` value, a manifest or
+#: a sweep record: the parameters nest five levels; deeper data would exhaust Python's recursion limit in
+#: the parsers and validators that read it, whose RecursionError is no message for a user
+MAX_NESTING = 64
+
+
+def nesting_problem(data: Any, limit: int = MAX_NESTING) -> str | None:
+    """Why ``data`` (decoded YAML or JSON) nests lists and mappings deeper than ``limit``, or None;
+    counted without recursion."""
+    stack = [(data, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict | list):
+            if depth > limit:
+                return f"nested more than {limit} levels deep (lists and mappings)"
+            stack.extend((child, depth + 1) for child in (node.values() if isinstance(node, dict) else node))
+    return None
+
+
 def parse_yaml(text: str):
     """Parse YAML text with :class:`_Loader`."""
     return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
@@ -442,6 +461,8 @@ def read_yaml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: cannot read the parameter file ({exc})") from None
     try:
         data = parse_yaml(text)
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid YAML: nested too deep to read") from None
     except yaml.YAMLError as exc:
         where = ""
         mark = getattr(exc, "problem_mark", None)
@@ -453,7 +474,15 @@ def read_yaml(path: Path) -> dict[str, Any]:
         return {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of parameters at the top level, found {type(data).__name__}")
+    problem = nesting_problem(data)
+    if problem:
+        raise ConfigError(f"{path}: {problem}")
     return data
+
+
+def _shown(assignment: str, width: int = 60) -> str:
+    """``assignment`` quoted for a message, cut to ``width`` characters."""
+    return repr(assignment) if len(assignment) <= width else repr(assignment[:width]) + "..."
 
 
 def apply_override(data: dict[str, Any], assignment: str) -> None:
@@ -466,8 +495,13 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
         value = parse_yaml(raw) if raw.strip() else None
     except (_DuplicateKey, _Alias) as exc:
         raise ConfigError(f"--set {assignment!r}: {exc.problem}") from None
+    except RecursionError:
+        raise ConfigError(f"--set {_shown(assignment)}: the value is nested too deep to read") from None
     except yaml.YAMLError:
         value = raw  # not YAML: take the text as a string, the schema decides
+    problem = nesting_problem(value)
+    if problem:
+        raise ConfigError(f"--set {_shown(assignment)}: the value is {problem}")
     node = data
     parts = key.split(".")
     for i, part in enumerate(parts[:-1]):

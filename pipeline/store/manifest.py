@@ -25,7 +25,7 @@ from typing import Annotated, Any
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from pipeline import LOG_FORMAT_VERSION, __version__
-from pipeline.config import EXTERNAL, LOCATION_KEYS, config_from_params
+from pipeline.config import EXTERNAL, LOCATION_KEYS, config_from_params, nesting_problem
 from pipeline.errors import ConfigError, ManifestError
 from pipeline.store.atomic import atomic_path
 
@@ -372,8 +372,13 @@ def read_manifest(run_dir: Path) -> Manifest:
         raise ManifestError(f"{path}: manifest not found: {run_dir} is not a run directory") from None
     except NotRegularFile as exc:
         raise ManifestError(f"{path}: the manifest is {exc.kind}, not a regular file") from None
+    except RecursionError:
+        raise ManifestError(f"{path}: not a manifest (nested too deep to read)") from None
     except (OSError, ValueError) as exc:
         raise ManifestError(f"{path}: cannot read the manifest ({exc})") from None
+    problem = nesting_problem(data)
+    if problem:
+        raise ManifestError(f"{path}: not a manifest ({problem})")
     return manifest_from_json(data, path)
 
 

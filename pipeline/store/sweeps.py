@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from pipeline.config import LOCATION_KEYS, differing_keys, with_defaults
+from pipeline.config import LOCATION_KEYS, differing_keys, nesting_problem, with_defaults
 from pipeline.errors import ManifestError, RunDirError
 from pipeline.store.inputs import input_problems
 from pipeline.store.manifest import MANIFEST, Status, read_manifest
@@ -145,8 +145,13 @@ def read_sweep(out: Path) -> dict[str, Any]:
         raise RunDirError(f"{out}: not a sweep directory ({SWEEP_FILE} not found)") from None
     except NotRegularFile as exc:
         raise RunDirError(f"{path}: the sweep record is {exc.kind}, not a regular file") from None
+    except RecursionError:
+        raise RunDirError(f"{path}: not a sweep record (nested too deep to read)") from None
     except (OSError, ValueError) as exc:
         raise RunDirError(f"{path}: cannot read the sweep record ({exc})") from None
+    problem = nesting_problem(data)
+    if problem:
+        raise RunDirError(f"{path}: not a sweep record ({problem})")
     if not isinstance(data, dict):
         raise RunDirError(f"{path}: a JSON {_json_type(data)}, expected an object (not a sweep record)")
     if data.get("format") != SWEEP_FORMAT:

@@ -98,3 +98,20 @@ def test_yaml_aliases_are_refused_with_the_line(tmp_path, text):
         apply_override({}, "poilc.Q=&a [*a]")
     path.write_text("trials: &t 3\n")  # an anchor alone is harmless
     assert read_yaml(path) == {"trials": 3}
+
+
+@pytest.mark.parametrize("depth", [65, 400])
+def test_parameters_nested_too_deep_are_refused_in_one_line(tmp_path, depth):
+    from tests.helpers import cli
+
+    why = "nested too deep to read" if depth > 100 else "nested more than 64 levels deep (lists and mappings)"
+    params = tmp_path / "p.yaml"
+    params.write_text("poilc:\n  Q: " + "[" * depth + "]" * depth + "\n")
+    done = cli("run", "--params", params, "--out", tmp_path / "r")
+    prefix = f"error: {params}: " + ("not valid YAML: " if depth > 100 else "")
+    assert done.returncode == 2 and done.stderr == f"{prefix}{why}\n"
+    value = "[" * depth + "]" * depth
+    done = cli("run", "--out", tmp_path / "r", "--set", f"poilc.Q={value}")
+    assert done.returncode == 2
+    assert done.stderr == f"error: --set {('poilc.Q=' + value)[:60]!r}...: the value is {why}\n"
+    assert not (tmp_path / "r").exists()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import pytest
@@ -93,3 +94,38 @@ def test_the_command_line_exits_2_with_one_line_and_changes_nothing(small_run, t
     assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
     assert main(["check", str(run)]) == 1
     assert "params: N = inf" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("depth", [65, 2000])
+def test_a_manifest_nested_too_deep_is_one_line_for_every_command(small_run, tmp_path, depth):
+    from tests.helpers import cli
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(small_run, run_dir)
+    data = json.loads((run_dir / MANIFEST).read_text())
+    data["params"]["poilc"]["Q"] = "DEEP"
+    (run_dir / MANIFEST).write_text(json.dumps(data).replace('"DEEP"', "[" * depth + "]" * depth))
+    # 65 levels: json reads them, the depth check refuses; 2000: beyond the recursion limit of json itself
+    why = "nested too deep to read" if depth > 1000 else "nested more than 64 levels deep (lists and mappings)"
+    with pytest.raises(ManifestError, match=rf"^{run_dir / MANIFEST}: not a manifest \({re.escape(why)}\)$"):
+        read_manifest(run_dir)
+    before = (run_dir / MANIFEST).read_bytes()
+    for args in (["analyse", run_dir], ["run", "--out", run_dir, "--force", "--set", "trials=1"]):
+        done = cli(*args)
+        assert done.returncode == 2 and done.stderr.count("\n") == 1 and why in done.stderr, (args, done.stderr)
+    done = cli("check", run_dir)
+    assert done.returncode == 1 and f"problem: {run_dir / MANIFEST}: not a manifest ({why})" in done.stdout
+    assert (run_dir / MANIFEST).read_bytes() == before
+
+
+def test_nesting_is_measured_without_recursion():
+    from pipeline.config import nesting_problem
+
+    deep: list = []
+    node = deep
+    for _ in range(100_000):
+        node.append([])
+        node = node[0]
+    assert nesting_problem(deep) == "nested more than 64 levels deep (lists and mappings)"
+    assert nesting_problem({"a": [{"b": [1, 2]}]}) is None and nesting_problem(5) is None
+    assert nesting_problem([[1]], limit=2) is None and nesting_problem([[[1]]], limit=2) is not None
