@@ -52,8 +52,21 @@ def atomic_path(path: Path) -> Iterator[Path]:
             os.fsync(f.fileno())
         replaceable(path)
         os.replace(tmp, path)
+    except OSError as exc:
+        raise named(exc, path) from exc
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def named(exc: OSError, path: Path) -> OSError:
+    """``exc`` naming the file being written, ``path``, when it names none (a write that fails on a
+    full disk or beyond the file-size limit says only "No space left on device"): the command line
+    prints ``error: PATH: WHY``.  An error that names a file already (a temporary one, say) is
+    given ``path`` in its place, so the message names what the user sees."""
+    if exc.filename is not None and Path(exc.filename) == Path(path):
+        return exc
+    out = OSError(exc.errno, f"{exc.strerror or exc} (writing it)", str(path))
+    return out
 
 
 def replaceable(path: Path) -> None:

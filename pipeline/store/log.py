@@ -42,7 +42,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from pipeline import LOG_FORMAT_VERSION, __version__
 from pipeline.errors import LogError
-from pipeline.store.atomic import create_new, temporary_name
+from pipeline.store.atomic import create_new, named, temporary_name
 from pipeline.store.schema import artifact_classes, decode, encode, message_class, schema_name
 from stages.artifacts import Artifact, NextInput, Trial, TrialEnd
 
@@ -130,13 +130,16 @@ class LogWriter:
         # mypy sees no __init__ of an @artifact class until stages.artifacts.artifact is a dataclass_transform
         marker = TrialEnd(trial=self._trial, messages=len(self._pending))
         self.write(END_TOPIC, marker)
-        for i, (topic, cls, data) in enumerate(self._pending):
-            time = self._trial * NS_PER_TRIAL + i
-            self._writer.add_message(
-                channel_id=self._channel(topic, cls), log_time=time, publish_time=time, data=data, sequence=i
-            )
-        self._writer.flush()
-        os.fsync(self._file.fileno())
+        try:
+            for i, (topic, cls, data) in enumerate(self._pending):
+                time = self._trial * NS_PER_TRIAL + i
+                self._writer.add_message(
+                    channel_id=self._channel(topic, cls), log_time=time, publish_time=time, data=data, sequence=i
+                )
+            self._writer.flush()
+            os.fsync(self._file.fileno())
+        except OSError as exc:  # a full disk, the file-size limit: name the log
+            raise named(exc, self.path) from exc
         self._trial, self._pending = None, []
 
     def write_record(self, rec: TrialRecord) -> None:
@@ -196,10 +199,13 @@ class LogWriter:
         if self._file.closed:
             return
         self.abandon_trial()  # a trial not ended is never written
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        try:
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+        except OSError as exc:
+            raise named(exc, self.path) from exc
 
     def __enter__(self):
         return self

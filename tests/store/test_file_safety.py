@@ -581,3 +581,42 @@ def test_an_output_path_of_the_users_is_not_replaced_unless_it_is_our_kind_of_fi
     (photos / "fig2_output.png").rmdir()
     assert main(["figures", str(small_run), "--out", str(photos)]) == 0
     assert main(["figures", str(small_run), "--out", str(photos)]) == 0  # our PNGs: drawn again
+
+
+def _file_size_limit(kib: int):
+    """A ``preexec_fn`` that limits the files the process writes to ``kib`` KiB (``ulimit -f``), with
+    SIGXFSZ ignored so that a write past the limit fails with EFBIG ("File too large"), as a full
+    disk's fails with ENOSPC."""
+    import resource
+    import signal
+
+    def limit() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (kib << 10, kib << 10))
+
+    return limit
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("kib", "named"), [(30, "poilc.mcap"), (200, None)])
+def test_a_write_that_fails_names_the_file_and_leaves_no_temporary(tmp_path, kib, named):
+    from tests.helpers import cli_env
+
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "pipeline", "run", "--out", str(out), "--no-view", "--no-progress", "--set", "trials=3"],
+        cwd=ROOT,
+        env=cli_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+        preexec_fn=_file_size_limit(kib),
+    )
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert (
+        len(lines) == 1 and lines[0].startswith(f"error: {out}/") and lines[0].endswith(": File too large (writing it)")
+    )
+    written = Path(lines[0][len("error: ") :].split(": File too large")[0])
+    assert written.parent in (out, out / "figures") and (named is None or written.name == named)
+    assert not [p for p in out.rglob(".*.tmp")]  # the temporary it was writing is gone
