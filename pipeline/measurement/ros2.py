@@ -396,7 +396,7 @@ def read_bag(path: Path, dims: TrialShape, spec) -> Measurement:
             raise _damaged(where, exc) from None
         channels = dict(summary.channels) if summary is not None else {}
         schemas = dict(summary.schemas) if summary is not None else {}
-        if summary is None:  # no index: find the channels by reading through
+        if summary is None or not summary.channels:  # no index, or a summary without channels: read through
             try:
                 for schema, channel, _ in reader.iter_messages(log_time_order=False):
                     channels.setdefault(channel.id, channel)

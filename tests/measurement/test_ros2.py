@@ -250,8 +250,17 @@ def test_zstd_message_compression_and_chunk_compression(tmp_path, trial):
     assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
 
 
-def test_an_mcap_without_summary_or_index(tmp_path, trial):
-    """An MCAP with no summary section (a writer that could not seek back): read by reading through."""
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"repeat_schemas": False, "use_statistics": False, "use_chunking": False},  # no summary section at all
+        {},  # a summary (schemas, statistics) that lists no channel, in chunks without an index
+    ],
+    ids=["no summary", "a summary without channels"],
+)
+def test_an_mcap_without_summary_or_index(tmp_path, trial, options):
+    """An MCAP with no summary section (a writer that could not seek back), or one whose summary
+    lists no channel: read by reading through."""
     from mcap.writer import IndexType
     from mcap.writer import Writer as McapWriter
     from mcap_ros2._dynamic import serialize_dynamic
@@ -261,15 +270,7 @@ def test_an_mcap_without_summary_or_index(tmp_path, trial):
     encode = serialize_dynamic(MULTIARRAY, definition)[MULTIARRAY]
     path = tmp_path / "plain.mcap"
     with open(path, "wb") as f:
-        writer = McapWriter(
-            f,
-            index_types=IndexType.NONE,
-            repeat_channels=False,
-            repeat_schemas=False,
-            use_statistics=False,
-            use_summary_offsets=False,
-            use_chunking=False,
-        )
+        writer = McapWriter(f, index_types=IndexType.NONE, repeat_channels=False, use_summary_offsets=False, **options)
         writer.start("ros2", "test")
         schema = writer.register_schema(MULTIARRAY, "ros2msg", definition.encode())
         ids = {}
