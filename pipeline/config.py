@@ -497,7 +497,13 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
         raise ConfigError(f"--set {assignment!r}: {exc.problem}") from None
     except RecursionError:
         raise ConfigError(f"--set {_shown(assignment)}: the value is nested too deep to read") from None
-    except yaml.YAMLError:
+    except yaml.YAMLError as exc:
+        if raw.strip()[:1] in ("{", "["):  # meant as a mapping or a list: say why it is not one
+            problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+            raise ConfigError(
+                f"--set {_shown(assignment)}: the value is not valid YAML ({problem}); inside {{...}} or [...] "
+                'quote a value that holds brackets, braces or commas, e.g. field: "position[1]"'
+            ) from None
         value = raw  # not YAML: take the text as a string, the schema decides
     problem = nesting_problem(value)
     if problem:

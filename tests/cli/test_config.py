@@ -115,3 +115,29 @@ def test_parameters_nested_too_deep_are_refused_in_one_line(tmp_path, depth):
     assert done.returncode == 2
     assert done.stderr == f"error: --set {('poilc.Q=' + value)[:60]!r}...: the value is {why}\n"
     assert not (tmp_path / "r").exists()
+
+
+def test_an_indexed_field_unquoted_in_a_set_flow_mapping_says_to_quote_it(tmp_path):
+    with pytest.raises(ConfigError) as exc:
+        load_config(None, [f"out={tmp_path}", "measurement.y={topic: /rig/joint_states, field: position[1]}"])
+    assert str(exc.value) == (
+        "--set 'measurement.y={topic: /rig/joint_states, field: position[1]}': the value is not valid YAML "
+        "(expected ',' or '}', but got '['); inside {...} or [...] quote a value that holds brackets, braces or "
+        'commas, e.g. field: "position[1]"'
+    )
+    config, _ = load_config(
+        None,
+        [
+            f"out={tmp_path}",
+            "plant.name=external",
+            "plant.n=0",
+            "plant.l=1",
+            "plant.m=1",
+            "poilc.lifting.delays=2",
+            'measurement.y={topic: /rig/joint_states, field: "position[1]"}',
+        ],
+    )
+    assert (config.measurement.y.topic, config.measurement.y.field) == ("/rig/joint_states", "position[1]")
+    # a value that only looks like text stays text, for the schema to judge
+    with pytest.raises(ConfigError, match=r"^parameters: poilc.gamma"):
+        load_config(None, [f"out={tmp_path}", "poilc.gamma=a[1"])
