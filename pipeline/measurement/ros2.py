@@ -261,6 +261,32 @@ def refuse_bad_bag_settings(dims: TrialShape, spec) -> None:
         raise MeasurementError(f"plant.dt = {dims.dt!r} s is less than a nanosecond, the resolution of a bag's stamps")
 
 
+#: stamps in another unit than nanoseconds look like a rate this many times off (ms as ns: 1e-6)
+_UNITS = {1e-3: "microseconds", 1e-6: "milliseconds", 1e-9: "seconds", 1e3: "picoseconds"}
+
+
+def rate_hint(signals, dt: float) -> str:
+    """``"; ..."`` naming each signal whose messages do not come about once per ``plant.dt`` (their
+    median period more than 1.5 times off): the cause of a gap or a missing sample the alignment
+    reports, which then names only its symptom; and stamps that look like another unit than
+    nanoseconds.  ``""`` when every signal's rate is ``plant.dt``'s."""
+    parts = []
+    for signal in signals:
+        stamps = np.sort(np.asarray(signal.stamps, dtype=np.int64))
+        if stamps.size < 3:
+            continue
+        period = float(np.median(np.diff(stamps)))  # ns
+        ratio = period / (dt * NS)
+        if 1 / 1.5 <= ratio <= 1.5:
+            continue
+        said = f"{signal.topic} ({signal.name}) has a message every {period / NS:.4g} s (median), plant.dt = {dt:g} s"
+        unit = next((name for r, name in _UNITS.items() if 0.8 * r <= ratio <= 1.25 * r), None)
+        if unit is not None:
+            said += f"; its stamps look like {unit} written as nanoseconds"
+        parts.append(said)
+    return "".join(f"; {p}" for p in parts)
+
+
 def _sources(where: str, dims: TrialShape, spec) -> list[_Source]:
     """The signals to read, checked against the campaign before the file is opened."""
     y, x, u = (getattr(spec, key, None) for key in ("y", "x", "u"))
@@ -434,7 +460,7 @@ def read_bag(path: Path, dims: TrialShape, spec) -> Measurement:
             max_gap=getattr(spec, "max_gap", 2.5),
         )
     except AlignmentError as exc:
-        raise MeasurementError(f"{where}: {exc}") from None
+        raise MeasurementError(f"{where}: {exc}{rate_hint(signals.values(), dims.dt)}") from None
     x = aligned.x if aligned.x is not None else np.zeros((dims.N + 1, 0))
     notes = []
     if len(set(clocks.values())) > 1:

@@ -827,3 +827,34 @@ def test_emulator_refuses_bag_settings_it_cannot_write(emulator):
     out = emulator.bag_messages(params, 1, y + 1, None, u + 2, "multiarray", 0.0, np.random.default_rng(0))
     assert len(out) == (N + 1 + 2 * 3) + N and [t for t, _, _ in out] == sorted(t for t, _, _ in out)
     assert out[0] == (1_700_003_600 * NS - 3 * DT_NS, "/rig/y", {"data": [1.0]})
+
+
+def test_a_bag_at_another_rate_than_plant_dt_is_refused_naming_the_rate(tmp_path, trial):
+    bag = lone_mcap(tmp_path / "b", grid_messages(trial))  # 100 Hz
+    message = refused(bag, r".", dims=TrialShape(N=N, n=n, l=l, m=m, dt=0.02))  # read as 50 Hz
+    for topic, name in (("/rig/y", "y"), ("/rig/x", "x"), ("/rig/u", "u")):
+        assert f"; {topic} ({name}) has a message every 0.01 s (median), plant.dt = 0.02 s" in message, message
+    message = refused(bag, r".", dims=TrialShape(N=N, n=n, l=l, m=m, dt=1.0))  # plant.dt left at its default
+    assert "/rig/y (y) has a message every 0.01 s (median), plant.dt = 1 s" in message
+
+
+def test_stamps_in_milliseconds_on_one_topic_are_named_as_such(tmp_path, trial):
+    messages = [
+        (topic, (stamp // 1_000_000) if topic == "/rig/u" else stamp, msg) for topic, stamp, msg in grid_messages(trial)
+    ]
+    bag = lone_mcap(tmp_path / "b", sorted(messages, key=lambda item: item[1]))
+    message = refused(bag, r".")
+    assert message.endswith(
+        "; /rig/u (u) has a message every 1e-08 s (median), plant.dt = 0.01 s; its stamps look like milliseconds "
+        "written as nanoseconds"
+    ), message
+    assert "/rig/y (y)" not in message and "/rig/x (x)" not in message  # the topics whose rate is right
+
+
+def test_the_rate_hint_is_silent_at_the_right_rate(trial):
+    from pipeline.measurement.ros2 import rate_hint
+
+    stamps = T0 + DT_NS * np.arange(30) + np.random.default_rng(1).integers(-DT_NS // 5, DT_NS // 5, 30)
+    signal = Signal("y", "/rig/y", stamps, np.zeros((30, 1)))
+    assert rate_hint([signal], DT) == ""
+    assert rate_hint([signal], DT * 1.4) == "" and rate_hint([signal], DT * 1.6) != ""
