@@ -170,6 +170,15 @@ class _State:
     records: list[TrialRecord]
     repaired: list[str]
     own_repaired: bool = False
+    #: the repairs' writes, waiting for the record to accept its file (``open_campaign(defer=True)``)
+    pending: list[Callable[[], object]] = field(default_factory=list)
+
+
+def _accepted(state: _State) -> None:
+    """The record accepted its file: carry out the repairs it deferred (then printed as repaired)."""
+    for write in state.pending:
+        write()
+    state.pending.clear()
 
 
 def campaign_config(run_dir: Path, manifest: Manifest):
@@ -196,9 +205,13 @@ def choose_design(run_dir: Path, manifest: Manifest, design: str | None) -> str:
     return design
 
 
-def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> tuple[list[TrialRecord], list[str]]:
+def repair(
+    run_dir: Path, manifest: Manifest, config, case: Case, name: str, deferred: list[Callable[[], object]] | None = None
+) -> tuple[list[TrialRecord], list[str]]:
     """Bring design ``name``'s manifest entry and input files in line with its log (under the lock);
-    returns the log's complete trials and what was repaired.
+    returns the log's complete trials and what was repaired.  With ``deferred``, the files are not
+    written yet: the writes are appended to it, for a record to carry out once it accepts its file
+    (a refused record changes nothing).
 
     The log is the campaign's record: a log that ends early (a record killed while writing it in
     an older version, or a start killed before it) is rewritten with its complete trials; a
@@ -224,7 +237,7 @@ def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> 
             f"{entry.trials_completed}; the log was altered or replaced"
         )
     if log.incomplete or not log.metadata:
-        LogWriter.rewrite(path, name, meta, records)
+        _do(deferred, lambda: LogWriter.rewrite(path, name, meta, records))
         repaired.append(f"rewrote {path.name} with its {len(records)} complete trials ({log.incomplete})")
     if len(records) > entry.trials_completed:
         repaired.append(
@@ -238,7 +251,7 @@ def repair(run_dir: Path, manifest: Manifest, config, case: Case, name: str) -> 
         u = records[-1].input.u if records else case.u0
         expected = handed_out(k, u)
         if campaign_input_digests(run_dir, name, k) != (expected.csv_sha256, expected.npy_sha256):
-            write_campaign_input(run_dir, name, k, u)
+            _do(deferred, lambda: write_campaign_input(run_dir, name, k, u))
             repaired.append(f"wrote {campaign_input(run_dir, name, k).relative_to(run_dir)} again")
         if entry.next_input != expected:
             entry.next_input = expected
@@ -261,27 +274,37 @@ def _campaign_status(manifest: Manifest) -> Status:
     return Status.COMPLETE if all(s == Status.COMPLETE for s in statuses) else Status.WAITING
 
 
-def open_campaign(run_dir: Path, design: str | None) -> _State:
+def _do(deferred: list[Callable[[], object]] | None, write: Callable[[], object]) -> None:
+    if deferred is None:
+        write()
+    else:
+        deferred.append(write)
+
+
+def open_campaign(run_dir: Path, design: str | None, defer: bool = False) -> _State:
     """Read the campaign at ``run_dir`` for design ``design`` and repair it (call under its lock):
     every design, not only this one (the tables a record writes read every log, and a record of
-    another design that was interrupted leaves its manifest entry behind its log)."""
+    another design that was interrupted leaves its manifest entry behind its log).  With ``defer``
+    the repairs' writes wait in the state's ``pending`` until :func:`_accepted` carries them out."""
     run_dir = Path(run_dir)
     manifest = read_manifest(run_dir)
     config = campaign_config(run_dir, manifest)
     name = choose_design(run_dir, manifest, design)
     case = prepare(run_config(manifest, source=str(run_dir / MANIFEST)))
-    records, repaired = repair(run_dir, manifest, config, case, name)
+    pending: list[Callable[[], object]] | None = [] if defer else None
+    records, repaired = repair(run_dir, manifest, config, case, name, pending)
     own = bool(repaired)
     for other in manifest.designs:
         if other != name:
-            repaired += [line for line in repair(run_dir, manifest, config, case, other)[1] if line not in repaired]
-    return _State(run_dir, manifest, config, case, name, records, repaired, own)
+            lines = repair(run_dir, manifest, config, case, other, pending)[1]
+            repaired += [line for line in lines if line not in repaired]
+    return _State(run_dir, manifest, config, case, name, records, repaired, own, pending or [])
 
 
 def record(run_dir: Path, file: Path, design: str | None = None) -> RecordResult:
     """Record the measured trial in ``file`` as design ``design``'s next trial (see the module
     docstring); returns what was done.  Bad input raises a :class:`UserError` (exit 2) and changes
-    nothing but what :func:`repair` brings in line."""
+    nothing: the repairs :func:`repair` finds are written only once the file is accepted."""
     return record_and_derive(run_dir, file, design, derive=False)
 
 
@@ -308,7 +331,7 @@ def record_and_derive(
         probe_viewer(connect)
     with RunLock(run_dir):
         refuse_links(run_dir)
-        state = open_campaign(run_dir, design)
+        state = open_campaign(run_dir, design, defer=True)  # a refused record changes nothing
         # written with the trial's manifest: cleared once the outputs are; a record that writes none
         # (--log-only) is the last record, and the outputs of an earlier one are no longer pending
         state.manifest.outputs_pending = bool(derive or connect)
@@ -383,6 +406,7 @@ def _record(state: _State, file: Path) -> RecordResult:
         if rec.measurement is not None and rec.measurement.sha256 == measurement.sha256:
             j = rec.trial.trial
             if j == k - 1 and state.own_repaired:  # the same file again after a record killed once its trial was in
+                _accepted(state)
                 return _result(state, records, completed_interrupted=True)
             raise MeasurementError(
                 f"{file}: already recorded as trial {j} of design {name!r} "
@@ -402,6 +426,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     refuse_other_blas_threads(run_dir, manifest, {name: records})
     u = records[-1].input.u if records else case.u0
     _refuse_other_applied_input(file, measurement, u, k, records, case, config.measurement.u_tolerance)
+    _accepted(state)
     design = case.designs[name]
     trial = measured_trial(k, u, measurement.y, measurement.x, case.r)
     previous = records[-1].model if records else None

@@ -794,3 +794,27 @@ def test_an_earlier_trial_measured_again_in_other_bytes_is_refused_as_a_duplicat
     )
     assert digests(out) == before
     assert campaign.trials_completed() == 1
+
+
+def test_a_refused_record_changes_nothing_and_the_next_one_says_what_it_repaired(tmp_path):
+    out = tmp_path / "rig"
+    campaign = Campaign.start(out, overrides=[*CASE[:-1], "trials=3"])
+    done = cli("record", out, measure(campaign.next_input().u, tmp_path / "a.csv"), "--log-only")
+    assert done.returncode == 0, done.stderr
+    nxt = out / "inputs/poilc/u_0001.csv"
+    lines = nxt.read_text().splitlines()
+    lines[3] = "2,0.123"  # edited by hand
+    nxt.write_text("\n".join(lines) + "\n")
+    bad = measure(np.load(nxt.with_suffix(".npy")), tmp_path / "bad.csv")
+    rows = [row.split(",") for row in bad.read_text().splitlines()]
+    rows[2][rows[0].index("y")] = "nan"  # a glitch of the machine's: the file is refused
+    bad.write_text("\n".join(",".join(row) for row in rows) + "\n")
+    before = digests(out)
+    done = cli("record", out, bad, "--log-only")
+    assert done.returncode == 2 and "not finite" in done.stderr and "repaired" not in done.stdout
+    assert digests(out) == before  # the hand-edited input file too
+    good = measure(np.load(nxt.with_suffix(".npy")), tmp_path / "b.csv")
+    done = cli("record", out, good, "--log-only")
+    assert done.returncode == 0, done.stderr
+    assert "repaired: wrote inputs/poilc/u_0001.csv again" in done.stdout
+    assert nxt.read_text().splitlines()[3] != "2,0.123"
