@@ -93,7 +93,21 @@ def check(run_dir: Path) -> list[Finding]:
     found.extend(_derived_findings(run_dir, logs_mtime))
     found.extend(_sources_findings(run_dir, manifest))
     found.extend(_entries_findings(run_dir, manifest))
+    found.extend(_temporaries_findings(run_dir))
     return found
+
+
+def _temporaries_findings(run_dir: Path) -> list[Finding]:
+    """A warning for each temporary file of ours a killed writer left (the next run, record or
+    derived file's writer removes them); none while a writer holds the lock (its own are in use)."""
+    from pipeline.store.rundir import lock_held, stale_temporaries
+
+    if lock_held(run_dir):
+        return []
+    return [
+        Finding("warning", f"{path}: a temporary file left by a writer that was killed; the next writer removes it")
+        for path in stale_temporaries(run_dir)
+    ]
 
 
 def _entries_findings(run_dir: Path, manifest: Manifest) -> list[Finding]:

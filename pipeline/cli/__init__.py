@@ -26,7 +26,9 @@ import argparse
 import contextlib
 import logging
 import os
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Callable, Iterator
 
@@ -92,6 +94,35 @@ def reporting() -> Iterator[None]:
             logger.propagate = propagate
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, systemd, docker, ``timeout``) while a command runs: it ends the command as
+    Ctrl-C does (its temporary files removed, its helper processes closed, the lock released), with
+    exit code 143."""
+
+
+@contextlib.contextmanager
+def terminated_as_interrupted() -> Iterator[None]:
+    """While a command runs, SIGTERM raises :class:`Terminated` in this process (the main thread); a
+    process forked from it meanwhile (a job pool's worker) takes SIGTERM's default action."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    me = os.getpid()
+
+    def terminated(signum, frame) -> None:
+        if os.getpid() != me:  # a forked child: end as SIGTERM ends a process
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGTERM)
+            return
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     single_threaded_blas_by_default()
     # the figures are drawn on matplotlib's Agg canvas, never through pyplot: the backend variable
@@ -100,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.pop("MPLBACKEND", None)
     args = _parser().parse_args(argv)
     try:
-        with reporting():
+        with reporting(), terminated_as_interrupted():
             return COMMANDS[args.command](args)
     except PoilcError as exc:  # the package's own errors (pipeline.errors draws the tree): one line
         print(f"error: {exc}", file=sys.stderr)
@@ -112,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -56,6 +56,40 @@ def temporary_of(name: str) -> str | None:
     return m.group("name") if m else None
 
 
+def lock_held(run_dir: Path) -> bool:
+    """Whether a writer holds the run's lock now (probed without taking it, nor creating the file)."""
+    try:
+        fd = os.open(Path(run_dir) / LOCK, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return False  # no lock file (or not one we can open): no writer holds it
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+def stale_temporaries(run_dir: Path) -> list[Path]:
+    """The temporary files of ours (:func:`temporary_of`) in ``run_dir``, its ``figures/`` and its
+    ``inputs/<design>/``: while no one holds the run's lock, each is left by a writer that was
+    killed (SIGKILL, a power cut); the next holder of the lock removes them.  Regular files only."""
+    run_dir = Path(run_dir)
+    places = [run_dir, run_dir / FIGURES_DIR]
+    inputs = run_dir / INPUTS_DIR
+    if inputs.is_dir() and not inputs.is_symlink():
+        places += [d for d in sorted(inputs.iterdir()) if d.is_dir() and not d.is_symlink()]
+    found = []
+    for place in places:
+        if not place.is_dir() or place.is_symlink():
+            continue
+        for entry in sorted(place.iterdir()):
+            if temporary_of(entry.name) is not None and entry_kind(entry) == "file":
+                found.append(entry)
+    return found
+
+
 class RunLock:
     """An exclusive ``flock`` on ``RUN_DIR/.lock`` while a run writes there: a second ``run``,
     ``--force`` or ``--resume`` on the same directory is refused instead of writing beside it.
@@ -96,6 +130,8 @@ class RunLock:
         f.truncate(0)
         f.write(str(os.getpid()))
         f.flush()
+        for stale in stale_temporaries(self.path.parent):  # left by a writer that was killed: ours to remove now
+            stale.unlink(missing_ok=True)
         return self
 
     def _open(self):

@@ -645,11 +645,19 @@ def _gone(out: Path, within: float) -> bool:
 )
 @pytest.mark.parametrize(
     "sig, phase",
-    [(signal.SIGINT, "trials"), (signal.SIGINT, "analysis"), (signal.SIGINT, "figures"), (signal.SIGKILL, "analysis")],
+    [
+        (signal.SIGINT, "trials"),
+        (signal.SIGINT, "analysis"),
+        (signal.SIGINT, "figures"),
+        (signal.SIGTERM, "trials"),
+        (signal.SIGTERM, "figures"),
+        (signal.SIGKILL, "analysis"),
+    ],
 )
 def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, phase, tmp_path):
     """Ctrl-C (SIGINT to the run) during the trials, the analysis or the figures: exit 130, the
-    helpers are closed and no temporary file is left; SIGKILL: the helpers notice their parent is
+    helpers are closed and no temporary file is left; SIGTERM (kill, systemd, docker, timeout) the
+    same, with exit 143; SIGKILL: the helpers notice their parent is
     gone and exit by themselves.  The signal is sent once the run is seen in that phase (the third
     log started; every design ended; the tables written), and the run must not have finished."""
     out = tmp_path / "run"
@@ -677,11 +685,11 @@ def test_an_interrupted_or_killed_run_leaves_no_helper_process_behind(sig, phase
     assert len(helpers) == 2, helpers  # the two helpers are there to be closed
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
-    if sig == signal.SIGINT:
-        assert proc.returncode == 130, err
-        assert "Traceback" not in err
+    if sig in (signal.SIGINT, signal.SIGTERM):
+        assert proc.returncode == (130 if sig == signal.SIGINT else 143), err
+        assert "Traceback" not in err and err.endswith("interrupted\n" if sig == signal.SIGINT else "terminated\n")
     else:
         assert proc.returncode == -signal.SIGKILL
     assert _gone(out, within=30), _processes_of(out)
-    if sig == signal.SIGINT:
+    if sig != signal.SIGKILL:
         assert not [p for p in out.rglob("*.tmp")], sorted(out.rglob("*"))

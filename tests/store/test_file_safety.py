@@ -620,3 +620,27 @@ def test_a_write_that_fails_names_the_file_and_leaves_no_temporary(tmp_path, kib
     written = Path(lines[0][len("error: ") :].split(": File too large")[0])
     assert written.parent in (out, out / "figures") and (named is None or written.name == named)
     assert not [p for p in out.rglob(".*.tmp")]  # the temporary it was writing is gone
+
+
+def test_temporaries_a_killed_writer_left_are_reported_by_check_and_removed_by_the_next_writer(small_run, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(small_run, run_dir)
+    stale = [run_dir / "figures" / ".fig6_rmse.png.4242.0123abcd.tmp", run_dir / ".metrics.parquet.4242.89abcdef.tmp"]
+    (run_dir / "figures").mkdir(exist_ok=True)
+    for path in stale:
+        path.write_bytes(b"half a file")
+    keep = run_dir / "notes.tmp"  # not a name of ours: never removed
+    done = cli("check", run_dir)
+    assert done.returncode == 0, done.stdout
+    for path in stale:
+        assert f"warning: {path}: a temporary file left by a writer that was killed; the next writer removes it" in (
+            done.stdout
+        )
+    assert cli("analyse", run_dir).returncode == 0  # takes the run's lock: the next writer
+    assert not any(path.exists() for path in stale)
+    assert "temporary file left" not in cli("check", run_dir).stdout
+    keep.write_text("mine")
+    from pipeline.store.rundir import RunLock, stale_temporaries
+
+    with RunLock(run_dir):
+        assert keep.exists() and stale_temporaries(run_dir) == []
