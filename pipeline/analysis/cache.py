@@ -20,7 +20,10 @@ the running product that the next trial extends) and, as its key:
 
 Every value in it is what a fresh analysis computes, bit for bit, so deleting the file changes
 no result (``tests/analysis/test_analysis_cache.py``).  A file that cannot be read, or of another key, is
-ignored and replaced.
+ignored and replaced.  The key protects against a log that changed and against other code; it
+does not authenticate the numbers: a file whose rows were altered under a valid key would be
+served, and ``check`` recomputes every design's analysis afresh and reports such a cache
+(:func:`pipeline.analysis.tables.derived_problems`).
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ ROOT = Path(__file__).resolve().parent.parent.parent
 @lru_cache(maxsize=1)
 def code_version() -> str:
     """A digest of the code and environment an analysis result depends on: the source of the
-    analysis package, of the log's decoding (``pipeline/store/log.py``, ``schema.py``, ``rundir.py``)
+    analysis package, of the log's decoding (``pipeline/store/log.py``, ``schema.py``, ``rundir.py``, ``reading.py``)
     and of ``stages`` (the designs' ``lifted`` and ``predict`` hooks, the artifacts, the design stage
     that restores digest-only gains), the package version and the environment fingerprint
     (:func:`pipeline.store.manifest.fingerprint`: numpy, scipy, BLAS, platform)."""
@@ -55,7 +58,7 @@ def code_version() -> str:
 
     h = hashlib.sha256(f"{CACHE_FORMAT}\0{__version__}\0{fingerprint()['digest']}\0".encode())
     files = sorted((ROOT / "pipeline" / "analysis").glob("*.py")) + sorted((ROOT / "stages").rglob("*.py"))
-    files += [ROOT / "pipeline" / "store" / name for name in ("log.py", "schema.py", "rundir.py")]
+    files += [ROOT / "pipeline" / "store" / name for name in ("log.py", "schema.py", "rundir.py", "reading.py")]
     for path in files:
         h.update(f"{path.relative_to(ROOT)}\0".encode())
         h.update(path.read_bytes())

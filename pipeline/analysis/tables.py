@@ -460,7 +460,7 @@ def _analysed(run_dir: Path, name: str, manifest: Manifest):
     return outputs(state), state if changed else None
 
 
-def _design_state(run_dir: Path, name: str, manifest: Manifest):
+def _design_state(run_dir: Path, name: str, manifest: Manifest, use_cache: bool = True):
     """``(state, changed)``: one design's analysis (a :class:`pipeline.analysis.cache.DesignState`)
     from its cache where the log's trials are those it was made from (nothing computed when the log
     has no other trial, ``changed`` false), extended by the new trials, or (no cache, or a trial
@@ -473,7 +473,7 @@ def _design_state(run_dir: Path, name: str, manifest: Manifest):
     config = manifest.config()
     rule = update_rule(config.update, config.N)
     context = cache_context(manifest)
-    state = cache.load(run_dir, name, horizon, context)
+    state = cache.load(run_dir, name, horizon, context) if use_cache else None
     K = state.trials if state is not None else 0
     start = max(0, min(K - 1, K - horizon + 1))  # what extending the cached analysis needs decoded
     log = read_design(run_dir, name, manifest, decode_from=start if state is not None else 0)
@@ -529,6 +529,70 @@ def assemble(results) -> Tables:
     samples = pl.concat(sample_frames) if sample_frames else pl.DataFrame(schema=_schema(SAMPLES_SCHEMA))
     bounds = pl.DataFrame(check_rows, schema=_schema(BOUNDS_SCHEMA))
     return Tables(metrics=metrics, samples=samples, bounds=bounds)
+
+
+def derived_problems(run_dir: Path, tables: Sequence[str] = TABLES) -> list[str]:
+    """Where the derived numbers of the run at ``run_dir`` are not those of a fresh analysis of its
+    logs (the analysis cache not read): each table file on disk (``metrics``, ``samples``,
+    ``bounds``), and each design's analysis cache as far as it goes, compared cell for cell with the
+    recomputation; one line per file, naming the first column that differs.  Files that are missing
+    or unreadable are not judged here (``check`` reports them otherwise)."""
+    import polars as pl
+
+    from pipeline.analysis import cache
+    from pipeline.store.rundir import cache_path
+
+    manifest = read_manifest(run_dir)
+    names = finished_designs(run_dir, manifest)
+    horizon, context = horizon_of(manifest), cache_context(manifest)
+    fresh_states = {name: _design_state(run_dir, name, manifest, use_cache=False)[0] for name in names}
+    fresh = assemble([outputs(state) for state in fresh_states.values()])
+    problems = []
+    for name in tables:
+        path = table_path(run_dir, name)
+        try:
+            disk = read_table(path)
+        except TableError:
+            continue
+        column = _first_difference(disk, getattr(fresh, name))
+        if column is not None:
+            problems.append(
+                f"{path}: not the numbers of a fresh analysis of the logs ({column}); `analyse` rebuilds it"
+            )
+    for name, state in fresh_states.items():
+        cached = cache.load(run_dir, name, horizon, context)
+        if cached is None or not cached.rows:
+            continue
+        K = len(cached.rows)
+        if K == len(state.rows):  # everything it holds: rows, signals, span norms
+            got, want = assemble([outputs(cached)]), assemble([outputs(state)])
+            column = next((c for t in TABLES if (c := _first_difference(getattr(got, t), getattr(want, t)))), None)
+        else:  # a log that grew since: the rows of the trials it holds
+            column = _first_difference(pl.DataFrame(cached.rows), pl.DataFrame(state.rows[:K]))
+        if column is not None:
+            problems.append(
+                f"{cache_path(run_dir, name)}: its rows are not those of a fresh analysis of the log ({column}): "
+                "altered or damaged; delete it (a cache never changes a result)"
+            )
+    return problems
+
+
+def _first_difference(a, b) -> str | None:
+    """``column X`` (and the first row that differs) where two frames differ, ``the shape`` for
+    other rows or columns, None when they are equal cell for cell."""
+    if a.equals(b):
+        return None
+    if a.columns != b.columns or a.height != b.height:
+        return f"its shape: {a.height} rows of {len(a.columns)} columns, a fresh analysis gives {b.height} of {len(b.columns)}"
+    for column in a.columns:
+        if not a[column].equals(b[column]):
+            rows = [
+                i
+                for i, (x, y) in enumerate(zip(a[column].to_list(), b[column].to_list(), strict=True))
+                if x != y and not (x != x and y != y)
+            ]
+            return f"column {column!r}" + (f", row {rows[0]}" if rows else "")
+    return "its types"
 
 
 def analyse(run_dir: Path, workers: int | None = None) -> Tables:

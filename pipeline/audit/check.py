@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.errors import LogError, ManifestError, RunDirError
+from pipeline.errors import LogError, ManifestError, PoilcError, RunDirError
 from pipeline.store.log import OPTIONAL_TOPICS, TOPICS, DesignLog, read_log
 from pipeline.store.manifest import ENDED, MANIFEST, DesignEntry, Manifest, Status, read_manifest
 from pipeline.store.reading import SOURCES_ENTITY, SOURCES_KEY, refuse_foreign_log, sources_digest
@@ -91,6 +91,8 @@ def check(run_dir: Path) -> list[Finding]:
     if statuses and all(s in ENDED for s in statuses) and manifest.status in (Status.RUNNING, Status.PENDING):
         problem(f"{run_dir / MANIFEST}: status {manifest.status.value!r} but every design has ended")
     found.extend(_derived_findings(run_dir, logs_mtime))
+    if not any(f.level == "problem" for f in found):  # the logs and the manifest read: recompute
+        found.extend(_numbers_findings(run_dir, logs_mtime))
     found.extend(_sources_findings(run_dir, manifest))
     found.extend(_entries_findings(run_dir, manifest))
     found.extend(_temporaries_findings(run_dir))
@@ -391,6 +393,26 @@ def _uncertainty_findings(log: DesignLog, manifest: Manifest, name: str) -> list
         if not consistent:
             return [Finding("problem", f"{where}: trial {k}: the trial is not its true output plus the logged noise")]
     return [] if unc is None else [Finding("ok", f"{where}: every trial's uncertainty is what the run's seed draws")]
+
+
+def _numbers_findings(run_dir: Path, logs_mtime: int) -> list[Finding]:
+    """The derived numbers recomputed: each table that is not older than the logs, and each design's
+    analysis cache, must hold what a fresh analysis of the logs gives (a forged or damaged cache
+    would otherwise be trusted by every later ``analyse``)."""
+    from pipeline.analysis.tables import derived_problems
+
+    current = [
+        name
+        for name in TABLES
+        if table_path(run_dir, name).is_file() and table_path(run_dir, name).stat().st_mtime_ns >= logs_mtime
+    ]
+    try:
+        problems = derived_problems(run_dir, current)
+    except PoilcError:  # a log that cannot be analysed: reported by the checks above
+        return []
+    if problems:
+        return [Finding("problem", line) for line in problems]
+    return [Finding("ok", f"{run_dir}: the tables and analysis caches hold what a fresh analysis of the logs gives")]
 
 
 def _derived_findings(run_dir: Path, logs_mtime: int) -> list[Finding]:

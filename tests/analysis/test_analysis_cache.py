@@ -9,6 +9,7 @@ the report's rows."""
 from __future__ import annotations
 
 import itertools
+import shutil
 
 import numpy as np
 import polars as pl
@@ -343,3 +344,37 @@ def test_the_large_matrix_path_has_the_same_horizon_rule(H, monkeypatch):
     np.testing.assert_allclose(chain.groups, dense.groups, rtol=1e-12)
     np.testing.assert_allclose(chain.first, dense.first, rtol=1e-12)
     assert chain.exact == dense.exact == min(11, H) and chain.running is None
+
+
+def test_a_forged_cache_is_found_by_check_and_so_are_the_tables_made_from_it(small_run, tmp_path):
+    from pipeline.analysis import cache
+    from pipeline.analysis.tables import cache_context, horizon_of
+    from pipeline.store.manifest import read_manifest
+    from tests.helpers import cli
+
+    out = tmp_path / "run"
+    shutil.copytree(small_run, out)
+    assert cli("analyse", out).returncode == 0  # the tables and the caches of this code
+    done = cli("check", out)
+    assert done.returncode == 0 and "hold what a fresh analysis of the logs gives" in done.stdout, done.stdout
+    manifest = read_manifest(out)
+    state = cache.load(out, "poilc", horizon_of(manifest), cache_context(manifest))
+    assert state is not None
+    state.rows[2]["rmse"] *= 0.5  # rewritten under its key: the cache serves it
+    cache.save(out, state)
+    done = cli("check", out)
+    assert done.returncode == 1
+    assert (
+        f"problem: {out / 'poilc.cache.npz'}: its rows are not those of a fresh analysis of the log "
+        "(column 'rmse', row 2): altered or damaged; delete it (a cache never changes a result)"
+    ) in done.stdout
+    assert cli("analyse", out).returncode == 0  # the forged rows reach the tables
+    done = cli("check", out)
+    assert done.returncode == 1
+    assert (
+        f"problem: {out / 'metrics.parquet'}: not the numbers of a fresh analysis of the logs (column 'rmse', row 2)"
+        in (done.stdout)
+    )
+    (out / "poilc.cache.npz").unlink()
+    assert cli("analyse", out).returncode == 0
+    assert cli("check", out).returncode == 0
