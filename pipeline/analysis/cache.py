@@ -135,6 +135,32 @@ def save(run_dir: Path, state: DesignState) -> None:
             f.write(buffer.getvalue())
 
 
+#: a cache unpacks to at most this many bytes per byte of its log (the log holds every signal the cache
+#: does, and the plant's Jacobians besides; the case study's caches unpack to about 0.3 bytes per log
+#: byte), or MIN_UNPACKED, whichever is larger: a file declaring more is not a cache of this log
+UNPACKED_PER_LOG_BYTE = 16
+MIN_UNPACKED = 64 << 20
+
+
+def _unpacked_size(data: bytes) -> int:
+    """What the ``.npz`` (a zip) in ``data`` declares its members unpack to (zip reads no more than
+    that); a file that is not a zip: 0 (``np.load`` then refuses it)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            return sum(info.file_size for info in z.infolist())
+    except (zipfile.BadZipFile, ValueError, OSError):
+        return 0
+
+
+def _log_size(run_dir: Path, design: str) -> int:
+    try:
+        return (Path(run_dir) / f"{design}.mcap").stat().st_size
+    except OSError:
+        return 0
+
+
 def load(run_dir: Path, design: str, horizon: int, context: str = "") -> DesignState | None:
     """The design's cache, or None when there is none usable: missing, not a regular file, not
     readable as this package's cache, or of another code version, design, horizon or context (the
@@ -146,6 +172,8 @@ def load(run_dir: Path, design: str, horizon: int, context: str = "") -> DesignS
         data = read_regular(path)
     except (NotRegularFile, OSError):
         return None
+    if _unpacked_size(data) > max(MIN_UNPACKED, UNPACKED_PER_LOG_BYTE * _log_size(run_dir, design)):
+        return None  # more than a cache of this log can hold (a zip bomb): never unpacked
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}

@@ -27,9 +27,22 @@ def _names(prefix: str, count: int) -> list[str]:
     return [prefix] if count == 1 else [f"{prefix}{i}" for i in range(1, count + 1)]
 
 
+#: the most bytes a cell of a measured trial's CSV takes (a float as repr writes it is at most 24
+#: characters; spaces, quotes and a spreadsheet's padding besides)
+CELL_BYTES = 256
+
+
+def max_csv_bytes(dims: TrialShape) -> int:
+    """The largest CSV file a trial of ``dims`` can be: ``N + 1`` rows and a header of ``1 + m + n + l``
+    cells of at most :data:`CELL_BYTES`, and as many blank lines again; a larger file is refused
+    before it is read whole."""
+    cells = (dims.N + 2) * (1 + dims.m + dims.n + dims.l)
+    return 2 * cells * CELL_BYTES + (64 << 10)
+
+
 def read_csv(path: Path, dims: TrialShape) -> Measurement:
     """A measured trial in CSV (see the module docstring)."""
-    data = _read_csv_bytes(path)
+    data = _read_csv_bytes(path, max_csv_bytes(dims))
     sha = hashlib.sha256(data).hexdigest()
     N, n = dims.N, dims.n
     rows, lines = _csv_rows(path, data, dims)
@@ -55,14 +68,20 @@ def read_csv(path: Path, dims: TrialShape) -> Measurement:
     )
 
 
-def _read_csv_bytes(path: Path) -> bytes:
-    """The bytes of the file at ``path``, refused unless it is a regular file of UTF-8 text."""
+def _read_csv_bytes(path: Path, limit: int) -> bytes:
+    """The bytes of the file at ``path``, refused unless it is a regular file of UTF-8 text of at
+    most ``limit`` bytes (only ``limit + 1`` are ever read)."""
     try:
-        data = read_regular(path)
+        data = read_regular(path, limit + 1)
     except NotRegularFile as exc:
         raise MeasurementError(f"{path}: {exc.kind}, not a regular file") from None
     except OSError as exc:
         raise MeasurementError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    if len(data) > limit:
+        raise MeasurementError(
+            f"{path}: larger than a trial of this campaign can be ({limit} bytes at most for its rows and "
+            "columns); not read further"
+        )
     try:
         data.decode("utf-8-sig")
     except UnicodeDecodeError:

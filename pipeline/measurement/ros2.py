@@ -42,6 +42,8 @@ from stages.measure.align import INT64_MAX, Signal, align, seconds, seconds_to_n
 
 FORMAT = "ros2-mcap"
 NS = 1_000_000_000
+#: the largest message decompressed (rosbag2's per-message zstd): a measured sample is a few numbers
+MAX_MESSAGE_BYTES = 16 << 20
 #: the first bytes of a zstd frame: a message rosbag2 compressed one by one (``--compression-mode message``)
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 #: the first and the last bytes of an MCAP file
@@ -537,8 +539,22 @@ def _decode(where: str, at: str, decoder, schema, data: bytes):
         if data[:4] == ZSTD_MAGIC:  # rosbag2's per-message compression
             import zstandard
 
-            data = zstandard.ZstdDecompressor().decompressobj().decompress(data)
+            with zstandard.ZstdDecompressor().stream_reader(data) as reader:
+                out = b""
+                while len(out) <= MAX_MESSAGE_BYTES:
+                    chunk = reader.read(MAX_MESSAGE_BYTES + 1 - len(out))
+                    if not chunk:
+                        break
+                    out += chunk
+            if len(out) > MAX_MESSAGE_BYTES:
+                raise MeasurementError(
+                    f"{where}: {at} decompresses to more than {MAX_MESSAGE_BYTES >> 20} MiB, more than a message "
+                    "of a measured trial holds; not decompressed further"
+                )
+            data = out
         return decoder(data)
+    except MeasurementError:
+        raise
     except Exception as exc:
         raise MeasurementError(
             f"{where}: {at} cannot be decoded as {schema.name} "

@@ -378,3 +378,23 @@ def test_a_forged_cache_is_found_by_check_and_so_are_the_tables_made_from_it(sma
     (out / "poilc.cache.npz").unlink()
     assert cli("analyse", out).returncode == 0
     assert cli("check", out).returncode == 0
+
+
+def test_a_cache_that_unpacks_to_more_than_its_log_can_hold_is_never_unpacked(small_run, tmp_path, monkeypatch):
+    import zipfile
+
+    from pipeline.analysis import cache
+    from pipeline.analysis.tables import cache_context, horizon_of
+    from pipeline.store.manifest import read_manifest
+
+    out = tmp_path / "run"
+    shutil.copytree(small_run, out)
+    path = out / "poilc.cache.npz"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z, z.open("big.npy", "w", force_zip64=True) as f:
+        zeros = b"\0" * (1 << 20)
+        for _ in range(96):  # 96 MiB of zeros, about 100 kB on disk
+            f.write(zeros)
+    assert path.stat().st_size < 1 << 20
+    monkeypatch.setattr(cache.np, "load", lambda *a, **k: pytest.fail("np.load of a zip bomb"))
+    manifest = read_manifest(out)
+    assert cache.load(out, "poilc", horizon_of(manifest), cache_context(manifest)) is None

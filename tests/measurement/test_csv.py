@@ -24,8 +24,13 @@ CSV_REFUSALS = {  # case: (the file's bytes, the dimensions, the message after "
     "binary": (b"t,y\n\0\n", SMALL, "not a CSV file (binary data)"),
     "csv.Error": (
         b"t,y,x1\n" + b"5" * 200_000 + b",1,2\n",
-        SMALL,
+        TrialShape(N=1000, n=1, l=1, m=1, dt=0.5),  # a long trial: the file may be that large
         "not a CSV file this package reads (line 2: field larger than field limit (131072))",
+    ),
+    "larger than a trial": (
+        GOOD.encode() + b"\n" * 80_000,
+        SMALL,
+        "larger than a trial of this campaign can be (73728 bytes at most for its rows and columns); not read further",
     ),
     "empty": (b"", SMALL, "empty; expected a header and 3 rows (t = 0 .. 2)"),
     "blank lines only": (b"\n , \n\n", SMALL, "empty; expected a header and 3 rows (t = 0 .. 2)"),
@@ -106,7 +111,7 @@ def test_what_the_csv_reader_refuses_before_reading_a_row(tmp_path, monkeypatch)
         read_csv(tmp_path / "none.csv", SMALL)
     assert str(exc.value) == f"{tmp_path / 'none.csv'}: cannot read it (No such file or directory)"
 
-    def unreadable(path):
+    def unreadable(path, limit=None):
         raise OSError("no strerror")
 
     monkeypatch.setattr("pipeline.measurement.csv.read_regular", unreadable)
@@ -149,3 +154,18 @@ def test_what_is_not_a_decimal_number(text):
     from pipeline.measurement.csv import NUMBER
 
     assert NUMBER.fullmatch(text) is None
+
+
+def test_a_huge_csv_is_refused_after_reading_no_more_than_a_trial_can_be(tmp_path, monkeypatch):
+    from pipeline.measurement import csv as reader
+
+    path = tmp_path / "huge.csv"
+    with open(path, "wb") as f:  # 64 MiB of a sparse file: nothing of it is on disk
+        f.write(GOOD.encode())
+        f.truncate(64 << 20)
+    asked = []
+    real = reader.read_regular
+    monkeypatch.setattr(reader, "read_regular", lambda p, limit=None: asked.append(limit) or real(p, limit))
+    with pytest.raises(MeasurementError, match="larger than a trial of this campaign can be"):
+        read_csv(path, SMALL)
+    assert asked == [reader.max_csv_bytes(SMALL) + 1]

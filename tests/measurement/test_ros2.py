@@ -858,3 +858,29 @@ def test_the_rate_hint_is_silent_at_the_right_rate(trial):
     signal = Signal("y", "/rig/y", stamps, np.zeros((30, 1)))
     assert rate_hint([signal], DT) == ""
     assert rate_hint([signal], DT * 1.4) == "" and rate_hint([signal], DT * 1.6) != ""
+
+
+def test_a_message_that_decompresses_to_more_than_a_message_holds_is_refused(tmp_path, trial):
+    """rosbag2's per-message zstd of 32 MiB of zeros (a few kB on disk): refused after 16 MiB, never
+    decompressed whole."""
+    import zstandard
+    from mcap.writer import Writer as McapWriter
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    definition = STORE.generate_msgdef(MULTIARRAY, ros_version=2)[0]
+    encode = serialize_dynamic(MULTIARRAY, definition)[MULTIARRAY]
+    bomb = zstandard.ZstdCompressor().compress(b"\0" * (32 << 20))
+    path = tmp_path / "bomb.mcap"
+    with open(path, "wb") as f:
+        writer = McapWriter(f)
+        writer.start("ros2", "test")
+        schema = writer.register_schema(MULTIARRAY, "ros2msg", definition.encode())
+        ids = {}
+        for i, (topic, stamp, msg) in enumerate(grid_messages(trial)):
+            if topic not in ids:
+                ids[topic] = writer.register_channel(topic, "cdr", schema)
+            data = bomb if i == 0 else encode({"layout": {"dim": [], "data_offset": 0}, "data": msg.data.tolist()})
+            writer.add_message(ids[topic], stamp, data, stamp)
+        writer.finish()
+    assert path.stat().st_size < 100_000
+    refused(path, r"decompresses to more than 16 MiB, more than a message of a measured trial holds")
