@@ -559,6 +559,12 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
     found = errs[0].get("input")
     if errs[0]["type"] == "extra_forbidden":
         return f"{source}: unknown parameter {key!r} (value {found!r}); check the spelling against params.yaml"
+    if errs[0]["type"] == "invalid_key":  # a key YAML read as another type (true, 1, null): its location is no name
+        section = ".".join(str(part) for part in errs[0]["loc"][:-1] if isinstance(part, str)) or "the top level"
+        return (
+            f"{source}: {section}: the key {found!r} is not a parameter name (YAML reads true, false, yes, no, "
+            "on, off, null and numbers unquoted as such: quote a name that looks like one)"
+        )
     expected = "; or ".join(dict.fromkeys(e["msg"].removeprefix("Value error, ") for e in errs))
     more = f" (and {len(grouped) - 1} more invalid parameter(s))" if len(grouped) > 1 else ""
     if errs[0]["type"] == "value_error" and isinstance(

@@ -141,3 +141,15 @@ def test_an_indexed_field_unquoted_in_a_set_flow_mapping_says_to_quote_it(tmp_pa
     # a value that only looks like text stays text, for the schema to judge
     with pytest.raises(ConfigError, match=r"^parameters: poilc.gamma"):
         load_config(None, [f"out={tmp_path}", "poilc.gamma=a[1"])
+
+
+@pytest.mark.parametrize(("yaml_key", "shown"), [("true", "True"), ("1", "1"), ("null", "None")])
+def test_a_key_yaml_reads_as_another_type_is_named_as_such(tmp_path, yaml_key, shown):
+    params = tmp_path / "p.yaml"
+    params.write_text(f"poilc:\n  {yaml_key}: 5\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(params)
+    assert str(exc.value) == (
+        f"{params}: poilc: the key {shown} is not a parameter name (YAML reads true, false, yes, no, on, off, "
+        "null and numbers unquoted as such: quote a name that looks like one)"
+    )
