@@ -37,7 +37,49 @@ def create_new(path: Path):
             else exc.strerror
         )
         raise RunDirError(f"{path}: cannot create the file ({why}); refusing to write through it") from None
-    return os.fdopen(fd, "wb")
+    return WholeWrites(fd)
+
+
+class WholeWrites:
+    """A file that every ``write`` hands to the operating system at once, all of it or an ``OSError``:
+    no buffer holds bytes a failed write left behind, so a writer can cut the file back to what it
+    last made durable (:meth:`truncate`) and nothing more reaches it.  What :func:`create_new` returns
+    (the MCAP logs: their writer builds each record in memory and writes it in one call)."""
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self.closed = False
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        while view:
+            view = view[os.write(self._fd, view) :]
+        return len(data)
+
+    def flush(self) -> None:  # nothing is buffered
+        return None
+
+    def tell(self) -> int:
+        return os.lseek(self._fd, 0, os.SEEK_CUR)
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def truncate(self, size: int) -> None:
+        """Cut the file to ``size`` bytes and write on from there."""
+        os.ftruncate(self._fd, size)
+        os.lseek(self._fd, size, os.SEEK_SET)
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            os.close(self._fd)
+
+    def __enter__(self) -> WholeWrites:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 @contextmanager

@@ -98,6 +98,10 @@ class LogWriter:
         self._schemas: dict[type, int] = {}
         self._trial: int | None = None
         self._pending: list[tuple[str, type[Artifact], bytes]] = []
+        #: the file's length after its last complete trial (its head, before the first), and whether a
+        #: write failed: the file is then cut back to that length and gets no end records
+        self._whole = self._file.tell()
+        self._broken = False
 
     def _channel(self, topic: str, cls: type[Artifact]) -> int:
         if topic not in self._channels:
@@ -138,8 +142,14 @@ class LogWriter:
                 )
             self._writer.flush()
             os.fsync(self._file.fileno())
-        except OSError as exc:  # a full disk, the file-size limit: name the log
+        except OSError as exc:  # a full disk, the file-size limit: back to the last whole trial, named
+            self._broken = True
+            try:
+                self._file.truncate(self._whole)
+            except OSError:
+                pass  # the reader stops at the last whole chunk all the same
             raise named(exc, self.path) from exc
+        self._whole = self._file.tell()
         self._trial, self._pending = None, []
 
     def write_record(self, rec: TrialRecord) -> None:
@@ -197,6 +207,9 @@ class LogWriter:
     def close(self) -> None:
         """Write the summary and footer; the file is then a finished MCAP."""
         if self._file.closed:
+            return
+        if self._broken:  # no end records after a failed write: the log ends early, after its last whole trial
+            self._file.close()
             return
         self.abandon_trial()  # a trial not ended is never written
         try:

@@ -588,7 +588,8 @@ def test_a_csv_the_csv_module_cannot_parse_is_one_line(next_trial, tmp_path):
     out, good = next_trial
     text = good.read_text()
     bad = tmp_path / "huge_cell.csv"
-    bad.write_text(text.replace("\n5,", "\n" + "5" * 200_000 + ",", 1))  # beyond csv's field size limit
+    # beyond csv's field size limit (131072), within what a trial of 51 rows may take (198656 bytes)
+    bad.write_text(text.replace("\n5,", "\n" + "5" * 150_000 + ",", 1))
     _refused(out, bad, "not a CSV file this package reads (line 7: field larger than field limit")
 
 
@@ -622,6 +623,8 @@ def test_a_csv_of_far_too_many_rows_is_refused_without_reading_them_all(next_tri
     lines = good.read_text().splitlines()
     bad = tmp_path / "long.csv"
     bad.write_text("\n".join(lines[:1] + lines[1:] * 2000) + "\n")
+    _refused(out, bad, "larger than a trial of this campaign can be")  # not even read
+    bad.write_text("\n".join(lines[:1] + lines[1:] * 2) + "\n")  # within the size: counted
     _refused(out, bad, "more than 51 samples; expected 51 rows")
 
 

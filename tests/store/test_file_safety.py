@@ -644,3 +644,42 @@ def test_temporaries_a_killed_writer_left_are_reported_by_check_and_removed_by_t
 
     with RunLock(run_dir):
         assert keep.exists() and stale_temporaries(run_dir) == []
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A tmpfs of 160 KiB mounted for the test (a full disk without filling the machine's); skipped,
+    saying why, where this process may not mount one (not root, no CAP_SYS_ADMIN)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(disk)], capture_output=True, text=True
+    )
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {done.stderr.strip() or done.returncode}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+@pytest.mark.slow
+def test_a_log_on_a_full_disk_keeps_its_whole_trials_and_resumes_to_the_uninterrupted_bytes(small_disk, tmp_path):
+    """On a full disk the log is cut back to its last whole trial and gets no end records (it had a
+    footer and the magic appended after its failed write, and then read as damaged: "no complete
+    trial"): it reads as a log that ends early, and ``--resume`` completes it to the bytes of a run
+    that was never interrupted."""
+    from pipeline.store.log import read_log
+
+    out, reference = small_disk / "run", tmp_path / "reference"
+    args = ["--no-progress", "--log-only", "--set", "designs=[poilc]", "--set", "trials=8"]
+    done = cli("run", "--out", out, *args)
+    assert done.returncode == 2 and done.stderr.startswith(f"error: {out}/"), done.stderr
+    assert "No space left on device" in done.stderr and done.stderr.count("\n") == 1
+    log = read_log(out / "poilc.mcap", "poilc")
+    assert 0 < len(log.trials) < 8 and log.incomplete == "the file ends before its footer", log.incomplete
+    moved = tmp_path / "run"
+    shutil.copytree(out, moved)  # space again: the run goes on where there is room
+    assert cli("run", "--out", moved, "--resume", *args).returncode == 0
+    assert cli("run", "--out", reference, *args).returncode == 0
+    assert (moved / "poilc.mcap").read_bytes() == (reference / "poilc.mcap").read_bytes()
