@@ -36,7 +36,11 @@ class Measurement:
     - ``t_start``, ``t_end``: the times of samples 0 and ``N`` on the file's clock, seconds (for CSV
       the sample indices 0 and ``N`` times ``dt``);
     - ``max_gap``: the longest gap between two messages a sample was interpolated across, in sample
-      periods (0 for CSV); ``messages``: messages (bag) or rows (CSV) read.
+      periods (0 for CSV); ``messages``: messages (bag) or rows (CSV) read;
+    - ``clock``: the clock every signal of a bag was timed by, ``header`` (the messages' header
+      stamps) or ``log`` (the bag's log times); ``""`` for CSV, whose rows are sample indices;
+    - ``notes``: lines the reader has to say of the file (for a bag, the clock taken and why), which
+      ``record`` prints.
     """
 
     y: np.ndarray
@@ -50,6 +54,7 @@ class Measurement:
     t_end: float = 0.0
     max_gap: float = 0.0
     messages: int = 0
+    clock: str = ""
     notes: tuple[str, ...] = field(default_factory=tuple)
 
 

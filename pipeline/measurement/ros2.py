@@ -13,10 +13,15 @@ attribute names separated by dots, each optionally followed by ``[i]`` or ``[i:j
 field is a number (one channel) or an array of numbers, one per channel, as many as the campaign
 declares (``plant.m``, ``plant.n``, ``plant.l``).
 
-A message's time is ``header.stamp`` (``clock: header``), the time the bag logged it (``log``), or
-the stamp when its type has a ``header`` and the log time otherwise (``auto``), in integer
-nanoseconds.  :func:`stages.measure.align.align` puts the messages onto the trial's samples (the rule
-is in its docstring and in ``docs/rig.md``).
+All the signals of a trial are timed by one clock, in integer nanoseconds: ``header.stamp``
+(``clock: header``; a signal whose message has no header is refused), the time the bag logged the
+message (``log``), or (``auto``) the header stamps when every signal read has a header and the log
+times of all of them otherwise.  Never a mix: the log time is the header stamp plus the recording
+delay, so signals on different clocks would be shifted against each other by that delay, while on
+the log clock they all carry the same delay (the recorder's, the same for every topic of one
+recorder).  The clock taken is :attr:`Measurement.clock` (logged in the provenance), and the line
+``record`` prints is :attr:`Measurement.notes`.  :func:`stages.measure.align.align` puts the
+messages onto the trial's samples (the rule is in its docstring and in ``docs/rig.md``).
 
 Every problem is a :class:`~pipeline.errors.MeasurementError` of one line that begins with the
 file's path; the file is only read.
@@ -81,8 +86,20 @@ class _Source:
     channels: int
     what: str  # "plant.m = 1 output", for messages
     # dataclass_field: in the class body, mypy takes ``field`` for the field above
-    stamps: list[int] = dataclass_field(default_factory=list)
+    stamps: list[int] = dataclass_field(default_factory=list)  # by the trial's clock, once it is chosen
     values: list[list[float]] = dataclass_field(default_factory=list)
+
+
+@dataclass
+class _Times:
+    """The times of one topic's messages: ``header`` whether its type has a header, ``log`` the log
+    times and ``stamps`` the header stamps, each read when that clock may be taken; ``problems`` the
+    first problem with a clock's times (under ``clock: auto``, raised only when that clock is taken)."""
+
+    header: bool
+    log: list[int] = dataclass_field(default_factory=list)
+    stamps: list[int] = dataclass_field(default_factory=list)
+    problems: dict[str, str] = dataclass_field(default_factory=dict)
 
 
 class _FieldError(Exception):
@@ -408,11 +425,15 @@ def read_bag(path: Path, dims: TrialShape, spec) -> Measurement:
         by_topic: dict[str, list[_Source]] = {}
         for source in sources:
             by_topic.setdefault(source.topic, []).append(source)
-        clocks: dict[str, str] = {}
-        count = _read_messages(where, reader, by_topic, getattr(spec, "clock", "auto"), clocks, DecoderFactory())
+        clock = getattr(spec, "clock", "auto")
+        times: dict[str, _Times] = {}
+        count = _read_messages(where, reader, by_topic, clock, times, DecoderFactory())
+        use = _one_clock(clock, times)
         after = os.fstat(f.fileno())
     if (before.st_size, before.st_mtime_ns) != (after.st_size, after.st_mtime_ns):
         raise MeasurementError(f"{where}: the file changed while it was read (is it still being recorded?)")
+    for s in sources:
+        s.stamps = (times[s.topic].stamps if use == "header" else times[s.topic].log) if s.topic in times else []
     signals = {
         s.name: Signal(
             s.name,
@@ -436,13 +457,6 @@ def read_bag(path: Path, dims: TrialShape, spec) -> Measurement:
     except AlignmentError as exc:
         raise MeasurementError(f"{where}: {exc}") from None
     x = aligned.x if aligned.x is not None else np.zeros((dims.N + 1, 0))
-    notes = []
-    if len(set(clocks.values())) > 1:
-        notes.append(
-            "measurement.clock: auto took "
-            + ", ".join(f"{'header stamps' if c == 'header' else 'log times'} for {t}" for t, c in clocks.items())
-            + ": the two clocks differ by the recording delay"
-        )
     return Measurement(
         y=aligned.y,
         x=x,
@@ -455,16 +469,16 @@ def read_bag(path: Path, dims: TrialShape, spec) -> Measurement:
         t_end=aligned.t_end / NS,
         max_gap=aligned.max_gap,
         messages=count,
-        notes=tuple(notes),
+        clock=use,
+        notes=(_clock_note(use, clock, sources, times),),
     )
 
 
 def _read_messages(
-    where: str, reader, by_topic: dict[str, list[_Source]], clock: str, clocks: dict[str, str], factory
+    where: str, reader, by_topic: dict[str, list[_Source]], clock: str, times: dict[str, _Times], factory
 ) -> int:
-    """Decode the messages of the topics of ``by_topic`` into its sources' stamps and values, each
-    stamped by ``clock`` (``clocks`` gets the clock taken per topic: ``header`` or ``log``); the
-    number of messages read."""
+    """Decode the messages of the topics of ``by_topic`` into its sources' values and ``times`` (per
+    topic: the times ``clock`` may take, see :func:`_one_clock`); the number of messages read."""
     decoders: dict[int, object] = {}
     count = 0
     seen: dict[str, int] = {}
@@ -484,9 +498,9 @@ def _read_messages(
         if decoder is None:
             decoder = decoders[channel.id] = _decoder(where, factory, channel, schema)
         decoded = _decode(where, at, decoder, schema, message.data)
-        t = _stamp(where, at, decoded, message, schema, topic, clock, clocks)
+        _times(where, at, decoded, message, schema, topic, clock, times)
         for source in by_topic[topic]:
-            _take_values(where, at, source, decoded, t)
+            _take_values(where, at, source, decoded)
     return count
 
 
@@ -520,32 +534,70 @@ def _decode(where: str, at: str, decoder, schema, data: bytes):
         ) from None
 
 
-def _stamp(where: str, at: str, decoded, message, schema, topic: str, clock: str, clocks: dict[str, str]) -> int:
-    """The message's time in ns, by the clock ``clocks`` holds for its topic (decided on its first message)."""
-    use = clocks.get(topic)
-    if use is None:  # decided on the topic's first message
-        has_header = "header" in _fields(decoded)
-        if clock == "header" and not has_header:
+def _times(where: str, at: str, decoded, message, schema, topic: str, clock: str, times: dict[str, _Times]) -> None:
+    """Add the message's times (ns) to its topic's ``times``: the log time unless ``clock`` is
+    ``header``, the header stamp unless it is ``log`` (and the type has a header).  A time that
+    cannot be read is refused, under ``auto`` only once its clock is taken (:func:`_one_clock`)."""
+    topic_times = times.get(topic)
+    if topic_times is None:  # one message type per topic: its first message says whether it has a header
+        topic_times = times[topic] = _Times(header="header" in _fields(decoded))
+        if clock == "header" and not topic_times.header:
             raise MeasurementError(
                 f"{where}: topic {topic!r} ({schema.name}) has no header to take the stamp "
                 f"from (measurement.clock: header); set measurement.clock: log or auto"
             )
-        use = clocks[topic] = "log" if clock == "log" or not has_header else "header"
-    if use == "header":
+    if clock != "header":
+        topic_times.log.append(_in_range(where, at, int(message.log_time), "log", clock, topic_times))
+    if clock != "log" and topic_times.header:
         try:
             stamp = decoded.header.stamp
             t = int(stamp.sec) * NS + int(stamp.nanosec)
         except (AttributeError, TypeError, ValueError):
-            raise MeasurementError(f"{where}: {at} has no header.stamp (sec, nanosec)") from None
-    else:
-        t = int(message.log_time)
-    if not -INT64_MAX <= t <= INT64_MAX:
-        raise MeasurementError(f"{where}: {at} has the time {t} ns, beyond what a stamp holds")
-    return t
+            t = _problem(f"{where}: {at} has no header.stamp (sec, nanosec)", "header", clock, topic_times)
+        topic_times.stamps.append(_in_range(where, at, t, "header", clock, topic_times))
 
 
-def _take_values(where: str, at: str, source: _Source, decoded, t: int) -> None:
-    """Append the numbers ``source`` reads from the decoded message, stamped ``t``, to its stamps and values."""
+def _in_range(where: str, at: str, t: int, kind: str, clock: str, topic_times: _Times) -> int:
+    if -INT64_MAX <= t <= INT64_MAX:
+        return t
+    return _problem(f"{where}: {at} has the time {t} ns, beyond what a stamp holds", kind, clock, topic_times)
+
+
+def _problem(text: str, kind: str, clock: str, topic_times: _Times) -> int:
+    """Refuse a ``kind`` time (``header``, ``log``) that cannot be read: now when ``clock`` takes it;
+    under ``auto`` the first such problem is kept for :func:`_one_clock` (0 stands in for the time)."""
+    if clock != "auto":
+        raise MeasurementError(text)
+    topic_times.problems.setdefault(kind, text)
+    return 0
+
+
+def _one_clock(clock: str, times: dict[str, _Times]) -> str:
+    """The clock every signal is timed by: ``clock``, or under ``auto`` the header stamps when every
+    topic read has a header and the log times otherwise (never a mix: see the module docstring).
+    Refuses a time of that clock that could not be read."""
+    use = clock if clock != "auto" else "header" if all(t.header for t in times.values()) else "log"
+    for topic_times in times.values():
+        if use in topic_times.problems:
+            raise MeasurementError(topic_times.problems[use])
+    return use
+
+
+def _clock_note(use: str, clock: str, sources: list[_Source], times: dict[str, _Times]) -> str:
+    """The line ``record`` prints: ``clock: log times for y, x, u (u has no header)``."""
+    line = f"clock: {'header stamps' if use == 'header' else 'log times'} for {', '.join(s.name for s in sources)}"
+    bare = [s.name for s in sources if s.topic in times and not times[s.topic].header]
+    if clock != "auto":
+        return f"{line} (measurement.clock: {clock})"
+    if len(bare) == 1:
+        return f"{line} ({bare[0]} has no header)"
+    if bare:
+        return f"{line} ({', '.join(bare[:-1])} and {bare[-1]} have no header)"
+    return line
+
+
+def _take_values(where: str, at: str, source: _Source, decoded) -> None:
+    """Append the numbers ``source`` reads from the decoded message to its values."""
     topic = source.topic
     try:
         values = extract(decoded, source.steps, source.field)
@@ -569,5 +621,4 @@ def _take_values(where: str, at: str, source: _Source, decoded, t: int) -> None:
             f"{where}: measurement.{source.name}.field {source.field!r} on {topic!r} gives "
             f"{got} per message; the campaign declares {source.what}{hint}"
         )
-    source.stamps.append(t)
     source.values.append(values)

@@ -175,8 +175,10 @@ def test_the_mcap_file_and_the_bag_directory_read_the_same(tmp_path, exact_bag):
 
 
 def test_joint_state_header_stamps_and_fields_of_one_topic(tmp_path, trial):
-    """y = position[0] and x = position[1:3] of one JointState topic, stamped by the header while the
-    log times lag by a few ms; u a Float64MultiArray on the log clock."""
+    """y = position[0] and x = position[1:3] of one JointState topic, its header stamps on the grid
+    while the log times lag by a few ms.  With the input a JointState too (stamped likewise), every
+    signal has a header and auto takes the header stamps; with the input a Float64MultiArray (no
+    header, on the log clock), auto takes the log times of all of them: one clock per trial."""
     y, x, u = trial
     rng = np.random.default_rng(1)
     msgs = []
@@ -184,25 +186,33 @@ def test_joint_state_header_stamps_and_fields_of_one_topic(tmp_path, trial):
         k = min(max(s, 0), N)
         stamp = T0 + s * DT_NS
         msgs.append(("/joint_states", stamp + int(rng.integers(1, 4_000_000)), joint_state(stamp, [y[k, 0], *x[k]])))
-    msgs += [("/rig/u", T0 + s * DT_NS, multiarray(u[s])) for s in range(N)]
+    for s in range(N):
+        msgs.append(("/rig/u_js", T0 + s * DT_NS + int(rng.integers(1, 4_000_000)), joint_state(T0 + s * DT_NS, u[s])))
+        msgs.append(("/rig/u", T0 + s * DT_NS, multiarray(u[s])))
     bag = write_bag(tmp_path / "js", sorted(msgs, key=lambda i: i[1]))
-    measurement = spec(
+    headers = spec(
         y=SignalSource(topic="/joint_states", field="position[0]"),
         x=SignalSource(topic="/joint_states", field="position[1:3]"),
+        u=SignalSource(topic="/rig/u_js", field="position"),
     )
-    got = read_measurement(bag, DIMS, measurement)
+    got = read_measurement(bag, DIMS, headers)
     assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
     assert got.messages == (N + 1 + 2 * EXTRA) + N  # one topic's messages are counted once
-    assert any("header stamps for /joint_states" in note for note in got.notes)
-    # the same with clock: header fails on the input's Float64MultiArray, which has no header
+    assert got.clock == "header" and got.notes == ("clock: header stamps for y, x, u",)
+    # the input a Float64MultiArray: auto takes the log times for all (the lagging ones: interpolated)
+    measurement = headers.model_copy(update={"u": SignalSource(topic="/rig/u", field="data")})
+    got = read_measurement(bag, DIMS, measurement)
+    assert got.clock == "log" and got.notes == ("clock: log times for y, x, u (u has no header)",)
+    assert not np.array_equal(got.y, y) and got.max_gap > 0
+    logged = read_measurement(bag, DIMS, measurement.model_copy(update={"clock": "log"}))
+    assert np.array_equal(logged.y, got.y) and np.array_equal(logged.x, got.x) and np.array_equal(logged.u, got.u)
+    assert logged.notes == ("clock: log times for y, x, u (measurement.clock: log)",)
+    # clock: header fails on the input's Float64MultiArray, which has no header
     refused(
         bag,
         r"'/rig/u' \(std_msgs/msg/Float64MultiArray\) has no header.*clock: log or auto",
         measurement=measurement.model_copy(update={"clock": "header"}),
     )
-    # clock: log uses the lagging log times: no longer on the grid, interpolated (not exact)
-    logged = read_measurement(bag, DIMS, measurement.model_copy(update={"clock": "log"}))
-    assert not np.array_equal(logged.y, y) and logged.max_gap > 0
 
 
 def test_start_time_and_no_measured_input(tmp_path, trial):
@@ -282,6 +292,136 @@ def test_an_mcap_without_summary_or_index(tmp_path, trial):
     got = read_measurement(path, DIMS, spec())
     assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
     refused(path, r"no topic '/nope'", measurement=spec(y=SignalSource(topic="/nope", field="data")))
+
+
+# --- one clock per trial, on a bag of another writer (mcap_ros2's, message definitions written here) ---
+
+#: sensor_msgs/msg/JointState and std_msgs/msg/Float64MultiArray as a ROS 2 bag stores them: the type's
+#: .msg, then each type it uses after a line of 80 '=' and "MSG: pkg/Type"
+SEPARATOR = "=" * 80
+JOINT_STATE_MSGDEF = f"""std_msgs/Header header
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort
+{SEPARATOR}
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+{SEPARATOR}
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+MULTIARRAY_MSGDEF = f"""std_msgs/MultiArrayLayout layout
+float64[] data
+{SEPARATOR}
+MSG: std_msgs/MultiArrayLayout
+std_msgs/MultiArrayDimension[] dim
+uint32 data_offset
+{SEPARATOR}
+MSG: std_msgs/MultiArrayDimension
+string label
+uint32 size
+uint32 stride
+"""
+EPOCH = 1_760_000_000 * NS  # 1.76e9 s
+LATENCY = 300_000  # 0.3 ms, 3 % of the period: a message is logged this long after its header stamp
+
+
+def mcap_ros2_bag(path: Path, y, x, u, latency: int = LATENCY, u_header: bool = False, t0: int = EPOCH) -> Path:
+    """A bag written by mcap_ros2's writer, 100 Hz: ``y`` on /arm/y and ``x`` on /arm/x (``x`` None: no
+    topic) as JointState ``position``, ``u`` on /arm/u as Float64MultiArray ``data`` (no header) or,
+    with ``u_header``, as JointState ``position``.  The log times are on the grid from ``t0``; a
+    header stamp is ``latency`` ns before its message's log time (a fixed recording delay)."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    def state(stamp: int, values) -> dict:
+        values = [float(v) for v in values]
+        time = {"sec": stamp // NS, "nanosec": stamp % NS}
+        names = [f"j{i}" for i in range(len(values))]
+        return {
+            "header": {"stamp": time, "frame_id": "arm"},
+            "name": names,
+            "position": values,
+            "velocity": [],
+            "effort": [],
+        }
+
+    messages = []
+    for s in range(-EXTRA, len(y) + EXTRA):
+        k = min(max(s, 0), len(y) - 1)
+        messages.append(("/arm/y", t0 + s * DT_NS, "js", state(t0 + s * DT_NS - latency, y[k])))
+        if x is not None:
+            messages.append(("/arm/x", t0 + s * DT_NS, "js", state(t0 + s * DT_NS - latency, x[k])))
+    for s in range(len(u)):
+        if u_header:
+            messages.append(("/arm/u", t0 + s * DT_NS, "js", state(t0 + s * DT_NS - latency, u[s])))
+        else:
+            data = {"layout": {"dim": [], "data_offset": 0}, "data": [float(v) for v in u[s]]}
+            messages.append(("/arm/u", t0 + s * DT_NS, "ma", data))
+    with open(path, "wb") as f:
+        writer = Ros2Writer(f)
+        schemas = {
+            "js": writer.register_msgdef(JOINT_STATE, JOINT_STATE_MSGDEF),
+            "ma": writer.register_msgdef(MULTIARRAY, MULTIARRAY_MSGDEF),
+        }
+        for topic, log_time, kind, message in sorted(messages, key=lambda item: item[1]):
+            writer.write_message(topic, schemas[kind], message, log_time=log_time, publish_time=log_time)
+        writer.finish()
+    return path
+
+
+def arm(u_header: bool = False, **kw) -> MeasurementParams:
+    return spec(
+        y=SignalSource(topic="/arm/y", field="position"),
+        x=SignalSource(topic="/arm/x", field="position"),
+        u=SignalSource(topic="/arm/u", field="position" if u_header else "data"),
+        **kw,
+    )
+
+
+def test_a_signal_without_a_header_puts_every_signal_on_the_log_clock(tmp_path, trial):
+    """The input a Float64MultiArray (no header), y and x JointStates whose header stamps are 0.3 ms
+    before their log times: under auto every signal is timed by its log time, so the latency shifts
+    none against another and the samples are those of the same bag without latency, bit for bit
+    (on a mix of clocks y and x would be 0.3 ms early against u, and interpolated)."""
+    y, x, u = trial
+    late = read_measurement(mcap_ros2_bag(tmp_path / "late.mcap", y, x, u), DIMS, arm())
+    prompt = read_measurement(mcap_ros2_bag(tmp_path / "prompt.mcap", y, x, u, latency=0), DIMS, arm())
+    for got in (late, prompt):
+        assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+        assert got.clock == "log" and got.notes == ("clock: log times for y, x, u (u has no header)",)
+        assert got.t_start == EPOCH / NS and got.max_gap == 0.0
+    # clock: header refuses the input, clock: log reads what auto read
+    refused(
+        tmp_path / "late.mcap",
+        r"'/arm/u' \(std_msgs/msg/Float64MultiArray\) has no header",
+        measurement=arm(clock="header"),
+    )
+    logged = read_measurement(tmp_path / "late.mcap", DIMS, arm(clock="log"))
+    assert np.array_equal(logged.y, y) and logged.clock == "log"
+    # outputs only (no x): the same rule for y and u
+    got = read_measurement(
+        mcap_ros2_bag(tmp_path / "y.mcap", y, None, u), TrialShape(N, 0, l, m, DT), arm().model_copy(update={"x": None})
+    )
+    assert np.array_equal(got.y, y) and got.notes == ("clock: log times for y, u (u has no header)",)
+
+
+def test_every_signal_with_a_header_puts_every_signal_on_the_header_clock(tmp_path, trial):
+    """Every signal a JointState: auto takes the header stamps (0.3 ms before the log times; sample 0
+    is the input's first stamp), the same samples as clock: header."""
+    y, x, u = trial
+    bag = mcap_ros2_bag(tmp_path / "headers.mcap", y, x, u, u_header=True)
+    for measurement in (arm(u_header=True), arm(u_header=True, clock="header")):
+        got = read_measurement(bag, DIMS, measurement)
+        assert np.array_equal(got.y, y) and np.array_equal(got.x, x) and np.array_equal(got.u, u)
+        assert got.clock == "header" and got.t_start == (EPOCH - LATENCY) / NS
+    assert got.notes == ("clock: header stamps for y, x, u (measurement.clock: header)",)
+    assert read_measurement(bag, DIMS, arm(u_header=True)).notes == ("clock: header stamps for y, x, u",)
+    # clock: log: every signal 0.3 ms late, sample 0 with them: the same samples again
+    logged = read_measurement(bag, DIMS, arm(u_header=True, clock="log"))
+    assert np.array_equal(logged.y, y) and logged.clock == "log" and logged.t_start == EPOCH / NS
 
 
 # --- resampling ------------------------------------------------------------------------------
