@@ -59,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
             )
         else:
             print(f"recorded trial {k} of {result.design!r} from {args.file}")
+        for line in result.notes:  # a bag's: the clock its signals were timed by
+            print(line)
         shown = ", ".join(f"{j}: {v:.4g}" for j, v in list(enumerate(result.rmse))[-5:])
         print(
             f"RMSE by trial ({len(result.rmse)} of {result.trials}): {'..., ' if len(result.rmse) > 5 else ''}{shown}"

@@ -150,6 +150,8 @@ class RecordResult:
     completed_interrupted: bool = False
     #: what :func:`repair` brought back in line before recording
     repaired: list[str] = field(default_factory=list)
+    #: what the reader said of the measured file (a bag's: the clock its signals were timed by)
+    notes: tuple[str, ...] = ()
 
     @property
     def complete(self) -> bool:
@@ -160,7 +162,8 @@ class RecordResult:
 class _State:
     """A campaign read under its lock: manifest, configuration, case, and the design's complete trials;
     ``repaired``: what :func:`repair` brought in line (every design's), ``own_repaired``: whether
-    anything of this design was (the sign of a record of it that was interrupted)."""
+    anything of this design was (the sign of a record of it that was interrupted); ``notes``: what
+    the reader said of the measured file."""
 
     run_dir: Path
     manifest: Manifest
@@ -170,6 +173,7 @@ class _State:
     records: list[TrialRecord]
     repaired: list[str]
     own_repaired: bool = False
+    notes: tuple[str, ...] = ()
 
 
 def campaign_config(run_dir: Path, manifest: Manifest):
@@ -378,6 +382,7 @@ def _record(state: _State, file: Path) -> RecordResult:
     if entry.status == Status.FAILED:
         raise UserError(f"{run_dir}: design {name!r} failed at trial {k} ({entry.error}); nothing more can be recorded")
     measurement = read_measurement(file, trial_shape(config), config.measurement)
+    state.notes = measurement.notes
     _refuse_beyond_the_bound(file, measurement, config.plant.bound)
     for rec in records:
         if rec.measurement is not None and rec.measurement.sha256 == measurement.sha256:
@@ -421,6 +426,7 @@ def _record(state: _State, file: Path) -> RecordResult:
         max_gap=measurement.max_gap,
         messages=measurement.messages,
         input_measured=measurement.u is not None,
+        clock=measurement.clock,
     )
     new = TrialRecord(trial=trial, model=model, gain=gain, input=nxt, measurement=provenance)
     records = [*records, new]
@@ -518,6 +524,7 @@ def _result(state: _State, records: list[TrialRecord], completed_interrupted: bo
         next_input=nxt,
         completed_interrupted=completed_interrupted,
         repaired=state.repaired,
+        notes=state.notes,
     )
 
 

@@ -46,7 +46,10 @@ class Provenance(Artifact):
     - ``t_start``, ``t_end``: the times of samples 0 and ``N`` on the file's clock, seconds;
     - ``max_gap``: the longest gap between messages a sample was interpolated across, in sample
       periods (0 for CSV); ``messages``: messages (bag) or rows (CSV) read;
-    - ``input_measured``: whether the file held the applied input (then checked against the logged one).
+    - ``input_measured``: whether the file held the applied input (then checked against the logged one);
+    - ``clock``: the clock every signal read from a bag was timed by, ``header`` (the messages'
+      header stamps) or ``log`` (the bag's log times); empty for CSV, and in a log recorded before
+      the field existed (declared last: the fields before it keep their protobuf numbers).
 
     No wall-clock time and no directory is logged: recording the same files gives the same log.
     """
@@ -61,6 +64,7 @@ class Provenance(Artifact):
     max_gap: float
     messages: int
     input_measured: bool
+    clock: str
 
 
 def measured_trial(trial: int, u: FloatArray, y: FloatArray, x: FloatArray, r: FloatArray) -> Trial:

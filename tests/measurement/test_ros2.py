@@ -424,6 +424,58 @@ def test_every_signal_with_a_header_puts_every_signal_on_the_header_clock(tmp_pa
     assert np.array_equal(logged.y, y) and logged.clock == "log" and logged.t_start == EPOCH / NS
 
 
+def arm_campaign(out: Path, trials: int):
+    """A campaign of the case study's dimensions at 100 Hz reading the topics of :func:`mcap_ros2_bag`."""
+    from pipeline.campaign import Campaign
+    from tests.helpers import CASE
+
+    topics = [f"measurement.{s}={{topic: /arm/{s}, field: {'data' if s == 'u' else 'position'}}}" for s in "yxu"]
+    return Campaign.start(out, overrides=[*CASE[:-1], f"trials={trials}", "plant.dt=0.01", *topics])
+
+
+def play(u):
+    """The case-study plant's trial on ``u``, as the machine would run it."""
+    from stages.simulate import resolve_plant, resolve_reference, simulate
+
+    return simulate(resolve_plant("case_study"), u, np.zeros(2), resolve_reference("case_study", len(u), 1), 0)
+
+
+def test_record_logs_and_prints_the_clock(tmp_path):
+    """A campaign's trial from such a bag (u without a header): the provenance logs the clock, record
+    prints it, and the logged outputs are the plant's, not shifted by the latency."""
+    from pipeline.store.log import read_log
+    from tests.helpers import cli
+
+    out = tmp_path / "rig"
+    u0 = arm_campaign(out, 4).next_input().u
+    sim = play(u0)
+    bag = mcap_ros2_bag(tmp_path / "trial0.mcap", np.vstack([sim.y0, sim.y]), sim.x, u0)
+    r = cli("record", out, bag, "--log-only")
+    assert r.returncode == 0, r.stderr
+    assert "clock: log times for y, x, u (u has no header)" in r.stdout.splitlines()
+    (rec,) = read_log(out / "poilc.mcap").trials
+    assert rec.measurement.clock == "log"
+    assert rec.measurement.topics == "y=/arm/y:position;x=/arm/x:position;u=/arm/u:data"
+    assert np.array_equal(rec.trial.y, sim.y) and np.array_equal(rec.trial.x, sim.x)
+
+
+@pytest.mark.slow
+def test_a_campaign_from_such_bags_learns_on_the_true_outputs(tmp_path):
+    """Six trials of POILC from bags whose outputs' header stamps are 0.3 ms before their log times,
+    the input without a header: each trial's measured error is the plant's true error on its input,
+    bit for bit.  (On a mix of clocks they part from trial 0 on; over 30 trials the measured RMSE
+    converged while the true one stayed 8.6 times it.)"""
+    campaign = arm_campaign(tmp_path / "rig", 6)
+    while not campaign.complete:
+        nxt = campaign.next_input()
+        sim = play(nxt.u)
+        bag = mcap_ros2_bag(tmp_path / f"trial{nxt.trial}.mcap", np.vstack([sim.y0, sim.y]), sim.x, nxt.u)
+        result = campaign.record(bag)
+        assert result.error is None and result.rmse[-1] == float(np.sqrt(np.mean(sim.e**2)))
+        assert result.notes == ("clock: log times for y, x, u (u has no header)",)
+    assert result.rmse[-1] < 0.25 * result.rmse[0]  # it learns
+
+
 # --- resampling ------------------------------------------------------------------------------
 
 

@@ -79,6 +79,43 @@ def test_every_artifact_type_round_trips_bit_for_bit(data):
                 assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
+def test_a_provenance_logged_before_its_clock_field_reads_with_an_empty_clock():
+    """``Provenance.clock`` came within log version 4, declared last (protobuf field 11): a message
+    of the schema before it (a campaign recorded then) decodes with ``clock`` empty and every other
+    field as logged, and a message with the clock decodes under that older schema (an older reader)
+    with the other fields, the clock skipped."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    from stages.measure import Provenance
+
+    ours = message_class(Provenance).DESCRIPTOR
+    files = [descriptor_pb2.FileDescriptorProto(), descriptor_pb2.FileDescriptorProto()]
+    ours.file.dependencies[0].CopyToProto(files[0])
+    ours.file.CopyToProto(files[1])
+    fields = files[1].message_type[0].field
+    assert (fields[-1].name, fields[-1].number) == ("clock", 11)
+    del fields[-1]
+    pool = descriptor_pool.DescriptorPool()
+    for fd in files:
+        pool.Add(fd)
+    before = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name(Provenance)))
+    values = {
+        "trial": 3,
+        "file": "trial3.mcap",
+        "sha256": "ab" * 32,
+        "format": "ros2-mcap",
+        "topics": "y=/arm/y:position;u=/arm/u:data",
+        "t_start": 1.76e9,
+        "t_end": 1.76e9 + 0.5,
+        "max_gap": 0.0,
+        "messages": 107,
+        "input_measured": True,
+    }
+    assert decode(Provenance, before(**values).SerializeToString(deterministic=True)) == Provenance(**values, clock="")
+    older = before.FromString(encode(Provenance(**values, clock="log")))
+    assert {name: getattr(older, name) for name in values} == values
+
+
 def test_equality_is_bitwise_not_numeric():
     from stages.artifacts import NextInput
 
