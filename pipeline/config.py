@@ -195,11 +195,15 @@ class MeasurementParams(Section):
 
     ``y`` (required for a bag), ``x`` (when states are measured, ``plant.n > 0``) and ``u`` (the
     applied input, optional) are :class:`SignalSource`.  ``start``: sample 0 is the first message of
-    ``u`` (``input``) or ``start_time`` seconds on the bag's clock (``time``).  ``clock``: a message's
-    time is its ``header.stamp`` (``header``), the bag's receive time (``log``), or the stamp when the
-    message has a header (``auto``).  ``max_gap``: the longest gap between two messages a sample may
-    be interpolated across, in sample periods.  ``u_tolerance``: a measured applied input must equal
-    the logged one to ``u_tolerance * max(1, |u|)``, else the trial is refused."""
+    ``u`` (``input``) or ``start_time`` seconds on the bag's clock (``time``).  ``clock``: the one
+    clock all the signals of a trial are timed by: the messages' ``header.stamp`` (``header``; a
+    signal without a header is refused), the bag's receive time (``log``), or (``auto``) the header
+    stamps when every signal read has a header and the log times of all of them otherwise.  Never a
+    mix: the log time lags the stamp by the recording delay, so signals on two clocks would be
+    shifted against each other (on ``log`` they all carry the delay, the same for the topics of one
+    recorder).  ``max_gap``: the longest gap between two messages a sample may be interpolated
+    across, in sample periods.  ``u_tolerance``: a measured applied input must equal the logged one
+    to ``u_tolerance * max(1, |u|)``, else the trial is refused."""
 
     y: SignalSource | None = None
     x: SignalSource | None = None
