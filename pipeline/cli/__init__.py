@@ -31,6 +31,7 @@ import sys
 import threading
 import warnings
 from collections.abc import Callable, Iterator
+from typing import NoReturn
 
 from pipeline import __version__
 from pipeline.cli import analyse, check, figures, record, replay, run, stage, sweep, view
@@ -46,8 +47,17 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, its usage errors in one line (``PROG: error: WHY; see PROG --help``), not
+    the usage block and the error; exit code 2 as argparse's.  The commands' parsers are of this
+    class too (``add_subparsers`` makes them of the parent's)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="python -m pipeline",
         description="Koopman-based predictive optimal ILC (POILC): run the case study, log it to MCAP, "
         "and analyse, plot, view and replay the logs.",

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main
-from tests.helpers import run_cli
+from tests.helpers import cli, run_cli
 
 
 @pytest.mark.slow
@@ -276,3 +276,26 @@ def test_run_with_helper_processes_writes_what_a_run_without_them_writes(tmp_pat
         assert (outs["helpers"] / "figures" / name).read_bytes() == (outs["alone"] / "figures" / name).read_bytes(), (
             name
         )
+
+
+@pytest.mark.parametrize(
+    ("argv", "why"),
+    [
+        (
+            ["run", "--resume", "--force"],
+            "python -m pipeline run: error: argument --force: not allowed with argument --resume",
+        ),
+        (
+            ["run", "--out", ""],
+            "python -m pipeline run: error: argument --out: an empty path; name a file or directory",
+        ),
+        (["nope"], "python -m pipeline: error: argument COMMAND: invalid choice: 'nope'"),
+        (["stage"], "python -m pipeline stage: error: the following arguments are required: STAGE, RUN_DIR"),
+    ],
+)
+def test_a_usage_error_is_one_line_with_where_the_help_is(argv, why):
+    done = cli(*argv)
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.count("\n") == 1 and done.stderr.startswith(why), done.stderr
+    prog = why.split(": error:")[0]
+    assert done.stderr.endswith(f"; see {prog} --help\n")
