@@ -39,6 +39,7 @@ import numpy as np
 
 from pipeline.analysis.spans import SpanNorms
 from pipeline.store.atomic import atomic_path
+from pipeline.store.log import log_path
 from pipeline.store.rundir import cache_path
 
 #: bumped when the file's layout changes (the code version covers the computation)
@@ -156,7 +157,7 @@ def _unpacked_size(data: bytes) -> int:
 
 def _log_size(run_dir: Path, design: str) -> int:
     try:
-        return (Path(run_dir) / f"{design}.mcap").stat().st_size
+        return log_path(run_dir, design).stat().st_size
     except OSError:
         return 0
 

@@ -107,8 +107,7 @@ def named(exc: OSError, path: Path) -> OSError:
     given ``path`` in its place, so the message names what the user sees."""
     if exc.filename is not None and Path(exc.filename) == Path(path):
         return exc
-    out = OSError(exc.errno, f"{exc.strerror or exc} (writing it)", str(path))
-    return out
+    return OSError(exc.errno, f"{exc.strerror or exc} (writing it)", str(path))
 
 
 def replaceable(path: Path) -> None:
