@@ -33,6 +33,11 @@ def test_while_a_command_runs_warnings_go_to_stderr_every_time_and_info_to_stdou
                 _report()
     assert out.getvalue() == "tables: somewhere\n" * 2
     assert err.getvalue() == "warning: a derived file rebuilt\n" * 2
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), reporting():
+        for _ in range(3):  # within one command, from one line: Python's default would show it once
+            _report()
+    assert err.getvalue() == "warning: a derived file rebuilt\n" * 3
 
 
 def test_other_warnings_go_to_the_handler_there_was():
