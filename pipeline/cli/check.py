@@ -18,7 +18,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="verify a run directory: files readable, checksums, trial sequence, manifest",
         description="Verify RUN_DIR without changing it: the manifest, every log (all checksums, trials in "
         "sequence, as many as the manifest says, finished), and the derived files (tables, figures, run.rrd: "
-        "of the right kind and schema, and made from these logs), links or foreign files in the directory. "
+        "of the right kind and schema, and made from these logs), the derived numbers (every design analysed "
+        "afresh and compared cell for cell with the tables and the analysis caches), links, foreign files and "
+        "temporaries a killed writer left in the directory. "
         "With --against OTHER_RUN, also compare the decoded logs of the two runs bit for bit (and warn when "
         "they were made in different environments).",
         epilog="Exit codes: 0 no problem (warnings allowed); 1 a problem found; 2 no such run directory.",
